@@ -1,0 +1,21 @@
+"""legfg: legged-robot state estimation on GTSAM factor graphs."""
+
+from legfg.errors import InvalidDataError, InvalidParameterError, LegfgError, SimulationError
+from legfg.runner import run
+from legfg.types import Dataset, Estimator, Frame, FrameTable, GaussianEstimate, RunResult
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "Dataset",
+    "Estimator",
+    "Frame",
+    "FrameTable",
+    "GaussianEstimate",
+    "InvalidDataError",
+    "InvalidParameterError",
+    "LegfgError",
+    "RunResult",
+    "SimulationError",
+    "run",
+]

@@ -1,0 +1,34 @@
+"""Typed errors.  Every invalid input raises one of these, naming the frame index or field."""
+
+from __future__ import annotations
+
+
+class LegfgError(Exception):
+    """Base class of every error legfg raises on purpose."""
+
+
+class InvalidDataError(LegfgError, ValueError):
+    """A dataset or frame is malformed (non-finite value, bad time order, wrong shape, ...)."""
+
+    def __init__(self, message: str, *, index: int | None = None, field: str | None = None):
+        where = []
+        if index is not None:
+            where.append(f"frame {index}")
+        if field is not None:
+            where.append(f"field {field!r}")
+        prefix = f"[{', '.join(where)}] " if where else ""
+        super().__init__(prefix + message)
+        self.index = index
+        self.field = field
+
+
+class InvalidParameterError(LegfgError, ValueError):
+    """A model, problem or estimator parameter is outside its physical domain."""
+
+    def __init__(self, message: str, *, field: str | None = None):
+        super().__init__(f"[parameter {field!r}] {message}" if field else message)
+        self.field = field
+
+
+class SimulationError(LegfgError, RuntimeError):
+    """The exact simulator could not produce a valid gait (the hopper fell, no fixed point)."""

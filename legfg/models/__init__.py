@@ -1,0 +1,1 @@
+"""Pure model functions, each returning its value and analytic Jacobians."""

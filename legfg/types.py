@@ -1,0 +1,245 @@
+"""Core data types: Frame, FrameTable, Dataset, GaussianEstimate, RunResult, Estimator.
+
+A dataset's frames are stored column-wise (:class:`FrameTable`): one time array, one kind
+array and one array per named channel, with a presence mask.  Frames are materialised lazily
+when iterated, so a sweep over thousands of runs does not create millions of Python objects,
+while ``dataset.frames[i]`` is still an ordinary :class:`Frame`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+from legfg.errors import InvalidDataError
+
+#: Frame kinds known to legfg: periodic samples and asynchronous events.
+FRAME_KINDS = ("sample", "touchdown", "liftoff", "stride", "contact")
+
+
+@dataclass(frozen=True)
+class Frame:
+    """One item of the time-ordered input stream.
+
+    ``t`` is the time (dimensionless for SLIP problems, seconds otherwise), ``kind`` is
+    ``"sample"`` for periodic sensors or an event name, ``data`` maps channel names to values
+    and ``index`` is the frame's position in its dataset (used in error messages).
+    """
+
+    t: float
+    kind: str
+    data: Mapping[str, Any]
+    index: int = -1
+
+
+class FrameTable(Sequence[Frame]):
+    """Column-wise, validated storage of a frame stream (a ``Sequence[Frame]``).
+
+    Parameters
+    ----------
+    t : (L,) times, strictly increasing and finite.
+    kind : (L,) kind names (strings) or integer codes into :data:`FRAME_KINDS`.
+    channels : name -> (L,) or (L, d) float array.
+    present : name -> (L,) bool, where the channel carries a value (default: everywhere).
+    """
+
+    def __init__(
+        self,
+        t: np.ndarray,
+        kind: Sequence[str] | np.ndarray,
+        channels: Mapping[str, np.ndarray],
+        present: Mapping[str, np.ndarray] | None = None,
+    ):
+        t = np.asarray(t, dtype=float)
+        if t.ndim != 1:
+            raise InvalidDataError(f"times must be 1-D, got shape {t.shape}", field="t")
+        n = t.shape[0]
+        kind_arr = np.asarray(kind)
+        if kind_arr.shape != (n,):
+            raise InvalidDataError(f"kind must have shape ({n},), got {kind_arr.shape}", field="kind")
+        if kind_arr.dtype.kind in "iu":
+            bad = np.nonzero((kind_arr < 0) | (kind_arr >= len(FRAME_KINDS)))[0]
+            if bad.size:
+                raise InvalidDataError(
+                    f"unknown kind code {kind_arr[bad[0]]}", index=int(bad[0]), field="kind"
+                )
+            codes = kind_arr.astype(np.int8)
+        else:
+            lookup = {k: i for i, k in enumerate(FRAME_KINDS)}
+            codes = np.empty(n, dtype=np.int8)
+            for i, k in enumerate(kind_arr.tolist()):
+                if k not in lookup:
+                    raise InvalidDataError(
+                        f"unknown kind {k!r}; known: {FRAME_KINDS}", index=i, field="kind"
+                    )
+                codes[i] = lookup[k]
+        self.t = t
+        self.kind_code = codes
+        self.channels: dict[str, np.ndarray] = {}
+        self.present: dict[str, np.ndarray] = {}
+        present = dict(present or {})
+        for name, arr in channels.items():
+            arr = np.asarray(arr, dtype=float)
+            if arr.ndim == 0 or arr.shape[0] != n:
+                raise InvalidDataError(
+                    f"channel has shape {arr.shape}, expected ({n}, ...)", field=name
+                )
+            mask = np.asarray(present.pop(name, np.ones(n, dtype=bool)), dtype=bool)
+            if mask.shape != (n,):
+                raise InvalidDataError(f"presence mask has shape {mask.shape}", field=name)
+            self.channels[name] = arr
+            self.present[name] = mask
+        if present:
+            raise InvalidDataError("presence mask without a channel", field=next(iter(present)))
+        for a in (self.t, self.kind_code, *self.channels.values(), *self.present.values()):
+            a.setflags(write=False)
+        self._validate()
+
+    # -- validation -----------------------------------------------------------------------
+    def _validate(self) -> None:
+        bad = np.nonzero(~np.isfinite(self.t))[0]
+        if bad.size:
+            raise InvalidDataError("non-finite timestamp", index=int(bad[0]), field="t")
+        if self.t.size > 1:
+            d = np.diff(self.t)
+            bad = np.nonzero(d <= 0)[0]
+            if bad.size:
+                i = int(bad[0]) + 1
+                what = "duplicated" if d[bad[0]] == 0 else "non-monotonic"
+                raise InvalidDataError(
+                    f"{what} timestamp {self.t[i]!r} after {self.t[i - 1]!r}", index=i, field="t"
+                )
+        for name, arr in self.channels.items():
+            flat = arr.reshape(arr.shape[0], -1)
+            ok = np.isfinite(flat).all(axis=1) | ~self.present[name]
+            bad = np.nonzero(~ok)[0]
+            if bad.size:
+                raise InvalidDataError("non-finite value", index=int(bad[0]), field=name)
+
+    # -- Sequence protocol ---------------------------------------------------------------
+    def __len__(self) -> int:
+        return int(self.t.shape[0])
+
+    def __getitem__(self, i):  # type: ignore[override]
+        if isinstance(i, slice):
+            return [self[j] for j in range(*i.indices(len(self)))]
+        n = len(self)
+        if i < 0:
+            i += n
+        if not 0 <= i < n:
+            raise IndexError(i)
+        data = {k: v[i] for k, v in self.channels.items() if self.present[k][i]}
+        return Frame(float(self.t[i]), FRAME_KINDS[self.kind_code[i]], data, i)
+
+    def __iter__(self) -> Iterator[Frame]:
+        for i in range(len(self)):
+            yield self[i]
+
+    def kinds(self) -> list[str]:
+        return [FRAME_KINDS[c] for c in self.kind_code]
+
+    @classmethod
+    def from_frames(cls, frames: Sequence[Frame]) -> FrameTable:
+        """Build a table from Frame objects (channels absent from a frame are masked out)."""
+        n = len(frames)
+        names: dict[str, tuple[int, ...]] = {}
+        for f in frames:
+            for k, v in f.data.items():
+                names.setdefault(k, np.shape(v))
+        channels = {k: np.zeros((n,) + s) for k, s in names.items()}
+        present = {k: np.zeros(n, dtype=bool) for k in names}
+        for i, f in enumerate(frames):
+            for k, v in f.data.items():
+                if np.shape(v) != names[k]:
+                    raise InvalidDataError(
+                        f"shape {np.shape(v)} differs from {names[k]}", index=i, field=k
+                    )
+                channels[k][i] = v
+                present[k][i] = True
+        return cls([f.t for f in frames], [f.kind for f in frames], channels, present)
+
+
+def check_event_order(frames: FrameTable, initial_phase: str | None) -> None:
+    """Touchdown and liftoff events must alternate (a touchdown needs a preceding liftoff).
+
+    ``initial_phase`` is ``"stance"``, ``"flight"`` or None (the first event may be either).
+    """
+    td, lo = FRAME_KINDS.index("touchdown"), FRAME_KINDS.index("liftoff")
+    idx = np.nonzero((frames.kind_code == td) | (frames.kind_code == lo))[0]
+    expected = {"stance": lo, "flight": td, None: None}.get(initial_phase, "bad")
+    if expected == "bad":
+        raise InvalidDataError(f"unknown initial phase {initial_phase!r}", field="initial_phase")
+    for i in idx:
+        code = frames.kind_code[i]
+        if expected is not None and code != expected:
+            prev = "liftoff" if code == td else "touchdown"
+            raise InvalidDataError(
+                f"{FRAME_KINDS[code]} without a preceding {prev}", index=int(i), field="kind"
+            )
+        expected = lo if code == td else td
+
+
+@dataclass(frozen=True)
+class Dataset:
+    """Ground truth, time-stamped sensor streams and asynchronous events of one run.
+
+    ``frames`` is validated on construction (times, finiteness, event order); ``truth`` holds
+    ground-truth arrays on the problem's own grid (empty for recorded data); ``meta`` holds the
+    problem name, config, seed, sensor noise, units and, where the problem defines one, a
+    default ``prior`` (:class:`GaussianEstimate`).
+    """
+
+    frames: FrameTable
+    truth: Mapping[str, np.ndarray] = field(default_factory=dict)
+    meta: Mapping[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.frames, FrameTable):
+            object.__setattr__(self, "frames", FrameTable.from_frames(list(self.frames)))
+        check_event_order(self.frames, self.meta.get("initial_phase"))
+
+
+@dataclass(frozen=True)
+class GaussianEstimate:
+    """A Gaussian state estimate at time ``t``.
+
+    ``phase`` names the chart of ``mean`` where a problem has several (SLIP: ``"stance"`` or
+    ``"flight"``); ``modes`` holds discrete mode probabilities where an estimator has them.
+    """
+
+    t: float
+    mean: np.ndarray
+    cov: np.ndarray
+    modes: Mapping[str, np.ndarray] | None = None
+    phase: str | None = None
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """What :func:`legfg.run` returns: one estimate per frame that produced one."""
+
+    estimates: list[GaussianEstimate]
+    frame_index: np.ndarray  # index of the frame that produced each estimate
+    wall_time: np.ndarray  # seconds spent in step() for each frame (all frames)
+    stats: Mapping[str, Any] = field(default_factory=dict)
+
+    def means(self) -> np.ndarray:
+        return np.array([e.mean for e in self.estimates])
+
+    def covs(self) -> np.ndarray:
+        return np.array([e.cov for e in self.estimates])
+
+    def times(self) -> np.ndarray:
+        return np.array([e.t for e in self.estimates])
+
+
+@runtime_checkable
+class Estimator(Protocol):
+    """The one estimator interface: every filter and smoother implements it."""
+
+    def reset(self, prior: GaussianEstimate) -> None: ...
+
+    def step(self, frame: Frame) -> GaussianEstimate | None: ...
