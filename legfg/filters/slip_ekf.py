@@ -1,0 +1,355 @@
+"""Extended Kalman filter for SLIP running, seed 000 (Gür & Saranlı).
+
+Motion models: CAM (eq. (6)) or AAM (eqs. (7)-(15), damped extension) in stance, exact
+ballistic flight (eq. (5)).  Sensor suites:
+
+========  ============================  =========================================
+suite     stance samples                touchdown event (after the change of chart)
+========  ============================  =========================================
+OSM       theta, theta_dot, rho, rho_dot theta_dot, rho, rho_dot
+RSM       theta, theta_dot              theta_dot
+ESM       theta, theta_dot              theta_dot, rho
+ESMt      theta, theta_dot              theta_dot, rho, t_flight
+========  ============================  =========================================
+
+Events are applied at their own time stamps (asynchronously): the filter predicts to the
+event, then changes chart.  At touchdown the flight state becomes a stance state through
+``legfg.models.slip.flight_to_stance`` with the *measured* touchdown leg angle (its noise is
+propagated into the covariance, so theta is not used a second time in the touchdown update).
+At liftoff the stance state becomes a flight state and the liftoff height
+``z_lo = rho cos(theta)`` is taken from the leg sensors for the time-of-flight model.  Flight
+samples carry no body-state information (seed 000) and only propagate.
+
+Process noise: ``Q`` is given per sampling period ``T`` and scaled by ``dt/T`` for the partial
+steps to and from events; flight uses a floor (the ballistic model is exact).
+
+One copy of the equations: :func:`run_batch` steps many runs at once with numpy, and
+:class:`SlipEKF` (the :class:`legfg.types.Estimator`) is the same code on a batch of one.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from legfg.errors import InvalidDataError, InvalidParameterError
+from legfg.models import slip
+from legfg.types import FRAME_KINDS, Dataset, Frame, GaussianEstimate
+
+MOTIONS = ("CAM", "AAM")
+SENSORS = ("OSM", "RSM", "ESM", "ESMt")
+#: measurement channel order of the packed frame arrays
+CHANNELS = ("theta", "theta_dot", "rho", "rho_dot", "t_flight")
+_SAMPLE_SET = {"OSM": (0, 1, 2, 3), "RSM": (0, 1), "ESM": (0, 1), "ESMt": (0, 1)}
+_TOUCHDOWN_SET = {"OSM": (1, 2, 3), "RSM": (1,), "ESM": (1, 2), "ESMt": (1, 2, 4)}
+_SAMPLE, _TD, _LO = (FRAME_KINDS.index(k) for k in ("sample", "touchdown", "liftoff"))
+Q_FLOOR = 1e-12
+
+
+@dataclass(frozen=True)
+class SlipEKFConfig:
+    """EKF configuration.
+
+    motion : "CAM" or "AAM".  sensor : "OSM", "RSM", "ESM" or "ESMt".
+    k, c, rho_r : the model's spring constant, damping and rest length (dimensionless).
+    T : nominal sampling period that ``Q`` refers to.
+    Q : 4x4 stance process-noise covariance per period T (see :func:`calibrate_process_noise`).
+    sigma : measurement noise standard deviation per channel (``CHANNELS``).
+    """
+
+    motion: str
+    sensor: str
+    k: float
+    T: float
+    Q: np.ndarray
+    sigma: dict
+    c: float = 0.0
+    rho_r: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.motion not in MOTIONS:
+            raise InvalidParameterError(f"unknown motion model {self.motion!r}", field="motion")
+        if self.sensor not in SENSORS:
+            raise InvalidParameterError(f"unknown sensor suite {self.sensor!r}", field="sensor")
+        for name in ("k", "T"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v > 0):
+                raise InvalidParameterError(f"must be finite and > 0, got {v!r}", field=name)
+        if not (np.isfinite(self.c) and 0 <= self.c and self.c**2 < 4 * self.k):
+            raise InvalidParameterError("must satisfy 0 <= c, c^2 < 4k", field="c")
+        Q = np.asarray(self.Q, dtype=float)
+        if Q.shape != (4, 4) or not np.isfinite(Q).all():
+            raise InvalidParameterError(f"must be a finite 4x4 matrix, got {Q.shape}", field="Q")
+        if np.linalg.eigvalsh(0.5 * (Q + Q.T)).min() < 0:
+            raise InvalidParameterError("must be positive semi-definite", field="Q")
+        for ch in CHANNELS:
+            s = self.sigma.get(ch)
+            if s is None or not (np.isfinite(s) and s >= 0):
+                raise InvalidParameterError(f"needs a finite sigma >= 0, got {s!r}",
+                                            field=f"sigma.{ch}")
+
+
+def calibrate_process_noise(dataset: Dataset, motion: str, k: float, c: float = 0.0,
+                            rho_r: float = 1.0) -> np.ndarray:
+    """Process noise as in seed 000: the second moment of one-step prediction errors of the
+    motion model over the dataset's noise-free stance samples (consecutive samples of one
+    stance), plus a floor of 1e-12 on the diagonal."""
+    tr = dataset.truth
+    t, st, x = tr["t"], tr["stance"], tr["x"]
+    same = st[1:] & st[:-1]
+    if "t_touchdown" in tr and tr["t_touchdown"].size:
+        n_td = np.searchsorted(tr["t_touchdown"], t)
+        same &= n_td[1:] == n_td[:-1]
+    i = np.nonzero(same)[0]
+    if i.size < 2:
+        return np.eye(4) * Q_FLOOR
+    dt = t[i + 1] - t[i]
+    fn = slip.aam_predict if motion == "AAM" else slip.cam_predict
+    pred, _ = fn(x[i], dt, k, c, rho_r)
+    e = x[i + 1] - pred
+    return e.T @ e / e.shape[0] + np.eye(4) * Q_FLOOR
+
+
+# ------------------------------------------------------------------------------------------
+# Batched core: the only copy of the filter equations
+# ------------------------------------------------------------------------------------------
+class _Batch:
+    """Filter state and per-run parameters of N runs."""
+
+    def __init__(self, configs: Sequence[SlipEKFConfig], priors: Sequence[GaussianEstimate]):
+        n = len(configs)
+        m0 = configs[0]
+        if any(c.motion != m0.motion or c.sensor != m0.sensor for c in configs):
+            raise InvalidParameterError("a batch must share motion and sensor", field="configs")
+        self.motion, self.sensor = m0.motion, m0.sensor
+        self.k = np.array([c.k for c in configs])
+        self.c = np.array([c.c for c in configs])
+        self.rho_r = np.array([c.rho_r for c in configs])
+        self.T = np.array([c.T for c in configs])
+        self.Q = np.array([np.asarray(c.Q, dtype=float) for c in configs])
+        self.sig = np.array([[c.sigma[ch] for ch in CHANNELS] for c in configs])
+        self.x = np.empty((n, 4))
+        self.P = np.empty((n, 4, 4))
+        self.stance = np.empty(n, dtype=bool)
+        self.t = np.empty(n)
+        self.z_lo = np.full(n, np.nan)
+        self.var_z_lo = np.full(n, np.nan)
+        for i, p in enumerate(priors):
+            mean, cov = np.asarray(p.mean, float), np.asarray(p.cov, float)
+            if mean.shape != (4,) or cov.shape != (4, 4):
+                raise InvalidDataError(f"prior must be 4 / 4x4, got {mean.shape} / {cov.shape}",
+                                       field="prior")
+            if not (np.isfinite(mean).all() and np.isfinite(cov).all()):
+                raise InvalidDataError("non-finite prior", field="prior")
+            if p.phase not in ("stance", "flight"):
+                raise InvalidDataError(f"prior phase must be stance/flight, got {p.phase!r}",
+                                       field="prior.phase")
+            self.x[i], self.P[i] = mean, cov
+            self.stance[i] = p.phase == "stance"
+            self.t[i] = p.t
+        self.sample_set = np.array(_SAMPLE_SET[self.sensor])
+        self.td_set = np.array(_TOUCHDOWN_SET[self.sensor])
+        self.model = slip.aam_predict if self.motion == "AAM" else slip.cam_predict
+
+    def step(self, rows: np.ndarray, t: np.ndarray, kind: np.ndarray, z: np.ndarray) -> None:
+        """Advance ``rows`` to times ``t`` and process frames of ``kind`` with values ``z``."""
+        dt = t - self.t[rows]
+        st = self.stance[rows]
+        for sel, stance in ((st, True), (~st, False)):
+            if not sel.any():
+                continue
+            r, d = rows[sel], dt[sel]
+            scale = (d / self.T[r])[:, None, None]
+            if stance:
+                x, F = self.model(self.x[r], d, self.k[r], self.c[r], self.rho_r[r])
+                Q = self.Q[r] * scale
+            else:
+                x, F = slip.flight_predict(self.x[r], d)
+                Q = np.eye(4) * Q_FLOOR * scale
+            self.x[r] = x
+            self.P[r] = F @ self.P[r] @ np.swapaxes(F, -1, -2) + Q
+        self.t[rows] = t
+
+        td = kind == _TD
+        if td.any():
+            r, zz = rows[td], z[td]
+            if self.stance[r].any():
+                raise InvalidDataError("touchdown while in stance", field="kind")
+            x, Jx, Jth = slip.flight_to_stance(self.x[r], zz[:, 0])
+            P = Jx @ self.P[r] @ np.swapaxes(Jx, -1, -2)
+            P += (self.sig[r, 0] ** 2)[:, None, None] * Jth[:, :, None] * Jth[:, None, :]
+            self.x[r], self.P[r], self.stance[r] = x, P, True
+            self._update(r, zz, self.td_set)
+        lo = kind == _LO
+        if lo.any():
+            r, zz = rows[lo], z[lo]
+            if not self.stance[r].all():
+                raise InvalidDataError("liftoff while in flight", field="kind")
+            x, J = slip.stance_to_flight(self.x[r])
+            self.x[r], self.P[r], self.stance[r] = x, J @ self.P[r] @ np.swapaxes(J, -1, -2), False
+            th, rho = zz[:, 0], zz[:, 2]
+            self.z_lo[r] = rho * np.cos(th)
+            self.var_z_lo[r] = (np.cos(th) * self.sig[r, 2]) ** 2 + (
+                rho * np.sin(th) * self.sig[r, 0]) ** 2
+        sm = (kind == _SAMPLE) & self.stance[rows]
+        if sm.any():
+            self._update(rows[sm], z[sm], self.sample_set)
+
+    def _update(self, r: np.ndarray, z: np.ndarray, channels: np.ndarray) -> None:
+        """EKF update (Joseph form) with the given channels; channel 4 is the time of flight."""
+        n, m = r.size, channels.size
+        x, P = self.x[r], self.P[r]
+        H = np.zeros((n, m, 4))
+        h = np.empty((n, m))
+        R = np.zeros((n, m, m))
+        for j, ch in enumerate(channels):
+            if ch < 4:
+                H[:, j, ch] = 1.0
+                h[:, j] = x[:, ch]
+                R[:, j, j] = self.sig[r, ch] ** 2
+            else:
+                tf, Jtf, Jz = slip.time_of_flight(x, self.z_lo[r])
+                H[:, j] = Jtf
+                h[:, j] = tf
+                R[:, j, j] = self.sig[r, 4] ** 2 + Jz**2 * self.var_z_lo[r]
+        innov = z[:, channels] - h
+        PHt = P @ np.swapaxes(H, -1, -2)
+        S = H @ PHt + R
+        K = np.swapaxes(np.linalg.solve(S, np.swapaxes(PHt, -1, -2)), -1, -2)
+        self.x[r] = x + np.einsum("nij,nj->ni", K, innov)
+        IKH = np.eye(4) - K @ H
+        P = IKH @ P @ np.swapaxes(IKH, -1, -2) + K @ R @ np.swapaxes(K, -1, -2)
+        self.P[r] = 0.5 * (P + np.swapaxes(P, -1, -2))
+
+
+def pack_frames(dataset: Dataset) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(t, kind code, z) arrays of a dataset: z has one column per ``CHANNELS`` entry (0 where
+    a channel is absent)."""
+    fr = dataset.frames
+    n = len(fr)
+    z = np.zeros((n, len(CHANNELS)))
+    for j, ch in enumerate(CHANNELS):
+        if ch in fr.channels:
+            z[:, j] = np.where(fr.present[ch], fr.channels[ch], 0.0)
+    return fr.t, fr.kind_code.astype(int), z
+
+
+def _check_frame_channels(kind: int, present: dict, index: int, sensor: str) -> None:
+    need = {_SAMPLE: (), _TD: (0,) + _TOUCHDOWN_SET[sensor], _LO: (0, 2)}.get(kind)
+    if need is None:
+        raise InvalidDataError(f"the SLIP EKF does not handle {FRAME_KINDS[kind]!r} frames",
+                               index=index, field="kind")
+    for ch in need:
+        if not present.get(CHANNELS[ch], False):
+            raise InvalidDataError("channel missing", index=index, field=CHANNELS[ch])
+
+
+def run_batch(
+    datasets: Sequence[Dataset],
+    configs: Sequence[SlipEKFConfig],
+    priors: Sequence[GaussianEstimate] | None = None,
+    observer: Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray], None]
+    | None = None,
+) -> None:
+    """Run one EKF per dataset, all in lockstep (the fast path for sweeps).
+
+    ``observer(j, rows, x, P, stance)`` is called after every frame index ``j`` with the runs
+    ``rows`` whose frame ``j`` was a periodic sample, and their estimates.
+    """
+    if priors is None:
+        priors = [d.meta["prior"] for d in datasets]
+    if not (len(datasets) == len(configs) == len(priors)):
+        raise InvalidParameterError("datasets, configs and priors differ in length",
+                                    field="datasets")
+    batch = _Batch(configs, priors)
+    packed = [pack_frames(d) for d in datasets]
+    for i, (d, p) in enumerate(zip(datasets, packed)):
+        if p[0].size and p[0][0] <= batch.t[i]:
+            raise InvalidDataError("first frame not after the prior", index=0, field="t")
+        fr = d.frames
+        for kind in (_TD, _LO):
+            rows = np.nonzero(fr.kind_code == kind)[0]
+            if rows.size:
+                pres = {ch: bool(fr.present[ch][rows].all()) for ch in fr.channels}
+                _check_frame_channels(kind, pres, int(rows[0]), batch.sensor)
+        if batch.sensor == "OSM":
+            s = np.nonzero(fr.kind_code == _SAMPLE)[0]
+            if s.size and not all(fr.present[ch][s].any() for ch in CHANNELS[:4]):
+                raise InvalidDataError("OSM needs stance samples of all four channels",
+                                       field="rho_dot")
+    L = max((p[0].size for p in packed), default=0)
+    n = len(datasets)
+    T = np.full((n, L), np.nan)
+    K = np.full((n, L), -1, dtype=int)
+    Z = np.zeros((n, L, len(CHANNELS)))
+    for i, (t, kc, z) in enumerate(packed):
+        T[i, : t.size], K[i, : t.size], Z[i, : t.size] = t, kc, z
+    for j in range(L):
+        rows = np.nonzero(K[:, j] >= 0)[0]
+        if rows.size == 0:
+            continue
+        kind = K[rows, j]
+        batch.step(rows, T[rows, j], kind, Z[rows, j])
+        if observer is not None:
+            s = rows[kind == _SAMPLE]
+            if s.size:
+                observer(j, s, batch.x[s], batch.P[s], batch.stance[s])
+
+
+class SlipEKF:
+    """The SLIP EKF as an :class:`legfg.types.Estimator` (a batch of one of :func:`run_batch`).
+
+    ``step`` returns the estimate after every frame, in the current chart (``phase``).
+    """
+
+    def __init__(self, config: SlipEKFConfig):
+        self.config = config
+        self._batch: _Batch | None = None
+        self._rows = np.array([0])
+        self.stats: dict = {}
+
+    def reset(self, prior: GaussianEstimate) -> None:
+        self._batch = _Batch([self.config], [prior])
+        self.stats = {"frames": 0}
+
+    def step(self, frame: Frame) -> GaussianEstimate:
+        b = self._batch
+        if b is None:
+            raise InvalidDataError("step() before reset()", index=frame.index)
+        if not np.isfinite(frame.t):
+            raise InvalidDataError("non-finite timestamp", index=frame.index, field="t")
+        if frame.t <= b.t[0]:
+            raise InvalidDataError(f"time {frame.t!r} not after {b.t[0]!r}", index=frame.index,
+                                   field="t")
+        if frame.kind not in FRAME_KINDS:
+            raise InvalidDataError(f"unknown kind {frame.kind!r}", index=frame.index, field="kind")
+        kind = FRAME_KINDS.index(frame.kind)
+        z = np.zeros(len(CHANNELS))
+        present = {}
+        for j, ch in enumerate(CHANNELS):
+            if ch in frame.data:
+                v = np.asarray(frame.data[ch], dtype=float)
+                if v.shape != ():
+                    raise InvalidDataError(f"expected a scalar, got shape {v.shape}",
+                                           index=frame.index, field=ch)
+                if not np.isfinite(v):
+                    raise InvalidDataError("non-finite value", index=frame.index, field=ch)
+                z[j], present[ch] = float(v), True
+        _check_frame_channels(kind, present, frame.index, self.config.sensor)
+        if kind == _SAMPLE and b.stance[0]:
+            for ch in b.sample_set:
+                if not present.get(CHANNELS[ch]):
+                    raise InvalidDataError("channel missing", index=frame.index,
+                                           field=CHANNELS[ch])
+        if kind == _TD and b.stance[0]:
+            raise InvalidDataError("touchdown without a preceding liftoff", index=frame.index,
+                                   field="kind")
+        if kind == _LO and not b.stance[0]:
+            raise InvalidDataError("liftoff without a preceding touchdown", index=frame.index,
+                                   field="kind")
+        b.step(self._rows, np.array([frame.t]), np.array([kind]), z[None])
+        self.stats["frames"] += 1
+        return GaussianEstimate(frame.t, b.x[0].copy(), b.P[0].copy(),
+                                phase="stance" if b.stance[0] else "flight")

@@ -1,0 +1,462 @@
+"""SLIP hopper: exact hybrid ground truth and the seed 000 sensor streams.
+
+Ground truth integrates the exact dimensionless stance dynamics (seed 000 eq. (2), with
+optional damping ``c``) with ``scipy.integrate.solve_ivp`` (DOP853) and event detection:
+maximum compression (``rho_dot = 0``, where the rest length switches from ``rho_td`` to
+``rho_lo``) and liftoff (the leg force ``k (rho_r - rho) - c rho_dot`` reaches zero while
+extending: ``rho = rho_lo`` when undamped, before full extension when damped).  Flight is
+ballistic and solved in closed form (touchdown when ``z = rho_td cos(theta_td)`` descending).
+
+Control is the deadbeat apex controller of SLIP_EQUATIONS.md with *exact* inversion: each
+stride, ``u = (theta_td, rho_lo)`` (``rho_td = 1``) solves ``g(apex, u) = apex*`` with ``g`` the
+exact apex return map, by ``scipy.optimize.root``.  For an undamped leg started at its target
+apex the solution is the symmetric stance (``theta = 0`` at maximum compression,
+``rho_lo = rho_td``), found by a one-dimensional secant search and then verified on the full
+map; a stride whose touchdown state equals the previous one (to 1e-9) reuses its stance
+solution, since the dynamics are deterministic.
+
+Sensors (seed 000): periodic samples at ``T = sqrt(g/rho0)/f`` carry the leg angle, its rate,
+leg length and its rate in stance (``theta, theta_dot, rho, rho_dot``; RSM uses the first two,
+OSM all four) and the leg angle in flight.  Touchdown events carry the same channels at the
+touchdown instant plus the time of flight ``t_flight``; liftoff events carry the four stance
+channels.  White Gaussian noise at ``snr_db`` (40 dB: sigma = RMS/100 per channel, the reading
+of SNR 40 that SLIP_EQUATIONS.md found consistent with Table I).  Event times are exact.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field, replace
+
+import numpy as np
+from scipy.integrate import solve_ivp
+from scipy.optimize import root, root_scalar
+
+from legfg.errors import InvalidParameterError, SimulationError
+from legfg.types import Dataset, FrameTable, GaussianEstimate
+
+G = 9.81  # m/s^2, only for the Hz <-> dimensionless-time conversion
+
+CHANNELS = ("theta", "theta_dot", "rho", "rho_dot")
+
+
+@dataclass(frozen=True)
+class SlipHopperConfig:
+    """One SLIP running scenario (dimensionless units of seed 000 unless stated).
+
+    k : spring constant (> 0).  c : damping (>= 0, underdamped: c^2 < 4k).
+    apex_z, apex_ydot : target (and initial) apex height and forward speed.
+    freq_hz : sensor sampling frequency; rho0_m : leg rest length in metres (for T only).
+    n_steps : strides in the estimation window; n_settle : strides simulated before it.
+    rhodot_err : relative error of the prior's radial velocity at the first touchdown.
+    snr_db : sensor signal-to-noise ratio in dB (sigma = RMS / 10^(snr_db/20)).
+    sample_phase : offset of the first sample after the window's first touchdown, as a
+        fraction of T in [0, 1); None draws it uniformly.
+    """
+
+    k: float = 100.0
+    c: float = 0.0
+    apex_z: float = 1.3
+    apex_ydot: float = 1.5
+    freq_hz: float = 250.0
+    rho0_m: float = 1.0
+    n_steps: int = 10
+    n_settle: int = 1
+    rhodot_err: float = 0.1
+    snr_db: float = 40.0
+    sample_phase: float | None = None
+    rtol: float = 1e-10
+    atol: float = 1e-12
+
+    def __post_init__(self) -> None:
+        checks = [
+            ("k", self.k > 0, "must be > 0"),
+            ("c", self.c >= 0, "must be >= 0"),
+            ("c", self.c**2 < 4 * self.k, "must satisfy c^2 < 4k (underdamped leg)"),
+            ("apex_z", self.apex_z > 1.0, "must exceed the leg rest length 1"),
+            ("apex_ydot", self.apex_ydot > 0, "must be > 0"),
+            ("freq_hz", self.freq_hz > 0, "must be > 0"),
+            ("rho0_m", self.rho0_m > 0, "must be > 0"),
+            ("n_steps", self.n_steps >= 1, "must be >= 1"),
+            ("n_settle", self.n_settle >= 0, "must be >= 0"),
+            ("rhodot_err", abs(self.rhodot_err) < 1, "must be in (-1, 1)"),
+            ("rtol", 0 < self.rtol < 1e-3, "must be in (0, 1e-3)"),
+        ]
+        for name, ok, msg in checks:
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and ok):
+                raise InvalidParameterError(f"{msg}, got {value!r}", field=name)
+        if self.sample_phase is not None and not 0 <= self.sample_phase < 1:
+            raise InvalidParameterError(
+                f"must be in [0, 1), got {self.sample_phase!r}", field="sample_phase"
+            )
+
+    @property
+    def T(self) -> float:
+        """Dimensionless sampling period ``sqrt(g/rho0)/f`` (0.0313 at 100 Hz, rho0 = 1 m)."""
+        return math.sqrt(G / self.rho0_m) / self.freq_hz
+
+
+# ------------------------------------------------------------------------------------------
+# Exact hybrid dynamics
+# ------------------------------------------------------------------------------------------
+def _stance_rhs(t, x, k, c, rr):
+    th, thd, r, rd = x
+    return [
+        thd,
+        -2.0 * rd * thd / r + math.sin(th) / r,
+        rd,
+        r * thd * thd - math.cos(th) - k * (r - rr) - c * rd,
+    ]
+
+
+def _ev_bottom(t, x, k, c, rr):
+    return x[3]
+
+
+_ev_bottom.terminal = True
+_ev_bottom.direction = 1.0
+
+
+def _ev_liftoff(t, x, k, c, rr):
+    return k * (rr - x[2]) - c * x[3]
+
+
+_ev_liftoff.terminal = True
+_ev_liftoff.direction = -1.0
+
+
+def _ev_fall(t, x, k, c, rr):
+    return min(x[2] - 0.05, 1.5 - abs(x[0]))
+
+
+_ev_fall.terminal = True
+
+
+@dataclass
+class _Stance:
+    t_td: float
+    x_td: np.ndarray
+    y_foot: float
+    t_bottom: float
+    t_lo: float
+    x_lo: np.ndarray
+    sols: list = field(default_factory=list)  # [(t_start, t_end, OdeSolution, time_shift)]
+
+    def __call__(self, t: np.ndarray) -> np.ndarray:
+        out = np.empty((4, t.size))
+        for t0, t1, sol, shift in self.sols:
+            m = (t >= t0) & (t <= t1)
+            if m.any():
+                out[:, m] = sol(t[m] - shift)
+        return out.T
+
+
+def integrate_stance(
+    x_td: np.ndarray, k: float, c: float, rho_td: float, rho_lo: float,
+    rtol: float, atol: float, dense: bool = False, to_bottom_only: bool = False,
+):
+    """Integrate one stance from the touchdown state; returns (t_bottom, x_bottom, t_lo, x_lo,
+    [solutions]).  Raises SimulationError when the hopper falls or never lifts off."""
+    opts = dict(method="DOP853", rtol=rtol, atol=atol, dense_output=dense)
+    s1 = solve_ivp(_stance_rhs, (0.0, 20.0), x_td, events=(_ev_bottom, _ev_fall),
+                   args=(k, c, rho_td), **opts)
+    if s1.status != 1 or not s1.t_events[0].size:
+        raise SimulationError("stance: no maximum compression (the hopper fell)")
+    tb, xb = float(s1.t_events[0][0]), s1.y_events[0][0]
+    if to_bottom_only:
+        return tb, xb, None, None, [s1.sol]
+    s2 = solve_ivp(_stance_rhs, (tb, tb + 20.0), xb, events=(_ev_liftoff, _ev_fall),
+                   args=(k, c, rho_lo), **opts)
+    if s2.status != 1 or not s2.t_events[0].size:
+        raise SimulationError("stance: no liftoff (the hopper fell)")
+    return tb, xb, float(s2.t_events[0][0]), s2.y_events[0][0], [s1.sol, s2.sol]
+
+
+def _touchdown_state(apex_z, apex_ydot, theta_td, rho_td):
+    z_td = rho_td * math.cos(theta_td)
+    if not apex_z > z_td:
+        raise SimulationError(f"apex {apex_z:.4f} below the touchdown height {z_td:.4f}")
+    zd = -math.sqrt(2.0 * (apex_z - z_td))
+    s, co = math.sin(theta_td), math.cos(theta_td)
+    x_td = np.array([theta_td, (apex_ydot * co - zd * s) / rho_td, rho_td, apex_ydot * s + zd * co])
+    return x_td, -zd  # stance state, fall time from apex
+
+
+def _liftoff_flight(x_lo):
+    th, thd, r, rd = x_lo
+    s, co = math.sin(th), math.cos(th)
+    return r * s, rd * s + r * thd * co, r * co, rd * co - r * thd * s
+
+
+def apex_map(apex, u, k, c, rho_td=1.0, rtol=1e-10, atol=1e-12):
+    """Exact apex return map ``g(apex, u)``: next ``(z_apex, y_dot_apex)`` from
+    ``apex = (z, y_dot)`` and ``u = (theta_td, rho_lo)``."""
+    x_td, _ = _touchdown_state(apex[0], apex[1], u[0], rho_td)
+    *_, x_lo, _ = integrate_stance(x_td, k, c, rho_td, u[1], rtol, atol)
+    _, yd, z, zd = _liftoff_flight(x_lo)
+    if zd <= 0:
+        raise SimulationError("liftoff with downward velocity")
+    return np.array([z + 0.5 * zd * zd, yd])
+
+
+def deadbeat_control(apex, target, k, c, rho_td=1.0, guess=None, rtol=1e-10, atol=1e-12):
+    """Exact deadbeat apex control ``u = g^{-1}(apex, target)`` (SLIP_EQUATIONS.md)."""
+    if guess is None:
+        s = min(0.9, apex[1] * math.pi / (2.0 * math.sqrt(k)))
+        guess = (-math.asin(s), rho_td)
+    symmetric = c == 0 and np.allclose(apex, target, rtol=0, atol=1e-9)
+    if symmetric:
+        # Undamped fixed point: theta = 0 at maximum compression, rho_lo = rho_td.
+        def bottom_theta(th):
+            x_td, _ = _touchdown_state(apex[0], apex[1], th, rho_td)
+            return integrate_stance(x_td, k, c, rho_td, rho_td, rtol, atol,
+                                    to_bottom_only=True)[1][0]
+
+        try:
+            r = root_scalar(bottom_theta, x0=guess[0], x1=guess[0] * 0.98, method="secant",
+                            xtol=1e-13, maxiter=50)
+            u = np.array([r.root, rho_td])
+            if r.converged and np.allclose(apex_map(apex, u, k, c, rho_td, rtol, atol),
+                                           target, rtol=0, atol=1e-8):
+                return u
+        except SimulationError:
+            pass
+
+    def resid(u):
+        try:
+            return apex_map(apex, u, k, c, rho_td, rtol, atol) - target
+        except SimulationError:
+            return np.array([1e3, 1e3])
+
+    sol = root(resid, np.asarray(guess, dtype=float), method="hybr", options={"xtol": 1e-12})
+    if not sol.success or np.abs(resid(sol.x)).max() > 1e-7:
+        raise SimulationError(f"deadbeat control found no solution for apex {apex}")
+    return sol.x
+
+
+@dataclass
+class Gait:
+    """Exact hybrid trajectory: apexes, stances, and closed-form flights between them."""
+
+    apex_t: list[float]
+    apex_y: list[float]
+    apex_state: list[np.ndarray]  # (z, y_dot)
+    stances: list[_Stance]
+    controls: list[np.ndarray]
+
+    def flight_anchor(self, i: int):
+        """(t, y, y_dot, z, z_dot) at the start of the flight before stance i."""
+        if i == 0:
+            return self.apex_t[0], self.apex_y[0], self.apex_state[0][1], self.apex_state[0][0], 0.0
+        s = self.stances[i - 1]
+        y, yd, z, zd = _liftoff_flight(s.x_lo)
+        return s.t_lo, s.y_foot + y, yd, z, zd
+
+    def evaluate(self, t: np.ndarray):
+        """Truth at times ``t``: (stance mask, native state, Cartesian [y, y_dot, z, z_dot])."""
+        t = np.asarray(t, dtype=float)
+        n = t.size
+        stance = np.zeros(n, dtype=bool)
+        native = np.empty((n, 4))
+        cart = np.empty((n, 4))
+        t_td = np.array([s.t_td for s in self.stances])
+        seg = np.searchsorted(t_td, t, side="right")  # number of touchdowns at or before t
+        for i in np.unique(seg):
+            m = seg == i
+            tt = t[m]
+            if i > 0:
+                in_st = tt <= self.stances[i - 1].t_lo
+            else:
+                in_st = np.zeros(tt.size, dtype=bool)
+            idx = np.nonzero(m)[0]
+            if in_st.any():
+                st = self.stances[i - 1]
+                xs = st(tt[in_st])
+                stance[idx[in_st]] = True
+                native[idx[in_st]] = xs
+                th, thd, r, rd = xs.T
+                cart[idx[in_st]] = np.stack(
+                    [st.y_foot + r * np.sin(th), rd * np.sin(th) + r * thd * np.cos(th),
+                     r * np.cos(th), rd * np.cos(th) - r * thd * np.sin(th)], axis=1)
+            fl = ~in_st
+            if fl.any():
+                t0, y0, yd0, z0, zd0 = self.flight_anchor(i)
+                tau = tt[fl] - t0
+                y = y0 + yd0 * tau
+                cart[idx[fl]] = np.stack(
+                    [y, yd0 + 0 * tau, z0 + zd0 * tau - 0.5 * tau**2, zd0 - tau], axis=1)
+                foot = self.stances[i - 1].y_foot if i > 0 else 0.0
+                native[idx[fl]] = cart[idx[fl]] - np.array([foot, 0, 0, 0])
+        return stance, native, cart
+
+
+def simulate_gait(cfg: SlipHopperConfig, n_strides: int) -> Gait:
+    """Integrate ``n_strides`` strides from the target apex under exact deadbeat control."""
+    target = np.array([cfg.apex_z, cfg.apex_ydot])
+    apex = target.copy()
+    t, y = 0.0, 0.0
+    gait = Gait([t], [y], [apex.copy()], [], [])
+    u = None
+    prev = None  # (x_td, u, stance) for reuse of a periodic stride
+    for _ in range(n_strides):
+        if u is None or not np.allclose(apex, gait.apex_state[-2] if len(gait.apex_state) > 1
+                                        else apex, rtol=0, atol=1e-9):
+            u = deadbeat_control(apex, target, cfg.k, cfg.c, guess=u, rtol=cfg.rtol,
+                                 atol=cfg.atol)
+        x_td, t_fall = _touchdown_state(apex[0], apex[1], u[0], 1.0)
+        t_td = t + t_fall
+        y_foot = y + apex[1] * t_fall - math.sin(u[0])
+        if prev is not None and np.allclose(prev[0], x_td, rtol=0, atol=1e-9) and np.array_equal(
+            prev[1], u
+        ):
+            p = prev[2]
+            shift = t_td - p.t_td
+            st = _Stance(t_td, x_td, y_foot, p.t_bottom + shift, p.t_lo + shift, p.x_lo,
+                         [(a + shift, b + shift, sol, s0 + shift) for a, b, sol, s0 in p.sols])
+        else:
+            tb, _, tlo, x_lo, sols = integrate_stance(x_td, cfg.k, cfg.c, 1.0, u[1], cfg.rtol,
+                                                      cfg.atol, dense=True)
+            st = _Stance(t_td, x_td, y_foot, t_td + tb, t_td + tlo, x_lo,
+                         [(t_td, t_td + tb, sols[0], t_td), (t_td + tb, t_td + tlo, sols[1], t_td)])
+        prev = (x_td, u, st)
+        gait.stances.append(st)
+        gait.controls.append(np.array(u))
+        yl, yd, z, zd = _liftoff_flight(st.x_lo)
+        if zd <= 0:
+            raise SimulationError("liftoff with downward velocity")
+        t = st.t_lo + zd
+        y = y_foot + yl + yd * zd
+        apex = np.array([z + 0.5 * zd * zd, yd])
+        gait.apex_t.append(t)
+        gait.apex_y.append(y)
+        gait.apex_state.append(apex)
+    return gait
+
+
+# ------------------------------------------------------------------------------------------
+# Dataset generation
+# ------------------------------------------------------------------------------------------
+def simulate(cfg: SlipHopperConfig, rng: np.random.Generator) -> Dataset:
+    """Simulate one scenario and its noisy sensor streams.
+
+    The estimation window starts at the touchdown of stride ``n_settle`` (time ``t0``, where
+    the prior sits, in stance coordinates) and ends just before the touchdown that follows
+    ``n_steps`` strides.  Frames are the samples and events strictly inside the window.
+    """
+    gait = simulate_gait(cfg, cfg.n_settle + cfg.n_steps + 1)
+    st = gait.stances
+    i0, i1 = cfg.n_settle, cfg.n_settle + cfg.n_steps
+    t0, t_end = st[i0].t_td, st[i1].t_td
+    T = cfg.T
+    phase = rng.uniform(0.0, 1.0) if cfg.sample_phase is None else cfg.sample_phase
+    phase = max(phase, 1e-6)
+    t_s = t0 + (phase + np.arange(int(math.ceil((t_end - t0) / T)) + 1)) * T
+    t_s = t_s[t_s < t_end]
+    stance, native, cart = gait.evaluate(t_s)
+
+    t_td = np.array([s.t_td for s in st[i0 + 1 : i1]])
+    x_td = np.array([s.x_td for s in st[i0 + 1 : i1]]).reshape(-1, 4)
+    t_lo = np.array([s.t_lo for s in st[i0:i1]])
+    x_lo = np.array([s.x_lo for s in st[i0:i1]]).reshape(-1, 4)
+    t_flight = t_td - t_lo[: t_td.size]
+
+    scale = 10.0 ** (-cfg.snr_db / 20.0)
+    sig = {ch: scale * float(np.sqrt(np.mean(native[stance, j] ** 2)))
+           for j, ch in enumerate(CHANNELS)}
+    sig["t_flight"] = scale * float(np.sqrt(np.mean(t_flight**2))) if t_flight.size else 0.0
+    sig_vec = np.array([sig[ch] for ch in CHANNELS])
+
+    # Merge samples and events in time order.
+    kinds = np.concatenate([np.zeros(t_s.size, int), np.full(t_td.size, 1), np.full(t_lo.size, 2)])
+    times = np.concatenate([t_s, t_td, t_lo])
+    order = np.argsort(times, kind="stable")
+    times, kinds = times[order], kinds[order]
+    n = times.size
+    truth_ch = np.zeros((n, 4))
+    src = np.concatenate([np.where(stance[:, None], native, 0.0), x_td, x_lo])[order]
+    truth_ch[:] = src
+    leg_angle = np.zeros(t_s.size)
+    # in flight the leg is already at the next touchdown angle
+    nxt = np.searchsorted(t_td, t_s)
+    ctrl = np.array([gait.controls[min(i0 + 1 + j, len(gait.controls) - 1)][0] for j in nxt])
+    leg_angle[:] = np.where(stance, native[:, 0], ctrl)
+    noise = rng.standard_normal((n, 4)) * sig_vec
+    meas = truth_ch + noise
+    is_sample = kinds == 0
+    stance_f = np.zeros(n, dtype=bool)
+    stance_f[np.nonzero(np.isin(order, np.nonzero(stance)[0]))[0]] = True
+    theta_col = meas[:, 0].copy()
+    flight_samples = is_sample & ~stance_f
+    fl_idx = order[flight_samples]
+    theta_col[flight_samples] = leg_angle[fl_idx] + noise[flight_samples, 0]
+    tf_col = np.zeros(n)
+    td_rows = kinds == 1
+    tf_col[td_rows] = t_flight + rng.standard_normal(t_flight.size) * sig["t_flight"]
+    ev = ~is_sample
+    present_stance = (is_sample & stance_f) | ev
+    channels = {
+        "theta": theta_col,
+        "theta_dot": meas[:, 1],
+        "rho": meas[:, 2],
+        "rho_dot": meas[:, 3],
+        "t_flight": tf_col,
+    }
+    present = {
+        "theta": np.ones(n, dtype=bool),
+        "theta_dot": present_stance,
+        "rho": present_stance,
+        "rho_dot": present_stance,
+        "t_flight": td_rows,
+    }
+    kind_names = np.array(["sample", "touchdown", "liftoff"])[kinds]
+    frames = FrameTable(times, kind_names, channels, present)
+
+    x0 = st[i0].x_td.copy()
+    prior_mean = x0.copy()
+    prior_mean[3] *= 1.0 + cfg.rhodot_err
+    prior_sig = sig_vec.copy()
+    prior_sig[3] = max(abs(cfg.rhodot_err), 0.05) * abs(x0[3])
+    prior = GaussianEstimate(t0, prior_mean, np.diag(prior_sig**2), phase="stance")
+
+    truth = {
+        "t": t_s,
+        "stance": stance,
+        "x": native,
+        "x_cart": cart,
+        "t_touchdown": t_td,
+        "x_touchdown": x_td,
+        "t_liftoff": t_lo,
+        "x_liftoff": x_lo,
+        "t_flight": t_flight,
+    }
+    meta = {
+        "problem": "slip_hopper",
+        "config": asdict(cfg),
+        "T": T,
+        "t0": t0,
+        "t_end": t_end,
+        "x0": x0,
+        "sigma": sig,
+        "stride_period": (t_end - t0) / cfg.n_steps,
+        "controls": np.array(gait.controls[i0:i1]),
+        "initial_phase": "stance",
+        "prior": prior,
+    }
+    return Dataset(frames, truth, meta)
+
+
+def table1_scenarios(n: int, rng: np.random.Generator, **overrides) -> list[SlipHopperConfig]:
+    """Seed 000's Table I scenario distribution (ranges documented in docs/results)."""
+    ranges = {
+        "k": (25.0, 200.0),
+        "apex_z": (1.1, 1.5),
+        "apex_ydot": (1.0, 2.5),
+        "freq_hz": (100.0, 1000.0),
+        "rhodot_err": (-0.2, 0.2),
+    }
+    ranges.update({k: v for k, v in overrides.items() if isinstance(v, tuple)})
+    fixed = {k: v for k, v in overrides.items() if not isinstance(v, tuple)}
+    draws = {k: rng.uniform(lo, hi, size=n) for k, (lo, hi) in ranges.items()}
+    base = SlipHopperConfig(**fixed)
+    return [replace(base, **{k: float(v[i]) for k, v in draws.items()}) for i in range(n)]
