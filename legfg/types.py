@@ -59,7 +59,8 @@ class FrameTable(Sequence[Frame]):
         n = t.shape[0]
         kind_arr = np.asarray(kind)
         if kind_arr.shape != (n,):
-            raise InvalidDataError(f"kind must have shape ({n},), got {kind_arr.shape}", field="kind")
+            raise InvalidDataError(f"kind must have shape ({n},), got {kind_arr.shape}",
+                                   field="kind")
         if kind_arr.dtype.kind in "iu":
             bad = np.nonzero((kind_arr < 0) | (kind_arr >= len(FRAME_KINDS)))[0]
             if bad.size:

@@ -35,6 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from legfg.errors import InvalidDataError, InvalidParameterError
+from legfg.filters.kalman import kalman_predict, kalman_update
 from legfg.models import slip
 from legfg.types import FRAME_KINDS, Dataset, Frame, GaussianEstimate
 
@@ -168,8 +169,7 @@ class _Batch:
             else:
                 x, F = slip.flight_predict(self.x[r], d)
                 Q = np.eye(4) * Q_FLOOR * scale
-            self.x[r] = x
-            self.P[r] = F @ self.P[r] @ np.swapaxes(F, -1, -2) + Q
+            self.x[r], self.P[r] = kalman_predict(x, self.P[r], F, Q)
         self.t[rows] = t
 
         td = kind == _TD
@@ -178,9 +178,9 @@ class _Batch:
             if self.stance[r].any():
                 raise InvalidDataError("touchdown while in stance", field="kind")
             x, Jx, Jth = slip.flight_to_stance(self.x[r], zz[:, 0])
-            P = Jx @ self.P[r] @ np.swapaxes(Jx, -1, -2)
-            P += (self.sig[r, 0] ** 2)[:, None, None] * Jth[:, :, None] * Jth[:, None, :]
-            self.x[r], self.P[r], self.stance[r] = x, P, True
+            Q = (self.sig[r, 0] ** 2)[:, None, None] * Jth[:, :, None] * Jth[:, None, :]
+            self.x[r], self.P[r] = kalman_predict(x, self.P[r], Jx, Q)
+            self.stance[r] = True
             self._update(r, zz, self.td_set)
         lo = kind == _LO
         if lo.any():
@@ -188,7 +188,8 @@ class _Batch:
             if not self.stance[r].all():
                 raise InvalidDataError("liftoff while in flight", field="kind")
             x, J = slip.stance_to_flight(self.x[r])
-            self.x[r], self.P[r], self.stance[r] = x, J @ self.P[r] @ np.swapaxes(J, -1, -2), False
+            self.x[r], self.P[r] = kalman_predict(x, self.P[r], J, 0.0)
+            self.stance[r] = False
             th, rho = zz[:, 0], zz[:, 2]
             self.z_lo[r] = rho * np.cos(th)
             self.var_z_lo[r] = (np.cos(th) * self.sig[r, 2]) ** 2 + (
@@ -214,14 +215,7 @@ class _Batch:
                 H[:, j] = Jtf
                 h[:, j] = tf
                 R[:, j, j] = self.sig[r, 4] ** 2 + Jz**2 * self.var_z_lo[r]
-        innov = z[:, channels] - h
-        PHt = P @ np.swapaxes(H, -1, -2)
-        S = H @ PHt + R
-        K = np.swapaxes(np.linalg.solve(S, np.swapaxes(PHt, -1, -2)), -1, -2)
-        self.x[r] = x + np.einsum("nij,nj->ni", K, innov)
-        IKH = np.eye(4) - K @ H
-        P = IKH @ P @ np.swapaxes(IKH, -1, -2) + K @ R @ np.swapaxes(K, -1, -2)
-        self.P[r] = 0.5 * (P + np.swapaxes(P, -1, -2))
+        self.x[r], self.P[r], _ = kalman_update(x, P, z[:, channels] - h, H, R)
 
 
 def pack_frames(dataset: Dataset) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -1,0 +1,409 @@
+"""Suite ``slip-table1``: seed 000's Table I (8 motion/sensor pairs on the same runs).
+
+Every run draws a scenario from the Table I distribution
+(:func:`legfg.problems.slip_hopper.table1_scenarios`), simulates it exactly, and runs the
+CAM/AAM x OSM/RSM/ESM/ESMt EKFs on the same sensor streams.  Process noise is calibrated per
+run and motion model from one-step prediction errors on the run's noise-free stance samples
+(seed 000); the prior at the first steady-state touchdown has the true theta, theta_dot, rho
+with variances equal to the process noise, and the radial velocity off by ``rhodot_err``
+with its standard deviation matched to that error (eq. (16)).
+
+Outputs in ``--out``: ``summary.json`` (one row per pair), ``runs.parquet`` (one row per run
+and pair), ``table1.md`` (beside the paper's numbers, with the command and wall time),
+``fig3_frequency.png``, ``fig4_cam_vs_aam.png``, ``fig5_rhodot_error.png``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import pickle
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+import legfg
+from legfg.filters.slip_ekf import MOTIONS, SENSORS, SlipEKFConfig, calibrate_process_noise
+from legfg.filters.slip_ekf import run_batch as ekf_run_batch
+from legfg.metrics.slip import convergence, error_series, es
+from legfg.types import GaussianEstimate
+
+#: seed 000 Table I: (Es mean, Es std, mean NLL, % converged); NLL signs of ESMt unsure.
+PAPER = {
+    ("CAM", "OSM"): (2.63, 3.38, -5.06, 99.63),
+    ("CAM", "RSM"): (27.61, 35.88, 327.3, 33.77),
+    ("CAM", "ESM"): (18.62, 17.10, -4.32, 98.87),
+    ("CAM", "ESMt"): (12.49, 10.50, 6.35, 99.42),
+    ("AAM", "OSM"): (1.62, 1.04, -4.79, 99.91),
+    ("AAM", "RSM"): (11.12, 22.18, -0.63, 86.69),
+    ("AAM", "ESM"): (4.08, 2.14, -4.90, 99.97),
+    ("AAM", "ESMt"): (3.83, 1.96, 6.43, 99.97),
+}
+SIM_VERSION = "slip_hopper-1"
+
+
+# ------------------------------------------------------------------------------------------
+# Scenarios and cached datasets
+# ------------------------------------------------------------------------------------------
+def scenarios(runs: int, seed: int):
+    from legfg.problems.slip_hopper import table1_scenarios
+
+    return table1_scenarios(runs, np.random.default_rng([seed, 0]))
+
+
+def cache_dir() -> Path:
+    return Path(os.environ.get("LEGFG_CACHE", Path.home() / ".cache" / "legfg"))
+
+
+def load_dataset(cfg, seed: int, i: int, use_cache: bool = True):
+    """The dataset of run ``i``: simulated with ``default_rng([seed, 1, i])``, cached on disk
+    under ``$LEGFG_CACHE`` (default ``~/.cache/legfg``) keyed by config, seed and version."""
+    from legfg.problems.slip_hopper import simulate
+
+    key = hashlib.sha256(
+        json.dumps([SIM_VERSION, legfg.__version__, asdict(cfg), seed, i], sort_keys=True).encode()
+    ).hexdigest()[:24]
+    path = cache_dir() / "slip_hopper" / f"{key}.pkl"
+    if use_cache and path.exists():
+        try:
+            with open(path, "rb") as fh:
+                return pickle.load(fh)
+        except Exception:  # a corrupt or partial cache file is regenerated
+            pass
+    ds = simulate(cfg, np.random.default_rng([seed, 1, i]))
+    if use_cache:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(f".{os.getpid()}.tmp")
+        with open(tmp, "wb") as fh:
+            pickle.dump(ds, fh, protocol=pickle.HIGHEST_PROTOCOL)
+        os.replace(tmp, path)
+    return ds
+
+
+def paper_prior(ds, Q: np.ndarray) -> GaussianEstimate:
+    """Eq. (16): process-noise variances for theta, theta_dot, rho; rho_dot's standard
+    deviation matched to its initial error (at least 1 % of |rho_dot0|)."""
+    prior = ds.meta["prior"]
+    x0 = ds.meta["x0"]
+    var = np.diag(Q).copy()
+    var[3] = max(abs(prior.mean[3] - x0[3]), 0.01 * abs(x0[3])) ** 2
+    return GaussianEstimate(prior.t, prior.mean, np.diag(var), phase="stance")
+
+
+# ------------------------------------------------------------------------------------------
+# One chunk of runs through every pair
+# ------------------------------------------------------------------------------------------
+def evaluate_chunk(items, seed: int, pairs, use_cache: bool = True):
+    """Simulate (or load) the runs ``items = [(i, cfg)]`` and evaluate every pair on them.
+
+    Returns (rows, timing) with one row per run and pair."""
+    t0 = time.perf_counter()
+    datasets = [load_dataset(cfg, seed, i, use_cache) for i, cfg in items]
+    t_gen = time.perf_counter() - t0
+    n = len(datasets)
+    L = max(len(d.frames) for d in datasets)
+    c_true = np.ones((n, L, 3))
+    scale = np.empty((n, 3))
+    sample_cols = []
+    for r, d in enumerate(datasets):
+        cols = np.nonzero(d.frames.kind_code == 0)[0]
+        ct = d.truth["x_cart"][:, 1:]
+        c_true[r, cols] = ct
+        scale[r] = np.abs(ct).max(axis=0)
+        sample_cols.append(cols)
+    rows, t_ekf, steps = [], 0.0, 0
+    for motion in sorted({m for m, _ in pairs}):
+        Qs = [calibrate_process_noise(d, motion, d.meta["config"]["k"]) for d in datasets]
+        priors = [paper_prior(d, Q) for d, Q in zip(datasets, Qs)]
+        for sensor in [s for m, s in pairs if m == motion]:
+            cfgs = [SlipEKFConfig(motion, sensor, d.meta["config"]["k"], d.meta["T"], Q,
+                                  d.meta["sigma"], c=d.meta["config"]["c"])
+                    for d, Q in zip(datasets, Qs)]
+            ET = np.full((n, L), np.nan)
+            NLL = np.full((n, L), np.nan)
+
+            def observer(j, r, x, P, stance, ET=ET, NLL=NLL):
+                ET[r, j], NLL[r, j] = error_series(x, P, stance, c_true[r, j], scale[r])
+
+            t1 = time.perf_counter()
+            with np.errstate(all="ignore"):
+                ekf_run_batch(datasets, cfgs, priors, observer)
+            t_ekf += time.perf_counter() - t1
+            steps += sum(len(d.frames) for d in datasets)
+            for r, ((i, cfg), d) in enumerate(zip(items, datasets)):
+                cols = sample_cols[r]
+                et, nll = ET[r, cols], NLL[r, cols]
+                t = d.truth["t"]
+                finite = bool(np.isfinite(et).all())
+                after = t > d.meta["t0"] + d.meta["stride_period"]
+                conv = convergence(et, d.meta["T"], d.meta["stride_period"])
+                rows.append({
+                    "run": i, "motion": motion, "sensor": sensor, "estimator": "ekf",
+                    "k": cfg.k, "apex_z": cfg.apex_z, "apex_ydot": cfg.apex_ydot,
+                    "freq_hz": cfg.freq_hz, "rhodot_err": cfg.rhodot_err,
+                    "finite": finite,
+                    "es": es(et) if finite else np.inf,
+                    "es_after_first_stride": es(et[after]) if finite else np.inf,
+                    "nll_mean": float(np.mean(nll)) if finite else np.inf,
+                    "converged": conv.converged,
+                    "converged_final_only": conv.converged_final_only,
+                    "converged_per_sample": conv.converged_per_sample,
+                    "final_ef": conv.final_ef,
+                    "n_frames": len(d.frames),
+                })
+    return rows, {"t_gen": t_gen, "t_ekf": t_ekf, "steps": steps, "runs": n}
+
+
+# ------------------------------------------------------------------------------------------
+# Summary, tables and figures
+# ------------------------------------------------------------------------------------------
+def summarize(df: pd.DataFrame) -> list[dict]:
+    out = []
+    for (motion, sensor), g in df.groupby(["motion", "sensor"], sort=False):
+        # seed 000: runs that did not converge are left out of the average errors
+        fin = g[g.finite & g.converged]
+        p = PAPER[(motion, sensor)]
+        out.append({
+            "motion": motion, "sensor": sensor, "estimator": "ekf", "runs": int(len(g)),
+            "es_mean": float(fin.es.mean()), "es_std": float(fin.es.std(ddof=1)),
+            "es_median": float(fin.es.median()),
+            "es_median_all_runs": float(g.es.median()),
+            "es_after_first_stride_mean": float(fin.es_after_first_stride.mean()),
+            "nll_mean": float(fin.nll_mean.mean()),
+            "nll_median": float(fin.nll_mean.median()),
+            "converged_pct": 100.0 * float(g.converged.mean()),
+            "converged_final_only_pct": 100.0 * float(g.converged_final_only.mean()),
+            "converged_per_sample_pct": 100.0 * float(g.converged_per_sample.mean()),
+            "nonfinite_runs": int((~g.finite).sum()),
+            "paper_es_mean": p[0], "paper_es_std": p[1], "paper_nll_mean": p[2],
+            "paper_converged_pct": p[3],
+            "es_rel_diff_pct": 100.0 * (float(fin.es.mean()) - p[0]) / p[0],
+        })
+    order = {(m, s): i for i, (m, s) in enumerate(PAPER)}
+    return sorted(out, key=lambda r: order[(r["motion"], r["sensor"])])
+
+
+def markdown_table(summary: list[dict]) -> str:
+    lines = [
+        "| motion | sensor | runs | Es mean (paper) | Es std (paper) | Es after 1st stride "
+        "| mean NLL (paper) | % conv. (paper) | % conv. clause 1 only | % conv. per-sample "
+        "| Es vs paper |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in summary:
+        flag = "" if abs(r["es_rel_diff_pct"]) <= 25 else " **>25 %**"
+        lines.append(
+            f"| {r['motion']} | {r['sensor']} | {r['runs']} "
+            f"| {r['es_mean']:.2f} ({r['paper_es_mean']:.2f}) "
+            f"| {r['es_std']:.2f} ({r['paper_es_std']:.2f}) "
+            f"| {r['es_after_first_stride_mean']:.2f} "
+            f"| {r['nll_mean']:.2f} ({r['paper_nll_mean']:.2f}) "
+            f"| {r['converged_pct']:.2f} ({r['paper_converged_pct']:.2f}) "
+            f"| {r['converged_final_only_pct']:.2f} | {r['converged_per_sample_pct']:.2f} "
+            f"| {r['es_rel_diff_pct']:+.0f} %{flag} |"
+        )
+    return "\n".join(lines)
+
+
+def figures(df: pd.DataFrame, out: Path) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fin = df[df.finite & df.converged].copy()
+    bins = np.array([100, 175, 250, 400, 550, 700, 850, 1000.0])
+    mids = 0.5 * (bins[1:] + bins[:-1])
+    df = df.assign(fbin=np.clip(np.digitize(df.freq_hz, bins) - 1, 0, len(mids) - 1))
+    fin = fin.assign(fbin=np.clip(np.digitize(fin.freq_hz, bins) - 1, 0, len(mids) - 1))
+    paths = []
+
+    fig, axes = plt.subplots(2, 4, figsize=(14, 6), sharex=True)
+    for j, sensor in enumerate(SENSORS):
+        for motion, style in (("CAM", "s--"), ("AAM", "o-")):
+            g = fin[(fin.motion == motion) & (fin.sensor == sensor)].groupby("fbin").es.median()
+            axes[0, j].plot(mids[g.index], g.values, style, label=motion)
+            c = df[(df.motion == motion) & (df.sensor == sensor)].groupby("fbin").converged
+            axes[1, j].plot(mids[c.mean().index], 100 * c.mean().values, style, label=motion)
+        axes[0, j].set_title(sensor)
+        axes[0, j].set_yscale("log")
+        axes[1, j].set_xlabel("sampling frequency [Hz]")
+    axes[0, 0].set_ylabel("median Es [%]")
+    axes[1, 0].set_ylabel("converged [%]")
+    axes[0, 0].legend()
+    fig.suptitle("Es and convergence vs sampling frequency (seed 000, Fig. 3)")
+    fig.tight_layout()
+    paths.append(out / "fig3_frequency.png")
+    fig.savefig(paths[-1], dpi=110)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for motion, style in (("CAM", "s--"), ("AAM", "o-")):
+        g = fin[(fin.motion == motion) & (fin.sensor == "ESMt")].groupby("fbin").es
+        ax.errorbar(mids[g.median().index], g.median().values,
+                    yerr=[g.median().values - g.quantile(0.25).values,
+                          g.quantile(0.75).values - g.median().values], fmt=style, capsize=3,
+                    label=f"{motion} + ESMt")
+    ax.set_xlabel("sampling frequency [Hz]")
+    ax.set_ylabel("Es [%] (median, IQR)")
+    ax.set_yscale("log")
+    ax.legend()
+    ax.set_title("CAM vs AAM with ESMt (seed 000, Fig. 4)")
+    fig.tight_layout()
+    paths.append(out / "fig4_cam_vs_aam.png")
+    fig.savefig(paths[-1], dpi=110)
+    plt.close(fig)
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
+    ebins = np.linspace(-0.2, 0.2, 9)
+    emids = 0.5 * (ebins[1:] + ebins[:-1])
+    fin = fin.assign(ebin=np.clip(np.digitize(fin.rhodot_err, ebins) - 1, 0, len(emids) - 1))
+    for ax, motion in zip(axes, MOTIONS):
+        for sensor in SENSORS:
+            g = fin[(fin.motion == motion) & (fin.sensor == sensor)].groupby("ebin").es.median()
+            ax.plot(100 * emids[g.index], g.values, "o-", label=sensor)
+        ax.set_title(motion)
+        ax.set_xlabel("initial radial-velocity error [%]")
+        ax.set_yscale("log")
+    axes[0].set_ylabel("median Es [%]")
+    axes[0].legend()
+    fig.suptitle("Es vs initial radial-velocity error (seed 000, Fig. 5)")
+    fig.tight_layout()
+    paths.append(out / "fig5_rhodot_error.png")
+    fig.savefig(paths[-1], dpi=110)
+    plt.close(fig)
+    return paths
+
+
+def filterpy_anchor(runs: int, seed: int, use_cache: bool) -> dict:
+    """Run-steps per second of filterpy's EKF and of legfg's single-run and batched EKF on the
+    same AAM + ESMt datasets, measured now (the machine is shared: compare ratios)."""
+    try:
+        import filterpy  # noqa: F401
+    except ImportError:
+        return {"filterpy": "not installed (pip install 'legfg[test]')"}
+    from legfg.bench.reference import run_filterpy_ekf
+    from legfg.filters.slip_ekf import SlipEKF
+
+    cfgs = scenarios(max(runs, 1), seed + 7919)
+    dss = [load_dataset(c, seed + 7919, i, use_cache) for i, c in enumerate(cfgs)]
+    ecfgs = [SlipEKFConfig("AAM", "ESMt", d.meta["config"]["k"], d.meta["T"],
+                           calibrate_process_noise(d, "AAM", d.meta["config"]["k"]),
+                           d.meta["sigma"])
+             for d in dss]
+    steps = sum(len(d.frames) for d in dss)
+    t = time.perf_counter()
+    for d, c in zip(dss, ecfgs):
+        run_filterpy_ekf(d, c)
+    t_fp = time.perf_counter() - t
+    t = time.perf_counter()
+    for d, c in zip(dss, ecfgs):
+        legfg.run(SlipEKF(c), d)
+    t_single = time.perf_counter() - t
+    t = time.perf_counter()
+    ekf_run_batch(dss, ecfgs)
+    t_batch = time.perf_counter() - t
+    return {"runs": len(dss), "run_steps": steps,
+            "filterpy_steps_per_s": steps / t_fp,
+            "legfg_single_steps_per_s": steps / t_single,
+            "legfg_batch_steps_per_s": steps / t_batch}
+
+
+def main(args) -> int:
+    runs, seed = args.runs, args.seed
+    pairs = [(m, s) for m in MOTIONS for s in SENSORS]
+    if args.pairs:
+        names = args.pairs.split(",")
+        bad = [p for p in names if tuple(p.split("-")) not in PAPER]
+        if bad:
+            from legfg.errors import InvalidParameterError
+
+            raise InvalidParameterError(f"unknown pairs {bad}; use e.g. AAM-ESMt,CAM-RSM",
+                                        field="pairs")
+        pairs = [tuple(p.split("-")) for p in names]
+    out = Path(args.out or "bench-out/slip-table1")
+    out.mkdir(parents=True, exist_ok=True)
+    use_cache = not args.no_cache
+    workers = max(1, args.workers or os.cpu_count() or 1)
+    t_start = time.perf_counter()
+    cfgs = scenarios(runs, seed)
+    # long runs (high sampling rates) together, so lockstep batches waste little work
+    order = sorted(range(runs), key=lambda i: -cfgs[i].freq_hz)
+    chunk = max(1, min(args.chunk, -(-runs // workers)))
+    # about equal chunks (sorted by length) rather than a short remainder chunk
+    chunk = -(-runs // -(-runs // chunk))
+    tasks = [[(i, cfgs[i]) for i in order[a : a + chunk]] for a in range(0, runs, chunk)]
+    rows, timing = [], []
+    progress = not args.quiet and sys.stderr.isatty()
+    from tqdm import tqdm
+
+    bar = tqdm(total=runs, desc="slip-table1", unit="run", disable=not progress)
+    if workers == 1:
+        for task in tasks:
+            r, tm = evaluate_chunk(task, seed, pairs, use_cache)
+            rows += r
+            timing.append(tm)
+            bar.update(len(task))
+    else:
+        with ProcessPoolExecutor(max_workers=workers) as pool:
+            futs = {pool.submit(evaluate_chunk, task, seed, pairs, use_cache): len(task)
+                    for task in tasks}
+            for f in as_completed(futs):
+                r, tm = f.result()
+                rows += r
+                timing.append(tm)
+                bar.update(futs[f])
+    bar.close()
+    wall = time.perf_counter() - t_start
+    df = pd.DataFrame(rows).sort_values(["motion", "sensor", "run"]).reset_index(drop=True)
+    summary = summarize(df)
+    steps = sum(t["steps"] for t in timing)
+    t_ekf = sum(t["t_ekf"] for t in timing)
+    t_gen = sum(t["t_gen"] for t in timing)
+    anchor = {} if args.no_anchor else filterpy_anchor(args.anchor_runs, seed, use_cache)
+    speed = {
+        "wall_s": wall, "workers": workers, "run_steps": steps,
+        "ekf_core_s": t_ekf, "generation_core_s": t_gen,
+        "ekf_steps_per_core_s": steps / t_ekf if t_ekf else float("nan"),
+        "ekf_steps_per_wall_s": steps / wall,
+        **{f"anchor_{k}": v for k, v in anchor.items()},
+    }
+    if "filterpy_steps_per_s" in anchor:
+        speed["speedup_vs_filterpy_per_core"] = (
+            speed["ekf_steps_per_core_s"] / anchor["filterpy_steps_per_s"])
+    command = args.command or f"legfg bench slip-table1 --runs {runs} --seed {seed}"
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    (out / "speed.json").write_text(json.dumps(speed, indent=2))
+    df.to_parquet(out / "runs.parquet", index=False)
+    fig_paths = figures(df, out)
+    table = markdown_table(summary)
+    md = [
+        "# slip-table1",
+        "",
+        f"Command: `{command}`  ",
+        f"Wall time: {wall:.1f} s on {workers} worker(s); {runs} runs per pair, "
+        f"{steps} EKF run-steps in all.  ",
+        f"EKF throughput: {speed['ekf_steps_per_core_s']:.3g} run-steps/s per core "
+        f"(ground truth: {t_gen:.1f} core-s).",
+    ]
+    if "speedup_vs_filterpy_per_core" in speed:
+        md.append(
+            f"filterpy ExtendedKalmanFilter on the same AAM+ESMt model, same run: "
+            f"{anchor['filterpy_steps_per_s']:.3g} run-steps/s -> legfg batched is "
+            f"{speed['speedup_vs_filterpy_per_core']:.0f}x filterpy per core "
+            f"(legfg single-run Estimator: {anchor['legfg_single_steps_per_s']:.3g} run-steps/s)."
+        )
+    md += ["", table, "", *[f"![{p.stem}]({p.name})" for p in fig_paths], ""]
+    (out / "table1.md").write_text("\n".join(md))
+    print("\n".join(md[:7]))
+    print()
+    print(table)
+    print(f"\nwrote {out}/summary.json, runs.parquet, table1.md, speed.json and "
+          f"{len(fig_paths)} figures")
+    return 0

@@ -1,0 +1,50 @@
+"""The ``legfg`` command line: ``legfg bench SUITE [--runs N --seed S --out DIR ...]``."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from legfg.errors import LegfgError
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from legfg.bench import SUITES
+
+    p = argparse.ArgumentParser(prog="legfg", description=__doc__)
+    sub = p.add_subparsers(dest="command_name", required=True)
+    b = sub.add_parser("bench", help="run a benchmark suite")
+    b.add_argument("suite", choices=sorted(SUITES))
+    b.add_argument("--runs", type=int, default=200, help="runs (scenarios) per cell")
+    b.add_argument("--seed", type=int, default=0)
+    b.add_argument("--out", default=None, help="output directory (default bench-out/SUITE)")
+    b.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
+    b.add_argument("--chunk", type=int, default=2500,
+                   help="runs per task (larger: faster, more memory)")
+    b.add_argument("--pairs", default=None, help="e.g. AAM-ESMt,CAM-RSM (default: all eight)")
+    b.add_argument("--no-cache", action="store_true", help="do not read or write the cache")
+    b.add_argument("--no-anchor", action="store_true", help="skip the filterpy speed anchor")
+    b.add_argument("--anchor-runs", type=int, default=4, help="runs timed for the anchor")
+    b.add_argument("--quiet", action="store_true", help="no progress bar")
+    b.add_argument("--command", default=None, help=argparse.SUPPRESS)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    if args.runs < 1:
+        print("legfg: --runs must be >= 1", file=sys.stderr)
+        return 2
+    from legfg.bench import get_suite
+
+    if args.command is None:
+        args.command = "legfg " + " ".join(sys.argv[1:] if argv is None else argv)
+    try:
+        return get_suite(args.suite)(args)
+    except LegfgError as e:
+        print(f"legfg: {type(e).__name__}: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

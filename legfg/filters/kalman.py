@@ -1,0 +1,71 @@
+"""Batched Kalman-filter primitives (the only copy of the predict/update equations) and a
+linear-Gaussian Kalman filter built from them.
+
+All functions take a leading batch axis: ``x (n, d)``, ``P (n, d, d)``, ``F (n, d, d)``,
+``H (n, m, d)``, ``R (n, m, m)``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from legfg.errors import InvalidDataError, InvalidParameterError
+from legfg.types import Frame, GaussianEstimate
+
+
+def _t(a: np.ndarray) -> np.ndarray:
+    return np.swapaxes(a, -1, -2)
+
+
+def kalman_predict(x_pred: np.ndarray, P: np.ndarray, F: np.ndarray, Q: np.ndarray):
+    """Covariance propagation ``P' = F P F^T + Q`` (the mean ``x_pred`` is the model's)."""
+    return x_pred, F @ P @ _t(F) + Q
+
+
+def kalman_update(x: np.ndarray, P: np.ndarray, innov: np.ndarray, H: np.ndarray, R: np.ndarray):
+    """Kalman update with innovation ``innov = z - h(x)``, Joseph-form covariance.
+
+    ``S = H P H^T + R``, ``K = P H^T S^-1``, ``x' = x + K innov``,
+    ``P' = (I - K H) P (I - K H)^T + K R K^T``.  Returns ``(x', P', NIS)``.
+    """
+    PHt = P @ _t(H)
+    S = H @ PHt + R
+    K = _t(np.linalg.solve(S, _t(PHt)))
+    x_new = x + np.einsum("nij,nj->ni", K, innov)
+    IKH = np.eye(x.shape[-1]) - K @ H
+    P_new = IKH @ P @ _t(IKH) + K @ R @ _t(K)
+    nis = np.einsum("ni,ni->n", innov, np.linalg.solve(S, innov[..., None])[..., 0])
+    return x_new, 0.5 * (P_new + _t(P_new)), nis
+
+
+class KalmanFilter:
+    """Linear-Gaussian Kalman filter ``x_k = F x_{k-1} + w``, ``z_k = H x_k + v`` as an
+    :class:`legfg.types.Estimator`: every ``"sample"`` frame with channel ``"z"`` is one
+    predict + update step (a frame without ``"z"`` only predicts)."""
+
+    def __init__(self, F: np.ndarray, Q: np.ndarray, H: np.ndarray, R: np.ndarray):
+        self.F, self.Q, self.H, self.R = (np.atleast_2d(np.asarray(a, float)) for a in (F, Q, H, R))
+        d, m = self.F.shape[0], self.H.shape[0]
+        shapes = {"F": (d, d), "Q": (d, d), "H": (m, d), "R": (m, m)}
+        for name, shape in shapes.items():
+            if getattr(self, name).shape != shape:
+                raise InvalidParameterError(f"expected shape {shape}", field=name)
+        self.x = self.P = None
+        self.t = -np.inf
+
+    def reset(self, prior: GaussianEstimate) -> None:
+        self.x = np.asarray(prior.mean, float)[None].copy()
+        self.P = np.asarray(prior.cov, float)[None].copy()
+        self.t = prior.t
+
+    def step(self, frame: Frame) -> GaussianEstimate:
+        if not frame.t > self.t:
+            raise InvalidDataError("non-monotonic timestamp", index=frame.index, field="t")
+        x, P = kalman_predict((self.F @ self.x[0])[None], self.P, self.F[None], self.Q[None])
+        if "z" in frame.data:
+            z = np.atleast_1d(np.asarray(frame.data["z"], float))
+            if z.shape != (self.H.shape[0],) or not np.isfinite(z).all():
+                raise InvalidDataError(f"bad measurement {z!r}", index=frame.index, field="z")
+            x, P, _ = kalman_update(x, P, (z - self.H @ x[0])[None], self.H[None], self.R[None])
+        self.x, self.P, self.t = x, P, frame.t
+        return GaussianEstimate(frame.t, x[0].copy(), P[0].copy())

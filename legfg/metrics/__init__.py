@@ -1,0 +1,11 @@
+"""Metrics of the seed papers and standard consistency measures."""
+
+from legfg.metrics.slip import (
+    ConvergenceResult,
+    convergence,
+    error_series,
+    es,
+    nll_gaussian,
+)
+
+__all__ = ["ConvergenceResult", "convergence", "error_series", "es", "nll_gaussian"]

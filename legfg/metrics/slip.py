@@ -1,0 +1,92 @@
+"""Seed 000 metrics: percentage errors (17)-(19), NLL (20) and the convergence criterion.
+
+The evaluated quantities are ``c = [y_dot, z, z_dot]`` (Cartesian velocity and height, the
+same in stance and flight).  Estimates in either chart are mapped to ``c`` with
+:func:`legfg.models.slip.cartesian_velocity_height` and their covariance by its Jacobian.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.signal import butter, sosfiltfilt
+
+from legfg.errors import InvalidDataError
+from legfg.models.slip import cartesian_velocity_height
+
+
+def nll_gaussian(e: np.ndarray, P: np.ndarray) -> np.ndarray:
+    """Eq. (20): ``-log N(e; 0, P) = 1/2 e^T P^-1 e + 1/2 log det(2 pi P)`` (batched)."""
+    sign, logdet = np.linalg.slogdet(2 * np.pi * P)
+    quad = np.einsum("...i,...i->...", e, np.linalg.solve(P, e[..., None])[..., 0])
+    out = 0.5 * quad + 0.5 * logdet
+    return np.where(sign > 0, out, np.inf)
+
+
+def error_series(x_hat: np.ndarray, P_hat: np.ndarray, stance: np.ndarray, c_true: np.ndarray,
+                 c_scale: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-sample total error E_T (eqs. (17)-(18), in %) and NLL (eq. (20)) of estimates.
+
+    ``x_hat (..., 4)``, ``P_hat (..., 4, 4)`` in the chart given by ``stance``; ``c_true
+    (..., 3)`` the true ``[y_dot, z, z_dot]``; ``c_scale (..., 3)`` the per-run ``max |c|``.
+    """
+    c, J = cartesian_velocity_height(x_hat, stance)
+    Pc = J @ P_hat @ np.swapaxes(J, -1, -2)
+    e = c_true - c
+    ET = np.sqrt(np.sum((100.0 * e / c_scale) ** 2, axis=-1))
+    return ET, nll_gaussian(e, Pc)
+
+
+def es(ET: np.ndarray) -> float:
+    """Eq. (19): RMS of E_T over the evaluated samples."""
+    ET = np.asarray(ET, dtype=float)
+    if ET.size == 0:
+        raise InvalidDataError("no samples to evaluate", field="E_T")
+    return float(np.sqrt(np.mean(ET**2)))
+
+
+@dataclass(frozen=True)
+class ConvergenceResult:
+    """The three readings of seed 000's convergence criterion (see :func:`convergence`)."""
+
+    final_ef: float
+    converged: bool  # primary reading: clause (1), or clause (2) over the last stride
+    converged_final_only: bool  # clause (1) alone: E_F[n_f] < 5
+    converged_per_sample: bool  # clause (2) on consecutive samples (nearly always met)
+
+
+def convergence(ET: np.ndarray, T: float, stride_period: float, abs_tol: float = 5.0,
+                rel_tol: float = 0.05, cap: float = 100.0) -> ConvergenceResult:
+    """Seed 000's convergence test on the low-passed error ``E_F``.
+
+    ``E_F`` is ``E_T`` through a 4th-order zero-phase Butterworth low-pass (``sosfiltfilt``)
+    with cutoff a quarter of the stride frequency (odd padding over three strides at the
+    ends).  A run converged if (1) ``E_F[n_f] < 5``,
+    or (2) ``E_F[n_f] < 100`` and ``E_F`` has stopped changing.  The OCR of (2) is partly
+    illegible; three readings are reported: the primary one compares ``E_F[n_f]`` with its
+    value one stride earlier (relative change < 5 %), which is independent of the sampling
+    rate; the per-sample reading compares ``E_F[n_f-1]`` and ``E_F[n_f-2]`` and is met almost
+    always at high rates; the strict reading keeps clause (1) only.
+    """
+    ET = np.asarray(ET, dtype=float)
+    if not np.isfinite(ET).all():
+        return ConvergenceResult(float("inf"), False, False, False)
+    n_stride = max(1, int(round(stride_period / T)))
+    wn = (0.25 / stride_period) / (0.5 / T)
+    if ET.size > 3 * 12 and 0 < wn < 1:
+        # pad with an odd extension of three strides: the default pad (27 samples) is far
+        # shorter than the filter's response and bends E_F at the end of the run
+        EF = sosfiltfilt(butter(4, wn, output="sos"), ET, padlen=min(ET.size - 1, 3 * n_stride))
+    else:
+        EF = ET
+    f = float(EF[-1])
+    c1 = f < abs_tol
+    stride_ok = EF.size > n_stride and abs(f - EF[-1 - n_stride]) / abs(f) < rel_tol
+    sample_ok = EF.size > 2 and abs(EF[-2] - EF[-3]) / abs(f) < rel_tol
+    return ConvergenceResult(
+        f,
+        bool(c1 or (f < cap and stride_ok)),
+        bool(c1),
+        bool(c1 or (f < cap and sample_ok)),
+    )

@@ -1,0 +1,64 @@
+"""The slip-table1 suite end to end on a few runs, and the legfg command line."""
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from legfg.bench.slip_table1 import PAPER, load_dataset, scenarios
+from legfg.cli import main
+
+FIELDS = {"motion", "sensor", "estimator", "runs", "es_mean", "es_std", "nll_mean",
+          "converged_pct"}
+
+
+@pytest.fixture(scope="module")
+def out(tmp_path_factory):
+    d = tmp_path_factory.mktemp("t1")
+    assert main(["bench", "slip-table1", "--runs", "4", "--seed", "3", "--workers", "1",
+                 "--out", str(d), "--quiet", "--anchor-runs", "1"]) == 0
+    return d
+
+
+def test_outputs(out):
+    summary = json.loads((out / "summary.json").read_text())
+    assert [(r["motion"], r["sensor"]) for r in summary] == list(PAPER)
+    for r in summary:
+        assert FIELDS <= set(r) and r["estimator"] == "ekf" and r["runs"] == 4
+    runs = pd.read_parquet(out / "runs.parquet")
+    assert len(runs) == 4 * 8 and runs.run.nunique() == 4
+    for name in ("table1.md", "fig3_frequency.png", "fig4_cam_vs_aam.png",
+                 "fig5_rhodot_error.png", "speed.json"):
+        assert (out / name).stat().st_size > 0
+    md = (out / "table1.md").read_text()
+    assert "legfg bench slip-table1 --runs 4 --seed 3" in md
+    speed = json.loads((out / "speed.json").read_text())
+    assert speed["anchor_filterpy_steps_per_s"] > 0
+
+
+def test_same_seed_same_numbers_with_two_workers(out, tmp_path):
+    assert main(["bench", "slip-table1", "--runs", "4", "--seed", "3", "--workers", "2",
+                 "--chunk", "1", "--out", str(tmp_path), "--quiet", "--no-anchor",
+                 "--no-cache"]) == 0
+    a = pd.read_parquet(out / "runs.parquet")
+    b = pd.read_parquet(tmp_path / "runs.parquet")
+    pd.testing.assert_frame_equal(a, b)
+
+
+def test_cached_dataset_is_identical():
+    cfg = scenarios(1, 9)[0]
+    a = load_dataset(cfg, 9, 0)
+    b = load_dataset(cfg, 9, 0)  # from the cache
+    c = load_dataset(cfg, 9, 0, use_cache=False)
+    for x in (b, c):
+        np.testing.assert_array_equal(a.frames.channels["theta"], x.frames.channels["theta"])
+        np.testing.assert_array_equal(a.truth["x"], x.truth["x"])
+
+
+def test_bad_arguments(capsys):
+    assert main(["bench", "slip-table1", "--runs", "0"]) == 2
+    assert main(["bench", "slip-table1", "--runs", "2", "--pairs", "AAM-GPS", "--quiet"]) == 2
+    assert "AAM-GPS" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["bench", "no-such-suite"])

@@ -1,0 +1,60 @@
+"""legfg.filters.kalman against filterpy's KalmanFilter on a linear-Gaussian model."""
+
+import numpy as np
+import pytest
+from filterpy.kalman import KalmanFilter as FPKalmanFilter
+
+import legfg
+from legfg import Dataset, FrameTable, GaussianEstimate
+from legfg.filters.kalman import KalmanFilter, kalman_update
+
+
+def test_linear_kf_equals_filterpy():
+    rng = np.random.default_rng(0)
+    d, m, n = 4, 2, 60
+    F = np.eye(d) + 0.05 * rng.normal(size=(d, d))
+    A = rng.normal(size=(d, d))
+    Q = 0.01 * (A @ A.T) + 1e-3 * np.eye(d)
+    H = rng.normal(size=(m, d))
+    R = np.diag(rng.uniform(0.05, 0.2, size=m))
+    x = rng.normal(size=d)
+    zs = []
+    for _ in range(n):
+        x = F @ x + rng.multivariate_normal(np.zeros(d), Q)
+        zs.append(H @ x + rng.multivariate_normal(np.zeros(m), R))
+    present = np.ones(n, dtype=bool)
+    present[::7] = False  # some frames only predict
+    ds = Dataset(FrameTable(np.arange(1, n + 1) * 0.1, ["sample"] * n, {"z": np.array(zs)},
+                            {"z": present}))
+    P0 = np.eye(d)
+    res = legfg.run(KalmanFilter(F, Q, H, R), ds, GaussianEstimate(0.0, np.zeros(d), P0))
+
+    ref = FPKalmanFilter(dim_x=d, dim_z=m)
+    ref.F, ref.Q, ref.H, ref.R, ref.P = F, Q, H, R, P0.copy()
+    ref.x = np.zeros(d)
+    for i in range(n):
+        ref.predict()
+        if present[i]:
+            ref.update(zs[i])
+        np.testing.assert_allclose(res.estimates[i].mean, ref.x, atol=1e-9, rtol=0)
+        np.testing.assert_allclose(res.estimates[i].cov, ref.P, atol=1e-9, rtol=0)
+
+
+def test_batched_update_equals_one_at_a_time():
+    rng = np.random.default_rng(1)
+    n = 5
+    x = rng.normal(size=(n, 4))
+    A = rng.normal(size=(n, 4, 4))
+    P = A @ np.swapaxes(A, 1, 2) + np.eye(4)
+    H = rng.normal(size=(n, 2, 4))
+    R = np.eye(2)[None].repeat(n, 0) * 0.3
+    y = rng.normal(size=(n, 2))
+    xb, Pb, nis = kalman_update(x, P, y, H, R)
+    for i in range(n):
+        xi, Pi, ni = kalman_update(x[i : i + 1], P[i : i + 1], y[i : i + 1], H[i : i + 1],
+                                   R[i : i + 1])
+        np.testing.assert_allclose(xb[i], xi[0], atol=1e-12)
+        np.testing.assert_allclose(Pb[i], Pi[0], atol=1e-12)
+        S = H[i] @ P[i] @ H[i].T + R[i]
+        assert ni[0] == pytest.approx(y[i] @ np.linalg.solve(S, y[i]), rel=1e-12)
+        assert nis[i] == pytest.approx(ni[0], rel=1e-12)

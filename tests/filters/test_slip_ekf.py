@@ -1,0 +1,142 @@
+"""legfg.filters.slip_ekf: against filterpy's EKF, batch vs single run, bad input."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+import legfg
+from legfg import Frame, InvalidDataError, InvalidParameterError
+from legfg.bench.reference import run_filterpy_ekf
+from legfg.filters.slip_ekf import (
+    MOTIONS,
+    SENSORS,
+    SlipEKF,
+    SlipEKFConfig,
+    calibrate_process_noise,
+    run_batch,
+)
+from legfg.metrics import error_series, es
+from legfg.problems.slip_hopper import SlipHopperConfig, simulate
+
+
+def make(cfg=SlipHopperConfig(freq_hz=150.0, n_steps=3, rhodot_err=0.15), seed=0):
+    return simulate(cfg, np.random.default_rng(seed))
+
+
+def ekf_config(ds, motion, sensor):
+    k = ds.meta["config"]["k"]
+    return SlipEKFConfig(motion, sensor, k, ds.meta["T"],
+                         calibrate_process_noise(ds, motion, k), ds.meta["sigma"])
+
+
+@pytest.fixture(scope="module")
+def ds():
+    return make()
+
+
+@pytest.mark.parametrize("motion", MOTIONS)
+@pytest.mark.parametrize("sensor", SENSORS)
+def test_equals_filterpy_ekf(ds, motion, sensor):
+    cfg = ekf_config(ds, motion, sensor)
+    res = legfg.run(SlipEKF(cfg), ds)
+    means, covs = run_filterpy_ekf(ds, cfg)
+    np.testing.assert_allclose(res.means(), means, atol=1e-9, rtol=0)
+    np.testing.assert_allclose(res.covs(), covs, atol=1e-9, rtol=0)
+
+
+def test_batch_equals_single_runs():
+    dss = [make(SlipHopperConfig(k=k, freq_hz=f, n_steps=2, rhodot_err=e), seed=i)
+           for i, (k, f, e) in enumerate([(40.0, 120.0, 0.1), (150.0, 300.0, -0.2),
+                                          (90.0, 200.0, 0.05)])]
+    for motion in MOTIONS:
+        for sensor in ("RSM", "ESMt"):
+            cfgs = [ekf_config(d, motion, sensor) for d in dss]
+            got = {}
+
+            def observer(j, rows, x, P, stance):
+                for r, xi, Pi in zip(rows, x, P):
+                    got[(int(r), j)] = (xi.copy(), Pi.copy())
+
+            run_batch(dss, cfgs, observer=observer)
+            for r, (d, c) in enumerate(zip(dss, cfgs)):
+                res = legfg.run(SlipEKF(c), d)
+                samples = np.nonzero(d.frames.kind_code == 0)[0]
+                for j in samples:
+                    e = res.estimates[j]
+                    np.testing.assert_allclose(got[(r, j)][0], e.mean, atol=1e-9, rtol=0)
+                    np.testing.assert_allclose(got[(r, j)][1], e.cov, atol=1e-9, rtol=0)
+
+
+def run_es(ds, motion, sensor):
+    res = legfg.run(SlipEKF(ekf_config(ds, motion, sensor)), ds)
+    s = ds.frames.kind_code[res.frame_index] == 0
+    X, P = res.means()[s], res.covs()[s]
+    st = np.array([e.phase == "stance" for e in res.estimates])[s]
+    ct = ds.truth["x_cart"][:, 1:]
+    ET, nll = error_series(X, P, st, ct, np.abs(ct).max(0))
+    return es(ET), ET
+
+
+def test_event_sensors_correct_the_radial_velocity_error():
+    """AAM + ESMt removes a 20 % initial radial-velocity error within the first strides,
+    OSM is the most accurate, and CAM is worse than AAM at 100 Hz."""
+    ds = make(SlipHopperConfig(k=120.0, freq_hz=100.0, n_steps=4, rhodot_err=0.2), seed=3)
+    es_aam, ET = run_es(ds, "AAM", "ESMt")
+    n = ET.size
+    assert ET[-n // 4 :].mean() < 0.5 * ET[: n // 20].mean()
+    assert run_es(ds, "AAM", "OSM")[0] < es_aam
+    assert run_es(ds, "CAM", "ESMt")[0] > es_aam
+
+
+def frame_stream(ds):
+    return list(ds.frames)
+
+
+def test_bad_frames_raise_typed_errors(ds):
+    cfg = ekf_config(ds, "AAM", "ESMt")
+    frames = frame_stream(ds)
+    f = SlipEKF(cfg)
+
+    def first_error(stream):
+        f.reset(ds.meta["prior"])
+        with pytest.raises(InvalidDataError) as e:
+            for fr in stream:
+                f.step(fr)
+        return e.value
+
+    bad = list(frames)
+    bad[5] = dataclasses.replace(bad[5], data={**bad[5].data, "theta": np.nan})
+    e = first_error(bad)
+    assert (e.index, e.field) == (5, "theta")
+
+    bad = list(frames)
+    bad[7] = dataclasses.replace(bad[7], t=bad[3].t)
+    e = first_error(bad)
+    assert (e.index, e.field) == (7, "t")
+
+    td = next(i for i, fr in enumerate(frames) if fr.kind == "touchdown")
+    lo = next(i for i, fr in enumerate(frames) if fr.kind == "liftoff")
+    bad = list(frames)
+    bad[lo] = Frame(bad[lo].t, "touchdown", bad[td].data, lo)  # touchdown while in stance
+    e = first_error(bad)
+    assert e.index == lo and "preceding liftoff" in str(e)
+
+    bad = list(frames)
+    bad[td] = dataclasses.replace(bad[td], data={k: v for k, v in bad[td].data.items()
+                                                 if k != "t_flight"})
+    e = first_error(bad)
+    assert (e.index, e.field) == (td, "t_flight")
+
+    bad = list(frames)
+    bad[2] = dataclasses.replace(bad[2], kind="jump")
+    assert first_error(bad).field == "kind"
+
+
+@pytest.mark.parametrize("field,value", [("k", 0.0), ("k", -1.0), ("T", 0.0),
+                                         ("motion", "XYZ"), ("sensor", "GPS")])
+def test_bad_config(ds, field, value):
+    cfg = ekf_config(ds, "AAM", "RSM")
+    with pytest.raises(InvalidParameterError) as e:
+        dataclasses.replace(cfg, **{field: value})
+    assert e.value.field == field

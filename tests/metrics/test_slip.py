@@ -1,0 +1,45 @@
+"""legfg.metrics.slip: eqs. (17)-(20) and the convergence criterion."""
+
+import numpy as np
+import pytest
+from scipy.stats import multivariate_normal
+
+from legfg.metrics import convergence, error_series, es, nll_gaussian
+from legfg.models import slip
+
+
+def test_nll_equals_scipy():
+    rng = np.random.default_rng(0)
+    for _ in range(10):
+        A = rng.normal(size=(3, 3))
+        P = A @ A.T + 0.1 * np.eye(3)
+        e = rng.normal(size=3)
+        assert nll_gaussian(e, P) == pytest.approx(-multivariate_normal(np.zeros(3), P).logpdf(e))
+
+
+def test_error_series_by_hand():
+    x = np.array([0.1, 1.2, 0.95, -0.3])
+    c, _ = slip.cartesian_velocity_height(x, True)
+    scale = np.array([2.0, 1.5, 1.0])
+    ET, _ = error_series(x, np.eye(4) * 1e-4, True, c, scale)
+    assert ET == pytest.approx(0.0, abs=1e-12)
+    ET, nll = error_series(x, np.eye(4) * 1e-4, True, c + np.array([0.02, 0.0, -0.01]), scale)
+    assert ET == pytest.approx(np.hypot(100 * 0.02 / 2.0, 100 * 0.01 / 1.0))
+    assert np.isfinite(nll)
+
+
+def test_es_is_rms():
+    assert es(np.array([3.0, 4.0])) == pytest.approx(np.sqrt(12.5))
+
+
+def test_convergence_readings():
+    T, stride = 0.01, 2.0
+    n = 2000
+    assert convergence(np.full(n, 3.0), T, stride).converged_final_only
+    steady_bad = convergence(np.full(n, 50.0), T, stride)
+    assert steady_bad.converged and not steady_bad.converged_final_only
+    growing = convergence(np.linspace(1, 90, n), T, stride)
+    assert not growing.converged and not growing.converged_final_only
+    huge = convergence(np.full(n, 500.0), T, stride)
+    assert not huge.converged and not huge.converged_per_sample
+    assert not convergence(np.r_[np.ones(10), np.nan], T, stride).converged

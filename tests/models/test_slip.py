@@ -1,0 +1,221 @@
+"""legfg.models.slip: analytic Jacobians, the AAM against exact integration, invariants."""
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.integrate import solve_ivp
+
+from legfg.models import slip
+from tests.conftest import numeric_jacobian
+
+
+def stance_points(rng, n=24):
+    """Random stance states, including near-singular ones: theta_dot ~ 0, rho ~ 1,
+    near-vertical leg (theta ~ 0)."""
+    pts = [
+        np.array([rng.uniform(-0.6, 0.6), rng.uniform(0.3, 2.5), rng.uniform(0.6, 1.0),
+                  rng.uniform(-1.5, 1.5)])
+        for _ in range(n - 4)
+    ]
+    pts += [
+        np.array([0.2, 1e-7, 0.9, -0.5]),  # theta_dot ~ 0
+        np.array([-0.3, 1.4, 1.0 - 1e-9, -1.0]),  # rho ~ 1 (touchdown)
+        np.array([1e-8, 1.5, 0.85, 1e-8]),  # vertical leg at maximum compression
+        np.array([1e-9, 1e-6, 1.0, 0.0]),  # all of them
+    ]
+    return pts
+
+
+@pytest.mark.parametrize("fn", [slip.aam_predict, slip.cam_predict])
+@pytest.mark.parametrize("c", [0.0, 1.5])
+def test_motion_model_jacobians(fn, c):
+    rng = np.random.default_rng(1)
+    for x in stance_points(rng):
+        k = rng.uniform(25, 200)
+        for dt in (0.00313, 0.0313, 0.2):
+            _, J = fn(x, dt, k, c, 1.02)
+            Jn = numeric_jacobian(lambda xx: fn(xx, dt, k, c, 1.02)[0], x)
+            np.testing.assert_allclose(J, Jn, atol=2e-7, rtol=1e-6)
+
+
+def test_coordinate_and_sensor_jacobians():
+    rng = np.random.default_rng(2)
+    for x in stance_points(rng):
+        for fn in (slip.stance_to_flight, lambda v: slip.stance_dynamics(v, 80.0, 0.7, 1.0)):
+            _, J = fn(x)
+            np.testing.assert_allclose(J, numeric_jacobian(lambda v: fn(v)[0], x), atol=1e-7)
+        z_lo = x[2] * math.cos(x[0]) - 0.05
+        _, Jt, Jz = slip.time_of_flight(x, z_lo)
+        np.testing.assert_allclose(
+            Jt, numeric_jacobian(lambda v: slip.time_of_flight(v, z_lo)[0], x), atol=1e-7)
+        np.testing.assert_allclose(
+            Jz, numeric_jacobian(lambda v: slip.time_of_flight(x, v[0])[0], [z_lo])[0],
+            atol=1e-7)
+        for stance in (True, False):
+            _, Jc = slip.cartesian_velocity_height(x, stance)
+            Jn = numeric_jacobian(lambda v: slip.cartesian_velocity_height(v, stance)[0], x)
+            np.testing.assert_allclose(Jc, Jn, atol=1e-7)
+        xf = np.array([0.1, rng.uniform(0.5, 2.5), rng.uniform(0.7, 1.0), rng.uniform(-2, 0)])
+        th = x[0]
+        _, Jx, Jth = slip.flight_to_stance(xf, th)
+        np.testing.assert_allclose(
+            Jx, numeric_jacobian(lambda v: slip.flight_to_stance(v, th)[0], xf), atol=1e-7)
+        np.testing.assert_allclose(
+            Jth, numeric_jacobian(lambda v: slip.flight_to_stance(xf, v[0])[0], [th])[:, 0],
+            atol=1e-7)
+        _, F = slip.flight_predict(xf, 0.05)
+        np.testing.assert_allclose(
+            F, numeric_jacobian(lambda v: slip.flight_predict(v, 0.05)[0], xf), atol=1e-8)
+
+
+def test_flight_and_stance_charts_are_inverse():
+    rng = np.random.default_rng(3)
+    for x in stance_points(rng)[:-1]:
+        xf, _ = slip.stance_to_flight(x)
+        back, _, _ = slip.flight_to_stance(xf, x[0])
+        np.testing.assert_allclose(back, x, atol=1e-12)
+
+
+def test_aam_equals_polar_form_of_the_paper():
+    """Eqs. (7)-(14) written with M, phi = atan2(-B, A), independently of aam_predict."""
+    rng = np.random.default_rng(4)
+    for x in stance_points(rng):
+        k, t = rng.uniform(25, 200), rng.uniform(0.001, 0.3)
+        th0, thd0, r0, rd0 = x
+        pm = r0**2 * thd0
+        w0 = math.sqrt(k + 3 * pm**2 / r0**4)
+        F = k - 1 + 4 * pm**2 / r0**3
+        A, B = r0 - F / w0**2, rd0 / w0
+        M, phi = math.hypot(A, B), math.atan2(-B, A)
+        Y = -2 * F * pm / (w0**2 * r0**3) + 3 * pm / r0**2
+        Z = 2 * M * pm / r0**3
+        ref = [
+            th0 + Y * t + Z / w0 * (math.sin(phi) - math.sin(w0 * t + phi)),
+            Y - Z * math.cos(w0 * t + phi),
+            M * math.cos(w0 * t + phi) + F / w0**2,
+            -M * w0 * math.sin(w0 * t + phi),
+        ]
+        np.testing.assert_allclose(slip.aam_predict(x, t, k)[0], ref, atol=1e-12)
+
+
+def test_batched_calls_equal_single_calls():
+    rng = np.random.default_rng(5)
+    X = np.array(stance_points(rng))
+    k = rng.uniform(25, 200, size=len(X))
+    dt = rng.uniform(0.001, 0.05, size=len(X))
+    for fn in (slip.aam_predict, slip.cam_predict):
+        v, J = fn(X, dt, k, 0.3)
+        for i in range(len(X)):
+            vi, Ji = fn(X[i], dt[i], k[i], 0.3)
+            np.testing.assert_array_equal(v[i], vi)
+            np.testing.assert_array_equal(J[i], Ji)
+
+
+# --------------------------------------------------------------------------------------
+# Accuracy against the exact stance dynamics (SLIP_EQUATIONS.md, "Numerical checks")
+# --------------------------------------------------------------------------------------
+def exact_stance(k, z_apex, yd, c=0.0):
+    """Exact stance of a symmetric-ish touchdown (theta_td from the Raibert guess)."""
+    th_td = -math.asin(min(0.9, yd * math.pi / (2 * math.sqrt(k))))
+    zd = -math.sqrt(2 * (z_apex - math.cos(th_td)))
+    x_td, *_ = slip.flight_to_stance(np.array([0.0, yd, math.cos(th_td), zd]), th_td)
+
+    def rhs(t, x):
+        return slip.stance_dynamics(x, k, c, 1.0)[0]
+
+    def lift(t, x):
+        return slip.leg_force(x, k, c, 1.0) if x[3] > 0 else 1.0
+
+    lift.terminal, lift.direction = True, -1
+    sol = solve_ivp(rhs, (0, 5), x_td, method="DOP853", rtol=1e-12, atol=1e-13,
+                    dense_output=True, events=lift)
+    return sol, float(sol.t_events[0][0])
+
+
+@pytest.mark.parametrize("k", [25.0, 100.0, 200.0])
+def test_aam_one_period_error_bounds(k):
+    """AAM over one 100 Hz period from anywhere along the stance: theta error <= 0.05 % of
+    the stance sweep and rho error <= 0.03 % of the compression; CAM is far worse; at
+    1000 Hz every AAM error <= 0.09 %."""
+    worst = {"aam": [0.0, 0.0], "cam": [0.0, 0.0], "aam1k": [0.0, 0.0]}
+    for z in (1.1, 1.3, 1.5):
+        for yd in (1.0, 1.5, 2.0):
+            sol, t_lo = exact_stance(k, z, yd)
+            ts = np.linspace(0, t_lo, 400)
+            xs = sol.sol(ts).T
+            sweep = np.ptp(xs[:, 0])
+            comp = 1.0 - xs[:, 2].min()
+            for name, fn, T in (("aam", slip.aam_predict, 0.0313),
+                                ("cam", slip.cam_predict, 0.0313),
+                                ("aam1k", slip.aam_predict, 0.00313)):
+                t0 = np.linspace(0, t_lo - T, 25)
+                x0 = sol.sol(t0).T
+                pred, _ = fn(x0, T, k)
+                ex = sol.sol(t0 + T).T
+                worst[name][0] = max(worst[name][0], np.abs(pred[:, 0] - ex[:, 0]).max() / sweep)
+                worst[name][1] = max(worst[name][1], np.abs(pred[:, 2] - ex[:, 2]).max() / comp)
+    assert worst["aam"][0] <= 5e-4 and worst["aam"][1] <= 3e-4, worst
+    assert max(worst["aam1k"]) <= 9e-4, worst
+    assert worst["cam"][1] > 2 * worst["aam"][1], worst  # CAM: 0.1 % (k=25) .. 1.8 % (k=200)
+
+
+@pytest.mark.parametrize("zeta", [0.05, 0.1, 0.2])
+@pytest.mark.parametrize("k", [100.0, 200.0])
+def test_damped_aam_whole_stance(k, zeta):
+    """Damped AAM from touchdown over the whole stance: <= 0.6 % of the sweep/compression
+    in theta and rho, where the undamped AAM on the damped plant is far off."""
+    c = 2 * zeta * math.sqrt(k)
+    sol, t_lo = exact_stance(k, 1.3, 1.5, c)
+    ts = np.linspace(0, t_lo, 200)
+    ex = sol.sol(ts).T
+    sweep, comp = np.ptp(ex[:, 0]), 1.0 - ex[:, 2].min()
+    damped, _ = slip.aam_predict(ex[0], ts, k, c)
+    undamped, _ = slip.aam_predict(ex[0], ts, k, 0.0)
+    err = lambda p: max(np.abs(p[:, 0] - ex[:, 0]).max() / sweep,  # noqa: E731
+                        np.abs(p[:, 2] - ex[:, 2]).max() / comp)
+    assert err(damped) <= 6e-3
+    assert err(undamped) > 5 * err(damped)
+
+
+def test_time_of_flight_is_exact_for_ballistic_flight():
+    rng = np.random.default_rng(6)
+    for _ in range(20):
+        z_lo, zd_lo = rng.uniform(0.8, 1.0), rng.uniform(0.8, 1.5)
+        th_td = rng.uniform(-0.4, -0.1)
+        z_td = math.cos(th_td)
+        # flight time from liftoff to z = z_td descending
+        tf = zd_lo + math.sqrt(zd_lo**2 + 2 * (z_lo - z_td))
+        xf = np.array([0.0, 1.3, z_td, zd_lo - tf])
+        x_td, *_ = slip.flight_to_stance(xf, th_td)
+        assert abs(slip.time_of_flight(x_td, z_lo)[0] - tf) < 1e-12
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    th=st.floats(-1.0, 1.0), thd=st.floats(-3, 3), r=st.floats(0.3, 1.2),
+    rd=st.floats(-3, 3), k=st.floats(1.0, 300.0),
+)
+def test_undamped_stance_conserves_energy(th, thd, r, rd, k):
+    """dE/dt = 0 for E = (rho_dot^2 + rho^2 theta_dot^2)/2 + rho cos(theta) + k (rho-1)^2/2."""
+    x = np.array([th, thd, r, rd])
+    xd, _ = slip.stance_dynamics(x, k)
+    dE = rd * xd[3] + r * thd**2 * rd + r**2 * thd * xd[1] + rd * math.cos(th) \
+        - r * math.sin(th) * thd + k * (r - 1) * rd
+    assert abs(dE) < 1e-9 * (1 + k) * (1 + abs(thd) + abs(rd)) ** 3
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    th=st.floats(-0.8, 0.8), thd=st.floats(0.0, 3), r=st.floats(0.5, 1.0),
+    rd=st.floats(-2, 2), k=st.floats(10.0, 300.0), dt=st.floats(0.0, 0.05),
+)
+def test_aam_finite_and_identity_at_zero_time(th, thd, r, rd, k, dt):
+    x = np.array([th, thd, r, rd])
+    v, J = slip.aam_predict(x, dt, k)
+    assert np.isfinite(v).all() and np.isfinite(J).all()
+    v0, J0 = slip.aam_predict(x, 0.0, k)
+    np.testing.assert_allclose(v0, x, atol=1e-12)
+    np.testing.assert_allclose(J0, np.eye(4), atol=1e-9)
