@@ -200,12 +200,36 @@ def apex_map(apex, u, k, c, rho_td=1.0, rtol=1e-10, atol=1e-12):
     return np.array([z + 0.5 * zd * zd, yd])
 
 
+def _aam_symmetric_angle(apex, k, rho_td, theta0):
+    """Touchdown angle whose AAM stance (seed 000 eqs. (7)-(14)) reaches maximum compression
+    at theta = 0: a cheap, accurate start for the exact symmetric fixed-point search."""
+    from legfg.models.slip import aam_predict
+
+    def bottom(th):
+        x_td, _ = _touchdown_state(apex[0], apex[1], th, rho_td)
+        _, thd0, r0, rd0 = x_td
+        p = r0**2 * thd0
+        W = k + 3 * p**2 / r0**4
+        A = r0 - (k * rho_td - 1 + 4 * p**2 / r0**3) / W
+        w = math.sqrt(W)
+        t_b = math.atan2(rd0 / w, A) % math.pi / w  # rho_dot = 0 after touchdown
+        return float(aam_predict(x_td, t_b, k)[0][0])
+
+    try:
+        r = root_scalar(bottom, x0=theta0, x1=theta0 * 0.95, method="secant", xtol=1e-12)
+        return r.root if r.converged and -1.2 < r.root < 0 else theta0
+    except (SimulationError, ValueError, ZeroDivisionError):
+        return theta0
+
+
 def deadbeat_control(apex, target, k, c, rho_td=1.0, guess=None, rtol=1e-10, atol=1e-12):
     """Exact deadbeat apex control ``u = g^{-1}(apex, target)`` (SLIP_EQUATIONS.md)."""
+    symmetric = c == 0 and np.allclose(apex, target, rtol=0, atol=1e-9)
     if guess is None:
         s = min(0.9, apex[1] * math.pi / (2.0 * math.sqrt(k)))
         guess = (-math.asin(s), rho_td)
-    symmetric = c == 0 and np.allclose(apex, target, rtol=0, atol=1e-9)
+        if symmetric:
+            guess = (_aam_symmetric_angle(apex, k, rho_td, guess[0]), rho_td)
     if symmetric:
         # Undamped fixed point: theta = 0 at maximum compression, rho_lo = rho_td.
         def bottom_theta(th):
@@ -214,8 +238,8 @@ def deadbeat_control(apex, target, k, c, rho_td=1.0, guess=None, rtol=1e-10, ato
                                     to_bottom_only=True)[1][0]
 
         try:
-            r = root_scalar(bottom_theta, x0=guess[0], x1=guess[0] * 0.98, method="secant",
-                            xtol=1e-13, maxiter=50)
+            r = root_scalar(bottom_theta, x0=guess[0], x1=guess[0] + 1e-3, method="secant",
+                            xtol=1e-12, maxiter=50)
             u = np.array([r.root, rho_td])
             if r.converged and np.allclose(apex_map(apex, u, k, c, rho_td, rtol, atol),
                                            target, rtol=0, atol=1e-8):
@@ -376,11 +400,10 @@ def simulate(cfg: SlipHopperConfig, rng: np.random.Generator) -> Dataset:
     truth_ch = np.zeros((n, 4))
     src = np.concatenate([np.where(stance[:, None], native, 0.0), x_td, x_lo])[order]
     truth_ch[:] = src
-    leg_angle = np.zeros(t_s.size)
     # in flight the leg is already at the next touchdown angle
-    nxt = np.searchsorted(t_td, t_s)
-    ctrl = np.array([gait.controls[min(i0 + 1 + j, len(gait.controls) - 1)][0] for j in nxt])
-    leg_angle[:] = np.where(stance, native[:, 0], ctrl)
+    td_angles = np.array([u[0] for u in gait.controls])
+    nxt = np.minimum(i0 + 1 + np.searchsorted(t_td, t_s), td_angles.size - 1)
+    leg_angle = np.where(stance, native[:, 0], td_angles[nxt])
     noise = rng.standard_normal((n, 4)) * sig_vec
     meas = truth_ch + noise
     is_sample = kinds == 0

@@ -57,7 +57,12 @@ def run_filterpy_ekf(dataset: Dataset, config: SlipEKFConfig,
                 H[j], h[j], R[j, j] = Jtf, tf, sig[4] ** 2 + Jz**2 * var_z_lo
         f.update(z[list(channels)].reshape(-1, 1), lambda _x: H, lambda _x: h.reshape(-1, 1), R=R)
 
+    anchor = None  # flight: the filter keeps its liftoff estimate, predictions start there
     for i, (t, kind, z) in enumerate(zip(t_all, kind_all, z_all)):
+        if not stance:
+            if anchor is None:
+                anchor = (f.x.copy(), f.P.copy(), t_prev)
+            f.x, f.P, t_prev = anchor[0].copy(), anchor[1].copy(), anchor[2]
         dt = t - t_prev
         if stance:
             _, F = model(f.x[:, 0], dt, config.k, config.c, config.rho_r)
@@ -75,7 +80,7 @@ def run_filterpy_ekf(dataset: Dataset, config: SlipEKFConfig,
             x, Jx, Jth = slip.flight_to_stance(f.x[:, 0], z[0])
             f.x = x.reshape(4, 1)
             f.P = Jx @ f.P @ Jx.T + sig[0] ** 2 * np.outer(Jth, Jth)
-            stance = True
+            stance, anchor = True, None
             update(_TOUCHDOWN_SET[config.sensor], z)
         elif kind == 2:  # liftoff
             x, J = slip.stance_to_flight(f.x[:, 0])

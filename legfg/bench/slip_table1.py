@@ -128,7 +128,7 @@ def evaluate_chunk(items, seed: int, pairs, use_cache: bool = True):
             ET = np.full((n, L), np.nan)
             NLL = np.full((n, L), np.nan)
 
-            def observer(j, r, x, P, stance, ET=ET, NLL=NLL):
+            def observer(r, j, x, P, stance, ET=ET, NLL=NLL):
                 ET[r, j], NLL[r, j] = error_series(x, P, stance, c_true[r, j], scale[r])
 
             t1 = time.perf_counter()

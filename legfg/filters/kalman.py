@@ -22,6 +22,37 @@ def kalman_predict(x_pred: np.ndarray, P: np.ndarray, F: np.ndarray, Q: np.ndarr
     return x_pred, F @ P @ _t(F) + Q
 
 
+def spd_inverse(S: np.ndarray) -> np.ndarray:
+    """Inverse of a batch of small symmetric positive-definite matrices ``(n, m, m)``.
+
+    An element-wise Cholesky factorisation ``S = L L^T`` and ``S^-1 = L^-T L^-1``, vectorised
+    over the batch: for m <= 4 this is several times faster than ``np.linalg.inv``, which
+    calls LAPACK once per matrix.  Non-positive-definite input gives NaN.
+    """
+    m = S.shape[-1]
+    if m > 4:
+        return np.linalg.inv(S)
+    L = [[None] * m for _ in range(m)]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        for i in range(m):
+            for j in range(i + 1):
+                acc = S[..., i, j] - sum((L[i][k] * L[j][k] for k in range(j)), 0.0)
+                L[i][j] = np.sqrt(acc) if i == j else acc / L[j][j]
+        # W = L^-1 (lower triangular) by forward substitution
+        W = [[None] * m for _ in range(m)]
+        for i in range(m):
+            W[i][i] = 1.0 / L[i][i]
+            for j in range(i):
+                W[i][j] = -sum((L[i][k] * W[k][j] for k in range(j, i)), 0.0) * W[i][i]
+    out = np.empty(S.shape)
+    for i in range(m):
+        for j in range(i + 1):
+            v = sum((W[k][i] * W[k][j] for k in range(i, m)), 0.0)
+            out[..., i, j] = v
+            out[..., j, i] = v
+    return out
+
+
 def kalman_update(x: np.ndarray, P: np.ndarray, innov: np.ndarray, H: np.ndarray, R: np.ndarray):
     """Kalman update with innovation ``innov = z - h(x)``, Joseph-form covariance.
 
@@ -29,12 +60,12 @@ def kalman_update(x: np.ndarray, P: np.ndarray, innov: np.ndarray, H: np.ndarray
     ``P' = (I - K H) P (I - K H)^T + K R K^T``.  Returns ``(x', P', NIS)``.
     """
     PHt = P @ _t(H)
-    S = H @ PHt + R
-    K = _t(np.linalg.solve(S, _t(PHt)))
+    S_inv = spd_inverse(H @ PHt + R)
+    K = PHt @ S_inv
     x_new = x + np.einsum("nij,nj->ni", K, innov)
     IKH = np.eye(x.shape[-1]) - K @ H
     P_new = IKH @ P @ _t(IKH) + K @ R @ _t(K)
-    nis = np.einsum("ni,ni->n", innov, np.linalg.solve(S, innov[..., None])[..., 0])
+    nis = np.einsum("ni,nij,nj->n", innov, S_inv, innov)
     return x_new, 0.5 * (P_new + _t(P_new)), nis
 
 

@@ -116,6 +116,13 @@ def calibrate_process_noise(dataset: Dataset, motion: str, k: float, c: float = 
 # ------------------------------------------------------------------------------------------
 # Batched core: the only copy of the filter equations
 # ------------------------------------------------------------------------------------------
+def _flight_from_anchor(x: np.ndarray, P: np.ndarray, dt: np.ndarray, T: np.ndarray):
+    """Ballistic prediction over ``dt`` from the liftoff estimate, with the flight noise
+    floor ``Q_FLOOR * dt / T`` (the model is exact)."""
+    x_new, _ = slip.flight_predict(x, dt)
+    return x_new, slip.flight_propagate_cov(P, dt) + np.eye(4) * (Q_FLOOR * dt / T)[:, None, None]
+
+
 class _Batch:
     """Filter state and per-run parameters of N runs."""
 
@@ -154,39 +161,38 @@ class _Batch:
         self.td_set = np.array(_TOUCHDOWN_SET[self.sensor])
         self.model = slip.aam_predict if self.motion == "AAM" else slip.cam_predict
 
-    def step(self, rows: np.ndarray, t: np.ndarray, kind: np.ndarray, z: np.ndarray) -> None:
-        """Advance ``rows`` to times ``t`` and process frames of ``kind`` with values ``z``."""
-        dt = t - self.t[rows]
-        st = self.stance[rows]
-        for sel, stance in ((st, True), (~st, False)):
-            if not sel.any():
-                continue
-            r, d = rows[sel], dt[sel]
-            scale = (d / self.T[r])[:, None, None]
-            if stance:
-                x, F = self.model(self.x[r], d, self.k[r], self.c[r], self.rho_r[r])
-                Q = self.Q[r] * scale
-            else:
-                x, F = slip.flight_predict(self.x[r], d)
-                Q = np.eye(4) * Q_FLOOR * scale
-            self.x[r], self.P[r] = kalman_predict(x, self.P[r], F, Q)
-        self.t[rows] = t
+    def flight_estimate(self, rows: np.ndarray, t: np.ndarray):
+        """Estimate of flight ``rows`` at times ``t``, in closed form from the liftoff state
+        (the filter state does not change in flight: no measurement informs it)."""
+        return _flight_from_anchor(self.x[rows], self.P[rows], t - self.t[rows], self.T[rows])
 
+    def step(self, rows: np.ndarray, t: np.ndarray, kind: np.ndarray, z: np.ndarray) -> None:
+        """Process a stance sample, a touchdown or a liftoff for each of ``rows`` at ``t``.
+
+        Flight samples are not passed here (see :meth:`flight_estimate`)."""
         td = kind == _TD
-        if td.any():
+        if (self.stance[rows] == td).any():
+            raise InvalidDataError("touchdown in stance, or a stance frame in flight",
+                                   field="kind")
+        st = ~td
+        if st.any():  # stance prediction to the frame time
+            r = rows[st]
+            d = t[st] - self.t[r]
+            x, F = self.model(self.x[r], d, self.k[r], self.c[r], self.rho_r[r])
+            Q = self.Q[r] * (d / self.T[r])[:, None, None]
+            self.x[r], self.P[r] = kalman_predict(x, self.P[r], F, Q)
+        if td.any():  # flight to the touchdown, then the change of chart
             r, zz = rows[td], z[td]
-            if self.stance[r].any():
-                raise InvalidDataError("touchdown while in stance", field="kind")
-            x, Jx, Jth = slip.flight_to_stance(self.x[r], zz[:, 0])
+            x, P = self.flight_estimate(r, t[td])
+            x, Jx, Jth = slip.flight_to_stance(x, zz[:, 0])
             Q = (self.sig[r, 0] ** 2)[:, None, None] * Jth[:, :, None] * Jth[:, None, :]
-            self.x[r], self.P[r] = kalman_predict(x, self.P[r], Jx, Q)
+            self.x[r], self.P[r] = kalman_predict(x, P, Jx, Q)
             self.stance[r] = True
             self._update(r, zz, self.td_set)
+        self.t[rows] = t
         lo = kind == _LO
         if lo.any():
             r, zz = rows[lo], z[lo]
-            if not self.stance[r].all():
-                raise InvalidDataError("liftoff while in flight", field="kind")
             x, J = slip.stance_to_flight(self.x[r])
             self.x[r], self.P[r] = kalman_predict(x, self.P[r], J, 0.0)
             self.stance[r] = False
@@ -194,7 +200,7 @@ class _Batch:
             self.z_lo[r] = rho * np.cos(th)
             self.var_z_lo[r] = (np.cos(th) * self.sig[r, 2]) ** 2 + (
                 rho * np.sin(th) * self.sig[r, 0]) ** 2
-        sm = (kind == _SAMPLE) & self.stance[rows]
+        sm = kind == _SAMPLE
         if sm.any():
             self._update(rows[sm], z[sm], self.sample_set)
 
@@ -246,11 +252,15 @@ def run_batch(
     priors: Sequence[GaussianEstimate] | None = None,
     observer: Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray], None]
     | None = None,
+    block: int = 200_000,
 ) -> None:
-    """Run one EKF per dataset, all in lockstep (the fast path for sweeps).
+    """Run one EKF per dataset, all at once (the fast path for sweeps).
 
-    ``observer(j, rows, x, P, stance)`` is called after every frame index ``j`` with the runs
-    ``rows`` whose frame ``j`` was a periodic sample, and their estimates.
+    Stance samples and events are processed in lockstep across runs; flight samples, which
+    carry no body-state information, are estimated afterwards in closed form from each
+    flight's liftoff estimate, in blocks of ``block`` samples.  ``observer(rows, frames, x,
+    P, stance)`` receives the estimate of every periodic sample: run indices ``rows``, frame
+    indices ``frames`` (in no particular order across calls).
     """
     if priors is None:
         priors = [d.meta["prior"] for d in datasets]
@@ -258,38 +268,81 @@ def run_batch(
         raise InvalidParameterError("datasets, configs and priors differ in length",
                                     field="datasets")
     batch = _Batch(configs, priors)
-    packed = [pack_frames(d) for d in datasets]
-    for i, (d, p) in enumerate(zip(datasets, packed)):
-        if p[0].size and p[0][0] <= batch.t[i]:
-            raise InvalidDataError("first frame not after the prior", index=0, field="t")
-        fr = d.frames
-        for kind in (_TD, _LO):
-            rows = np.nonzero(fr.kind_code == kind)[0]
-            if rows.size:
-                pres = {ch: bool(fr.present[ch][rows].all()) for ch in fr.channels}
-                _check_frame_channels(kind, pres, int(rows[0]), batch.sensor)
-        if batch.sensor == "OSM":
-            s = np.nonzero(fr.kind_code == _SAMPLE)[0]
-            if s.size and not all(fr.present[ch][s].any() for ch in CHANNELS[:4]):
-                raise InvalidDataError("OSM needs stance samples of all four channels",
-                                       field="rho_dot")
-    L = max((p[0].size for p in packed), default=0)
     n = len(datasets)
-    T = np.full((n, L), np.nan)
+    active, flights = [], []
+    n_lo = 0
+    for i, d in enumerate(datasets):
+        t, kc, z = pack_frames(d)
+        _check_dataset(d, kc, batch.t[i], batch.sensor)
+        ev = (kc == _TD) | (kc == _LO)
+        stance = batch.stance[i] ^ (np.cumsum(ev) % 2 == 1)  # phase after each frame
+        act = np.nonzero(ev | stance)[0]
+        fl = np.nonzero((kc == _SAMPLE) & ~stance)[0]
+        slot = np.cumsum(kc == _LO)  # liftoffs so far: 0 = the prior's flight
+        active.append((act, t[act], kc[act], z[act], slot[act]))
+        flights.append((fl, t[fl], slot[fl]))
+        n_lo = max(n_lo, int(slot[-1]) if slot.size else 0)
+    # liftoff (flight anchor) estimates: slot 0 is the prior when it is a flight state
+    A_x = np.zeros((n, n_lo + 1, 4))
+    A_P = np.tile(np.eye(4), (n, n_lo + 1, 1, 1))
+    A_t = np.zeros((n, n_lo + 1))
+    A_x[:, 0], A_P[:, 0], A_t[:, 0] = batch.x, batch.P, batch.t
+    L = max((a[0].size for a in active), default=0)
+    J = np.full((n, L), -1, dtype=int)
+    T = np.zeros((n, L))
     K = np.full((n, L), -1, dtype=int)
+    S = np.zeros((n, L), dtype=int)
     Z = np.zeros((n, L, len(CHANNELS)))
-    for i, (t, kc, z) in enumerate(packed):
-        T[i, : t.size], K[i, : t.size], Z[i, : t.size] = t, kc, z
+    for i, (act, t, kc, z, slot) in enumerate(active):
+        m = act.size
+        J[i, :m], T[i, :m], K[i, :m], Z[i, :m], S[i, :m] = act, t, kc, z, slot
     for j in range(L):
         rows = np.nonzero(K[:, j] >= 0)[0]
         if rows.size == 0:
             continue
         kind = K[rows, j]
         batch.step(rows, T[rows, j], kind, Z[rows, j])
+        lo = kind == _LO
+        if lo.any():
+            r = rows[lo]
+            A_x[r, S[r, j]], A_P[r, S[r, j]], A_t[r, S[r, j]] = batch.x[r], batch.P[r], batch.t[r]
         if observer is not None:
-            s = rows[kind == _SAMPLE]
-            if s.size:
-                observer(j, s, batch.x[s], batch.P[s], batch.stance[s])
+            s = kind == _SAMPLE
+            if s.any():
+                r = rows[s]
+                observer(r, J[r, j], batch.x[r], batch.P[r], np.ones(r.size, dtype=bool))
+    if observer is None:
+        return
+    rows = np.concatenate([np.full(f[0].size, i) for i, f in enumerate(flights)] or [[]])
+    rows = rows.astype(int)
+    cols = np.concatenate([f[0] for f in flights] or [[]]).astype(int)
+    ts = np.concatenate([f[1] for f in flights] or [[]])
+    slots = np.concatenate([f[2] for f in flights] or [[]]).astype(int)
+    for a in range(0, rows.size, block):
+        r, c, tt, sl = rows[a : a + block], cols[a : a + block], ts[a : a + block], \
+            slots[a : a + block]
+        x, P = _flight_from_anchor(A_x[r, sl], A_P[r, sl], tt - A_t[r, sl], batch.T[r])
+        observer(r, c, x, P, np.zeros(r.size, dtype=bool))
+
+
+def _check_dataset(d: Dataset, kc: np.ndarray, t_prior: float, sensor: str) -> None:
+    fr = d.frames
+    if fr.t.size and fr.t[0] <= t_prior:
+        raise InvalidDataError("first frame not after the prior", index=0, field="t")
+    bad = np.nonzero((kc != _SAMPLE) & (kc != _TD) & (kc != _LO))[0]
+    if bad.size:
+        raise InvalidDataError(f"the SLIP EKF does not handle {FRAME_KINDS[kc[bad[0]]]!r} "
+                               "frames", index=int(bad[0]), field="kind")
+    for kind in (_TD, _LO):
+        rows = np.nonzero(kc == kind)[0]
+        if rows.size:
+            pres = {ch: bool(fr.present[ch][rows].all()) for ch in fr.channels}
+            _check_frame_channels(kind, pres, int(rows[0]), sensor)
+    if sensor == "OSM":
+        s = np.nonzero(kc == _SAMPLE)[0]
+        if s.size and not all(ch in fr.channels for ch in CHANNELS[:4]):
+            raise InvalidDataError("OSM needs stance samples of all four channels",
+                                   field="rho_dot")
 
 
 class SlipEKF:
@@ -306,6 +359,7 @@ class SlipEKF:
 
     def reset(self, prior: GaussianEstimate) -> None:
         self._batch = _Batch([self.config], [prior])
+        self._t_last = float(prior.t)
         self.stats = {"frames": 0}
 
     def step(self, frame: Frame) -> GaussianEstimate:
@@ -314,9 +368,9 @@ class SlipEKF:
             raise InvalidDataError("step() before reset()", index=frame.index)
         if not np.isfinite(frame.t):
             raise InvalidDataError("non-finite timestamp", index=frame.index, field="t")
-        if frame.t <= b.t[0]:
-            raise InvalidDataError(f"time {frame.t!r} not after {b.t[0]!r}", index=frame.index,
-                                   field="t")
+        if frame.t <= self._t_last:
+            raise InvalidDataError(f"time {frame.t!r} not after {self._t_last!r}",
+                                   index=frame.index, field="t")
         if frame.kind not in FRAME_KINDS:
             raise InvalidDataError(f"unknown kind {frame.kind!r}", index=frame.index, field="kind")
         kind = FRAME_KINDS.index(frame.kind)
@@ -343,7 +397,12 @@ class SlipEKF:
         if kind == _LO and not b.stance[0]:
             raise InvalidDataError("liftoff without a preceding touchdown", index=frame.index,
                                    field="kind")
-        b.step(self._rows, np.array([frame.t]), np.array([kind]), z[None])
+        self._t_last = frame.t
         self.stats["frames"] += 1
+        t = np.array([frame.t])
+        if kind == _SAMPLE and not b.stance[0]:
+            x, P = b.flight_estimate(self._rows, t)
+            return GaussianEstimate(frame.t, x[0], P[0], phase="flight")
+        b.step(self._rows, t, np.array([kind]), z[None])
         return GaussianEstimate(frame.t, b.x[0].copy(), b.P[0].copy(),
                                 phase="stance" if b.stance[0] else "flight")

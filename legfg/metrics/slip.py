@@ -8,6 +8,7 @@ same in stance and flight).  Estimates in either chart are mapped to ``c`` with
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 from scipy.signal import butter, sosfiltfilt
@@ -17,11 +18,26 @@ from legfg.models.slip import cartesian_velocity_height
 
 
 def nll_gaussian(e: np.ndarray, P: np.ndarray) -> np.ndarray:
-    """Eq. (20): ``-log N(e; 0, P) = 1/2 e^T P^-1 e + 1/2 log det(2 pi P)`` (batched)."""
-    sign, logdet = np.linalg.slogdet(2 * np.pi * P)
-    quad = np.einsum("...i,...i->...", e, np.linalg.solve(P, e[..., None])[..., 0])
-    out = 0.5 * quad + 0.5 * logdet
-    return np.where(sign > 0, out, np.inf)
+    """Eq. (20): ``-log N(e; 0, P) = 1/2 e^T P^-1 e + 1/2 log det(2 pi P)`` (batched).
+
+    Computed through an element-wise Cholesky factorisation (fast for the small dimensions
+    used here, stable for SPD ``P``); ``inf`` where ``P`` is not positive definite.
+    """
+    e = np.asarray(e, dtype=float)
+    P = np.asarray(P, dtype=float)
+    d = e.shape[-1]
+    L = [[None] * d for _ in range(d)]
+    y = [None] * d
+    logdet = np.zeros(e.shape[:-1])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        for i in range(d):
+            for j in range(i + 1):
+                acc = P[..., i, j] - sum((L[i][m] * L[j][m] for m in range(j)), 0.0)
+                L[i][j] = np.sqrt(acc) if i == j else acc / L[j][j]
+            y[i] = (e[..., i] - sum((L[i][m] * y[m] for m in range(i)), 0.0)) / L[i][i]
+            logdet = logdet + 2.0 * np.log(L[i][i])
+        out = 0.5 * sum(yi**2 for yi in y) + 0.5 * (logdet + d * np.log(2 * np.pi))
+    return np.where(np.isfinite(out), out, np.inf)
 
 
 def error_series(x_hat: np.ndarray, P_hat: np.ndarray, stance: np.ndarray, c_true: np.ndarray,
@@ -32,7 +48,10 @@ def error_series(x_hat: np.ndarray, P_hat: np.ndarray, stance: np.ndarray, c_tru
     (..., 3)`` the true ``[y_dot, z, z_dot]``; ``c_scale (..., 3)`` the per-run ``max |c|``.
     """
     c, J = cartesian_velocity_height(x_hat, stance)
-    Pc = J @ P_hat @ np.swapaxes(J, -1, -2)
+    if np.any(stance):
+        Pc = J @ P_hat @ np.swapaxes(J, -1, -2)
+    else:  # flight states are Cartesian: J selects [y_dot, z, z_dot]
+        Pc = np.asarray(P_hat)[..., 1:, 1:]
     e = c_true - c
     ET = np.sqrt(np.sum((100.0 * e / c_scale) ** 2, axis=-1))
     return ET, nll_gaussian(e, Pc)
@@ -44,6 +63,11 @@ def es(ET: np.ndarray) -> float:
     if ET.size == 0:
         raise InvalidDataError("no samples to evaluate", field="E_T")
     return float(np.sqrt(np.mean(ET**2)))
+
+
+@lru_cache(maxsize=4096)
+def _butter_sos(wn: float) -> np.ndarray:
+    return butter(4, wn, output="sos")
 
 
 @dataclass(frozen=True)
@@ -77,7 +101,7 @@ def convergence(ET: np.ndarray, T: float, stride_period: float, abs_tol: float =
     if ET.size > 3 * 12 and 0 < wn < 1:
         # pad with an odd extension of three strides: the default pad (27 samples) is far
         # shorter than the filter's response and bends E_F at the end of the run
-        EF = sosfiltfilt(butter(4, wn, output="sos"), ET, padlen=min(ET.size - 1, 3 * n_stride))
+        EF = sosfiltfilt(_butter_sos(wn), ET, padlen=min(ET.size - 1, 3 * n_stride))
     else:
         EF = ET
     f = float(EF[-1])

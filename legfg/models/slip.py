@@ -91,6 +91,21 @@ def flight_predict(x: np.ndarray, dt) -> tuple[np.ndarray, np.ndarray]:
     return out, Phi
 
 
+def flight_propagate_cov(P: np.ndarray, dt) -> np.ndarray:
+    """``Phi P Phi^T`` for the flight transition matrix of eq. (5), using its structure
+    (``Phi = I + dt (e0 e1^T + e2 e3^T)``): row then column operations instead of two
+    dense products, which matters when many flight samples are propagated at once."""
+    P = np.asarray(P, dtype=float)
+    d = np.asarray(dt, dtype=float)[..., None]
+    A = P.copy()
+    A[..., 0, :] += d * P[..., 1, :]
+    A[..., 2, :] += d * P[..., 3, :]
+    B = A.copy()
+    B[..., :, 0] += d * A[..., :, 1]
+    B[..., :, 2] += d * A[..., :, 3]
+    return B
+
+
 def cam_predict(x: np.ndarray, dt, k, c=0.0, rho_r=1.0) -> tuple[np.ndarray, np.ndarray]:
     """Constant-acceleration stance model (CAM), seed 000 eq. (6).
 
@@ -314,6 +329,8 @@ def cartesian_velocity_height(x: np.ndarray, stance) -> tuple[np.ndarray, np.nda
     """
     x = np.asarray(x, dtype=float)
     stance = np.asarray(stance, dtype=bool)
+    if not stance.any():  # flight states are already Cartesian
+        return x[..., 1:].copy(), np.broadcast_to(np.eye(4)[1:], x.shape[:-1] + (3, 4)).copy()
     f, Jf = stance_to_flight(x)
     sel = stance[..., None]
     c = np.where(sel, f, x)[..., 1:]

@@ -58,3 +58,13 @@ def test_batched_update_equals_one_at_a_time():
         S = H[i] @ P[i] @ H[i].T + R[i]
         assert ni[0] == pytest.approx(y[i] @ np.linalg.solve(S, y[i]), rel=1e-12)
         assert nis[i] == pytest.approx(ni[0], rel=1e-12)
+
+
+def test_spd_inverse_equals_numpy():
+    from legfg.filters.kalman import spd_inverse
+
+    rng = np.random.default_rng(2)
+    for m in (1, 2, 3, 4, 6):
+        A = rng.normal(size=(50, m, m))
+        S = A @ np.swapaxes(A, 1, 2) + 1e-3 * np.eye(m)
+        np.testing.assert_allclose(spd_inverse(S), np.linalg.inv(S), rtol=1e-8, atol=1e-10)

@@ -54,14 +54,15 @@ def test_batch_equals_single_runs():
             cfgs = [ekf_config(d, motion, sensor) for d in dss]
             got = {}
 
-            def observer(j, rows, x, P, stance):
-                for r, xi, Pi in zip(rows, x, P):
-                    got[(int(r), j)] = (xi.copy(), Pi.copy())
+            def observer(rows, cols, x, P, stance):
+                for r, j, xi, Pi in zip(rows, cols, x, P):
+                    got[(int(r), int(j))] = (xi.copy(), Pi.copy())
 
             run_batch(dss, cfgs, observer=observer)
             for r, (d, c) in enumerate(zip(dss, cfgs)):
                 res = legfg.run(SlipEKF(c), d)
                 samples = np.nonzero(d.frames.kind_code == 0)[0]
+                assert sorted(j for (rr, j) in got if rr == r) == list(samples)
                 for j in samples:
                     e = res.estimates[j]
                     np.testing.assert_allclose(got[(r, j)][0], e.mean, atol=1e-9, rtol=0)

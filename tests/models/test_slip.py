@@ -219,3 +219,13 @@ def test_aam_finite_and_identity_at_zero_time(th, thd, r, rd, k, dt):
     v0, J0 = slip.aam_predict(x, 0.0, k)
     np.testing.assert_allclose(v0, x, atol=1e-12)
     np.testing.assert_allclose(J0, np.eye(4), atol=1e-9)
+
+
+def test_structured_flight_covariance_equals_dense_product():
+    rng = np.random.default_rng(7)
+    A = rng.normal(size=(30, 4, 4))
+    P = A @ np.swapaxes(A, 1, 2)
+    dt = rng.uniform(0, 2, size=30)
+    _, F = slip.flight_predict(np.zeros((30, 4)), dt)
+    np.testing.assert_allclose(slip.flight_propagate_cov(P, dt), F @ P @ np.swapaxes(F, 1, 2),
+                               atol=1e-12)
