@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass, field, replace
+from functools import lru_cache
 
 import numpy as np
 from scipy.integrate import solve_ivp
@@ -157,7 +158,17 @@ def integrate_stance(
     rtol: float, atol: float, dense: bool = False, to_bottom_only: bool = False,
 ):
     """Integrate one stance from the touchdown state; returns (t_bottom, x_bottom, t_lo, x_lo,
-    [solutions]).  Raises SimulationError when the hopper falls or never lifts off."""
+    [solutions]).  Raises SimulationError when the hopper falls or never lifts off.
+
+    Results are memoised on the exact inputs (the dynamics are deterministic), so the dense
+    stance that verified a deadbeat solution is not integrated again for the stride."""
+    return _integrate_stance(tuple(float(v) for v in x_td), float(k), float(c), float(rho_td),
+                             float(rho_lo), rtol, atol, dense, to_bottom_only)
+
+
+@lru_cache(maxsize=16)
+def _integrate_stance(x_td, k, c, rho_td, rho_lo, rtol, atol, dense, to_bottom_only):
+    x_td = np.array(x_td)
     opts = dict(method="DOP853", rtol=rtol, atol=atol, dense_output=dense)
     s1 = solve_ivp(_stance_rhs, (0.0, 20.0), x_td, events=(_ev_bottom, _ev_fall),
                    args=(k, c, rho_td), **opts)
@@ -189,11 +200,11 @@ def _liftoff_flight(x_lo):
     return r * s, rd * s + r * thd * co, r * co, rd * co - r * thd * s
 
 
-def apex_map(apex, u, k, c, rho_td=1.0, rtol=1e-10, atol=1e-12):
+def apex_map(apex, u, k, c, rho_td=1.0, rtol=1e-10, atol=1e-12, dense=False):
     """Exact apex return map ``g(apex, u)``: next ``(z_apex, y_dot_apex)`` from
     ``apex = (z, y_dot)`` and ``u = (theta_td, rho_lo)``."""
     x_td, _ = _touchdown_state(apex[0], apex[1], u[0], rho_td)
-    *_, x_lo, _ = integrate_stance(x_td, k, c, rho_td, u[1], rtol, atol)
+    *_, x_lo, _ = integrate_stance(x_td, k, c, rho_td, u[1], rtol, atol, dense=dense)
     _, yd, z, zd = _liftoff_flight(x_lo)
     if zd <= 0:
         raise SimulationError("liftoff with downward velocity")
@@ -239,9 +250,9 @@ def deadbeat_control(apex, target, k, c, rho_td=1.0, guess=None, rtol=1e-10, ato
 
         try:
             r = root_scalar(bottom_theta, x0=guess[0], x1=guess[0] + 1e-3, method="secant",
-                            xtol=1e-12, maxiter=50)
+                            xtol=1e-11, maxiter=50)
             u = np.array([r.root, rho_td])
-            if r.converged and np.allclose(apex_map(apex, u, k, c, rho_td, rtol, atol),
+            if r.converged and np.allclose(apex_map(apex, u, k, c, rho_td, rtol, atol, True),
                                            target, rtol=0, atol=1e-8):
                 return u
         except SimulationError:
@@ -286,32 +297,35 @@ class Gait:
         cart = np.empty((n, 4))
         t_td = np.array([s.t_td for s in self.stances])
         seg = np.searchsorted(t_td, t, side="right")  # number of touchdowns at or before t
-        for i in np.unique(seg):
+        in_st = np.zeros(n, dtype=bool)
+        for i in np.unique(seg[seg > 0]):
             m = seg == i
-            tt = t[m]
-            if i > 0:
-                in_st = tt <= self.stances[i - 1].t_lo
-            else:
-                in_st = np.zeros(tt.size, dtype=bool)
-            idx = np.nonzero(m)[0]
-            if in_st.any():
-                st = self.stances[i - 1]
-                xs = st(tt[in_st])
-                stance[idx[in_st]] = True
-                native[idx[in_st]] = xs
-                th, thd, r, rd = xs.T
-                cart[idx[in_st]] = np.stack(
-                    [st.y_foot + r * np.sin(th), rd * np.sin(th) + r * thd * np.cos(th),
-                     r * np.cos(th), rd * np.cos(th) - r * thd * np.sin(th)], axis=1)
-            fl = ~in_st
-            if fl.any():
-                t0, y0, yd0, z0, zd0 = self.flight_anchor(i)
-                tau = tt[fl] - t0
-                y = y0 + yd0 * tau
-                cart[idx[fl]] = np.stack(
-                    [y, yd0 + 0 * tau, z0 + zd0 * tau - 0.5 * tau**2, zd0 - tau], axis=1)
-                foot = self.stances[i - 1].y_foot if i > 0 else 0.0
-                native[idx[fl]] = cart[idx[fl]] - np.array([foot, 0, 0, 0])
+            in_st[m] = t[m] <= self.stances[i - 1].t_lo
+        # stance: one call per distinct ODE solution (periodic strides share theirs)
+        groups: dict[int, list] = {}
+        for i in np.unique(seg[in_st]):
+            for t0, t1, sol, shift in self.stances[i - 1].sols:
+                m = np.nonzero(in_st & (seg == i) & (t >= t0) & (t <= t1))[0]
+                if m.size:
+                    g = groups.setdefault(id(sol), [sol, [], []])
+                    g[1].append(m)
+                    g[2].append(t[m] - shift)
+        for sol, idx, tt in groups.values():
+            idx = np.concatenate(idx)
+            native[idx] = sol(np.concatenate(tt)).T
+        stance[:] = in_st
+        foot = np.array([0.0] + [s.y_foot for s in self.stances])[seg]
+        th, thd, r, rd = native[in_st].T
+        cart[in_st] = np.stack(
+            [foot[in_st] + r * np.sin(th), rd * np.sin(th) + r * thd * np.cos(th),
+             r * np.cos(th), rd * np.cos(th) - r * thd * np.sin(th)], axis=1)
+        for i in np.unique(seg[~in_st]):
+            m = np.nonzero((seg == i) & ~in_st)[0]
+            t0, y0, yd0, z0, zd0 = self.flight_anchor(i)
+            tau = t[m] - t0
+            cart[m] = np.stack(
+                [y0 + yd0 * tau, yd0 + 0 * tau, z0 + zd0 * tau - 0.5 * tau**2, zd0 - tau], axis=1)
+            native[m] = cart[m] - np.array([foot[m[0]], 0, 0, 0])
         return stance, native, cart
 
 

@@ -99,7 +99,7 @@ def paper_prior(ds, Q: np.ndarray) -> GaussianEstimate:
 # ------------------------------------------------------------------------------------------
 # One chunk of runs through every pair
 # ------------------------------------------------------------------------------------------
-def evaluate_chunk(items, seed: int, pairs, use_cache: bool = True):
+def evaluate_chunk(items, seed: int, pairs, use_cache: bool = True, q_scale: float = 1.0):
     """Simulate (or load) the runs ``items = [(i, cfg)]`` and evaluate every pair on them.
 
     Returns (rows, timing) with one row per run and pair."""
@@ -119,7 +119,8 @@ def evaluate_chunk(items, seed: int, pairs, use_cache: bool = True):
         sample_cols.append(cols)
     rows, t_ekf, steps = [], 0.0, 0
     for motion in sorted({m for m, _ in pairs}):
-        Qs = [calibrate_process_noise(d, motion, d.meta["config"]["k"]) for d in datasets]
+        Qs = [q_scale * calibrate_process_noise(d, motion, d.meta["config"]["k"])
+              for d in datasets]
         priors = [paper_prior(d, Q) for d, Q in zip(datasets, Qs)]
         for sensor in [s for m, s in pairs if m == motion]:
             cfgs = [SlipEKFConfig(motion, sensor, d.meta["config"]["k"], d.meta["T"], Q,
@@ -153,7 +154,7 @@ def evaluate_chunk(items, seed: int, pairs, use_cache: bool = True):
                     "nll_mean": float(np.mean(nll)) if finite else np.inf,
                     "converged": conv.converged,
                     "converged_final_only": conv.converged_final_only,
-                    "converged_per_sample": conv.converged_per_sample,
+                    "converged_per_stride": conv.converged_per_stride,
                     "final_ef": conv.final_ef,
                     "n_frames": len(d.frames),
                 })
@@ -179,7 +180,7 @@ def summarize(df: pd.DataFrame) -> list[dict]:
             "nll_median": float(fin.nll_mean.median()),
             "converged_pct": 100.0 * float(g.converged.mean()),
             "converged_final_only_pct": 100.0 * float(g.converged_final_only.mean()),
-            "converged_per_sample_pct": 100.0 * float(g.converged_per_sample.mean()),
+            "converged_per_stride_pct": 100.0 * float(g.converged_per_stride.mean()),
             "nonfinite_runs": int((~g.finite).sum()),
             "paper_es_mean": p[0], "paper_es_std": p[1], "paper_nll_mean": p[2],
             "paper_converged_pct": p[3],
@@ -192,7 +193,7 @@ def summarize(df: pd.DataFrame) -> list[dict]:
 def markdown_table(summary: list[dict]) -> str:
     lines = [
         "| motion | sensor | runs | Es mean (paper) | Es std (paper) | Es after 1st stride "
-        "| mean NLL (paper) | % conv. (paper) | % conv. clause 1 only | % conv. per-sample "
+        "| mean NLL (paper) | % conv. (paper) | % conv. clause 1 only | % conv. per stride "
         "| Es vs paper |",
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
@@ -205,7 +206,7 @@ def markdown_table(summary: list[dict]) -> str:
             f"| {r['es_after_first_stride_mean']:.2f} "
             f"| {r['nll_mean']:.2f} ({r['paper_nll_mean']:.2f}) "
             f"| {r['converged_pct']:.2f} ({r['paper_converged_pct']:.2f}) "
-            f"| {r['converged_final_only_pct']:.2f} | {r['converged_per_sample_pct']:.2f} "
+            f"| {r['converged_final_only_pct']:.2f} | {r['converged_per_stride_pct']:.2f} "
             f"| {r['es_rel_diff_pct']:+.0f} %{flag} |"
         )
     return "\n".join(lines)
@@ -346,13 +347,14 @@ def main(args) -> int:
     bar = tqdm(total=runs, desc="slip-table1", unit="run", disable=not progress)
     if workers == 1:
         for task in tasks:
-            r, tm = evaluate_chunk(task, seed, pairs, use_cache)
+            r, tm = evaluate_chunk(task, seed, pairs, use_cache, args.q_scale)
             rows += r
             timing.append(tm)
             bar.update(len(task))
     else:
         with ProcessPoolExecutor(max_workers=workers) as pool:
-            futs = {pool.submit(evaluate_chunk, task, seed, pairs, use_cache): len(task)
+            futs = {pool.submit(evaluate_chunk, task, seed, pairs, use_cache, args.q_scale):
+                    len(task)
                     for task in tasks}
             for f in as_completed(futs):
                 r, tm = f.result()

@@ -75,9 +75,9 @@ class ConvergenceResult:
     """The three readings of seed 000's convergence criterion (see :func:`convergence`)."""
 
     final_ef: float
-    converged: bool  # primary reading: clause (1), or clause (2) over the last stride
+    converged: bool  # primary, the criterion as printed: clause (1) or clause (2) per sample
     converged_final_only: bool  # clause (1) alone: E_F[n_f] < 5
-    converged_per_sample: bool  # clause (2) on consecutive samples (nearly always met)
+    converged_per_stride: bool  # clause (2) over the last stride instead of one sample
 
 
 def convergence(ET: np.ndarray, T: float, stride_period: float, abs_tol: float = 5.0,
@@ -86,12 +86,12 @@ def convergence(ET: np.ndarray, T: float, stride_period: float, abs_tol: float =
 
     ``E_F`` is ``E_T`` through a 4th-order zero-phase Butterworth low-pass (``sosfiltfilt``)
     with cutoff a quarter of the stride frequency (odd padding over three strides at the
-    ends).  A run converged if (1) ``E_F[n_f] < 5``,
-    or (2) ``E_F[n_f] < 100`` and ``E_F`` has stopped changing.  The OCR of (2) is partly
-    illegible; three readings are reported: the primary one compares ``E_F[n_f]`` with its
-    value one stride earlier (relative change < 5 %), which is independent of the sampling
-    rate; the per-sample reading compares ``E_F[n_f-1]`` and ``E_F[n_f-2]`` and is met almost
-    always at high rates; the strict reading keeps clause (1) only.
+    ends).  A run converged if (1) ``E_F[n_f] < 5``, or (2) ``E_F[n_f] < 100`` and
+    ``|E_F[n_f-1] - E_F[n_f-2]| / E_F[n_f] < 0.05`` ("the filtered error reached steady
+    state").  The primary reading is that formula as printed; since consecutive samples of a
+    low-passed signal barely differ at high rates, two stricter readings are reported too:
+    clause (1) alone, and clause (2) comparing ``E_F[n_f]`` with its value one stride earlier.
+    Non-converged runs are left out of the average errors, as in seed 000.
     """
     ET = np.asarray(ET, dtype=float)
     if not np.isfinite(ET).all():
@@ -110,7 +110,7 @@ def convergence(ET: np.ndarray, T: float, stride_period: float, abs_tol: float =
     sample_ok = EF.size > 2 and abs(EF[-2] - EF[-3]) / abs(f) < rel_tol
     return ConvergenceResult(
         f,
-        bool(c1 or (f < cap and stride_ok)),
-        bool(c1),
         bool(c1 or (f < cap and sample_ok)),
+        bool(c1),
+        bool(c1 or (f < cap and stride_ok)),
     )

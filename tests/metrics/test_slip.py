@@ -37,9 +37,16 @@ def test_convergence_readings():
     n = 2000
     assert convergence(np.full(n, 3.0), T, stride).converged_final_only
     steady_bad = convergence(np.full(n, 50.0), T, stride)
-    assert steady_bad.converged and not steady_bad.converged_final_only
+    assert steady_bad.converged and steady_bad.converged_per_stride
+    assert not steady_bad.converged_final_only
     growing = convergence(np.linspace(1, 90, n), T, stride)
-    assert not growing.converged and not growing.converged_final_only
+    assert not growing.converged_per_stride and not growing.converged_final_only
+    step = convergence(np.r_[np.full(n // 2, 20.0), np.full(n // 2, 90.0)], T, stride)
+    assert step.converged and step.converged_per_stride  # steady again at the end
+    # the filtered error is the low-passed E_T: a blip mid-run is smoothed away
+    blip = convergence(np.r_[np.full(n // 2, 2.0), np.full(5, 40.0), np.full(n // 2, 2.0)],
+                       T, stride)
+    assert abs(blip.final_ef - 2.0) < 0.01 and blip.converged_final_only
     huge = convergence(np.full(n, 500.0), T, stride)
-    assert not huge.converged and not huge.converged_per_sample
+    assert not huge.converged and not huge.converged_per_stride
     assert not convergence(np.r_[np.ones(10), np.nan], T, stride).converged
