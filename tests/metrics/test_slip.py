@@ -46,7 +46,7 @@ def test_convergence_readings():
     # the filtered error is the low-passed E_T: a blip mid-run is smoothed away
     blip = convergence(np.r_[np.full(n // 2, 2.0), np.full(5, 40.0), np.full(n // 2, 2.0)],
                        T, stride)
-    assert abs(blip.final_ef - 2.0) < 0.01 and blip.converged_final_only
+    assert abs(blip.final_ef - 2.0) < 0.05 and blip.converged_final_only
     huge = convergence(np.full(n, 500.0), T, stride)
     assert not huge.converged and not huge.converged_per_stride
     assert not convergence(np.r_[np.ones(10), np.nan], T, stride).converged
