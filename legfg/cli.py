@@ -19,8 +19,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--seed", type=int, default=0)
     b.add_argument("--out", default=None, help="output directory (default bench-out/SUITE)")
     b.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
-    b.add_argument("--chunk", type=int, default=2500,
-                   help="runs per task (larger: faster, more memory)")
+    b.add_argument("--chunk", type=int, default=1100,
+                   help="runs per task (larger: less per-step overhead, more memory)")
     b.add_argument("--pairs", default=None, help="e.g. AAM-ESMt,CAM-RSM (default: all eight)")
     b.add_argument("--no-cache", action="store_true", help="do not read or write the cache")
     b.add_argument("--no-anchor", action="store_true", help="skip the filterpy speed anchor")

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
-from scipy.signal import butter, sosfiltfilt
+from scipy.signal import butter, sosfilt, sosfilt_zi
 
 from legfg.errors import InvalidDataError
 from legfg.models.slip import cartesian_velocity_height
@@ -66,8 +66,21 @@ def es(ET: np.ndarray) -> float:
 
 
 @lru_cache(maxsize=4096)
-def _butter_sos(wn: float) -> np.ndarray:
-    return butter(4, wn, output="sos")
+def _butter_sos(wn: float) -> tuple[np.ndarray, np.ndarray]:
+    sos = butter(4, wn, output="sos")
+    return sos, sosfilt_zi(sos)
+
+
+def zero_phase_lowpass(x: np.ndarray, wn: float, padlen: int) -> np.ndarray:
+    """4th-order Butterworth forward-backward filter with odd padding: what
+    ``scipy.signal.sosfiltfilt(butter(4, wn, output='sos'), x, padlen=padlen)`` computes,
+    with the filter design and its initial state cached per cutoff (a sweep evaluates the
+    same run under eight estimators)."""
+    sos, zi = _butter_sos(float(wn))
+    ext = np.concatenate([2 * x[0] - x[padlen:0:-1], x, 2 * x[-1] - x[-2 : -padlen - 2 : -1]])
+    y = sosfilt(sos, ext, zi=zi * ext[0])[0]
+    y = sosfilt(sos, y[::-1], zi=zi * y[-1])[0]
+    return y[::-1][padlen : ext.size - padlen]
 
 
 @dataclass(frozen=True)
@@ -101,7 +114,7 @@ def convergence(ET: np.ndarray, T: float, stride_period: float, abs_tol: float =
     if ET.size > 3 * 12 and 0 < wn < 1:
         # pad with an odd extension of three strides: the default pad (27 samples) is far
         # shorter than the filter's response and bends E_F at the end of the run
-        EF = sosfiltfilt(_butter_sos(wn), ET, padlen=min(ET.size - 1, 3 * n_stride))
+        EF = zero_phase_lowpass(ET, wn, min(ET.size - 1, 3 * n_stride))
     else:
         EF = ET
     f = float(EF[-1])

@@ -50,3 +50,15 @@ def test_convergence_readings():
     huge = convergence(np.full(n, 500.0), T, stride)
     assert not huge.converged and not huge.converged_per_stride
     assert not convergence(np.r_[np.ones(10), np.nan], T, stride).converged
+
+
+def test_zero_phase_lowpass_equals_scipy_sosfiltfilt():
+    from scipy.signal import butter, sosfiltfilt
+
+    from legfg.metrics.slip import zero_phase_lowpass
+
+    rng = np.random.default_rng(3)
+    for wn, n, pad in ((0.01, 800, 300), (0.003, 5000, 1000), (0.2, 100, 27)):
+        x = np.cumsum(rng.normal(size=n)) + 5
+        ref = sosfiltfilt(butter(4, wn, output="sos"), x, padlen=pad)
+        np.testing.assert_allclose(zero_phase_lowpass(x, wn, pad), ref, rtol=1e-10, atol=1e-10)
