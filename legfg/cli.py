@@ -25,6 +25,9 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--no-cache", action="store_true", help="do not read or write the cache")
     b.add_argument("--no-anchor", action="store_true", help="skip the filterpy speed anchor")
     b.add_argument("--anchor-runs", type=int, default=4, help="runs timed for the anchor")
+    b.add_argument("--scenario", action="append", metavar="FIELD=VALUE",
+                   help="fix a scenario field (n_steps=5, event_timing=sample) or set its "
+                        "drawn range (freq_hz=50:100); repeatable")
     b.add_argument("--q-scale", type=float, default=1.0,
                    help="slip-table1: multiply the calibrated process noise (sensitivity)")
     b.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -53,6 +53,9 @@ class SlipHopperConfig:
     snr_db : sensor signal-to-noise ratio in dB (sigma = RMS / 10^(snr_db/20)).
     sample_phase : offset of the first sample after the window's first touchdown, as a
         fraction of T in [0, 1); None draws it uniformly.
+    event_timing : "exact" (touchdown/liftoff frames at the event instants) or "sample"
+        (detected at the next sampling instant, with the leg sensors latched at the event:
+        what a filter that only runs at its sampling rate sees).
     """
 
     k: float = 100.0
@@ -66,6 +69,7 @@ class SlipHopperConfig:
     rhodot_err: float = 0.1
     snr_db: float = 40.0
     sample_phase: float | None = None
+    event_timing: str = "exact"
     rtol: float = 1e-10
     atol: float = 1e-12
 
@@ -87,6 +91,9 @@ class SlipHopperConfig:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and ok):
                 raise InvalidParameterError(f"{msg}, got {value!r}", field=name)
+        if self.event_timing not in ("exact", "sample"):
+            raise InvalidParameterError(f"must be 'exact' or 'sample', got {self.event_timing!r}",
+                                        field="event_timing")
         if self.sample_phase is not None and not 0 <= self.sample_phase < 1:
             raise InvalidParameterError(
                 f"must be in [0, 1), got {self.sample_phase!r}", field="sample_phase"
@@ -398,6 +405,19 @@ def simulate(cfg: SlipHopperConfig, rng: np.random.Generator) -> Dataset:
     t_lo = np.array([s.t_lo for s in st[i0:i1]])
     x_lo = np.array([s.x_lo for s in st[i0:i1]]).reshape(-1, 4)
     t_flight = t_td - t_lo[: t_td.size]
+    ev_td, ev_lo = t_td, t_lo  # the event frames' time stamps
+    if cfg.event_timing == "sample":
+        # detected at the first sample at or after the event; the event frame takes that
+        # sample's slot and carries the leg sensors latched at the event itself
+        j_td = np.searchsorted(t_s, t_td)
+        j_lo = np.searchsorted(t_s, t_lo)
+        ok_td, ok_lo = j_td < t_s.size, j_lo < t_s.size
+        t_td, x_td, t_flight, j_td = t_td[ok_td], x_td[ok_td], t_flight[ok_td], j_td[ok_td]
+        t_lo, x_lo, j_lo = t_lo[ok_lo], x_lo[ok_lo], j_lo[ok_lo]
+        ev_td, ev_lo = t_s[j_td], t_s[j_lo]
+        keep = np.ones(t_s.size, dtype=bool)
+        keep[j_td] = keep[j_lo] = False
+        t_s, stance, native, cart = t_s[keep], stance[keep], native[keep], cart[keep]
 
     scale = 10.0 ** (-cfg.snr_db / 20.0)
     sig = {ch: scale * float(np.sqrt(np.mean(native[stance, j] ** 2)))
@@ -407,7 +427,7 @@ def simulate(cfg: SlipHopperConfig, rng: np.random.Generator) -> Dataset:
 
     # Merge samples and events in time order.
     kinds = np.concatenate([np.zeros(t_s.size, int), np.full(t_td.size, 1), np.full(t_lo.size, 2)])
-    times = np.concatenate([t_s, t_td, t_lo])
+    times = np.concatenate([t_s, ev_td, ev_lo])
     order = np.argsort(times, kind="stable")
     times, kinds = times[order], kinds[order]
     n = times.size
@@ -484,7 +504,12 @@ def simulate(cfg: SlipHopperConfig, rng: np.random.Generator) -> Dataset:
 
 
 def table1_scenarios(n: int, rng: np.random.Generator, **overrides) -> list[SlipHopperConfig]:
-    """Seed 000's Table I scenario distribution (ranges documented in docs/results)."""
+    """Seed 000's Table I scenario distribution: k ~ U[25, 200], apex height ~ U[1.1, 1.5],
+    apex forward speed ~ U[1.0, 2.5] (illegible in the seed; this is the plausible reading),
+    f ~ U[100, 1000] Hz, initial radial-velocity error ~ U[-20 %, 20 %].
+
+    ``overrides``: a ``(lo, hi)`` tuple replaces a drawn range (or draws a field that is
+    otherwise fixed); any other value fixes the field for every scenario."""
     ranges = {
         "k": (25.0, 200.0),
         "apex_z": (1.1, 1.5),
@@ -494,6 +519,8 @@ def table1_scenarios(n: int, rng: np.random.Generator, **overrides) -> list[Slip
     }
     ranges.update({k: v for k, v in overrides.items() if isinstance(v, tuple)})
     fixed = {k: v for k, v in overrides.items() if not isinstance(v, tuple)}
+    for k in fixed:
+        ranges.pop(k, None)
     draws = {k: rng.uniform(lo, hi, size=n) for k, (lo, hi) in ranges.items()}
     base = SlipHopperConfig(**fixed)
     return [replace(base, **{k: float(v[i]) for k, v in draws.items()}) for i in range(n)]

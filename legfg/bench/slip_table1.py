@@ -51,10 +51,41 @@ SIM_VERSION = "slip_hopper-1"
 # ------------------------------------------------------------------------------------------
 # Scenarios and cached datasets
 # ------------------------------------------------------------------------------------------
-def scenarios(runs: int, seed: int):
+def scenarios(runs: int, seed: int, overrides: dict | None = None):
+    """The Table I scenarios of a sweep; ``overrides`` fixes a config field (``k=50``) or
+    replaces a drawn range (``freq_hz=(50, 100)``)."""
     from legfg.problems.slip_hopper import table1_scenarios
 
-    return table1_scenarios(runs, np.random.default_rng([seed, 0]))
+    return table1_scenarios(runs, np.random.default_rng([seed, 0]), **(overrides or {}))
+
+
+def parse_overrides(items: list[str] | None) -> dict:
+    """``["freq_hz=50:100", "event_timing=sample", "n_steps=5"]`` -> config overrides."""
+    from dataclasses import fields
+
+    from legfg.errors import InvalidParameterError
+    from legfg.problems.slip_hopper import SlipHopperConfig
+
+    types = {f.name: f.type for f in fields(SlipHopperConfig)}
+    out: dict = {}
+    for item in items or []:
+        key, sep, val = item.partition("=")
+        if not sep or key not in types:
+            raise InvalidParameterError(f"expected FIELD=VALUE with FIELD one of "
+                                        f"{sorted(types)}, got {item!r}", field="scenario")
+        try:
+            if ":" in val:
+                lo, hi = (float(v) for v in val.split(":"))
+                out[key] = (lo, hi)
+            elif "str" in str(types[key]):
+                out[key] = val
+            elif "int" in str(types[key]) and "float" not in str(types[key]):
+                out[key] = int(val)
+            else:
+                out[key] = float(val)
+        except ValueError as e:
+            raise InvalidParameterError(f"bad value in {item!r}: {e}", field=key) from None
+    return out
 
 
 def cache_dir() -> Path:
@@ -212,6 +243,28 @@ def markdown_table(summary: list[dict]) -> str:
     return "\n".join(lines)
 
 
+FREQ_BANDS = (100.0, 250.0, 550.0, 1000.0)
+
+
+def band_tables(df: pd.DataFrame) -> str:
+    """Median Es (converged runs) by sampling-frequency band and by initial radial-velocity
+    error, per pair: the numbers behind Figs. 3-5, as markdown."""
+    ok = df[df.finite & df.converged]
+    fb = pd.cut(ok.freq_hz, FREQ_BANDS, include_lowest=True, right=False)
+    eb = pd.cut(100 * ok.rhodot_err.abs(), [0, 5, 10, 15, 20], include_lowest=True)
+    lines = []
+    for title, key in (("sampling frequency [Hz]", fb), ("|initial rho_dot error| [%]", eb)):
+        tab = ok.groupby([ok.motion, ok.sensor, key], observed=True).es.median().unstack()
+        cols = [str(c) for c in tab.columns]
+        lines += [f"Median Es [%] of converged runs by {title}:", "",
+                  "| motion | sensor | " + " | ".join(cols) + " |",
+                  "|---|---|" + "---|" * len(cols)]
+        for (m, sn), row in tab.iterrows():
+            lines.append(f"| {m} | {sn} | " + " | ".join(f"{v:.2f}" for v in row.values) + " |")
+        lines.append("")
+    return "\n".join(lines)
+
+
 def figures(df: pd.DataFrame, out: Path) -> list[Path]:
     import matplotlib
 
@@ -333,7 +386,7 @@ def main(args) -> int:
     use_cache = not args.no_cache
     workers = max(1, args.workers or os.cpu_count() or 1)
     t_start = time.perf_counter()
-    cfgs = scenarios(runs, seed)
+    cfgs = scenarios(runs, seed, parse_overrides(args.scenario))
     # long runs (high sampling rates) together, so lockstep batches waste little work
     order = sorted(range(runs), key=lambda i: -cfgs[i].freq_hz)
     chunk = max(1, min(args.chunk, -(-runs // workers)))
@@ -401,7 +454,7 @@ def main(args) -> int:
             f"{speed['speedup_vs_filterpy_per_core']:.0f}x filterpy per core "
             f"(legfg single-run Estimator: {anchor['legfg_single_steps_per_s']:.3g} run-steps/s)."
         )
-    md += ["", table, "", *[f"![{p.stem}]({p.name})" for p in fig_paths], ""]
+    md += ["", table, "", band_tables(df), *[f"![{p.stem}]({p.name})" for p in fig_paths], ""]
     (out / "table1.md").write_text("\n".join(md))
     print("\n".join(md[:7]))
     print()

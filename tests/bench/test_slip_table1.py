@@ -62,3 +62,18 @@ def test_bad_arguments(capsys):
     assert "AAM-GPS" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main(["bench", "no-such-suite"])
+
+
+def test_scenario_overrides():
+    from legfg.bench.slip_table1 import parse_overrides
+    from legfg.errors import InvalidParameterError
+
+    o = parse_overrides(["freq_hz=50:80", "event_timing=sample", "n_steps=3", "k=40"])
+    assert o == {"freq_hz": (50.0, 80.0), "event_timing": "sample", "n_steps": 3, "k": 40.0}
+    cfgs = scenarios(20, 1, o)
+    assert all(50 <= c.freq_hz <= 80 and c.k == 40.0 and c.n_steps == 3 for c in cfgs)
+    for bad in (["nope=1"], ["k"], ["k=abc"]):
+        with pytest.raises(InvalidParameterError):
+            parse_overrides(bad)
+    with pytest.raises(InvalidParameterError):
+        scenarios(3, 1, {"k": -1.0})

@@ -121,3 +121,18 @@ def test_table1_distribution_covers_the_documented_ranges():
     assert 25 <= k.min() < 40 and 185 < k.max() <= 200
     assert 100 <= f.min() < 150 and 950 < f.max() <= 1000
     assert math.isclose(cfgs[0].T, math.sqrt(9.81) / cfgs[0].freq_hz)
+
+
+def test_sample_event_timing_puts_events_on_the_sampling_grid():
+    cfg = SlipHopperConfig(k=60.0, freq_hz=100.0, n_steps=3, event_timing="sample",
+                           sample_phase=0.3)
+    ds = simulate(cfg, np.random.default_rng(1))
+    fr = ds.frames
+    grid = (fr.t - ds.meta["t0"]) / cfg.T - 0.3
+    np.testing.assert_allclose(grid, np.round(grid), atol=1e-9)  # every frame on the grid
+    ev = fr.kind_code != 0
+    assert np.all(np.diff(np.round(grid)) == 1)  # events replace samples, none duplicated
+    # detection lags the true event by less than one period
+    lag = np.sort(fr.t[ev]) - np.sort(np.r_[ds.truth["t_touchdown"], ds.truth["t_liftoff"]])
+    assert np.all((lag >= 0) & (lag < cfg.T))
+    assert ds.truth["t"].size == (~ev).sum()
