@@ -250,8 +250,10 @@ def band_tables(df: pd.DataFrame) -> str:
     """Median Es (converged runs) by sampling-frequency band and by initial radial-velocity
     error, per pair: the numbers behind Figs. 3-5, as markdown."""
     ok = df[df.finite & df.converged]
-    fb = pd.cut(ok.freq_hz, FREQ_BANDS, include_lowest=True, right=False)
-    eb = pd.cut(100 * ok.rhodot_err.abs(), [0, 5, 10, 15, 20], include_lowest=True)
+    flabels = [f"{a:.0f}-{b:.0f}" for a, b in zip(FREQ_BANDS[:-1], FREQ_BANDS[1:])]
+    fb = pd.cut(ok.freq_hz, FREQ_BANDS, right=False, labels=flabels)
+    eb = pd.cut(100 * ok.rhodot_err.abs(), [0, 5, 10, 15, 20.001], right=False,
+                labels=["0-5", "5-10", "10-15", "15-20"])
     lines = []
     for title, key in (("sampling frequency [Hz]", fb), ("|initial rho_dot error| [%]", eb)):
         tab = ok.groupby([ok.motion, ok.sensor, key], observed=True).es.median().unstack()
@@ -454,9 +456,10 @@ def main(args) -> int:
             f"{speed['speedup_vs_filterpy_per_core']:.0f}x filterpy per core "
             f"(legfg single-run Estimator: {anchor['legfg_single_steps_per_s']:.3g} run-steps/s)."
         )
+    header = list(md)
     md += ["", table, "", band_tables(df), *[f"![{p.stem}]({p.name})" for p in fig_paths], ""]
     (out / "table1.md").write_text("\n".join(md))
-    print("\n".join(md[:7]))
+    print("\n".join(header))
     print()
     print(table)
     print(f"\nwrote {out}/summary.json, runs.parquet, table1.md, speed.json and "
