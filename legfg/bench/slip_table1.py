@@ -444,8 +444,8 @@ def main(args) -> int:
         "# slip-table1",
         "",
         f"Command: `{command}`  ",
-        f"Wall time: {wall:.1f} s on {workers} worker(s); {runs} runs per pair, "
-        f"{steps} EKF run-steps in all.  ",
+        f"Wall time: {wall:.1f} s on {workers} worker(s); {runs} runs per pair in tasks of "
+        f"up to {chunk} runs, {steps} EKF run-steps in all.  ",
         f"EKF throughput: {speed['ekf_steps_per_core_s']:.3g} run-steps/s per core "
         f"(ground truth: {t_gen:.1f} core-s).",
     ]
@@ -453,7 +453,8 @@ def main(args) -> int:
         md.append(
             f"filterpy ExtendedKalmanFilter on the same AAM+ESMt model, same run: "
             f"{anchor['filterpy_steps_per_s']:.3g} run-steps/s -> legfg batched is "
-            f"{speed['speedup_vs_filterpy_per_core']:.0f}x filterpy per core "
+            f"{speed['speedup_vs_filterpy_per_core']:.0f}x filterpy per core (batched "
+            f"throughput grows with the runs per task) "
             f"(legfg single-run Estimator: {anchor['legfg_single_steps_per_s']:.3g} run-steps/s)."
         )
     header = list(md)
