@@ -53,7 +53,10 @@ class FrameTable(Sequence[Frame]):
         channels: Mapping[str, np.ndarray],
         present: Mapping[str, np.ndarray] | None = None,
     ):
-        t = np.asarray(t, dtype=float)
+        try:
+            t = np.array(t, dtype=float)
+        except (TypeError, ValueError):
+            raise InvalidDataError("times are not numbers", field="t") from None
         if t.ndim != 1:
             raise InvalidDataError(f"times must be 1-D, got shape {t.shape}", field="t")
         n = t.shape[0]
@@ -83,12 +86,15 @@ class FrameTable(Sequence[Frame]):
         self.present: dict[str, np.ndarray] = {}
         present = dict(present or {})
         for name, arr in channels.items():
-            arr = np.asarray(arr, dtype=float)
+            try:
+                arr = np.array(arr, dtype=float)  # a copy: the table is read-only
+            except (TypeError, ValueError):
+                raise InvalidDataError("channel values are not numbers", field=name) from None
             if arr.ndim == 0 or arr.shape[0] != n:
                 raise InvalidDataError(
                     f"channel has shape {arr.shape}, expected ({n}, ...)", field=name
                 )
-            mask = np.asarray(present.pop(name, np.ones(n, dtype=bool)), dtype=bool)
+            mask = np.array(present.pop(name, np.ones(n, dtype=bool)), dtype=bool)
             if mask.shape != (n,):
                 raise InvalidDataError(f"presence mask has shape {mask.shape}", field=name)
             self.channels[name] = arr

@@ -74,22 +74,32 @@ class SlipHopperConfig:
     atol: float = 1e-12
 
     def __post_init__(self) -> None:
+        def number(name, integer=False):
+            v = getattr(self, name)
+            kinds = (int, np.integer) if integer else (int, float, np.integer, np.floating)
+            if isinstance(v, bool) or not isinstance(v, kinds) or not math.isfinite(v):
+                what = "an integer" if integer else "a finite number"
+                raise InvalidParameterError(f"must be {what}, got {v!r}", field=name)
+            return v
+
         checks = [
-            ("k", self.k > 0, "must be > 0"),
-            ("c", self.c >= 0, "must be >= 0"),
-            ("c", self.c**2 < 4 * self.k, "must satisfy c^2 < 4k (underdamped leg)"),
-            ("apex_z", self.apex_z > 1.0, "must exceed the leg rest length 1"),
-            ("apex_ydot", self.apex_ydot > 0, "must be > 0"),
-            ("freq_hz", self.freq_hz > 0, "must be > 0"),
-            ("rho0_m", self.rho0_m > 0, "must be > 0"),
-            ("n_steps", self.n_steps >= 1, "must be >= 1"),
-            ("n_settle", self.n_settle >= 0, "must be >= 0"),
-            ("rhodot_err", abs(self.rhodot_err) < 1, "must be in (-1, 1)"),
-            ("rtol", 0 < self.rtol < 1e-3, "must be in (0, 1e-3)"),
+            ("k", lambda v: v > 0, "must be > 0"),
+            ("c", lambda v: v >= 0, "must be >= 0"),
+            ("c", lambda v: v**2 < 4 * self.k, "must satisfy c^2 < 4k (underdamped leg)"),
+            ("apex_z", lambda v: v > 1.0, "must exceed the leg rest length 1"),
+            ("apex_ydot", lambda v: v > 0, "must be > 0"),
+            ("freq_hz", lambda v: v > 0, "must be > 0"),
+            ("rho0_m", lambda v: v > 0, "must be > 0"),
+            ("n_steps", lambda v: v >= 1, "must be >= 1"),
+            ("n_settle", lambda v: v >= 0, "must be >= 0"),
+            ("rhodot_err", lambda v: abs(v) < 1, "must be in (-1, 1)"),
+            ("snr_db", lambda v: True, ""),
+            ("rtol", lambda v: 0 < v < 1e-3, "must be in (0, 1e-3)"),
+            ("atol", lambda v: 0 < v < 1e-3, "must be in (0, 1e-3)"),
         ]
         for name, ok, msg in checks:
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and ok):
+            value = number(name, integer=name in ("n_steps", "n_settle"))
+            if not ok(value):
                 raise InvalidParameterError(f"{msg}, got {value!r}", field=name)
         if self.event_timing not in ("exact", "sample"):
             raise InvalidParameterError(f"must be 'exact' or 'sample', got {self.event_timing!r}",

@@ -60,3 +60,12 @@ def test_event_order():
         Dataset(table(), meta={"initial_phase": "flight"})
     assert e.value.index == 1 and "liftoff without a preceding touchdown" in str(e.value)
     Dataset(table(), meta={"initial_phase": "stance"})  # valid
+
+
+def test_non_numeric_values():
+    with pytest.raises(InvalidDataError) as e:
+        FrameTable([0.1, 0.2], ["sample"] * 2, {"theta": np.array(["a", "b"])})
+    assert e.value.field == "theta"
+    with pytest.raises(InvalidDataError) as e:
+        FrameTable(["x", "y"], ["sample"] * 2, {})
+    assert e.value.field == "t"

@@ -45,7 +45,13 @@ PAPER = {
     ("AAM", "ESM"): (4.08, 2.14, -4.90, 99.97),
     ("AAM", "ESMt"): (3.83, 1.96, 6.43, 99.97),
 }
-SIM_VERSION = "slip_hopper-1"
+def _simulator_version() -> str:
+    """Hash of the simulator's source: a changed simulator never reads a stale cache."""
+    import inspect
+
+    from legfg.problems import slip_hopper
+
+    return hashlib.sha256(inspect.getsource(slip_hopper).encode()).hexdigest()[:16]
 
 
 # ------------------------------------------------------------------------------------------
@@ -94,11 +100,13 @@ def cache_dir() -> Path:
 
 def load_dataset(cfg, seed: int, i: int, use_cache: bool = True):
     """The dataset of run ``i``: simulated with ``default_rng([seed, 1, i])``, cached on disk
-    under ``$LEGFG_CACHE`` (default ``~/.cache/legfg``) keyed by config, seed and version."""
+    under ``$LEGFG_CACHE`` (default ``~/.cache/legfg``) keyed by config, seed, legfg version
+    and a hash of the simulator's source."""
     from legfg.problems.slip_hopper import simulate
 
     key = hashlib.sha256(
-        json.dumps([SIM_VERSION, legfg.__version__, asdict(cfg), seed, i], sort_keys=True).encode()
+        json.dumps([_simulator_version(), legfg.__version__, asdict(cfg), seed, i],
+                   sort_keys=True).encode()
     ).hexdigest()[:24]
     path = cache_dir() / "slip_hopper" / f"{key}.pkl"
     if use_cache and path.exists():
@@ -115,6 +123,14 @@ def load_dataset(cfg, seed: int, i: int, use_cache: bool = True):
             pickle.dump(ds, fh, protocol=pickle.HIGHEST_PROTOCOL)
         os.replace(tmp, path)
     return ds
+
+
+def plant_leg(ds) -> dict:
+    """The leg the EKF models: the plant's k and c, touchdown rest length 1 and the deadbeat
+    controller's liftoff rest length (constant in a steady gait; the median otherwise)."""
+    cfg = ds.meta["config"]
+    return {"k": cfg["k"], "c": cfg["c"], "rho_r": 1.0,
+            "rho_lo": float(np.median(ds.meta["controls"][:, 1]))}
 
 
 def paper_prior(ds, Q: np.ndarray) -> GaussianEstimate:
@@ -150,13 +166,14 @@ def evaluate_chunk(items, seed: int, pairs, use_cache: bool = True, q_scale: flo
         sample_cols.append(cols)
     rows, t_ekf, steps = [], 0.0, 0
     for motion in sorted({m for m, _ in pairs}):
-        Qs = [q_scale * calibrate_process_noise(d, motion, d.meta["config"]["k"])
-              for d in datasets]
+        legs = [plant_leg(d) for d in datasets]
+        Qs = [q_scale * calibrate_process_noise(d, motion, **leg)
+              for d, leg in zip(datasets, legs)]
         priors = [paper_prior(d, Q) for d, Q in zip(datasets, Qs)]
         for sensor in [s for m, s in pairs if m == motion]:
-            cfgs = [SlipEKFConfig(motion, sensor, d.meta["config"]["k"], d.meta["T"], Q,
-                                  d.meta["sigma"], c=d.meta["config"]["c"])
-                    for d, Q in zip(datasets, Qs)]
+            cfgs = [SlipEKFConfig(motion, sensor, T=d.meta["T"], Q=Q, sigma=d.meta["sigma"],
+                                  **leg)
+                    for d, Q, leg in zip(datasets, Qs, legs)]
             ET = np.full((n, L), np.nan)
             NLL = np.full((n, L), np.nan)
 
@@ -349,9 +366,8 @@ def filterpy_anchor(runs: int, seed: int, use_cache: bool) -> dict:
 
     cfgs = scenarios(max(runs, 1), seed + 7919)
     dss = [load_dataset(c, seed + 7919, i, use_cache) for i, c in enumerate(cfgs)]
-    ecfgs = [SlipEKFConfig("AAM", "ESMt", d.meta["config"]["k"], d.meta["T"],
-                           calibrate_process_noise(d, "AAM", d.meta["config"]["k"]),
-                           d.meta["sigma"])
+    ecfgs = [SlipEKFConfig("AAM", "ESMt", T=d.meta["T"], sigma=d.meta["sigma"],
+                           Q=calibrate_process_noise(d, "AAM", **plant_leg(d)), **plant_leg(d))
              for d in dss]
     steps = sum(len(d.frames) for d in dss)
     t = time.perf_counter()

@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from legfg.errors import InvalidDataError, InvalidParameterError
+from legfg.linalg import cholesky_small
 from legfg.types import Frame, GaussianEstimate
 
 
@@ -32,12 +33,8 @@ def spd_inverse(S: np.ndarray) -> np.ndarray:
     m = S.shape[-1]
     if m > 4:
         return np.linalg.inv(S)
-    L = [[None] * m for _ in range(m)]
+    L = cholesky_small(S)
     with np.errstate(invalid="ignore", divide="ignore"):
-        for i in range(m):
-            for j in range(i + 1):
-                acc = S[..., i, j] - sum((L[i][k] * L[j][k] for k in range(j)), 0.0)
-                L[i][j] = np.sqrt(acc) if i == j else acc / L[j][j]
         # W = L^-1 (lower triangular) by forward substitution
         W = [[None] * m for _ in range(m)]
         for i in range(m):

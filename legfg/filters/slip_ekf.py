@@ -58,6 +58,9 @@ class SlipEKFConfig:
     T : nominal sampling period that ``Q`` refers to.
     Q : 4x4 stance process-noise covariance per period T (see :func:`calibrate_process_noise`).
     sigma : measurement noise standard deviation per channel (``CHANNELS``).
+    rho_lo : leg rest length after maximum compression (the deadbeat controller's liftoff
+        length; default ``rho_r``).  The model uses ``rho_r`` while the estimated
+        ``rho_dot < 0`` and ``rho_lo`` after, as the simulated leg does.
     """
 
     motion: str
@@ -68,8 +71,15 @@ class SlipEKFConfig:
     sigma: dict
     c: float = 0.0
     rho_r: float = 1.0
+    rho_lo: float | None = None
 
     def __post_init__(self) -> None:
+        for name in ("k", "T", "c", "rho_r", "rho_lo"):
+            v = getattr(self, name)
+            if v is None and name == "rho_lo":
+                continue
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
+                raise InvalidParameterError(f"must be a number, got {v!r}", field=name)
         if self.motion not in MOTIONS:
             raise InvalidParameterError(f"unknown motion model {self.motion!r}", field="motion")
         if self.sensor not in SENSORS:
@@ -80,6 +90,10 @@ class SlipEKFConfig:
                 raise InvalidParameterError(f"must be finite and > 0, got {v!r}", field=name)
         if not (np.isfinite(self.c) and 0 <= self.c and self.c**2 < 4 * self.k):
             raise InvalidParameterError("must satisfy 0 <= c, c^2 < 4k", field="c")
+        for name in ("rho_r", "rho_lo"):
+            v = getattr(self, name)
+            if v is not None and not (np.isfinite(v) and 0 < v < 2):
+                raise InvalidParameterError(f"must be in (0, 2), got {v!r}", field=name)
         Q = np.asarray(self.Q, dtype=float)
         if Q.shape != (4, 4) or not np.isfinite(Q).all():
             raise InvalidParameterError(f"must be a finite 4x4 matrix, got {Q.shape}", field="Q")
@@ -92,8 +106,14 @@ class SlipEKFConfig:
                                             field=f"sigma.{ch}")
 
 
+def rest_length(x: np.ndarray, rho_r, rho_lo) -> np.ndarray:
+    """The leg's rest length at stance state ``x``: ``rho_r`` while compressing
+    (``rho_dot < 0``), ``rho_lo`` while extending."""
+    return np.where(np.asarray(x)[..., 3] < 0, rho_r, rho_lo)
+
+
 def calibrate_process_noise(dataset: Dataset, motion: str, k: float, c: float = 0.0,
-                            rho_r: float = 1.0) -> np.ndarray:
+                            rho_r: float = 1.0, rho_lo: float | None = None) -> np.ndarray:
     """Process noise as in seed 000: the second moment of one-step prediction errors of the
     motion model over the dataset's noise-free stance samples (consecutive samples of one
     stance), plus a floor of 1e-12 on the diagonal."""
@@ -108,7 +128,8 @@ def calibrate_process_noise(dataset: Dataset, motion: str, k: float, c: float = 
         return np.eye(4) * Q_FLOOR
     dt = t[i + 1] - t[i]
     fn = slip.aam_predict if motion == "AAM" else slip.cam_predict
-    pred, _ = fn(x[i], dt, k, c, rho_r)
+    rr = rest_length(x[i], rho_r, rho_r if rho_lo is None else rho_lo)
+    pred, _ = fn(x[i], dt, k, c, rr)
     e = x[i + 1] - pred
     return e.T @ e / e.shape[0] + np.eye(4) * Q_FLOOR
 
@@ -135,6 +156,7 @@ class _Batch:
         self.k = np.array([c.k for c in configs])
         self.c = np.array([c.c for c in configs])
         self.rho_r = np.array([c.rho_r for c in configs])
+        self.rho_lo = np.array([c.rho_r if c.rho_lo is None else c.rho_lo for c in configs])
         self.T = np.array([c.T for c in configs])
         self.Q = np.array([np.asarray(c.Q, dtype=float) for c in configs])
         self.sig = np.array([[c.sigma[ch] for ch in CHANNELS] for c in configs])
@@ -151,6 +173,10 @@ class _Batch:
                                        field="prior")
             if not (np.isfinite(mean).all() and np.isfinite(cov).all()):
                 raise InvalidDataError("non-finite prior", field="prior")
+            if not np.allclose(cov, cov.T, rtol=1e-9, atol=0) or np.linalg.eigvalsh(
+                    0.5 * (cov + cov.T)).min() <= 0:
+                raise InvalidDataError("prior covariance must be symmetric positive definite",
+                                       field="prior.cov")
             if p.phase not in ("stance", "flight"):
                 raise InvalidDataError(f"prior phase must be stance/flight, got {p.phase!r}",
                                        field="prior.phase")
@@ -178,7 +204,8 @@ class _Batch:
         if st.any():  # stance prediction to the frame time
             r = rows[st]
             d = t[st] - self.t[r]
-            x, F = self.model(self.x[r], d, self.k[r], self.c[r], self.rho_r[r])
+            rr = rest_length(self.x[r], self.rho_r[r], self.rho_lo[r])
+            x, F = self.model(self.x[r], d, self.k[r], self.c[r], rr)
             Q = self.Q[r] * (d / self.T[r])[:, None, None]
             self.x[r], self.P[r] = kalman_predict(x, self.P[r], F, Q)
         if td.any():  # flight to the touchdown, then the change of chart
@@ -188,7 +215,12 @@ class _Batch:
             Q = (self.sig[r, 0] ** 2)[:, None, None] * Jth[:, :, None] * Jth[:, None, :]
             self.x[r], self.P[r] = kalman_predict(x, P, Jx, Q)
             self.stance[r] = True
-            self._update(r, zz, self.td_set)
+            known = np.isfinite(self.z_lo[r])  # no liftoff seen yet: no time of flight
+            if known.all() or 4 not in self.td_set:
+                self._update(r, zz, self.td_set)
+            else:
+                self._update(r[known], zz[known], self.td_set)
+                self._update(r[~known], zz[~known], self.td_set[self.td_set != 4])
         self.t[rows] = t
         lo = kind == _LO
         if lo.any():
@@ -207,6 +239,8 @@ class _Batch:
     def _update(self, r: np.ndarray, z: np.ndarray, channels: np.ndarray) -> None:
         """EKF update (Joseph form) with the given channels; channel 4 is the time of flight."""
         n, m = r.size, channels.size
+        if n == 0 or m == 0:
+            return
         x, P = self.x[r], self.P[r]
         H = np.zeros((n, m, 4))
         h = np.empty((n, m))
@@ -236,14 +270,18 @@ def pack_frames(dataset: Dataset) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return fr.t, fr.kind_code.astype(int), z
 
 
-def _check_frame_channels(kind: int, present: dict, index: int, sensor: str) -> None:
-    need = {_SAMPLE: (), _TD: (0,) + _TOUCHDOWN_SET[sensor], _LO: (0, 2)}.get(kind)
-    if need is None:
-        raise InvalidDataError(f"the SLIP EKF does not handle {FRAME_KINDS[kind]!r} frames",
-                               index=index, field="kind")
-    for ch in need:
-        if not present.get(CHANNELS[ch], False):
-            raise InvalidDataError("channel missing", index=index, field=CHANNELS[ch])
+def required_channels(kind: int, stance: bool, sensor: str) -> tuple[int, ...]:
+    """Channels (indices into ``CHANNELS``) a frame must carry, given the phase before it:
+    stance samples the suite's sample set, flight samples none, touchdowns the leg angle and
+    the suite's touchdown set, liftoffs the leg angle and length (for the liftoff height)."""
+    if kind == _SAMPLE:
+        return _SAMPLE_SET[sensor] if stance else ()
+    if kind == _TD:
+        return (0,) + _TOUCHDOWN_SET[sensor]
+    if kind == _LO:
+        return (0, 2)
+    raise InvalidParameterError(f"the SLIP EKF does not handle {FRAME_KINDS[kind]!r} frames",
+                                field="kind")
 
 
 def run_batch(
@@ -273,9 +311,10 @@ def run_batch(
     n_lo = 0
     for i, d in enumerate(datasets):
         t, kc, z = pack_frames(d)
-        _check_dataset(d, kc, batch.t[i], batch.sensor)
         ev = (kc == _TD) | (kc == _LO)
         stance = batch.stance[i] ^ (np.cumsum(ev) % 2 == 1)  # phase after each frame
+        before = np.r_[batch.stance[i], stance[:-1]] if kc.size else stance
+        _check_dataset(d, kc, before, batch.t[i], batch.sensor)
         act = np.nonzero(ev | stance)[0]
         fl = np.nonzero((kc == _SAMPLE) & ~stance)[0]
         slot = np.cumsum(kc == _LO)  # liftoffs so far: 0 = the prior's flight
@@ -325,24 +364,32 @@ def run_batch(
         observer(r, c, x, P, np.zeros(r.size, dtype=bool))
 
 
-def _check_dataset(d: Dataset, kc: np.ndarray, t_prior: float, sensor: str) -> None:
+def _check_dataset(d: Dataset, kc: np.ndarray, stance_before: np.ndarray, t_prior: float,
+                   sensor: str) -> None:
+    """The checks :class:`SlipEKF.step` makes frame by frame, vectorised over a dataset."""
     fr = d.frames
     if fr.t.size and fr.t[0] <= t_prior:
-        raise InvalidDataError("first frame not after the prior", index=0, field="t")
+        raise InvalidDataError(f"time {fr.t[0]!r} not after the prior's {t_prior!r}", index=0,
+                               field="t")
     bad = np.nonzero((kc != _SAMPLE) & (kc != _TD) & (kc != _LO))[0]
     if bad.size:
         raise InvalidDataError(f"the SLIP EKF does not handle {FRAME_KINDS[kc[bad[0]]]!r} "
                                "frames", index=int(bad[0]), field="kind")
-    for kind in (_TD, _LO):
-        rows = np.nonzero(kc == kind)[0]
-        if rows.size:
-            pres = {ch: bool(fr.present[ch][rows].all()) for ch in fr.channels}
-            _check_frame_channels(kind, pres, int(rows[0]), sensor)
-    if sensor == "OSM":
-        s = np.nonzero(kc == _SAMPLE)[0]
-        if s.size and not all(ch in fr.channels for ch in CHANNELS[:4]):
-            raise InvalidDataError("OSM needs stance samples of all four channels",
-                                   field="rho_dot")
+    wrong = np.nonzero(((kc == _TD) & stance_before) | ((kc == _LO) & ~stance_before))[0]
+    if wrong.size:
+        i = int(wrong[0])
+        raise InvalidDataError("touchdown without a preceding liftoff" if kc[i] == _TD else
+                               "liftoff without a preceding touchdown", index=i, field="kind")
+    for j, ch in enumerate(CHANNELS):
+        need = np.zeros(kc.size, dtype=bool)
+        for kind in (_SAMPLE, _TD, _LO):
+            for st in (False, True):
+                if j in required_channels(kind, st, sensor):
+                    need |= (kc == kind) & (stance_before == st)
+        have = fr.present.get(ch, np.zeros(kc.size, dtype=bool))
+        missing = np.nonzero(need & ~have)[0]
+        if missing.size:
+            raise InvalidDataError("channel missing", index=int(missing[0]), field=ch)
 
 
 class SlipEKF:
@@ -378,25 +425,29 @@ class SlipEKF:
         present = {}
         for j, ch in enumerate(CHANNELS):
             if ch in frame.data:
-                v = np.asarray(frame.data[ch], dtype=float)
+                try:
+                    v = np.asarray(frame.data[ch], dtype=float)
+                except (TypeError, ValueError):
+                    raise InvalidDataError(f"not a number: {frame.data[ch]!r}",
+                                           index=frame.index, field=ch) from None
                 if v.shape != ():
                     raise InvalidDataError(f"expected a scalar, got shape {v.shape}",
                                            index=frame.index, field=ch)
                 if not np.isfinite(v):
                     raise InvalidDataError("non-finite value", index=frame.index, field=ch)
                 z[j], present[ch] = float(v), True
-        _check_frame_channels(kind, present, frame.index, self.config.sensor)
-        if kind == _SAMPLE and b.stance[0]:
-            for ch in b.sample_set:
-                if not present.get(CHANNELS[ch]):
-                    raise InvalidDataError("channel missing", index=frame.index,
-                                           field=CHANNELS[ch])
+        if kind not in (_SAMPLE, _TD, _LO):
+            raise InvalidDataError(f"the SLIP EKF does not handle {frame.kind!r} frames",
+                                   index=frame.index, field="kind")
         if kind == _TD and b.stance[0]:
             raise InvalidDataError("touchdown without a preceding liftoff", index=frame.index,
                                    field="kind")
         if kind == _LO and not b.stance[0]:
             raise InvalidDataError("liftoff without a preceding touchdown", index=frame.index,
                                    field="kind")
+        for ch in required_channels(kind, bool(b.stance[0]), self.config.sensor):
+            if not present.get(CHANNELS[ch]):
+                raise InvalidDataError("channel missing", index=frame.index, field=CHANNELS[ch])
         self._t_last = frame.t
         self.stats["frames"] += 1
         t = np.array([frame.t])

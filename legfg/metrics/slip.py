@@ -14,6 +14,7 @@ import numpy as np
 from scipy.signal import butter, sosfilt, sosfilt_zi
 
 from legfg.errors import InvalidDataError
+from legfg.linalg import cholesky_small
 from legfg.models.slip import cartesian_velocity_height
 
 
@@ -26,14 +27,11 @@ def nll_gaussian(e: np.ndarray, P: np.ndarray) -> np.ndarray:
     e = np.asarray(e, dtype=float)
     P = np.asarray(P, dtype=float)
     d = e.shape[-1]
-    L = [[None] * d for _ in range(d)]
+    L = cholesky_small(P)
     y = [None] * d
     logdet = np.zeros(e.shape[:-1])
     with np.errstate(invalid="ignore", divide="ignore"):
         for i in range(d):
-            for j in range(i + 1):
-                acc = P[..., i, j] - sum((L[i][m] * L[j][m] for m in range(j)), 0.0)
-                L[i][j] = np.sqrt(acc) if i == j else acc / L[j][j]
             y[i] = (e[..., i] - sum((L[i][m] * y[m] for m in range(i)), 0.0)) / L[i][i]
             logdet = logdet + 2.0 * np.log(L[i][i])
         out = 0.5 * sum(yi**2 for yi in y) + 0.5 * (logdet + d * np.log(2 * np.pi))

@@ -141,3 +141,119 @@ def test_bad_config(ds, field, value):
     with pytest.raises(InvalidParameterError) as e:
         dataclasses.replace(cfg, **{field: value})
     assert e.value.field == field
+
+
+def flight_start(ds):
+    """The dataset from its first liftoff on, with a flight prior at the liftoff."""
+    from legfg import Dataset, FrameTable
+    from legfg.models import slip as m
+
+    fr = ds.frames
+    lo = int(np.nonzero(fr.kind_code == 2)[0][0])
+    keep = np.arange(lo + 1, len(fr))
+    table = FrameTable(fr.t[keep], fr.kind_code[keep].astype(int),
+                       {k: v[keep] for k, v in fr.channels.items()},
+                       {k: v[keep] for k, v in fr.present.items()})
+    x_lo, _ = m.stance_to_flight(ds.truth["x_liftoff"][0])
+    prior = legfg.GaussianEstimate(float(fr.t[lo]), x_lo + np.array([0, 0.02, 0, -0.03]),
+                                   np.diag([1e-4, 4e-4, 1e-4, 1e-3]), phase="flight")
+    meta = {**ds.meta, "initial_phase": "flight", "prior": prior}
+    return Dataset(table, {}, meta)
+
+
+def test_flight_prior_first_touchdown_without_liftoff_height(ds):
+    """Started in flight, the first touchdown has no liftoff height: the time of flight is
+    skipped there (not NaN), in both paths and in the filterpy reference."""
+    fl = flight_start(ds)
+    cfg = ekf_config(ds, "AAM", "ESMt")
+    res = legfg.run(SlipEKF(cfg), fl)
+    assert np.isfinite(res.means()).all()
+    means, covs = run_filterpy_ekf(fl, cfg)
+    np.testing.assert_allclose(res.means(), means, atol=1e-9, rtol=0)
+    got = {}
+    run_batch([fl], [cfg], observer=lambda r, j, x, P, s: got.update(zip(j.tolist(), x)))
+    for j, x in got.items():
+        np.testing.assert_allclose(x, res.estimates[j].mean, atol=1e-9, rtol=0)
+
+
+def test_batch_names_the_offending_frame(ds):
+    from legfg import Dataset, FrameTable
+
+    fr = ds.frames
+    cfg = ekf_config(ds, "AAM", "ESMt")
+    stance_samples = np.nonzero((fr.kind_code == 0) & fr.present["rho"])[0]
+    bad_i = int(stance_samples[7])
+    present = {k: v.copy() for k, v in fr.present.items()}
+    present["theta_dot"][bad_i] = False
+    tds = np.nonzero(fr.kind_code == 1)[0]
+    present["t_flight"][tds[-1]] = False
+    bad = Dataset(FrameTable(fr.t, fr.kind_code.astype(int), fr.channels, present), ds.truth,
+                  ds.meta)
+    for runner in (lambda: run_batch([bad], [cfg]), lambda: legfg.run(SlipEKF(cfg), bad)):
+        with pytest.raises(InvalidDataError) as e:
+            runner()
+        assert (e.value.index, e.value.field) == (bad_i, "theta_dot")
+    present["theta_dot"][bad_i] = True
+    bad = Dataset(FrameTable(fr.t, fr.kind_code.astype(int), fr.channels, present), ds.truth,
+                  ds.meta)
+    with pytest.raises(InvalidDataError) as e:
+        run_batch([bad], [cfg])
+    assert (e.value.index, e.value.field) == (int(tds[-1]), "t_flight")
+    # a stance prior followed by a touchdown
+    wrong = flight_start(ds)
+    with pytest.raises(InvalidDataError) as e:
+        run_batch([wrong], [cfg], [ds.meta["prior"].__class__(
+            wrong.meta["prior"].t, ds.meta["x0"], np.eye(4) * 1e-4, phase="stance")])
+    assert e.value.field == "kind" and "preceding liftoff" in str(e.value)
+
+
+def test_bad_prior_is_a_typed_error(ds):
+    cfg = ekf_config(ds, "AAM", "RSM")
+    p = ds.meta["prior"]
+    for cov in (-np.eye(4), np.triu(np.ones((4, 4)))):
+        with pytest.raises(InvalidDataError) as e:
+            legfg.run(SlipEKF(cfg), ds, dataclasses.replace(p, cov=cov))
+        assert e.value.field == "prior.cov"
+
+
+def test_non_numeric_config_is_a_typed_error(ds):
+    cfg = ekf_config(ds, "AAM", "RSM")
+    for field, value in (("k", "100"), ("T", None), ("rho_lo", 5.0)):
+        with pytest.raises(InvalidParameterError) as e:
+            dataclasses.replace(cfg, **{field: value})
+        assert e.value.field == field
+
+
+def test_damped_leg_with_its_rest_length_switch():
+    """On a damped plant the EKF with the damped AAM and the controller's liftoff rest length
+    tracks the state; ignoring the rest-length switch is clearly worse."""
+    from legfg.bench.slip_table1 import plant_leg
+
+    ds = make(SlipHopperConfig(k=100.0, c=2.0, freq_hz=200.0, n_steps=4, rhodot_err=0.1), 2)
+    leg = plant_leg(ds)
+    assert leg["rho_lo"] > 1.0  # energy injected by a longer leg after compression
+
+    def es_of(leg):
+        Q = calibrate_process_noise(ds, "AAM", **leg)
+        cfg = SlipEKFConfig("AAM", "ESM", T=ds.meta["T"], Q=Q, sigma=ds.meta["sigma"], **leg)
+        res = legfg.run(SlipEKF(cfg), ds)
+        s = ds.frames.kind_code[res.frame_index] == 0
+        st = np.array([e.phase == "stance" for e in res.estimates])[s]
+        ct = ds.truth["x_cart"][:, 1:]
+        return es(error_series(res.means()[s], res.covs()[s], st, ct, np.abs(ct).max(0))[0])
+
+    good = es_of(leg)
+    assert good < 5.0
+    assert es_of({**leg, "rho_lo": None}) > 2 * good
+
+
+def test_sample_instant_events_batch_equals_single():
+    ds = make(SlipHopperConfig(k=70.0, freq_hz=120.0, n_steps=3, event_timing="sample"), 4)
+    cfg = ekf_config(ds, "AAM", "ESMt")
+    res = legfg.run(SlipEKF(cfg), ds)
+    assert np.isfinite(res.means()).all()
+    got = {}
+    run_batch([ds], [cfg], observer=lambda r, j, x, P, s: got.update(zip(j.tolist(), x)))
+    assert len(got) == (ds.frames.kind_code == 0).sum()
+    for j, x in got.items():
+        np.testing.assert_allclose(x, res.estimates[j].mean, atol=1e-9, rtol=0)

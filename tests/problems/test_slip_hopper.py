@@ -43,9 +43,14 @@ def test_truth_conserves_energy_and_matches_an_independent_integration(ds):
 
 def test_events_are_the_hybrid_guards(ds):
     tr = ds.truth
-    # liftoff at full extension (undamped), touchdown at z = cos(theta_td)
+    # liftoff at full extension (undamped)
     np.testing.assert_allclose(tr["x_liftoff"][:, 2], 1.0, atol=1e-10)
-    np.testing.assert_allclose(tr["x_touchdown"][:, 2], 1.0, atol=1e-12)
+    # touchdown when the ballistic flight from the previous liftoff reaches z = cos(theta_td)
+    lo = slip.stance_to_flight(tr["x_liftoff"][:-1])[0]
+    tf = tr["t_touchdown"] - tr["t_liftoff"][:-1]
+    z_td = lo[:, 2] + lo[:, 3] * tf - 0.5 * tf**2
+    np.testing.assert_allclose(z_td, np.cos(tr["x_touchdown"][:, 0]), atol=1e-9)
+    assert np.all(lo[:, 3] - tf < 0)  # descending
     # flight samples are ballistic between liftoff and the next touchdown
     fl = ~tr["stance"]
     i = np.nonzero(fl)[0]
@@ -99,15 +104,18 @@ def test_reproducible_from_seed():
     assert not np.array_equal(a.frames.channels["theta"], c.frames.channels["theta"])
 
 
-def test_frames_alternate_events_and_start_in_stance(ds):
+def test_window_has_one_event_pair_per_stride(ds):
     kinds = [k for k in ds.frames.kinds() if k != "sample"]
-    assert kinds[0] == "liftoff"
-    assert all(a != b for a, b in zip(kinds, kinds[1:]))
+    assert kinds[0] == "liftoff" and kinds.count("liftoff") == CFG.n_steps
+    assert kinds.count("touchdown") == CFG.n_steps - 1
     assert ds.meta["prior"].phase == "stance" and ds.frames.t[0] > ds.meta["t0"]
+    np.testing.assert_allclose(ds.meta["prior"].mean[:3], ds.meta["x0"][:3])
 
 
 @pytest.mark.parametrize("field,value", [("k", 0.0), ("k", -3.0), ("freq_hz", 0.0),
-                                         ("apex_z", 0.9), ("c", 30.0), ("k", float("nan"))])
+                                         ("apex_z", 0.9), ("c", 30.0), ("k", float("nan")),
+                                         ("k", "100"), ("n_steps", 2.5), ("atol", 0.0),
+                                         ("event_timing", "late")])
 def test_impossible_parameters_are_typed_errors(field, value):
     with pytest.raises(InvalidParameterError) as e:
         SlipHopperConfig(**{field: value})
