@@ -43,7 +43,7 @@ MOTIONS = ("CAM", "AAM")
 SENSORS = ("OSM", "RSM", "ESM", "ESMt")
 #: measurement channel order of the packed frame arrays
 CHANNELS = ("theta", "theta_dot", "rho", "rho_dot", "t_flight")
-_SAMPLE_SET = {"OSM": (0, 1, 2, 3), "RSM": (0, 1), "ESM": (0, 1), "ESMt": (0, 1)}
+_SAMPLE_SET = {"OSM": slip.OSM, "RSM": slip.RSM, "ESM": slip.RSM, "ESMt": slip.RSM}
 _TOUCHDOWN_SET = {"OSM": (1, 2, 3), "RSM": (1,), "ESM": (1, 2), "ESMt": (1, 2, 4)}
 _SAMPLE, _TD, _LO = (FRAME_KINDS.index(k) for k in ("sample", "touchdown", "liftoff"))
 Q_FLOOR = 1e-12
@@ -242,19 +242,19 @@ class _Batch:
         if n == 0 or m == 0:
             return
         x, P = self.x[r], self.P[r]
+        lin = channels[channels < 4]  # stance-state components: OSM/RSM/ESM sensors
+        h_lin, H_lin = slip.state_measurement(x, lin)
         H = np.zeros((n, m, 4))
         h = np.empty((n, m))
         R = np.zeros((n, m, m))
-        for j, ch in enumerate(channels):
-            if ch < 4:
-                H[:, j, ch] = 1.0
-                h[:, j] = x[:, ch]
-                R[:, j, j] = self.sig[r, ch] ** 2
-            else:
-                tf, Jtf, Jz = slip.time_of_flight(x, self.z_lo[r])
-                H[:, j] = Jtf
-                h[:, j] = tf
-                R[:, j, j] = self.sig[r, 4] ** 2 + Jz**2 * self.var_z_lo[r]
+        rows = np.nonzero(channels < 4)[0]
+        H[:, rows], h[:, rows] = H_lin, h_lin
+        R[:, rows, rows] = self.sig[r][:, lin] ** 2
+        for j in np.nonzero(channels == 4)[0]:  # time of flight (ESMt)
+            tf, Jtf, Jz = slip.time_of_flight(x, self.z_lo[r])
+            H[:, j] = Jtf
+            h[:, j] = tf
+            R[:, j, j] = self.sig[r, 4] ** 2 + Jz**2 * self.var_z_lo[r]
         self.x[r], self.P[r], _ = kalman_update(x, P, z[:, channels] - h, H, R)
 
 

@@ -301,6 +301,23 @@ def flight_to_stance(x: np.ndarray, theta) -> tuple[np.ndarray, np.ndarray, np.n
 # --------------------------------------------------------------------------------------------
 # Sensor models
 # --------------------------------------------------------------------------------------------
+#: stance-state components each sensor suite measures (seed 000): OSM the full state, RSM the
+#: leg angle and its rate; ESM adds the leg length at touchdown, ESMt also the time of flight.
+OSM = (0, 1, 2, 3)
+RSM = (0, 1)
+ESM_TOUCHDOWN = (0, 1, 2)
+
+
+def state_measurement(x: np.ndarray, components) -> tuple[np.ndarray, np.ndarray]:
+    """Linear sensor model ``z = H x`` selecting stance-state ``components`` (OSM, RSM, the
+    ESM touchdown leg length).  Returns ``(z, H)`` with ``H`` of shape ``(..., m, 4)``."""
+    x = np.asarray(x, dtype=float)
+    idx = np.asarray(components, dtype=int)
+    H = np.zeros(x.shape[:-1] + (idx.size, 4))
+    H[..., np.arange(idx.size), idx] = 1.0
+    return x[..., idx], H
+
+
 def time_of_flight(x_td: np.ndarray, z_lo) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Time of flight predicted from the stance state at touchdown (ESMt sensor).
 

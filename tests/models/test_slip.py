@@ -229,3 +229,17 @@ def test_structured_flight_covariance_equals_dense_product():
     _, F = slip.flight_predict(np.zeros((30, 4)), dt)
     np.testing.assert_allclose(slip.flight_propagate_cov(P, dt), F @ P @ np.swapaxes(F, 1, 2),
                                atol=1e-12)
+
+
+def test_linear_sensor_models():
+    rng = np.random.default_rng(8)
+    for x in stance_points(rng):
+        for comps in (slip.OSM, slip.RSM, slip.ESM_TOUCHDOWN, (1, 2)):
+            z, H = slip.state_measurement(x, comps)
+            np.testing.assert_array_equal(z, x[list(comps)])
+            Hn = numeric_jacobian(lambda v: slip.state_measurement(v, comps)[0], x)
+            np.testing.assert_allclose(H, Hn, atol=1e-9)
+    X = rng.normal(size=(5, 4))
+    z, H = slip.state_measurement(X, slip.RSM)
+    assert z.shape == (5, 2) and H.shape == (5, 2, 4)
+    np.testing.assert_allclose(np.einsum("nij,nj->ni", H, X), z)
