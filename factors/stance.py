@@ -1,0 +1,36 @@
+"""Stance transition between consecutive stance states: ``e = g(x_i, dt) - x_j`` with ``g``
+the AAM (seed 000 eqs. (7)-(15), damped extension) or the CAM (eq. (6)), the same
+functions the EKF uses.  The rest length is ``rho_r`` while compressing (``rho_dot_i < 0``)
+and ``rho_lo`` after, as in :func:`legfg.filters.slip_ekf.rest_length` (with
+``rho_lo != rho_r`` the transition jumps at ``rho_dot_i = 0``, the bottom of the stance)."""
+
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+
+from legfg.errors import InvalidParameterError
+from legfg.factors.base import custom_factor
+from legfg.models import slip
+
+_MINUS_I = -np.eye(4)
+MODELS = {"AAM": slip.aam_predict, "CAM": slip.cam_predict}
+
+
+def stance_factor(key_i: int, key_j: int, dt: float, k: float,
+                  noise: gtsam.noiseModel.Base, model: str = "AAM", c: float = 0.0,
+                  rho_r: float = 1.0, rho_lo: float | None = None) -> gtsam.CustomFactor:
+    """Stance state ``[theta, theta_dot, rho, rho_dot]`` at ``key_i`` to ``key_j``."""
+    if model not in MODELS:
+        raise InvalidParameterError(f"unknown stance model {model!r}", field="model")
+    if not (np.isfinite(k) and k > 0):
+        raise InvalidParameterError(f"must be > 0, got {k!r}", field="k")
+    fn = MODELS[model]
+    dt, rho_lo = float(dt), rho_r if rho_lo is None else rho_lo
+
+    def residual(xs):
+        x = xs[0]
+        pred, F = fn(x, dt, k, c, rho_r if x[3] < 0 else rho_lo)
+        return pred - xs[1], [F, _MINUS_I]
+
+    return custom_factor(noise, [key_i, key_j], residual)

@@ -1,0 +1,53 @@
+"""legfg.factors.stance"""
+
+import gtsam
+import numpy as np
+import pytest
+
+from legfg.errors import InvalidParameterError
+from legfg.factors.stance import stance_factor
+from legfg.keys import state_key
+from legfg.models import slip
+from tests.factors.conftest import check_jacobians, stance_points, values_of
+
+NOISE = gtsam.noiseModel.Isotropic.Sigma(4, 1e-4)
+
+
+@pytest.mark.parametrize("model", ["AAM", "CAM"])
+@pytest.mark.parametrize("c", [0.0, 1.5])
+def test_jacobians(model, c):
+    rng = np.random.default_rng(1)
+    for x in stance_points(rng):
+        # one rest length; a rest-length switch (rho_lo != rho_r) makes the transition
+        # discontinuous at rho_dot = 0, where no derivative exists
+        f = stance_factor(state_key(0), state_key(1), 0.0313, 90.0, NOISE, model, c)
+        check_jacobians(f, values_of(x, x + rng.normal(size=4) * 0.01))
+        if abs(x[3]) > 1e-3:
+            f = stance_factor(state_key(0), state_key(1), 0.0313, 90.0, NOISE, model, c,
+                              rho_r=1.0, rho_lo=1.03)
+            check_jacobians(f, values_of(x, x + rng.normal(size=4) * 0.01))
+
+
+def test_error_is_the_model_and_small_on_exact_data(truth_ds):
+    tr, k = truth_ds.truth, truth_ds.meta["config"]["k"]
+    i = np.nonzero(tr["stance"][:-1] & tr["stance"][1:])[0][5]
+    dt = tr["t"][i + 1] - tr["t"][i]
+    f = stance_factor(state_key(0), state_key(1), dt, k, NOISE)
+    pred, _ = slip.aam_predict(tr["x"][i], dt, k)
+    np.testing.assert_allclose(f.unwhitenedError(values_of(tr["x"][i], pred)), 0, atol=1e-14)
+    e = f.unwhitenedError(values_of(tr["x"][i], tr["x"][i + 1]))
+    # the AAM's one-step error at 300 Hz: tiny in theta and rho; in theta_dot it is the
+    # neglected gravity torque sin(theta)/rho over dt (SLIP_EQUATIONS.md)
+    th, r = tr["x"][i][0], tr["x"][i][2]
+    assert abs(e[0]) < 1e-4 and abs(e[2]) < 1e-5
+    assert abs(e[1]) <= 1.2 * abs(np.sin(th)) / r * dt + 1e-6
+    r = e / 1e-4
+    assert f.error(values_of(tr["x"][i], tr["x"][i + 1])) == pytest.approx(0.5 * r @ r)
+
+
+def test_bad_parameters():
+    for kw in ({"model": "XYZ"}, {"k": 0.0}):
+        args = {"key_i": state_key(0), "key_j": state_key(1), "dt": 0.01, "k": 50.0,
+                "noise": NOISE, **kw}
+        with pytest.raises(InvalidParameterError):
+            stance_factor(**args)
