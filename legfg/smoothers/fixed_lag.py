@@ -1,0 +1,137 @@
+"""A fixed-lag smoother as an :class:`legfg.types.Estimator`.
+
+The problem-specific part is a *graph builder* with two methods:
+
+- ``reset(prior) -> GraphUpdate``: the first variable, its prior factor and time stamp;
+- ``add(frame) -> GraphUpdate``: the variables and factors a frame brings (possibly none).
+
+A :class:`GraphUpdate` also names the variable whose estimate ``step`` returns (``key``) and
+may carry ``predict``, a function mapping that variable's (mean, covariance) to the frame's
+estimate when the frame adds no variable of its own (a flight sample bridged by one ballistic
+factor, say).  The smoother owns everything else: the gtsam smoother, time stamps, the lag,
+the record of smoothed estimates as variables leave the window, and recovery from a gtsam
+linear-system failure.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import gtsam
+import numpy as np
+
+from legfg.errors import InvalidParameterError
+from legfg.types import Frame, GaussianEstimate
+
+
+@dataclass
+class GraphUpdate:
+    factors: list = field(default_factory=list)
+    values: dict = field(default_factory=dict)  # key -> initial vector
+    timestamps: dict = field(default_factory=dict)  # key -> time
+    key: int | None = None  # whose estimate step() returns
+    predict: Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]] | None = None
+    phase: str | None = None
+    record: list = field(default_factory=list)  # (key, t, frame index) for the smoothed record
+
+
+class FixedLagSmoother:
+    """Fixed-lag smoothing over a graph builder.
+
+    lag : window length in the problem's time unit.
+    kind : "incremental" (gtsam IncrementalFixedLagSmoother, iSAM2; default) or "batch"
+        (BatchFixedLagSmoother, Levenberg-Marquardt over the window).
+    qr : use QR factorisation in iSAM2 (needed when some noise sigmas are ~1e-6 or less).
+    relinearize_threshold, relinearize_skip : iSAM2 relinearisation settings.
+    """
+
+    def __init__(self, builder, lag: float, kind: str = "incremental", qr: bool = True,
+                 relinearize_threshold: float = 1e-3, relinearize_skip: int = 1):
+        if not (np.isfinite(lag) and lag > 0):
+            raise InvalidParameterError(f"must be > 0, got {lag!r}", field="lag")
+        if kind not in ("incremental", "batch"):
+            raise InvalidParameterError(f"unknown smoother {kind!r}", field="kind")
+        self.builder, self.lag, self.kind = builder, float(lag), kind
+        self._qr, self._thr, self._skip = qr, relinearize_threshold, relinearize_skip
+        self.smoothed: dict[int, GaussianEstimate] = {}  # frame index -> lagged estimate
+        self.stats: dict = {}
+
+    # -- gtsam plumbing -------------------------------------------------------------------
+    def _new_smoother(self):
+        if self.kind == "batch":
+            return gtsam.BatchFixedLagSmoother(self.lag)
+        p = gtsam.ISAM2Params()
+        if self._qr:
+            p.setFactorization("QR")
+        p.setRelinearizeThreshold(self._thr)
+        p.relinearizeSkip = self._skip
+        return gtsam.IncrementalFixedLagSmoother(self.lag, p)
+
+    def _push(self, upd: GraphUpdate) -> None:
+        graph = gtsam.NonlinearFactorGraph()
+        for f in upd.factors:
+            graph.add(f)
+        values = gtsam.Values()
+        for k, v in upd.values.items():
+            values.insert(k, np.asarray(v, dtype=float))
+        self._smoother.update(graph, values, dict(upd.timestamps))
+        self._t_now = max([self._t_now, *upd.timestamps.values()])
+
+    def _estimate(self, key: int) -> tuple[np.ndarray, np.ndarray]:
+        mean = self._smoother.calculateEstimate().atVector(key)
+        if self.kind == "incremental":
+            cov = self._smoother.marginalCovariance(key)
+        else:
+            marg = gtsam.Marginals(self._smoother.getFactors(),
+                                   self._smoother.calculateEstimate())
+            cov = marg.marginalCovariance(key)
+        return np.asarray(mean), np.asarray(cov)
+
+    # -- Estimator interface ---------------------------------------------------------------
+    def reset(self, prior: GaussianEstimate) -> None:
+        self._smoother = self._new_smoother()
+        self._t_now = -np.inf
+        self._window: deque = deque()
+        self.smoothed = {}
+        self.stats = {"frames": 0, "recoveries": 0, "failures": []}
+        upd = self.builder.reset(prior)
+        self._push(upd)
+        self._current = upd
+
+    def step(self, frame: Frame) -> GaussianEstimate | None:
+        upd = self.builder.add(frame)
+        self.stats["frames"] += 1
+        if upd.factors or upd.values:
+            self._record_leaving(max([self._t_now, *upd.timestamps.values()]))
+            self._push(upd)
+        self._window.extend(upd.record)
+        if upd.key is None:
+            return None
+        mean, cov = self._estimate(upd.key)
+        if upd.predict is not None:
+            mean, cov = upd.predict(mean, cov)
+        return GaussianEstimate(frame.t, mean, cov, phase=upd.phase)
+
+    def _record_leaving(self, t_next: float) -> None:
+        """Keep the estimate of each recorded variable that the next update (to time
+        ``t_next``) marginalises out: its estimate with (almost) the full lag behind it."""
+        horizon = t_next - self.lag
+        while self._window and self._window[0][1] <= horizon + 1e-9 * max(1.0, abs(horizon)):
+            key, t, index, predict, phase = self._window.popleft()
+            mean, cov = self._estimate(key)
+            if predict is not None:
+                mean, cov = predict(mean, cov)
+            self.smoothed[index] = GaussianEstimate(t, mean, cov, phase=phase)
+
+    def finish(self) -> dict[int, GaussianEstimate]:
+        """Smoothed estimates of every recorded frame: those that left the window with the
+        full lag, and the rest from the final window.  Call after the last frame."""
+        while self._window:
+            key, t, index, predict, phase = self._window.popleft()
+            mean, cov = self._estimate(key)
+            if predict is not None:
+                mean, cov = predict(mean, cov)
+            self.smoothed[index] = GaussianEstimate(t, mean, cov, phase=phase)
+        return dict(sorted(self.smoothed.items()))

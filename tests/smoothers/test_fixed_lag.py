@@ -1,0 +1,69 @@
+"""legfg.smoothers.fixed_lag on a linear-Gaussian toy: with a lag covering the whole run the
+current estimate equals the Kalman filter and the final window the RTS smoother."""
+
+import numpy as np
+import pytest
+from filterpy.kalman import KalmanFilter as FPKalmanFilter
+
+import legfg
+from legfg import Dataset, FrameTable, GaussianEstimate, InvalidParameterError
+from legfg.smoothers import FixedLagSmoother, LinearGaussianBuilder
+
+
+def toy(n=40, seed=0):
+    rng = np.random.default_rng(seed)
+    d, m = 3, 1
+    F = np.array([[1, 0.1, 0.005], [0, 1, 0.1], [0, 0, 1.0]])
+    Q = np.diag([1e-4, 1e-3, 1e-2])
+    H = np.array([[1.0, 0, 0]])
+    R = np.array([[0.05]])
+    x, zs = np.zeros(d), []
+    for _ in range(n):
+        x = F @ x + rng.multivariate_normal(np.zeros(d), Q)
+        zs.append(H @ x + rng.multivariate_normal(np.zeros(m), R))
+    ds = Dataset(FrameTable(np.arange(1, n + 1) * 0.1, ["sample"] * n, {"z": np.array(zs)}))
+    return F, Q, H, R, ds, GaussianEstimate(0.0, np.zeros(d), np.eye(d))
+
+
+def filterpy_kf(F, Q, H, R, ds, prior):
+    kf = FPKalmanFilter(dim_x=3, dim_z=1)
+    kf.F, kf.Q, kf.H, kf.R, kf.x, kf.P = F, Q, H, R, prior.mean.copy(), prior.cov.copy()
+    xs, Ps = [], []
+    for fr in ds.frames:
+        kf.predict()
+        kf.update(fr.data["z"])
+        xs.append(kf.x.copy())
+        Ps.append(kf.P.copy())
+    return np.array(xs), np.array(Ps), kf
+
+
+@pytest.mark.parametrize("kind", ["incremental", "batch"])
+def test_full_lag_equals_kalman_filter_and_rts(kind):
+    F, Q, H, R, ds, prior = toy()
+    sm = FixedLagSmoother(LinearGaussianBuilder(F, Q, H, R), lag=100.0, kind=kind)
+    res = legfg.run(sm, ds, prior)
+    xs, Ps, kf = filterpy_kf(F, Q, H, R, ds, prior)
+    np.testing.assert_allclose(res.means(), xs, atol=1e-6)
+    np.testing.assert_allclose(res.covs(), Ps, atol=1e-6)
+    smoothed = sm.finish()
+    xr, Pr, _, _ = kf.rts_smoother(xs, Ps, Fs=[F] * len(xs), Qs=[Q] * len(xs))
+    np.testing.assert_allclose(np.array([e.mean for e in smoothed.values()]), xr, atol=1e-6)
+    np.testing.assert_allclose(np.array([e.cov for e in smoothed.values()]), Pr, atol=1e-6)
+
+
+def test_short_lag_smoothed_estimate_between_filter_and_rts():
+    F, Q, H, R, ds, prior = toy(n=80, seed=1)
+    sm = FixedLagSmoother(LinearGaussianBuilder(F, Q, H, R), lag=0.5)
+    res = legfg.run(sm, ds, prior)
+    xs, Ps, kf = filterpy_kf(F, Q, H, R, ds, prior)
+    np.testing.assert_allclose(res.means(), xs, atol=1e-6)  # the online estimate is the KF's
+    lagged = sm.finish()
+    # a lagged estimate has the variance of a fixed-lag smoother: below the filter's
+    for i in range(10, 60):
+        assert np.trace(lagged[i].cov) < np.trace(Ps[i]) - 1e-9
+
+
+def test_bad_lag():
+    F, Q, H, R, *_ = toy(n=2)
+    with pytest.raises(InvalidParameterError):
+        FixedLagSmoother(LinearGaussianBuilder(F, Q, H, R), lag=0.0)
