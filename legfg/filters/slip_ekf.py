@@ -392,6 +392,46 @@ def _check_dataset(d: Dataset, kc: np.ndarray, stance_before: np.ndarray, t_prio
             raise InvalidDataError("channel missing", index=int(missing[0]), field=ch)
 
 
+def read_frame(frame: Frame, stance: bool, sensor: str, t_last: float) -> tuple[int, np.ndarray]:
+    """Validate one frame for a SLIP estimator in phase ``stance`` (the rules of
+    :func:`required_channels`) and pack it: returns ``(kind code, z)`` with ``z`` one value
+    per ``CHANNELS`` entry (0 where absent).  Shared by every SLIP estimator."""
+    if not np.isfinite(frame.t):
+        raise InvalidDataError("non-finite timestamp", index=frame.index, field="t")
+    if frame.t <= t_last:
+        raise InvalidDataError(f"time {frame.t!r} not after {t_last!r}", index=frame.index,
+                               field="t")
+    if frame.kind not in ("sample", "touchdown", "liftoff"):
+        raise InvalidDataError(f"the SLIP estimators do not handle {frame.kind!r} frames",
+                               index=frame.index, field="kind")
+    kind = FRAME_KINDS.index(frame.kind)
+    z = np.zeros(len(CHANNELS))
+    present = {}
+    for j, ch in enumerate(CHANNELS):
+        if ch in frame.data:
+            try:
+                v = np.asarray(frame.data[ch], dtype=float)
+            except (TypeError, ValueError):
+                raise InvalidDataError(f"not a number: {frame.data[ch]!r}",
+                                       index=frame.index, field=ch) from None
+            if v.shape != ():
+                raise InvalidDataError(f"expected a scalar, got shape {v.shape}",
+                                       index=frame.index, field=ch)
+            if not np.isfinite(v):
+                raise InvalidDataError("non-finite value", index=frame.index, field=ch)
+            z[j], present[ch] = float(v), True
+    if kind == _TD and stance:
+        raise InvalidDataError("touchdown without a preceding liftoff", index=frame.index,
+                               field="kind")
+    if kind == _LO and not stance:
+        raise InvalidDataError("liftoff without a preceding touchdown", index=frame.index,
+                               field="kind")
+    for ch in required_channels(kind, stance, sensor):
+        if not present.get(CHANNELS[ch]):
+            raise InvalidDataError("channel missing", index=frame.index, field=CHANNELS[ch])
+    return kind, z
+
+
 class SlipEKF:
     """The SLIP EKF as an :class:`legfg.types.Estimator` (a batch of one of :func:`run_batch`).
 
@@ -413,41 +453,7 @@ class SlipEKF:
         b = self._batch
         if b is None:
             raise InvalidDataError("step() before reset()", index=frame.index)
-        if not np.isfinite(frame.t):
-            raise InvalidDataError("non-finite timestamp", index=frame.index, field="t")
-        if frame.t <= self._t_last:
-            raise InvalidDataError(f"time {frame.t!r} not after {self._t_last!r}",
-                                   index=frame.index, field="t")
-        if frame.kind not in FRAME_KINDS:
-            raise InvalidDataError(f"unknown kind {frame.kind!r}", index=frame.index, field="kind")
-        kind = FRAME_KINDS.index(frame.kind)
-        z = np.zeros(len(CHANNELS))
-        present = {}
-        for j, ch in enumerate(CHANNELS):
-            if ch in frame.data:
-                try:
-                    v = np.asarray(frame.data[ch], dtype=float)
-                except (TypeError, ValueError):
-                    raise InvalidDataError(f"not a number: {frame.data[ch]!r}",
-                                           index=frame.index, field=ch) from None
-                if v.shape != ():
-                    raise InvalidDataError(f"expected a scalar, got shape {v.shape}",
-                                           index=frame.index, field=ch)
-                if not np.isfinite(v):
-                    raise InvalidDataError("non-finite value", index=frame.index, field=ch)
-                z[j], present[ch] = float(v), True
-        if kind not in (_SAMPLE, _TD, _LO):
-            raise InvalidDataError(f"the SLIP EKF does not handle {frame.kind!r} frames",
-                                   index=frame.index, field="kind")
-        if kind == _TD and b.stance[0]:
-            raise InvalidDataError("touchdown without a preceding liftoff", index=frame.index,
-                                   field="kind")
-        if kind == _LO and not b.stance[0]:
-            raise InvalidDataError("liftoff without a preceding touchdown", index=frame.index,
-                                   field="kind")
-        for ch in required_channels(kind, bool(b.stance[0]), self.config.sensor):
-            if not present.get(CHANNELS[ch]):
-                raise InvalidDataError("channel missing", index=frame.index, field=CHANNELS[ch])
+        kind, z = read_frame(frame, bool(b.stance[0]), self.config.sensor, self._t_last)
         self._t_last = frame.t
         self.stats["frames"] += 1
         t = np.array([frame.t])

@@ -3,7 +3,9 @@
 The problem-specific part is a *graph builder* with two methods:
 
 - ``reset(prior) -> GraphUpdate``: the first variable, its prior factor and time stamp;
-- ``add(frame) -> GraphUpdate``: the variables and factors a frame brings (possibly none).
+- ``add(frame, mean_of) -> GraphUpdate``: the variables and factors a frame brings (possibly
+  none); ``mean_of(key)`` gives the current estimate of a variable in the window, for
+  initial values.
 
 A :class:`GraphUpdate` also names the variable whose estimate ``step`` returns (``key``) and
 may carry ``predict``, a function mapping that variable's (mean, covariance) to the frame's
@@ -34,7 +36,9 @@ class GraphUpdate:
     key: int | None = None  # whose estimate step() returns
     predict: Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]] | None = None
     phase: str | None = None
-    record: list = field(default_factory=list)  # (key, t, frame index) for the smoothed record
+    # (key, frame time, frame index, predict, phase) of estimates to keep as they leave the
+    # window; a record leaves with its key, whose time stamp may be earlier than the frame's
+    record: list = field(default_factory=list)
 
 
 class FixedLagSmoother:
@@ -77,10 +81,14 @@ class FixedLagSmoother:
         for k, v in upd.values.items():
             values.insert(k, np.asarray(v, dtype=float))
         self._smoother.update(graph, values, dict(upd.timestamps))
+        self._stamp.update(upd.timestamps)
         self._t_now = max([self._t_now, *upd.timestamps.values()])
 
+    def _mean(self, key: int) -> np.ndarray:
+        return np.asarray(self._smoother.calculateEstimateVector(key))
+
     def _estimate(self, key: int) -> tuple[np.ndarray, np.ndarray]:
-        mean = self._smoother.calculateEstimate().atVector(key)
+        mean = self._mean(key)
         if self.kind == "incremental":
             cov = self._smoother.marginalCovariance(key)
         else:
@@ -94,6 +102,7 @@ class FixedLagSmoother:
         self._smoother = self._new_smoother()
         self._t_now = -np.inf
         self._window: deque = deque()
+        self._stamp: dict[int, float] = {}
         self.smoothed = {}
         self.stats = {"frames": 0, "recoveries": 0, "failures": []}
         upd = self.builder.reset(prior)
@@ -101,12 +110,13 @@ class FixedLagSmoother:
         self._current = upd
 
     def step(self, frame: Frame) -> GaussianEstimate | None:
-        upd = self.builder.add(frame)
+        upd = self.builder.add(frame, self._mean)
         self.stats["frames"] += 1
         if upd.factors or upd.values:
             self._record_leaving(max([self._t_now, *upd.timestamps.values()]))
             self._push(upd)
-        self._window.extend(upd.record)
+        for key, t, index, predict, phase in upd.record:
+            self._window.append((key, self._stamp[key], index, predict, phase, t))
         if upd.key is None:
             return None
         mean, cov = self._estimate(upd.key)
@@ -119,7 +129,7 @@ class FixedLagSmoother:
         ``t_next``) marginalises out: its estimate with (almost) the full lag behind it."""
         horizon = t_next - self.lag
         while self._window and self._window[0][1] <= horizon + 1e-9 * max(1.0, abs(horizon)):
-            key, t, index, predict, phase = self._window.popleft()
+            key, _, index, predict, phase, t = self._window.popleft()
             mean, cov = self._estimate(key)
             if predict is not None:
                 mean, cov = predict(mean, cov)
@@ -129,7 +139,7 @@ class FixedLagSmoother:
         """Smoothed estimates of every recorded frame: those that left the window with the
         full lag, and the rest from the final window.  Call after the last frame."""
         while self._window:
-            key, t, index, predict, phase = self._window.popleft()
+            key, _, index, predict, phase, t = self._window.popleft()
             mean, cov = self._estimate(key)
             if predict is not None:
                 mean, cov = predict(mean, cov)

@@ -30,7 +30,7 @@ class LinearGaussianBuilder:
         return GraphUpdate([gtsam.PriorFactorVector(key, self.x_guess, noise)],
                            {key: self.x_guess}, {key: prior.t}, key)
 
-    def add(self, frame: Frame) -> GraphUpdate:
+    def add(self, frame: Frame, mean_of=None) -> GraphUpdate:
         ki, self.k = state_key(self.k), self.k + 1
         kj = state_key(self.k)
         F, H = self.F, self.H

@@ -1,0 +1,167 @@
+"""Graph builder of the SLIP fixed-lag smoother (seed 000's models and sensors as factors).
+
+Variables (stance chart ``[theta, theta_dot, rho, rho_dot]`` or flight chart
+``[y, y_dot, z, z_dot]``) are created at every stance sample and at both sides of every
+event; a whole flight is bridged by one exact ballistic factor from the liftoff to the
+touchdown, and the estimate at a flight sample is the ballistic prediction from the liftoff
+variable (as in the EKF, no measurement in flight informs the body state).
+
+Factors per frame, on the same channels as :class:`legfg.filters.slip_ekf.SlipEKF`:
+
+- stance sample: stance transition (AAM or CAM, noise ``Q dt / T``) and the suite's sample
+  reading (OSM: the state; RSM/ESM/ESMt: theta, theta_dot);
+- liftoff: stance transition to the event, the chart change to a flight variable, and for
+  ESMt the leg angle and length at liftoff (which fix the liftoff height, as in the EKF);
+- touchdown: the ballistic flight factor, the chart change to a stance variable, the
+  measured touchdown leg angle, the suite's touchdown channels (theta_dot; + rho for ESM;
+  + the time of flight, between the liftoff flight variable and the touchdown stance
+  variable, for ESMt).
+"""
+
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+
+from legfg.factors.events import liftoff_factor, touchdown_factor
+from legfg.factors.flight import flight_factor
+from legfg.factors.measurement import state_factor, time_of_flight_factor
+from legfg.factors.stance import stance_factor
+from legfg.filters.slip_ekf import (
+    _LO,
+    _SAMPLE,
+    _SAMPLE_SET,
+    _TD,
+    _TOUCHDOWN_SET,
+    CHANNELS,
+    Q_FLOOR,
+    SlipEKFConfig,
+    read_frame,
+    rest_length,
+)
+from legfg.keys import state_key
+from legfg.models import slip
+from legfg.smoothers.fixed_lag import FixedLagSmoother, GraphUpdate
+from legfg.types import Frame, GaussianEstimate
+
+CHART_SIGMA = 1e-7  # the change of chart at an event is exact; a tight Gaussian for iSAM2
+
+
+def _diag(sig: np.ndarray) -> gtsam.noiseModel.Base:
+    return gtsam.noiseModel.Diagonal.Sigmas(np.asarray(sig, dtype=float))
+
+
+class SlipGraphBuilder:
+    """Turns a SLIP frame stream into variables and factors (see the module docstring).
+
+    ``config`` is the EKF's configuration (motion and sensor models, k, c, rest lengths,
+    ``Q`` per period ``T``, sensor sigmas): the smoother and the filter see the same model.
+    """
+
+    def __init__(self, config: SlipEKFConfig):
+        self.cfg = config
+        self.sig = np.array([config.sigma[ch] for ch in CHANNELS])
+        self.rho_lo = config.rho_r if config.rho_lo is None else config.rho_lo
+        self.model = slip.aam_predict if config.motion == "AAM" else slip.cam_predict
+
+    # -- helpers --------------------------------------------------------------------------
+    def _new_key(self) -> int:
+        self.n += 1
+        return state_key(self.n)
+
+    def _q(self, dt: float) -> gtsam.noiseModel.Base:
+        return gtsam.noiseModel.Gaussian.Covariance(np.asarray(self.cfg.Q) * dt / self.cfg.T)
+
+    def _flight_predict(self, t: float):
+        t_lo, dt_floor = self.t_lo, self.cfg.T
+
+        def predict(mean, cov):
+            dt = t - t_lo
+            x, _ = slip.flight_predict(mean, dt)
+            P = slip.flight_propagate_cov(cov, dt) + np.eye(4) * Q_FLOOR * dt / dt_floor
+            return x, P
+
+        return predict
+
+    def _stance_step(self, t: float, mean_of) -> tuple[int, list, np.ndarray]:
+        """A new stance variable at ``t`` tied to the previous one by the stance model."""
+        ki, dt = self.key, t - self.t
+        x0 = mean_of(ki)
+        kj = self._new_key()
+        c = self.cfg
+        guess, _ = self.model(x0, dt, c.k, c.c, float(rest_length(x0, c.rho_r, self.rho_lo)))
+        f = stance_factor(ki, kj, dt, c.k, self._q(dt), c.motion, c.c, c.rho_r, self.rho_lo)
+        return kj, [f], guess
+
+    # -- builder protocol -----------------------------------------------------------------
+    def reset(self, prior: GaussianEstimate) -> GraphUpdate:
+        self.n = 0
+        self.key = state_key(0)
+        self.t = float(prior.t)
+        self.stance = prior.phase == "stance"
+        self.key_lo, self.t_lo = (None, None) if self.stance else (self.key, self.t)
+        mean = np.asarray(prior.mean, dtype=float)
+        noise = gtsam.noiseModel.Gaussian.Covariance(np.asarray(prior.cov, dtype=float))
+        return GraphUpdate([gtsam.PriorFactorVector(self.key, mean, noise)], {self.key: mean},
+                           {self.key: self.t}, self.key, phase=prior.phase)
+
+    def add(self, frame: Frame, mean_of) -> GraphUpdate:
+        kind, z = read_frame(frame, self.stance, self.cfg.sensor, self.t)
+        t = float(frame.t)
+        if kind == _SAMPLE and not self.stance:  # flight sample: predicted from the liftoff
+            pred = self._flight_predict(t)
+            return GraphUpdate(key=self.key_lo, predict=pred, phase="flight",
+                               record=[(self.key_lo, t, frame.index, pred, "flight")])
+        sig = self.sig
+        if kind == _SAMPLE:
+            kj, factors, guess = self._stance_step(t, mean_of)
+            comps = _SAMPLE_SET[self.cfg.sensor]
+            factors.append(state_factor(kj, comps, z[list(comps)], _diag(sig[list(comps)])))
+            self.key, self.t = kj, t
+            return GraphUpdate(factors, {kj: guess}, {kj: t}, kj, phase="stance",
+                               record=[(kj, t, frame.index, None, "stance")])
+        if kind == _LO:
+            ks, factors, guess = self._stance_step(t, mean_of)
+            if 4 in _TOUCHDOWN_SET[self.cfg.sensor]:  # ESMt: leg angle and length at liftoff
+                factors.append(state_factor(ks, (0, 2), z[[0, 2]], _diag(sig[[0, 2]])))
+            kf = self._new_key()
+            xf, _ = slip.stance_to_flight(guess)
+            factors.append(liftoff_factor(ks, kf, _diag(np.full(4, CHART_SIGMA))))
+            self.key, self.t, self.stance = kf, t, False
+            self.key_lo, self.t_lo = kf, t
+            return GraphUpdate(factors, {ks: guess, kf: xf}, {ks: t, kf: t}, kf,
+                               phase="flight")
+        # touchdown
+        assert kind == _TD
+        x_lo = mean_of(self.key_lo)
+        dt = t - self.t_lo
+        xf, _ = slip.flight_predict(x_lo, dt)
+        kf, ks = self._new_key(), self._new_key()
+        xs, _, _ = slip.flight_to_stance(xf, z[0])
+        floor = _diag(np.full(4, np.sqrt(Q_FLOOR * dt / self.cfg.T)))
+        factors = [
+            flight_factor(self.key_lo, kf, dt, floor),
+            touchdown_factor(kf, ks, _diag(np.full(3, CHART_SIGMA))),
+            state_factor(ks, (0,), z[[0]], _diag(sig[[0]])),
+        ]
+        lin = [c for c in _TOUCHDOWN_SET[self.cfg.sensor] if c < 4]
+        factors.append(state_factor(ks, lin, z[lin], _diag(sig[lin])))
+        if 4 in _TOUCHDOWN_SET[self.cfg.sensor] and self.key_lo is not None and \
+                self.t_lo is not None and self._liftoff_seen:
+            factors.append(time_of_flight_factor(self.key_lo, ks, z[4], _diag(sig[[4]])))
+        self.key, self.t, self.stance = ks, t, True
+        return GraphUpdate(factors, {kf: xf, ks: xs}, {kf: t, ks: t}, ks, phase="stance")
+
+    @property
+    def _liftoff_seen(self) -> bool:
+        """True when the liftoff variable came from a liftoff frame (not from a flight
+        prior), so that its height is informed by the liftoff leg readings."""
+        return self.key_lo != state_key(0) or self.stance
+
+
+def slip_smoother(config: SlipEKFConfig, lag: float, kind: str = "incremental",
+                  **kwargs) -> FixedLagSmoother:
+    """The SLIP fixed-lag smoother: :class:`SlipGraphBuilder` in a
+    :class:`~legfg.smoothers.fixed_lag.FixedLagSmoother` with lag ``lag`` (dimensionless
+    time; e.g. one stride period)."""
+    return FixedLagSmoother(SlipGraphBuilder(config), lag, kind, **kwargs)

@@ -1,0 +1,60 @@
+"""legfg.smoothers.slip: the SLIP fixed-lag smoother on the EKF's data and models."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+import legfg
+from legfg import InvalidDataError
+from legfg.bench.slip_table1 import paper_prior, plant_leg
+from legfg.filters import SlipEKF, SlipEKFConfig, calibrate_process_noise
+from legfg.metrics import error_series, es
+from legfg.problems.slip_hopper import SlipHopperConfig, simulate
+from legfg.smoothers.slip import slip_smoother
+
+
+@pytest.fixture(scope="module")
+def setup():
+    ds = simulate(SlipHopperConfig(k=100.0, freq_hz=100.0, n_steps=4, rhodot_err=0.2),
+                  np.random.default_rng(0))
+    leg = plant_leg(ds)
+    Q = calibrate_process_noise(ds, "AAM", **leg)
+    cfg = SlipEKFConfig("AAM", "ESMt", T=ds.meta["T"], Q=Q, sigma=ds.meta["sigma"], **leg)
+    return ds, cfg, paper_prior(ds, Q)
+
+
+def score(ds, estimates, index):
+    s = ds.frames.kind_code[index] == 0
+    X = np.array([e.mean for e in estimates])[s]
+    P = np.array([e.cov for e in estimates])[s]
+    st = np.array([e.phase == "stance" for e in estimates])[s]
+    ct = ds.truth["x_cart"][:, 1:]
+    assert s.sum() == ct.shape[0]
+    return es(error_series(X, P, st, ct, np.abs(ct).max(0))[0])
+
+
+def test_online_matches_the_ekf_and_the_lagged_estimate_is_better(setup):
+    ds, cfg, prior = setup
+    ekf = legfg.run(SlipEKF(cfg), ds, prior)
+    sm = slip_smoother(cfg, lag=ds.meta["stride_period"])
+    res = legfg.run(sm, ds, prior)
+    assert res.frame_index.size == len(ds.frames)
+    es_ekf = score(ds, ekf.estimates, ekf.frame_index)
+    es_on = score(ds, res.estimates, res.frame_index)
+    smoothed = sm.finish()
+    es_sm = score(ds, list(smoothed.values()), np.array(list(smoothed)))
+    assert abs(es_on - es_ekf) < 0.1 * es_ekf  # with an accurate AAM, little to relinearize
+    assert es_sm < 0.6 * es_on  # the lag pays
+
+
+def test_bad_frames_are_typed_errors(setup):
+    ds, cfg, prior = setup
+    frames = list(ds.frames)
+    frames[4] = dataclasses.replace(frames[4], data={**frames[4].data, "theta_dot": np.inf})
+    sm = slip_smoother(cfg, lag=1.0)
+    sm.reset(prior)
+    with pytest.raises(InvalidDataError) as e:
+        for fr in frames:
+            sm.step(fr)
+    assert (e.value.index, e.value.field) == (4, "theta_dot")
