@@ -23,6 +23,8 @@ point), horizontal velocity, height and vertical velocity.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 STANCE_NAMES = ("theta", "theta_dot", "rho", "rho_dot")
@@ -160,81 +162,74 @@ def aam_predict(x: np.ndarray, dt, k, c=0.0, rho_r=1.0) -> tuple[np.ndarray, np.
     Returns ``(X(dt), dX(dt)/dX0)`` with the Jacobian derived analytically by the chain rule.
     """
     x = np.asarray(x, dtype=float)
-    t = np.asarray(dt, dtype=float)
-    th0, thd0, r0, rd0 = np.moveaxis(x, -1, 0)
-    zero = np.zeros_like(th0 + t + np.asarray(k, dtype=float) + np.asarray(c, dtype=float))
-    sig = 0.5 * np.asarray(c, dtype=float) + zero
-    th0, thd0, r0, rd0 = th0 + zero, thd0 + zero, r0 + zero, rd0 + zero
-    # d/d(theta_dot0, rho0, rho_dot0) of each intermediate, as 3-vectors in the last axis.
-    e_thd = np.stack([1.0 + zero, zero, zero], -1)
-    e_r = np.stack([zero, 1.0 + zero, zero], -1)
-    e_rd = np.stack([zero, zero, 1.0 + zero], -1)
-
+    scalar = x.ndim == 1 and all(np.ndim(v) == 0 for v in (dt, k, c, rho_r))
+    if scalar:  # one state: plain floats and the math module (same equations, ~20x faster)
+        xp = math
+        th0, thd0, r0, rd0 = (float(v) for v in x)
+        t, k, c, rho_r = float(dt), float(k), float(c), float(rho_r)
+    else:
+        xp = np
+        zero = np.zeros(np.broadcast_shapes(x.shape[:-1], np.shape(dt), np.shape(k),
+                                            np.shape(c), np.shape(rho_r)))
+        th0, thd0, r0, rd0 = (v + zero for v in np.moveaxis(x, -1, 0))
+        t, k, c, rho_r = (np.asarray(v, dtype=float) + zero for v in (dt, k, c, rho_r))
+    sig = 0.5 * c
     p = r0**2 * thd0
-    dp = (r0**2)[..., None] * e_thd + (2 * r0 * thd0)[..., None] * e_r
     W = k + 3 * p**2 / r0**4
-    dW = (6 * p / r0**4)[..., None] * dp + (-12 * p**2 / r0**5)[..., None] * e_r
     F = k * rho_r - 1 + 4 * p**2 / r0**3
-    dF = (8 * p / r0**3)[..., None] * dp + (-12 * p**2 / r0**4)[..., None] * e_r
     q = F / W
-    dq = (dF - q[..., None] * dW) / W[..., None]
     A = r0 - q
-    dA = e_r - dq
-    wd = np.sqrt(W - sig**2)
-    dwd = dW / (2 * wd)[..., None]
+    wd = xp.sqrt(W - sig**2)
     B = (rd0 + sig * A) / wd
-    sigx = sig[..., None]
-    dB = (e_rd + sigx * dA) / wd[..., None] - (B / wd)[..., None] * dwd
-    E = np.exp(-sig * t)
-    C, S = np.cos(wd * t), np.sin(wd * t)
-    tt = (t + zero)[..., None]
-    dC = -(S[..., None] * tt) * dwd
-    dS = (C[..., None] * tt) * dwd
-    Ex = E[..., None]
-
+    E = xp.exp(-sig * t)
+    C, S = xp.cos(wd * t), xp.sin(wd * t)
     rho = q + E * (A * C + B * S)
-    drho = dq + Ex * (
-        dA * C[..., None] + A[..., None] * dC + dB * S[..., None] + B[..., None] * dS
-    )
-    P1 = wd * B - sig * A
-    P2 = wd * A + sig * B
-    dP1 = dwd * B[..., None] + wd[..., None] * dB - sigx * dA
-    dP2 = dwd * A[..., None] + wd[..., None] * dA + sigx * dB
+    P1, P2 = wd * B - sig * A, wd * A + sig * B
     rhod = E * (P1 * C - P2 * S)
-    drhod = Ex * (dP1 * C[..., None] + P1[..., None] * dC - dP2 * S[..., None] - P2[..., None] * dS)
-
-    a = 3 * p / r0**2
-    da = (3 / r0**2)[..., None] * dp + (-6 * p / r0**3)[..., None] * e_r
-    b = 2 * p / r0**3
-    db = (2 / r0**3)[..., None] * dp + (-6 * p / r0**4)[..., None] * e_r
+    a, b = 3 * p / r0**2, 2 * p / r0**3
     thd = a - b * rho
-    dthd = da - db * rho[..., None] - b[..., None] * drho
-
-    G1 = -sig * C + wd * S
-    G2 = sig * S + wd * C
+    G1, G2 = -sig * C + wd * S, sig * S + wd * C
     N = E * (A * G1 - B * G2) + sig * A + wd * B
-    dG1 = -sigx * dC + dwd * S[..., None] + wd[..., None] * dS
-    dG2 = sigx * dS + dwd * C[..., None] + wd[..., None] * dC
-    dN = (
-        Ex * (dA * G1[..., None] + A[..., None] * dG1 - dB * G2[..., None] - B[..., None] * dG2)
-        + sigx * dA
-        + dwd * B[..., None]
-        + wd[..., None] * dB
-    )
     integ = N / W
-    dinteg = (dN - integ[..., None] * dW) / W[..., None]
     th = th0 + (a - b * q) * t - b * integ
-    dth = tt * (da - db * q[..., None] - b[..., None] * dq) - db * integ[..., None] - (
-        b[..., None] * dinteg
-    )
-
+    # partial derivatives with respect to (theta_dot0, rho0, rho_dot0), by the chain rule
+    cols = []
+    for i in (1, 2, 3):
+        e_r, e_rd = float(i == 2), float(i == 3)
+        p_i = r0**2 if i == 1 else (2 * r0 * thd0 if i == 2 else 0.0)
+        W_i = 6 * p * p_i / r0**4 - e_r * 12 * p**2 / r0**5
+        F_i = 8 * p * p_i / r0**3 - e_r * 12 * p**2 / r0**4
+        q_i = (F_i - q * W_i) / W
+        A_i = e_r - q_i
+        wd_i = W_i / (2 * wd)
+        B_i = (e_rd + sig * A_i) / wd - B * wd_i / wd
+        C_i, S_i = -S * t * wd_i, C * t * wd_i
+        rho_i = q_i + E * (A_i * C + A * C_i + B_i * S + B * S_i)
+        P1_i = wd_i * B + wd * B_i - sig * A_i
+        P2_i = wd_i * A + wd * A_i + sig * B_i
+        rhod_i = E * (P1_i * C + P1 * C_i - P2_i * S - P2 * S_i)
+        a_i = 3 * p_i / r0**2 - e_r * 6 * p / r0**3
+        b_i = 2 * p_i / r0**3 - e_r * 6 * p / r0**4
+        thd_i = a_i - b_i * rho - b * rho_i
+        G1_i = -sig * C_i + wd_i * S + wd * S_i
+        G2_i = sig * S_i + wd_i * C + wd * C_i
+        N_i = E * (A_i * G1 + A * G1_i - B_i * G2 - B * G2_i) + sig * A_i + wd_i * B + wd * B_i
+        I_i = (N_i - integ * W_i) / W
+        th_i = t * (a_i - b_i * q - b * q_i) - b_i * integ - b * I_i
+        cols.append((th_i, thd_i, rho_i, rhod_i))
+    if scalar:
+        out = np.array([th, thd, rho, rhod])
+        J = np.array([[1.0, cols[0][0], cols[1][0], cols[2][0]],
+                      [0.0, cols[0][1], cols[1][1], cols[2][1]],
+                      [0.0, cols[0][2], cols[1][2], cols[2][2]],
+                      [0.0, cols[0][3], cols[1][3], cols[2][3]]])
+        return out, J
     out = np.stack([th, thd, rho, rhod], axis=-1)
     J = np.zeros(out.shape + (4,))
     J[..., 0, 0] = 1.0
-    J[..., 0, 1:] = dth
-    J[..., 1, 1:] = dthd
-    J[..., 2, 1:] = drho
-    J[..., 3, 1:] = drhod
+    for j, col in enumerate(cols, start=1):
+        for row in range(4):
+            J[..., row, j] = col[row]
     return out, J
 
 

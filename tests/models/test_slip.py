@@ -109,9 +109,9 @@ def test_batched_calls_equal_single_calls():
     for fn in (slip.aam_predict, slip.cam_predict):
         v, J = fn(X, dt, k, 0.3)
         for i in range(len(X)):
-            vi, Ji = fn(X[i], dt[i], k[i], 0.3)
-            np.testing.assert_array_equal(v[i], vi)
-            np.testing.assert_array_equal(J[i], Ji)
+            vi, Ji = fn(X[i], dt[i], k[i], 0.3)  # the scalar path (math module) for AAM
+            np.testing.assert_allclose(v[i], vi, rtol=1e-13, atol=1e-13)
+            np.testing.assert_allclose(J[i], Ji, rtol=1e-12, atol=1e-12)
 
 
 # --------------------------------------------------------------------------------------
