@@ -82,6 +82,12 @@ def leg_force(x: np.ndarray, k, c=0.0, rho_r=1.0) -> np.ndarray:
 def flight_predict(x: np.ndarray, dt) -> tuple[np.ndarray, np.ndarray]:
     """Exact ballistic flight over ``dt``, seed 000 eq. (5): ``X_n = Phi X_{n-1} + u``."""
     x = np.asarray(x, dtype=float)
+    if x.ndim == 1 and np.ndim(dt) == 0:  # one state
+        d = float(dt)
+        y, yd, z, zd = (float(v) for v in x)
+        Phi = np.eye(4)
+        Phi[0, 1] = Phi[2, 3] = d
+        return np.array([y + d * yd, yd, z + d * zd - 0.5 * d * d, zd - d]), Phi
     dt = np.asarray(dt, dtype=float)
     y, yd, z, zd = np.moveaxis(x, -1, 0)
     out = np.stack([y + dt * yd, yd + 0.0 * dt, z + dt * zd - 0.5 * dt**2, zd - dt], axis=-1)

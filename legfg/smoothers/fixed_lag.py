@@ -82,12 +82,15 @@ class FixedLagSmoother:
             values.insert(k, np.asarray(v, dtype=float))
         self._smoother.update(graph, values, dict(upd.timestamps))
         self._stamp.update(upd.timestamps)
+        self._cache = {}  # estimates change only when the smoother updates
         self._t_now = max([self._t_now, *upd.timestamps.values()])
 
     def _mean(self, key: int) -> np.ndarray:
         return np.asarray(self._smoother.calculateEstimateVector(key))
 
     def _estimate(self, key: int) -> tuple[np.ndarray, np.ndarray]:
+        if key in self._cache:
+            return self._cache[key]
         mean = self._mean(key)
         if self.kind == "incremental":
             cov = self._smoother.marginalCovariance(key)
@@ -95,7 +98,8 @@ class FixedLagSmoother:
             marg = gtsam.Marginals(self._smoother.getFactors(),
                                    self._smoother.calculateEstimate())
             cov = marg.marginalCovariance(key)
-        return np.asarray(mean), np.asarray(cov)
+        self._cache[key] = out = (np.asarray(mean), np.asarray(cov))
+        return out
 
     # -- Estimator interface ---------------------------------------------------------------
     def reset(self, prior: GaussianEstimate) -> None:
@@ -103,6 +107,7 @@ class FixedLagSmoother:
         self._t_now = -np.inf
         self._window: deque = deque()
         self._stamp: dict[int, float] = {}
+        self._cache: dict = {}
         self.smoothed = {}
         self.stats = {"frames": 0, "recoveries": 0, "failures": []}
         upd = self.builder.reset(prior)
@@ -122,7 +127,7 @@ class FixedLagSmoother:
         mean, cov = self._estimate(upd.key)
         if upd.predict is not None:
             mean, cov = upd.predict(mean, cov)
-        return GaussianEstimate(frame.t, mean, cov, phase=upd.phase)
+        return GaussianEstimate(frame.t, mean.copy(), cov.copy(), phase=upd.phase)
 
     def _record_leaving(self, t_next: float) -> None:
         """Keep the estimate of each recorded variable that the next update (to time
