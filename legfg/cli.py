@@ -28,6 +28,11 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--scenario", action="append", metavar="FIELD=VALUE",
                    help="fix a scenario field (n_steps=5, event_timing=sample) or set its "
                         "drawn range (freq_hz=50:100); repeatable")
+    b.add_argument("--estimators", default="ekf",
+                   help="slip-table1: ekf and/or fls (fixed-lag smoother: rows fls-online, "
+                        "fls-smoothed), comma-separated")
+    b.add_argument("--lag-strides", type=float, default=1.0,
+                   help="slip-table1: smoother lag in strides")
     b.add_argument("--q-scale", type=float, default=1.0,
                    help="slip-table1: multiply the calibrated process noise (sensitivity)")
     b.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -146,10 +146,63 @@ def paper_prior(ds, Q: np.ndarray) -> GaussianEstimate:
 # ------------------------------------------------------------------------------------------
 # One chunk of runs through every pair
 # ------------------------------------------------------------------------------------------
-def evaluate_chunk(items, seed: int, pairs, use_cache: bool = True, q_scale: float = 1.0):
-    """Simulate (or load) the runs ``items = [(i, cfg)]`` and evaluate every pair on them.
+def run_row(d, cfg, et: np.ndarray, nll: np.ndarray) -> dict:
+    """Per-run metrics of one estimator from its per-sample E_T and NLL."""
+    t = d.truth["t"]
+    finite = bool(np.isfinite(et).all()) and et.size == t.size
+    after = t > d.meta["t0"] + d.meta["stride_period"]
+    conv = convergence(et, d.meta["T"], d.meta["stride_period"]) if finite else None
+    return {
+        "k": cfg.k, "apex_z": cfg.apex_z, "apex_ydot": cfg.apex_ydot,
+        "freq_hz": cfg.freq_hz, "rhodot_err": cfg.rhodot_err,
+        "finite": finite,
+        "es": es(et) if finite else np.inf,
+        "es_after_first_stride": es(et[after]) if finite else np.inf,
+        "nll_mean": float(np.mean(nll)) if finite else np.inf,
+        "converged": bool(conv and conv.converged),
+        "converged_final_only": bool(conv and conv.converged_final_only),
+        "converged_per_stride": bool(conv and conv.converged_per_stride),
+        "final_ef": conv.final_ef if conv else np.inf,
+        "n_frames": len(d.frames),
+    }
 
-    Returns (rows, timing) with one row per run and pair."""
+
+def _smoother_rows(d, ecfg, prior, lag_strides: float):
+    """Online and lagged estimates of the SLIP fixed-lag smoother on one run, as two rows'
+    metrics (``None`` where gtsam failed) and the time spent."""
+    from legfg.smoothers.slip import slip_smoother
+
+    ct = d.truth["x_cart"][:, 1:]
+    scale = np.abs(ct).max(axis=0)
+
+    def metrics(estimates: dict):
+        idx = np.nonzero(d.frames.kind_code == 0)[0]
+        if not all(int(j) in estimates for j in idx):
+            return np.full(idx.size, np.nan), np.full(idx.size, np.nan)
+        e = [estimates[int(j)] for j in idx]
+        X, P = np.array([g.mean for g in e]), np.array([g.cov for g in e])
+        st = np.array([g.phase == "stance" for g in e])
+        return error_series(X, P, st, ct, scale)
+
+    sm = slip_smoother(ecfg, lag=lag_strides * d.meta["stride_period"],
+                       relinearize_threshold=1e-2, relinearize_skip=10)
+    t1 = time.perf_counter()
+    try:
+        res = legfg.run(sm, d, prior)
+        online = dict(zip(res.frame_index.tolist(), res.estimates))
+        lagged = sm.finish()
+    except RuntimeError:  # a gtsam linear-system failure: the run counts as not finite
+        online = lagged = {}
+    return metrics(online), metrics(lagged), time.perf_counter() - t1
+
+
+def evaluate_chunk(items, seed: int, pairs, use_cache: bool = True, q_scale: float = 1.0,
+                   estimators=("ekf",), lag_strides: float = 1.0):
+    """Simulate (or load) the runs ``items = [(i, cfg)]`` and evaluate every pair on them
+    with each of ``estimators`` ("ekf"; "fls": the fixed-lag smoother, giving rows
+    "fls-online" and "fls-smoothed").
+
+    Returns (rows, timing) with one row per run, pair and estimator."""
     t0 = time.perf_counter()
     datasets = [load_dataset(cfg, seed, i, use_cache) for i, cfg in items]
     t_gen = time.perf_counter() - t0
@@ -164,7 +217,7 @@ def evaluate_chunk(items, seed: int, pairs, use_cache: bool = True, q_scale: flo
         c_true[r, cols] = ct
         scale[r] = np.abs(ct).max(axis=0)
         sample_cols.append(cols)
-    rows, t_ekf, steps = [], 0.0, 0
+    rows, t_ekf, t_fls, steps = [], 0.0, 0.0, 0
     for motion in sorted({m for m, _ in pairs}):
         legs = [plant_leg(d) for d in datasets]
         Qs = [q_scale * calibrate_process_noise(d, motion, **leg)
@@ -174,39 +227,33 @@ def evaluate_chunk(items, seed: int, pairs, use_cache: bool = True, q_scale: flo
             cfgs = [SlipEKFConfig(motion, sensor, T=d.meta["T"], Q=Q, sigma=d.meta["sigma"],
                                   **leg)
                     for d, Q, leg in zip(datasets, Qs, legs)]
-            ET = np.full((n, L), np.nan)
-            NLL = np.full((n, L), np.nan)
+            key = {"motion": motion, "sensor": sensor}
+            if "ekf" in estimators:
+                ET = np.full((n, L), np.nan)
+                NLL = np.full((n, L), np.nan)
 
-            def observer(r, j, x, P, stance, ET=ET, NLL=NLL):
-                ET[r, j], NLL[r, j] = error_series(x, P, stance, c_true[r, j], scale[r])
+                def observer(r, j, x, P, stance, ET=ET, NLL=NLL):
+                    ET[r, j], NLL[r, j] = error_series(x, P, stance, c_true[r, j], scale[r])
 
-            t1 = time.perf_counter()
-            with np.errstate(all="ignore"):
-                ekf_run_batch(datasets, cfgs, priors, observer)
-            t_ekf += time.perf_counter() - t1
-            steps += sum(len(d.frames) for d in datasets)
-            for r, ((i, cfg), d) in enumerate(zip(items, datasets)):
-                cols = sample_cols[r]
-                et, nll = ET[r, cols], NLL[r, cols]
-                t = d.truth["t"]
-                finite = bool(np.isfinite(et).all())
-                after = t > d.meta["t0"] + d.meta["stride_period"]
-                conv = convergence(et, d.meta["T"], d.meta["stride_period"])
-                rows.append({
-                    "run": i, "motion": motion, "sensor": sensor, "estimator": "ekf",
-                    "k": cfg.k, "apex_z": cfg.apex_z, "apex_ydot": cfg.apex_ydot,
-                    "freq_hz": cfg.freq_hz, "rhodot_err": cfg.rhodot_err,
-                    "finite": finite,
-                    "es": es(et) if finite else np.inf,
-                    "es_after_first_stride": es(et[after]) if finite else np.inf,
-                    "nll_mean": float(np.mean(nll)) if finite else np.inf,
-                    "converged": conv.converged,
-                    "converged_final_only": conv.converged_final_only,
-                    "converged_per_stride": conv.converged_per_stride,
-                    "final_ef": conv.final_ef,
-                    "n_frames": len(d.frames),
-                })
-    return rows, {"t_gen": t_gen, "t_ekf": t_ekf, "steps": steps, "runs": n}
+                t1 = time.perf_counter()
+                with np.errstate(all="ignore"):
+                    ekf_run_batch(datasets, cfgs, priors, observer)
+                t_ekf += time.perf_counter() - t1
+                steps += sum(len(d.frames) for d in datasets)
+                for r, ((i, cfg), d) in enumerate(zip(items, datasets)):
+                    cols = sample_cols[r]
+                    rows.append({"run": i, **key, "estimator": "ekf",
+                                 **run_row(d, cfg, ET[r, cols], NLL[r, cols])})
+            if "fls" in estimators:
+                for (i, cfg), d, ecfg, prior in zip(items, datasets, cfgs, priors):
+                    with np.errstate(all="ignore"):
+                        on, lag, dt = _smoother_rows(d, ecfg, prior, lag_strides)
+                    t_fls += dt
+                    rows.append({"run": i, **key, "estimator": "fls-online",
+                                 **run_row(d, cfg, *on)})
+                    rows.append({"run": i, **key, "estimator": "fls-smoothed",
+                                 **run_row(d, cfg, *lag)})
+    return rows, {"t_gen": t_gen, "t_ekf": t_ekf, "t_fls": t_fls, "steps": steps, "runs": n}
 
 
 # ------------------------------------------------------------------------------------------
@@ -214,12 +261,17 @@ def evaluate_chunk(items, seed: int, pairs, use_cache: bool = True, q_scale: flo
 # ------------------------------------------------------------------------------------------
 def summarize(df: pd.DataFrame) -> list[dict]:
     out = []
-    for (motion, sensor), g in df.groupby(["motion", "sensor"], sort=False):
+    ekf = df[df.estimator == "ekf"].set_index(["motion", "sensor", "run"]).es
+    for (motion, sensor, est), g in df.groupby(["motion", "sensor", "estimator"], sort=False):
         # seed 000: runs that did not converge are left out of the average errors
         fin = g[g.finite & g.converged]
         p = PAPER[(motion, sensor)]
+        extra = {}
+        if est != "ekf" and len(ekf):
+            base = ekf.reindex(list(zip(g.motion, g.sensor, g.run))).to_numpy()
+            extra["beats_ekf_pct"] = 100.0 * float(np.mean(g.es.to_numpy() < base))
         out.append({
-            "motion": motion, "sensor": sensor, "estimator": "ekf", "runs": int(len(g)),
+            "motion": motion, "sensor": sensor, "estimator": est, "runs": int(len(g)), **extra,
             "es_mean": float(fin.es.mean()), "es_std": float(fin.es.std(ddof=1)),
             "es_median": float(fin.es.median()),
             "es_median_all_runs": float(g.es.median()),
@@ -235,27 +287,31 @@ def summarize(df: pd.DataFrame) -> list[dict]:
             "es_rel_diff_pct": 100.0 * (float(fin.es.mean()) - p[0]) / p[0],
         })
     order = {(m, s): i for i, (m, s) in enumerate(PAPER)}
-    return sorted(out, key=lambda r: order[(r["motion"], r["sensor"])])
+    est_order = {"ekf": 0, "fls-online": 1, "fls-smoothed": 2}
+    return sorted(out, key=lambda r: (order[(r["motion"], r["sensor"])],
+                                      est_order.get(r["estimator"], 9)))
 
 
 def markdown_table(summary: list[dict]) -> str:
     lines = [
-        "| motion | sensor | runs | Es mean (paper) | Es std (paper) | Es after 1st stride "
+        "| motion | sensor | estimator | runs | Es mean (paper) | Es std (paper) "
+        "| Es after 1st stride "
         "| mean NLL (paper) | % conv. (paper) | % conv. clause 1 only | % conv. per stride "
-        "| Es vs paper |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| Es vs paper | beats EKF (paired) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in summary:
         flag = "" if abs(r["es_rel_diff_pct"]) <= 25 else " **>25 %**"
         lines.append(
-            f"| {r['motion']} | {r['sensor']} | {r['runs']} "
+            f"| {r['motion']} | {r['sensor']} | {r['estimator']} | {r['runs']} "
             f"| {r['es_mean']:.2f} ({r['paper_es_mean']:.2f}) "
             f"| {r['es_std']:.2f} ({r['paper_es_std']:.2f}) "
             f"| {r['es_after_first_stride_mean']:.2f} "
             f"| {r['nll_mean']:.2f} ({r['paper_nll_mean']:.2f}) "
             f"| {r['converged_pct']:.2f} ({r['paper_converged_pct']:.2f}) "
             f"| {r['converged_final_only_pct']:.2f} | {r['converged_per_stride_pct']:.2f} "
-            f"| {r['es_rel_diff_pct']:+.0f} %{flag} |"
+            f"| {r['es_rel_diff_pct']:+.0f} %{flag} "
+            f"| {'' if 'beats_ekf_pct' not in r else format(r['beats_ekf_pct'], '.1f') + ' %'} |"
         )
     return "\n".join(lines)
 
@@ -273,13 +329,15 @@ def band_tables(df: pd.DataFrame) -> str:
                 labels=["0-5", "5-10", "10-15", "15-20"])
     lines = []
     for title, key in (("sampling frequency [Hz]", fb), ("|initial rho_dot error| [%]", eb)):
-        tab = ok.groupby([ok.motion, ok.sensor, key], observed=True).es.median().unstack()
+        tab = ok.groupby([ok.motion, ok.sensor, ok.estimator, key], observed=True).es \
+            .median().unstack()
         cols = [str(c) for c in tab.columns]
         lines += [f"Median Es [%] of converged runs by {title}:", "",
-                  "| motion | sensor | " + " | ".join(cols) + " |",
-                  "|---|---|" + "---|" * len(cols)]
-        for (m, sn), row in tab.iterrows():
-            lines.append(f"| {m} | {sn} | " + " | ".join(f"{v:.2f}" for v in row.values) + " |")
+                  "| motion | sensor | estimator | " + " | ".join(cols) + " |",
+                  "|---|---|---|" + "---|" * len(cols)]
+        for (m, sn, e), row in tab.iterrows():
+            lines.append(f"| {m} | {sn} | {e} | " + " | ".join(f"{v:.2f}" for v in row.values)
+                         + " |")
         lines.append("")
     return "\n".join(lines)
 
@@ -399,6 +457,12 @@ def main(args) -> int:
             raise InvalidParameterError(f"unknown pairs {bad}; use e.g. AAM-ESMt,CAM-RSM",
                                         field="pairs")
         pairs = [tuple(p.split("-")) for p in names]
+    estimators = tuple(e.strip() for e in (args.estimators or "ekf").split(","))
+    bad = [e for e in estimators if e not in ("ekf", "fls")]
+    if bad or not estimators:
+        from legfg.errors import InvalidParameterError
+
+        raise InvalidParameterError(f"unknown estimators {bad}; use ekf,fls", field="estimators")
     out = Path(args.out or "bench-out/slip-table1")
     out.mkdir(parents=True, exist_ok=True)
     use_cache = not args.no_cache
@@ -418,14 +482,15 @@ def main(args) -> int:
     bar = tqdm(total=runs, desc="slip-table1", unit="run", disable=not progress)
     if workers == 1:
         for task in tasks:
-            r, tm = evaluate_chunk(task, seed, pairs, use_cache, args.q_scale)
+            r, tm = evaluate_chunk(task, seed, pairs, use_cache, args.q_scale, estimators,
+                                   args.lag_strides)
             rows += r
             timing.append(tm)
             bar.update(len(task))
     else:
         with ProcessPoolExecutor(max_workers=workers) as pool:
-            futs = {pool.submit(evaluate_chunk, task, seed, pairs, use_cache, args.q_scale):
-                    len(task)
+            futs = {pool.submit(evaluate_chunk, task, seed, pairs, use_cache, args.q_scale,
+                                estimators, args.lag_strides): len(task)
                     for task in tasks}
             for f in as_completed(futs):
                 r, tm = f.result()
@@ -434,30 +499,38 @@ def main(args) -> int:
                 bar.update(futs[f])
     bar.close()
     wall = time.perf_counter() - t_start
-    df = pd.DataFrame(rows).sort_values(["motion", "sensor", "run"]).reset_index(drop=True)
+    df = pd.DataFrame(rows).sort_values(["motion", "sensor", "estimator", "run"]) \
+        .reset_index(drop=True)
     summary = summarize(df)
     steps = sum(t["steps"] for t in timing)
     t_ekf = sum(t["t_ekf"] for t in timing)
     t_gen = sum(t["t_gen"] for t in timing)
+    t_fls = sum(t["t_fls"] for t in timing)
     anchor = {} if args.no_anchor else filterpy_anchor(args.anchor_runs, seed, use_cache)
     speed = {
         "wall_s": wall, "workers": workers, "run_steps": steps,
         "ekf_core_s": t_ekf, "generation_core_s": t_gen,
         "ekf_steps_per_core_s": steps / t_ekf if t_ekf else float("nan"),
         "ekf_steps_per_wall_s": steps / wall,
+        "fls_core_s": t_fls,
         **{f"anchor_{k}": v for k, v in anchor.items()},
     }
-    if "filterpy_steps_per_s" in anchor:
+    if "filterpy_steps_per_s" in anchor and t_ekf:
         speed["speedup_vs_filterpy_per_core"] = (
             speed["ekf_steps_per_core_s"] / anchor["filterpy_steps_per_s"])
     command = args.command or f"legfg bench slip-table1 --runs {runs} --seed {seed}"
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     (out / "speed.json").write_text(json.dumps(speed, indent=2))
     df.to_parquet(out / "runs.parquet", index=False)
-    fig_paths = figures(df, out)
+    fig_paths = figures(df[df.estimator == df.estimator.iloc[0]] if "ekf" not in estimators
+                        else df[df.estimator == "ekf"], out)
     table = markdown_table(summary)
     md = [
         "# slip-table1",
+        "",
+        f"Estimators: {', '.join(estimators)}"
+        + (f" (smoother lag {args.lag_strides:g} stride(s), {t_fls:.1f} core-s)"
+           if "fls" in estimators else "") + ".  ",
         "",
         f"Command: `{command}`  ",
         f"Wall time: {wall:.1f} s on {workers} worker(s); {runs} runs per pair in tasks of "

@@ -77,3 +77,20 @@ def test_scenario_overrides():
             parse_overrides(bad)
     with pytest.raises(InvalidParameterError):
         scenarios(3, 1, {"k": -1.0})
+
+
+def test_smoother_rows_and_paired_comparison(tmp_path):
+    assert main(["bench", "slip-table1", "--runs", "2", "--seed", "5", "--workers", "1",
+                 "--pairs", "AAM-ESMt", "--estimators", "ekf,fls", "--scenario",
+                 "freq_hz=100:120", "--scenario", "n_steps=3", "--out", str(tmp_path),
+                 "--quiet", "--no-anchor"]) == 0
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert [r["estimator"] for r in summary] == ["ekf", "fls-online", "fls-smoothed"]
+    for r in summary:
+        assert FIELDS <= set(r) and r["runs"] == 2
+    assert 0 <= summary[2]["beats_ekf_pct"] <= 100
+    runs = pd.read_parquet(tmp_path / "runs.parquet")
+    assert runs.finite.all()
+    sm = runs[runs.estimator == "fls-smoothed"].es.to_numpy()
+    ekf = runs[runs.estimator == "ekf"].es.to_numpy()
+    assert (sm < ekf).all()  # the lagged estimate is better on these runs
