@@ -39,6 +39,10 @@ class GraphUpdate:
     # (key, frame time, frame index, predict, phase) of estimates to keep as they leave the
     # window; a record leaves with its key, whose time stamp may be earlier than the frame's
     record: list = field(default_factory=list)
+    # (old key, new key, factory): pending records of ``old key`` are now estimated from
+    # ``new key`` with ``factory(frame time)`` as their predict (e.g. flight samples, once the
+    # touchdown closes their flight, from the touchdown end, so that the lag benefits them)
+    reanchor: tuple | None = None
 
 
 class FixedLagSmoother:
@@ -117,6 +121,12 @@ class FixedLagSmoother:
     def step(self, frame: Frame) -> GaussianEstimate | None:
         upd = self.builder.add(frame, self._mean)
         self.stats["frames"] += 1
+        if upd.reanchor is not None:  # before the records leave: they move to the new key
+            old, new, factory = upd.reanchor
+            stamp = upd.timestamps[new]
+            self._window = deque(
+                (new, stamp, i, factory(t), ph, t) if k == old else (k, st, i, pr, ph, t)
+                for k, st, i, pr, ph, t in self._window)
         if upd.factors or upd.values:
             self._record_leaving(max([self._t_now, *upd.timestamps.values()]))
             self._push(upd)

@@ -72,13 +72,15 @@ class SlipGraphBuilder:
     def _q(self, dt: float) -> gtsam.noiseModel.Base:
         return gtsam.noiseModel.Gaussian.Covariance(np.asarray(self.cfg.Q) * dt / self.cfg.T)
 
-    def _flight_predict(self, t: float):
-        t_lo, dt_floor = self.t_lo, self.cfg.T
+    def _flight_predict(self, t: float, t_anchor: float | None = None):
+        """Ballistic estimate at ``t`` from a flight variable at ``t_anchor`` (default: the
+        liftoff; backwards in time from the touchdown end)."""
+        t_a, T = (self.t_lo if t_anchor is None else t_anchor), self.cfg.T
 
         def predict(mean, cov):
-            dt = t - t_lo
+            dt = t - t_a
             x, _ = slip.flight_predict(mean, dt)
-            P = slip.flight_propagate_cov(cov, dt) + np.eye(4) * Q_FLOOR * dt / dt_floor
+            P = slip.flight_propagate_cov(cov, dt) + np.eye(4) * Q_FLOOR * abs(dt) / T
             return x, P
 
         return predict
@@ -150,7 +152,9 @@ class SlipGraphBuilder:
                 self.t_lo is not None and self._liftoff_seen:
             factors.append(time_of_flight_factor(self.key_lo, ks, z[4], _diag(sig[[4]])))
         self.key, self.t, self.stance = ks, t, True
-        return GraphUpdate(factors, {kf: xf, ks: xs}, {kf: t, ks: t}, ks, phase="stance")
+        reanchor = (self.key_lo, kf, lambda t_frame: self._flight_predict(t_frame, t))
+        return GraphUpdate(factors, {kf: xf, ks: xs}, {kf: t, ks: t}, ks, phase="stance",
+                           reanchor=reanchor)
 
     @property
     def _liftoff_seen(self) -> bool:
