@@ -1,6 +1,12 @@
 """legfg: legged-robot state estimation on GTSAM factor graphs."""
 
-from legfg.errors import InvalidDataError, InvalidParameterError, LegfgError, SimulationError
+from legfg.errors import (
+    EstimatorFailure,
+    InvalidDataError,
+    InvalidParameterError,
+    LegfgError,
+    SimulationError,
+)
 from legfg.runner import run
 from legfg.types import Dataset, Estimator, Frame, FrameTable, GaussianEstimate, RunResult
 
@@ -9,6 +15,7 @@ __version__ = "0.1.0"
 __all__ = [
     "Dataset",
     "Estimator",
+    "EstimatorFailure",
     "Frame",
     "FrameTable",
     "GaussianEstimate",

@@ -32,3 +32,11 @@ class InvalidParameterError(LegfgError, ValueError):
 
 class SimulationError(LegfgError, RuntimeError):
     """The exact simulator could not produce a valid gait (the hopper fell, no fixed point)."""
+
+
+class EstimatorFailure(LegfgError, RuntimeError):
+    """An estimator could not process a frame even after re-initialising itself."""
+
+    def __init__(self, message: str, *, index: int | None = None):
+        super().__init__(f"[frame {index}] {message}" if index is not None else message)
+        self.index = index

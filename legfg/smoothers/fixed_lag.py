@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 import gtsam
 import numpy as np
 
-from legfg.errors import InvalidParameterError
+from legfg.errors import EstimatorFailure, InvalidParameterError
 from legfg.types import Frame, GaussianEstimate
 
 
@@ -114,13 +114,43 @@ class FixedLagSmoother:
         self._cache: dict = {}
         self.smoothed = {}
         self.stats = {"frames": 0, "recoveries": 0, "failures": []}
-        upd = self.builder.reset(prior)
-        self._push(upd)
-        self._current = upd
+        self._last = prior
+        self._push(self.builder.reset(prior))
 
     def step(self, frame: Frame) -> GaussianEstimate | None:
-        upd = self.builder.add(frame, self._mean)
         self.stats["frames"] += 1
+        try:
+            est = self._step(frame)
+        except (RuntimeError, IndexError) as e:  # gtsam: indeterminant system, and the like
+            if self._last is None:
+                raise EstimatorFailure(f"gtsam failed before any estimate: {e}",
+                                       index=frame.index) from e
+            self.stats["failures"].append((frame.index, str(e).splitlines()[0][:200]))
+            self._restart(self._last)
+            try:
+                est = self._step(frame)
+            except (RuntimeError, IndexError) as e2:
+                raise EstimatorFailure(f"gtsam failed again after re-initialising: {e2}",
+                                       index=frame.index) from e2
+            self.stats["recoveries"] += 1
+        if est is not None:
+            self._last = est
+        return est
+
+    def _restart(self, prior: GaussianEstimate) -> None:
+        """A fresh gtsam smoother from ``prior`` (the last good estimate); pending lagged
+        records are taken from the old smoother where it can still give them."""
+        try:
+            self._record_leaving(np.inf)
+        except (RuntimeError, IndexError):  # the failed smoother cannot give them
+            self.stats["lost_smoothed"] = self.stats.get("lost_smoothed", 0) + len(self._window)
+        self._window = deque()
+        self._smoother = self._new_smoother()
+        self._stamp, self._cache, self._t_now = {}, {}, -np.inf
+        self._push(self.builder.reset(prior))
+
+    def _step(self, frame: Frame) -> GaussianEstimate | None:
+        upd = self.builder.add(frame, self._mean)
         if upd.reanchor is not None:  # before the records leave: they move to the new key
             old, new, factory = upd.reanchor
             stamp = upd.timestamps[new]

@@ -67,3 +67,46 @@ def test_bad_lag():
     F, Q, H, R, *_ = toy(n=2)
     with pytest.raises(InvalidParameterError):
         FixedLagSmoother(LinearGaussianBuilder(F, Q, H, R), lag=0.0)
+
+
+class FailingOnce(LinearGaussianBuilder):
+    """Adds an unconstrained variable at frame 5 on the first attempt: gtsam cannot solve."""
+
+    def __init__(self, *a, fail_at=5, times=1):
+        super().__init__(*a)
+        self.fail_at, self.times = fail_at, times
+
+    def add(self, frame, mean_of=None):
+        upd = super().add(frame, mean_of)
+        if frame.index == self.fail_at and self.times > 0:
+            self.times -= 1
+            import gtsam
+
+            from legfg.factors.base import custom_factor
+            from legfg.keys import param_key
+
+            p = param_key(0)  # a variable that no factor informs (zero Jacobian)
+            upd.factors.append(custom_factor(gtsam.noiseModel.Unit.Create(1), [p],
+                                             lambda xs: (np.zeros(1), [np.zeros((1, 1))])))
+            upd.values[p] = np.zeros(1)
+            upd.timestamps[p] = frame.t
+        return upd
+
+
+def test_gtsam_failure_is_recovered_and_reported():
+    F, Q, H, R, ds, prior = toy(n=20)
+    sm = FixedLagSmoother(FailingOnce(F, Q, H, R), lag=100.0, qr=False)  # Cholesky raises
+    res = legfg.run(sm, ds, prior)
+    assert sm.stats["recoveries"] == 1 and sm.stats["failures"][0][0] == 5
+    assert res.frame_index.size == 20 and np.isfinite(res.means()).all()
+    assert res.stats["recoveries"] == 1  # reported in the run result
+
+
+def test_repeated_gtsam_failure_is_a_typed_error():
+    from legfg import EstimatorFailure
+
+    F, Q, H, R, ds, prior = toy(n=20)
+    sm = FixedLagSmoother(FailingOnce(F, Q, H, R, times=2), lag=100.0, qr=False)
+    with pytest.raises(EstimatorFailure) as e:
+        legfg.run(sm, ds, prior)
+    assert e.value.index == 5
