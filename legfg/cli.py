@@ -33,6 +33,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "fls-smoothed), comma-separated")
     b.add_argument("--lag-strides", type=float, default=1.0,
                    help="slip-table1: smoother lag in strides")
+    b.add_argument("--lags", default=None,
+                   help="slip-lag: lags in strides, comma-separated (default 0.25,0.5,1,2)")
     b.add_argument("--q-scale", type=float, default=1.0,
                    help="slip-table1: multiply the calibrated process noise (sensitivity)")
     b.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -8,6 +8,7 @@ import importlib
 
 SUITES = {
     "slip-table1": "legfg.bench.slip_table1:main",
+    "slip-lag": "legfg.bench.slip_lag:main",
 }
 
 

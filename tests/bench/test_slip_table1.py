@@ -94,3 +94,15 @@ def test_smoother_rows_and_paired_comparison(tmp_path):
     sm = runs[runs.estimator == "fls-smoothed"].es.to_numpy()
     ekf = runs[runs.estimator == "ekf"].es.to_numpy()
     assert (sm < ekf).all()  # the lagged estimate is better on these runs
+
+
+def test_slip_lag_suite(tmp_path):
+    assert main(["bench", "slip-lag", "--runs", "2", "--workers", "1", "--lags", "0.5,1",
+                 "--scenario", "freq_hz=100:110", "--scenario", "n_steps=3",
+                 "--out", str(tmp_path), "--quiet", "--no-anchor"]) == 0
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    rows = summary["rows"]
+    assert [r["lag_strides"] for r in rows] == [0.5, 1.0]
+    for r in rows:
+        assert r["es_smoothed_mean"] < r["es_online_mean"] and r["us_per_sample_median"] > 0
+    assert "slip-lag (AAM + ESMt)" in (tmp_path / "slip-lag.md").read_text()

@@ -1,0 +1,170 @@
+"""Suite ``slip-lag``: the SLIP fixed-lag smoother's accuracy and time per sample as
+functions of the lag (in strides) and of the sampling frequency, plus its cost per sample
+as the run grows (10 vs 100 strides) with the real-time factor.
+
+Runs are drawn from the Table I distribution (``--scenario`` overrides apply); each run is
+smoothed once per lag; "online" is the current-time estimate, "smoothed" the estimate as
+the variable leaves the window.  Outputs in ``--out``: ``summary.json``, ``runs.parquet``,
+``slip-lag.md``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+import legfg
+from legfg.bench.slip_table1 import (
+    FREQ_BANDS,
+    load_dataset,
+    paper_prior,
+    parse_overrides,
+    plant_leg,
+    scenarios,
+)
+from legfg.filters.slip_ekf import SlipEKF, SlipEKFConfig, calibrate_process_noise
+from legfg.metrics.slip import error_series, es
+
+RHO0_TIME_S = 0.319  # one dimensionless time unit in seconds for rho0 = 1 m
+
+
+def _es_of(d, estimates: dict) -> float:
+    idx = np.nonzero(d.frames.kind_code == 0)[0]
+    if not all(int(j) in estimates for j in idx):
+        return float("inf")
+    e = [estimates[int(j)] for j in idx]
+    ct = d.truth["x_cart"][:, 1:]
+    ET, _ = error_series(np.array([g.mean for g in e]), np.array([g.cov for g in e]),
+                         np.array([g.phase == "stance" for g in e]), ct, np.abs(ct).max(0))
+    return es(ET) if np.isfinite(ET).all() else float("inf")
+
+
+def _config(d, motion, sensor):
+    leg = plant_leg(d)
+    Q = calibrate_process_noise(d, motion, **leg)
+    return SlipEKFConfig(motion, sensor, T=d.meta["T"], Q=Q, sigma=d.meta["sigma"],
+                         **leg), paper_prior(d, Q)
+
+
+def evaluate(items, seed, motion, sensor, lags, use_cache=True):
+    from legfg.smoothers.slip import slip_smoother
+
+    rows = []
+    for i, cfg in items:
+        d = load_dataset(cfg, seed, i, use_cache)
+        ecfg, prior = _config(d, motion, sensor)
+        ekf = legfg.run(SlipEKF(ecfg), d, prior)
+        base = {"run": i, "freq_hz": cfg.freq_hz, "k": cfg.k,
+                "es_ekf": _es_of(d, dict(zip(ekf.frame_index.tolist(), ekf.estimates)))}
+        st = np.array([e.phase == "stance" for e in ekf.estimates])
+        for lag in lags:
+            sm = slip_smoother(ecfg, lag=lag * d.meta["stride_period"],
+                               relinearize_threshold=1e-2, relinearize_skip=10)
+            try:
+                res = legfg.run(sm, d, prior)
+                on = _es_of(d, dict(zip(res.frame_index.tolist(), res.estimates)))
+                lagged = _es_of(d, sm.finish())
+                w = res.wall_time
+            except RuntimeError:
+                on = lagged = float("inf")
+                w = np.full(len(d.frames), np.nan)
+            rows.append({**base, "lag_strides": lag, "es_online": on, "es_smoothed": lagged,
+                         "us_median": 1e6 * float(np.median(w)),
+                         "us_mean": 1e6 * float(np.mean(w)),
+                         "us_stance_median": 1e6 * float(np.median(w[st])),
+                         "recoveries": int(sm.stats.get("recoveries", 0))})
+    return rows
+
+
+def run_length_speed(motion, sensor, strides=(10, 100), freq_hz=100.0, lag=1.0, seed=0):
+    """Time per sample for one scenario simulated with 10 and 100 strides."""
+    from legfg.problems.slip_hopper import SlipHopperConfig, simulate
+    from legfg.smoothers.slip import slip_smoother
+
+    out = []
+    for n in strides:
+        d = simulate(SlipHopperConfig(freq_hz=freq_hz, n_steps=n), np.random.default_rng(seed))
+        ecfg, prior = _config(d, motion, sensor)
+        sm = slip_smoother(ecfg, lag=lag * d.meta["stride_period"],
+                           relinearize_threshold=1e-2, relinearize_skip=10)
+        res = legfg.run(sm, d, prior)
+        w = res.wall_time
+        sample_s = d.meta["T"] * RHO0_TIME_S
+        out.append({"strides": n, "frames": len(d.frames), "us_median": 1e6 * np.median(w),
+                    "us_mean": 1e6 * np.mean(w), "us_p95": 1e6 * np.percentile(w, 95),
+                    "us_last_stride_median": 1e6 * np.median(w[-len(w) // n:]),
+                    "realtime_factor": sample_s * len(w) / w.sum()})
+    return out
+
+
+def main(args) -> int:
+    runs, seed = args.runs, args.seed
+    pair = (args.pairs or "AAM-ESMt").split(",")[0].split("-")
+    motion, sensor = pair[0], pair[1]
+    lags = [float(v) for v in (args.lags or "0.25,0.5,1,2").split(",")]
+    out = Path(args.out or "bench-out/slip-lag")
+    out.mkdir(parents=True, exist_ok=True)
+    workers = max(1, args.workers or os.cpu_count() or 1)
+    cfgs = scenarios(runs, seed, parse_overrides(args.scenario))
+    items = list(enumerate(cfgs))
+    t0 = time.perf_counter()
+    chunks = [items[w::workers] for w in range(workers)]
+    if workers == 1:
+        rows = evaluate(items, seed, motion, sensor, lags, not args.no_cache)
+    else:
+        with ProcessPoolExecutor(max_workers=workers) as pool:
+            futs = [pool.submit(evaluate, c, seed, motion, sensor, lags, not args.no_cache)
+                    for c in chunks if c]
+            rows = [r for f in futs for r in f.result()]
+    wall = time.perf_counter() - t0
+    df = pd.DataFrame(rows).sort_values(["lag_strides", "run"])
+    df.to_parquet(out / "runs.parquet", index=False)
+    labels = [f"{a:.0f}-{b:.0f}" for a, b in zip(FREQ_BANDS[:-1], FREQ_BANDS[1:])]
+    df["band"] = pd.cut(df.freq_hz, FREQ_BANDS, right=False, labels=labels)
+    summary = []
+    for (lag, band), g in df.groupby(["lag_strides", "band"], observed=True):
+        fin = g[np.isfinite(g.es_smoothed) & np.isfinite(g.es_online)]
+        summary.append({"lag_strides": lag, "freq_band_hz": str(band), "runs": int(len(g)),
+                        "es_ekf_mean": float(fin.es_ekf.mean()),
+                        "es_online_mean": float(fin.es_online.mean()),
+                        "es_smoothed_mean": float(fin.es_smoothed.mean()),
+                        "online_beats_ekf_pct": 100 * float((fin.es_online < fin.es_ekf).mean()),
+                        "us_per_sample_median": float(g.us_median.median()),
+                        "us_per_sample_mean": float(g.us_mean.mean()),
+                        "us_per_stance_sample_median": float(g.us_stance_median.median()),
+                        "nonfinite_runs": int(len(g) - len(fin))})
+    speed = [] if args.no_anchor else run_length_speed(motion, sensor)
+    (out / "summary.json").write_text(json.dumps({"rows": summary, "run_length": speed},
+                                                 indent=2))
+    command = args.command or f"legfg bench slip-lag --runs {runs} --seed {seed}"
+    md = [f"# slip-lag ({motion} + {sensor})", "", f"Command: `{command}`  ",
+          f"Wall time: {wall:.1f} s on {workers} worker(s); {runs} runs, lags {lags} strides.",
+          "", "| lag [strides] | f band [Hz] | runs | Es EKF | Es online | Es smoothed "
+          "| online beats EKF | µs/sample median | µs/sample mean | µs/stance sample median |",
+          "|---|---|---|---|---|---|---|---|---|---|"]
+    for r in summary:
+        md.append(f"| {r['lag_strides']:g} | {r['freq_band_hz']} | {r['runs']} "
+                  f"| {r['es_ekf_mean']:.2f} | {r['es_online_mean']:.2f} "
+                  f"| {r['es_smoothed_mean']:.2f} | {r['online_beats_ekf_pct']:.0f} % "
+                  f"| {r['us_per_sample_median']:.0f} | {r['us_per_sample_mean']:.0f} "
+                  f"| {r['us_per_stance_sample_median']:.0f} |")
+    if speed:
+        md += ["", "Run length (one scenario, 100 Hz, lag 1 stride; real-time factor with "
+               "rho0 = 1 m, one time unit = 0.319 s):", "",
+               "| strides | frames | µs/sample median | mean | p95 | last stride median "
+               "| real-time factor |", "|---|---|---|---|---|---|---|"]
+        for r in speed:
+            md.append(f"| {r['strides']} | {r['frames']} | {r['us_median']:.0f} "
+                      f"| {r['us_mean']:.0f} | {r['us_p95']:.0f} "
+                      f"| {r['us_last_stride_median']:.0f} | {r['realtime_factor']:.1f} |")
+    (out / "slip-lag.md").write_text("\n".join(md) + "\n")
+    print("\n".join(md))
+    print(f"\nwrote {out}/summary.json, runs.parquet, slip-lag.md", file=sys.stderr)
+    return 0
