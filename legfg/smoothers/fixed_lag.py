@@ -180,6 +180,17 @@ class FixedLagSmoother:
                 mean, cov = predict(mean, cov)
             self.smoothed[index] = GaussianEstimate(t, mean, cov, phase=phase)
 
+    def window_estimates(self) -> dict[int, GaussianEstimate]:
+        """Current smoothed estimates of the recorded frames still inside the window (frame
+        index -> estimate), without changing anything."""
+        out = {}
+        for key, _, index, predict, phase, t in self._window:
+            mean, cov = self._estimate(key)
+            if predict is not None:
+                mean, cov = predict(mean, cov)
+            out[index] = GaussianEstimate(t, mean.copy(), cov.copy(), phase=phase)
+        return out
+
     def finish(self) -> dict[int, GaussianEstimate]:
         """Smoothed estimates of every recorded frame: those that left the window with the
         full lag, and the rest from the final window.  Call after the last frame."""

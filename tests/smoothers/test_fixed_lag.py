@@ -57,7 +57,10 @@ def test_short_lag_smoothed_estimate_between_filter_and_rts():
     res = legfg.run(sm, ds, prior)
     xs, Ps, kf = filterpy_kf(F, Q, H, R, ds, prior)
     np.testing.assert_allclose(res.means(), xs, atol=1e-6)  # the online estimate is the KF's
+    window = sm.window_estimates()
+    assert 0 < len(window) <= 6 and max(window) == 79  # the last lag's worth of frames
     lagged = sm.finish()
+    assert all(np.allclose(window[i].mean, lagged[i].mean) for i in window)
     # a lagged estimate has the variance of a fixed-lag smoother: below the filter's
     for i in range(10, 60):
         assert np.trace(lagged[i].cov) < np.trace(Ps[i]) - 1e-9
