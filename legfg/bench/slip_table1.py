@@ -412,9 +412,12 @@ def figures(df: pd.DataFrame, out: Path) -> list[Path]:
     return paths
 
 
-def filterpy_anchor(runs: int, seed: int, use_cache: bool) -> dict:
-    """Run-steps per second of filterpy's EKF and of legfg's single-run and batched EKF on the
-    same AAM + ESMt datasets, measured now (the machine is shared: compare ratios)."""
+def filterpy_anchor(runs: int, seed: int, use_cache: bool, batch_runs: int = 500) -> dict:
+    """The speed anchor, measured now (the machine is shared: compare ratios).
+
+    filterpy's EKF and legfg's single-run EKF on the same ``runs`` AAM + ESMt datasets, and
+    legfg's batched EKF alone (no metric computation, as for the other two) on
+    ``batch_runs`` datasets of the same distribution whose first ``runs`` are those."""
     try:
         import filterpy  # noqa: F401
     except ImportError:
@@ -422,27 +425,31 @@ def filterpy_anchor(runs: int, seed: int, use_cache: bool) -> dict:
     from legfg.bench.reference import run_filterpy_ekf
     from legfg.filters.slip_ekf import SlipEKF
 
-    cfgs = scenarios(max(runs, 1), seed + 7919)
+    n = max(runs, batch_runs, 1)
+    cfgs = scenarios(n, seed + 7919)
     dss = [load_dataset(c, seed + 7919, i, use_cache) for i, c in enumerate(cfgs)]
     ecfgs = [SlipEKFConfig("AAM", "ESMt", T=d.meta["T"], sigma=d.meta["sigma"],
                            Q=calibrate_process_noise(d, "AAM", **plant_leg(d)), **plant_leg(d))
              for d in dss]
-    steps = sum(len(d.frames) for d in dss)
+    few = list(zip(dss[:runs], ecfgs[:runs]))
+    steps = sum(len(d.frames) for d, _ in few)
     t = time.perf_counter()
-    for d, c in zip(dss, ecfgs):
+    for d, c in few:
         run_filterpy_ekf(d, c)
     t_fp = time.perf_counter() - t
     t = time.perf_counter()
-    for d, c in zip(dss, ecfgs):
+    for d, c in few:
         legfg.run(SlipEKF(c), d)
     t_single = time.perf_counter() - t
+    order = sorted(range(n), key=lambda i: -cfgs[i].freq_hz)  # as the sweep batches them
+    b_steps = sum(len(dss[i].frames) for i in order)
     t = time.perf_counter()
-    ekf_run_batch(dss, ecfgs)
+    ekf_run_batch([dss[i] for i in order], [ecfgs[i] for i in order])
     t_batch = time.perf_counter() - t
-    return {"runs": len(dss), "run_steps": steps,
+    return {"runs": runs, "run_steps": steps, "batch_runs": n, "batch_run_steps": b_steps,
             "filterpy_steps_per_s": steps / t_fp,
             "legfg_single_steps_per_s": steps / t_single,
-            "legfg_batch_steps_per_s": steps / t_batch}
+            "legfg_batch_steps_per_s": b_steps / t_batch}
 
 
 def main(args) -> int:
@@ -506,7 +513,8 @@ def main(args) -> int:
     t_ekf = sum(t["t_ekf"] for t in timing)
     t_gen = sum(t["t_gen"] for t in timing)
     t_fls = sum(t["t_fls"] for t in timing)
-    anchor = {} if args.no_anchor else filterpy_anchor(args.anchor_runs, seed, use_cache)
+    anchor = {} if args.no_anchor else filterpy_anchor(args.anchor_runs, seed, use_cache,
+                                                       args.anchor_batch)
     speed = {
         "wall_s": wall, "workers": workers, "run_steps": steps,
         "ekf_core_s": t_ekf, "generation_core_s": t_gen,
@@ -515,9 +523,12 @@ def main(args) -> int:
         "fls_core_s": t_fls,
         **{f"anchor_{k}": v for k, v in anchor.items()},
     }
-    if "filterpy_steps_per_s" in anchor and t_ekf:
+    if "filterpy_steps_per_s" in anchor:
         speed["speedup_vs_filterpy_per_core"] = (
-            speed["ekf_steps_per_core_s"] / anchor["filterpy_steps_per_s"])
+            anchor["legfg_batch_steps_per_s"] / anchor["filterpy_steps_per_s"])
+        if t_ekf:
+            speed["sweep_with_metrics_vs_filterpy_per_core"] = (
+                speed["ekf_steps_per_core_s"] / anchor["filterpy_steps_per_s"])
     command = args.command or f"legfg bench slip-table1 --runs {runs} --seed {seed}"
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     (out / "speed.json").write_text(json.dumps(speed, indent=2))
@@ -540,11 +551,15 @@ def main(args) -> int:
     ]
     if "speedup_vs_filterpy_per_core" in speed:
         md.append(
-            f"filterpy ExtendedKalmanFilter on the same AAM+ESMt model, same run: "
-            f"{anchor['filterpy_steps_per_s']:.3g} run-steps/s -> legfg batched is "
-            f"{speed['speedup_vs_filterpy_per_core']:.0f}x filterpy per core (batched "
-            f"throughput grows with the runs per task) "
-            f"(legfg single-run Estimator: {anchor['legfg_single_steps_per_s']:.3g} run-steps/s)."
+            f"Speed anchor, AAM+ESMt EKF only, one core, measured in this run: filterpy "
+            f"ExtendedKalmanFilter {anchor['filterpy_steps_per_s']:.3g} run-steps/s "
+            f"({anchor['runs']} runs); legfg single-run Estimator "
+            f"{anchor['legfg_single_steps_per_s']:.3g}; legfg batched "
+            f"{anchor['legfg_batch_steps_per_s']:.3g} ({anchor['batch_runs']} runs) -> "
+            f"**{speed['speedup_vs_filterpy_per_core']:.0f}x filterpy**"
+            + (f"; the sweep itself, metrics included: "
+               f"{speed['sweep_with_metrics_vs_filterpy_per_core']:.0f}x."
+               if "sweep_with_metrics_vs_filterpy_per_core" in speed else ".")
         )
     header = list(md)
     md += ["", table, "", band_tables(df), *[f"![{p.stem}]({p.name})" for p in fig_paths], ""]

@@ -17,7 +17,7 @@ FIELDS = {"motion", "sensor", "estimator", "runs", "es_mean", "es_std", "nll_mea
 def out(tmp_path_factory):
     d = tmp_path_factory.mktemp("t1")
     assert main(["bench", "slip-table1", "--runs", "4", "--seed", "3", "--workers", "1",
-                 "--out", str(d), "--quiet", "--anchor-runs", "1"]) == 0
+                 "--out", str(d), "--quiet", "--anchor-runs", "1", "--anchor-batch", "3"]) == 0
     return d
 
 
