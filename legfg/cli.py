@@ -26,8 +26,9 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--no-anchor", action="store_true", help="skip the filterpy speed anchor")
     b.add_argument("--anchor-runs", type=int, default=4,
                    help="runs timed for filterpy and the single-run EKF in the speed anchor")
-    b.add_argument("--anchor-batch", type=int, default=500,
-                   help="runs timed for the batched EKF in the speed anchor")
+    b.add_argument("--anchor-batch", type=int, default=None,
+                   help="runs timed for the batched EKF in the speed anchor "
+                        "(default: --chunk, the sweep's task size)")
     b.add_argument("--scenario", action="append", metavar="FIELD=VALUE",
                    help="fix a scenario field (n_steps=5, event_timing=sample) or set its "
                         "drawn range (freq_hz=50:100); repeatable")

@@ -513,8 +513,8 @@ def main(args) -> int:
     t_ekf = sum(t["t_ekf"] for t in timing)
     t_gen = sum(t["t_gen"] for t in timing)
     t_fls = sum(t["t_fls"] for t in timing)
-    anchor = {} if args.no_anchor else filterpy_anchor(args.anchor_runs, seed, use_cache,
-                                                       args.anchor_batch)
+    anchor = {} if args.no_anchor else filterpy_anchor(
+        args.anchor_runs, seed, use_cache, args.anchor_batch or args.chunk)
     speed = {
         "wall_s": wall, "workers": workers, "run_steps": steps,
         "ekf_core_s": t_ekf, "generation_core_s": t_gen,
