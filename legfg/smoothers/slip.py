@@ -102,6 +102,8 @@ class SlipGraphBuilder:
         self.t = float(prior.t)
         self.stance = prior.phase == "stance"
         self.key_lo, self.t_lo = (None, None) if self.stance else (self.key, self.t)
+        # a time of flight needs a liftoff frame's leg readings (not a flight prior)
+        self.liftoff_read = False
         mean = np.asarray(prior.mean, dtype=float)
         noise = gtsam.noiseModel.Gaussian.Covariance(np.asarray(prior.cov, dtype=float))
         return GraphUpdate([gtsam.PriorFactorVector(self.key, mean, noise)], {self.key: mean},
@@ -130,7 +132,7 @@ class SlipGraphBuilder:
             xf, _ = slip.stance_to_flight(guess)
             factors.append(liftoff_factor(ks, kf, _diag(np.full(4, CHART_SIGMA))))
             self.key, self.t, self.stance = kf, t, False
-            self.key_lo, self.t_lo = kf, t
+            self.key_lo, self.t_lo, self.liftoff_read = kf, t, True
             return GraphUpdate(factors, {ks: guess, kf: xf}, {ks: t, kf: t}, kf,
                                phase="flight")
         # touchdown
@@ -148,19 +150,12 @@ class SlipGraphBuilder:
         ]
         lin = [c for c in _TOUCHDOWN_SET[self.cfg.sensor] if c < 4]
         factors.append(state_factor(ks, lin, z[lin], _diag(sig[lin])))
-        if 4 in _TOUCHDOWN_SET[self.cfg.sensor] and self.key_lo is not None and \
-                self.t_lo is not None and self._liftoff_seen:
+        if 4 in _TOUCHDOWN_SET[self.cfg.sensor] and self.liftoff_read:
             factors.append(time_of_flight_factor(self.key_lo, ks, z[4], _diag(sig[[4]])))
         self.key, self.t, self.stance = ks, t, True
         reanchor = (self.key_lo, kf, lambda t_frame: self._flight_predict(t_frame, t))
         return GraphUpdate(factors, {kf: xf, ks: xs}, {kf: t, ks: t}, ks, phase="stance",
                            reanchor=reanchor)
-
-    @property
-    def _liftoff_seen(self) -> bool:
-        """True when the liftoff variable came from a liftoff frame (not from a flight
-        prior), so that its height is informed by the liftoff leg readings."""
-        return self.key_lo != state_key(0) or self.stance
 
 
 def slip_smoother(config: SlipEKFConfig, lag: float, kind: str = "incremental",
