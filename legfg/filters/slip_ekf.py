@@ -137,11 +137,12 @@ def calibrate_process_noise(dataset: Dataset, motion: str, k: float, c: float = 
 # ------------------------------------------------------------------------------------------
 # Batched core: the only copy of the filter equations
 # ------------------------------------------------------------------------------------------
-def _flight_from_anchor(x: np.ndarray, P: np.ndarray, dt: np.ndarray, T: np.ndarray):
-    """Ballistic prediction over ``dt`` from the liftoff estimate, with the flight noise
-    floor ``Q_FLOOR * dt / T`` (the model is exact)."""
+def flight_from_anchor(x: np.ndarray, P: np.ndarray, dt, T):
+    """Ballistic prediction over ``dt`` (either sign) from a flight estimate, with the
+    flight noise floor ``Q_FLOOR |dt| / T`` (the model is exact).  Batched or single."""
     x_new, _ = slip.flight_predict(x, dt)
-    return x_new, slip.flight_propagate_cov(P, dt) + np.eye(4) * (Q_FLOOR * dt / T)[:, None, None]
+    floor = Q_FLOOR * np.abs(np.asarray(dt, dtype=float)) / np.asarray(T, dtype=float)
+    return x_new, slip.flight_propagate_cov(P, dt) + np.eye(4) * floor[..., None, None]
 
 
 class _Batch:
@@ -190,7 +191,7 @@ class _Batch:
     def flight_estimate(self, rows: np.ndarray, t: np.ndarray):
         """Estimate of flight ``rows`` at times ``t``, in closed form from the liftoff state
         (the filter state does not change in flight: no measurement informs it)."""
-        return _flight_from_anchor(self.x[rows], self.P[rows], t - self.t[rows], self.T[rows])
+        return flight_from_anchor(self.x[rows], self.P[rows], t - self.t[rows], self.T[rows])
 
     def step(self, rows: np.ndarray, t: np.ndarray, kind: np.ndarray, z: np.ndarray) -> None:
         """Process a stance sample, a touchdown or a liftoff for each of ``rows`` at ``t``.
@@ -360,7 +361,7 @@ def run_batch(
     for a in range(0, rows.size, block):
         r, c, tt, sl = rows[a : a + block], cols[a : a + block], ts[a : a + block], \
             slots[a : a + block]
-        x, P = _flight_from_anchor(A_x[r, sl], A_P[r, sl], tt - A_t[r, sl], batch.T[r])
+        x, P = flight_from_anchor(A_x[r, sl], A_P[r, sl], tt - A_t[r, sl], batch.T[r])
         observer(r, c, x, P, np.zeros(r.size, dtype=bool))
 
 

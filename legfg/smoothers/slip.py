@@ -36,6 +36,7 @@ from legfg.filters.slip_ekf import (
     CHANNELS,
     Q_FLOOR,
     SlipEKFConfig,
+    flight_from_anchor,
     read_frame,
     rest_length,
 )
@@ -75,15 +76,8 @@ class SlipGraphBuilder:
     def _flight_predict(self, t: float, t_anchor: float | None = None):
         """Ballistic estimate at ``t`` from a flight variable at ``t_anchor`` (default: the
         liftoff; backwards in time from the touchdown end)."""
-        t_a, T = (self.t_lo if t_anchor is None else t_anchor), self.cfg.T
-
-        def predict(mean, cov):
-            dt = t - t_a
-            x, _ = slip.flight_predict(mean, dt)
-            P = slip.flight_propagate_cov(cov, dt) + np.eye(4) * Q_FLOOR * abs(dt) / T
-            return x, P
-
-        return predict
+        dt, T = t - (self.t_lo if t_anchor is None else t_anchor), self.cfg.T
+        return lambda mean, cov: flight_from_anchor(mean, cov, dt, T)
 
     def _stance_step(self, t: float, mean_of) -> tuple[int, list, np.ndarray]:
         """A new stance variable at ``t`` tied to the previous one by the stance model."""
