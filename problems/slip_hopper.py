@@ -34,11 +34,12 @@ from scipy.integrate import solve_ivp
 from scipy.optimize import root, root_scalar
 
 from legfg.errors import InvalidParameterError, SimulationError
+from legfg.models.slip import STANCE_NAMES
 from legfg.types import Dataset, FrameTable, GaussianEstimate
 
 G = 9.81  # m/s^2, only for the Hz <-> dimensionless-time conversion
 
-CHANNELS = ("theta", "theta_dot", "rho", "rho_dot")
+CHANNELS = STANCE_NAMES  # the leg sensors: the stance state's components
 
 
 @dataclass(frozen=True)
@@ -161,14 +162,6 @@ class _Stance:
     x_lo: np.ndarray
     sols: list = field(default_factory=list)  # [(t_start, t_end, OdeSolution, time_shift)]
 
-    def __call__(self, t: np.ndarray) -> np.ndarray:
-        out = np.empty((4, t.size))
-        for t0, t1, sol, shift in self.sols:
-            m = (t >= t0) & (t <= t1)
-            if m.any():
-                out[:, m] = sol(t[m] - shift)
-        return out.T
-
 
 def integrate_stance(
     x_td: np.ndarray, k: float, c: float, rho_td: float, rho_lo: float,
@@ -201,6 +194,8 @@ def _integrate_stance(x_td, k, c, rho_td, rho_lo, rtol, atol, dense, to_bottom_o
     return tb, xb, float(s2.t_events[0][0]), s2.y_events[0][0], [s1.sol, s2.sol]
 
 
+# The simulator writes its own scalar chart maps on purpose: ground truth stays independent
+# of the model functions the estimators use (tests compare the two).
 def _touchdown_state(apex_z, apex_ydot, theta_td, rho_td):
     z_td = rho_td * math.cos(theta_td)
     if not apex_z > z_td:

@@ -42,9 +42,9 @@ from legfg.types import FRAME_KINDS, Dataset, Frame, GaussianEstimate
 MOTIONS = ("CAM", "AAM")
 SENSORS = ("OSM", "RSM", "ESM", "ESMt")
 #: measurement channel order of the packed frame arrays
-CHANNELS = ("theta", "theta_dot", "rho", "rho_dot", "t_flight")
-_SAMPLE_SET = {"OSM": slip.OSM, "RSM": slip.RSM, "ESM": slip.RSM, "ESMt": slip.RSM}
-_TOUCHDOWN_SET = {"OSM": (1, 2, 3), "RSM": (1,), "ESM": (1, 2), "ESMt": (1, 2, 4)}
+CHANNELS = slip.STANCE_NAMES + ("t_flight",)
+SAMPLE_SET = {"OSM": slip.OSM, "RSM": slip.RSM, "ESM": slip.RSM, "ESMt": slip.RSM}
+TOUCHDOWN_SET = {"OSM": (1, 2, 3), "RSM": (1,), "ESM": (1, 2), "ESMt": (1, 2, 4)}
 _SAMPLE, _TD, _LO = (FRAME_KINDS.index(k) for k in ("sample", "touchdown", "liftoff"))
 Q_FLOOR = 1e-12
 
@@ -184,8 +184,8 @@ class _Batch:
             self.x[i], self.P[i] = mean, cov
             self.stance[i] = p.phase == "stance"
             self.t[i] = p.t
-        self.sample_set = np.array(_SAMPLE_SET[self.sensor])
-        self.td_set = np.array(_TOUCHDOWN_SET[self.sensor])
+        self.sample_set = np.array(SAMPLE_SET[self.sensor])
+        self.td_set = np.array(TOUCHDOWN_SET[self.sensor])
         self.model = slip.aam_predict if self.motion == "AAM" else slip.cam_predict
 
     def flight_estimate(self, rows: np.ndarray, t: np.ndarray):
@@ -276,9 +276,9 @@ def required_channels(kind: int, stance: bool, sensor: str) -> tuple[int, ...]:
     stance samples the suite's sample set, flight samples none, touchdowns the leg angle and
     the suite's touchdown set, liftoffs the leg angle and length (for the liftoff height)."""
     if kind == _SAMPLE:
-        return _SAMPLE_SET[sensor] if stance else ()
+        return SAMPLE_SET[sensor] if stance else ()
     if kind == _TD:
-        return (0,) + _TOUCHDOWN_SET[sensor]
+        return (0,) + TOUCHDOWN_SET[sensor]
     if kind == _LO:
         return (0, 2)
     raise InvalidParameterError(f"the SLIP EKF does not handle {FRAME_KINDS[kind]!r} frames",

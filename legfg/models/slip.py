@@ -28,7 +28,6 @@ import math
 import numpy as np
 
 STANCE_NAMES = ("theta", "theta_dot", "rho", "rho_dot")
-FLIGHT_NAMES = ("y", "y_dot", "z", "z_dot")
 
 
 def _stack_jac(rows: list[list[np.ndarray | float]], shape: tuple[int, ...]) -> np.ndarray:

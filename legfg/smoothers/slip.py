@@ -30,11 +30,11 @@ from legfg.factors.stance import stance_factor
 from legfg.filters.slip_ekf import (
     _LO,
     _SAMPLE,
-    _SAMPLE_SET,
     _TD,
-    _TOUCHDOWN_SET,
     CHANNELS,
     Q_FLOOR,
+    SAMPLE_SET,
+    TOUCHDOWN_SET,
     SlipEKFConfig,
     flight_from_anchor,
     read_frame,
@@ -113,14 +113,14 @@ class SlipGraphBuilder:
         sig = self.sig
         if kind == _SAMPLE:
             kj, factors, guess = self._stance_step(t, mean_of)
-            comps = _SAMPLE_SET[self.cfg.sensor]
+            comps = SAMPLE_SET[self.cfg.sensor]
             factors.append(state_factor(kj, comps, z[list(comps)], _diag(sig[list(comps)])))
             self.key, self.t = kj, t
             return GraphUpdate(factors, {kj: guess}, {kj: t}, kj, phase="stance",
                                record=[(kj, t, frame.index, None, "stance")])
         if kind == _LO:
             ks, factors, guess = self._stance_step(t, mean_of)
-            if 4 in _TOUCHDOWN_SET[self.cfg.sensor]:  # ESMt: leg angle and length at liftoff
+            if 4 in TOUCHDOWN_SET[self.cfg.sensor]:  # ESMt: leg angle and length at liftoff
                 factors.append(state_factor(ks, (0, 2), z[[0, 2]], _diag(sig[[0, 2]])))
             kf = self._new_key()
             xf, _ = slip.stance_to_flight(guess)
@@ -142,9 +142,9 @@ class SlipGraphBuilder:
             touchdown_factor(kf, ks, _diag(np.full(3, CHART_SIGMA))),
             state_factor(ks, (0,), z[[0]], _diag(sig[[0]])),
         ]
-        lin = [c for c in _TOUCHDOWN_SET[self.cfg.sensor] if c < 4]
+        lin = [c for c in TOUCHDOWN_SET[self.cfg.sensor] if c < 4]
         factors.append(state_factor(ks, lin, z[lin], _diag(sig[lin])))
-        if 4 in _TOUCHDOWN_SET[self.cfg.sensor] and self.liftoff_read:
+        if 4 in TOUCHDOWN_SET[self.cfg.sensor] and self.liftoff_read:
             factors.append(time_of_flight_factor(self.key_lo, ks, z[4], _diag(sig[[4]])))
         self.key, self.t, self.stance = ks, t, True
         reanchor = (self.key_lo, kf, lambda t_frame: self._flight_predict(t_frame, t))
