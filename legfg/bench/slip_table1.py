@@ -218,8 +218,8 @@ def evaluate_chunk(items, seed: int, pairs, use_cache: bool = True, q_scale: flo
         scale[r] = np.abs(ct).max(axis=0)
         sample_cols.append(cols)
     rows, t_ekf, t_fls, steps = [], 0.0, 0.0, 0
+    legs = [plant_leg(d) for d in datasets]
     for motion in sorted({m for m, _ in pairs}):
-        legs = [plant_leg(d) for d in datasets]
         Qs = [q_scale * calibrate_process_noise(d, motion, **leg)
               for d, leg in zip(datasets, legs)]
         priors = [paper_prior(d, Q) for d, Q in zip(datasets, Qs)]
