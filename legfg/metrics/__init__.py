@@ -5,7 +5,10 @@ from legfg.metrics.slip import (
     convergence,
     error_series,
     es,
+    nees,
+    nees_band,
     nll_gaussian,
 )
 
-__all__ = ["ConvergenceResult", "convergence", "error_series", "es", "nll_gaussian"]
+__all__ = ["ConvergenceResult", "convergence", "error_series", "es", "nees", "nees_band",
+           "nll_gaussian"]

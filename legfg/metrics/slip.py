@@ -13,17 +13,15 @@ from functools import lru_cache
 import numpy as np
 from scipy.signal import butter, sosfilt, sosfilt_zi
 
-from legfg.errors import InvalidDataError
+from legfg.errors import InvalidDataError, InvalidParameterError
 from legfg.linalg import cholesky_small
 from legfg.models.slip import cartesian_velocity_height
 
 
-def nll_gaussian(e: np.ndarray, P: np.ndarray) -> np.ndarray:
-    """Eq. (20): ``-log N(e; 0, P) = 1/2 e^T P^-1 e + 1/2 log det(2 pi P)`` (batched).
-
-    Computed through an element-wise Cholesky factorisation (fast for the small dimensions
-    used here, stable for SPD ``P``); ``inf`` where ``P`` is not positive definite.
-    """
+def _whitened(e: np.ndarray, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(e^T P^-1 e, log det P)`` for batches, through an element-wise Cholesky
+    factorisation (fast for the small dimensions used here); NaN where ``P`` is not
+    positive definite."""
     e = np.asarray(e, dtype=float)
     P = np.asarray(P, dtype=float)
     d = e.shape[-1]
@@ -34,8 +32,37 @@ def nll_gaussian(e: np.ndarray, P: np.ndarray) -> np.ndarray:
         for i in range(d):
             y[i] = (e[..., i] - sum((L[i][m] * y[m] for m in range(i)), 0.0)) / L[i][i]
             logdet = logdet + 2.0 * np.log(L[i][i])
-        out = 0.5 * sum(yi**2 for yi in y) + 0.5 * (logdet + d * np.log(2 * np.pi))
+        return sum(yi**2 for yi in y), logdet
+
+
+def nll_gaussian(e: np.ndarray, P: np.ndarray) -> np.ndarray:
+    """Eq. (20): ``-log N(e; 0, P) = 1/2 e^T P^-1 e + 1/2 log det(2 pi P)`` (batched);
+    ``inf`` where ``P`` is not positive definite."""
+    m2, logdet = _whitened(e, P)
+    d = np.shape(e)[-1]
+    with np.errstate(invalid="ignore"):
+        out = 0.5 * m2 + 0.5 * (logdet + d * np.log(2 * np.pi))
     return np.where(np.isfinite(out), out, np.inf)
+
+
+def nees(x_hat: np.ndarray, P_hat: np.ndarray, x_true: np.ndarray) -> np.ndarray:
+    """Normalised estimation error squared ``(x - x_hat)^T P^-1 (x - x_hat)`` (batched);
+    ``inf`` where ``P`` is not positive definite.  For a consistent estimator it is
+    chi-square distributed with ``dim x`` degrees of freedom."""
+    m2, _ = _whitened(np.asarray(x_true, dtype=float) - x_hat, P_hat)
+    return np.where(np.isfinite(m2), m2, np.inf)
+
+
+def nees_band(dim: int, runs: int, p: float = 0.95) -> tuple[float, float]:
+    """Two-sided ``p`` acceptance interval of the NEES averaged over ``runs`` independent
+    runs: ``runs * mean`` is chi-square with ``dim * runs`` degrees of freedom."""
+    from scipy.stats import chi2
+
+    if dim < 1 or runs < 1 or not 0 < p < 1:
+        raise InvalidParameterError(f"need dim, runs >= 1 and 0 < p < 1, got {dim}, {runs}, "
+                                    f"{p}", field="nees_band")
+    a = (1 - p) / 2
+    return (float(chi2.ppf(a, dim * runs) / runs), float(chi2.ppf(1 - a, dim * runs) / runs))
 
 
 def error_series(x_hat: np.ndarray, P_hat: np.ndarray, stance: np.ndarray, c_true: np.ndarray,

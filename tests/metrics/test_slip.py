@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 from scipy.stats import multivariate_normal
 
-from legfg.metrics import convergence, error_series, es, nll_gaussian
+from legfg.errors import InvalidParameterError
+from legfg.metrics import convergence, error_series, es, nees, nees_band, nll_gaussian
 from legfg.models import slip
 
 
@@ -15,6 +16,25 @@ def test_nll_equals_scipy():
         P = A @ A.T + 0.1 * np.eye(3)
         e = rng.normal(size=3)
         assert nll_gaussian(e, P) == pytest.approx(-multivariate_normal(np.zeros(3), P).logpdf(e))
+
+
+def test_nees_is_the_mahalanobis_distance_and_chi_square_on_gaussian_errors():
+    rng = np.random.default_rng(1)
+    A = rng.normal(size=(4, 4))
+    P = A @ A.T + 0.1 * np.eye(4)
+    x = rng.normal(size=4)
+    xt = rng.normal(size=4)
+    assert nees(x, P, xt) == pytest.approx((xt - x) @ np.linalg.solve(P, xt - x))
+    # errors drawn from P: the mean over 400 runs lies in the band about 95 % of the time
+    L = np.linalg.cholesky(P)
+    lo, hi = nees_band(4, 400)
+    inside = [lo <= nees(np.zeros(4), np.broadcast_to(P, (400, 4, 4)),
+                         rng.normal(size=(400, 4)) @ L.T).mean() <= hi for _ in range(200)]
+    assert 0.88 <= np.mean(inside) <= 0.99
+    assert lo < 4 < hi
+    assert nees(x, -P, xt) == np.inf
+    with pytest.raises(InvalidParameterError):
+        nees_band(0, 10)
 
 
 def test_error_series_by_hand():
