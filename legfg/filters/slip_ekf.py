@@ -113,25 +113,40 @@ def rest_length(x: np.ndarray, rho_r, rho_lo) -> np.ndarray:
 
 
 def calibrate_process_noise(dataset: Dataset, motion: str, k: float, c: float = 0.0,
-                            rho_r: float = 1.0, rho_lo: float | None = None) -> np.ndarray:
-    """Process noise as in seed 000: the second moment of one-step prediction errors of the
-    motion model over the dataset's noise-free stance samples (consecutive samples of one
-    stance), plus a floor of 1e-12 on the diagonal."""
+                            rho_r: float = 1.0, rho_lo: float | None = None,
+                            horizon: int = 1) -> np.ndarray:
+    """Process noise from the motion model's prediction errors on the dataset's noise-free
+    stance samples, plus a floor of 1e-12 on the diagonal.
+
+    ``horizon=1`` is seed 000's calibration: the second moment of one-step errors.  A
+    model's errors are a smooth function of the state, so they add up coherently over a
+    stance rather than like white noise, and a filter given the one-step figure is
+    overconfident.  ``horizon=n`` chains ``n`` model steps within one stance and divides
+    the second moment of the accumulated error by ``n``: white noise with that intensity
+    spreads to the same error over ``n`` steps.  For white errors both give the same Q.
+    """
+    if horizon < 1:
+        raise InvalidParameterError(f"horizon must be >= 1, got {horizon}", field="horizon")
     tr = dataset.truth
     t, st, x = tr["t"], tr["stance"], tr["x"]
-    same = st[1:] & st[:-1]
-    if "t_touchdown" in tr and tr["t_touchdown"].size:
-        n_td = np.searchsorted(tr["t_touchdown"], t)
-        same &= n_td[1:] == n_td[:-1]
-    i = np.nonzero(same)[0]
-    if i.size < 2:
-        return np.eye(4) * Q_FLOOR
-    dt = t[i + 1] - t[i]
+    stance_id = np.where(st, np.searchsorted(tr["t_touchdown"], t, side="right")
+                         if "t_touchdown" in tr else 0, -1)
     fn = slip.aam_predict if motion == "AAM" else slip.cam_predict
-    rr = rest_length(x[i], rho_r, rho_r if rho_lo is None else rho_lo)
-    pred, _ = fn(x[i], dt, k, c, rr)
-    e = x[i + 1] - pred
-    return e.T @ e / e.shape[0] + np.eye(4) * Q_FLOOR
+    rl = rho_r if rho_lo is None else rho_lo
+    for h in sorted({1, horizon}, reverse=True):
+        if t.size <= h:
+            continue
+        i = np.nonzero((stance_id[h:] == stance_id[:-h]) & st[:-h])[0]
+        if i.size >= 2:
+            break
+    else:
+        return np.eye(4) * Q_FLOOR
+    xp = x[i].copy()
+    for m in range(h):
+        dt = t[i + m + 1] - t[i + m]
+        xp, _ = fn(xp, dt, k, c, rest_length(xp, rho_r, rl))
+    E = x[i + h] - xp
+    return E.T @ E / (E.shape[0] * h) + np.eye(4) * Q_FLOOR
 
 
 # ------------------------------------------------------------------------------------------

@@ -257,3 +257,42 @@ def test_sample_instant_events_batch_equals_single():
     assert len(got) == (ds.frames.kind_code == 0).sum()
     for j, x in got.items():
         np.testing.assert_allclose(x, res.estimates[j].mean, atol=1e-9, rtol=0)
+
+
+def _chain(x0, n, dt, k, step_noise):
+    """States of one stance driven by the AAM plus ``step_noise(i)`` each step."""
+    from legfg.models import slip
+
+    xs = [np.asarray(x0, dtype=float)]
+    for i in range(n - 1):
+        p, _ = slip.aam_predict(xs[-1], dt, k, 0.0, 1.0)
+        xs.append(p + step_noise(i))
+    return np.array(xs)
+
+
+@pytest.mark.parametrize("horizon", [1, 5])
+def test_process_noise_calibration_horizons(horizon):
+    """On a model-driven 'truth' the calibration recovers the noise that drove it: white
+    step noise gives the same Q at every horizon; a constant (coherent) step error e gives
+    ``horizon * e e^T``, the white intensity that accumulates to the same error."""
+    from types import SimpleNamespace
+
+    dt, k, n = 0.001, 60.0, 400  # F ~ I over a few steps
+    x0 = [0.2, -1.0, 0.98, -0.3]
+    sig = np.array([1e-4, 2e-4, 1e-4, 3e-4])
+    rng = np.random.default_rng(0)
+    t = np.arange(n) * dt
+
+    def data(x):
+        return SimpleNamespace(truth={"t": t, "stance": np.ones(n, dtype=bool), "x": x,
+                                      "t_touchdown": np.array([-1.0])})
+
+    white = data(_chain(x0, n, dt, k, lambda i: rng.normal(size=4) * sig))
+    Q = calibrate_process_noise(white, "AAM", k, horizon=horizon)
+    np.testing.assert_allclose(np.sqrt(np.diag(Q)), sig, rtol=0.25)
+    e = np.array([2e-5, -1e-4, 3e-5, 1e-4])
+    coherent = data(_chain(x0, n, dt, k, lambda i: e))
+    Qc = calibrate_process_noise(coherent, "AAM", k, horizon=horizon)
+    np.testing.assert_allclose(np.diag(Qc), horizon * e**2, rtol=0.1)
+    with pytest.raises(InvalidParameterError):
+        calibrate_process_noise(white, "AAM", k, horizon=0)
