@@ -2,10 +2,12 @@
 
 from legfg.errors import (
     EstimatorFailure,
+    ExecutorError,
     InvalidDataError,
     InvalidParameterError,
     LegfgError,
     SimulationError,
+    StoreError,
 )
 from legfg.runner import run
 from legfg.types import Dataset, Estimator, Frame, FrameTable, GaussianEstimate, RunResult
@@ -16,6 +18,7 @@ __all__ = [
     "Dataset",
     "Estimator",
     "EstimatorFailure",
+    "ExecutorError",
     "Frame",
     "FrameTable",
     "GaussianEstimate",
@@ -24,5 +27,6 @@ __all__ = [
     "LegfgError",
     "RunResult",
     "SimulationError",
+    "StoreError",
     "run",
 ]

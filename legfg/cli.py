@@ -1,4 +1,8 @@
-"""The ``legfg`` command line: ``legfg bench SUITE [--runs N --seed S --out DIR ...]``."""
+"""The ``legfg`` command line.
+
+``legfg bench SUITE [--runs N --seed S --out DIR --executor local|dask ...]`` runs a suite;
+``legfg table DIR`` and ``legfg plot DIR`` regenerate its tables and figures from the
+result store in ``DIR`` without recomputing anything."""
 
 from __future__ import annotations
 
@@ -14,11 +18,17 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="legfg", description=__doc__)
     sub = p.add_subparsers(dest="command_name", required=True)
     b = sub.add_parser("bench", help="run a benchmark suite")
-    b.add_argument("suite", choices=sorted(SUITES))
+    b.add_argument("suite", help=f"one of {', '.join(sorted(SUITES))}")
     b.add_argument("--runs", type=int, default=200, help="runs (scenarios) per cell")
     b.add_argument("--seed", type=int, default=0)
     b.add_argument("--out", default=None, help="output directory (default bench-out/SUITE)")
-    b.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
+    b.add_argument("--workers", type=int, default=None,
+                   help="worker processes (default: all cores; with --scheduler: the cluster's)")
+    b.add_argument("--executor", default="local",
+                   help="local (process pool, default) or dask (a LocalCluster of --workers "
+                        "processes, or the cluster at --scheduler)")
+    b.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
+                   help="address of a running Dask scheduler (with --executor dask)")
     b.add_argument("--chunk", type=int, default=1100,
                    help="runs per task (larger: less per-step overhead, more memory)")
     b.add_argument("--pairs", default=None, help="e.g. AAM-ESMt,CAM-RSM (default: all eight)")
@@ -41,21 +51,30 @@ def build_parser() -> argparse.ArgumentParser:
                    help="slip-lag: lags in strides, comma-separated (default 0.25,0.5,1,2)")
     b.add_argument("--q-scale", type=float, default=1.0,
                    help="slip-table1: multiply the calibrated process noise (sensitivity)")
+    b.add_argument("--nees", action="store_true",
+                   help="slip-table1: also the EKF's NEES (always on with fls; off by default "
+                        "because it slows the sweep's hot path)")
     b.add_argument("--quiet", action="store_true", help="no progress bar")
     b.add_argument("--command", default=None, help=argparse.SUPPRESS)
+    for name, what in (("table", "markdown tables and summaries"), ("plot", "figures")):
+        r = sub.add_parser(name, help=f"regenerate a finished sweep's {what} from its store")
+        r.add_argument("dir", help="the sweep's --out directory")
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    if args.runs < 1:
-        print("legfg: --runs must be >= 1", file=sys.stderr)
-        return 2
-    from legfg.bench import get_suite
+    from legfg.bench import get_report, get_suite
 
-    if args.command is None:
-        args.command = "legfg " + " ".join(sys.argv[1:] if argv is None else argv)
     try:
+        if args.command_name in ("table", "plot"):
+            return get_report(args.dir, tables=args.command_name == "table",
+                              plots=args.command_name == "plot")
+        if args.runs < 1:
+            print("legfg: --runs must be >= 1", file=sys.stderr)
+            return 2
+        if args.command is None:
+            args.command = "legfg " + " ".join(sys.argv[1:] if argv is None else argv)
         return get_suite(args.suite)(args)
     except LegfgError as e:
         print(f"legfg: {type(e).__name__}: {e}", file=sys.stderr)

@@ -40,3 +40,12 @@ class EstimatorFailure(LegfgError, RuntimeError):
     def __init__(self, message: str, *, index: int | None = None):
         super().__init__(f"[frame {index}] {message}" if index is not None else message)
         self.index = index
+
+
+class ExecutorError(LegfgError, RuntimeError):
+    """A sweep executor could not start or lost its cluster (e.g. an unreachable scheduler)."""
+
+
+class StoreError(LegfgError, RuntimeError):
+    """A result store cannot be used as asked (written by an incompatible version, another
+    suite, or damaged); nothing in it is changed."""

@@ -10,6 +10,10 @@ SUITES = {
     "slip-table1": "legfg.bench.slip_table1:main",
     "slip-lag": "legfg.bench.slip_lag:main",
 }
+# suites whose results live in a result store, and their report functions
+REPORTS = {
+    "slip-table1": "legfg.bench.slip_table1:report_from_store",
+}
 
 
 def get_suite(name: str):
@@ -20,3 +24,15 @@ def get_suite(name: str):
                                     field="suite")
     mod, fn = SUITES[name].split(":")
     return getattr(importlib.import_module(mod), fn)
+
+
+def get_report(out, tables: bool = True, plots: bool = True) -> int:
+    """``legfg table DIR`` / ``legfg plot DIR``: rewrite a stored sweep's outputs."""
+    from legfg.bench.store import ResultStore
+    from legfg.errors import StoreError
+
+    store = ResultStore.open_existing(out)
+    if store.suite not in REPORTS:
+        raise StoreError(f"suite {store.suite!r} keeps no result store to report from")
+    mod, fn = REPORTS[store.suite].split(":")
+    return getattr(importlib.import_module(mod), fn)(store, tables=tables, plots=plots)

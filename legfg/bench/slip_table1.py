@@ -19,9 +19,7 @@ import hashlib
 import json
 import os
 import pickle
-import sys
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict
 from pathlib import Path
 
@@ -31,7 +29,7 @@ import pandas as pd
 import legfg
 from legfg.filters.slip_ekf import MOTIONS, SENSORS, SlipEKFConfig, calibrate_process_noise
 from legfg.filters.slip_ekf import run_batch as ekf_run_batch
-from legfg.metrics.slip import convergence, error_series, es
+from legfg.metrics.slip import convergence, error_series, es, nees, nees_band
 from legfg.types import GaussianEstimate
 
 #: seed 000 Table I: (Es mean, Es std, mean NLL, % converged); NLL signs of ESMt unsure.
@@ -143,27 +141,42 @@ def paper_prior(ds, Q: np.ndarray) -> GaussianEstimate:
     return GaussianEstimate(prior.t, prior.mean, np.diag(var), phase="stance")
 
 
+# per-sample 95 % interval of a chi-square with the state dimension (4) of degrees of freedom
+_NEES_SAMPLE_BAND = nees_band(4, 1)
+
 # ------------------------------------------------------------------------------------------
 # One chunk of runs through every pair
 # ------------------------------------------------------------------------------------------
-def run_row(d, cfg, et: np.ndarray, nll: np.ndarray) -> dict:
-    """Per-run metrics of one estimator from its per-sample E_T and NLL."""
+def run_row(d, cfg, et: np.ndarray, nll: np.ndarray, ne: np.ndarray | None = None) -> dict:
+    """Per-run metrics of one estimator from its per-sample E_T, NLL and (optionally) NEES
+    (NaN at samples where the estimate's chart is not the true one)."""
     t = d.truth["t"]
     finite = bool(np.isfinite(et).all()) and et.size == t.size
     after = t > d.meta["t0"] + d.meta["stride_period"]
     conv = convergence(et, d.meta["T"], d.meta["stride_period"]) if finite else None
+    extra = {}
+    if ne is not None:
+        ok = ~np.isnan(ne)
+        lo, hi = _NEES_SAMPLE_BAND
+        extra = {
+            "nees_mean": float(np.mean(ne[ok])) if finite and ok.any() else np.inf,
+            "nees_in_band_pct": (100.0 * float(np.mean((ne[ok] >= lo) & (ne[ok] <= hi)))
+                                 if finite and ok.any() else 0.0),
+        }
     return {
         "k": cfg.k, "apex_z": cfg.apex_z, "apex_ydot": cfg.apex_ydot,
         "freq_hz": cfg.freq_hz, "rhodot_err": cfg.rhodot_err,
         "finite": finite,
         "es": es(et) if finite else np.inf,
         "es_after_first_stride": es(et[after]) if finite else np.inf,
+        "es_first_stride": es(et[~after]) if finite and (~after).any() else np.inf,
         "nll_mean": float(np.mean(nll)) if finite else np.inf,
         "converged": bool(conv and conv.converged),
         "converged_final_only": bool(conv and conv.converged_final_only),
         "converged_per_stride": bool(conv and conv.converged_per_stride),
         "final_ef": conv.final_ef if conv else np.inf,
         "n_frames": len(d.frames),
+        **extra,
     }
 
 
@@ -178,11 +191,13 @@ def _smoother_rows(d, ecfg, prior, lag_strides: float):
     def metrics(estimates: dict):
         idx = np.nonzero(d.frames.kind_code == 0)[0]
         if not all(int(j) in estimates for j in idx):
-            return np.full(idx.size, np.nan), np.full(idx.size, np.nan)
+            return (np.full(idx.size, np.nan),) * 3
         e = [estimates[int(j)] for j in idx]
         X, P = np.array([g.mean for g in e]), np.array([g.cov for g in e])
         st = np.array([g.phase == "stance" for g in e])
-        return error_series(X, P, st, ct, scale)
+        et, nll = error_series(X, P, st, ct, scale)
+        ne = np.where(st == d.truth["stance"], nees(X, P, d.truth["x"]), np.nan)
+        return et, nll, ne
 
     sm = slip_smoother(ecfg, lag=lag_strides * d.meta["stride_period"],
                        relinearize_threshold=1e-2, relinearize_skip=10)
@@ -197,10 +212,12 @@ def _smoother_rows(d, ecfg, prior, lag_strides: float):
 
 
 def evaluate_chunk(items, seed: int, pairs, use_cache: bool = True, q_scale: float = 1.0,
-                   estimators=("ekf",), lag_strides: float = 1.0):
+                   estimators=("ekf",), lag_strides: float = 1.0, with_nees: bool = False):
     """Simulate (or load) the runs ``items = [(i, cfg)]`` and evaluate every pair on them
     with each of ``estimators`` ("ekf"; "fls": the fixed-lag smoother, giving rows
-    "fls-online" and "fls-smoothed").
+    "fls-online" and "fls-smoothed").  The EKF's NEES costs a second factorisation per
+    sample on the sweep's hot path, so it is computed only ``with_nees`` (always for the
+    smoother).
 
     Returns (rows, timing) with one row per run, pair and estimator."""
     t0 = time.perf_counter()
@@ -209,12 +226,16 @@ def evaluate_chunk(items, seed: int, pairs, use_cache: bool = True, q_scale: flo
     n = len(datasets)
     L = max(len(d.frames) for d in datasets)
     c_true = np.ones((n, L, 3))
+    x_true = np.ones((n, L, 4))
+    st_true = np.zeros((n, L), dtype=bool)
     scale = np.empty((n, 3))
     sample_cols = []
     for r, d in enumerate(datasets):
         cols = np.nonzero(d.frames.kind_code == 0)[0]
         ct = d.truth["x_cart"][:, 1:]
         c_true[r, cols] = ct
+        x_true[r, cols] = d.truth["x"]
+        st_true[r, cols] = d.truth["stance"]
         scale[r] = np.abs(ct).max(axis=0)
         sample_cols.append(cols)
     rows, t_ekf, t_fls, steps = [], 0.0, 0.0, 0
@@ -231,9 +252,13 @@ def evaluate_chunk(items, seed: int, pairs, use_cache: bool = True, q_scale: flo
             if "ekf" in estimators:
                 ET = np.full((n, L), np.nan)
                 NLL = np.full((n, L), np.nan)
+                NE = np.full((n, L), np.nan)
 
-                def observer(r, j, x, P, stance, ET=ET, NLL=NLL):
+                def observer(r, j, x, P, stance, ET=ET, NLL=NLL, NE=NE):
                     ET[r, j], NLL[r, j] = error_series(x, P, stance, c_true[r, j], scale[r])
+                    if with_nees:
+                        NE[r, j] = np.where(stance == st_true[r, j],
+                                            nees(x, P, x_true[r, j]), np.nan)
 
                 t1 = time.perf_counter()
                 with np.errstate(all="ignore"):
@@ -243,7 +268,8 @@ def evaluate_chunk(items, seed: int, pairs, use_cache: bool = True, q_scale: flo
                 for r, ((i, cfg), d) in enumerate(zip(items, datasets)):
                     cols = sample_cols[r]
                     rows.append({"run": i, **key, "estimator": "ekf",
-                                 **run_row(d, cfg, ET[r, cols], NLL[r, cols])})
+                                 **run_row(d, cfg, ET[r, cols], NLL[r, cols],
+                                           NE[r, cols] if with_nees else None)})
             if "fls" in estimators:
                 for (i, cfg), d, ecfg, prior in zip(items, datasets, cfgs, priors):
                     with np.errstate(all="ignore"):
@@ -261,21 +287,38 @@ def evaluate_chunk(items, seed: int, pairs, use_cache: bool = True, q_scale: flo
 # ------------------------------------------------------------------------------------------
 def summarize(df: pd.DataFrame) -> list[dict]:
     out = []
-    ekf = df[df.estimator == "ekf"].set_index(["motion", "sensor", "run"]).es
+    ekf_rows = df[df.estimator == "ekf"].set_index(["motion", "sensor", "run"])
+    ekf, ekf1 = ekf_rows.es, ekf_rows.es_first_stride
     for (motion, sensor, est), g in df.groupby(["motion", "sensor", "estimator"], sort=False):
         # seed 000: runs that did not converge are left out of the average errors
         fin = g[g.finite & g.converged]
         p = PAPER[(motion, sensor)]
         extra = {}
         if est != "ekf" and len(ekf):
-            base = ekf.reindex(list(zip(g.motion, g.sensor, g.run))).to_numpy()
+            keys = list(zip(g.motion, g.sensor, g.run))
+            base = ekf.reindex(keys).to_numpy()
             extra["beats_ekf_pct"] = 100.0 * float(np.mean(g.es.to_numpy() < base))
+            base1 = ekf1.reindex(keys).to_numpy()
+            extra["beats_ekf_first_stride_pct"] = 100.0 * float(
+                np.mean(g.es_first_stride.to_numpy() < base1))
+        if "nees_mean" in g and g.nees_mean.notna().any():
+            # all runs whose estimates stayed finite (not only converged ones): a filter
+            # that diverges is inconsistent, and that belongs in its figure
+            ne = g.nees_mean[g.finite & g.nees_mean.notna()]
+            lo, hi = nees_band(4, max(1, len(ne)))
+            extra.update({
+                "nees_mean": float(ne.mean()), "nees_median": float(ne.median()),
+                "nees_band_lo": lo, "nees_band_hi": hi,
+                "nees_in_band": bool(lo <= ne.mean() <= hi),
+                "nees_samples_in_band_pct": float(g.nees_in_band_pct[ne.index].mean()),
+            })
         out.append({
             "motion": motion, "sensor": sensor, "estimator": est, "runs": int(len(g)), **extra,
             "es_mean": float(fin.es.mean()), "es_std": float(fin.es.std(ddof=1)),
             "es_median": float(fin.es.median()),
             "es_median_all_runs": float(g.es.median()),
             "es_after_first_stride_mean": float(fin.es_after_first_stride.mean()),
+            "es_first_stride_mean": float(fin.es_first_stride.mean()),
             "nll_mean": float(fin.nll_mean.mean()),
             "nll_median": float(fin.nll_mean.median()),
             "converged_pct": 100.0 * float(g.converged.mean()),
@@ -319,6 +362,27 @@ def markdown_table(summary: list[dict]) -> str:
 FREQ_BANDS = (100.0, 250.0, 550.0, 1000.0)
 
 
+def consistency_table(summary: list[dict]) -> str:
+    """First-stride errors and NEES of every estimator (rows that have a NEES)."""
+    rows = [r for r in summary if "nees_mean" in r]
+    if not rows:
+        return ""
+    lines = [
+        "| motion | sensor | estimator | Es 1st stride | beats EKF 1st stride (paired) "
+        "| mean NEES [95 % band] | median NEES | % samples in the per-sample 95 % band |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        ok = "" if r["nees_in_band"] else " **out**"
+        b1 = r.get("beats_ekf_first_stride_pct")
+        lines.append(
+            f"| {r['motion']} | {r['sensor']} | {r['estimator']} "
+            f"| {r['es_first_stride_mean']:.2f} | {'' if b1 is None else format(b1, '.1f') + ' %'} "
+            f"| {r['nees_mean']:.3g} [{r['nees_band_lo']:.2f}, {r['nees_band_hi']:.2f}]{ok} "
+            f"| {r['nees_median']:.3g} | {r['nees_samples_in_band_pct']:.1f} |")
+    return "\n".join(lines)
+
+
 def band_tables(df: pd.DataFrame) -> str:
     """Median Es (converged runs) by sampling-frequency band and by initial radial-velocity
     error, per pair: the numbers behind Figs. 3-5, as markdown."""
@@ -340,6 +404,9 @@ def band_tables(df: pd.DataFrame) -> str:
                          + " |")
         lines.append("")
     return "\n".join(lines)
+
+
+FIGURE_NAMES = ("fig3_frequency", "fig4_cam_vs_aam", "fig5_rhodot_error")
 
 
 def figures(df: pd.DataFrame, out: Path) -> list[Path]:
@@ -370,7 +437,7 @@ def figures(df: pd.DataFrame, out: Path) -> list[Path]:
     axes[0, 0].legend()
     fig.suptitle("Es and convergence vs sampling frequency (seed 000, Fig. 3)")
     fig.tight_layout()
-    paths.append(out / "fig3_frequency.png")
+    paths.append(out / f"{FIGURE_NAMES[0]}.png")
     fig.savefig(paths[-1], dpi=110)
     plt.close(fig)
 
@@ -387,7 +454,7 @@ def figures(df: pd.DataFrame, out: Path) -> list[Path]:
     ax.legend()
     ax.set_title("CAM vs AAM with ESMt (seed 000, Fig. 4)")
     fig.tight_layout()
-    paths.append(out / "fig4_cam_vs_aam.png")
+    paths.append(out / f"{FIGURE_NAMES[1]}.png")
     fig.savefig(paths[-1], dpi=110)
     plt.close(fig)
 
@@ -406,7 +473,7 @@ def figures(df: pd.DataFrame, out: Path) -> list[Path]:
     axes[0].legend()
     fig.suptitle("Es vs initial radial-velocity error (seed 000, Fig. 5)")
     fig.tight_layout()
-    paths.append(out / "fig5_rhodot_error.png")
+    paths.append(out / f"{FIGURE_NAMES[2]}.png")
     fig.savefig(paths[-1], dpi=110)
     plt.close(fig)
     return paths
@@ -452,29 +519,34 @@ def filterpy_anchor(runs: int, seed: int, use_cache: bool, batch_runs: int = 500
             "legfg_batch_steps_per_s": b_steps / t_batch}
 
 
-def main(args) -> int:
-    runs, seed = args.runs, args.seed
+def _parse_pairs_estimators(args):
+    from legfg.errors import InvalidParameterError
+
     pairs = [(m, s) for m in MOTIONS for s in SENSORS]
     if args.pairs:
         names = args.pairs.split(",")
         bad = [p for p in names if tuple(p.split("-")) not in PAPER]
         if bad:
-            from legfg.errors import InvalidParameterError
-
             raise InvalidParameterError(f"unknown pairs {bad}; use e.g. AAM-ESMt,CAM-RSM",
                                         field="pairs")
         pairs = [tuple(p.split("-")) for p in names]
     estimators = tuple(e.strip() for e in (args.estimators or "ekf").split(","))
     bad = [e for e in estimators if e not in ("ekf", "fls")]
     if bad or not estimators:
-        from legfg.errors import InvalidParameterError
-
         raise InvalidParameterError(f"unknown estimators {bad}; use ekf,fls", field="estimators")
-    out = Path(args.out or "bench-out/slip-table1")
-    out.mkdir(parents=True, exist_ok=True)
-    use_cache = not args.no_cache
-    workers = max(1, args.workers or os.cpu_count() or 1)
-    t_start = time.perf_counter()
+    return pairs, estimators
+
+
+def plan(args, workers: int):
+    """The sweep's tasks (chunks of runs), their store payloads and sizes, and the settings
+    every task shares."""
+    runs, seed = args.runs, args.seed
+    pairs, estimators = _parse_pairs_estimators(args)
+    settings = {
+        "seed": seed, "pairs": [list(p) for p in pairs], "estimators": list(estimators),
+        "q_scale": float(args.q_scale), "lag_strides": float(args.lag_strides),
+        "with_nees": bool(getattr(args, "nees", False)) or "fls" in estimators,
+    }
     cfgs = scenarios(runs, seed, parse_overrides(args.scenario))
     # long runs (high sampling rates) together, so lockstep batches waste little work
     order = sorted(range(runs), key=lambda i: -cfgs[i].freq_hz)
@@ -482,41 +554,84 @@ def main(args) -> int:
     # about equal chunks (sorted by length) rather than a short remainder chunk
     chunk = -(-runs // -(-runs // chunk))
     tasks = [[(i, cfgs[i]) for i in order[a : a + chunk]] for a in range(0, runs, chunk)]
-    rows, timing = [], []
-    progress = not args.quiet and sys.stderr.isatty()
-    from tqdm import tqdm
+    sim = _simulator_version()
+    payloads = [{"task": "evaluate_chunk", "simulator": sim, **settings,
+                 "runs": [i for i, _ in t], "configs": [asdict(c) for _, c in t]}
+                for t in tasks]
+    return tasks, payloads, settings, chunk
 
-    bar = tqdm(total=runs, desc="slip-table1", unit="run", disable=not progress)
-    if workers == 1:
-        for task in tasks:
-            r, tm = evaluate_chunk(task, seed, pairs, use_cache, args.q_scale, estimators,
-                                   args.lag_strides)
-            rows += r
-            timing.append(tm)
-            bar.update(len(task))
-    else:
-        with ProcessPoolExecutor(max_workers=workers) as pool:
-            futs = {pool.submit(evaluate_chunk, task, seed, pairs, use_cache, args.q_scale,
-                                estimators, args.lag_strides): len(task)
-                    for task in tasks}
-            for f in as_completed(futs):
-                r, tm = f.result()
-                rows += r
-                timing.append(tm)
-                bar.update(futs[f])
-    bar.close()
+
+def _chunk_task(items, settings: dict, use_cache: bool):
+    return evaluate_chunk(items, settings["seed"], [tuple(p) for p in settings["pairs"]],
+                          use_cache, settings["q_scale"], tuple(settings["estimators"]),
+                          settings["lag_strides"], settings["with_nees"])
+
+
+def main(args) -> int:
+    from functools import partial
+
+    from legfg.bench.executor import make_executor
+    from legfg.bench.store import ResultStore
+    from legfg.bench.sweep import run_tasks
+
+    runs, seed = args.runs, args.seed
+    out = Path(args.out or "bench-out/slip-table1")
+    use_cache = not args.no_cache
+    t_start = time.perf_counter()
+    executor_name = getattr(args, "executor", None) or "local"
+    scheduler = getattr(args, "scheduler", None)
+    _parse_pairs_estimators(args)  # bad input fails before a cluster starts
+    parse_overrides(args.scenario)
+    store = ResultStore(out, "slip-table1")
+    with make_executor(executor_name, args.workers, scheduler) as ex:
+        tasks, payloads, settings, chunk = plan(args, ex.workers)
+        keys, stats = run_tasks(store, ex, partial(_chunk_task, settings=settings,
+                                                   use_cache=use_cache),
+                                tasks, payloads, sizes=[len(t) for t in tasks],
+                                desc="slip-table1", progress=False if args.quiet else None)
+        workers = ex.workers
+    df = store.frame(keys)
+    timing = [store.get(k)[1] for k in keys]
     wall = time.perf_counter() - t_start
-    df = pd.DataFrame(rows).sort_values(["motion", "sensor", "estimator", "run"]) \
-        .reset_index(drop=True)
-    summary = summarize(df)
-    steps = sum(t["steps"] for t in timing)
-    t_ekf = sum(t["t_ekf"] for t in timing)
-    t_gen = sum(t["t_gen"] for t in timing)
-    t_fls = sum(t["t_fls"] for t in timing)
     anchor = {} if args.no_anchor else filterpy_anchor(
         args.anchor_runs, seed, use_cache, args.anchor_batch or args.chunk)
+    info = {
+        "suite": "slip-table1", "keys": keys,
+        "command": args.command or f"legfg bench slip-table1 --runs {runs} --seed {seed}",
+        "runs": runs, "chunk": chunk, "workers": workers, "executor": executor_name,
+        "wall_s": wall, "tasks": stats.tasks, "tasks_computed": stats.computed,
+        "tasks_reused": stats.reused, **settings,
+        "steps": sum(t["steps"] for t in timing), "t_ekf": sum(t["t_ekf"] for t in timing),
+        "t_gen": sum(t["t_gen"] for t in timing), "t_fls": sum(t["t_fls"] for t in timing),
+        "anchor": anchor,
+    }
+    store.record_run(info)
+    header, table, cons = write_report(out, df, info)
+    print("\n".join(header))
+    print()
+    print(table)
+    if cons:
+        print()
+        print(cons)
+    print(f"\nwrote {out}/summary.json, runs.parquet, table1.md, speed.json and figures; "
+          f"store {out}/store: {stats.computed} task(s) computed, {stats.reused} reused")
+    return 0
+
+
+def write_report(out: Path, df: pd.DataFrame, info: dict, tables: bool = True,
+                 plots: bool = True):
+    """Write summary.json, speed.json, runs.parquet, table1.md (``tables``) and the
+    figures (``plots``) of a finished sweep from its rows and run info; no computing."""
+    out.mkdir(parents=True, exist_ok=True)
+    df = df.sort_values(["motion", "sensor", "estimator", "run"]).reset_index(drop=True)
+    estimators, anchor = info["estimators"], info.get("anchor") or {}
+    steps, t_ekf, t_gen, t_fls = info["steps"], info["t_ekf"], info["t_gen"], info["t_fls"]
+    wall, workers, runs, chunk = info["wall_s"], info["workers"], info["runs"], info["chunk"]
+    summary = summarize(df)
     speed = {
-        "wall_s": wall, "workers": workers, "run_steps": steps,
+        "wall_s": wall, "workers": workers, "executor": info.get("executor", "local"),
+        "tasks": info.get("tasks"), "tasks_computed": info.get("tasks_computed"),
+        "tasks_reused": info.get("tasks_reused"), "run_steps": steps,
         "ekf_core_s": t_ekf, "generation_core_s": t_gen,
         "ekf_steps_per_core_s": steps / t_ekf if t_ekf else float("nan"),
         "ekf_steps_per_wall_s": steps / wall,
@@ -529,23 +644,22 @@ def main(args) -> int:
         if t_ekf:
             speed["sweep_with_metrics_vs_filterpy_per_core"] = (
                 speed["ekf_steps_per_core_s"] / anchor["filterpy_steps_per_s"])
-    command = args.command or f"legfg bench slip-table1 --runs {runs} --seed {seed}"
-    (out / "summary.json").write_text(json.dumps(summary, indent=2))
-    (out / "speed.json").write_text(json.dumps(speed, indent=2))
-    df.to_parquet(out / "runs.parquet", index=False)
-    fig_paths = figures(df[df.estimator == df.estimator.iloc[0]] if "ekf" not in estimators
-                        else df[df.estimator == "ekf"], out)
+    command = info["command"]
     table = markdown_table(summary)
+    cons = consistency_table(summary)
+    reused = (f" ({info['tasks_reused']} of {info['tasks']} tasks read back from the store)"
+              if info.get("tasks_reused") else "")
     md = [
         "# slip-table1",
         "",
         f"Estimators: {', '.join(estimators)}"
-        + (f" (smoother lag {args.lag_strides:g} stride(s), {t_fls:.1f} core-s)"
+        + (f" (smoother lag {info['lag_strides']:g} stride(s), {t_fls:.1f} core-s)"
            if "fls" in estimators else "") + ".  ",
         "",
         f"Command: `{command}`  ",
-        f"Wall time: {wall:.1f} s on {workers} worker(s); {runs} runs per pair in tasks of "
-        f"up to {chunk} runs, {steps} EKF run-steps in all.  ",
+        f"Wall time: {wall:.1f} s on {workers} worker(s) ({info.get('executor', 'local')} "
+        f"executor){reused}; {runs} runs per pair in tasks of up to {chunk} runs, "
+        f"{steps} EKF run-steps in all.  ",
         f"EKF throughput: {speed['ekf_steps_per_core_s']:.3g} run-steps/s per core "
         f"(ground truth: {t_gen:.1f} core-s).",
     ]
@@ -562,11 +676,37 @@ def main(args) -> int:
                if "sweep_with_metrics_vs_filterpy_per_core" in speed else ".")
         )
     header = list(md)
-    md += ["", table, "", band_tables(df), *[f"![{p.stem}]({p.name})" for p in fig_paths], ""]
-    (out / "table1.md").write_text("\n".join(md))
-    print("\n".join(header))
-    print()
-    print(table)
-    print(f"\nwrote {out}/summary.json, runs.parquet, table1.md, speed.json and "
-          f"{len(fig_paths)} figures")
+    if tables:
+        (out / "summary.json").write_text(json.dumps(summary, indent=2))
+        (out / "speed.json").write_text(json.dumps(speed, indent=2))
+        df.to_parquet(out / "runs.parquet", index=False)
+    fig_paths = []
+    if plots:
+        fig_paths = figures(df[df.estimator == df.estimator.iloc[0]]
+                            if "ekf" not in estimators else df[df.estimator == "ekf"], out)
+    else:
+        fig_paths = [p for p in (out / f"{n}.png" for n in FIGURE_NAMES) if p.exists()]
+    if tables:
+        md += ["", table, ""]
+        if cons:
+            md += ["NEES of the 4-dim chart state over all finite runs (not only converged "
+                   "ones); first stride = samples before the first stride period has "
+                   "passed.", "", cons, ""]
+        md += [band_tables(df), *[f"![{p.stem}]({p.name})" for p in fig_paths], ""]
+        (out / "table1.md").write_text("\n".join(md))
+    return header, table, cons
+
+
+def report_from_store(store, tables: bool = True, plots: bool = True) -> int:
+    """Rewrite the tables (and/or figures) of the store's newest completed command."""
+    info = store.last_run()
+    df = store.frame(info["keys"])
+    header, table, cons = write_report(store.root, df, info, tables=tables, plots=plots)
+    if tables:
+        print(table)
+        if cons:
+            print()
+            print(cons)
+    what = "summary.json, speed.json, runs.parquet, table1.md" if tables else "figures"
+    print(f"wrote {what} in {store.root} from {len(info['keys'])} stored task(s)")
     return 0

@@ -60,8 +60,12 @@ def test_bad_arguments(capsys):
     assert main(["bench", "slip-table1", "--runs", "0"]) == 2
     assert main(["bench", "slip-table1", "--runs", "2", "--pairs", "AAM-GPS", "--quiet"]) == 2
     assert "AAM-GPS" in capsys.readouterr().err
-    with pytest.raises(SystemExit):
-        main(["bench", "no-such-suite"])
+    assert main(["bench", "no-such-suite"]) == 2
+    assert "unknown suite 'no-such-suite'" in capsys.readouterr().err
+    assert main(["bench", "slip-table1", "--runs", "2", "--executor", "ray"]) == 2
+    assert "unknown executor 'ray'" in capsys.readouterr().err
+    assert main(["bench", "slip-table1", "--runs", "2", "--estimators", "ukf"]) == 2
+    assert "unknown estimators" in capsys.readouterr().err
 
 
 def test_scenario_overrides():
@@ -88,7 +92,11 @@ def test_smoother_rows_and_paired_comparison(tmp_path):
     assert [r["estimator"] for r in summary] == ["ekf", "fls-online", "fls-smoothed"]
     for r in summary:
         assert FIELDS <= set(r) and r["runs"] == 2
+        # NEES comes with the smoother, for the EKF too, with the 95 % band of 2 runs
+        assert r["nees_mean"] > 0 and r["nees_band_lo"] < 4 < r["nees_band_hi"]
     assert 0 <= summary[2]["beats_ekf_pct"] <= 100
+    assert 0 <= summary[1]["beats_ekf_first_stride_pct"] <= 100
+    assert "mean NEES" in (tmp_path / "table1.md").read_text()
     runs = pd.read_parquet(tmp_path / "runs.parquet")
     assert runs.finite.all()
     sm = runs[runs.estimator == "fls-smoothed"].es.to_numpy()

@@ -1,0 +1,128 @@
+"""The result store of a sweep: every finished task written once, so a sweep that is
+interrupted (Ctrl-C, a killed process, a lost worker) resumes where it stopped.
+
+Layout under ``OUT/store/``::
+
+    manifest.json        store format, suite, the legfg version that created it
+    tasks/KEY.parquet    the task's result rows
+    tasks/KEY.json       the task's metadata (timings); written last, it marks the task done
+    last_run.json        the task keys and report settings of the newest completed command
+
+``KEY`` is a content hash of (suite, legfg version, the task's payload: scenario configs,
+estimator settings, seeds, run indices), so re-running a command skips finished tasks and a
+changed config recomputes only the tasks it changes.  Files are written to a temporary name
+and renamed, so a task is either whole or absent.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+import legfg
+from legfg.errors import StoreError
+
+STORE_FORMAT = 1
+
+
+def content_key(suite: str, payload: Any) -> str:
+    """Hash of a task's identity: the suite, legfg's version and the task's payload."""
+    text = json.dumps([suite, legfg.__version__, payload], sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:32]
+
+
+def _atomic_write(path: Path, write) -> None:
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    write(tmp)
+    os.replace(tmp, path)
+
+
+class ResultStore:
+    """Task results of one suite under ``root/store`` (created on first use)."""
+
+    def __init__(self, root: str | os.PathLike, suite: str):
+        self.root = Path(root)
+        self.dir = self.root / "store"
+        self.tasks = self.dir / "tasks"
+        self.suite = suite
+        manifest = self.dir / "manifest.json"
+        if manifest.exists():
+            try:
+                m = json.loads(manifest.read_text())
+            except (OSError, ValueError) as e:
+                raise StoreError(f"{manifest} is unreadable ({e}); use a new --out directory "
+                                 "or delete this one") from None
+            if m.get("store_format") != STORE_FORMAT:
+                raise StoreError(
+                    f"{self.dir} was written by legfg {m.get('legfg', '?')} (store format "
+                    f"{m.get('store_format', '?')}); this legfg {legfg.__version__} reads "
+                    f"format {STORE_FORMAT}: use a new --out directory or delete {self.dir}")
+            if m.get("suite") != suite:
+                raise StoreError(f"{self.dir} holds suite {m.get('suite')!r}, not {suite!r}: "
+                                 "use a new --out directory")
+        else:
+            self.tasks.mkdir(parents=True, exist_ok=True)
+            text = json.dumps({"store_format": STORE_FORMAT, "suite": suite,
+                               "legfg": legfg.__version__}, indent=2)
+            _atomic_write(manifest, lambda p: p.write_text(text))
+        self.tasks.mkdir(parents=True, exist_ok=True)
+
+    @classmethod
+    def open_existing(cls, root: str | os.PathLike) -> ResultStore:
+        """The store under ``root`` whatever its suite; :class:`StoreError` if none."""
+        manifest = Path(root) / "store" / "manifest.json"
+        try:
+            suite = json.loads(manifest.read_text())["suite"]
+        except (OSError, ValueError, KeyError):
+            raise StoreError(f"no result store in {root} (expected {manifest}); run "
+                             f"`legfg bench SUITE --out {root}` first") from None
+        return cls(root, suite)
+
+    def key(self, payload: Any) -> str:
+        return content_key(self.suite, payload)
+
+    def has(self, key: str) -> bool:
+        return (self.tasks / f"{key}.json").exists() and (self.tasks / f"{key}.parquet").exists()
+
+    def put(self, key: str, rows: list[dict], meta: dict) -> None:
+        """Write a finished task (rows first, then the metadata that marks it done)."""
+        df = pd.DataFrame(rows)
+        _atomic_write(self.tasks / f"{key}.parquet", lambda p: df.to_parquet(p, index=False))
+        text = json.dumps(meta, default=float)
+        _atomic_write(self.tasks / f"{key}.json", lambda p: p.write_text(text))
+
+    def get(self, key: str) -> tuple[pd.DataFrame, dict]:
+        try:
+            df = pd.read_parquet(self.tasks / f"{key}.parquet")
+            meta = json.loads((self.tasks / f"{key}.json").read_text())
+        except (OSError, ValueError) as e:
+            raise StoreError(f"task {key} in {self.tasks} is unreadable ({e}); delete its "
+                             "two files and re-run the command to recompute it") from None
+        return df, meta
+
+    def finished(self) -> set[str]:
+        return {p.stem for p in self.tasks.glob("*.json")} & \
+            {p.stem for p in self.tasks.glob("*.parquet")}
+
+    def record_run(self, info: dict) -> None:
+        """Remember the newest completed command (its task keys and report settings) for
+        ``legfg table`` and ``legfg plot``."""
+        text = json.dumps(info, indent=2, default=str)
+        _atomic_write(self.dir / "last_run.json", lambda p: p.write_text(text))
+
+    def last_run(self) -> dict:
+        path = self.dir / "last_run.json"
+        try:
+            return json.loads(path.read_text())
+        except (OSError, ValueError):
+            raise StoreError(f"{self.dir} has no completed command yet (no {path.name}); "
+                             "re-run the sweep to finish it") from None
+
+    def frame(self, keys: list[str]) -> pd.DataFrame:
+        """The rows of ``keys`` in that order, as one table."""
+        return pd.concat([self.get(k)[0] for k in keys], ignore_index=True)

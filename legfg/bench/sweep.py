@@ -1,0 +1,55 @@
+"""Run a suite's tasks through an executor and a result store: finished tasks are read
+back, the rest computed and stored as they finish, with a progress bar on long sweeps."""
+
+from __future__ import annotations
+
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from legfg.bench.executor import Executor
+from legfg.bench.store import ResultStore
+
+
+@dataclass
+class SweepStats:
+    tasks: int
+    computed: int
+    reused: int
+    wall_s: float
+
+
+def run_tasks(store: ResultStore, executor: Executor, fn: Callable[[Any], tuple[list, dict]],
+              tasks: Sequence[Any], payloads: Sequence[Any], *, sizes: Sequence[int] | None = None,
+              desc: str = "sweep", progress: bool | None = None,
+              on_stored: Callable[[int], None] | None = None) -> tuple[list[str], SweepStats]:
+    """Compute every task not yet in ``store``: ``fn(task) -> (rows, meta)``, stored under
+    the content key of its payload.  Returns the tasks' keys (in task order) and counts.
+
+    ``sizes`` (runs per task) drive the progress bar, shown only on a terminal unless
+    ``progress`` says otherwise; ``on_stored(i)`` is called after task ``i`` is written.
+    """
+    from tqdm import tqdm
+
+    t0 = time.perf_counter()
+    keys = [store.key(p) for p in payloads]
+    sizes = list(sizes) if sizes is not None else [1] * len(tasks)
+    done = store.finished()
+    todo = [i for i, k in enumerate(keys) if k not in done]
+    if progress is None:
+        progress = sys.stderr.isatty()
+    bar = tqdm(total=sum(sizes), initial=sum(sizes) - sum(sizes[i] for i in todo), desc=desc,
+               unit="run", disable=not progress)
+    try:
+        for j, (rows, meta) in executor.map_unordered(fn, [tasks[i] for i in todo]):
+            i = todo[j]
+            store.put(keys[i], rows, meta)
+            bar.update(sizes[i])
+            if on_stored is not None:
+                on_stored(i)
+    finally:
+        bar.close()
+    return keys, SweepStats(len(tasks), len(todo), len(tasks) - len(todo),
+                            time.perf_counter() - t0)

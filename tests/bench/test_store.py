@@ -1,0 +1,128 @@
+"""The sweep result store, the executors and resuming an interrupted sweep."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pandas as pd
+import pytest
+
+from legfg.bench.executor import LocalExecutor, make_executor
+from legfg.bench.store import ResultStore, content_key
+from legfg.cli import main
+from legfg.errors import InvalidParameterError, StoreError
+
+# a small sweep: one pair, short runs at a low rate, one run per task
+SMALL = ["bench", "slip-table1", "--runs", "6", "--seed", "2", "--pairs", "AAM-ESMt",
+         "--scenario", "n_steps=3", "--scenario", "freq_hz=100:150", "--chunk", "1",
+         "--no-anchor", "--quiet"]
+SMALL_1 = [*SMALL, "--workers", "1"]
+
+
+def test_store_round_trip_and_keys(tmp_path):
+    st = ResultStore(tmp_path, "slip-table1")
+    k = st.key({"runs": [1, 2], "seed": 0})
+    assert k == content_key("slip-table1", {"seed": 0, "runs": [1, 2]})  # order-free
+    assert k != st.key({"runs": [1, 2], "seed": 1})
+    assert not st.has(k)
+    st.put(k, [{"run": 1, "es": 0.5, "finite": True}], {"t": 1.0})
+    df, meta = st.get(k)
+    assert st.has(k) and st.finished() == {k} and meta == {"t": 1.0}
+    assert df.to_dict("records") == [{"run": 1, "es": 0.5, "finite": True}]
+    assert not any(p.name.endswith(".tmp") for p in st.tasks.iterdir())
+
+
+def test_incompatible_store_is_refused_and_left_untouched(tmp_path):
+    ResultStore(tmp_path, "slip-table1")
+    manifest = tmp_path / "store" / "manifest.json"
+    m = json.loads(manifest.read_text())
+    m["store_format"] = 0
+    manifest.write_text(json.dumps(m))
+    before = manifest.read_bytes()
+    with pytest.raises(StoreError, match="store format 0"):
+        ResultStore(tmp_path, "slip-table1")
+    assert main([*SMALL_1, "--out", str(tmp_path)]) == 2
+    assert manifest.read_bytes() == before
+    assert list((tmp_path / "store" / "tasks").iterdir()) == []
+    with pytest.raises(StoreError, match="holds suite"):
+        ResultStore(tmp_path / "other", "slip-table1")
+        ResultStore(tmp_path / "other", "slip-lag")
+    with pytest.raises(StoreError, match="no result store"):
+        ResultStore.open_existing(tmp_path / "nothing")
+
+
+def test_executor_arguments():
+    with pytest.raises(InvalidParameterError):
+        make_executor("ray")
+    with pytest.raises(InvalidParameterError):
+        make_executor("local", workers=0)
+    with pytest.raises(InvalidParameterError):
+        make_executor("local", scheduler="tcp://127.0.0.1:1")
+    with LocalExecutor(1) as ex:
+        assert sorted(ex.map_unordered(lambda x: x * x, [1, 2, 3])) == [(0, 1), (1, 4), (2, 9)]
+
+
+def test_rerun_reuses_every_task_and_table_regenerates(tmp_path):
+    assert main([*SMALL_1, "--out", str(tmp_path)]) == 0
+    speed = json.loads((tmp_path / "speed.json").read_text())
+    assert (speed["tasks"], speed["tasks_computed"]) == (6, 6)
+    summary = (tmp_path / "summary.json").read_text()
+    assert main([*SMALL_1, "--out", str(tmp_path)]) == 0
+    assert json.loads((tmp_path / "speed.json").read_text())["tasks_reused"] == 6
+    assert (tmp_path / "summary.json").read_text() == summary
+    # a changed estimator setting recomputes; the old tasks stay in the store
+    assert main([*SMALL_1, "--q-scale", "2", "--out", str(tmp_path)]) == 0
+    assert json.loads((tmp_path / "speed.json").read_text())["tasks_computed"] == 6
+    assert len(ResultStore(tmp_path, "slip-table1").finished()) == 12
+    # legfg table / plot rewrite the newest command's outputs from the store alone
+    (tmp_path / "summary.json").unlink()
+    (tmp_path / "fig3_frequency.png").unlink()
+    assert main(["table", str(tmp_path)]) == 0
+    assert main(["plot", str(tmp_path)]) == 0
+    assert (tmp_path / "fig3_frequency.png").stat().st_size > 0
+    rows = json.loads((tmp_path / "summary.json").read_text())
+    assert rows[0]["runs"] == 6 and rows[0]["es_mean"] != json.loads(summary)[0]["es_mean"]
+
+
+def test_killed_sweep_resumes_without_duplicates_or_recomputation(tmp_path):
+    """Kill a sweep (SIGKILL) after some tasks are stored, restart it, and compare with an
+    uninterrupted sweep: same rows, none twice, only the unfinished tasks recomputed."""
+    out = tmp_path / "killed"
+    tasks = out / "store" / "tasks"
+    env = dict(os.environ, PYTHONHASHSEED="0")
+    proc = subprocess.Popen([sys.executable, "-m", "legfg.cli", *SMALL_1, "--out", str(out)],
+                            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and proc.poll() is None:
+        if tasks.exists() and len(list(tasks.glob("*.json"))) >= 2:
+            break
+        time.sleep(0.05)
+    assert proc.poll() is None, proc.stderr.read().decode()
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    finished = len(list(tasks.glob("*.json")))
+    assert 2 <= finished < 6
+    assert main([*SMALL_1, "--out", str(out)]) == 0
+    speed = json.loads((out / "speed.json").read_text())
+    assert speed["tasks_computed"] == 6 - finished and speed["tasks_reused"] == finished
+    assert main([*SMALL_1, "--out", str(tmp_path / "whole")]) == 0
+    a = pd.read_parquet(out / "runs.parquet")
+    b = pd.read_parquet(tmp_path / "whole" / "runs.parquet")
+    assert not a.duplicated(["run", "motion", "sensor", "estimator"]).any()
+    assert sorted(a.run) == list(range(6))
+    pd.testing.assert_frame_equal(a, b)
+    assert (out / "summary.json").read_text() == (tmp_path / "whole" / "summary.json").read_text()
+
+
+def test_dask_local_cluster_gives_the_local_numbers(tmp_path):
+    pytest.importorskip("distributed")
+    assert main([*SMALL, "--workers", "2", "--out", str(tmp_path / "local")]) == 0
+    assert main([*SMALL, "--workers", "2", "--executor", "dask",
+                 "--out", str(tmp_path / "dask")]) == 0
+    for name in ("summary.json",):
+        assert (tmp_path / "local" / name).read_text() == (tmp_path / "dask" / name).read_text()
+    pd.testing.assert_frame_equal(pd.read_parquet(tmp_path / "local" / "runs.parquet"),
+                                  pd.read_parquet(tmp_path / "dask" / "runs.parquet"))
