@@ -13,6 +13,7 @@ SUITES = {
 # suites whose results live in a result store, and their report functions
 REPORTS = {
     "slip-table1": "legfg.bench.slip_table1:report_from_store",
+    "slip-lag": "legfg.bench.slip_lag:report_from_store",
 }
 
 

@@ -11,10 +11,9 @@ the variable leaves the window.  Outputs in ``--out``: ``summary.json``, ``runs.
 from __future__ import annotations
 
 import json
-import os
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -23,11 +22,13 @@ import pandas as pd
 import legfg
 from legfg.bench.slip_table1 import (
     FREQ_BANDS,
+    PAPER,
     load_dataset,
     paper_prior,
     parse_overrides,
     plant_leg,
     scenarios,
+    simulator_version,
 )
 from legfg.filters.slip_ekf import SlipEKF, SlipEKFConfig, calibrate_process_noise
 from legfg.metrics.slip import error_series, es
@@ -104,27 +105,64 @@ def run_length_speed(motion, sensor, strides=(10, 100), freq_hz=100.0, lag=1.0, 
     return out
 
 
+def _lag_task(items, seed, motion, sensor, lags, use_cache):
+    t0 = time.perf_counter()
+    rows = evaluate(items, seed, motion, sensor, lags, use_cache)
+    return rows, {"core_s": time.perf_counter() - t0}
+
+
 def main(args) -> int:
+    from functools import partial
+
+    from legfg.bench.executor import make_executor
+    from legfg.bench.store import ResultStore
+    from legfg.bench.sweep import run_tasks
+
     runs, seed = args.runs, args.seed
     pair = (args.pairs or "AAM-ESMt").split(",")[0].split("-")
+    if tuple(pair) not in PAPER:
+        from legfg.errors import InvalidParameterError
+
+        raise InvalidParameterError(f"unknown pair {'-'.join(pair)!r}; use e.g. AAM-ESMt",
+                                    field="pairs")
     motion, sensor = pair[0], pair[1]
     lags = [float(v) for v in (args.lags or "0.25,0.5,1,2").split(",")]
     out = Path(args.out or "bench-out/slip-lag")
-    out.mkdir(parents=True, exist_ok=True)
-    workers = max(1, args.workers or os.cpu_count() or 1)
     cfgs = scenarios(runs, seed, parse_overrides(args.scenario))
-    items = list(enumerate(cfgs))
+    store = ResultStore(out, "slip-lag")
     t0 = time.perf_counter()
-    chunks = [items[w::workers] for w in range(workers)]
-    if workers == 1:
-        rows = evaluate(items, seed, motion, sensor, lags, not args.no_cache)
-    else:
-        with ProcessPoolExecutor(max_workers=workers) as pool:
-            futs = [pool.submit(evaluate, c, seed, motion, sensor, lags, not args.no_cache)
-                    for c in chunks if c]
-            rows = [r for f in futs for r in f.result()]
+    # one run per task: a smoother run takes seconds, so the per-task overhead is small
+    tasks = [[(i, c)] for i, c in enumerate(cfgs)]
+    sim = simulator_version()
+    payloads = [{"task": "slip-lag", "simulator": sim, "seed": seed, "motion": motion,
+                 "sensor": sensor, "lags": lags, "run": i, "config": asdict(c)}
+                for i, c in enumerate(cfgs)]
+    with make_executor(getattr(args, "executor", None) or "local", args.workers,
+                       getattr(args, "scheduler", None)) as ex:
+        fn = partial(_lag_task, seed=seed, motion=motion, sensor=sensor, lags=lags,
+                     use_cache=not args.no_cache)
+        keys, stats = run_tasks(store, ex, fn, tasks, payloads, desc="slip-lag",
+                                progress=False if args.quiet else None)
+        workers = ex.workers
     wall = time.perf_counter() - t0
-    df = pd.DataFrame(rows).sort_values(["lag_strides", "run"])
+    speed = [] if args.no_anchor else run_length_speed(motion, sensor)
+    info = {"suite": "slip-lag", "keys": keys, "runs": runs, "seed": seed, "motion": motion,
+            "sensor": sensor, "lags": lags, "wall_s": wall, "workers": workers,
+            "tasks_computed": stats.computed, "tasks_reused": stats.reused,
+            "run_length": speed,
+            "command": args.command or f"legfg bench slip-lag --runs {runs} --seed {seed}"}
+    store.record_run(info)
+    md = write_report(out, store.frame(keys), info)
+    print(md)
+    print(f"\nwrote {out}/summary.json, runs.parquet, slip-lag.md ({stats.computed} task(s) "
+          f"computed, {stats.reused} reused)", file=sys.stderr)
+    return 0
+
+
+def write_report(out: Path, df: pd.DataFrame, info: dict) -> str:
+    """summary.json, runs.parquet and slip-lag.md of a finished sweep (no computing)."""
+    out.mkdir(parents=True, exist_ok=True)
+    df = df.sort_values(["lag_strides", "run"]).reset_index(drop=True)
     df.to_parquet(out / "runs.parquet", index=False)
     labels = [f"{a:.0f}-{b:.0f}" for a, b in zip(FREQ_BANDS[:-1], FREQ_BANDS[1:])]
     df["band"] = pd.cut(df.freq_hz, FREQ_BANDS, right=False, labels=labels)
@@ -140,12 +178,15 @@ def main(args) -> int:
                         "us_per_sample_mean": float(g.us_mean.mean()),
                         "us_per_stance_sample_median": float(g.us_stance_median.median()),
                         "nonfinite_runs": int(len(g) - len(fin))})
-    speed = [] if args.no_anchor else run_length_speed(motion, sensor)
+    speed = info.get("run_length") or []
     (out / "summary.json").write_text(json.dumps({"rows": summary, "run_length": speed},
                                                  indent=2))
-    command = args.command or f"legfg bench slip-lag --runs {runs} --seed {seed}"
-    md = [f"# slip-lag ({motion} + {sensor})", "", f"Command: `{command}`  ",
-          f"Wall time: {wall:.1f} s on {workers} worker(s); {runs} runs, lags {lags} strides.",
+    md = [f"# slip-lag ({info['motion']} + {info['sensor']})", "",
+          f"Command: `{info['command']}`  ",
+          f"Wall time: {info['wall_s']:.1f} s on {info['workers']} worker(s); "
+          f"{info['runs']} runs, lags {info['lags']} strides"
+          + (f" ({info['tasks_reused']} runs read back from the store)"
+             if info.get("tasks_reused") else "") + ".",
           "", "| lag [strides] | f band [Hz] | runs | Es EKF | Es online | Es smoothed "
           "| online beats EKF | µs/sample median | µs/sample mean | µs/stance sample median |",
           "|---|---|---|---|---|---|---|---|---|---|"]
@@ -164,7 +205,16 @@ def main(args) -> int:
             md.append(f"| {r['strides']} | {r['frames']} | {r['us_median']:.0f} "
                       f"| {r['us_mean']:.0f} | {r['us_p95']:.0f} "
                       f"| {r['us_last_stride_median']:.0f} | {r['realtime_factor']:.1f} |")
-    (out / "slip-lag.md").write_text("\n".join(md) + "\n")
-    print("\n".join(md))
-    print(f"\nwrote {out}/summary.json, runs.parquet, slip-lag.md", file=sys.stderr)
+    text = "\n".join(md)
+    (out / "slip-lag.md").write_text(text + "\n")
+    return text
+
+
+def report_from_store(store, tables: bool = True, plots: bool = True) -> int:
+    """Rewrite the newest command's tables (this suite draws no figures)."""
+    info = store.last_run()
+    if tables:
+        print(write_report(store.root, store.frame(info["keys"]), info))
+    print(f"wrote summary.json, runs.parquet, slip-lag.md in {store.root} from "
+          f"{len(info['keys'])} stored task(s)" if tables else "slip-lag draws no figures")
     return 0

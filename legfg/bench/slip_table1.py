@@ -43,7 +43,7 @@ PAPER = {
     ("AAM", "ESM"): (4.08, 2.14, -4.90, 99.97),
     ("AAM", "ESMt"): (3.83, 1.96, 6.43, 99.97),
 }
-def _simulator_version() -> str:
+def simulator_version() -> str:
     """Hash of the simulator's source: a changed simulator never reads a stale cache."""
     import inspect
 
@@ -103,7 +103,7 @@ def load_dataset(cfg, seed: int, i: int, use_cache: bool = True):
     from legfg.problems.slip_hopper import simulate
 
     key = hashlib.sha256(
-        json.dumps([_simulator_version(), legfg.__version__, asdict(cfg), seed, i],
+        json.dumps([simulator_version(), legfg.__version__, asdict(cfg), seed, i],
                    sort_keys=True).encode()
     ).hexdigest()[:24]
     path = cache_dir() / "slip_hopper" / f"{key}.pkl"
@@ -554,7 +554,7 @@ def plan(args, workers: int):
     # about equal chunks (sorted by length) rather than a short remainder chunk
     chunk = -(-runs // -(-runs // chunk))
     tasks = [[(i, cfgs[i]) for i in order[a : a + chunk]] for a in range(0, runs, chunk)]
-    sim = _simulator_version()
+    sim = simulator_version()
     payloads = [{"task": "evaluate_chunk", "simulator": sim, **settings,
                  "runs": [i for i, _ in t], "configs": [asdict(c) for _, c in t]}
                 for t in tasks]

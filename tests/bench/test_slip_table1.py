@@ -114,3 +114,8 @@ def test_slip_lag_suite(tmp_path):
     for r in rows:
         assert r["es_smoothed_mean"] < r["es_online_mean"] and r["us_per_sample_median"] > 0
     assert "slip-lag (AAM + ESMt)" in (tmp_path / "slip-lag.md").read_text()
+    # the runs are in the store: legfg table rebuilds the same summary without recomputing
+    before = (tmp_path / "summary.json").read_text()
+    (tmp_path / "summary.json").unlink()
+    assert main(["table", str(tmp_path)]) == 0
+    assert (tmp_path / "summary.json").read_text() == before
