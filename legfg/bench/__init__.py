@@ -9,6 +9,7 @@ import importlib
 SUITES = {
     "slip-table1": "legfg.bench.slip_table1:main",
     "slip-lag": "legfg.bench.slip_lag:main",
+    "sweep-scaling": "legfg.bench.sweep_scaling:main",
 }
 # suites whose results live in a result store, and their report functions
 REPORTS = {

@@ -44,16 +44,18 @@ class Executor:
 
 
 class LocalExecutor(Executor):
-    """A ``concurrent.futures.ProcessPoolExecutor`` of ``workers`` processes."""
+    """A ``concurrent.futures.ProcessPoolExecutor`` of ``workers`` processes; with one
+    worker the tasks run in this process unless ``in_process=False``."""
 
     name = "local"
 
-    def __init__(self, workers: int | None = None):
+    def __init__(self, workers: int | None = None, in_process: bool | None = None):
         self.workers = _positive_workers(workers)
+        self.in_process = self.workers == 1 if in_process is None else bool(in_process)
         self._pool = None
 
     def map_unordered(self, fn, tasks):
-        if self.workers == 1:
+        if self.in_process:
             for i, task in enumerate(tasks):
                 yield i, fn(task)
             return

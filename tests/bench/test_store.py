@@ -126,3 +126,16 @@ def test_dask_local_cluster_gives_the_local_numbers(tmp_path):
         assert (tmp_path / "local" / name).read_text() == (tmp_path / "dask" / name).read_text()
     pd.testing.assert_frame_equal(pd.read_parquet(tmp_path / "local" / "runs.parquet"),
                                   pd.read_parquet(tmp_path / "dask" / "runs.parquet"))
+
+
+def test_sweep_scaling_suite(tmp_path):
+    pytest.importorskip("distributed")
+    assert main(["bench", "sweep-scaling", "--runs", "4", "--chunk", "1", "--pairs",
+                 "AAM-ESMt", "--scenario", "n_steps=3", "--out", str(tmp_path), "--quiet"]) == 0
+    rows = json.loads((tmp_path / "summary.json").read_text())
+    assert [(r["executor"], r["workers"]) for r in rows] == [
+        ("local", 1), ("local", 2), ("dask", 1), ("dask", 2)]
+    for r in rows:
+        assert r["runs_per_s"] > 0 and r["per_task_overhead_ms"] > 0 and r["tasks"] == 4
+        assert r["efficiency_pct"] > 0
+    assert "efficiency" in (tmp_path / "sweep-scaling.md").read_text()

@@ -1,0 +1,83 @@
+"""Suite ``sweep-scaling``: throughput of the sweep executors with 1 and 2 workers.
+
+The same slip-table1 EKF tasks (``--runs`` runs per pair in ``--chunk``-run tasks, datasets
+read from the cache, which a first untimed pass fills) run on the ``local`` and the
+``dask`` executor with one and two workers.  Reported per executor: runs per second, the
+parallel efficiency ``throughput(2) / (2 throughput(1))``, and the per-task overhead, the
+wall time of a no-op task round trip (submit, run, return) measured on the same executor.
+Executors and their workers are started outside the timed part (a LocalCluster takes
+about a second to start); the local executor runs a one-process pool for one worker (not
+in-process), so both worker counts pay the same pickling costs.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from functools import partial
+from pathlib import Path
+
+from legfg.bench.executor import LocalExecutor, make_executor
+from legfg.bench.slip_table1 import _chunk_task, plan
+
+
+def _noop(task):
+    return [], {}
+
+
+def main(args) -> int:
+    out = Path(args.out or "bench-out/sweep-scaling")
+    out.mkdir(parents=True, exist_ok=True)
+    args.estimators = args.estimators or "ekf"
+    executors = ["local", "dask"] if getattr(args, "executor", "local") in (None, "local") \
+        else [args.executor]
+    # the same tasks for every configuration: chunked for two workers
+    tasks, _, settings, chunk = plan(args, 2)
+    if len(tasks) < 4:
+        args.chunk = max(1, -(-args.runs // 8))
+        tasks, _, settings, chunk = plan(args, 2)
+    fn = partial(_chunk_task, settings=settings, use_cache=True)
+    with make_executor("local", 2) as ex:  # fill the dataset cache, untimed
+        list(ex.map_unordered(fn, tasks))
+    rows = []
+    for name in executors:
+        for workers in (1, 2):
+            # a one-process pool, not in-process, so 1 and 2 workers pay the same costs
+            ex = LocalExecutor(workers, in_process=False) if name == "local" else \
+                make_executor(name, workers)
+            with ex:
+                list(ex.map_unordered(_noop, [None] * 2))  # warm the workers up
+                n_noop = 200
+                t0 = time.perf_counter()
+                list(ex.map_unordered(_noop, [None] * n_noop))
+                overhead = (time.perf_counter() - t0) / n_noop
+                t0 = time.perf_counter()
+                core = sum(m["t_gen"] + m["t_ekf"] for _, (r, m) in
+                           ex.map_unordered(fn, tasks))
+                wall = time.perf_counter() - t0
+            rows.append({"executor": name, "workers": workers, "tasks": len(tasks),
+                         "runs": args.runs, "wall_s": wall, "task_core_s": core,
+                         "runs_per_s": args.runs / wall, "per_task_overhead_ms": 1e3 * overhead})
+            print(f"{name} x{workers}: {wall:.1f} s, {args.runs / wall:.1f} runs/s, "
+                  f"no-op task {1e3 * overhead:.2f} ms", file=sys.stderr)
+    for r in rows:
+        one = next(x for x in rows if x["executor"] == r["executor"] and x["workers"] == 1)
+        r["efficiency_pct"] = 100.0 * r["runs_per_s"] / (r["workers"] * one["runs_per_s"])
+    command = args.command or f"legfg bench sweep-scaling --runs {args.runs}"
+    md = ["# sweep-scaling", "", f"Command: `{command}`  ",
+          f"{args.runs} runs x {len(settings['pairs'])} pairs, EKF, in {len(tasks)} tasks of "
+          f"up to {chunk} runs; datasets from the cache.  Efficiency = throughput with N "
+          "workers / (N x throughput with 1 worker), same executor, same run.", "",
+          "| executor | workers | wall [s] | runs/s | efficiency | per-task overhead (no-op "
+          "round trip) |", "|---|---|---|---|---|---|"]
+    for r in rows:
+        ok = "" if r["workers"] == 1 or r["efficiency_pct"] >= 80 else " **< 80 %**"
+        md.append(f"| {r['executor']} | {r['workers']} | {r['wall_s']:.1f} "
+                  f"| {r['runs_per_s']:.1f} | {r['efficiency_pct']:.0f} %{ok} "
+                  f"| {r['per_task_overhead_ms']:.2f} ms |")
+    text = "\n".join(md) + "\n"
+    (out / "summary.json").write_text(json.dumps(rows, indent=2))
+    (out / "sweep-scaling.md").write_text(text)
+    print(text)
+    return 0
