@@ -19,8 +19,14 @@ MODELS = {"AAM": slip.aam_predict, "CAM": slip.cam_predict}
 
 def stance_factor(key_i: int, key_j: int, dt: float, k: float,
                   noise: gtsam.noiseModel.Base, model: str = "AAM", c: float = 0.0,
-                  rho_r: float = 1.0, rho_lo: float | None = None) -> gtsam.CustomFactor:
-    """Stance state ``[theta, theta_dot, rho, rho_dot]`` at ``key_i`` to ``key_j``."""
+                  rho_r: float = 1.0, rho_lo: float | None = None,
+                  key_bias: int | None = None, T: float = 1.0) -> gtsam.CustomFactor:
+    """Stance state ``[theta, theta_dot, rho, rho_dot]`` at ``key_i`` to ``key_j``.
+
+    With ``key_bias``, a 4-vector variable ``b`` of model error per period ``T`` is added to
+    the prediction: ``e = g(x_i, dt) + (dt / T) b - x_j`` (the model's error is a smooth
+    function of the state, nearly constant over part of a stance; see
+    :func:`legfg.filters.slip_ekf.calibrate_model_error`)."""
     if model not in MODELS:
         raise InvalidParameterError(f"unknown stance model {model!r}", field="model")
     if not (np.isfinite(k) and k > 0):
@@ -33,4 +39,14 @@ def stance_factor(key_i: int, key_j: int, dt: float, k: float,
         pred, F = fn(x, dt, k, c, rho_r if x[3] < 0 else rho_lo)
         return pred - xs[1], [F, _MINUS_I]
 
-    return custom_factor(noise, [key_i, key_j], residual)
+    if key_bias is None:
+        return custom_factor(noise, [key_i, key_j], residual)
+    s = dt / float(T)
+    S = s * np.eye(4)
+
+    def residual_b(xs):
+        x = xs[0]
+        pred, F = fn(x, dt, k, c, rho_r if x[3] < 0 else rho_lo)
+        return pred + s * xs[2] - xs[1], [F, _MINUS_I, S]
+
+    return custom_factor(noise, [key_i, key_j, key_bias], residual_b)

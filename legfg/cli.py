@@ -43,8 +43,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="fix a scenario field (n_steps=5, event_timing=sample) or set its "
                         "drawn range (freq_hz=50:100); repeatable")
     b.add_argument("--estimators", default="ekf",
-                   help="slip-table1: ekf and/or fls (fixed-lag smoother: rows fls-online, "
-                        "fls-smoothed), comma-separated")
+                   help="slip-table1: ekf, fls (fixed-lag smoother with model-error "
+                        "variables: rows fls-online, fls-smoothed), fls-white (the smoother "
+                        "with white process noise only), comma-separated")
     b.add_argument("--lag-strides", type=float, default=1.0,
                    help="slip-table1: smoother lag in strides")
     b.add_argument("--lags", default=None,

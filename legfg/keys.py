@@ -10,6 +10,7 @@ import gtsam
 
 STATE = "x"  # a SLIP state (stance or flight chart), by its index in the stream
 PARAM = "p"  # model parameters, by window index
+MODEL_ERROR = "b"  # a motion model's error (bias) variable, by index
 
 
 def state_key(k: int) -> int:
@@ -24,6 +25,13 @@ def param_key(k: int) -> int:
     if k < 0:
         raise ValueError(f"parameter index must be >= 0, got {k}")
     return gtsam.symbol(PARAM, k)
+
+
+def model_error_key(k: int) -> int:
+    """Key of the ``k``-th model-error (bias) variable."""
+    if k < 0:
+        raise ValueError(f"model-error index must be >= 0, got {k}")
+    return gtsam.symbol(MODEL_ERROR, k)
 
 
 def describe(key: int) -> str:

@@ -27,7 +27,13 @@ import numpy as np
 import pandas as pd
 
 import legfg
-from legfg.filters.slip_ekf import MOTIONS, SENSORS, SlipEKFConfig, calibrate_process_noise
+from legfg.filters.slip_ekf import (
+    MOTIONS,
+    SENSORS,
+    SlipEKFConfig,
+    calibrate_model_error,
+    calibrate_process_noise,
+)
 from legfg.filters.slip_ekf import run_batch as ekf_run_batch
 from legfg.metrics.slip import convergence, error_series, es, nees, nees_band
 from legfg.types import GaussianEstimate
@@ -180,7 +186,10 @@ def run_row(d, cfg, et: np.ndarray, nll: np.ndarray, ne: np.ndarray | None = Non
     }
 
 
-def _smoother_rows(d, ecfg, prior, lag_strides: float):
+SMOOTHERS = ("fls", "fls-white")
+
+
+def _smoother_rows(d, ecfg, prior, lag_strides: float, model_error=None):
     """Online and lagged estimates of the SLIP fixed-lag smoother on one run, as two rows'
     metrics (``None`` where gtsam failed) and the time spent."""
     from legfg.smoothers.slip import slip_smoother
@@ -200,7 +209,8 @@ def _smoother_rows(d, ecfg, prior, lag_strides: float):
         return et, nll, ne
 
     sm = slip_smoother(ecfg, lag=lag_strides * d.meta["stride_period"],
-                       relinearize_threshold=1e-2, relinearize_skip=10)
+                       model_error=model_error, relinearize_threshold=1e-2,
+                       relinearize_skip=10)
     t1 = time.perf_counter()
     try:
         res = legfg.run(sm, d, prior)
@@ -214,10 +224,11 @@ def _smoother_rows(d, ecfg, prior, lag_strides: float):
 def evaluate_chunk(items, seed: int, pairs, use_cache: bool = True, q_scale: float = 1.0,
                    estimators=("ekf",), lag_strides: float = 1.0, with_nees: bool = False):
     """Simulate (or load) the runs ``items = [(i, cfg)]`` and evaluate every pair on them
-    with each of ``estimators`` ("ekf"; "fls": the fixed-lag smoother, giving rows
-    "fls-online" and "fls-smoothed").  The EKF's NEES costs a second factorisation per
-    sample on the sweep's hot path, so it is computed only ``with_nees`` (always for the
-    smoother).
+    with each of ``estimators`` ("ekf"; "fls": the fixed-lag smoother with model-error
+    variables, giving rows "fls-online" and "fls-smoothed"; "fls-white": the smoother with
+    the EKF's white process noise only, rows "fls-white-online" and "fls-white-smoothed").
+    The EKF's NEES costs a second factorisation per sample on the sweep's hot path, so it
+    is computed only ``with_nees`` (always with a smoother).
 
     Returns (rows, timing) with one row per run, pair and estimator."""
     t0 = time.perf_counter()
@@ -270,14 +281,15 @@ def evaluate_chunk(items, seed: int, pairs, use_cache: bool = True, q_scale: flo
                     rows.append({"run": i, **key, "estimator": "ekf",
                                  **run_row(d, cfg, ET[r, cols], NLL[r, cols],
                                            NE[r, cols] if with_nees else None)})
-            if "fls" in estimators:
-                for (i, cfg), d, ecfg, prior in zip(items, datasets, cfgs, priors):
+            for name in [e for e in SMOOTHERS if e in estimators]:
+                for (i, cfg), d, ecfg, prior, leg in zip(items, datasets, cfgs, priors, legs):
+                    me = calibrate_model_error(d, motion, **leg) if name == "fls" else None
                     with np.errstate(all="ignore"):
-                        on, lag, dt = _smoother_rows(d, ecfg, prior, lag_strides)
+                        on, lag, dt = _smoother_rows(d, ecfg, prior, lag_strides, me)
                     t_fls += dt
-                    rows.append({"run": i, **key, "estimator": "fls-online",
+                    rows.append({"run": i, **key, "estimator": f"{name}-online",
                                  **run_row(d, cfg, *on)})
-                    rows.append({"run": i, **key, "estimator": "fls-smoothed",
+                    rows.append({"run": i, **key, "estimator": f"{name}-smoothed",
                                  **run_row(d, cfg, *lag)})
     return rows, {"t_gen": t_gen, "t_ekf": t_ekf, "t_fls": t_fls, "steps": steps, "runs": n}
 
@@ -330,7 +342,8 @@ def summarize(df: pd.DataFrame) -> list[dict]:
             "es_rel_diff_pct": 100.0 * (float(fin.es.mean()) - p[0]) / p[0],
         })
     order = {(m, s): i for i, (m, s) in enumerate(PAPER)}
-    est_order = {"ekf": 0, "fls-online": 1, "fls-smoothed": 2}
+    est_order = {"ekf": 0, "fls-online": 1, "fls-smoothed": 2, "fls-white-online": 3,
+                 "fls-white-smoothed": 4}
     return sorted(out, key=lambda r: (order[(r["motion"], r["sensor"])],
                                       est_order.get(r["estimator"], 9)))
 
@@ -531,9 +544,10 @@ def _parse_pairs_estimators(args):
                                         field="pairs")
         pairs = [tuple(p.split("-")) for p in names]
     estimators = tuple(e.strip() for e in (args.estimators or "ekf").split(","))
-    bad = [e for e in estimators if e not in ("ekf", "fls")]
+    bad = [e for e in estimators if e not in ("ekf", *SMOOTHERS)]
     if bad or not estimators:
-        raise InvalidParameterError(f"unknown estimators {bad}; use ekf,fls", field="estimators")
+        raise InvalidParameterError(f"unknown estimators {bad}; use ekf,fls,fls-white",
+                                    field="estimators")
     return pairs, estimators
 
 
@@ -545,7 +559,8 @@ def plan(args, workers: int):
     settings = {
         "seed": seed, "pairs": [list(p) for p in pairs], "estimators": list(estimators),
         "q_scale": float(args.q_scale), "lag_strides": float(args.lag_strides),
-        "with_nees": bool(getattr(args, "nees", False)) or "fls" in estimators,
+        "with_nees": bool(getattr(args, "nees", False))
+        or any(e in estimators for e in SMOOTHERS),
     }
     cfgs = scenarios(runs, seed, parse_overrides(args.scenario))
     # long runs (high sampling rates) together, so lockstep batches waste little work
@@ -654,7 +669,7 @@ def write_report(out: Path, df: pd.DataFrame, info: dict, tables: bool = True,
         "",
         f"Estimators: {', '.join(estimators)}"
         + (f" (smoother lag {info['lag_strides']:g} stride(s), {t_fls:.1f} core-s)"
-           if "fls" in estimators else "") + ".  ",
+           if any(e in estimators for e in SMOOTHERS) else "") + ".  ",
         "",
         f"Command: `{command}`  ",
         f"Wall time: {wall:.1f} s on {workers} worker(s) ({info.get('executor', 'local')} "

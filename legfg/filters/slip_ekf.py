@@ -149,6 +149,74 @@ def calibrate_process_noise(dataset: Dataset, motion: str, k: float, c: float = 
     return E.T @ E / (E.shape[0] * h) + np.eye(4) * Q_FLOOR
 
 
+@dataclass(frozen=True)
+class ModelErrorNoise:
+    """Noise of a stance model written as ``x_j = g(x_i, dt) + (dt/T) b_h + w``: ``b_h`` a
+    model-error variable per stance half ``h`` (0 compressing, 1 extending), ``w`` white.
+
+    prior : (2, 4, 4) second moment of ``b_h`` (per period ``T``) over the stances;
+    walk : (2, 4, 4) second moment of its change from one stance to the next;
+    Q : 4x4 white remainder per period ``T``.
+    """
+
+    prior: np.ndarray
+    walk: np.ndarray
+    Q: np.ndarray
+
+
+def calibrate_model_error(dataset: Dataset, motion: str, k: float, c: float = 0.0,
+                          rho_r: float = 1.0, rho_lo: float | None = None) -> ModelErrorNoise:
+    """Split the one-step prediction errors of the motion model on the dataset's noise-free
+    stance samples (the data :func:`calibrate_process_noise` uses) into a mean per stance
+    half (the model-error variable ``b_h``, in error per period ``T``) and a white
+    remainder; see :class:`ModelErrorNoise`.  The model's error is a smooth function of the
+    state, so it is nearly constant over half a stance and repeats from stride to stride of
+    a steady gait: a variable shared by the half's transitions captures what white noise
+    cannot."""
+    tr = dataset.truth
+    t, st, x = tr["t"], tr["stance"], tr["x"]
+    stance_id = np.where(st, np.searchsorted(tr["t_touchdown"], t, side="right")
+                         if "t_touchdown" in tr else 0, -1)
+    i = np.nonzero((stance_id[1:] == stance_id[:-1]) & st[:-1])[0]
+    floor = np.eye(4) * Q_FLOOR
+    if i.size < 2:
+        return ModelErrorNoise(np.stack([floor] * 2), np.stack([floor] * 2), floor)
+    dt = t[i + 1] - t[i]
+    meta = getattr(dataset, "meta", None) or {}
+    T = float(meta.get("T", np.median(dt)))
+    fn = slip.aam_predict if motion == "AAM" else slip.cam_predict
+    rr = rest_length(x[i], rho_r, rho_r if rho_lo is None else rho_lo)
+    pred, _ = fn(x[i], dt, k, c, rr)
+    b = (x[i + 1] - pred) * (T / dt)[:, None]  # error per period T
+    half = (x[i, 3] >= 0).astype(int)
+    sid = stance_id[i]
+    prior, walk = [], []
+    S, n_tot = np.zeros((4, 4)), 0
+    for h in (0, 1):
+        means = []
+        for u in np.unique(sid[half == h]):
+            sel = (sid == u) & (half == h)
+            m = b[sel].mean(axis=0)
+            r = b[sel] - m
+            means.append(m)
+            # long-run (Newey-West, Bartlett-weighted) covariance of the remainder within
+            # the segment: what is left is still correlated from sample to sample
+            n = r.shape[0]
+            C = r.T @ r
+            for lag in range(1, n):
+                G = r[lag:].T @ r[:-lag]
+                C += (1 - lag / n) * (G + G.T)
+            S += C
+            n_tot += n
+        M = np.array(means) if means else np.zeros((1, 4))
+        prior.append(M.T @ M / len(M) + floor)
+        D = np.diff(M, axis=0)
+        walk.append((D.T @ D / len(D) if len(D) else np.zeros((4, 4))) + floor)
+    Q = S / max(n_tot, 1)
+    Q = 0.5 * (Q + Q.T) + floor
+    return ModelErrorNoise(np.array(prior), np.array(walk), Q)
+
+
 # ------------------------------------------------------------------------------------------
 # Batched core: the only copy of the filter equations
 # ------------------------------------------------------------------------------------------

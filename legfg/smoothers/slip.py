@@ -6,6 +6,13 @@ event; a whole flight is bridged by one exact ballistic factor from the liftoff 
 touchdown, and the estimate at a flight sample is the ballistic prediction from the liftoff
 variable (as in the EKF, no measurement in flight informs the body state).
 
+With ``model_error`` (:func:`legfg.filters.slip_ekf.calibrate_model_error`) each stance
+also has two model-error variables ``b`` (compressing, extending half), shared by the
+half's transitions (``x_j = g(x_i, dt) + (dt/T) b + w``) and tied to the previous stance's
+by a random walk: the AAM's and CAM's errors are smooth functions of the state that repeat
+from stride to stride, which white noise ``w`` alone (the EKF's model) cannot represent, so
+a filter given the one-step Q is overconfident (NEES far above the state dimension).
+
 Factors per frame, on the same channels as :class:`legfg.filters.slip_ekf.SlipEKF`:
 
 - stance sample: stance transition (AAM or CAM, noise ``Q dt / T``) and the suite's sample
@@ -35,12 +42,13 @@ from legfg.filters.slip_ekf import (
     Q_FLOOR,
     SAMPLE_SET,
     TOUCHDOWN_SET,
+    ModelErrorNoise,
     SlipEKFConfig,
     flight_from_anchor,
     read_frame,
     rest_length,
 )
-from legfg.keys import state_key
+from legfg.keys import model_error_key, state_key
 from legfg.models import slip
 from legfg.smoothers.fixed_lag import FixedLagSmoother, GraphUpdate
 from legfg.types import Frame, GaussianEstimate
@@ -59,11 +67,40 @@ class SlipGraphBuilder:
     ``Q`` per period ``T``, sensor sigmas): the smoother and the filter see the same model.
     """
 
-    def __init__(self, config: SlipEKFConfig):
+    def __init__(self, config: SlipEKFConfig, model_error: ModelErrorNoise | None = None,
+                 lag: float = np.inf):
         self.cfg = config
         self.sig = np.array([config.sigma[ch] for ch in CHANNELS])
         self.rho_lo = config.rho_r if config.rho_lo is None else config.rho_lo
         self.model = slip.aam_predict if config.motion == "AAM" else slip.cam_predict
+        self.model_error, self.lag = model_error, float(lag)
+        self.Q = np.asarray(config.Q if model_error is None else model_error.Q)
+
+    # -- model-error variables --------------------------------------------------------------
+    def _new_biases(self, t: float, mean_of) -> tuple[list, dict, dict]:
+        """The two model-error variables (compressing, extending) of a new stance, tied to
+        the previous stance's by a random walk while those are still in the window, else
+        started from their last mean (zero at first) with the prior."""
+        me = self.model_error
+        factors, values, stamps = [], {}, {}
+        keys = []
+        for h in (0, 1):
+            self.nb += 1
+            kb = model_error_key(self.nb)
+            old = self.bias[h] if self.bias is not None else None
+            alive = old is not None and self.bias_used[h] > t - 0.9 * self.lag
+            if alive:
+                mean = mean_of(old)
+                factors.append(gtsam.BetweenFactorVector(
+                    old, kb, np.zeros(4), gtsam.noiseModel.Gaussian.Covariance(me.walk[h])))
+            else:
+                mean = self.bias_mean[h]
+                factors.append(gtsam.PriorFactorVector(
+                    kb, mean, gtsam.noiseModel.Gaussian.Covariance(me.prior[h])))
+            values[kb], stamps[kb] = mean, t
+            keys.append(kb)
+        self.bias, self.bias_used = keys, [t, t]
+        return factors, values, stamps
 
     # -- helpers --------------------------------------------------------------------------
     def _new_key(self) -> int:
@@ -71,7 +108,7 @@ class SlipGraphBuilder:
         return state_key(self.n)
 
     def _q(self, dt: float) -> gtsam.noiseModel.Base:
-        return gtsam.noiseModel.Gaussian.Covariance(np.asarray(self.cfg.Q) * dt / self.cfg.T)
+        return gtsam.noiseModel.Gaussian.Covariance(self.Q * dt / self.cfg.T)
 
     def _flight_predict(self, t: float, t_anchor: float | None = None):
         """Ballistic estimate at ``t`` from a flight variable at ``t_anchor`` (default: the
@@ -79,15 +116,26 @@ class SlipGraphBuilder:
         dt, T = t - (self.t_lo if t_anchor is None else t_anchor), self.cfg.T
         return lambda mean, cov: flight_from_anchor(mean, cov, dt, T)
 
-    def _stance_step(self, t: float, mean_of) -> tuple[int, list, np.ndarray]:
-        """A new stance variable at ``t`` tied to the previous one by the stance model."""
+    def _stance_step(self, t: float, mean_of) -> tuple[int, list, np.ndarray, dict]:
+        """A new stance variable at ``t`` tied to the previous one by the stance model (and
+        the stance half's model-error variable); returns its key, the factors, its initial
+        value and time stamps to refresh."""
         ki, dt = self.key, t - self.t
         x0 = mean_of(ki)
         kj = self._new_key()
         c = self.cfg
         guess, _ = self.model(x0, dt, c.k, c.c, float(rest_length(x0, c.rho_r, self.rho_lo)))
-        f = stance_factor(ki, kj, dt, c.k, self._q(dt), c.motion, c.c, c.rho_r, self.rho_lo)
-        return kj, [f], guess
+        if self.model_error is None:
+            f = stance_factor(ki, kj, dt, c.k, self._q(dt), c.motion, c.c, c.rho_r,
+                              self.rho_lo)
+            return kj, [f], guess, {}
+        h = int(x0[3] >= 0)
+        kb = self.bias[h]
+        guess = guess + (dt / c.T) * mean_of(kb)
+        f = stance_factor(ki, kj, dt, c.k, self._q(dt), c.motion, c.c, c.rho_r, self.rho_lo,
+                          key_bias=kb, T=c.T)
+        self.bias_used[h] = t
+        return kj, [f], guess, {kb: t}
 
     # -- builder protocol -----------------------------------------------------------------
     def reset(self, prior: GaussianEstimate) -> GraphUpdate:
@@ -100,8 +148,18 @@ class SlipGraphBuilder:
         self.liftoff_read = False
         mean = np.asarray(prior.mean, dtype=float)
         noise = gtsam.noiseModel.Gaussian.Covariance(np.asarray(prior.cov, dtype=float))
-        return GraphUpdate([gtsam.PriorFactorVector(self.key, mean, noise)], {self.key: mean},
-                           {self.key: self.t}, self.key, phase=prior.phase)
+        factors = [gtsam.PriorFactorVector(self.key, mean, noise)]
+        values, stamps = {self.key: mean}, {self.key: self.t}
+        # model-error variables: their last means survive a re-initialisation
+        self.nb, self.bias, self.bias_used = -1, None, [-np.inf, -np.inf]
+        if not hasattr(self, "bias_mean"):
+            self.bias_mean = [np.zeros(4), np.zeros(4)]
+        if self.model_error is not None and self.stance:
+            f, v, st = self._new_biases(self.t, None)
+            factors += f
+            values.update(v)
+            stamps.update(st)
+        return GraphUpdate(factors, values, stamps, self.key, phase=prior.phase)
 
     def add(self, frame: Frame, mean_of) -> GraphUpdate:
         kind, z = read_frame(frame, self.stance, self.cfg.sensor, self.t)
@@ -112,14 +170,16 @@ class SlipGraphBuilder:
                                record=[(self.key_lo, t, frame.index, pred, "flight")])
         sig = self.sig
         if kind == _SAMPLE:
-            kj, factors, guess = self._stance_step(t, mean_of)
+            kj, factors, guess, stamps = self._stance_step(t, mean_of)
             comps = SAMPLE_SET[self.cfg.sensor]
             factors.append(state_factor(kj, comps, z[list(comps)], _diag(sig[list(comps)])))
             self.key, self.t = kj, t
-            return GraphUpdate(factors, {kj: guess}, {kj: t}, kj, phase="stance",
+            return GraphUpdate(factors, {kj: guess}, {kj: t, **stamps}, kj, phase="stance",
                                record=[(kj, t, frame.index, None, "stance")])
         if kind == _LO:
-            ks, factors, guess = self._stance_step(t, mean_of)
+            ks, factors, guess, stamps = self._stance_step(t, mean_of)
+            if self.model_error is not None:
+                self.bias_mean = [mean_of(b) for b in self.bias]
             if 4 in TOUCHDOWN_SET[self.cfg.sensor]:  # ESMt: leg angle and length at liftoff
                 factors.append(state_factor(ks, (0, 2), z[[0, 2]], _diag(sig[[0, 2]])))
             kf = self._new_key()
@@ -127,7 +187,7 @@ class SlipGraphBuilder:
             factors.append(liftoff_factor(ks, kf, _diag(np.full(4, CHART_SIGMA))))
             self.key, self.t, self.stance = kf, t, False
             self.key_lo, self.t_lo, self.liftoff_read = kf, t, True
-            return GraphUpdate(factors, {ks: guess, kf: xf}, {ks: t, kf: t}, kf,
+            return GraphUpdate(factors, {ks: guess, kf: xf}, {ks: t, kf: t, **stamps}, kf,
                                phase="flight")
         # touchdown
         assert kind == _TD
@@ -146,15 +206,22 @@ class SlipGraphBuilder:
         factors.append(state_factor(ks, lin, z[lin], _diag(sig[lin])))
         if 4 in TOUCHDOWN_SET[self.cfg.sensor] and self.liftoff_read:
             factors.append(time_of_flight_factor(self.key_lo, ks, z[4], _diag(sig[[4]])))
+        values, stamps = {kf: xf, ks: xs}, {kf: t, ks: t}
+        if self.model_error is not None:
+            f, v, st = self._new_biases(t, mean_of)
+            factors += f
+            values.update(v)
+            stamps.update(st)
         self.key, self.t, self.stance = ks, t, True
         reanchor = (self.key_lo, kf, lambda t_frame: self._flight_predict(t_frame, t))
-        return GraphUpdate(factors, {kf: xf, ks: xs}, {kf: t, ks: t}, ks, phase="stance",
-                           reanchor=reanchor)
+        return GraphUpdate(factors, values, stamps, ks, phase="stance", reanchor=reanchor)
 
 
 def slip_smoother(config: SlipEKFConfig, lag: float, kind: str = "incremental",
-                  **kwargs) -> FixedLagSmoother:
+                  model_error: ModelErrorNoise | None = None, **kwargs) -> FixedLagSmoother:
     """The SLIP fixed-lag smoother: :class:`SlipGraphBuilder` in a
     :class:`~legfg.smoothers.fixed_lag.FixedLagSmoother` with lag ``lag`` (dimensionless
-    time; e.g. one stride period)."""
-    return FixedLagSmoother(SlipGraphBuilder(config), lag, kind, **kwargs)
+    time; e.g. one stride period).  With ``model_error`` (see
+    :func:`legfg.filters.slip_ekf.calibrate_model_error`) the stance model's error is a
+    variable per stance half instead of white noise alone."""
+    return FixedLagSmoother(SlipGraphBuilder(config, model_error, lag), lag, kind, **kwargs)

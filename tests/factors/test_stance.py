@@ -28,6 +28,22 @@ def test_jacobians(model, c):
             check_jacobians(f, values_of(x, x + rng.normal(size=4) * 0.01))
 
 
+@pytest.mark.parametrize("model", ["AAM", "CAM"])
+def test_jacobians_with_a_model_error_variable(model):
+    rng = np.random.default_rng(2)
+    T = 0.01
+    for x in stance_points(rng):
+        f = stance_factor(state_key(0), state_key(1), 0.0313, 90.0, NOISE, model, 0.7,
+                          key_bias=state_key(2), T=T)
+        v = values_of(x, x + rng.normal(size=4) * 0.01, rng.normal(size=4) * 1e-3)
+        check_jacobians(f, v)
+        # the bias enters as (dt / T) b on top of the plain transition
+        plain = stance_factor(state_key(0), state_key(1), 0.0313, 90.0, NOISE, model, 0.7)
+        np.testing.assert_allclose(
+            f.unwhitenedError(v) - plain.unwhitenedError(v),
+            0.0313 / T * v.atVector(state_key(2)), rtol=1e-12, atol=1e-15)
+
+
 def test_error_is_the_model_and_small_on_exact_data(truth_ds):
     tr, k = truth_ds.truth, truth_ds.meta["config"]["k"]
     i = np.nonzero(tr["stance"][:-1] & tr["stance"][1:])[0][5]

@@ -296,3 +296,36 @@ def test_process_noise_calibration_horizons(horizon):
     np.testing.assert_allclose(np.diag(Qc), horizon * e**2, rtol=0.1)
     with pytest.raises(InvalidParameterError):
         calibrate_process_noise(white, "AAM", k, horizon=0)
+
+
+def test_model_error_calibration_recovers_a_per_half_bias_and_the_white_rest():
+    """Truth driven by the AAM plus a constant error per stance half (per period T) plus
+    white noise, over two identical stances: the calibration returns the half's bias as
+    its prior second moment, ~no stride-to-stride walk, and the white part as Q."""
+    from types import SimpleNamespace
+
+    from legfg.filters.slip_ekf import calibrate_model_error
+    from legfg.models import slip
+
+    dt, k, n = 0.001, 60.0, 300
+    bias = {0: np.array([1e-5, -2e-4, 2e-5, 1e-4]), 1: np.array([-1e-5, 3e-4, 1e-5, -2e-4])}
+    sig = np.array([1e-6, 2e-6, 1e-6, 3e-6])
+    rng = np.random.default_rng(4)
+    xs, ts = [], []
+    for s in range(2):
+        x = np.array([0.25, -1.0, 0.98, -0.3])
+        for m in range(n):
+            xs.append(x)
+            ts.append(s * 1.0 + m * dt)
+            p, _ = slip.aam_predict(x, dt, k, 0.0, 1.0)
+            x = p + bias[int(x[3] >= 0)] + rng.normal(size=4) * sig
+    x = np.array(xs)
+    assert (x[:, 3] < 0).sum() > 50 and (x[:, 3] >= 0).sum() > 50  # both halves present
+    ds = SimpleNamespace(truth={"t": np.array(ts), "stance": np.ones(2 * n, dtype=bool),
+                                "x": x, "t_touchdown": np.array([-0.5, 0.5])},
+                         meta={"T": dt})
+    me = calibrate_model_error(ds, "AAM", k)
+    for h in (0, 1):
+        np.testing.assert_allclose(np.sqrt(np.diag(me.prior[h])), np.abs(bias[h]), rtol=0.05)
+        assert np.all(np.sqrt(np.diag(me.walk[h])) < 0.05 * np.abs(bias[h]) + 2e-6)
+    np.testing.assert_allclose(np.sqrt(np.diag(me.Q)), sig, rtol=0.3)

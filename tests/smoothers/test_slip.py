@@ -58,3 +58,41 @@ def test_bad_frames_are_typed_errors(setup):
         for fr in frames:
             sm.step(fr)
     assert (e.value.index, e.value.field) == (4, "theta_dot")
+
+
+def _nees_mean(ds, estimates, index):
+    from legfg.metrics import nees
+
+    s = ds.frames.kind_code[index] == 0
+    X = np.array([e.mean for e in estimates])[s]
+    P = np.array([e.cov for e in estimates])[s]
+    return float(np.mean(nees(X, P, ds.truth["x"])))
+
+
+def test_model_error_variables_limit_and_gain(setup):
+    """With a vanishing model-error prior the smoother with model-error variables is the
+    plain smoother; with the calibrated one it is consistent where the plain smoother (and
+    the EKF, with the same white Q) is overconfident, and more accurate online."""
+    from legfg.filters.slip_ekf import ModelErrorNoise, calibrate_model_error
+
+    ds, cfg, prior = setup
+    lag = ds.meta["stride_period"]
+    plain = legfg.run(slip_smoother(cfg, lag=lag), ds, prior)
+    tiny = np.stack([np.eye(4) * 1e-20] * 2)
+    limit = legfg.run(slip_smoother(cfg, lag=lag,
+                                    model_error=ModelErrorNoise(tiny, tiny, cfg.Q)), ds, prior)
+    # equal up to iSAM2's partial relinearisation (which variables pass the threshold
+    # differs with the extra variables): 4e-6 on states of order 1
+    for a, b in zip(plain.estimates, limit.estimates):
+        np.testing.assert_allclose(a.mean, b.mean, atol=2e-5)
+    me = calibrate_model_error(ds, "AAM", **plant_leg(ds))
+    sm = slip_smoother(cfg, lag=lag, model_error=me)
+    res = legfg.run(sm, ds, prior)
+    assert res.frame_index.size == len(ds.frames)
+    n_plain = _nees_mean(ds, plain.estimates, plain.frame_index)
+    n_me = _nees_mean(ds, res.estimates, res.frame_index)
+    assert n_plain > 8 and 2 < n_me < 6  # 4-dim state: a consistent estimator averages 4
+    assert score(ds, res.estimates, res.frame_index) < score(ds, plain.estimates,
+                                                             plain.frame_index)
+    smoothed = sm.finish()
+    assert len(smoothed) == int((ds.frames.kind_code == 0).sum())
