@@ -237,16 +237,18 @@ def evaluate_chunk(items, seed: int, pairs, use_cache: bool = True, q_scale: flo
     n = len(datasets)
     L = max(len(d.frames) for d in datasets)
     c_true = np.ones((n, L, 3))
-    x_true = np.ones((n, L, 4))
-    st_true = np.zeros((n, L), dtype=bool)
+    # the chart-state truth for the NEES only when asked: (runs x frames x 4) is large
+    x_true = np.ones((n, L, 4)) if with_nees else None
+    st_true = np.zeros((n, L), dtype=bool) if with_nees else None
     scale = np.empty((n, 3))
     sample_cols = []
     for r, d in enumerate(datasets):
         cols = np.nonzero(d.frames.kind_code == 0)[0]
         ct = d.truth["x_cart"][:, 1:]
         c_true[r, cols] = ct
-        x_true[r, cols] = d.truth["x"]
-        st_true[r, cols] = d.truth["stance"]
+        if with_nees:
+            x_true[r, cols] = d.truth["x"]
+            st_true[r, cols] = d.truth["stance"]
         scale[r] = np.abs(ct).max(axis=0)
         sample_cols.append(cols)
     rows, t_ekf, t_fls, steps = [], 0.0, 0.0, 0
@@ -263,7 +265,7 @@ def evaluate_chunk(items, seed: int, pairs, use_cache: bool = True, q_scale: flo
             if "ekf" in estimators:
                 ET = np.full((n, L), np.nan)
                 NLL = np.full((n, L), np.nan)
-                NE = np.full((n, L), np.nan)
+                NE = np.full((n, L), np.nan) if with_nees else None
 
                 def observer(r, j, x, P, stance, ET=ET, NLL=NLL, NE=NE):
                     ET[r, j], NLL[r, j] = error_series(x, P, stance, c_true[r, j], scale[r])
