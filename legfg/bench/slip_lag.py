@@ -30,7 +30,12 @@ from legfg.bench.slip_table1 import (
     scenarios,
     simulator_version,
 )
-from legfg.filters.slip_ekf import SlipEKF, SlipEKFConfig, calibrate_process_noise
+from legfg.filters.slip_ekf import (
+    SlipEKF,
+    SlipEKFConfig,
+    calibrate_model_error,
+    calibrate_process_noise,
+)
 from legfg.metrics.slip import error_series, es
 
 RHO0_TIME_S = 0.319  # one dimensionless time unit in seconds for rho0 = 1 m
@@ -48,10 +53,11 @@ def _es_of(d, estimates: dict) -> float:
 
 
 def _config(d, motion, sensor):
+    """The EKF's config and prior, and the smoother's model-error noise, for run ``d``."""
     leg = plant_leg(d)
     Q = calibrate_process_noise(d, motion, **leg)
-    return SlipEKFConfig(motion, sensor, T=d.meta["T"], Q=Q, sigma=d.meta["sigma"],
-                         **leg), paper_prior(d, Q)
+    return (SlipEKFConfig(motion, sensor, T=d.meta["T"], Q=Q, sigma=d.meta["sigma"], **leg),
+            paper_prior(d, Q), calibrate_model_error(d, motion, **leg))
 
 
 def evaluate(items, seed, motion, sensor, lags, use_cache=True):
@@ -60,13 +66,13 @@ def evaluate(items, seed, motion, sensor, lags, use_cache=True):
     rows = []
     for i, cfg in items:
         d = load_dataset(cfg, seed, i, use_cache)
-        ecfg, prior = _config(d, motion, sensor)
+        ecfg, prior, me = _config(d, motion, sensor)
         ekf = legfg.run(SlipEKF(ecfg), d, prior)
         base = {"run": i, "freq_hz": cfg.freq_hz, "k": cfg.k,
                 "es_ekf": _es_of(d, dict(zip(ekf.frame_index.tolist(), ekf.estimates)))}
         st = np.array([e.phase == "stance" for e in ekf.estimates])
         for lag in lags:
-            sm = slip_smoother(ecfg, lag=lag * d.meta["stride_period"],
+            sm = slip_smoother(ecfg, lag=lag * d.meta["stride_period"], model_error=me,
                                relinearize_threshold=1e-2, relinearize_skip=10)
             try:
                 res = legfg.run(sm, d, prior)
@@ -92,8 +98,8 @@ def run_length_speed(motion, sensor, strides=(10, 100), freq_hz=100.0, lag=1.0, 
     out = []
     for n in strides:
         d = simulate(SlipHopperConfig(freq_hz=freq_hz, n_steps=n), np.random.default_rng(seed))
-        ecfg, prior = _config(d, motion, sensor)
-        sm = slip_smoother(ecfg, lag=lag * d.meta["stride_period"],
+        ecfg, prior, me = _config(d, motion, sensor)
+        sm = slip_smoother(ecfg, lag=lag * d.meta["stride_period"], model_error=me,
                            relinearize_threshold=1e-2, relinearize_skip=10)
         res = legfg.run(sm, d, prior)
         w = res.wall_time

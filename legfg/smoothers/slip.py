@@ -131,11 +131,14 @@ class SlipGraphBuilder:
             return kj, [f], guess, {}
         h = int(x0[3] >= 0)
         kb = self.bias[h]
-        guess = guess + (dt / c.T) * mean_of(kb)
+        # remembered for the next stance in case this variable has left the window by then
+        self.bias_mean[h] = mean_of(kb)
+        guess = guess + (dt / c.T) * self.bias_mean[h]
         f = stance_factor(ki, kj, dt, c.k, self._q(dt), c.motion, c.c, c.rho_r, self.rho_lo,
                           key_bias=kb, T=c.T)
-        self.bias_used[h] = t
-        return kj, [f], guess, {kb: t}
+        # both halves' variables stay in the window while the stance lasts
+        self.bias_used = [t, t]
+        return kj, [f], guess, {b: t for b in self.bias}
 
     # -- builder protocol -----------------------------------------------------------------
     def reset(self, prior: GaussianEstimate) -> GraphUpdate:
@@ -178,8 +181,6 @@ class SlipGraphBuilder:
                                record=[(kj, t, frame.index, None, "stance")])
         if kind == _LO:
             ks, factors, guess, stamps = self._stance_step(t, mean_of)
-            if self.model_error is not None:
-                self.bias_mean = [mean_of(b) for b in self.bias]
             if 4 in TOUCHDOWN_SET[self.cfg.sensor]:  # ESMt: leg angle and length at liftoff
                 factors.append(state_factor(ks, (0, 2), z[[0, 2]], _diag(sig[[0, 2]])))
             kf = self._new_key()

@@ -96,3 +96,19 @@ def test_model_error_variables_limit_and_gain(setup):
                                                              plain.frame_index)
     smoothed = sm.finish()
     assert len(smoothed) == int((ds.frames.kind_code == 0).sum())
+
+
+def test_model_error_variables_with_a_lag_shorter_than_a_stance():
+    """Both halves' variables stay in the window through their stance, and a new stance
+    whose predecessors have left the window starts from their last means: no gtsam
+    failure at a tenth of a stride (a soft leg: long stances)."""
+    from legfg.filters.slip_ekf import calibrate_model_error
+
+    ds = simulate(SlipHopperConfig(k=30.0, freq_hz=200.0, n_steps=4), np.random.default_rng(1))
+    leg = plant_leg(ds)
+    Q = calibrate_process_noise(ds, "AAM", **leg)
+    cfg = SlipEKFConfig("AAM", "ESMt", T=ds.meta["T"], Q=Q, sigma=ds.meta["sigma"], **leg)
+    sm = slip_smoother(cfg, lag=0.1 * ds.meta["stride_period"],
+                       model_error=calibrate_model_error(ds, "AAM", **leg))
+    res = legfg.run(sm, ds, paper_prior(ds, Q))
+    assert res.frame_index.size == len(ds.frames) and sm.stats["recoveries"] == 0
