@@ -51,7 +51,8 @@ class FixedLagSmoother:
     lag : window length in the problem's time unit.
     kind : "incremental" (gtsam IncrementalFixedLagSmoother, iSAM2; default) or "batch"
         (BatchFixedLagSmoother, Levenberg-Marquardt over the window).
-    qr : use QR factorisation in iSAM2 (needed when some noise sigmas are ~1e-6 or less).
+    qr : use QR factorisation (iSAM2; multifrontal QR in the batch smoother's
+        Levenberg-Marquardt), needed when some noise sigmas are ~1e-6 or less.
     relinearize_threshold, relinearize_skip : iSAM2 relinearisation settings.
     """
 
@@ -69,7 +70,10 @@ class FixedLagSmoother:
     # -- gtsam plumbing -------------------------------------------------------------------
     def _new_smoother(self):
         if self.kind == "batch":
-            return gtsam.BatchFixedLagSmoother(self.lag)
+            lm = gtsam.LevenbergMarquardtParams()
+            if self._qr:
+                lm.setLinearSolverType("MULTIFRONTAL_QR")
+            return gtsam.BatchFixedLagSmoother(self.lag, lm)
         p = gtsam.ISAM2Params()
         if self._qr:
             p.setFactorization("QR")
@@ -99,11 +103,29 @@ class FixedLagSmoother:
         if self.kind == "incremental":
             cov = self._smoother.marginalCovariance(key)
         else:
-            marg = gtsam.Marginals(self._smoother.getFactors(),
-                                   self._smoother.calculateEstimate())
-            cov = marg.marginalCovariance(key)
+            cov = self._batch_marginal(key)
         self._cache[key] = out = (np.asarray(mean), np.asarray(cov))
         return out
+
+    def _batch_marginal(self, key: int) -> np.ndarray:
+        """Marginal covariance of ``key`` in the batch smoother's window by a dense QR of the
+        whitened Jacobian with ``key`` ordered last: ``(R_kk^T R_kk)^-1``.  (gtsam's
+        ``Marginals`` factorises by Cholesky, which fails on the tight noise models here;
+        the window is small, the batch smoother is the slow reference anyway.)"""
+        values = self._smoother.calculateEstimate()
+        window = self._smoother.getFactors()
+        graph = gtsam.NonlinearFactorGraph()  # without the slots of removed factors
+        for i in range(window.size()):
+            if window.exists(i):
+                graph.add(window.at(i))
+        gfg = graph.linearize(values)
+        keys = [k for k in graph.keyVector() if k != key] + [key]
+        A, _ = gfg.jacobian(gtsam.Ordering(keys))
+        d = values.atVector(key).size
+        R = np.linalg.qr(A, mode="r")
+        Rkk = R[-d:, -d:]
+        inv = np.linalg.inv(Rkk)
+        return inv @ inv.T
 
     # -- Estimator interface ---------------------------------------------------------------
     def reset(self, prior: GaussianEstimate) -> None:

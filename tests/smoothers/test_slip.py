@@ -112,3 +112,42 @@ def test_model_error_variables_with_a_lag_shorter_than_a_stance():
                        model_error=calibrate_model_error(ds, "AAM", **leg))
     res = legfg.run(sm, ds, paper_prior(ds, Q))
     assert res.frame_index.size == len(ds.frames) and sm.stats["recoveries"] == 0
+
+
+def _batch_and_incremental(model_error: bool):
+    from legfg.filters.slip_ekf import calibrate_model_error
+
+    ds = simulate(SlipHopperConfig(k=80.0, freq_hz=60.0, n_steps=3), np.random.default_rng(3))
+    leg = plant_leg(ds)
+    Q = calibrate_process_noise(ds, "AAM", **leg)
+    cfg = SlipEKFConfig("AAM", "ESMt", T=ds.meta["T"], Q=Q, sigma=ds.meta["sigma"], **leg)
+    me = calibrate_model_error(ds, "AAM", **leg) if model_error else None
+    out = {}
+    for kind in ("incremental", "batch"):
+        sm = slip_smoother(cfg, lag=ds.meta["stride_period"], kind=kind, model_error=me)
+        out[kind] = legfg.run(sm, ds, paper_prior(ds, Q))
+    return ds, out["incremental"], out["batch"]
+
+
+@pytest.mark.parametrize("model_error", [False, True])
+def test_batch_smoother_agrees_with_the_incremental_one_over_the_first_stance(model_error):
+    """gtsam's BatchFixedLagSmoother (Levenberg-Marquardt over the window, multifrontal QR,
+    marginals by a dense QR) and the default iSAM2 smoother solve the same window: over
+    the first stance (before any event) they agree to iSAM2's relinearisation accuracy."""
+    ds, ri, rb = _batch_and_incremental(model_error)
+    scale = np.abs(ds.truth["x"]).max(0)
+    first_lo = int(np.nonzero(ds.frames.kind_code == 2)[0][0])
+    for a, b in list(zip(ri.estimates, rb.estimates))[:first_lo]:
+        np.testing.assert_allclose(a.mean / scale, b.mean / scale, atol=1e-3)
+        np.testing.assert_allclose(np.sqrt(np.diag(a.cov)), np.sqrt(np.diag(b.cov)),
+                                   rtol=0.05, atol=1e-9)
+
+
+@pytest.mark.xfail(strict=True, reason="known bug: after the first liftoff the batch smoother "
+                   "drifts away from iSAM2 and the truth on SLIP data (Es ~130 % vs 4 %); the "
+                   "linear-Gaussian cross-check passes")
+def test_batch_smoother_agrees_with_the_incremental_one_over_a_whole_run():
+    ds, ri, rb = _batch_and_incremental(False)
+    scale = np.abs(ds.truth["x"]).max(0)
+    for a, b in zip(ri.estimates, rb.estimates):
+        np.testing.assert_allclose(a.mean / scale, b.mean / scale, atol=2e-3)
