@@ -8,9 +8,10 @@ Layout under ``OUT/store/``::
     tasks/KEY.json       the task's metadata (timings); written last, it marks the task done
     last_run.json        the task keys and report settings of the newest completed command
 
-``KEY`` is a content hash of (suite, legfg version, the task's payload: scenario configs,
-estimator settings, seeds, run indices), so re-running a command skips finished tasks and a
-changed config recomputes only the tasks it changes.  Files are written to a temporary name
+``KEY`` is a content hash of (suite, legfg version, a hash of legfg's Python sources, the
+task's payload: scenario configs, estimator settings, seeds, run indices), so re-running a
+command skips finished tasks, a changed config recomputes only the tasks it changes, and
+changed code recomputes everything.  Files are written to a temporary name
 and renamed, so a task is either whole or absent.
 """
 
@@ -19,6 +20,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
@@ -30,9 +32,30 @@ from legfg.errors import StoreError
 STORE_FORMAT = 1
 
 
+@lru_cache(maxsize=1)
+def code_version() -> str:
+    """Hash of legfg's own Python sources (``legfg``, ``legfg.factors``,
+    ``legfg.problems``): results computed by other code are never reused, even within
+    one release."""
+    import legfg.factors
+    import legfg.problems
+
+    h = hashlib.sha256()
+    for pkg in (legfg, legfg.factors, legfg.problems):
+        root = Path(pkg.__file__).parent
+        for path in sorted(root.rglob("*.py")):
+            if pkg is legfg and path.relative_to(root).parts[0] in ("factors", "problems"):
+                continue  # an editable checkout may nest them; hashed with their package
+            h.update(str(path.relative_to(root)).encode())
+            h.update(path.read_bytes())
+    return h.hexdigest()[:16]
+
+
 def content_key(suite: str, payload: Any) -> str:
-    """Hash of a task's identity: the suite, legfg's version and the task's payload."""
-    text = json.dumps([suite, legfg.__version__, payload], sort_keys=True, default=str)
+    """Hash of a task's identity: the suite, legfg's version, the hash of its code and the
+    task's payload."""
+    text = json.dumps([suite, legfg.__version__, code_version(), payload], sort_keys=True,
+                      default=str)
     return hashlib.sha256(text.encode()).hexdigest()[:32]
 
 

@@ -139,3 +139,13 @@ def test_sweep_scaling_suite(tmp_path):
         assert r["runs_per_s"] > 0 and r["per_task_overhead_ms"] > 0 and r["tasks"] == 4
         assert r["efficiency_pct"] > 0
     assert "efficiency" in (tmp_path / "sweep-scaling.md").read_text()
+
+
+def test_keys_change_with_the_code(monkeypatch):
+    """Results of other code are never reused: the key hashes legfg's sources."""
+    import legfg.bench.store as store
+
+    k = store.content_key("slip-table1", {"runs": [1]})
+    assert len(store.code_version()) == 16 and store.code_version() == store.code_version()
+    monkeypatch.setattr(store, "code_version", lambda: "0" * 16)
+    assert store.content_key("slip-table1", {"runs": [1]}) != k
