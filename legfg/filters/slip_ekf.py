@@ -112,6 +112,20 @@ def rest_length(x: np.ndarray, rho_r, rho_lo) -> np.ndarray:
     return np.where(np.asarray(x)[..., 3] < 0, rho_r, rho_lo)
 
 
+def motion_model(motion: str):
+    """The stance prediction function of a motion model name ("AAM" or "CAM")."""
+    return slip.aam_predict if motion == "AAM" else slip.cam_predict
+
+
+def _stance_ids(truth: dict) -> np.ndarray:
+    """Per truth sample, the index of its stance (by the touchdowns before it); -1 in
+    flight."""
+    t, st = truth["t"], truth["stance"]
+    if "t_touchdown" not in truth:
+        return np.where(st, 0, -1)
+    return np.where(st, np.searchsorted(truth["t_touchdown"], t, side="right"), -1)
+
+
 def calibrate_process_noise(dataset: Dataset, motion: str, k: float, c: float = 0.0,
                             rho_r: float = 1.0, rho_lo: float | None = None,
                             horizon: int = 1) -> np.ndarray:
@@ -129,9 +143,8 @@ def calibrate_process_noise(dataset: Dataset, motion: str, k: float, c: float = 
         raise InvalidParameterError(f"horizon must be >= 1, got {horizon}", field="horizon")
     tr = dataset.truth
     t, st, x = tr["t"], tr["stance"], tr["x"]
-    stance_id = np.where(st, np.searchsorted(tr["t_touchdown"], t, side="right")
-                         if "t_touchdown" in tr else 0, -1)
-    fn = slip.aam_predict if motion == "AAM" else slip.cam_predict
+    stance_id = _stance_ids(tr)
+    fn = motion_model(motion)
     rl = rho_r if rho_lo is None else rho_lo
     for h in sorted({1, horizon}, reverse=True):
         if t.size <= h:
@@ -175,8 +188,7 @@ def calibrate_model_error(dataset: Dataset, motion: str, k: float, c: float = 0.
     cannot."""
     tr = dataset.truth
     t, st, x = tr["t"], tr["stance"], tr["x"]
-    stance_id = np.where(st, np.searchsorted(tr["t_touchdown"], t, side="right")
-                         if "t_touchdown" in tr else 0, -1)
+    stance_id = _stance_ids(tr)
     i = np.nonzero((stance_id[1:] == stance_id[:-1]) & st[:-1])[0]
     floor = np.eye(4) * Q_FLOOR
     if i.size < 2:
@@ -184,7 +196,7 @@ def calibrate_model_error(dataset: Dataset, motion: str, k: float, c: float = 0.
     dt = t[i + 1] - t[i]
     meta = getattr(dataset, "meta", None) or {}
     T = float(meta.get("T", np.median(dt)))
-    fn = slip.aam_predict if motion == "AAM" else slip.cam_predict
+    fn = motion_model(motion)
     rr = rest_length(x[i], rho_r, rho_r if rho_lo is None else rho_lo)
     pred, _ = fn(x[i], dt, k, c, rr)
     b = (x[i + 1] - pred) * (T / dt)[:, None]  # error per period T
@@ -269,7 +281,7 @@ class _Batch:
             self.t[i] = p.t
         self.sample_set = np.array(SAMPLE_SET[self.sensor])
         self.td_set = np.array(TOUCHDOWN_SET[self.sensor])
-        self.model = slip.aam_predict if self.motion == "AAM" else slip.cam_predict
+        self.model = motion_model(self.motion)
 
     def flight_estimate(self, rows: np.ndarray, t: np.ndarray):
         """Estimate of flight ``rows`` at times ``t``, in closed form from the liftoff state

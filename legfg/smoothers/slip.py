@@ -45,6 +45,7 @@ from legfg.filters.slip_ekf import (
     ModelErrorNoise,
     SlipEKFConfig,
     flight_from_anchor,
+    motion_model,
     read_frame,
     rest_length,
 )
@@ -72,7 +73,7 @@ class SlipGraphBuilder:
         self.cfg = config
         self.sig = np.array([config.sigma[ch] for ch in CHANNELS])
         self.rho_lo = config.rho_r if config.rho_lo is None else config.rho_lo
-        self.model = slip.aam_predict if config.motion == "AAM" else slip.cam_predict
+        self.model = motion_model(config.motion)
         self.model_error, self.lag = model_error, float(lag)
         self.Q = np.asarray(config.Q if model_error is None else model_error.Q)
 
