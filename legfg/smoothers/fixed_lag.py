@@ -2,7 +2,9 @@
 
 The problem-specific part is a *graph builder* with two methods:
 
-- ``reset(prior) -> GraphUpdate``: the first variable, its prior factor and time stamp;
+- ``reset(prior, restart=False) -> GraphUpdate``: the first variable, its prior factor and
+  time stamp (``restart``: a re-initialisation after a gtsam failure within a run, where a
+  builder may keep what it has learned);
 - ``add(frame, mean_of) -> GraphUpdate``: the variables and factors a frame brings (possibly
   none); ``mean_of(key)`` gives the current estimate of a variable in the window, for
   initial values.
@@ -169,7 +171,7 @@ class FixedLagSmoother:
         self._window = deque()
         self._smoother = self._new_smoother()
         self._stamp, self._cache, self._t_now = {}, {}, -np.inf
-        self._push(self.builder.reset(prior))
+        self._push(self.builder.reset(prior, restart=True))
 
     def _step(self, frame: Frame) -> GaussianEstimate | None:
         upd = self.builder.add(frame, self._mean)

@@ -22,7 +22,7 @@ class LinearGaussianBuilder:
         self.k = 0
         self.x_guess = None
 
-    def reset(self, prior: GaussianEstimate) -> GraphUpdate:
+    def reset(self, prior: GaussianEstimate, restart: bool = False) -> GraphUpdate:
         self.k = 0
         key = state_key(0)
         self.x_guess = np.asarray(prior.mean, dtype=float)

@@ -76,6 +76,8 @@ class SlipGraphBuilder:
         self.model = motion_model(config.motion)
         self.model_error, self.lag = model_error, float(lag)
         self.Q = np.asarray(config.Q if model_error is None else model_error.Q)
+        # the model-error variables' last means, kept across a re-initialisation
+        self.bias_mean = [np.zeros(4), np.zeros(4)]
 
     # -- model-error variables --------------------------------------------------------------
     def _new_biases(self, t: float, mean_of) -> tuple[list, dict, dict]:
@@ -89,7 +91,7 @@ class SlipGraphBuilder:
             self.nb += 1
             kb = model_error_key(self.nb)
             old = self.bias[h] if self.bias is not None else None
-            alive = old is not None and self.bias_used[h] > t - 0.9 * self.lag
+            alive = old is not None and self.bias_t > t - 0.9 * self.lag
             if alive:
                 mean = mean_of(old)
                 factors.append(gtsam.BetweenFactorVector(
@@ -100,7 +102,7 @@ class SlipGraphBuilder:
                     kb, mean, gtsam.noiseModel.Gaussian.Covariance(me.prior[h])))
             values[kb], stamps[kb] = mean, t
             keys.append(kb)
-        self.bias, self.bias_used = keys, [t, t]
+        self.bias, self.bias_t = keys, t
         return factors, values, stamps
 
     # -- helpers --------------------------------------------------------------------------
@@ -138,11 +140,13 @@ class SlipGraphBuilder:
         f = stance_factor(ki, kj, dt, c.k, self._q(dt), c.motion, c.c, c.rho_r, self.rho_lo,
                           key_bias=kb, T=c.T)
         # both halves' variables stay in the window while the stance lasts
-        self.bias_used = [t, t]
+        self.bias_t = t
         return kj, [f], guess, {b: t for b in self.bias}
 
     # -- builder protocol -----------------------------------------------------------------
-    def reset(self, prior: GaussianEstimate) -> GraphUpdate:
+    def reset(self, prior: GaussianEstimate, restart: bool = False) -> GraphUpdate:
+        """The first variable and its prior; ``restart`` (a re-initialisation after a
+        gtsam failure, not a new run) keeps the model-error variables' learned means."""
         self.n = 0
         self.key = state_key(0)
         self.t = float(prior.t)
@@ -154,9 +158,8 @@ class SlipGraphBuilder:
         noise = gtsam.noiseModel.Gaussian.Covariance(np.asarray(prior.cov, dtype=float))
         factors = [gtsam.PriorFactorVector(self.key, mean, noise)]
         values, stamps = {self.key: mean}, {self.key: self.t}
-        # model-error variables: their last means survive a re-initialisation
-        self.nb, self.bias, self.bias_used = -1, None, [-np.inf, -np.inf]
-        if not hasattr(self, "bias_mean"):
+        self.nb, self.bias, self.bias_t = -1, None, -np.inf
+        if not restart:
             self.bias_mean = [np.zeros(4), np.zeros(4)]
         if self.model_error is not None and self.stance:
             f, v, st = self._new_biases(self.t, None)
