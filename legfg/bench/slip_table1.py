@@ -257,6 +257,9 @@ def evaluate_chunk(items, seed: int, pairs, use_cache: bool = True, q_scale: flo
         Qs = [q_scale * calibrate_process_noise(d, motion, **leg)
               for d, leg in zip(datasets, legs)]
         priors = [paper_prior(d, Q) for d, Q in zip(datasets, Qs)]
+        # per run and motion model, like Q (shared by the sensor suites)
+        mes = ([calibrate_model_error(d, motion, **leg) for d, leg in zip(datasets, legs)]
+               if "fls" in estimators else [None] * n)
         for sensor in [s for m, s in pairs if m == motion]:
             cfgs = [SlipEKFConfig(motion, sensor, T=d.meta["T"], Q=Q, sigma=d.meta["sigma"],
                                   **leg)
@@ -284,8 +287,8 @@ def evaluate_chunk(items, seed: int, pairs, use_cache: bool = True, q_scale: flo
                                  **run_row(d, cfg, ET[r, cols], NLL[r, cols],
                                            NE[r, cols] if with_nees else None)})
             for name in [e for e in SMOOTHERS if e in estimators]:
-                for (i, cfg), d, ecfg, prior, leg in zip(items, datasets, cfgs, priors, legs):
-                    me = calibrate_model_error(d, motion, **leg) if name == "fls" else None
+                for (i, cfg), d, ecfg, prior, me in zip(items, datasets, cfgs, priors, mes):
+                    me = me if name == "fls" else None
                     with np.errstate(all="ignore"):
                         on, lag, dt = _smoother_rows(d, ecfg, prior, lag_strides, me)
                     t_fls += dt
