@@ -28,7 +28,6 @@ from legfg.bench.slip_table1 import (
     parse_overrides,
     plant_leg,
     scenarios,
-    simulator_version,
 )
 from legfg.filters.slip_ekf import (
     SlipEKF,
@@ -139,8 +138,7 @@ def main(args) -> int:
     t0 = time.perf_counter()
     # one run per task: a smoother run takes seconds, so the per-task overhead is small
     tasks = [[(i, c)] for i, c in enumerate(cfgs)]
-    sim = simulator_version()
-    payloads = [{"task": "slip-lag", "simulator": sim, "seed": seed, "motion": motion,
+    payloads = [{"task": "slip-lag", "seed": seed, "motion": motion,
                  "sensor": sensor, "lags": lags, "run": i, "config": asdict(c)}
                 for i, c in enumerate(cfgs)]
     with make_executor(getattr(args, "executor", None) or "local", args.workers,

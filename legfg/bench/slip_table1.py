@@ -574,8 +574,8 @@ def plan(args, workers: int):
     # about equal chunks (sorted by length) rather than a short remainder chunk
     chunk = -(-runs // -(-runs // chunk))
     tasks = [[(i, cfgs[i]) for i in order[a : a + chunk]] for a in range(0, runs, chunk)]
-    sim = simulator_version()
-    payloads = [{"task": "evaluate_chunk", "simulator": sim, **settings,
+    # the store's key already hashes legfg's sources, the simulator's included
+    payloads = [{"task": "evaluate_chunk", **settings,
                  "runs": [i for i, _ in t], "configs": [asdict(c) for _, c in t]}
                 for t in tasks]
     return tasks, payloads, settings, chunk
