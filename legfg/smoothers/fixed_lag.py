@@ -29,6 +29,8 @@ import numpy as np
 from legfg.errors import EstimatorFailure, InvalidParameterError
 from legfg.types import Frame, GaussianEstimate
 
+HARD_SIGMA = 1e-9  # the sigma of a hard constraint's rows in the batch smoother's marginals
+
 
 @dataclass
 class GraphUpdate:
@@ -56,15 +58,32 @@ class FixedLagSmoother:
     qr : use QR factorisation (iSAM2; multifrontal QR in the batch smoother's
         Levenberg-Marquardt), needed when some noise sigmas are ~1e-6 or less.
     relinearize_threshold, relinearize_skip : iSAM2 relinearisation settings.
+    marginalize_every : if given (a time > 0), variables leave the window in blocks: time
+        stamps are rounded down to multiples of it and gtsam's lag is ``lag +
+        marginalize_every``, so every variable keeps at least ``lag`` (and at most ``lag + 2
+        marginalize_every``) behind it.  Why: gtsam's IncrementalFixedLagSmoother orders the
+        variables it marginalises first, which re-eliminates the whole window; once that
+        is most of the tree, iSAM2 relinearises *every* factor in the window (its batch
+        path).  Marginalising at every update makes each update cost the whole window;
+        in blocks, that cost is paid once per block.  ``None``: at every update (the
+        window is exactly ``lag``).
     """
 
     def __init__(self, builder, lag: float, kind: str = "incremental", qr: bool = True,
-                 relinearize_threshold: float = 1e-3, relinearize_skip: int = 1):
+                 relinearize_threshold: float = 1e-3, relinearize_skip: int = 1,
+                 marginalize_every: float | None = None):
         if not (np.isfinite(lag) and lag > 0):
             raise InvalidParameterError(f"must be > 0, got {lag!r}", field="lag")
         if kind not in ("incremental", "batch"):
             raise InvalidParameterError(f"unknown smoother {kind!r}", field="kind")
+        if marginalize_every is not None and not (np.isfinite(marginalize_every)
+                                                  and marginalize_every > 0):
+            raise InvalidParameterError(f"must be > 0 or None, got {marginalize_every!r}",
+                                        field="marginalize_every")
         self.builder, self.lag, self.kind = builder, float(lag), kind
+        self._block = None if marginalize_every is None else float(marginalize_every)
+        # the lag gtsam applies to the (rounded) time stamps
+        self._gtsam_lag = self.lag if self._block is None else self.lag + self._block
         self._qr, self._thr, self._skip = qr, relinearize_threshold, relinearize_skip
         self.smoothed: dict[int, GaussianEstimate] = {}  # frame index -> lagged estimate
         self.stats: dict = {}
@@ -75,13 +94,20 @@ class FixedLagSmoother:
             lm = gtsam.LevenbergMarquardtParams()
             if self._qr:
                 lm.setLinearSolverType("MULTIFRONTAL_QR")
-            return gtsam.BatchFixedLagSmoother(self.lag, lm)
+            return gtsam.BatchFixedLagSmoother(self._gtsam_lag, lm)
         p = gtsam.ISAM2Params()
         if self._qr:
             p.setFactorization("QR")
         p.setRelinearizeThreshold(self._thr)
         p.relinearizeSkip = self._skip
-        return gtsam.IncrementalFixedLagSmoother(self.lag, p)
+        return gtsam.IncrementalFixedLagSmoother(self._gtsam_lag, p)
+
+    def _stamps(self, timestamps: dict) -> dict:
+        """The time stamps gtsam sees (rounded down to blocks, see ``marginalize_every``)."""
+        if self._block is None:
+            return {k: float(t) for k, t in timestamps.items()}
+        b = self._block
+        return {k: np.floor(t / b) * b for k, t in timestamps.items()}
 
     def _push(self, upd: GraphUpdate) -> None:
         graph = gtsam.NonlinearFactorGraph()
@@ -90,10 +116,11 @@ class FixedLagSmoother:
         values = gtsam.Values()
         for k, v in upd.values.items():
             values.insert(k, np.asarray(v, dtype=float))
-        self._smoother.update(graph, values, dict(upd.timestamps))
-        self._stamp.update(upd.timestamps)
+        stamps = self._stamps(upd.timestamps)
+        self._smoother.update(graph, values, stamps)
+        self._stamp.update(stamps)
         self._cache = {}  # estimates change only when the smoother updates
-        self._t_now = max([self._t_now, *upd.timestamps.values()])
+        self._t_now = max([self._t_now, *stamps.values()])
 
     def _mean(self, key: int) -> np.ndarray:
         return np.asarray(self._smoother.calculateEstimateVector(key))
@@ -112,8 +139,10 @@ class FixedLagSmoother:
     def _batch_marginal(self, key: int) -> np.ndarray:
         """Marginal covariance of ``key`` in the batch smoother's window by a dense QR of the
         whitened Jacobian with ``key`` ordered last: ``(R_kk^T R_kk)^-1``.  (gtsam's
-        ``Marginals`` factorises by Cholesky, which fails on the tight noise models here;
-        the window is small, the batch smoother is the slow reference anyway.)"""
+        ``Marginals`` factorises by Cholesky, which fails on tight noise models; the window
+        is small, the batch smoother is the slow reference anyway.)  Hard constraints
+        (``noiseModel.Constrained``) enter as rows of weight ``1 / HARD_SIGMA``, placed first
+        so that Householder QR stays accurate."""
         values = self._smoother.calculateEstimate()
         window = self._smoother.getFactors()
         graph = gtsam.NonlinearFactorGraph()  # without the slots of removed factors
@@ -121,8 +150,14 @@ class FixedLagSmoother:
             if window.exists(i):
                 graph.add(window.at(i))
         gfg = graph.linearize(values)
+        for i in range(gfg.size()):
+            f = gfg.at(i)
+            if isinstance(f, gtsam.JacobianFactor) and f.isConstrained():
+                sig = np.asarray(f.get_model().sigmas(), dtype=float)
+                f.setModel(False, np.where(sig == 0, HARD_SIGMA, sig))
         keys = [k for k in graph.keyVector() if k != key] + [key]
         A, _ = gfg.jacobian(gtsam.Ordering(keys))
+        A = A[np.argsort(-np.abs(A).max(axis=1), kind="stable")]
         d = values.atVector(key).size
         R = np.linalg.qr(A, mode="r")
         Rkk = R[-d:, -d:]
@@ -177,12 +212,12 @@ class FixedLagSmoother:
         upd = self.builder.add(frame, self._mean)
         if upd.reanchor is not None:  # before the records leave: they move to the new key
             old, new, factory = upd.reanchor
-            stamp = upd.timestamps[new]
+            stamp = self._stamps({new: upd.timestamps[new]})[new]
             self._window = deque(
                 (new, stamp, i, factory(t), ph, t) if k == old else (k, st, i, pr, ph, t)
                 for k, st, i, pr, ph, t in self._window)
         if upd.factors or upd.values:
-            self._record_leaving(max([self._t_now, *upd.timestamps.values()]))
+            self._record_leaving(max([self._t_now, *self._stamps(upd.timestamps).values()]))
             self._push(upd)
         for key, t, index, predict, phase in upd.record:
             self._window.append((key, self._stamp[key], index, predict, phase, t))
@@ -196,7 +231,7 @@ class FixedLagSmoother:
     def _record_leaving(self, t_next: float) -> None:
         """Keep the estimate of each recorded variable that the next update (to time
         ``t_next``) marginalises out: its estimate with (almost) the full lag behind it."""
-        horizon = t_next - self.lag
+        horizon = t_next - self._gtsam_lag
         while self._window and self._window[0][1] <= horizon + 1e-9 * max(1.0, abs(horizon)):
             key, _, index, predict, phase, t = self._window.popleft()
             mean, cov = self._estimate(key)

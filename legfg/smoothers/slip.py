@@ -30,6 +30,7 @@ from __future__ import annotations
 import gtsam
 import numpy as np
 
+from legfg.errors import InvalidParameterError
 from legfg.factors.events import liftoff_factor, touchdown_factor
 from legfg.factors.flight import flight_factor
 from legfg.factors.measurement import state_factor, time_of_flight_factor
@@ -54,7 +55,13 @@ from legfg.models import slip
 from legfg.smoothers.fixed_lag import FixedLagSmoother, GraphUpdate
 from legfg.types import Frame, GaussianEstimate
 
-CHART_SIGMA = 1e-7  # the change of chart at an event is exact; a tight Gaussian for iSAM2
+
+def _chart(n: int) -> gtsam.noiseModel.Base:
+    """The change of chart at an event is exact: a hard constraint (``Constrained``, zero
+    sigmas), which QR elimination satisfies exactly.  (A tight Gaussian, sigma 1e-7, made
+    the batch smoother's Levenberg-Marquardt reject nearly every step after the first
+    liftoff: the second-order residual of a step, divided by 1e-7, swamped the error.)"""
+    return gtsam.noiseModel.Constrained.All(n)
 
 
 def _diag(sig: np.ndarray) -> gtsam.noiseModel.Base:
@@ -189,7 +196,7 @@ class SlipGraphBuilder:
                 factors.append(state_factor(ks, (0, 2), z[[0, 2]], _diag(sig[[0, 2]])))
             kf = self._new_key()
             xf, _ = slip.stance_to_flight(guess)
-            factors.append(liftoff_factor(ks, kf, _diag(np.full(4, CHART_SIGMA))))
+            factors.append(liftoff_factor(ks, kf, _chart(4)))
             self.key, self.t, self.stance = kf, t, False
             self.key_lo, self.t_lo, self.liftoff_read = kf, t, True
             return GraphUpdate(factors, {ks: guess, kf: xf}, {ks: t, kf: t, **stamps}, kf,
@@ -204,7 +211,7 @@ class SlipGraphBuilder:
         floor = _diag(np.full(4, np.sqrt(Q_FLOOR * dt / self.cfg.T)))
         factors = [
             flight_factor(self.key_lo, kf, dt, floor),
-            touchdown_factor(kf, ks, _diag(np.full(3, CHART_SIGMA))),
+            touchdown_factor(kf, ks, _chart(3)),
             state_factor(ks, (0,), z[[0]], _diag(sig[[0]])),
         ]
         lin = [c for c in TOUCHDOWN_SET[self.cfg.sensor] if c < 4]
@@ -228,5 +235,16 @@ def slip_smoother(config: SlipEKFConfig, lag: float, kind: str = "incremental",
     :class:`~legfg.smoothers.fixed_lag.FixedLagSmoother` with lag ``lag`` (dimensionless
     time; e.g. one stride period).  With ``model_error`` (see
     :func:`legfg.filters.slip_ekf.calibrate_model_error`) the stance model's error is a
-    variable per stance half instead of white noise alone."""
+    variable per stance half instead of white noise alone.
+
+    Variables leave the window in blocks of a quarter lag by default
+    (``marginalize_every``, see :class:`~legfg.smoothers.fixed_lag.FixedLagSmoother`): at
+    1000 Hz this makes a run about 8x faster than marginalising at every sample, with the
+    same online estimate, and every lagged estimate still has at least ``lag`` behind it.
+    Pass ``marginalize_every=None`` for an exact window."""
+    if not kwargs.get("qr", True):
+        raise InvalidParameterError("the SLIP smoother's event constraints need QR "
+                                    "factorisation (Cholesky cannot eliminate them)",
+                                    field="qr")
+    kwargs.setdefault("marginalize_every", lag / 4)
     return FixedLagSmoother(SlipGraphBuilder(config, model_error, lag), lag, kind, **kwargs)

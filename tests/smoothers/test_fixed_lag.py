@@ -66,6 +66,46 @@ def test_short_lag_smoothed_estimate_between_filter_and_rts():
         assert np.trace(lagged[i].cov) < np.trace(Ps[i]) - 1e-9
 
 
+@pytest.mark.parametrize("block", [None, 0.2, 0.35])
+def test_lagged_estimate_is_a_prefix_smoother_with_at_least_the_lag(block):
+    """Each lagged estimate is the RTS estimate over the data up to some later frame j: with
+    ``marginalize_every=h`` the data behind it span between lag and lag + 2h (without
+    blocks, the lag less one sample: the record is taken before the update that would
+    marginalise it), and the online estimate is still the Kalman filter's."""
+    F, Q, H, R, ds, prior = toy(n=60, seed=2)
+    lag, dt = 0.5, 0.1
+    sm = FixedLagSmoother(LinearGaussianBuilder(F, Q, H, R), lag=lag, marginalize_every=block)
+    res = legfg.run(sm, ds, prior)
+    xs, Ps, kf = filterpy_kf(F, Q, H, R, ds, prior)
+    np.testing.assert_allclose(res.means(), xs, atol=1e-6)
+    np.testing.assert_allclose(res.covs(), Ps, atol=1e-6)
+    lagged = sm.finish()
+    prefix = {}  # j -> RTS means over frames 0..j
+    for j in range(len(xs)):
+        xr, Pr, _, _ = kf.rts_smoother(xs[: j + 1], Ps[: j + 1], Fs=[F] * (j + 1),
+                                       Qs=[Q] * (j + 1))
+        prefix[j] = (xr, Pr)
+    h = 0.0 if block is None else block
+    spans = []
+    for i in range(len(xs) - 12):  # frames that left the window before the end
+        js = [j for j in range(i, len(xs)) if np.allclose(prefix[j][0][i], lagged[i].mean,
+                                                          atol=1e-8)
+              and np.allclose(prefix[j][1][i], lagged[i].cov, atol=1e-8)]
+        assert js, f"frame {i}: the lagged estimate is no prefix smoother's"
+        spans.append((js[0] - i) * dt)
+    spans = np.array(spans)
+    assert spans.min() >= lag - dt - 1e-9 and spans.max() <= lag + 2 * h + 1e-9
+    if block is not None:  # blocks: several frames leave together, so the span varies
+        assert np.ptp(spans) > dt / 2
+
+
+def test_bad_marginalize_every():
+    F, Q, H, R, *_ = toy(n=2)
+    with pytest.raises(InvalidParameterError) as e:
+        FixedLagSmoother(LinearGaussianBuilder(F, Q, H, R), lag=1.0, marginalize_every=0.0)
+    assert e.value.field == "marginalize_every"
+
+
 def test_bad_lag():
     F, Q, H, R, *_ = toy(n=2)
     with pytest.raises(InvalidParameterError):

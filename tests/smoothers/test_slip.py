@@ -143,11 +143,30 @@ def test_batch_smoother_agrees_with_the_incremental_one_over_the_first_stance(mo
                                    rtol=0.05, atol=1e-9)
 
 
-@pytest.mark.xfail(strict=True, reason="known bug: after the first liftoff the batch smoother "
-                   "drifts away from iSAM2 and the truth on SLIP data (Es ~130 % vs 4 %); the "
-                   "linear-Gaussian cross-check passes")
-def test_batch_smoother_agrees_with_the_incremental_one_over_a_whole_run():
-    ds, ri, rb = _batch_and_incremental(False)
+@pytest.mark.parametrize("model_error", [False, True])
+def test_batch_smoother_agrees_with_the_incremental_one_over_a_whole_run(model_error):
+    """Through every liftoff and touchdown (the chart changes are hard constraints, which
+    Levenberg-Marquardt handles; a 1e-7-sigma Gaussian made it reject its steps and
+    drift): both smoothers' current estimates and marginal sigmas agree, and track the
+    truth.  Not the sigmas at a touchdown frame itself: there iSAM2's marginal is that of
+    the new variables' linearisation at their initial guess (it relinearises later), the
+    batch smoother's that at the converged estimate."""
+    ds, ri, rb = _batch_and_incremental(model_error)
     scale = np.abs(ds.truth["x"]).max(0)
-    for a, b in zip(ri.estimates, rb.estimates):
+    assert ri.frame_index.size == rb.frame_index.size == len(ds.frames)
+    for j, a, b in zip(ri.frame_index, ri.estimates, rb.estimates):
         np.testing.assert_allclose(a.mean / scale, b.mean / scale, atol=2e-3)
+        if ds.frames.kind_code[j] != 1:
+            np.testing.assert_allclose(np.sqrt(np.diag(a.cov)), np.sqrt(np.diag(b.cov)),
+                                       rtol=0.05, atol=1e-9)
+    for r in (ri, rb):
+        assert score(ds, r.estimates, r.frame_index) < 10.0
+
+
+def test_slip_smoother_needs_qr():
+    ds = simulate(SlipHopperConfig(n_steps=1), np.random.default_rng(0))
+    cfg = SlipEKFConfig("AAM", "ESMt", T=ds.meta["T"], Q=np.eye(4) * 1e-6,
+                        sigma=ds.meta["sigma"], **plant_leg(ds))
+    with pytest.raises(legfg.InvalidParameterError) as e:
+        slip_smoother(cfg, lag=1.0, qr=False)
+    assert e.value.field == "qr"
