@@ -20,6 +20,7 @@ class InvalidDataError(LegfgError, ValueError):
         super().__init__(prefix + message)
         self.index = index
         self.field = field
+        self.detail = message  # without the location prefix
 
 
 class InvalidParameterError(LegfgError, ValueError):

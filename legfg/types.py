@@ -15,9 +15,10 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 
 from legfg.errors import InvalidDataError
+from legfg.validation import FRAME_KINDS, Problem, event_order_problems, table_problems
 
-#: Frame kinds known to legfg: periodic samples and asynchronous events.
-FRAME_KINDS = ("sample", "touchdown", "liftoff", "stride", "contact")
+__all__ = ["FRAME_KINDS", "Dataset", "Estimator", "Frame", "FrameTable", "GaussianEstimate",
+           "Problem", "RunResult", "check_event_order"]
 
 
 @dataclass(frozen=True)
@@ -44,6 +45,9 @@ class FrameTable(Sequence[Frame]):
     kind : (L,) kind names (strings) or integer codes into :data:`FRAME_KINDS`.
     channels : name -> (L,) or (L, d) float array.
     present : name -> (L,) bool, where the channel carries a value (default: everywhere).
+    strict : raise the first invalid time or value (default); with False the table keeps
+        them and lists them in ``problems`` (see :mod:`legfg.validation`).  Shapes, kinds
+        and non-numbers are always errors: such a table cannot be stored.
     """
 
     def __init__(
@@ -52,6 +56,7 @@ class FrameTable(Sequence[Frame]):
         kind: Sequence[str] | np.ndarray,
         channels: Mapping[str, np.ndarray],
         present: Mapping[str, np.ndarray] | None = None,
+        strict: bool = True,
     ):
         try:
             t = np.array(t, dtype=float)
@@ -103,28 +108,11 @@ class FrameTable(Sequence[Frame]):
             raise InvalidDataError("presence mask without a channel", field=next(iter(present)))
         for a in (self.t, self.kind_code, *self.channels.values(), *self.present.values()):
             a.setflags(write=False)
-        self._validate()
-
-    # -- validation -----------------------------------------------------------------------
-    def _validate(self) -> None:
-        bad = np.nonzero(~np.isfinite(self.t))[0]
-        if bad.size:
-            raise InvalidDataError("non-finite timestamp", index=int(bad[0]), field="t")
-        if self.t.size > 1:
-            d = np.diff(self.t)
-            bad = np.nonzero(d <= 0)[0]
-            if bad.size:
-                i = int(bad[0]) + 1
-                what = "duplicated" if d[bad[0]] == 0 else "non-monotonic"
-                raise InvalidDataError(
-                    f"{what} timestamp {self.t[i]!r} after {self.t[i - 1]!r}", index=i, field="t"
-                )
-        for name, arr in self.channels.items():
-            flat = arr.reshape(arr.shape[0], -1)
-            ok = np.isfinite(flat).all(axis=1) | ~self.present[name]
-            bad = np.nonzero(~ok)[0]
-            if bad.size:
-                raise InvalidDataError("non-finite value", index=int(bad[0]), field=name)
+        self.strict = bool(strict)
+        self.problems: list[Problem] = table_problems(self.t, self.channels, self.present,
+                                                      first_only=self.strict)
+        if self.strict and self.problems:
+            raise self.problems[0].error()
 
     # -- Sequence protocol ---------------------------------------------------------------
     def __len__(self) -> int:
@@ -149,7 +137,7 @@ class FrameTable(Sequence[Frame]):
         return [FRAME_KINDS[c] for c in self.kind_code]
 
     @classmethod
-    def from_frames(cls, frames: Sequence[Frame]) -> FrameTable:
+    def from_frames(cls, frames: Sequence[Frame], strict: bool = True) -> FrameTable:
         """Build a table from Frame objects (channels absent from a frame are masked out)."""
         n = len(frames)
         names: dict[str, tuple[int, ...]] = {}
@@ -166,7 +154,8 @@ class FrameTable(Sequence[Frame]):
                     )
                 channels[k][i] = v
                 present[k][i] = True
-        return cls([f.t for f in frames], [f.kind for f in frames], channels, present)
+        return cls([f.t for f in frames], [f.kind for f in frames], channels, present,
+                   strict=strict)
 
 
 def check_event_order(frames: FrameTable, initial_phase: str | None) -> None:
@@ -174,19 +163,9 @@ def check_event_order(frames: FrameTable, initial_phase: str | None) -> None:
 
     ``initial_phase`` is ``"stance"``, ``"flight"`` or None (the first event may be either).
     """
-    td, lo = FRAME_KINDS.index("touchdown"), FRAME_KINDS.index("liftoff")
-    idx = np.nonzero((frames.kind_code == td) | (frames.kind_code == lo))[0]
-    expected = {"stance": lo, "flight": td, None: None}.get(initial_phase, "bad")
-    if expected == "bad":
-        raise InvalidDataError(f"unknown initial phase {initial_phase!r}", field="initial_phase")
-    for i in idx:
-        code = frames.kind_code[i]
-        if expected is not None and code != expected:
-            prev = "liftoff" if code == td else "touchdown"
-            raise InvalidDataError(
-                f"{FRAME_KINDS[code]} without a preceding {prev}", index=int(i), field="kind"
-            )
-        expected = lo if code == td else td
+    problems = event_order_problems(frames.kind_code, initial_phase, first_only=True)
+    if problems:
+        raise problems[0].error()
 
 
 @dataclass(frozen=True)
@@ -197,16 +176,35 @@ class Dataset:
     ground-truth arrays on the problem's own grid (empty for recorded data); ``meta`` holds the
     problem name, config, seed, sensor noise, units and, where the problem defines one, a
     default ``prior`` (:class:`GaussianEstimate`).
+
+    ``strict=False`` keeps invalid frames and out-of-order events (a corrupted copy, see
+    :mod:`legfg.faults`) and lists them in ``problems``; ``legfg.run`` then raises on the
+    first or, with ``on_invalid="skip"``, skips and records them.
     """
 
     frames: FrameTable
     truth: Mapping[str, np.ndarray] = field(default_factory=dict)
     meta: Mapping[str, Any] = field(default_factory=dict)
+    strict: bool = True
 
     def __post_init__(self) -> None:
         if not isinstance(self.frames, FrameTable):
-            object.__setattr__(self, "frames", FrameTable.from_frames(list(self.frames)))
-        check_event_order(self.frames, self.meta.get("initial_phase"))
+            object.__setattr__(self, "frames",
+                               FrameTable.from_frames(list(self.frames), strict=self.strict))
+        if self.strict and not self.frames.strict:
+            raise InvalidDataError("a strict dataset needs a strict frame table "
+                                   "(FrameTable(..., strict=True))", field="frames")
+        events = event_order_problems(self.frames.kind_code, self.meta.get("initial_phase"),
+                                      first_only=self.strict)
+        if self.strict and events:
+            raise events[0].error()
+        object.__setattr__(self, "_problems", sorted(
+            [*self.frames.problems, *events], key=lambda p: (p.index, p.field or "")))
+
+    @property
+    def problems(self) -> list[Problem]:
+        """Invalid frames and out-of-order events of a non-strict dataset (empty if strict)."""
+        return list(self._problems)
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,115 @@
+"""The one validation layer for frame streams.
+
+Every check legfg makes on input data lives here and reports a :class:`Problem` (frame
+index, field, message), which becomes an :class:`~legfg.errors.InvalidDataError` when
+raised:
+
+- :func:`table_problems`: a whole frame table (non-finite or non-monotonic/duplicated
+  timestamps, non-finite channel values where present);
+- :func:`event_order_problems`: touchdowns and liftoffs must alternate;
+- :func:`frame_problem`: one frame against the last accepted time, for estimators fed a
+  stream that was not validated as a whole (``legfg.run(..., on_invalid="skip")``).
+
+:class:`~legfg.types.FrameTable` and :class:`~legfg.types.Dataset` run the first two on
+construction (``strict=True``, the default) and raise the first problem; with
+``strict=False`` (what :mod:`legfg.faults` returns: a corrupted copy of a dataset) they
+keep every problem in ``.problems`` and leave the decision to the run loop.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+from legfg.errors import InvalidDataError
+
+#: Frame kinds known to legfg: periodic samples and asynchronous events.
+FRAME_KINDS = ("sample", "touchdown", "liftoff", "stride", "contact")
+_TD, _LO = FRAME_KINDS.index("touchdown"), FRAME_KINDS.index("liftoff")
+
+
+@dataclass(frozen=True)
+class Problem:
+    """One invalid item of input: where (frame index, field) and what."""
+
+    index: int | None
+    field: str | None
+    message: str
+
+    def error(self) -> InvalidDataError:
+        return InvalidDataError(self.message, index=self.index, field=self.field)
+
+    def as_tuple(self) -> tuple:
+        return (self.index, self.field, self.message)
+
+
+def table_problems(t: np.ndarray, channels: Mapping[str, np.ndarray],
+                   present: Mapping[str, np.ndarray], first_only: bool = False) -> list[Problem]:
+    """Problems of a column-wise frame stream, in frame order within each check."""
+    out: list[Problem] = []
+    for i in np.nonzero(~np.isfinite(t))[0]:
+        out.append(Problem(int(i), "t", "non-finite timestamp"))
+        if first_only:
+            return out
+    if t.size > 1:
+        d = np.diff(t)
+        for j in np.nonzero(d <= 0)[0]:  # comparisons with NaN are False: not listed twice
+            i = int(j) + 1
+            what = "duplicated" if d[j] == 0 else "non-monotonic"
+            out.append(Problem(i, "t", f"{what} timestamp {t[i]!r} after {t[i - 1]!r}"))
+            if first_only:
+                return out
+    for name, arr in channels.items():
+        flat = arr.reshape(arr.shape[0], -1)
+        ok = np.isfinite(flat).all(axis=1) | ~present[name]
+        for i in np.nonzero(~ok)[0]:
+            out.append(Problem(int(i), name, "non-finite value"))
+            if first_only:
+                return out
+    return sorted(out, key=lambda p: (p.index, p.field or ""))
+
+
+def event_order_problems(kind_code: np.ndarray, initial_phase: str | None,
+                         first_only: bool = False) -> list[Problem]:
+    """Touchdown and liftoff events must alternate (a touchdown needs a preceding liftoff).
+
+    ``initial_phase`` is ``"stance"``, ``"flight"`` or None (the first event may be either).
+    After a problem the check continues from the event as found."""
+    expected = {"stance": _LO, "flight": _TD, None: None}.get(initial_phase, "bad")
+    if expected == "bad":
+        raise InvalidDataError(f"unknown initial phase {initial_phase!r}", field="initial_phase")
+    out: list[Problem] = []
+    for i in np.nonzero((kind_code == _TD) | (kind_code == _LO))[0]:
+        code = kind_code[i]
+        if expected is not None and code != expected:
+            prev = "liftoff" if code == _TD else "touchdown"
+            out.append(Problem(int(i), "kind", f"{FRAME_KINDS[code]} without a preceding {prev}"))
+            if first_only:
+                return out
+            continue  # the stream's phase is unchanged by an impossible event
+        expected = _LO if code == _TD else _TD
+    return out
+
+
+def frame_problem(frame, t_last: float) -> Problem | None:
+    """The problem of one frame (a :class:`~legfg.types.Frame`) given the last accepted
+    time, or None: a non-finite or not increasing timestamp, an unknown kind, a
+    non-numeric or non-finite channel value."""
+    t = frame.t
+    if not np.isfinite(t):
+        return Problem(frame.index, "t", "non-finite timestamp")
+    if t <= t_last:
+        what = "duplicated" if t == t_last else "non-monotonic"
+        return Problem(frame.index, "t", f"{what} timestamp {t!r} after {t_last!r}")
+    if frame.kind not in FRAME_KINDS:
+        return Problem(frame.index, "kind", f"unknown kind {frame.kind!r}")
+    for name, v in frame.data.items():
+        try:
+            a = np.asarray(v, dtype=float)
+        except (TypeError, ValueError):
+            return Problem(frame.index, name, f"not a number: {v!r}")
+        if not np.isfinite(a).all():
+            return Problem(frame.index, name, "non-finite value")
+    return None
