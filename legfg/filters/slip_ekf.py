@@ -29,6 +29,7 @@ One copy of the equations: :func:`run_batch` steps many runs at once with numpy,
 
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -61,6 +62,22 @@ class SlipEKFConfig:
     rho_lo : leg rest length after maximum compression (the deadbeat controller's liftoff
         length; default ``rho_r``).  The model uses ``rho_r`` while the estimated
         ``rho_dot < 0`` and ``rho_lo`` after, as the simulated leg does.
+    recover_events : recover from an inconsistent event stream (a missed, late or false
+        touchdown or liftoff; see :func:`interpret_frame`) instead of rejecting the frames
+        that reveal it.  Counted in ``stats["synthetic_events"]``.
+    gate : probability of the chi-square innovation gate (e.g. 0.999): an update whose
+        normalised innovation squared exceeds the gate's quantile is not applied, and
+        counted in ``stats["gated"]``.  None (default, seed 000's EKF): no gating.
+    gate_patience : after this many consecutive gated updates the next one is applied
+        whatever its innovation (a filter that has drifted off would otherwise reject
+        every reading from then on).
+    divergence_nis : sustained-inconsistency check: when the mean normalised innovation
+        squared per degree of freedom over the last ``divergence_window`` updates exceeds
+        it, the covariance is inflated by that mean (covariance matching) and the event
+        counted in ``stats["nis_resets"]``.  None (default): off.  A non-finite state or a
+        covariance that is not positive definite is always caught: the filter restarts
+        from its last good estimate with the covariance times ``recovery_inflation``
+        (``stats["recoveries"]``).
     """
 
     motion: str
@@ -72,6 +89,12 @@ class SlipEKFConfig:
     c: float = 0.0
     rho_r: float = 1.0
     rho_lo: float | None = None
+    recover_events: bool = True
+    gate: float | None = None
+    gate_patience: int = 5
+    divergence_nis: float | None = None
+    divergence_window: int = 20
+    recovery_inflation: float = 4.0
 
     def __post_init__(self) -> None:
         for name in ("k", "T", "c", "rho_r", "rho_lo"):
@@ -104,6 +127,20 @@ class SlipEKFConfig:
             if s is None or not (np.isfinite(s) and s >= 0):
                 raise InvalidParameterError(f"needs a finite sigma >= 0, got {s!r}",
                                             field=f"sigma.{ch}")
+        if self.divergence_nis is not None and not (np.isfinite(self.divergence_nis)
+                                                    and self.divergence_nis > 1):
+            raise InvalidParameterError("must be > 1 or None", field="divergence_nis")
+        if not (isinstance(self.gate_patience, (int, np.integer)) and self.gate_patience >= 1):
+            raise InvalidParameterError("must be an integer >= 1", field="gate_patience")
+        if not (isinstance(self.divergence_window, (int, np.integer))
+                and self.divergence_window >= 1):
+            raise InvalidParameterError("must be an integer >= 1", field="divergence_window")
+        if not (np.isfinite(self.recovery_inflation) and self.recovery_inflation >= 1):
+            raise InvalidParameterError("must be >= 1", field="recovery_inflation")
+        if self.gate is not None and not (isinstance(self.gate, (float, int))
+                                          and 0 < self.gate < 1):
+            raise InvalidParameterError(f"must be a probability in (0, 1) or None, got "
+                                        f"{self.gate!r}", field="gate")
 
 
 def rest_length(x: np.ndarray, rho_r, rho_lo) -> np.ndarray:
@@ -262,6 +299,11 @@ class _Batch:
         self.t = np.empty(n)
         self.z_lo = np.full(n, np.nan)
         self.var_z_lo = np.full(n, np.nan)
+        self.gate = np.array([np.nan if c.gate is None else c.gate for c in configs])
+        self.gated = np.zeros(n, dtype=int)  # updates not applied (innovation gate)
+        self.gated_run = np.zeros(n, dtype=int)  # consecutive ones
+        self.patience = np.array([c.gate_patience for c in configs])
+        self.last_nis = np.full(n, np.nan)  # NIS per degree of freedom of the last update
         for i, p in enumerate(priors):
             mean, cov = np.asarray(p.mean, float), np.asarray(p.cov, float)
             if mean.shape != (4,) or cov.shape != (4, 4):
@@ -282,6 +324,17 @@ class _Batch:
         self.sample_set = np.array(SAMPLE_SET[self.sensor])
         self.td_set = np.array(TOUCHDOWN_SET[self.sensor])
         self.model = motion_model(self.motion)
+
+    _STATE = ("x", "P", "stance", "t", "z_lo", "var_z_lo")
+
+    def save(self, r: int) -> dict:
+        """A copy of run ``r``'s filter state (see :meth:`restore`)."""
+        return {k: np.copy(getattr(self, k)[r]) for k in self._STATE}
+
+    def restore(self, r: int, state: dict, inflation: float = 1.0) -> None:
+        for k in self._STATE:
+            getattr(self, k)[r] = state[k]
+        self.P[r] *= inflation
 
     def flight_estimate(self, rows: np.ndarray, t: np.ndarray):
         """Estimate of flight ``rows`` at times ``t``, in closed form from the liftoff state
@@ -351,7 +404,17 @@ class _Batch:
             H[:, j] = Jtf
             h[:, j] = tf
             R[:, j, j] = self.sig[r, 4] ** 2 + Jz**2 * self.var_z_lo[r]
-        self.x[r], self.P[r], _ = kalman_update(x, P, z[:, channels] - h, H, R)
+        x_new, P_new, nis = kalman_update(x, P, z[:, channels] - h, H, R)
+        self.last_nis[r] = nis / m
+        gate = self.gate[r]
+        if np.isfinite(gate).any():  # chi-square innovation gate
+            bad = (np.isfinite(gate) & (nis > _chi2_quantile(gate, m))
+                   & (self.gated_run[r] < self.patience[r]))
+            if bad.any():
+                x_new[bad], P_new[bad] = x[bad], P[bad]
+                self.gated[r[bad]] += 1
+            self.gated_run[r] = np.where(bad, self.gated_run[r] + 1, 0)
+        self.x[r], self.P[r] = x_new, P_new
 
 
 def pack_frames(dataset: Dataset) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -528,6 +591,44 @@ def read_frame(frame: Frame, stance: bool, sensor: str, t_last: float) -> tuple[
     return kind, z
 
 
+def _chi2_quantile(p: np.ndarray, dof: int) -> np.ndarray:
+    from scipy.stats import chi2
+
+    return np.where(np.isfinite(p), chi2.ppf(np.nan_to_num(p, nan=0.5), dof), np.inf)
+
+
+STANCE_ONLY = ("theta_dot", "rho", "rho_dot")  # channels only a stance sample carries
+
+
+def interpret_frame(frame: Frame, stance: bool, sensor: str, t_last: float,
+                    recover: bool = True) -> tuple[int, np.ndarray, str | None]:
+    """:func:`read_frame` with recovery from an inconsistent event stream: returns
+    ``(kind code, z, synthetic)`` where ``synthetic`` names the event made from a sample:
+
+    - ``"touchdown"``: a stance sample (one carrying theta_dot, rho or rho_dot) in flight --
+      the touchdown was missed or is late.  The sample is taken as the touchdown, with the
+      channels it carries and no time of flight (ESMt falls back to ESM for this stride).
+    - ``"liftoff"``: a sample without stance channels in stance -- the liftoff was missed or
+      is late.  It is taken as a liftoff without leg readings (no time of flight at the
+      next touchdown).
+
+    A touchdown in stance or a liftoff in flight (a false, repeated or late event) still
+    raises :class:`InvalidDataError`; ``legfg.run(..., on_invalid="skip")`` skips it.
+    ``recover=False``: :func:`read_frame` alone (``synthetic`` is None)."""
+    if recover and frame.kind == "sample":
+        has_stance = any(ch in frame.data for ch in STANCE_ONLY)
+        if has_stance and not stance:
+            data = {k: v for k, v in frame.data.items() if k != "t_flight"}
+            td = Frame(frame.t, "touchdown", data, frame.index)
+            kind, z = read_frame(td, stance, "ESM" if sensor == "ESMt" else sensor, t_last)
+            return kind, z, "touchdown"
+        if stance and not has_stance:
+            _, z = read_frame(frame, False, sensor, t_last)  # a flight sample's checks
+            return _LO, z, "liftoff"
+    kind, z = read_frame(frame, stance, sensor, t_last)
+    return kind, z, None
+
+
 class SlipEKF:
     """The SLIP EKF as an :class:`legfg.types.Estimator` (a batch of one of :func:`run_batch`).
 
@@ -543,19 +644,57 @@ class SlipEKF:
     def reset(self, prior: GaussianEstimate) -> None:
         self._batch = _Batch([self.config], [prior])
         self._t_last = float(prior.t)
-        self.stats = {"frames": 0}
+        self.stats = {"frames": 0, "synthetic_events": 0, "synthetic": [], "gated": 0,
+                      "recoveries": 0, "failures": [], "nis_resets": 0}
+        self._nis: deque = deque(maxlen=self.config.divergence_window)
 
     def step(self, frame: Frame) -> GaussianEstimate:
         b = self._batch
         if b is None:
             raise InvalidDataError("step() before reset()", index=frame.index)
-        kind, z = read_frame(frame, bool(b.stance[0]), self.config.sensor, self._t_last)
+        kind, z, synthetic = interpret_frame(frame, bool(b.stance[0]), self.config.sensor,
+                                             self._t_last, self.config.recover_events)
         self._t_last = frame.t
         self.stats["frames"] += 1
         t = np.array([frame.t])
         if kind == _SAMPLE and not b.stance[0]:
             x, P = b.flight_estimate(self._rows, t)
             return GaussianEstimate(frame.t, x[0], P[0], phase="flight")
+        if synthetic is not None:
+            self.stats["synthetic_events"] += 1
+            self.stats["synthetic"].append((frame.index, synthetic))
+            b.z_lo[0] = np.nan  # no liftoff reading: no time of flight at this touchdown
+        good = b.save(0)
+        b.last_nis[0] = np.nan
         b.step(self._rows, t, np.array([kind]), z[None])
+        if synthetic == "liftoff":
+            b.z_lo[0] = np.nan  # nor at the next one
+        self.stats["gated"] = int(b.gated[0])
+        self._check_divergence(b, good, frame)
         return GaussianEstimate(frame.t, b.x[0].copy(), b.P[0].copy(),
                                 phase="stance" if b.stance[0] else "flight")
+
+    def _check_divergence(self, b, good: dict, frame: Frame) -> None:
+        cfg = self.config
+        x, P = b.x[0], b.P[0]
+        ok = np.isfinite(x).all() and np.isfinite(P).all()
+        if ok:
+            try:
+                np.linalg.cholesky(P)
+            except np.linalg.LinAlgError:
+                ok = False
+        if not ok:  # restart from the last good estimate, less confident
+            b.restore(0, good, cfg.recovery_inflation)  # the frame is not applied
+            self.stats["recoveries"] += 1
+            self.stats["failures"].append((frame.index, "non-finite or indefinite estimate"))
+            self._nis.clear()
+            return
+        if cfg.divergence_nis is None or not np.isfinite(b.last_nis[0]):
+            return
+        self._nis.append(float(b.last_nis[0]))
+        if len(self._nis) == cfg.divergence_window:
+            m = float(np.mean(self._nis))
+            if m > cfg.divergence_nis:
+                b.P[0] *= m
+                self.stats["nis_resets"] += 1
+                self._nis.clear()

@@ -32,6 +32,10 @@ from legfg.types import Frame, GaussianEstimate
 HARD_SIGMA = 1e-9  # the sigma of a hard constraint's rows in the batch smoother's marginals
 
 
+class _Diverged(RuntimeError):
+    """A non-finite estimate: handled like a gtsam failure (restart from the last good)."""
+
+
 @dataclass
 class GraphUpdate:
     factors: list = field(default_factory=list)
@@ -86,7 +90,7 @@ class FixedLagSmoother:
         self._gtsam_lag = self.lag if self._block is None else self.lag + self._block
         self._qr, self._thr, self._skip = qr, relinearize_threshold, relinearize_skip
         self.smoothed: dict[int, GaussianEstimate] = {}  # frame index -> lagged estimate
-        self.stats: dict = {}
+        self._stats: dict = {}
 
     # -- gtsam plumbing -------------------------------------------------------------------
     def _new_smoother(self):
@@ -165,6 +169,15 @@ class FixedLagSmoother:
         return inv @ inv.T
 
     # -- Estimator interface ---------------------------------------------------------------
+    @property
+    def stats(self) -> dict:
+        """Frames, recoveries from gtsam failures or non-finite estimates (with the frame
+        index and reason in ``failures``), and the builder's own counts (its ``stats()``)."""
+        out = self._stats
+        if hasattr(self.builder, "stats"):
+            out.update(self.builder.stats())
+        return out
+
     def reset(self, prior: GaussianEstimate) -> None:
         self._smoother = self._new_smoother()
         self._t_now = -np.inf
@@ -172,26 +185,26 @@ class FixedLagSmoother:
         self._stamp: dict[int, float] = {}
         self._cache: dict = {}
         self.smoothed = {}
-        self.stats = {"frames": 0, "recoveries": 0, "failures": []}
+        self._stats = {"frames": 0, "recoveries": 0, "failures": []}
         self._last = prior
         self._push(self.builder.reset(prior))
 
     def step(self, frame: Frame) -> GaussianEstimate | None:
-        self.stats["frames"] += 1
+        self._stats["frames"] += 1
         try:
             est = self._step(frame)
         except (RuntimeError, IndexError) as e:  # gtsam: indeterminant system, and the like
             if self._last is None:
                 raise EstimatorFailure(f"gtsam failed before any estimate: {e}",
                                        index=frame.index) from e
-            self.stats["failures"].append((frame.index, str(e).splitlines()[0][:200]))
+            self._stats["failures"].append((frame.index, str(e).splitlines()[0][:200]))
             self._restart(self._last)
             try:
                 est = self._step(frame)
             except (RuntimeError, IndexError) as e2:
                 raise EstimatorFailure(f"gtsam failed again after re-initialising: {e2}",
                                        index=frame.index) from e2
-            self.stats["recoveries"] += 1
+            self._stats["recoveries"] += 1
         if est is not None:
             self._last = est
         return est
@@ -202,7 +215,7 @@ class FixedLagSmoother:
         try:
             self._record_leaving(np.inf)
         except (RuntimeError, IndexError):  # the failed smoother cannot give them
-            self.stats["lost_smoothed"] = self.stats.get("lost_smoothed", 0) + len(self._window)
+            self._stats["lost_smoothed"] = self._stats.get("lost_smoothed", 0) + len(self._window)
         self._window = deque()
         self._smoother = self._new_smoother()
         self._stamp, self._cache, self._t_now = {}, {}, -np.inf
@@ -226,6 +239,8 @@ class FixedLagSmoother:
         mean, cov = self._estimate(upd.key)
         if upd.predict is not None:
             mean, cov = upd.predict(mean, cov)
+        if not (np.isfinite(mean).all() and np.isfinite(cov).all()):
+            raise _Diverged("non-finite estimate")
         return GaussianEstimate(frame.t, mean.copy(), cov.copy(), phase=upd.phase)
 
     def _record_leaving(self, t_next: float) -> None:

@@ -46,8 +46,8 @@ from legfg.filters.slip_ekf import (
     ModelErrorNoise,
     SlipEKFConfig,
     flight_from_anchor,
+    interpret_frame,
     motion_model,
-    read_frame,
     rest_length,
 )
 from legfg.keys import model_error_key, state_key
@@ -76,7 +76,7 @@ class SlipGraphBuilder:
     """
 
     def __init__(self, config: SlipEKFConfig, model_error: ModelErrorNoise | None = None,
-                 lag: float = np.inf):
+                 lag: float = np.inf, robust: tuple[str, float] | None = None):
         self.cfg = config
         self.sig = np.array([config.sigma[ch] for ch in CHANNELS])
         self.rho_lo = config.rho_r if config.rho_lo is None else config.rho_lo
@@ -85,6 +85,13 @@ class SlipGraphBuilder:
         self.Q = np.asarray(config.Q if model_error is None else model_error.Q)
         # the model-error variables' last means, kept across a re-initialisation
         self.bias_mean = [np.zeros(4), np.zeros(4)]
+        if robust is not None:
+            kind, k = robust
+            if kind not in ("huber", "cauchy") or not (np.isfinite(k) and k > 0):
+                raise InvalidParameterError(f"must be ('huber' | 'cauchy', k > 0), got "
+                                            f"{robust!r}", field="robust")
+        self.robust = robust
+        self.synthetic: list = []  # (frame index, event) made from samples (see interpret_frame)
 
     # -- model-error variables --------------------------------------------------------------
     def _new_biases(self, t: float, mean_of) -> tuple[list, dict, dict]:
@@ -113,6 +120,20 @@ class SlipGraphBuilder:
         return factors, values, stamps
 
     # -- helpers --------------------------------------------------------------------------
+    def _robust(self, noise: gtsam.noiseModel.Base) -> gtsam.noiseModel.Base:
+        """``noise`` wrapped in the configured M-estimator (sensor readings only)."""
+        if self.robust is None:
+            return noise
+        kind, k = self.robust
+        est = {"huber": gtsam.noiseModel.mEstimator.Huber,
+               "cauchy": gtsam.noiseModel.mEstimator.Cauchy}[kind].Create(k)
+        return gtsam.noiseModel.Robust.Create(est, noise)
+
+    def _reading(self, key: int, comps, z: np.ndarray, sig: np.ndarray):
+        """A reading of state components ``comps`` (a state factor, robust if configured)."""
+        comps = list(comps)
+        return state_factor(key, comps, z[comps], self._robust(_diag(sig[comps])))
+
     def _new_key(self) -> int:
         self.n += 1
         return state_key(self.n)
@@ -150,6 +171,11 @@ class SlipGraphBuilder:
         self.bias_t = t
         return kj, [f], guess, {b: t for b in self.bias}
 
+    def stats(self) -> dict:
+        """Counts for the run result: events made from samples (see
+        :func:`~legfg.filters.slip_ekf.interpret_frame`)."""
+        return {"synthetic_events": len(self.synthetic), "synthetic": list(self.synthetic)}
+
     # -- builder protocol -----------------------------------------------------------------
     def reset(self, prior: GaussianEstimate, restart: bool = False) -> GraphUpdate:
         """The first variable and its prior; ``restart`` (a re-initialisation after a
@@ -168,6 +194,7 @@ class SlipGraphBuilder:
         self.nb, self.bias, self.bias_t = -1, None, -np.inf
         if not restart:
             self.bias_mean = [np.zeros(4), np.zeros(4)]
+            self.synthetic = []
         if self.model_error is not None and self.stance:
             f, v, st = self._new_biases(self.t, None)
             factors += f
@@ -176,7 +203,10 @@ class SlipGraphBuilder:
         return GraphUpdate(factors, values, stamps, self.key, phase=prior.phase)
 
     def add(self, frame: Frame, mean_of) -> GraphUpdate:
-        kind, z = read_frame(frame, self.stance, self.cfg.sensor, self.t)
+        kind, z, synthetic = interpret_frame(frame, self.stance, self.cfg.sensor, self.t,
+                                             self.cfg.recover_events)
+        if synthetic is not None:
+            self.synthetic.append((frame.index, synthetic))
         t = float(frame.t)
         if kind == _SAMPLE and not self.stance:  # flight sample: predicted from the liftoff
             pred = self._flight_predict(t)
@@ -185,22 +215,25 @@ class SlipGraphBuilder:
         sig = self.sig
         if kind == _SAMPLE:
             kj, factors, guess, stamps = self._stance_step(t, mean_of)
-            comps = SAMPLE_SET[self.cfg.sensor]
-            factors.append(state_factor(kj, comps, z[list(comps)], _diag(sig[list(comps)])))
+            factors.append(self._reading(kj, SAMPLE_SET[self.cfg.sensor], z, sig))
             self.key, self.t = kj, t
             return GraphUpdate(factors, {kj: guess}, {kj: t, **stamps}, kj, phase="stance",
                                record=[(kj, t, frame.index, None, "stance")])
         if kind == _LO:
             ks, factors, guess, stamps = self._stance_step(t, mean_of)
-            if 4 in TOUCHDOWN_SET[self.cfg.sensor]:  # ESMt: leg angle and length at liftoff
-                factors.append(state_factor(ks, (0, 2), z[[0, 2]], _diag(sig[[0, 2]])))
+            if 4 in TOUCHDOWN_SET[self.cfg.sensor] and synthetic is None:
+                # ESMt: leg angle and length at liftoff
+                factors.append(self._reading(ks, (0, 2), z, sig))
             kf = self._new_key()
             xf, _ = slip.stance_to_flight(guess)
             factors.append(liftoff_factor(ks, kf, _chart(4)))
             self.key, self.t, self.stance = kf, t, False
-            self.key_lo, self.t_lo, self.liftoff_read = kf, t, True
+            self.key_lo, self.t_lo, self.liftoff_read = kf, t, synthetic is None
+            # a liftoff made from a sample is that sample's estimate too
+            record = ([] if synthetic is None else
+                      [(kf, t, frame.index, self._flight_predict(t), "flight")])
             return GraphUpdate(factors, {ks: guess, kf: xf}, {ks: t, kf: t, **stamps}, kf,
-                               phase="flight")
+                               phase="flight", record=record)
         # touchdown
         assert kind == _TD
         x_lo = mean_of(self.key_lo)
@@ -212,12 +245,13 @@ class SlipGraphBuilder:
         factors = [
             flight_factor(self.key_lo, kf, dt, floor),
             touchdown_factor(kf, ks, _chart(3)),
-            state_factor(ks, (0,), z[[0]], _diag(sig[[0]])),
+            self._reading(ks, (0,), z, sig),
         ]
         lin = [c for c in TOUCHDOWN_SET[self.cfg.sensor] if c < 4]
-        factors.append(state_factor(ks, lin, z[lin], _diag(sig[lin])))
-        if 4 in TOUCHDOWN_SET[self.cfg.sensor] and self.liftoff_read:
-            factors.append(time_of_flight_factor(self.key_lo, ks, z[4], _diag(sig[[4]])))
+        factors.append(self._reading(ks, lin, z, sig))
+        if 4 in TOUCHDOWN_SET[self.cfg.sensor] and self.liftoff_read and synthetic is None:
+            factors.append(time_of_flight_factor(self.key_lo, ks, z[4],
+                                                 self._robust(_diag(sig[[4]]))))
         values, stamps = {kf: xf, ks: xs}, {kf: t, ks: t}
         if self.model_error is not None:
             f, v, st = self._new_biases(t, mean_of)
@@ -226,16 +260,22 @@ class SlipGraphBuilder:
             stamps.update(st)
         self.key, self.t, self.stance = ks, t, True
         reanchor = (self.key_lo, kf, lambda t_frame: self._flight_predict(t_frame, t))
-        return GraphUpdate(factors, values, stamps, ks, phase="stance", reanchor=reanchor)
+        # a touchdown made from a stance sample is that sample's estimate too
+        record = [] if synthetic is None else [(ks, t, frame.index, None, "stance")]
+        return GraphUpdate(factors, values, stamps, ks, phase="stance", reanchor=reanchor,
+                           record=record)
 
 
 def slip_smoother(config: SlipEKFConfig, lag: float, kind: str = "incremental",
-                  model_error: ModelErrorNoise | None = None, **kwargs) -> FixedLagSmoother:
+                  model_error: ModelErrorNoise | None = None,
+                  robust: tuple[str, float] | None = None, **kwargs) -> FixedLagSmoother:
     """The SLIP fixed-lag smoother: :class:`SlipGraphBuilder` in a
     :class:`~legfg.smoothers.fixed_lag.FixedLagSmoother` with lag ``lag`` (dimensionless
     time; e.g. one stride period).  With ``model_error`` (see
     :func:`legfg.filters.slip_ekf.calibrate_model_error`) the stance model's error is a
-    variable per stance half instead of white noise alone.
+    variable per stance half instead of white noise alone.  ``robust=("huber", 1.345)``
+    (or ``"cauchy"``) wraps every sensor reading's noise in that M-estimator (gtsam
+    ``noiseModel.Robust``): outliers are down-weighted instead of trusted.
 
     Variables leave the window in blocks of a quarter lag by default
     (``marginalize_every``, see :class:`~legfg.smoothers.fixed_lag.FixedLagSmoother`): at
@@ -247,4 +287,5 @@ def slip_smoother(config: SlipEKFConfig, lag: float, kind: str = "incremental",
                                     "factorisation (Cholesky cannot eliminate them)",
                                     field="qr")
     kwargs.setdefault("marginalize_every", lag / 4)
-    return FixedLagSmoother(SlipGraphBuilder(config, model_error, lag), lag, kind, **kwargs)
+    return FixedLagSmoother(SlipGraphBuilder(config, model_error, lag, robust), lag, kind,
+                            **kwargs)
