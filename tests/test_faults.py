@@ -1,0 +1,231 @@
+"""legfg.faults and the lenient path of the validation layer: corrupted copies keep the
+ground truth, are seeded and composable, and every estimator survives them through
+``legfg.run(..., on_invalid="skip")``, saying what it skipped or recovered."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+import legfg
+from legfg import Dataset, FrameTable, InvalidDataError, InvalidParameterError
+from legfg import faults as F
+from legfg.bench.slip_table1 import paper_prior, plant_leg
+from legfg.filters import SlipEKF, SlipEKFConfig, calibrate_process_noise
+from legfg.filters.slip_ekf import calibrate_model_error
+from legfg.problems.slip_hopper import SlipHopperConfig, simulate
+from legfg.smoothers.slip import slip_smoother
+
+
+@pytest.fixture(scope="module")
+def run():
+    ds = simulate(SlipHopperConfig(k=80.0, freq_hz=150.0, n_steps=6), np.random.default_rng(4))
+    leg = plant_leg(ds)
+    Q = calibrate_process_noise(ds, "AAM", **leg)
+    cfg = SlipEKFConfig("AAM", "ESMt", T=ds.meta["T"], Q=Q, sigma=ds.meta["sigma"], **leg)
+    return ds, cfg, paper_prior(ds, Q), calibrate_model_error(ds, "AAM", **leg)
+
+
+def _kinds(d):
+    return d.frames.kind_code
+
+
+def test_injection_is_seeded_composable_and_keeps_the_truth(run):
+    ds = run[0]
+    spec = [F.DropSamples(0.2, 2), F.OutlierBursts(0.1, 8.0), F.MissedEvents("touchdown", 0.5)]
+    a, b = F.inject(ds, spec, seed=5), F.inject(ds, spec, seed=5)
+    np.testing.assert_array_equal(a.frames.t, b.frames.t)
+    for k in a.frames.channels:
+        np.testing.assert_array_equal(a.frames.channels[k], b.frames.channels[k])
+    assert a.truth is ds.truth and not a.strict
+    assert [f["fault"] for f in a.meta["faults"]] == ["drop", "outliers", "missed"]
+    # fault k draws from its own stream: the drop is the same with or without the others
+    alone = F.inject(ds, spec[:1], seed=5)
+    np.testing.assert_array_equal(alone.frames.t, F.inject(ds, spec[:1], seed=5).frames.t)
+    n_s = (_kinds(ds) == 0).sum()
+    assert (_kinds(alone) == 0).sum() == n_s - alone.meta["faults"][0]["count"]
+    assert F.inject(ds, spec, seed=6).frames.t.size != a.frames.t.size or not np.array_equal(
+        F.inject(ds, spec, seed=6).frames.t, a.frames.t)
+
+
+def test_each_fault_does_what_it_says(run):
+    ds = run[0]
+    n, td = len(ds.frames), (_kinds(ds) == 1).sum()
+    missed = F.inject(ds, [F.MissedEvents("touchdown", 1.0)])
+    assert (_kinds(missed) == 1).sum() == 0 and len(missed.frames) == n - td
+    assert any(p.field == "kind" for p in missed.problems)  # liftoff after liftoff
+    false = F.inject(ds, [F.FalseEvents("liftoff", 1.0)], seed=1)
+    assert (_kinds(false) == 2).sum() > (_kinds(ds) == 2).sum()
+    T = ds.meta["T"]
+    late = F.inject(ds, [F.LateEvents("touchdown", 2.5 * T)])
+    np.testing.assert_allclose(np.sort(late.frames.t[_kinds(late) == 1]),
+                               ds.frames.t[_kinds(ds) == 1] + 2.5 * T)
+    assert np.all(np.diff(late.frames.t) > 0)
+    bias = F.inject(ds, [F.BiasStep("theta", 2.0, 0.5)])
+    d = bias.frames.channels["theta"] - ds.frames.channels["theta"]
+    assert np.allclose(d[d != 0], 2.0 * ds.meta["sigma"]["theta"]) and 0 < (d != 0).mean() < 1
+    dup = F.inject(ds, [F.DuplicateFrames(0.1)], seed=2)
+    assert len(dup.frames) == n + dup.meta["faults"][0]["count"]
+    # a repeated event is also out of order (touchdown after touchdown)
+    assert all("duplicated" in p.message if p.field == "t" else p.field == "kind"
+               for p in dup.problems)
+    nan = F.inject(ds, [F.NaNSamples(0.1, ("theta",))], seed=3)
+    assert sum(p.field == "theta" for p in nan.problems) == nan.meta["faults"][0]["count"]
+    jit = F.inject(ds, [F.TimestampJitter(2.0)], seed=3)
+    assert any(p.field == "t" for p in jit.problems)
+
+
+def test_bad_fault_specs_are_parameter_errors():
+    with pytest.raises(InvalidParameterError) as e:
+        F.DropSamples(rate=1.5)
+    assert e.value.field == "rate"
+    with pytest.raises(InvalidParameterError):
+        F.MissedEvents("stride")
+    with pytest.raises(InvalidParameterError):
+        F.parse_fault("gremlins:rate=0.1")
+    assert F.parse_fault("outliers:rate=0.2,magnitude=5,duration=3") == F.OutlierBursts(
+        0.2, 5.0, 3)
+
+
+def test_strict_run_raises_on_a_corrupted_copy_and_skip_records(run):
+    ds, cfg, prior, _ = run
+    bad = F.inject(ds, [F.NaNSamples(0.05)], seed=1)
+    first = bad.problems[0]
+    with pytest.raises(InvalidDataError) as e:
+        legfg.run(SlipEKF(cfg), bad, prior)
+    assert e.value.index == first.index  # the first bad frame (one of its fields)
+    assert e.value.field in {p.field for p in bad.problems if p.index == first.index}
+    res = legfg.run(SlipEKF(cfg), bad, prior, on_invalid="skip")
+    skipped = {i for i, _, _ in res.stats["skipped"]}
+    assert skipped == {p.index for p in bad.problems}
+    assert res.stats["n_skipped"] == len(skipped)
+    assert res.frame_index.size == len(bad.frames) - len(skipped)
+    with pytest.raises(InvalidParameterError):
+        legfg.run(SlipEKF(cfg), ds, prior, on_invalid="ignore")
+
+
+def test_a_strict_dataset_cannot_hold_a_lenient_table():
+    ft = FrameTable([0.1, 0.1], ["sample"] * 2, {}, strict=False)
+    assert len(ft.problems) == 1
+    with pytest.raises(InvalidDataError):
+        Dataset(ft)
+    assert len(Dataset(ft, strict=False).problems) == 1
+
+
+def _es(ds, res):
+    from legfg.bench.faults import score
+
+    return score(ds, ds, res.frame_index, res.estimates)[0]
+
+
+@pytest.mark.parametrize("event", ["touchdown", "liftoff"])
+def test_missed_events_are_recovered_from_the_samples(run, event):
+    """Every touchdown (or liftoff) missed: the estimators make the event from the first
+    sample of the new phase, so they stay in the right chart and close to the truth."""
+    ds, cfg, prior, me = run
+    bad = F.inject(ds, [F.MissedEvents(event, 1.0)])
+    n_missed = int((_kinds(ds) == (1 if event == "touchdown" else 2)).sum())
+    ekf = legfg.run(SlipEKF(cfg), bad, prior, on_invalid="skip")
+    clean = legfg.run(SlipEKF(cfg), ds, prior)
+    sm = slip_smoother(cfg, lag=ds.meta["stride_period"], model_error=me)
+    fls = legfg.run(sm, bad, prior, on_invalid="skip")
+    for res in (ekf, fls):
+        assert res.stats["synthetic_events"] == n_missed and res.stats["n_skipped"] == 0
+        assert np.isfinite(res.means()).all()
+        assert {s for _, s in res.stats["synthetic"]} == {event}
+    assert _es(bad, ekf) < 1.5 * _es(ds, clean)
+    assert _es(bad, fls) < 1.5 * _es(ds, clean)
+    smoothed = sm.finish()
+    assert set(smoothed) >= set(np.nonzero(_kinds(bad) == 0)[0].tolist())
+    # without recovery the EKF rejects the frames that reveal the inconsistency
+    strict_cfg = dataclasses.replace(cfg, recover_events=False)
+    res = legfg.run(SlipEKF(strict_cfg), bad, prior, on_invalid="skip")
+    assert res.stats["n_skipped"] > 0
+
+
+def test_gate_rejects_outliers_and_counts_them(run):
+    ds, cfg, prior, _ = run
+    bad = F.inject(ds, [F.OutlierBursts(0.1, 15.0)], seed=2)
+    plain = legfg.run(SlipEKF(cfg), bad, prior)
+    gated = legfg.run(SlipEKF(dataclasses.replace(cfg, gate=0.999)), bad, prior)
+    clean = legfg.run(SlipEKF(dataclasses.replace(cfg, gate=0.999)), ds, prior)
+    # outliers that reach an update: stance samples (theta_dot is read in stance only)
+    n_out = int((bad.frames.channels["theta_dot"] != ds.frames.channels["theta_dot"]).sum())
+    assert n_out > 5
+    assert 0.5 * n_out <= gated.stats["gated"] <= 1.5 * n_out + 3
+    assert clean.stats["gated"] <= 0.02 * (_kinds(ds) == 0).sum() + 2
+    assert _es(bad, gated) < _es(bad, plain)
+
+
+def test_robust_smoother_downweights_outliers(run):
+    ds, cfg, prior, me = run
+    bad = F.inject(ds, [F.OutlierBursts(0.1, 15.0)], seed=2)
+    lag = ds.meta["stride_period"]
+    plain = legfg.run(slip_smoother(cfg, lag=lag, model_error=me), bad, prior)
+    huber = legfg.run(slip_smoother(cfg, lag=lag, model_error=me, robust=("huber", 1.345)),
+                      bad, prior)
+    assert _es(bad, huber) < _es(bad, plain)
+    with pytest.raises(InvalidParameterError):
+        slip_smoother(cfg, lag=lag, robust=("tukey", 1.0))
+
+
+def test_ekf_restarts_from_its_last_good_estimate_on_a_non_finite_state(run, monkeypatch):
+    ds, cfg, prior, _ = run
+    ekf = SlipEKF(cfg)
+    ekf.reset(prior)
+    frames = list(ds.frames)
+    for f in frames[:5]:
+        good = ekf.step(f)
+    orig = ekf._batch.step
+
+    def poisoned(*a, **k):
+        orig(*a, **k)
+        ekf._batch.x[0, 1] = np.nan
+
+    monkeypatch.setattr(ekf._batch, "step", poisoned)
+    est = ekf.step(frames[5])
+    assert ekf.stats["recoveries"] == 1 and ekf.stats["failures"][0][0] == 5
+    np.testing.assert_allclose(est.mean, good.mean)
+    np.testing.assert_allclose(est.cov, cfg.recovery_inflation * good.cov)
+
+
+def test_ekf_sustained_nis_inflates_the_covariance(run):
+    ds, cfg, prior, _ = run
+    bad = F.inject(ds, [F.BiasStep("theta_dot", 30.0, 0.3)])
+    res = legfg.run(SlipEKF(dataclasses.replace(cfg, divergence_nis=5.0)), bad, prior)
+    assert res.stats["nis_resets"] >= 1
+    res = legfg.run(SlipEKF(dataclasses.replace(cfg, divergence_nis=5.0)), ds, prior)
+    assert res.stats["nis_resets"] == 0
+
+
+_FAULTS = st.one_of(
+    st.builds(F.DropSamples, st.floats(0, 0.5), st.integers(1, 4)),
+    st.builds(F.OutlierBursts, st.floats(0, 0.3), st.floats(0, 50), st.integers(1, 5)),
+    st.builds(F.MissedEvents, st.sampled_from(["touchdown", "liftoff", "both"]),
+              st.floats(0, 1)),
+    st.builds(F.FalseEvents, st.sampled_from(["touchdown", "liftoff"]), st.floats(0, 1)),
+    st.builds(F.LateEvents, st.sampled_from(["touchdown", "liftoff"]), st.floats(0, 0.05)),
+    st.builds(F.BiasStep, st.sampled_from(["theta", "theta_dot", "rho"]),
+              st.floats(-20, 20), st.floats(0, 1)),
+    st.builds(F.TimestampJitter, st.floats(0, 3)),
+    st.builds(F.DuplicateFrames, st.floats(0, 0.3)),
+    st.builds(F.NaNSamples, st.floats(0, 0.3)),
+)
+
+
+@settings(max_examples=25, deadline=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(faults=st.lists(_FAULTS, min_size=1, max_size=3), seed=st.integers(0, 2**16))
+def test_random_corruptions_give_typed_errors_or_a_finite_run(run, faults, seed):
+    """Strict: the first problem is an InvalidDataError naming frame and field, never any
+    other exception.  Skip: the EKF completes with finite estimates."""
+    ds, cfg, prior, _ = run
+    bad = F.inject(ds, faults, seed=seed)
+    try:
+        legfg.run(SlipEKF(cfg), bad, prior)
+    except InvalidDataError as e:
+        assert e.index is not None and e.field is not None
+    res = legfg.run(SlipEKF(cfg), bad, prior, on_invalid="skip")
+    assert np.isfinite(res.means()).all() and np.isfinite(res.covs()).all()
