@@ -1,0 +1,68 @@
+"""Property-based: every SLIP model function returns finite values and finite Jacobians
+over its whole valid domain (hypothesis draws the points, boundaries included)."""
+
+import math
+
+import numpy as np
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
+
+from legfg.models import slip
+
+HALF_PI = math.pi / 2
+angle = st.floats(-HALF_PI + 1e-3, HALF_PI - 1e-3)
+rate = st.floats(-20.0, 20.0)
+length = st.floats(1e-3, 1.999)
+spring = st.floats(1e-2, 1e3)
+step = st.floats(0.0, 0.2)
+
+
+def finite(*arrays):
+    return all(np.isfinite(np.asarray(a, dtype=float)).all() for a in arrays)
+
+
+@st.composite
+def damping(draw, k):
+    """0 <= c < 2 sqrt(k) (under-damped: the models' domain)."""
+    return draw(st.floats(0.0, 0.999)) * 2.0 * math.sqrt(k)
+
+
+@settings(max_examples=300, deadline=None)
+@given(th=angle, thd=rate, r=length, rd=rate, k=spring, dt=step, data=st.data())
+def test_stance_models_are_finite_on_their_domain(th, thd, r, rd, k, dt, data):
+    c = data.draw(damping(k))
+    rr = data.draw(st.floats(0.5, 1.5))
+    x = np.array([th, thd, r, rd])
+    assert finite(*slip.stance_dynamics(x, k, c, rr))
+    assert finite(slip.leg_force(x, k, c, rr))
+    for fn in (slip.cam_predict, slip.aam_predict):
+        v, J = fn(x, dt, k, c, rr)
+        assert v.shape == (4,) and J.shape == (4, 4) and finite(v, J), fn.__name__
+
+
+@settings(max_examples=300, deadline=None)
+@given(y=st.floats(-50, 50), yd=rate, z=st.floats(-50, 50), zd=rate, dt=st.floats(0, 10),
+       th=angle)
+def test_flight_and_chart_maps_are_finite_on_their_domain(y, yd, z, zd, dt, th):
+    x = np.array([y, yd, z, zd])
+    v, F = slip.flight_predict(x, dt)
+    assert finite(v, F, slip.flight_propagate_cov(np.eye(4), dt))
+    c, J = slip.cartesian_velocity_height(x, False)
+    assert finite(c, J)
+    if z > 1e-3:  # touchdown needs the body above the ground
+        assert finite(*slip.flight_to_stance(x, th))
+
+
+@settings(max_examples=300, deadline=None)
+@given(th=angle, thd=rate, r=length, rd=rate, z_lo=st.floats(0.0, 2.0))
+def test_stance_charts_sensors_and_time_of_flight_are_finite(th, thd, r, rd, z_lo):
+    x = np.array([th, thd, r, rd])
+    assert finite(*slip.stance_to_flight(x))
+    assert finite(*slip.cartesian_velocity_height(x, True))
+    for comps in ((0, 1), (0, 1, 2, 3), (2,)):
+        assert finite(*slip.state_measurement(x, comps))
+    z, zd = r * math.cos(th), rd * math.cos(th) - r * thd * math.sin(th)
+    # the time of flight exists where the ballistic arc through the touchdown state
+    # reaches the liftoff height, away from its apex (where d t_f / dx is infinite)
+    assume(zd**2 + 2.0 * (z - z_lo) > 1e-9)
+    assert finite(*slip.time_of_flight(x, z_lo))
