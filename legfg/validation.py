@@ -58,7 +58,8 @@ def table_problems(t: np.ndarray, channels: Mapping[str, np.ndarray],
         for j in np.nonzero(d <= 0)[0]:  # comparisons with NaN are False: not listed twice
             i = int(j) + 1
             what = "duplicated" if d[j] == 0 else "non-monotonic"
-            out.append(Problem(i, "t", f"{what} timestamp {t[i]!r} after {t[i - 1]!r}"))
+            out.append(Problem(i, "t", f"{what} timestamp {float(t[i])!r} after "
+                                          f"{float(t[i - 1])!r}"))
             if first_only:
                 return out
     for name, arr in channels.items():
@@ -102,7 +103,8 @@ def frame_problem(frame, t_last: float) -> Problem | None:
         return Problem(frame.index, "t", "non-finite timestamp")
     if t <= t_last:
         what = "duplicated" if t == t_last else "non-monotonic"
-        return Problem(frame.index, "t", f"{what} timestamp {t!r} after {t_last!r}")
+        return Problem(frame.index, "t",
+                       f"{what} timestamp {float(t)!r} after {float(t_last)!r}")
     if frame.kind not in FRAME_KINDS:
         return Problem(frame.index, "kind", f"unknown kind {frame.kind!r}")
     for name, v in frame.data.items():
