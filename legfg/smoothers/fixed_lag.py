@@ -33,7 +33,8 @@ HARD_SIGMA = 1e-9  # the sigma of a hard constraint's rows in the batch smoother
 
 
 class _Diverged(RuntimeError):
-    """A non-finite estimate: handled like a gtsam failure (restart from the last good)."""
+    """A non-finite estimate or an indefinite marginal covariance: handled like a gtsam
+    failure (restart from the last good estimate)."""
 
 
 @dataclass
@@ -241,6 +242,10 @@ class FixedLagSmoother:
             mean, cov = upd.predict(mean, cov)
         if not (np.isfinite(mean).all() and np.isfinite(cov).all()):
             raise _Diverged("non-finite estimate")
+        try:
+            np.linalg.cholesky(cov)
+        except np.linalg.LinAlgError:
+            raise _Diverged("marginal covariance not positive definite") from None
         return GaussianEstimate(frame.t, mean.copy(), cov.copy(), phase=upd.phase)
 
     def _record_leaving(self, t_next: float) -> None:

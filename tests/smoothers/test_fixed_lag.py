@@ -153,3 +153,20 @@ def test_repeated_gtsam_failure_is_a_typed_error():
     with pytest.raises(EstimatorFailure) as e:
         legfg.run(sm, ds, prior)
     assert e.value.index == 5
+
+
+def test_non_finite_estimate_restarts_from_the_last_good_one(monkeypatch):
+    F, Q, H, R, ds, prior = toy(n=20)
+    sm = FixedLagSmoother(LinearGaussianBuilder(F, Q, H, R), lag=100.0)
+    calls = {"n": 0}
+    orig = FixedLagSmoother._estimate
+
+    def poisoned(self, key):
+        calls["n"] += 1
+        mean, cov = orig(self, key)
+        return (mean * np.nan, cov) if calls["n"] == 8 else (mean, cov)
+
+    monkeypatch.setattr(FixedLagSmoother, "_estimate", poisoned)
+    res = legfg.run(sm, ds, prior)
+    assert sm.stats["recoveries"] == 1 and "non-finite" in sm.stats["failures"][0][1]
+    assert np.isfinite(res.means()).all() and res.frame_index.size == 20
