@@ -17,8 +17,12 @@ import numpy as np
 from legfg.errors import InvalidDataError
 from legfg.validation import FRAME_KINDS, Problem, event_order_problems, table_problems
 
-__all__ = ["FRAME_KINDS", "Dataset", "Estimator", "Frame", "FrameTable", "GaussianEstimate",
-           "Problem", "RunResult", "check_event_order"]
+#: Version of the pickled layout of these classes: caches of datasets key on it, so a
+#: changed class never unpickles a stale object.
+DATA_FORMAT = 2
+
+__all__ = ["DATA_FORMAT", "FRAME_KINDS", "Dataset", "Estimator", "Frame", "FrameTable",
+           "GaussianEstimate", "Problem", "RunResult", "check_event_order"]
 
 
 @dataclass(frozen=True)

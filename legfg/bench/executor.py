@@ -77,6 +77,17 @@ class LocalExecutor(Executor):
             self._pool = None
 
 
+#: Dask settings for the workers of a LocalCluster started here.  Dask's defaults suit
+#: long-lived shared clusters, not a benchmark that wants every cycle for its tasks:
+#: ``MALLOC_TRIM_THRESHOLD_=65536`` (set before spawning workers) makes glibc hand freed
+#: memory back to the OS at once, so every task's large NumPy arrays are page-faulted and
+#: zeroed again; the statistical profiler samples every worker's stack every 10 ms.
+LOCAL_CLUSTER_CONFIG = {
+    "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,  # glibc's default
+    "distributed.worker.profile.enabled": False,
+}
+
+
 class DaskExecutor(Executor):
     """Tasks on a Dask cluster.  With ``scheduler`` it connects to a running cluster (workers
     started by hand, by ``dask-jobqueue`` or any other deployment); without, it starts a
@@ -104,9 +115,12 @@ class DaskExecutor(Executor):
                     f"{scheduler}`, or drop --scheduler to start a local cluster") from None
             self.workers = max(1, len(self._client.scheduler_info().get("workers", {})))
         else:
+            import dask
+
             self.workers = _positive_workers(workers)
-            self._cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1,
-                                         processes=True, dashboard_address=None)
+            with dask.config.set(LOCAL_CLUSTER_CONFIG):
+                self._cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1,
+                                             processes=True, dashboard_address=None)
             self._client = Client(self._cluster)
 
     def map_unordered(self, fn, tasks):

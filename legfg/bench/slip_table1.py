@@ -104,12 +104,13 @@ def cache_dir() -> Path:
 
 def load_dataset(cfg, seed: int, i: int, use_cache: bool = True):
     """The dataset of run ``i``: simulated with ``default_rng([seed, 1, i])``, cached on disk
-    under ``$LEGFG_CACHE`` (default ``~/.cache/legfg``) keyed by config, seed, legfg version
-    and a hash of the simulator's source."""
+    under ``$LEGFG_CACHE`` (default ``~/.cache/legfg``) keyed by config, seed, legfg version,
+    the data classes' format and a hash of the simulator's source."""
     from legfg.problems.slip_hopper import simulate
+    from legfg.types import DATA_FORMAT
 
     key = hashlib.sha256(
-        json.dumps([simulator_version(), legfg.__version__, asdict(cfg), seed, i],
+        json.dumps([simulator_version(), legfg.__version__, DATA_FORMAT, asdict(cfg), seed, i],
                    sort_keys=True).encode()
     ).hexdigest()[:24]
     path = cache_dir() / "slip_hopper" / f"{key}.pkl"

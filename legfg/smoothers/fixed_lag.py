@@ -37,6 +37,17 @@ class _Diverged(RuntimeError):
     failure (restart from the last good estimate)."""
 
 
+def _valid(mean: np.ndarray, cov: np.ndarray) -> bool:
+    """A finite mean and a positive-definite covariance."""
+    if not (np.isfinite(mean).all() and np.isfinite(cov).all()):
+        return False
+    try:
+        np.linalg.cholesky(cov)
+    except np.linalg.LinAlgError:
+        return False
+    return True
+
+
 @dataclass
 class GraphUpdate:
     factors: list = field(default_factory=list)
@@ -166,7 +177,10 @@ class FixedLagSmoother:
         d = values.atVector(key).size
         R = np.linalg.qr(A, mode="r")
         Rkk = R[-d:, -d:]
-        inv = np.linalg.inv(Rkk)
+        try:
+            inv = np.linalg.inv(Rkk)
+        except np.linalg.LinAlgError:
+            raise _Diverged("singular marginal information") from None
         return inv @ inv.T
 
     # -- Estimator interface ---------------------------------------------------------------
@@ -199,8 +213,8 @@ class FixedLagSmoother:
                 raise EstimatorFailure(f"gtsam failed before any estimate: {e}",
                                        index=frame.index) from e
             self._stats["failures"].append((frame.index, str(e).splitlines()[0][:200]))
-            self._restart(self._last)
             try:
+                self._restart(self._last)
                 est = self._step(frame)
             except (RuntimeError, IndexError) as e2:
                 raise EstimatorFailure(f"gtsam failed again after re-initialising: {e2}",
@@ -242,10 +256,8 @@ class FixedLagSmoother:
             mean, cov = upd.predict(mean, cov)
         if not (np.isfinite(mean).all() and np.isfinite(cov).all()):
             raise _Diverged("non-finite estimate")
-        try:
-            np.linalg.cholesky(cov)
-        except np.linalg.LinAlgError:
-            raise _Diverged("marginal covariance not positive definite") from None
+        if not _valid(mean, cov):
+            raise _Diverged("marginal covariance not positive definite")
         return GaussianEstimate(frame.t, mean.copy(), cov.copy(), phase=upd.phase)
 
     def _record_leaving(self, t_next: float) -> None:
@@ -257,6 +269,9 @@ class FixedLagSmoother:
             mean, cov = self._estimate(key)
             if predict is not None:
                 mean, cov = predict(mean, cov)
+            if not _valid(mean, cov):  # from a diverged smoother: lost, and counted
+                self._stats["lost_smoothed"] = self._stats.get("lost_smoothed", 0) + 1
+                continue
             self.smoothed[index] = GaussianEstimate(t, mean, cov, phase=phase)
 
     def window_estimates(self) -> dict[int, GaussianEstimate]:

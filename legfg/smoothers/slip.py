@@ -55,13 +55,20 @@ from legfg.models import slip
 from legfg.smoothers.fixed_lag import FixedLagSmoother, GraphUpdate
 from legfg.types import Frame, GaussianEstimate
 
+CHART_SIGMA = 1e-7  # the incremental smoother's event constraint: a tight Gaussian
 
-def _chart(n: int) -> gtsam.noiseModel.Base:
-    """The change of chart at an event is exact: a hard constraint (``Constrained``, zero
-    sigmas), which QR elimination satisfies exactly.  (A tight Gaussian, sigma 1e-7, made
-    the batch smoother's Levenberg-Marquardt reject nearly every step after the first
-    liftoff: the second-order residual of a step, divided by 1e-7, swamped the error.)"""
-    return gtsam.noiseModel.Constrained.All(n)
+
+def _chart(n: int, hard: bool) -> gtsam.noiseModel.Base:
+    """The change of chart at an event is exact.  ``hard``: a hard constraint
+    (``noiseModel.Constrained``, zero sigmas), which the batch smoother needs: with a
+    1e-7-sigma Gaussian its Levenberg-Marquardt rejected nearly every step after the first
+    liftoff (the second-order residual of a step, divided by 1e-7, swamped the error) and
+    drifted.  Otherwise a 1e-7-sigma Gaussian, which iSAM2 needs: with hard constraints
+    its marginal covariances of the flight variables next to a touchdown came out far too
+    small (smoothed NEES in the thousands on some runs)."""
+    if hard:
+        return gtsam.noiseModel.Constrained.All(n)
+    return gtsam.noiseModel.Diagonal.Sigmas(np.full(n, CHART_SIGMA))
 
 
 def _diag(sig: np.ndarray) -> gtsam.noiseModel.Base:
@@ -76,7 +83,8 @@ class SlipGraphBuilder:
     """
 
     def __init__(self, config: SlipEKFConfig, model_error: ModelErrorNoise | None = None,
-                 lag: float = np.inf, robust: tuple[str, float] | None = None):
+                 lag: float = np.inf, robust: tuple[str, float] | None = None,
+                 hard_events: bool = False):
         self.cfg = config
         self.sig = np.array([config.sigma[ch] for ch in CHANNELS])
         self.rho_lo = config.rho_r if config.rho_lo is None else config.rho_lo
@@ -91,7 +99,8 @@ class SlipGraphBuilder:
                 raise InvalidParameterError(f"must be ('huber' | 'cauchy', k > 0), got "
                                             f"{robust!r}", field="robust")
         self.robust = robust
-        self.synthetic: list = []  # (frame index, event) made from samples (see interpret_frame)
+        self.hard_events = bool(hard_events)  # event constraints as noiseModel.Constrained
+        self.synthetic: dict = {}  # frame index -> event made from it (see interpret_frame)
 
     # -- model-error variables --------------------------------------------------------------
     def _new_biases(self, t: float, mean_of) -> tuple[list, dict, dict]:
@@ -174,7 +183,8 @@ class SlipGraphBuilder:
     def stats(self) -> dict:
         """Counts for the run result: events made from samples (see
         :func:`~legfg.filters.slip_ekf.interpret_frame`)."""
-        return {"synthetic_events": len(self.synthetic), "synthetic": list(self.synthetic)}
+        return {"synthetic_events": len(self.synthetic),
+                "synthetic": sorted(self.synthetic.items())}
 
     # -- builder protocol -----------------------------------------------------------------
     def reset(self, prior: GaussianEstimate, restart: bool = False) -> GraphUpdate:
@@ -194,7 +204,7 @@ class SlipGraphBuilder:
         self.nb, self.bias, self.bias_t = -1, None, -np.inf
         if not restart:
             self.bias_mean = [np.zeros(4), np.zeros(4)]
-            self.synthetic = []
+            self.synthetic = {}
         if self.model_error is not None and self.stance:
             f, v, st = self._new_biases(self.t, None)
             factors += f
@@ -205,8 +215,8 @@ class SlipGraphBuilder:
     def add(self, frame: Frame, mean_of) -> GraphUpdate:
         kind, z, synthetic = interpret_frame(frame, self.stance, self.cfg.sensor, self.t,
                                              self.cfg.recover_events)
-        if synthetic is not None:
-            self.synthetic.append((frame.index, synthetic))
+        if synthetic is not None:  # by frame: a retried frame (after a restart) counts once
+            self.synthetic[frame.index] = synthetic
         t = float(frame.t)
         if kind == _SAMPLE and not self.stance:  # flight sample: predicted from the liftoff
             pred = self._flight_predict(t)
@@ -226,7 +236,7 @@ class SlipGraphBuilder:
                 factors.append(self._reading(ks, (0, 2), z, sig))
             kf = self._new_key()
             xf, _ = slip.stance_to_flight(guess)
-            factors.append(liftoff_factor(ks, kf, _chart(4)))
+            factors.append(liftoff_factor(ks, kf, _chart(4, self.hard_events)))
             self.key, self.t, self.stance = kf, t, False
             self.key_lo, self.t_lo, self.liftoff_read = kf, t, synthetic is None
             # a liftoff made from a sample is that sample's estimate too
@@ -244,7 +254,7 @@ class SlipGraphBuilder:
         floor = _diag(np.full(4, np.sqrt(Q_FLOOR * dt / self.cfg.T)))
         factors = [
             flight_factor(self.key_lo, kf, dt, floor),
-            touchdown_factor(kf, ks, _chart(3)),
+            touchdown_factor(kf, ks, _chart(3, self.hard_events)),
             self._reading(ks, (0,), z, sig),
         ]
         lin = [c for c in TOUCHDOWN_SET[self.cfg.sensor] if c < 4]
@@ -283,9 +293,9 @@ def slip_smoother(config: SlipEKFConfig, lag: float, kind: str = "incremental",
     same online estimate, and every lagged estimate still has at least ``lag`` behind it.
     Pass ``marginalize_every=None`` for an exact window."""
     if not kwargs.get("qr", True):
-        raise InvalidParameterError("the SLIP smoother's event constraints need QR "
-                                    "factorisation (Cholesky cannot eliminate them)",
-                                    field="qr")
+        raise InvalidParameterError("the SLIP smoother's event constraints (hard, or "
+                                    "1e-7-sigma) need QR factorisation: Cholesky fails on "
+                                    "them", field="qr")
     kwargs.setdefault("marginalize_every", lag / 4)
-    return FixedLagSmoother(SlipGraphBuilder(config, model_error, lag, robust), lag, kind,
-                            **kwargs)
+    builder = SlipGraphBuilder(config, model_error, lag, robust, hard_events=kind == "batch")
+    return FixedLagSmoother(builder, lag, kind, **kwargs)

@@ -170,3 +170,6 @@ def test_non_finite_estimate_restarts_from_the_last_good_one(monkeypatch):
     res = legfg.run(sm, ds, prior)
     assert sm.stats["recoveries"] == 1 and "non-finite" in sm.stats["failures"][0][1]
     assert np.isfinite(res.means()).all() and res.frame_index.size == 20
+    smoothed = sm.finish()  # records the diverged smoother could not give are lost, counted
+    assert all(np.isfinite(e.mean).all() for e in smoothed.values())
+    assert len(smoothed) + sm.stats.get("lost_smoothed", 0) == 20
