@@ -74,6 +74,11 @@ def _check(name: str, value: float, lo: float = 0.0, hi: float = np.inf,
                                     f"{value!r}", field=name)
 
 
+def _check_int(name: str, value) -> None:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+        raise InvalidParameterError(f"must be an integer >= 1, got {value!r}", field=name)
+
+
 def _bursts(n: int, rate: float, length: int, rng: np.random.Generator) -> np.ndarray:
     """A mask over ``n`` items: bursts of ``length`` consecutive items starting at random,
     about ``rate * n`` items in all."""
@@ -92,11 +97,13 @@ def _sigma(ds: Dataset, cols: _Columns, name: str) -> float:
         return float(sig[name])
     v = cols.ch[name][(cols.kind == _SAMPLE) & cols.present[name]]
     v = v.reshape(v.shape[0], -1)[:, 0] if v.size else v
+    v = v[np.isfinite(v)]
     if v.size < 3:
         return 1.0
     d = np.diff(v)
-    mad = np.median(np.abs(d - np.median(d)))
-    return float(1.4826 * mad / np.sqrt(2)) or 1.0
+    mad = float(np.median(np.abs(d - np.median(d))))
+    sig = 1.4826 * mad / np.sqrt(2)
+    return sig if np.isfinite(sig) and sig > 0 else 1.0
 
 
 @dataclass(frozen=True)
@@ -119,7 +126,7 @@ class DropSamples(Fault):
 
     def __post_init__(self):
         _check("rate", self.rate, 0, 1)
-        _check("burst", self.burst, 1)
+        _check_int("burst", self.burst)
 
     def apply(self, cols, ds, rng):
         s = np.nonzero(cols.kind == _SAMPLE)[0]
@@ -144,7 +151,7 @@ class OutlierBursts(Fault):
     def __post_init__(self):
         _check("rate", self.rate, 0, 1)
         _check("magnitude", self.magnitude, 0)
-        _check("duration", self.duration, 1)
+        _check_int("duration", self.duration)
 
     def apply(self, cols, ds, rng):
         s = np.nonzero(cols.kind == _SAMPLE)[0]
@@ -244,8 +251,24 @@ class LateEvents(Fault):
         ev = np.nonzero(np.isin(cols.kind, _event_code(self.kind)))[0]
         late = ev[rng.random(ev.size) < self.rate]
         cols.t[late] += self.delay
-        order = np.argsort(cols.t, kind="stable")
-        cols.take(order)
+        # move only the late rows: each goes before the first later row (of the others, in
+        # their order, which earlier faults such as jitter may have left non-monotonic)
+        # stamped after it
+        is_late = np.zeros(len(cols), dtype=bool)
+        is_late[late] = True
+        others = np.nonzero(~is_late)[0]
+        slots: dict[int, list[int]] = {}
+        for r in late:
+            j = int(np.searchsorted(others, r))  # first other row after r's old place
+            while j < others.size and cols.t[others[j]] <= cols.t[r]:
+                j += 1
+            slots.setdefault(j, []).append(int(r))
+        order = []
+        for j, o in enumerate(others):
+            order += slots.get(j, [])
+            order.append(int(o))
+        order += slots.get(others.size, [])
+        cols.take(np.array(order, dtype=int))
         return int(late.size)
 
 

@@ -19,7 +19,9 @@ def run(estimator: Estimator, dataset: Dataset, prior: GaussianEstimate | None =
     frame of ``dataset`` in time order.  Returns the estimates and per-frame wall times.
 
     on_invalid : "raise" (default): the first invalid frame raises its
-        :class:`~legfg.errors.InvalidDataError` (frame index and field).  "skip": invalid
+        :class:`~legfg.errors.InvalidDataError` (frame index and field) -- for a
+        non-strict dataset the first of its ``problems`` (out-of-order events included),
+        before any frame is processed.  "skip": invalid
         frames -- those :func:`legfg.validation.frame_problem` rejects (a non-strict
         dataset's frames are checked one by one against the last accepted time) and
         those the estimator rejects with an ``InvalidDataError`` (an estimator must reject a
@@ -34,13 +36,15 @@ def run(estimator: Estimator, dataset: Dataset, prior: GaussianEstimate | None =
         prior = dataset.meta.get("prior")
     if prior is None:
         raise InvalidDataError("no prior given and the dataset defines none", field="prior")
+    frames = dataset.frames
+    check = not (dataset.strict and frames.strict)  # a strict dataset is valid as a whole
+    skip = on_invalid == "skip"
+    if check and not skip and dataset.problems:
+        raise dataset.problems[0].error()
     estimator.reset(prior)
     estimates: list[GaussianEstimate] = []
     index: list[int] = []
     skipped: list[Problem] = []
-    frames = dataset.frames
-    check = not (dataset.strict and frames.strict)  # a strict dataset is valid as a whole
-    skip = on_invalid == "skip"
     t_last = float(prior.t) if np.isfinite(prior.t) else -np.inf
     wall = np.zeros(len(frames))
     clock = time.perf_counter

@@ -182,8 +182,9 @@ class Dataset:
     default ``prior`` (:class:`GaussianEstimate`).
 
     ``strict=False`` keeps invalid frames and out-of-order events (a corrupted copy, see
-    :mod:`legfg.faults`) and lists them in ``problems``; ``legfg.run`` then raises on the
-    first or, with ``on_invalid="skip"``, skips and records them.
+    :mod:`legfg.faults`) and lists them in ``problems``; ``legfg.run`` then raises the
+    first or, with ``on_invalid="skip"``, skips the frames it or the estimator rejects and
+    records them (out-of-order events are the estimator's to reject or recover from).
     """
 
     frames: FrameTable

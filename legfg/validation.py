@@ -77,7 +77,7 @@ def event_order_problems(kind_code: np.ndarray, initial_phase: str | None,
     """Touchdown and liftoff events must alternate (a touchdown needs a preceding liftoff).
 
     ``initial_phase`` is ``"stance"``, ``"flight"`` or None (the first event may be either).
-    After a problem the check continues from the event as found."""
+    An event that does not fit is reported and does not change the expected next event."""
     expected = {"stance": _LO, "flight": _TD, None: None}.get(initial_phase, "bad")
     if expected == "bad":
         raise InvalidDataError(f"unknown initial phase {initial_phase!r}", field="initial_phase")

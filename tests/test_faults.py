@@ -43,7 +43,8 @@ def test_injection_is_seeded_composable_and_keeps_the_truth(run):
     assert [f["fault"] for f in a.meta["faults"]] == ["drop", "outliers", "missed"]
     # fault k draws from its own stream: the drop is the same with or without the others
     alone = F.inject(ds, spec[:1], seed=5)
-    np.testing.assert_array_equal(alone.frames.t, F.inject(ds, spec[:1], seed=5).frames.t)
+    samples = lambda d: d.frames.t[_kinds(d) == 0]  # noqa: E731
+    np.testing.assert_array_equal(samples(alone), samples(a))
     n_s = (_kinds(ds) == 0).sum()
     assert (_kinds(alone) == 0).sum() == n_s - alone.meta["faults"][0]["count"]
     assert F.inject(ds, spec, seed=6).frames.t.size != a.frames.t.size or not np.array_equal(
@@ -77,12 +78,26 @@ def test_each_fault_does_what_it_says(run):
     assert any(p.field == "t" for p in jit.problems)
 
 
+def test_late_events_keep_what_earlier_faults_did(run):
+    """Only the delayed rows move: jitter applied before is not sorted away."""
+    ds = run[0]
+    jit = F.inject(ds, [F.TimestampJitter(1.0)], seed=3)
+    both = F.inject(ds, [F.TimestampJitter(1.0), F.LateEvents("touchdown", 0.5 * ds.meta["T"])],
+                    seed=3)
+    assert sum(p.field == "t" for p in jit.problems) > 0
+    assert sum(p.field == "t" for p in both.problems) >= 0.8 * sum(
+        p.field == "t" for p in jit.problems)
+    np.testing.assert_array_equal(both.frames.t[_kinds(both) == 0], jit.frames.t[_kinds(jit) == 0])
+
+
 def test_bad_fault_specs_are_parameter_errors():
     with pytest.raises(InvalidParameterError) as e:
         F.DropSamples(rate=1.5)
     assert e.value.field == "rate"
     with pytest.raises(InvalidParameterError):
         F.MissedEvents("stride")
+    with pytest.raises(InvalidParameterError):
+        F.DropSamples(0.1, burst=2.5)
     with pytest.raises(InvalidParameterError):
         F.parse_fault("gremlins:rate=0.1")
     assert F.parse_fault("outliers:rate=0.2,magnitude=5,duration=3") == F.OutlierBursts(
@@ -95,8 +110,11 @@ def test_strict_run_raises_on_a_corrupted_copy_and_skip_records(run):
     first = bad.problems[0]
     with pytest.raises(InvalidDataError) as e:
         legfg.run(SlipEKF(cfg), bad, prior)
-    assert e.value.index == first.index  # the first bad frame (one of its fields)
-    assert e.value.field in {p.field for p in bad.problems if p.index == first.index}
+    assert (e.value.index, e.value.field) == (first.index, first.field)
+    # out-of-order events too: a strict run refuses a copy with a missed touchdown
+    with pytest.raises(InvalidDataError) as e:
+        legfg.run(SlipEKF(cfg), F.inject(ds, [F.MissedEvents("touchdown", 1.0)]), prior)
+    assert e.value.field == "kind"
     res = legfg.run(SlipEKF(cfg), bad, prior, on_invalid="skip")
     skipped = {i for i, _, _ in res.stats["skipped"]}
     assert skipped == {p.index for p in bad.problems}
@@ -227,5 +245,7 @@ def test_random_corruptions_give_typed_errors_or_a_finite_run(run, faults, seed)
         legfg.run(SlipEKF(cfg), bad, prior)
     except InvalidDataError as e:
         assert e.index is not None and e.field is not None
+        if bad.problems:  # the dataset's first problem, before any frame is processed
+            assert (e.index, e.field) == (bad.problems[0].index, bad.problems[0].field)
     res = legfg.run(SlipEKF(cfg), bad, prior, on_invalid="skip")
     assert np.isfinite(res.means()).all() and np.isfinite(res.covs()).all()

@@ -103,7 +103,7 @@ def score(d, bad, index, estimates) -> tuple[float, bool]:
     """(Es, any non-finite) of estimates from ``bad``'s sample frames against ``d``'s truth
     at the nearest truth sample (each truth sample scored once)."""
     t_true = d.truth["t"]
-    pairs = {}
+    pairs, gap = {}, {}
     nonfinite = False
     for j, e in zip(index, estimates):
         if not (np.isfinite(e.mean).all() and np.isfinite(e.cov).all()):
@@ -113,7 +113,8 @@ def score(d, bad, index, estimates) -> tuple[float, bool]:
             continue
         k = int(np.clip(np.searchsorted(t_true, e.t), 1, t_true.size - 1))
         k = k - 1 if abs(t_true[k - 1] - e.t) <= abs(t_true[k] - e.t) else k
-        pairs.setdefault(k, e)
+        if abs(t_true[k] - e.t) < gap.get(k, np.inf):  # the nearest estimate per sample
+            pairs[k], gap[k] = e, abs(t_true[k] - e.t)
     if not pairs:
         return float("inf"), nonfinite
     ks = np.array(sorted(pairs))
@@ -157,7 +158,13 @@ def evaluate_run(i, cfg, seed, use_cache=True, fault_seed=0):
             rows.append({**base, **common, "estimator": name + ("-online" if smoother else ""),
                          "es": es_on, "nonfinite": nf_on})
             if smoother:
-                lagged = est.finish()
+                try:
+                    lagged = est.finish()
+                except RuntimeError as e:  # gtsam at the end of the run: not completed
+                    rows.append({**base, **common, "estimator": name + "-smoothed",
+                                 "completed": False, "es": np.inf, "nonfinite": False,
+                                 "error": f"{type(e).__name__}: {e}"[:200]})
+                    continue
                 idx = np.array(sorted(lagged), dtype=int)
                 es_sm, nf_sm = score(d, bad, idx, [lagged[j] for j in idx])
                 rows.append({**base, **common, "estimator": name + "-smoothed", "es": es_sm,
@@ -172,27 +179,30 @@ def _task(items, seed, use_cache):
 
 
 def summarize(df: pd.DataFrame) -> list[dict]:
-    clean = df[df.fault == "clean"]
-    es_clean = clean[clean.completed & np.isfinite(clean.es)].groupby("estimator").es.mean()
+    """One row per (fault, severity, estimator).  The metric ratio pairs each run with the
+    same estimator's clean run, over the runs finite in both: mean Es of the cell / mean
+    Es of those clean runs, and the median of the per-run ratios."""
+    clean = df[df.fault == "clean"].set_index(["estimator", "run"]).es
     out = []
     for (fault, severity, est), g in df.groupby(["fault", "severity", "estimator"], sort=False):
-        ok = g[g.completed & np.isfinite(g.es)]
-        ref = clean[clean.estimator == est].set_index("run").es
-        per_run = (ok.set_index("run").es / ref.reindex(ok.run).values).replace(np.inf, np.nan)
+        ref = clean.reindex(list(zip([est] * len(g), g.run))).to_numpy()
+        es_cell = np.where(g.completed, g.es, np.inf)
+        both = np.isfinite(es_cell) & np.isfinite(ref)
+        ratio = (float(es_cell[both].mean() / ref[both].mean()) if both.any()
+                 else float("inf"))
         out.append({
             "fault": fault, "severity": severity, "estimator": est, "runs": int(len(g)),
             "completed_pct": 100 * float(g.completed.mean()),
             "nonfinite_pct": 100 * float(g.nonfinite.mean()),
-            "infinite_es_pct": 100 * float((~np.isfinite(g.es)).mean()),
+            "infinite_es_pct": 100 * float((~np.isfinite(es_cell)).mean()),
             "recoveries_mean": float(g.recoveries.mean()),
             "skipped_mean": float(g.skipped.mean()),
             "synthetic_mean": float(g.synthetic.mean()),
             "gated_mean": float(g.gated.mean()),
-            "es_mean": float(ok.es.mean()) if len(ok) else float("inf"),
-            "metric_ratio": float(ok.es.mean() / es_clean.get(est, np.nan)) if len(ok)
-            else float("inf"),
-            "metric_ratio_median_per_run": float(np.nanmedian(per_run)) if len(ok)
-            else float("inf"),
+            "es_mean": float(es_cell[both].mean()) if both.any() else float("inf"),
+            "metric_ratio": ratio,
+            "metric_ratio_median_per_run": float(np.median(es_cell[both] / ref[both]))
+            if both.any() else float("inf"),
         })
     return out
 
@@ -204,8 +214,9 @@ def markdown(summary: list[dict], info: dict) -> str:
           f"{info['runs']} runs per cell, scenario {info['scenario']}"
           + (f" ({info['tasks_reused']} runs read back from the store)"
              if info.get("tasks_reused") else "") + ".", "",
-          "metric ratio = mean Es of the cell / mean Es of the same estimator on the clean "
-          "runs (Es over the samples that produced an estimate).", "",
+          "metric ratio = mean Es of the cell / mean Es of the same estimator on the same "
+          "runs without faults (runs finite in both; Es over the samples that produced an "
+          "estimate, against the nearest truth sample).", "",
           "| fault | severity | estimator | runs | completed | non-finite | recoveries "
           "| skipped | events made | gated | Es | metric ratio | median per-run ratio |",
           "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]

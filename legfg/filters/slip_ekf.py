@@ -64,7 +64,10 @@ class SlipEKFConfig:
         ``rho_dot < 0`` and ``rho_lo`` after, as the simulated leg does.
     recover_events : recover from an inconsistent event stream (a missed, late or false
         touchdown or liftoff; see :func:`interpret_frame`) instead of rejecting the frames
-        that reveal it.  Counted in ``stats["synthetic_events"]``.
+        that reveal it.  Counted in ``stats["synthetic_events"]``.  ``recover_events``,
+        ``divergence_nis`` and the restart on a non-finite estimate are :class:`SlipEKF`'s
+        (one run, ``legfg.run``); :func:`run_batch`, the sweep path for clean datasets,
+        validates its inputs strictly and has neither.
     gate : probability of the chi-square innovation gate (e.g. 0.999): an update whose
         normalised innovation squared exceeds the gate's quantile is not applied, and
         counted in ``stats["gated"]``.  None (default, seed 000's EKF): no gating.
@@ -75,9 +78,9 @@ class SlipEKFConfig:
         squared per degree of freedom over the last ``divergence_window`` updates exceeds
         it, the covariance is inflated by that mean (covariance matching) and the event
         counted in ``stats["nis_resets"]``.  None (default): off.  A non-finite state or a
-        covariance that is not positive definite is always caught: the filter restarts
-        from its last good estimate with the covariance times ``recovery_inflation``
-        (``stats["recoveries"]``).
+        covariance that is not positive definite is always caught by :class:`SlipEKF`:
+        the filter restarts from its last good estimate with the covariance times
+        ``recovery_inflation`` (``stats["recoveries"]``).
     """
 
     motion: str

@@ -205,7 +205,6 @@ class FixedLagSmoother:
         self._push(self.builder.reset(prior))
 
     def step(self, frame: Frame) -> GaussianEstimate | None:
-        self._stats["frames"] += 1
         try:
             est = self._step(frame)
         except (RuntimeError, IndexError) as e:  # gtsam: indeterminant system, and the like
@@ -220,6 +219,7 @@ class FixedLagSmoother:
                 raise EstimatorFailure(f"gtsam failed again after re-initialising: {e2}",
                                        index=frame.index) from e2
             self._stats["recoveries"] += 1
+        self._stats["frames"] += 1  # accepted frames (a rejected one raised above)
         if est is not None:
             self._last = est
         return est
