@@ -249,3 +249,20 @@ def test_random_corruptions_give_typed_errors_or_a_finite_run(run, faults, seed)
             assert (e.index, e.field) == (bad.problems[0].index, bad.problems[0].field)
     res = legfg.run(SlipEKF(cfg), bad, prior, on_invalid="skip")
     assert np.isfinite(res.means()).all() and np.isfinite(res.covs()).all()
+
+
+def test_smoother_sustained_residuals_restart_it(run):
+    """A large bias step in theta_dot: the readings' residuals stay far above 1 per degree
+    of freedom, so the smoother restarts from its last good estimate, less confident; on
+    clean data the check never fires."""
+    ds, cfg, prior, me = run
+    lag = ds.meta["stride_period"]
+    bad = F.inject(ds, [F.BiasStep("theta_dot", 30.0, 0.3)])
+    sm = slip_smoother(cfg, lag=lag, model_error=me, divergence_chi2=10.0)
+    res = legfg.run(sm, bad, prior)
+    assert res.stats["nis_resets"] >= 1 and np.isfinite(res.means()).all()
+    clean = legfg.run(slip_smoother(cfg, lag=lag, model_error=me, divergence_chi2=10.0), ds,
+                      prior)
+    assert clean.stats.get("nis_resets", 0) == 0
+    with pytest.raises(InvalidParameterError):
+        slip_smoother(cfg, lag=lag, divergence_chi2=0.5)

@@ -32,6 +32,11 @@ from legfg.types import Frame, GaussianEstimate
 HARD_SIGMA = 1e-9  # the sigma of a hard constraint's rows in the batch smoother's marginals
 
 
+class _Restarted(Exception):
+    """Raised after a restart by the sustained-residual check: the frame is processed
+    again by the fresh smoother."""
+
+
 class _Diverged(RuntimeError):
     """A non-finite estimate or an indefinite marginal covariance: handled like a gtsam
     failure (restart from the last good estimate)."""
@@ -63,6 +68,8 @@ class GraphUpdate:
     # ``new key`` with ``factory(frame time)`` as their predict (e.g. flight samples, once the
     # touchdown closes their flight, from the touchdown end, so that the lag benefits them)
     reanchor: tuple | None = None
+    # the sensor-reading factors among ``factors`` (for the sustained-residual check)
+    readings: list = field(default_factory=list)
 
 
 class FixedLagSmoother:
@@ -83,11 +90,19 @@ class FixedLagSmoother:
         path).  Marginalising at every update makes each update cost the whole window;
         in blocks, that cost is paid once per block.  ``None``: at every update (the
         window is exactly ``lag``).
+    divergence_chi2 : sustained-inconsistency check (off if None): when the mean whitened
+        squared residual per degree of freedom of the builder's sensor readings
+        (``GraphUpdate.readings``, at the estimate after their update) over the last
+        ``divergence_window`` readings exceeds it, the smoother restarts from its last
+        good estimate with the covariance times ``recovery_inflation``
+        (``stats["nis_resets"]``).
     """
 
     def __init__(self, builder, lag: float, kind: str = "incremental", qr: bool = True,
                  relinearize_threshold: float = 1e-3, relinearize_skip: int = 1,
-                 marginalize_every: float | None = None):
+                 marginalize_every: float | None = None,
+                 divergence_chi2: float | None = None, divergence_window: int = 20,
+                 recovery_inflation: float = 4.0):
         if not (np.isfinite(lag) and lag > 0):
             raise InvalidParameterError(f"must be > 0, got {lag!r}", field="lag")
         if kind not in ("incremental", "batch"):
@@ -100,6 +115,15 @@ class FixedLagSmoother:
         self._block = None if marginalize_every is None else float(marginalize_every)
         # the lag gtsam applies to the (rounded) time stamps
         self._gtsam_lag = self.lag if self._block is None else self.lag + self._block
+        if divergence_chi2 is not None and not (np.isfinite(divergence_chi2)
+                                                and divergence_chi2 > 1):
+            raise InvalidParameterError("must be > 1 or None", field="divergence_chi2")
+        if not (isinstance(divergence_window, (int, np.integer)) and divergence_window >= 1):
+            raise InvalidParameterError("must be an integer >= 1", field="divergence_window")
+        if not (np.isfinite(recovery_inflation) and recovery_inflation >= 1):
+            raise InvalidParameterError("must be >= 1", field="recovery_inflation")
+        self._div_chi2, self._div_window = divergence_chi2, int(divergence_window)
+        self._inflation = float(recovery_inflation)
         self._qr, self._thr, self._skip = qr, relinearize_threshold, relinearize_skip
         self.smoothed: dict[int, GaussianEstimate] = {}  # frame index -> lagged estimate
         self._stats: dict = {}
@@ -201,12 +225,16 @@ class FixedLagSmoother:
         self._cache: dict = {}
         self.smoothed = {}
         self._stats = {"frames": 0, "recoveries": 0, "failures": []}
+        self._residuals: deque = deque(maxlen=self._div_window)
         self._last = prior
         self._push(self.builder.reset(prior))
 
     def step(self, frame: Frame) -> GaussianEstimate | None:
         try:
-            est = self._step(frame)
+            try:
+                est = self._step(frame)
+            except _Restarted:  # inconsistent: start again from the last good estimate
+                est = self._step(frame)
         except (RuntimeError, IndexError) as e:  # gtsam: indeterminant system, and the like
             if self._last is None:
                 raise EstimatorFailure(f"gtsam failed before any estimate: {e}",
@@ -247,6 +275,8 @@ class FixedLagSmoother:
         if upd.factors or upd.values:
             self._record_leaving(max([self._t_now, *self._stamps(upd.timestamps).values()]))
             self._push(upd)
+            if self._div_chi2 is not None and upd.readings:
+                self._check_residuals(upd.readings)
         for key, t, index, predict, phase in upd.record:
             self._window.append((key, self._stamp[key], index, predict, phase, t))
         if upd.key is None:
@@ -259,6 +289,23 @@ class FixedLagSmoother:
         if not _valid(mean, cov):
             raise _Diverged("marginal covariance not positive definite")
         return GaussianEstimate(frame.t, mean.copy(), cov.copy(), phase=upd.phase)
+
+    def _check_residuals(self, readings: list) -> None:
+        """The sustained-inconsistency check (see ``divergence_chi2``)."""
+        for f in readings:
+            v = gtsam.Values()
+            for k in f.keys():
+                v.insert(k, self._mean(k))
+            self._residuals.append(2.0 * f.error(v) / f.dim())
+        if len(self._residuals) >= self._div_window:
+            m = float(np.mean(self._residuals))
+            self._residuals.clear()
+            if m > self._div_chi2 and self._last is not None:
+                last = self._last
+                self._stats["nis_resets"] = self._stats.get("nis_resets", 0) + 1
+                self._restart(GaussianEstimate(last.t, last.mean, self._inflation * last.cov,
+                                               phase=last.phase))
+                raise _Restarted
 
     def _record_leaving(self, t_next: float) -> None:
         """Keep the estimate of each recorded variable that the next update (to time

@@ -99,6 +99,7 @@ class SlipGraphBuilder:
                 raise InvalidParameterError(f"must be ('huber' | 'cauchy', k > 0), got "
                                             f"{robust!r}", field="robust")
         self.robust = robust
+        self._readings: list = []
         self.hard_events = bool(hard_events)  # event constraints as noiseModel.Constrained
         self.synthetic: dict = {}  # frame index -> event made from it (see interpret_frame)
 
@@ -141,7 +142,9 @@ class SlipGraphBuilder:
     def _reading(self, key: int, comps, z: np.ndarray, sig: np.ndarray):
         """A reading of state components ``comps`` (a state factor, robust if configured)."""
         comps = list(comps)
-        return state_factor(key, comps, z[comps], self._robust(_diag(sig[comps])))
+        f = state_factor(key, comps, z[comps], self._robust(_diag(sig[comps])))
+        self._readings.append(f)
+        return f
 
     def _new_key(self) -> int:
         self.n += 1
@@ -217,6 +220,7 @@ class SlipGraphBuilder:
                                              self.cfg.recover_events)
         if synthetic is not None:  # by frame: a retried frame (after a restart) counts once
             self.synthetic[frame.index] = synthetic
+        self._readings = []  # this frame's sensor-reading factors
         t = float(frame.t)
         if kind == _SAMPLE and not self.stance:  # flight sample: predicted from the liftoff
             pred = self._flight_predict(t)
@@ -228,7 +232,8 @@ class SlipGraphBuilder:
             factors.append(self._reading(kj, SAMPLE_SET[self.cfg.sensor], z, sig))
             self.key, self.t = kj, t
             return GraphUpdate(factors, {kj: guess}, {kj: t, **stamps}, kj, phase="stance",
-                               record=[(kj, t, frame.index, None, "stance")])
+                               record=[(kj, t, frame.index, None, "stance")],
+                               readings=self._readings)
         if kind == _LO:
             ks, factors, guess, stamps = self._stance_step(t, mean_of)
             if 4 in TOUCHDOWN_SET[self.cfg.sensor] and synthetic is None:
@@ -243,7 +248,7 @@ class SlipGraphBuilder:
             record = ([] if synthetic is None else
                       [(kf, t, frame.index, self._flight_predict(t), "flight")])
             return GraphUpdate(factors, {ks: guess, kf: xf}, {ks: t, kf: t, **stamps}, kf,
-                               phase="flight", record=record)
+                               phase="flight", record=record, readings=self._readings)
         # touchdown
         assert kind == _TD
         x_lo = mean_of(self.key_lo)
@@ -260,8 +265,9 @@ class SlipGraphBuilder:
         lin = [c for c in TOUCHDOWN_SET[self.cfg.sensor] if c < 4]
         factors.append(self._reading(ks, lin, z, sig))
         if 4 in TOUCHDOWN_SET[self.cfg.sensor] and self.liftoff_read and synthetic is None:
-            factors.append(time_of_flight_factor(self.key_lo, ks, z[4],
-                                                 self._robust(_diag(sig[[4]]))))
+            tof = time_of_flight_factor(self.key_lo, ks, z[4], self._robust(_diag(sig[[4]])))
+            factors.append(tof)
+            self._readings.append(tof)
         values, stamps = {kf: xf, ks: xs}, {kf: t, ks: t}
         if self.model_error is not None:
             f, v, st = self._new_biases(t, mean_of)
@@ -273,7 +279,7 @@ class SlipGraphBuilder:
         # a touchdown made from a stance sample is that sample's estimate too
         record = [] if synthetic is None else [(ks, t, frame.index, None, "stance")]
         return GraphUpdate(factors, values, stamps, ks, phase="stance", reanchor=reanchor,
-                           record=record)
+                           record=record, readings=self._readings)
 
 
 def slip_smoother(config: SlipEKFConfig, lag: float, kind: str = "incremental",
