@@ -141,7 +141,7 @@ def evaluate_run(i, cfg, seed, use_cache=True, fault_seed=0):
             t0 = time.perf_counter()
             try:
                 res = legfg.run(est, bad, prior, on_invalid="skip")
-            except legfg.LegfgError as e:  # counted as not completed
+            except Exception as e:  # noqa: BLE001 - any escape is "not completed", reported
                 for suffix in (("-online", "-smoothed") if smoother else ("",)):
                     rows.append({**base, "estimator": name + suffix, "completed": False,
                                  "nonfinite": False, "es": np.inf, "recoveries": 0,
@@ -160,7 +160,7 @@ def evaluate_run(i, cfg, seed, use_cache=True, fault_seed=0):
             if smoother:
                 try:
                     lagged = est.finish()
-                except RuntimeError as e:  # gtsam at the end of the run: not completed
+                except Exception as e:  # noqa: BLE001 - at the end of the run: not completed
                     rows.append({**base, **common, "estimator": name + "-smoothed",
                                  "completed": False, "es": np.inf, "nonfinite": False,
                                  "error": f"{type(e).__name__}: {e}"[:200]})

@@ -32,6 +32,11 @@ from legfg.types import Frame, GaussianEstimate
 HARD_SIGMA = 1e-9  # the sigma of a hard constraint's rows in the batch smoother's marginals
 
 
+#: what a failed update raises: gtsam's RuntimeError (indeterminant system), IndexError,
+#: and ArithmeticError from a model evaluated at a diverged (finite but huge) state
+_FAILURES = (RuntimeError, IndexError, ArithmeticError)
+
+
 class _Restarted(Exception):
     """Raised after a restart by the sustained-residual check: the frame is processed
     again by the fresh smoother."""
@@ -235,7 +240,8 @@ class FixedLagSmoother:
                 est = self._step(frame)
             except _Restarted:  # inconsistent: start again from the last good estimate
                 est = self._step(frame)
-        except (RuntimeError, IndexError) as e:  # gtsam: indeterminant system, and the like
+        except _FAILURES as e:  # gtsam: indeterminant system; a model overflowing on a
+            # diverged state (a finite but huge mean); and the like
             if self._last is None:
                 raise EstimatorFailure(f"gtsam failed before any estimate: {e}",
                                        index=frame.index) from e
@@ -243,7 +249,7 @@ class FixedLagSmoother:
             try:
                 self._restart(self._last)
                 est = self._step(frame)
-            except (RuntimeError, IndexError) as e2:
+            except _FAILURES as e2:
                 raise EstimatorFailure(f"gtsam failed again after re-initialising: {e2}",
                                        index=frame.index) from e2
             self._stats["recoveries"] += 1
@@ -257,7 +263,7 @@ class FixedLagSmoother:
         records are taken from the old smoother where it can still give them."""
         try:
             self._record_leaving(np.inf)
-        except (RuntimeError, IndexError):  # the failed smoother cannot give them
+        except _FAILURES:  # the failed smoother cannot give them
             self._stats["lost_smoothed"] = self._stats.get("lost_smoothed", 0) + len(self._window)
         self._window = deque()
         self._smoother = self._new_smoother()

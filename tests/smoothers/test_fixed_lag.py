@@ -173,3 +173,25 @@ def test_non_finite_estimate_restarts_from_the_last_good_one(monkeypatch):
     smoothed = sm.finish()  # records the diverged smoother could not give are lost, counted
     assert all(np.isfinite(e.mean).all() for e in smoothed.values())
     assert len(smoothed) + sm.stats.get("lost_smoothed", 0) == 20
+
+
+class OverflowingOnce(LinearGaussianBuilder):
+    """A model that overflows (math.exp of a diverged state) once, at frame 5."""
+
+    def __init__(self, *a):
+        super().__init__(*a)
+        self.raised = False
+
+    def add(self, frame, mean_of=None):
+        if frame.index == 5 and not self.raised:
+            self.raised = True
+            raise OverflowError(34, "Numerical result out of range")
+        return super().add(frame, mean_of)
+
+
+def test_a_model_overflow_is_recovered_like_a_gtsam_failure():
+    F, Q, H, R, ds, prior = toy(n=20)
+    sm = FixedLagSmoother(OverflowingOnce(F, Q, H, R), lag=100.0)
+    res = legfg.run(sm, ds, prior)
+    assert sm.stats["recoveries"] == 1 and sm.stats["failures"][0][0] == 5
+    assert res.frame_index.size == 20 and np.isfinite(res.means()).all()
