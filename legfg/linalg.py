@@ -20,3 +20,14 @@ def cholesky_small(S: np.ndarray) -> list[list[np.ndarray | None]]:
                 acc = S[..., i, j] - sum((L[i][k] * L[j][k] for k in range(j)), 0.0)
                 L[i][j] = np.sqrt(acc) if i == j else acc / L[j][j]
     return L
+
+
+def is_valid_gaussian(mean: np.ndarray, cov: np.ndarray) -> bool:
+    """A finite mean and a finite, positive-definite covariance (one estimate)."""
+    if not (np.isfinite(mean).all() and np.isfinite(cov).all()):
+        return False
+    try:
+        np.linalg.cholesky(cov)
+    except np.linalg.LinAlgError:
+        return False
+    return True

@@ -275,9 +275,7 @@ def main(args) -> int:
 
 
 def report_from_store(store, tables: bool = True, plots: bool = True) -> int:
-    info = store.last_run()
-    if tables:
-        print(write_report(store.root, store.frame(info["keys"]), info))
-    print(f"wrote summary.json, runs.parquet, faults.md in {store.root} from "
-          f"{len(info['keys'])} stored task(s)" if tables else "faults draws no figures")
-    return 0
+    """Rewrite the newest command's tables (this suite draws no figures)."""
+    from legfg.bench.sweep import report_tables
+
+    return report_tables(store, write_report, "faults.md", tables)

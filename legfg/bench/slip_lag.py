@@ -216,9 +216,6 @@ def write_report(out: Path, df: pd.DataFrame, info: dict) -> str:
 
 def report_from_store(store, tables: bool = True, plots: bool = True) -> int:
     """Rewrite the newest command's tables (this suite draws no figures)."""
-    info = store.last_run()
-    if tables:
-        print(write_report(store.root, store.frame(info["keys"]), info))
-    print(f"wrote summary.json, runs.parquet, slip-lag.md in {store.root} from "
-          f"{len(info['keys'])} stored task(s)" if tables else "slip-lag draws no figures")
-    return 0
+    from legfg.bench.sweep import report_tables
+
+    return report_tables(store, write_report, "slip-lag.md", tables)

@@ -53,3 +53,16 @@ def run_tasks(store: ResultStore, executor: Executor, fn: Callable[[Any], tuple[
         bar.close()
     return keys, SweepStats(len(tasks), len(todo), len(tasks) - len(todo),
                             time.perf_counter() - t0)
+
+
+def report_tables(store, write_report, report_name: str, tables: bool = True) -> int:
+    """``legfg table/plot`` for a suite that draws no figures: rewrite the newest command's
+    outputs with ``write_report(dir, frame, info)`` (which returns the markdown)."""
+    info = store.last_run()
+    if tables:
+        print(write_report(store.root, store.frame(info["keys"]), info))
+        print(f"wrote summary.json, runs.parquet, {report_name} in {store.root} from "
+              f"{len(info['keys'])} stored task(s)")
+    else:
+        print(f"{info['suite']} draws no figures")
+    return 0

@@ -37,6 +37,7 @@ import numpy as np
 
 from legfg.errors import InvalidDataError, InvalidParameterError
 from legfg.filters.kalman import kalman_predict, kalman_update
+from legfg.linalg import is_valid_gaussian
 from legfg.models import slip
 from legfg.types import FRAME_KINDS, Dataset, Frame, GaussianEstimate
 
@@ -679,14 +680,7 @@ class SlipEKF:
 
     def _check_divergence(self, b, good: dict, frame: Frame) -> None:
         cfg = self.config
-        x, P = b.x[0], b.P[0]
-        ok = np.isfinite(x).all() and np.isfinite(P).all()
-        if ok:
-            try:
-                np.linalg.cholesky(P)
-            except np.linalg.LinAlgError:
-                ok = False
-        if not ok:  # restart from the last good estimate, less confident
+        if not is_valid_gaussian(b.x[0], b.P[0]):  # restart from the last good, less confident
             b.restore(0, good, cfg.recovery_inflation)  # the frame is not applied
             self.stats["recoveries"] += 1
             self.stats["failures"].append((frame.index, "non-finite or indefinite estimate"))

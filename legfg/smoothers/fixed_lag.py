@@ -27,6 +27,7 @@ import gtsam
 import numpy as np
 
 from legfg.errors import EstimatorFailure, InvalidParameterError
+from legfg.linalg import is_valid_gaussian
 from legfg.types import Frame, GaussianEstimate
 
 HARD_SIGMA = 1e-9  # the sigma of a hard constraint's rows in the batch smoother's marginals
@@ -45,17 +46,6 @@ class _Restarted(Exception):
 class _Diverged(RuntimeError):
     """A non-finite estimate or an indefinite marginal covariance: handled like a gtsam
     failure (restart from the last good estimate)."""
-
-
-def _valid(mean: np.ndarray, cov: np.ndarray) -> bool:
-    """A finite mean and a positive-definite covariance."""
-    if not (np.isfinite(mean).all() and np.isfinite(cov).all()):
-        return False
-    try:
-        np.linalg.cholesky(cov)
-    except np.linalg.LinAlgError:
-        return False
-    return True
 
 
 @dataclass
@@ -292,7 +282,7 @@ class FixedLagSmoother:
             mean, cov = upd.predict(mean, cov)
         if not (np.isfinite(mean).all() and np.isfinite(cov).all()):
             raise _Diverged("non-finite estimate")
-        if not _valid(mean, cov):
+        if not is_valid_gaussian(mean, cov):
             raise _Diverged("marginal covariance not positive definite")
         return GaussianEstimate(frame.t, mean.copy(), cov.copy(), phase=upd.phase)
 
@@ -322,7 +312,7 @@ class FixedLagSmoother:
             mean, cov = self._estimate(key)
             if predict is not None:
                 mean, cov = predict(mean, cov)
-            if not _valid(mean, cov):  # from a diverged smoother: lost, and counted
+            if not is_valid_gaussian(mean, cov):  # from a diverged smoother: lost, and counted
                 self._stats["lost_smoothed"] = self._stats.get("lost_smoothed", 0) + 1
                 continue
             self.smoothed[index] = GaussianEstimate(t, mean, cov, phase=phase)
