@@ -209,6 +209,49 @@ def test_ekf_restarts_from_its_last_good_estimate_on_a_non_finite_state(run, mon
     np.testing.assert_allclose(est.cov, cfg.recovery_inflation * good.cov)
 
 
+def test_ekf_restarts_when_its_state_leaves_the_models_domain(run, monkeypatch):
+    ds, cfg, prior, _ = run
+    ekf = SlipEKF(cfg)
+    ekf.reset(prior)
+    frames = list(ds.frames)
+    k = next(i for i, f in enumerate(frames) if f.kind == "sample" and i > 3
+             and frames[i - 1].kind == "sample" and ekf.step(f).phase == "stance")
+    good = ekf.step(frames[k + 1])
+    orig = ekf._batch.step
+
+    def stretched(*a, **kw):  # a finite but impossible leg length
+        orig(*a, **kw)
+        ekf._batch.x[0, 2] = 3.0 * cfg.rho_r
+
+    monkeypatch.setattr(ekf._batch, "step", stretched)
+    est = ekf.step(frames[k + 2])
+    assert ekf.stats["failures"] == [(k + 2, "state outside the model's domain")]
+    np.testing.assert_allclose(est.mean, good.mean)
+    np.testing.assert_allclose(est.cov, cfg.recovery_inflation * good.cov)
+
+
+def test_gate_patience_inflates_the_covariance_and_follows_a_lasting_offset(run):
+    """A theta bias step of 40 sigma that lasts: the gate rejects the first readings as
+    outliers, and once its patience is out it inflates the covariance just enough for the
+    reading to pass and applies it, so the filter follows the (biased) readings instead of
+    rejecting them for ever."""
+    ds, cfg, prior, _ = run
+    bad = F.inject(ds, [F.BiasStep("theta", 40.0, 0.5)])
+    gcfg = dataclasses.replace(cfg, gate=0.999, gate_patience=3)
+    res = legfg.run(SlipEKF(gcfg), bad, prior)
+    assert res.stats["gate_inflations"] >= 1
+    # each inflation ends a run of `patience` rejections: the offset is taken at once (an
+    # update forced with the too-small covariance leaves it gated again, cycle after cycle)
+    assert res.stats["gated"] <= gcfg.gate_patience * res.stats["gate_inflations"] + 3
+    fr = bad.frames
+    last = max(i for i in range(len(fr)) if fr.kind_code[i] == 0
+               and res.estimates[i].phase == "stance")
+    resid = res.estimates[last].mean[0] - fr.channels["theta"][last]
+    assert abs(resid) < 5 * cfg.sigma["theta"]
+    clean = legfg.run(SlipEKF(gcfg), ds, prior)
+    assert clean.stats["gate_inflations"] <= 1
+
+
 def test_ekf_sustained_nis_inflates_the_covariance(run):
     ds, cfg, prior, _ = run
     bad = F.inject(ds, [F.BiasStep("theta_dot", 30.0, 0.3)])

@@ -150,7 +150,9 @@ def evaluate_run(i, cfg, seed, use_cache=True, fault_seed=0):
                 continue
             st = res.stats
             common = {"completed": True, "recoveries": int(st.get("recoveries", 0))
-                      + int(st.get("nis_resets", 0)), "skipped": int(st.get("n_skipped", 0)),
+                      + int(st.get("nis_resets", 0)) + int(st.get("gate_inflations", 0)),
+                      "skipped": int(st.get("n_skipped", 0))
+                      + len(st.get("rejected_frames", ())),
                       "synthetic": int(st.get("synthetic_events", 0)),
                       "gated": int(st.get("gated", 0)), "error": "",
                       "s": time.perf_counter() - t0}
@@ -216,7 +218,10 @@ def markdown(summary: list[dict], info: dict) -> str:
              if info.get("tasks_reused") else "") + ".", "",
           "metric ratio = mean Es of the cell / mean Es of the same estimator on the same "
           "runs without faults (runs finite in both; Es over the samples that produced an "
-          "estimate, against the nearest truth sample).", "",
+          "estimate, against the nearest truth sample).  recoveries = restarts from the "
+          "last good estimate + sustained-NIS resets + gate inflations, per run; skipped = "
+          "invalid frames skipped by `legfg.run` + frames a smoother rejected after a "
+          "restart, per run.", "",
           "| fault | severity | estimator | runs | completed | non-finite | recoveries "
           "| skipped | events made | gated | Es | metric ratio | median per-run ratio |",
           "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]

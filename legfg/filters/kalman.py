@@ -66,6 +66,30 @@ def kalman_update(x: np.ndarray, P: np.ndarray, innov: np.ndarray, H: np.ndarray
     return x_new, 0.5 * (P_new + _t(P_new)), nis
 
 
+def consistent_inflation(innov: np.ndarray, HPHt: np.ndarray, R: np.ndarray, target,
+                         max_factor: float = 1e12) -> np.ndarray:
+    """The smallest factor ``a >= 1`` per batch row with ``innov^T (a HPH^T + R)^-1 innov
+    <= target``: how much a prior covariance ``P`` must be inflated (``a P``) for the
+    innovation to be consistent with it at the given NIS.  Rows already consistent get 1;
+    rows whose innovation is inconsistent even with the measurement noise alone saturate at
+    ``max_factor``.  Bisection on ``log a`` (the NIS decreases monotonically in ``a``)."""
+    innov, HPHt, R = (np.asarray(a, dtype=float) for a in (innov, HPHt, R))
+    target = np.broadcast_to(np.asarray(target, dtype=float), innov.shape[:1])
+
+    def nis(a):
+        S = a[:, None, None] * HPHt + R
+        return np.einsum("ni,ni->n", innov, np.linalg.solve(S, innov[..., None])[..., 0])
+
+    lo = np.zeros(innov.shape[0])
+    hi = np.full(innov.shape[0], np.log(max_factor))
+    ok = nis(np.ones_like(lo)) <= target
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        too_big = nis(np.exp(mid)) > target
+        lo, hi = np.where(too_big, mid, lo), np.where(too_big, hi, mid)
+    return np.where(ok, 1.0, np.exp(hi))
+
+
 class KalmanFilter:
     """Linear-Gaussian Kalman filter ``x_k = F x_{k-1} + w``, ``z_k = H x_k + v`` as an
     :class:`legfg.types.Estimator`: every ``"sample"`` frame with channel ``"z"`` is one

@@ -36,7 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from legfg.errors import InvalidDataError, InvalidParameterError
-from legfg.filters.kalman import kalman_predict, kalman_update
+from legfg.filters.kalman import consistent_inflation, kalman_predict, kalman_update
 from legfg.linalg import is_valid_gaussian
 from legfg.models import slip
 from legfg.types import FRAME_KINDS, Dataset, Frame, GaussianEstimate
@@ -72,16 +72,22 @@ class SlipEKFConfig:
     gate : probability of the chi-square innovation gate (e.g. 0.999): an update whose
         normalised innovation squared exceeds the gate's quantile is not applied, and
         counted in ``stats["gated"]``.  None (default, seed 000's EKF): no gating.
-    gate_patience : after this many consecutive gated updates the next one is applied
-        whatever its innovation (a filter that has drifted off would otherwise reject
-        every reading from then on).
+    gate_patience : after this many consecutive gated updates the next failing one is taken
+        as evidence that the filter, not the data, is off (a filter that has drifted would
+        otherwise reject every reading from then on): its prior covariance is inflated by
+        the smallest factor that makes the innovation pass the gate, and the update is
+        applied (:func:`~legfg.filters.kalman.consistent_inflation`; counted in
+        ``stats["gate_inflations"]``).
     divergence_nis : sustained-inconsistency check: when the mean normalised innovation
         squared per degree of freedom over the last ``divergence_window`` updates exceeds
         it, the covariance is inflated by that mean (covariance matching) and the event
-        counted in ``stats["nis_resets"]``.  None (default): off.  A non-finite state or a
-        covariance that is not positive definite is always caught by :class:`SlipEKF`:
-        the filter restarts from its last good estimate with the covariance times
-        ``recovery_inflation`` (``stats["recoveries"]``).
+        counted in ``stats["nis_resets"]``.  None (default): off.  A non-finite state, a
+        covariance that is not positive definite, or a state outside the models' domain
+        (:func:`legfg.models.slip.outside_domain`: a leg below the horizontal, a leg length
+        outside (0, 2 rho_r), a body below the ground) is always caught by
+        :class:`SlipEKF`: the frame is not applied and the filter restarts from its last
+        good estimate with the covariance times ``recovery_inflation``
+        (``stats["recoveries"]``, with the frame index and reason in ``stats["failures"]``).
     """
 
     motion: str
@@ -307,6 +313,7 @@ class _Batch:
         self.gated = np.zeros(n, dtype=int)  # updates not applied (innovation gate)
         self.gated_run = np.zeros(n, dtype=int)  # consecutive ones
         self.patience = np.array([c.gate_patience for c in configs])
+        self.inflations = np.zeros(n, dtype=int)  # forced updates after the patience ran out
         self.last_nis = np.full(n, np.nan)  # NIS per degree of freedom of the last update
         for i, p in enumerate(priors):
             mean, cov = np.asarray(p.mean, float), np.asarray(p.cov, float)
@@ -408,15 +415,24 @@ class _Batch:
             H[:, j] = Jtf
             h[:, j] = tf
             R[:, j, j] = self.sig[r, 4] ** 2 + Jz**2 * self.var_z_lo[r]
-        x_new, P_new, nis = kalman_update(x, P, z[:, channels] - h, H, R)
+        innov = z[:, channels] - h
+        x_new, P_new, nis = kalman_update(x, P, innov, H, R)
         self.last_nis[r] = nis / m
         gate = self.gate[r]
         if np.isfinite(gate).any():  # chi-square innovation gate
-            bad = (np.isfinite(gate) & (nis > _chi2_quantile(gate, m))
-                   & (self.gated_run[r] < self.patience[r]))
-            if bad.any():
+            q = _chi2_quantile(gate, m)
+            fail = np.isfinite(gate) & (nis > q)
+            bad = fail & (self.gated_run[r] < self.patience[r])
+            if bad.any():  # rejected: an outlier, as far as the gate can tell
                 x_new[bad], P_new[bad] = x[bad], P[bad]
                 self.gated[r[bad]] += 1
+            lost = fail & ~bad  # patience exhausted: the filter, not the data, is off
+            if lost.any():  # inflate the prior until the innovation is consistent, apply
+                a = consistent_inflation(innov[lost], H[lost] @ P[lost] @ np.swapaxes(
+                    H[lost], -1, -2), R[lost], q[lost])
+                x_new[lost], P_new[lost], _ = kalman_update(
+                    x[lost], P[lost] * a[:, None, None], innov[lost], H[lost], R[lost])
+                self.inflations[r[lost]] += 1
             self.gated_run[r] = np.where(bad, self.gated_run[r] + 1, 0)
         self.x[r], self.P[r] = x_new, P_new
 
@@ -649,7 +665,7 @@ class SlipEKF:
         self._batch = _Batch([self.config], [prior])
         self._t_last = float(prior.t)
         self.stats = {"frames": 0, "synthetic_events": 0, "synthetic": [], "gated": 0,
-                      "recoveries": 0, "failures": [], "nis_resets": 0}
+                      "gate_inflations": 0, "recoveries": 0, "failures": [], "nis_resets": 0}
         self._nis: deque = deque(maxlen=self.config.divergence_window)
 
     def step(self, frame: Frame) -> GaussianEstimate:
@@ -674,16 +690,23 @@ class SlipEKF:
         if synthetic == "liftoff":
             b.z_lo[0] = np.nan  # nor at the next one
         self.stats["gated"] = int(b.gated[0])
+        self.stats["gate_inflations"] = int(b.inflations[0])
         self._check_divergence(b, good, frame)
         return GaussianEstimate(frame.t, b.x[0].copy(), b.P[0].copy(),
                                 phase="stance" if b.stance[0] else "flight")
 
     def _check_divergence(self, b, good: dict, frame: Frame) -> None:
         cfg = self.config
-        if not is_valid_gaussian(b.x[0], b.P[0]):  # restart from the last good, less confident
+        if not is_valid_gaussian(b.x[0], b.P[0]):
+            problem = "non-finite or indefinite estimate"
+        elif slip.outside_domain(b.x[0], b.stance[0], cfg.rho_r):
+            problem = "state outside the model's domain"
+        else:
+            problem = None
+        if problem is not None:  # restart from the last good, less confident
             b.restore(0, good, cfg.recovery_inflation)  # the frame is not applied
             self.stats["recoveries"] += 1
-            self.stats["failures"].append((frame.index, "non-finite or indefinite estimate"))
+            self.stats["failures"].append((frame.index, problem))
             self._nis.clear()
             return
         if cfg.divergence_nis is None or not np.isfinite(b.last_nis[0]):

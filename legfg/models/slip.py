@@ -354,3 +354,21 @@ def cartesian_velocity_height(x: np.ndarray, stance) -> tuple[np.ndarray, np.nda
     eye = np.broadcast_to(np.eye(4), Jf.shape)
     J = np.where(sel[..., None], Jf, eye)[..., 1:, :]
     return c, J
+
+
+# --------------------------------------------------------------------------------------------
+# The models' domain
+# --------------------------------------------------------------------------------------------
+def outside_domain(x: np.ndarray, stance, rho_r=1.0) -> np.ndarray:
+    """True where a state is outside the domain the models describe: in stance, a leg
+    below the horizontal (``|theta| >= pi/2``) or a leg length outside ``(0, 2 rho_r)``;
+    in flight, the body at or below the ground (``z <= 0``); anywhere, a non-finite
+    component.  An estimate there is a diverged one: the estimators treat it like a
+    non-finite estimate (re-initialisation from the last good one)."""
+    x = np.asarray(x, dtype=float)
+    stance = np.asarray(stance, dtype=bool)
+    with np.errstate(invalid="ignore"):
+        bad_st = (np.abs(x[..., 0]) >= 0.5 * math.pi) | (x[..., 2] <= 0) | (
+            x[..., 2] >= 2.0 * np.asarray(rho_r, dtype=float))
+        bad_fl = x[..., 2] <= 0
+    return np.where(stance, bad_st, bad_fl) | ~np.isfinite(x).all(axis=-1)

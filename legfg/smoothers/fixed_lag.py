@@ -44,8 +44,8 @@ class _Restarted(Exception):
 
 
 class _Diverged(RuntimeError):
-    """A non-finite estimate or an indefinite marginal covariance: handled like a gtsam
-    failure (restart from the last good estimate)."""
+    """A non-finite estimate, an indefinite marginal covariance or a state outside the
+    model's domain: handled like a gtsam failure (restart from the last good estimate)."""
 
 
 @dataclass
@@ -91,13 +91,22 @@ class FixedLagSmoother:
         ``divergence_window`` readings exceeds it, the smoother restarts from its last
         good estimate with the covariance times ``recovery_inflation``
         (``stats["nis_resets"]``).
+    recovery_inflation : covariance factor of a restart after a sustained inconsistency
+        or a rejected frame.
+    max_consecutive_rejections : a frame that fails again after the restart (a gtsam
+        failure, a non-finite or indefinite estimate, or -- when the builder has an
+        ``outside_domain(mean, update)`` method -- a state outside the model's domain) is
+        not applied: the smoother restarts from the last good estimate with the covariance
+        times ``recovery_inflation ** n`` (n consecutive rejections) and lists the frame in
+        ``stats["rejected_frames"]``.  More consecutive rejections than this raise
+        :class:`~legfg.errors.EstimatorFailure`.
     """
 
     def __init__(self, builder, lag: float, kind: str = "incremental", qr: bool = True,
                  relinearize_threshold: float = 1e-3, relinearize_skip: int = 1,
                  marginalize_every: float | None = None,
                  divergence_chi2: float | None = None, divergence_window: int = 20,
-                 recovery_inflation: float = 4.0):
+                 recovery_inflation: float = 4.0, max_consecutive_rejections: int = 20):
         if not (np.isfinite(lag) and lag > 0):
             raise InvalidParameterError(f"must be > 0, got {lag!r}", field="lag")
         if kind not in ("incremental", "batch"):
@@ -119,6 +128,11 @@ class FixedLagSmoother:
             raise InvalidParameterError("must be >= 1", field="recovery_inflation")
         self._div_chi2, self._div_window = divergence_chi2, int(divergence_window)
         self._inflation = float(recovery_inflation)
+        if not (isinstance(max_consecutive_rejections, (int, np.integer))
+                and max_consecutive_rejections >= 0):
+            raise InvalidParameterError("must be an integer >= 0",
+                                        field="max_consecutive_rejections")
+        self._max_rejected = int(max_consecutive_rejections)
         self._qr, self._thr, self._skip = qr, relinearize_threshold, relinearize_skip
         self.smoothed: dict[int, GaussianEstimate] = {}  # frame index -> lagged estimate
         self._stats: dict = {}
@@ -219,7 +233,8 @@ class FixedLagSmoother:
         self._stamp: dict[int, float] = {}
         self._cache: dict = {}
         self.smoothed = {}
-        self._stats = {"frames": 0, "recoveries": 0, "failures": []}
+        self._stats = {"frames": 0, "recoveries": 0, "failures": [], "rejected_frames": []}
+        self._rejected_run = 0
         self._residuals: deque = deque(maxlen=self._div_window)
         self._last = prior
         self._push(self.builder.reset(prior))
@@ -236,17 +251,38 @@ class FixedLagSmoother:
                 raise EstimatorFailure(f"gtsam failed before any estimate: {e}",
                                        index=frame.index) from e
             self._stats["failures"].append((frame.index, str(e).splitlines()[0][:200]))
-            try:
-                self._restart(self._last)
-                est = self._step(frame)
-            except _FAILURES as e2:
-                raise EstimatorFailure(f"gtsam failed again after re-initialising: {e2}",
-                                       index=frame.index) from e2
             self._stats["recoveries"] += 1
-        self._stats["frames"] += 1  # accepted frames (a rejected one raised above)
+            try:
+                self._restart(self._last)  # exactly the last good estimate: a gtsam failure
+                est = self._step(frame)  # is often the linearisation's, not the state's
+            except _FAILURES as e2:  # the frame itself is the trouble: it is not applied
+                self._reject(frame, e2)
+                return None
+        self._rejected_run = 0
+        self._stats["frames"] += 1  # accepted frames
         if est is not None:
             self._last = est
         return est
+
+    def _reject(self, frame: Frame, error: Exception) -> None:
+        """A frame that fails again after a restart is not applied: restart from the last
+        good estimate, less confident (the covariance times ``recovery_inflation`` to the
+        number of consecutive rejections: a state off by many sigmas is let go of
+        geometrically), and count it."""
+        self._stats["rejected_frames"].append((frame.index, str(error).splitlines()[0][:200]))
+        self._rejected_run += 1
+        if self._rejected_run > self._max_rejected:
+            raise EstimatorFailure(f"{self._rejected_run} consecutive frames failed after "
+                                   f"re-initialising; the last: {error}",
+                                   index=frame.index) from error
+        last = self._last
+        try:
+            self._restart(GaussianEstimate(
+                last.t, last.mean, self._inflation ** self._rejected_run * last.cov,
+                phase=last.phase))
+        except _FAILURES as e:
+            raise EstimatorFailure(f"cannot re-initialise from the last good estimate: {e}",
+                                   index=frame.index) from e
 
     def _restart(self, prior: GaussianEstimate) -> None:
         """A fresh gtsam smoother from ``prior`` (the last good estimate); pending lagged
@@ -284,6 +320,9 @@ class FixedLagSmoother:
             raise _Diverged("non-finite estimate")
         if not is_valid_gaussian(mean, cov):
             raise _Diverged("marginal covariance not positive definite")
+        outside = getattr(self.builder, "outside_domain", None)
+        if outside is not None and outside(mean, upd):
+            raise _Diverged("state outside the model's domain")
         return GaussianEstimate(frame.t, mean.copy(), cov.copy(), phase=upd.phase)
 
     def _check_residuals(self, readings: list) -> None:

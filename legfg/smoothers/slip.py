@@ -189,6 +189,14 @@ class SlipGraphBuilder:
         return {"synthetic_events": len(self.synthetic),
                 "synthetic": sorted(self.synthetic.items())}
 
+    def outside_domain(self, mean: np.ndarray, upd: GraphUpdate) -> bool:
+        """A diverged estimate of a state variable (see
+        :func:`legfg.models.slip.outside_domain`); a flight sample's ballistic prediction
+        is not checked (past a missed touchdown it may legitimately reach the ground)."""
+        if upd.predict is not None:
+            return False
+        return bool(slip.outside_domain(mean, upd.phase == "stance", self.cfg.rho_r))
+
     # -- builder protocol -----------------------------------------------------------------
     def reset(self, prior: GaussianEstimate, restart: bool = False) -> GraphUpdate:
         """The first variable and its prior; ``restart`` (a re-initialisation after a

@@ -6,7 +6,7 @@ from filterpy.kalman import KalmanFilter as FPKalmanFilter
 
 import legfg
 from legfg import Dataset, FrameTable, GaussianEstimate
-from legfg.filters.kalman import KalmanFilter, kalman_update
+from legfg.filters.kalman import KalmanFilter, consistent_inflation, kalman_update
 
 
 def test_linear_kf_equals_filterpy():
@@ -68,3 +68,25 @@ def test_spd_inverse_equals_numpy():
         A = rng.normal(size=(50, m, m))
         S = A @ np.swapaxes(A, 1, 2) + 1e-3 * np.eye(m)
         np.testing.assert_allclose(spd_inverse(S), np.linalg.inv(S), rtol=1e-8, atol=1e-10)
+
+
+def test_consistent_inflation_is_the_smallest_factor_passing_the_gate():
+    rng = np.random.default_rng(3)
+    n, m = 50, 3
+    A = rng.normal(size=(n, m, m))
+    HPHt = A @ np.swapaxes(A, 1, 2) * 0.01 + 1e-4 * np.eye(m)
+    R = np.eye(m) * 0.05 ** 2
+    innov = rng.normal(size=(n, m)) * rng.choice([0.05, 1.0, 30.0], size=(n, 1))
+    q = 11.34  # chi2(3) at 0.99
+    a = consistent_inflation(innov, HPHt, R, q)
+
+    def nis(f):
+        return np.einsum("ni,ni->n", innov, np.linalg.solve(
+            f[:, None, None] * HPHt + R, innov[..., None])[..., 0])
+
+    passing = nis(np.ones(n)) <= q
+    assert passing.any() and (~passing).any()
+    np.testing.assert_array_equal(a[passing], 1.0)
+    np.testing.assert_allclose(nis(a)[~passing], q, rtol=1e-6)  # exactly at the gate
+    assert (nis(a * (1 - 1e-4))[~passing] > q).all()  # and no smaller factor passes
+    assert (a >= 1).all()

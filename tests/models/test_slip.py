@@ -243,3 +243,16 @@ def test_linear_sensor_models():
     z, H = slip.state_measurement(X, slip.RSM)
     assert z.shape == (5, 2) and H.shape == (5, 2, 4)
     np.testing.assert_allclose(np.einsum("nij,nj->ni", H, X), z)
+
+
+def test_outside_domain_marks_impossible_states():
+    st = np.array([[0.1, 1.0, 0.9, -0.5],  # a plain stance state
+                   [1.6, 1.0, 0.9, -0.5],  # leg below the horizontal
+                   [0.1, 1.0, -0.1, 0.0],  # negative leg length
+                   [0.1, 1.0, 2.5, 0.0],  # longer than twice the rest length
+                   [0.1, np.nan, 0.9, 0.0]])
+    np.testing.assert_array_equal(slip.outside_domain(st, True, 1.0),
+                                  [False, True, True, True, True])
+    assert not slip.outside_domain(st[3], True, 1.5)  # relative to the rest length
+    fl = np.array([[0.0, 2.0, 1.0, 0.5], [0.0, 2.0, -0.01, -1.0]])
+    np.testing.assert_array_equal(slip.outside_domain(fl, False), [False, True])

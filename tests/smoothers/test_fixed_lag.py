@@ -7,6 +7,7 @@ from filterpy.kalman import KalmanFilter as FPKalmanFilter
 
 import legfg
 from legfg import Dataset, FrameTable, GaussianEstimate, InvalidParameterError
+from legfg.filters.kalman import KalmanFilter
 from legfg.smoothers import FixedLagSmoother, LinearGaussianBuilder
 
 
@@ -145,14 +146,65 @@ def test_gtsam_failure_is_recovered_and_reported():
     assert res.stats["recoveries"] == 1  # reported in the run result
 
 
-def test_repeated_gtsam_failure_is_a_typed_error():
+def test_a_frame_failing_again_after_the_restart_is_rejected_and_counted():
+    F, Q, H, R, ds, prior = toy(n=20)
+    sm = FixedLagSmoother(FailingOnce(F, Q, H, R, times=2), lag=100.0, qr=False)
+    res = legfg.run(sm, ds, prior)
+    assert [i for i, _ in sm.stats["rejected_frames"]] == [5]
+    assert 5 not in res.frame_index and res.frame_index.size == 19
+    assert np.isfinite(res.means()).all()
+    # the next frame starts from the last good estimate (frame 4), less confident: its
+    # estimate equals a Kalman filter's that skips frame 5 from an inflated frame-4 state
+    kf = KalmanFilter(F, Q, H, R)
+    kf.reset(prior)
+    for f in list(ds.frames)[:5]:
+        e4 = kf.step(f)
+    kf.reset(GaussianEstimate(e4.t, e4.mean, sm._inflation * e4.cov))
+    ref = kf.step(ds.frames[6])
+    got = res.estimates[list(res.frame_index).index(6)]
+    np.testing.assert_allclose(got.mean, ref.mean, atol=1e-6)
+    np.testing.assert_allclose(got.cov, ref.cov, atol=1e-6)
+
+
+def test_too_many_consecutive_rejections_are_a_typed_error():
     from legfg import EstimatorFailure
 
     F, Q, H, R, ds, prior = toy(n=20)
-    sm = FixedLagSmoother(FailingOnce(F, Q, H, R, times=2), lag=100.0, qr=False)
+    sm = FixedLagSmoother(FailingOnce(F, Q, H, R, times=100), lag=100.0, qr=False,
+                          max_consecutive_rejections=0)
     with pytest.raises(EstimatorFailure) as e:
         legfg.run(sm, ds, prior)
     assert e.value.index == 5
+    with pytest.raises(InvalidParameterError):
+        FixedLagSmoother(FailingOnce(F, Q, H, R), lag=1.0, max_consecutive_rejections=-1)
+
+
+class LeavingTheDomainOnce(LinearGaussianBuilder):
+    """Declares the estimate of frame 7 outside the model's domain, once."""
+
+    def __init__(self, *a):
+        super().__init__(*a)
+        self.flagged = False
+        self.frame = None
+
+    def add(self, frame, mean_of=None):
+        self.frame = frame.index
+        return super().add(frame, mean_of)
+
+    def outside_domain(self, mean, upd):
+        if self.frame == 7 and not self.flagged:
+            self.flagged = True
+            return True
+        return False
+
+
+def test_a_state_outside_the_domain_restarts_from_the_last_good_estimate():
+    F, Q, H, R, ds, prior = toy(n=20)
+    sm = FixedLagSmoother(LeavingTheDomainOnce(F, Q, H, R), lag=100.0)
+    res = legfg.run(sm, ds, prior)
+    assert sm.stats["recoveries"] == 1 and sm.stats["failures"][0] == (
+        7, "state outside the model's domain")
+    assert res.frame_index.size == 20 and not sm.stats["rejected_frames"]
 
 
 def test_non_finite_estimate_restarts_from_the_last_good_one(monkeypatch):
