@@ -145,7 +145,7 @@ def cam_predict(x: np.ndarray, dt, k, c=0.0, rho_r=1.0) -> tuple[np.ndarray, np.
     return out, J
 
 
-def aam_predict(x: np.ndarray, dt, k, c=0.0, rho_r=1.0) -> tuple[np.ndarray, np.ndarray]:
+def aam_predict(x: np.ndarray, dt, k, c=0.0, rho_r=1.0, params: bool = False):
     """Approximate analytic stance model (AAM), seed 000 eqs. (7)-(15), damped extension.
 
     The radial equation is linearised about the current state ``X0`` (first-order expansion of
@@ -164,7 +164,9 @@ def aam_predict(x: np.ndarray, dt, k, c=0.0, rho_r=1.0) -> tuple[np.ndarray, np.
     ``M = sqrt(A^2+B^2)``, ``phi = atan2(-B, A)`` (eq. (12), the atan2 form), written without the
     polar angle so the Jacobian is smooth.  Requires an underdamped leg, ``c^2 < 4 w0^2``.
 
-    Returns ``(X(dt), dX(dt)/dX0)`` with the Jacobian derived analytically by the chain rule.
+    Returns ``(X(dt), dX(dt)/dX0)`` with the Jacobian derived analytically by the chain rule;
+    with ``params=True`` also ``dX(dt)/d(k, c, rho_r)`` (shape ``(..., 4, 3)``), by the same
+    chain rule (for identifying the leg's parameters, seed 002).
     """
     x = np.asarray(x, dtype=float)
     scalar = x.ndim == 1 and all(np.ndim(v) == 0 for v in (dt, k, c, rho_r))
@@ -197,37 +199,57 @@ def aam_predict(x: np.ndarray, dt, k, c=0.0, rho_r=1.0) -> tuple[np.ndarray, np.
     N = E * (A * G1 - B * G2) + sig * A + wd * B
     integ = N / W
     th = th0 + (a - b * q) * t - b * integ
-    # partial derivatives with respect to (theta_dot0, rho0, rho_dot0), by the chain rule
-    cols = []
-    for i in (1, 2, 3):
-        e_r, e_rd = float(i == 2), float(i == 3)
-        p_i = r0**2 if i == 1 else (2 * r0 * thd0 if i == 2 else 0.0)
-        W_i = 6 * p * p_i / r0**4 - e_r * 12 * p**2 / r0**5
-        F_i = 8 * p * p_i / r0**3 - e_r * 12 * p**2 / r0**4
+
+    def column(p_i, r_i, rd_i, k_i, sig_i, rr_i):
+        """Derivative of (theta, theta_dot, rho, rho_dot) along one input direction, given
+        that direction's derivatives of p, rho0, rho_dot0, k, sigma and rho_r (Python 0.0
+        where they vanish: those terms are skipped)."""
+        W_i = k_i + 6 * p * p_i / r0**4
+        F_i = k_i * rho_r + 8 * p * p_i / r0**3
+        if r_i:
+            W_i = W_i - 12 * p**2 / r0**5
+            F_i = F_i - 12 * p**2 / r0**4
+        if rr_i:
+            F_i = F_i + k * rr_i
         q_i = (F_i - q * W_i) / W
-        A_i = e_r - q_i
-        wd_i = W_i / (2 * wd)
-        B_i = (e_rd + sig * A_i) / wd - B * wd_i / wd
+        A_i = r_i - q_i
+        wd_i = W_i / (2 * wd) if not sig_i else (W_i - 2 * sig * sig_i) / (2 * wd)
+        B_i = (rd_i + sig * A_i + sig_i * A) / wd - B * wd_i / wd
         C_i, S_i = -S * t * wd_i, C * t * wd_i
         rho_i = q_i + E * (A_i * C + A * C_i + B_i * S + B * S_i)
-        P1_i = wd_i * B + wd * B_i - sig * A_i
-        P2_i = wd_i * A + wd * A_i + sig * B_i
+        P1_i = wd_i * B + wd * B_i - sig * A_i - sig_i * A
+        P2_i = wd_i * A + wd * A_i + sig * B_i + sig_i * B
         rhod_i = E * (P1_i * C + P1 * C_i - P2_i * S - P2 * S_i)
-        a_i = 3 * p_i / r0**2 - e_r * 6 * p / r0**3
-        b_i = 2 * p_i / r0**3 - e_r * 6 * p / r0**4
+        G1_i = -sig * C_i + wd_i * S + wd * S_i - sig_i * C
+        G2_i = sig * S_i + wd_i * C + wd * C_i + sig_i * S
+        N_i = (E * (A_i * G1 + A * G1_i - B_i * G2 - B * G2_i) + sig * A_i + wd_i * B
+               + wd * B_i + sig_i * A)
+        if sig_i:  # E = exp(-sigma t)
+            E_i = -sig_i * t * E
+            rho_i = rho_i + E_i * (A * C + B * S)
+            rhod_i = rhod_i + E_i * (P1 * C - P2 * S)
+            N_i = N_i + E_i * (A * G1 - B * G2)
+        a_i = 3 * p_i / r0**2 - r_i * 6 * p / r0**3
+        b_i = 2 * p_i / r0**3 - r_i * 6 * p / r0**4
         thd_i = a_i - b_i * rho - b * rho_i
-        G1_i = -sig * C_i + wd_i * S + wd * S_i
-        G2_i = sig * S_i + wd_i * C + wd * C_i
-        N_i = E * (A_i * G1 + A * G1_i - B_i * G2 - B * G2_i) + sig * A_i + wd_i * B + wd * B_i
         I_i = (N_i - integ * W_i) / W
         th_i = t * (a_i - b_i * q - b * q_i) - b_i * integ - b * I_i
-        cols.append((th_i, thd_i, rho_i, rhod_i))
+        return th_i, thd_i, rho_i, rhod_i
+
+    # partial derivatives with respect to (theta_dot0, rho0, rho_dot0), then (k, c, rho_r)
+    cols = [column(r0**2, 0.0, 0.0, 0.0, 0.0, 0.0),
+            column(2 * r0 * thd0, 1.0, 0.0, 0.0, 0.0, 0.0),
+            column(0.0, 0.0, 1.0, 0.0, 0.0, 0.0)]
+    pcols = ([column(0.0, 0.0, 0.0, 1.0, 0.0, 0.0), column(0.0, 0.0, 0.0, 0.0, 0.5, 0.0),
+              column(0.0, 0.0, 0.0, 0.0, 0.0, 1.0)] if params else [])
     if scalar:
         out = np.array([th, thd, rho, rhod])
         J = np.array([[1.0, cols[0][0], cols[1][0], cols[2][0]],
                       [0.0, cols[0][1], cols[1][1], cols[2][1]],
                       [0.0, cols[0][2], cols[1][2], cols[2][2]],
                       [0.0, cols[0][3], cols[1][3], cols[2][3]]])
+        if params:
+            return out, J, np.array(pcols, dtype=float).T
         return out, J
     out = np.stack([th, thd, rho, rhod], axis=-1)
     J = np.zeros(out.shape + (4,))
@@ -235,6 +257,12 @@ def aam_predict(x: np.ndarray, dt, k, c=0.0, rho_r=1.0) -> tuple[np.ndarray, np.
     for j, col in enumerate(cols, start=1):
         for row in range(4):
             J[..., row, j] = col[row]
+    if params:
+        Jp = np.zeros(out.shape + (3,))
+        for j, col in enumerate(pcols):
+            for row in range(4):
+                Jp[..., row, j] = col[row]
+        return out, J, Jp
     return out, J
 
 

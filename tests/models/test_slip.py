@@ -41,6 +41,32 @@ def test_motion_model_jacobians(fn, c):
             np.testing.assert_allclose(J, Jn, atol=2e-7, rtol=1e-6)
 
 
+@pytest.mark.parametrize("zeta", [0.0, 0.05, 0.2])
+def test_aam_parameter_jacobian(zeta):
+    """d X(dt) / d(k, c, rho_r) against central differences, scalar and batched paths,
+    undamped and damped (damping ratio zeta = c / (2 sqrt k))."""
+    rng = np.random.default_rng(5)
+    pts = stance_points(rng)
+    for x in pts:
+        k = rng.uniform(25, 200)
+        c = 2 * zeta * math.sqrt(k)
+        for dt in (0.00313, 0.0313, 0.2):
+            out, J, Jp = slip.aam_predict(x, dt, k, c, 1.02, params=True)
+            np.testing.assert_array_equal(out, slip.aam_predict(x, dt, k, c, 1.02)[0])
+            np.testing.assert_array_equal(J, slip.aam_predict(x, dt, k, c, 1.02)[1])
+            Jn = numeric_jacobian(lambda v: slip.aam_predict(x, dt, v[0], v[1], v[2])[0],
+                                  np.array([k, c, 1.02]))
+            np.testing.assert_allclose(Jp, Jn, atol=2e-7, rtol=1e-6)
+    X = np.array(pts)
+    ks = rng.uniform(25, 200, len(pts))
+    _, Jb, Jpb = slip.aam_predict(X, 0.0313, ks, 2 * zeta * np.sqrt(ks), 1.02, params=True)
+    for i, x in enumerate(pts):
+        _, Ji, Jpi = slip.aam_predict(x, 0.0313, ks[i], 2 * zeta * math.sqrt(ks[i]), 1.02,
+                                      params=True)
+        np.testing.assert_allclose(Jb[i], Ji, rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(Jpb[i], Jpi, rtol=1e-12, atol=1e-14)
+
+
 def test_coordinate_and_sensor_jacobians():
     rng = np.random.default_rng(2)
     for x in stance_points(rng):
