@@ -20,19 +20,29 @@ MODELS = {"AAM": slip.aam_predict, "CAM": slip.cam_predict}
 def stance_factor(key_i: int, key_j: int, dt: float, k: float,
                   noise: gtsam.noiseModel.Base, model: str = "AAM", c: float = 0.0,
                   rho_r: float = 1.0, rho_lo: float | None = None,
-                  key_bias: int | None = None, T: float = 1.0) -> gtsam.CustomFactor:
+                  key_bias: int | None = None, T: float = 1.0,
+                  key_params: int | None = None) -> gtsam.CustomFactor:
     """Stance state ``[theta, theta_dot, rho, rho_dot]`` at ``key_i`` to ``key_j``.
 
     With ``key_bias``, a 4-vector variable ``b`` of model error per period ``T`` is added to
     the prediction: ``e = g(x_i, dt) + (dt / T) b - x_j`` (the model's error is a smooth
     function of the state, nearly constant over part of a stance; see
-    :func:`legfg.filters.slip_ekf.calibrate_model_error`)."""
+    :func:`legfg.filters.slip_ekf.calibrate_model_error`).
+
+    With ``key_params`` (AAM only), the leg's spring and damping constants are a variable
+    ``[log k, c]`` (see :func:`leg_parameters`) and the arguments ``k`` and ``c`` are not
+    used: the factor's keys are ``[key_i, key_j, (key_bias), key_params]``."""
     if model not in MODELS:
         raise InvalidParameterError(f"unknown stance model {model!r}", field="model")
     if not (np.isfinite(k) and k > 0):
         raise InvalidParameterError(f"must be > 0, got {k!r}", field="k")
     fn = MODELS[model]
     dt, rho_lo = float(dt), rho_r if rho_lo is None else rho_lo
+    if key_params is not None:
+        if model != "AAM":
+            raise InvalidParameterError("parameter variables need the AAM", field="model")
+        return _stance_with_params(key_i, key_j, dt, noise, rho_r, rho_lo, key_bias,
+                                   float(T), key_params)
 
     def residual(xs):
         x = xs[0]
@@ -50,3 +60,36 @@ def stance_factor(key_i: int, key_j: int, dt: float, k: float,
         return pred + s * xs[2] - xs[1], [F, _MINUS_I, S]
 
     return custom_factor(noise, [key_i, key_j, key_bias], residual_b)
+
+
+def leg_parameters(v: np.ndarray) -> tuple[float, float]:
+    """``(k, c)`` from a parameter variable ``[log k, c]``: the log keeps the spring
+    constant positive and makes a Gaussian on it a relative error (a 20 % miscalibration is
+    a sigma of ~0.18 on log k, whatever k)."""
+    return float(np.exp(v[0])), float(v[1])
+
+
+def _stance_with_params(key_i, key_j, dt, noise, rho_r, rho_lo, key_bias, T, key_params):
+    s = dt / T
+    S = s * np.eye(4)
+
+    def predict(xs):
+        x, par = xs[0], xs[-1]
+        k, c = leg_parameters(par)
+        pred, F, Jp = slip.aam_predict(x, dt, k, c, rho_r if x[3] < 0 else rho_lo,
+                                       params=True)
+        # d/d log k = k d/dk
+        return pred, F, np.column_stack([k * Jp[:, 0], Jp[:, 1]])
+
+    if key_bias is None:
+        def residual(xs):
+            pred, F, Jq = predict(xs)
+            return pred - xs[1], [F, _MINUS_I, Jq]
+
+        return custom_factor(noise, [key_i, key_j, key_params], residual)
+
+    def residual_b(xs):
+        pred, F, Jq = predict(xs)
+        return pred + s * xs[2] - xs[1], [F, _MINUS_I, S, Jq]
+
+    return custom_factor(noise, [key_i, key_j, key_bias, key_params], residual_b)

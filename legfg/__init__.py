@@ -10,7 +10,15 @@ from legfg.errors import (
     StoreError,
 )
 from legfg.runner import run
-from legfg.types import Dataset, Estimator, Frame, FrameTable, GaussianEstimate, RunResult
+from legfg.types import (
+    Dataset,
+    Estimator,
+    Frame,
+    FrameTable,
+    GaussianEstimate,
+    ParameterEstimate,
+    RunResult,
+)
 
 __version__ = "0.1.0"
 
@@ -22,6 +30,7 @@ __all__ = [
     "Frame",
     "FrameTable",
     "GaussianEstimate",
+    "ParameterEstimate",
     "InvalidDataError",
     "InvalidParameterError",
     "LegfgError",

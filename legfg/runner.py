@@ -1,12 +1,14 @@
-"""``legfg.run``: the only estimation loop."""
+"""``legfg.run``: the estimation loop; ``run_closed_loop``: the same loop when the data
+depend on the estimates (a controller acting on them)."""
 
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 
 import numpy as np
 
-from legfg.errors import InvalidDataError, InvalidParameterError
+from legfg.errors import InvalidDataError, InvalidParameterError, SimulationError
 from legfg.types import Dataset, Estimator, GaussianEstimate, RunResult
 from legfg.validation import Problem, frame_problem
 
@@ -50,26 +52,107 @@ def run(estimator: Estimator, dataset: Dataset, prior: GaussianEstimate | None =
     clock = time.perf_counter
     for i, frame in enumerate(frames):
         t0 = clock()
-        problem = frame_problem(frame, t_last) if check else None
-        if problem is None:
-            try:
-                est = estimator.step(frame)
-            except InvalidDataError as e:
-                if not skip:
-                    raise
-                problem = Problem(frame.index if e.index is None else e.index, e.field, e.detail)
+        est, problem = _feed(estimator, frame, t_last, check, skip)
         wall[i] = clock() - t0
         if problem is not None:
-            if not skip:
-                raise problem.error()
             skipped.append(problem)
             continue
         t_last = frame.t
         if est is not None:
             estimates.append(est)
             index.append(i)
+    return RunResult(estimates, np.asarray(index, dtype=int), wall,
+                     _stats(estimator, skipped if skip else None))
+
+
+def _feed(estimator: Estimator, frame, t_last: float, check: bool, skip: bool):
+    """One frame: ``(estimate or None, None)``, or ``(None, Problem)`` for a frame skipped
+    (``skip``); raises the frame's error otherwise."""
+    problem = frame_problem(frame, t_last) if check else None
+    if problem is None:
+        try:
+            return estimator.step(frame), None
+        except InvalidDataError as e:
+            if not skip:
+                raise
+            problem = Problem(frame.index if e.index is None else e.index, e.field, e.detail)
+    if not skip:
+        raise problem.error()
+    return None, problem
+
+
+def _stats(estimator: Estimator, skipped: list | None) -> dict:
     stats = dict(getattr(estimator, "stats", {}) or {})
-    if skip:
+    if skipped is not None:
         stats["skipped"] = [p.as_tuple() for p in skipped]
         stats["n_skipped"] = len(skipped)
-    return RunResult(estimates, np.asarray(index, dtype=int), wall, stats)
+    return stats
+
+
+@dataclass(frozen=True)
+class ClosedLoopResult:
+    """What :func:`run_closed_loop` returns: the run's estimates (as :func:`run`), the
+    control of each stride, the estimate the controller acted on before each stride, and
+    ``fell``: the stride at which the plant failed (the hopper fell, or the control could not
+    be executed), None if it completed."""
+
+    result: RunResult
+    controls: list[np.ndarray]
+    decisions: list[GaussianEstimate]
+    fell: int | None = None
+    fall_reason: str = ""
+
+
+def run_closed_loop(estimator: Estimator, plant, controller, prior: GaussianEstimate,
+                    n_strides: int, on_invalid: str = "raise") -> ClosedLoopResult:
+    """The closed loop: the data of a stride depend on the estimates before it.
+
+    For each stride ``n``: ``u = controller(estimate, n)`` from the latest estimate (the
+    prior, then the estimate after the previous stride's last frame), then the stride's
+    frames ``plant.stride(u)`` go to the estimator one by one, checked as in :func:`run`
+    (``on_invalid`` likewise).  A :class:`~legfg.errors.SimulationError` from the plant
+    ends the run (``fell``).  The controller's ``stats``, if any, are in
+    ``result.stats["controller"]``."""
+    if on_invalid not in ON_INVALID:
+        raise InvalidParameterError(f"must be one of {ON_INVALID}, got {on_invalid!r}",
+                                    field="on_invalid")
+    if not (isinstance(n_strides, (int, np.integer)) and n_strides >= 1):
+        raise InvalidParameterError(f"must be an integer >= 1, got {n_strides!r}",
+                                    field="n_strides")
+    skip = on_invalid == "skip"
+    estimator.reset(prior)
+    est = prior
+    estimates: list[GaussianEstimate] = []
+    index: list[int] = []
+    wall: list[float] = []
+    skipped: list[Problem] = []
+    controls, decisions = [], []
+    fell, reason = None, ""
+    t_last = float(prior.t) if np.isfinite(prior.t) else -np.inf
+    clock = time.perf_counter
+    for n in range(n_strides):
+        u = np.asarray(controller(est, n), dtype=float)
+        decisions.append(est)
+        try:
+            frames = plant.stride(u)
+        except SimulationError as e:
+            fell, reason = n, str(e)
+            break
+        controls.append(u)
+        for frame in frames:
+            t0 = clock()
+            new, problem = _feed(estimator, frame, t_last, True, skip)
+            wall.append(clock() - t0)
+            if problem is not None:
+                skipped.append(problem)
+                continue
+            t_last = frame.t
+            if new is not None:
+                est = new
+                estimates.append(new)
+                index.append(frame.index)
+    stats = _stats(estimator, skipped if skip else None)
+    if getattr(controller, "stats", None) is not None:
+        stats["controller"] = dict(controller.stats)
+    res = RunResult(estimates, np.asarray(index, dtype=int), np.asarray(wall), stats)
+    return ClosedLoopResult(res, controls, decisions, fell, reason)

@@ -19,10 +19,11 @@ from legfg.validation import FRAME_KINDS, Problem, event_order_problems, table_p
 
 #: Version of the pickled layout of these classes: caches of datasets key on it, so a
 #: changed class never unpickles a stale object.
-DATA_FORMAT = 2
+DATA_FORMAT = 3
 
 __all__ = ["DATA_FORMAT", "FRAME_KINDS", "Dataset", "Estimator", "Frame", "FrameTable",
-           "GaussianEstimate", "Problem", "RunResult", "check_event_order"]
+           "GaussianEstimate", "ParameterEstimate", "Problem", "RunResult",
+           "check_event_order"]
 
 
 @dataclass(frozen=True)
@@ -213,11 +214,29 @@ class Dataset:
 
 
 @dataclass(frozen=True)
+class ParameterEstimate:
+    """An estimate of model parameters (e.g. a leg's spring and damping constants,
+    ``names = ("k", "c")``): mean and marginal covariance, in the names' order."""
+
+    names: tuple[str, ...]
+    mean: np.ndarray
+    cov: np.ndarray
+
+    def __getitem__(self, name: str) -> float:
+        return float(self.mean[self.names.index(name)])
+
+    def std(self, name: str) -> float:
+        i = self.names.index(name)
+        return float(np.sqrt(self.cov[i, i]))
+
+
+@dataclass(frozen=True)
 class GaussianEstimate:
     """A Gaussian state estimate at time ``t``.
 
     ``phase`` names the chart of ``mean`` where a problem has several (SLIP: ``"stance"`` or
-    ``"flight"``); ``modes`` holds discrete mode probabilities where an estimator has them.
+    ``"flight"``); ``modes`` holds discrete mode probabilities where an estimator has them;
+    ``params`` the current estimate of model parameters where an estimator identifies them.
     """
 
     t: float
@@ -225,6 +244,7 @@ class GaussianEstimate:
     cov: np.ndarray
     modes: Mapping[str, np.ndarray] | None = None
     phase: str | None = None
+    params: ParameterEstimate | None = None
 
 
 @dataclass(frozen=True)

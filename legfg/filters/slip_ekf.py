@@ -619,6 +619,28 @@ def _chi2_quantile(p: np.ndarray, dof: int) -> np.ndarray:
 
 STANCE_ONLY = ("theta_dot", "rho", "rho_dot")  # channels only a stance sample carries
 
+#: a touchdown frame's optional control channels: the commanded touchdown angle and the
+#: leg's rest length from maximum compression to liftoff (a closed-loop controller's
+#: ``u``; see :mod:`legfg.problems.slip_params`)
+CONTROL_THETA_TD, CONTROL_RHO_LO = "u_theta_td", "u_rho_lo"
+
+
+def commanded_rest_length(frame: Frame) -> float | None:
+    """The rest length after maximum compression a touchdown frame commands (None if it
+    carries none); raises :class:`InvalidDataError` outside (0, 2)."""
+    if frame.kind != "touchdown" or CONTROL_RHO_LO not in frame.data:
+        return None
+    v = frame.data[CONTROL_RHO_LO]
+    try:
+        v = float(v)
+    except (TypeError, ValueError):
+        raise InvalidDataError(f"not a number: {v!r}", index=frame.index,
+                               field=CONTROL_RHO_LO) from None
+    if not (np.isfinite(v) and 0 < v < 2):
+        raise InvalidDataError(f"rest length outside (0, 2): {v!r}", index=frame.index,
+                               field=CONTROL_RHO_LO)
+    return v
+
 
 def interpret_frame(frame: Frame, stance: bool, sensor: str, t_last: float,
                     recover: bool = True) -> tuple[int, np.ndarray, str | None]:
@@ -674,6 +696,9 @@ class SlipEKF:
             raise InvalidDataError("step() before reset()", index=frame.index)
         kind, z, synthetic = interpret_frame(frame, bool(b.stance[0]), self.config.sensor,
                                              self._t_last, self.config.recover_events)
+        rho_lo = commanded_rest_length(frame)
+        if rho_lo is not None:  # this stride's command (a closed-loop controller's)
+            b.rho_lo[0] = rho_lo
         self._t_last = frame.t
         self.stats["frames"] += 1
         t = np.array([frame.t])

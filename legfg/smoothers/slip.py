@@ -45,6 +45,7 @@ from legfg.filters.slip_ekf import (
     TOUCHDOWN_SET,
     ModelErrorNoise,
     SlipEKFConfig,
+    commanded_rest_length,
     flight_from_anchor,
     interpret_frame,
     motion_model,
@@ -216,6 +217,8 @@ class SlipGraphBuilder:
         if not restart:
             self.bias_mean = [np.zeros(4), np.zeros(4)]
             self.synthetic = {}
+            c = self.cfg
+            self.rho_lo = c.rho_r if c.rho_lo is None else c.rho_lo  # until a command
         if self.model_error is not None and self.stance:
             f, v, st = self._new_biases(self.t, None)
             factors += f
@@ -226,6 +229,9 @@ class SlipGraphBuilder:
     def add(self, frame: Frame, mean_of) -> GraphUpdate:
         kind, z, synthetic = interpret_frame(frame, self.stance, self.cfg.sensor, self.t,
                                              self.cfg.recover_events)
+        rho_lo = commanded_rest_length(frame)
+        if rho_lo is not None:  # this stride's command (a closed-loop controller's)
+            self.rho_lo = rho_lo
         if synthetic is not None:  # by frame: a retried frame (after a restart) counts once
             self.synthetic[frame.index] = synthetic
         self._readings = []  # this frame's sensor-reading factors

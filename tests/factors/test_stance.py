@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 from legfg.errors import InvalidParameterError
-from legfg.factors.stance import stance_factor
-from legfg.keys import state_key
+from legfg.factors.stance import leg_parameters, stance_factor
+from legfg.keys import param_key, state_key
 from legfg.models import slip
 from tests.factors.conftest import check_jacobians, stance_points, values_of
 
@@ -42,6 +42,32 @@ def test_jacobians_with_a_model_error_variable(model):
         np.testing.assert_allclose(
             f.unwhitenedError(v) - plain.unwhitenedError(v),
             0.0313 / T * v.atVector(state_key(2)), rtol=1e-12, atol=1e-15)
+
+
+@pytest.mark.parametrize("bias", [False, True])
+def test_jacobians_with_a_parameter_variable(bias):
+    """[log k, c] as a variable: Jacobians against central differences (undamped and
+    damping ratios up to 0.2), and the same error as the fixed-parameter factor."""
+    rng = np.random.default_rng(3)
+    kb = state_key(2) if bias else None
+    for x in stance_points(rng):
+        k = rng.uniform(25, 200)
+        c = rng.choice([0.0, 0.1, 0.4]) * np.sqrt(k)
+        par = np.array([np.log(k), c])
+        f = stance_factor(state_key(0), state_key(1), 0.0313, 1.0, NOISE, key_bias=kb, T=0.01,
+                          key_params=param_key(0))
+        xs = [x, x + rng.normal(size=4) * 0.01] + ([rng.normal(size=4) * 1e-3] if bias else [])
+        v = values_of(*xs)
+        v.insert(param_key(0), par)
+        check_jacobians(f, v)
+        fixed = stance_factor(state_key(0), state_key(1), 0.0313, k, NOISE, c=c, key_bias=kb,
+                              T=0.01)
+        np.testing.assert_allclose(f.unwhitenedError(v), fixed.unwhitenedError(v), rtol=1e-12,
+                                   atol=1e-15)
+    assert leg_parameters(par) == pytest.approx((k, c))
+    with pytest.raises(InvalidParameterError):
+        stance_factor(state_key(0), state_key(1), 0.01, 1.0, NOISE, "CAM",
+                      key_params=param_key(0))
 
 
 def test_error_is_the_model_and_small_on_exact_data(truth_ds):
