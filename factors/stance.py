@@ -14,7 +14,8 @@ from legfg.factors.base import custom_factor
 from legfg.models import slip
 
 _MINUS_I = -np.eye(4)
-MODELS = {"AAM": slip.aam_predict, "CAM": slip.cam_predict}
+MODELS = {"AAM": slip.aam_predict, "CAM": slip.cam_predict, "RK4": slip.rk4_predict}
+PARAM_MODELS = ("AAM", "RK4")  # with a parameter Jacobian
 
 
 def stance_factor(key_i: int, key_j: int, dt: float, k: float,
@@ -29,9 +30,10 @@ def stance_factor(key_i: int, key_j: int, dt: float, k: float,
     function of the state, nearly constant over part of a stance; see
     :func:`legfg.filters.slip_ekf.calibrate_model_error`).
 
-    With ``key_params`` (AAM only), the leg's spring and damping constants are a variable
-    ``[log k, c]`` (see :func:`leg_parameters`) and the arguments ``k`` and ``c`` are not
-    used: the factor's keys are ``[key_i, key_j, (key_bias), key_params]``."""
+    With ``key_params`` (AAM or RK4), the leg's spring and damping constants are a variable
+    ``[log k, c]`` (see :func:`leg_parameters`); the argument ``c`` is not used and ``k``
+    only as the nominal value (RK4 fixes its sub-step count from it): the factor's keys
+    are ``[key_i, key_j, (key_bias), key_params]``."""
     if model not in MODELS:
         raise InvalidParameterError(f"unknown stance model {model!r}", field="model")
     if not (np.isfinite(k) and k > 0):
@@ -39,10 +41,11 @@ def stance_factor(key_i: int, key_j: int, dt: float, k: float,
     fn = MODELS[model]
     dt, rho_lo = float(dt), rho_r if rho_lo is None else rho_lo
     if key_params is not None:
-        if model != "AAM":
-            raise InvalidParameterError("parameter variables need the AAM", field="model")
-        return _stance_with_params(key_i, key_j, dt, noise, rho_r, rho_lo, key_bias,
-                                   float(T), key_params)
+        if model not in PARAM_MODELS:
+            raise InvalidParameterError(f"parameter variables need one of {PARAM_MODELS}",
+                                        field="model")
+        return _stance_with_params(fn, key_i, key_j, dt, noise, rho_r, rho_lo, key_bias,
+                                   float(T), key_params, float(k))
 
     def residual(xs):
         x = xs[0]
@@ -69,15 +72,19 @@ def leg_parameters(v: np.ndarray) -> tuple[float, float]:
     return float(np.exp(v[0])), float(v[1])
 
 
-def _stance_with_params(key_i, key_j, dt, noise, rho_r, rho_lo, key_bias, T, key_params):
+def _stance_with_params(fn, key_i, key_j, dt, noise, rho_r, rho_lo, key_bias, T, key_params,
+                        k_nom):
     s = dt / T
     S = s * np.eye(4)
+
+    # RK4: a sub-step count fixed from the nominal k (with headroom), so the map is smooth
+    # in the estimated k
+    kw = {} if fn is not slip.rk4_predict else {"substeps": slip.rk4_substeps(dt, 1.5 * k_nom)}
 
     def predict(xs):
         x, par = xs[0], xs[-1]
         k, c = leg_parameters(par)
-        pred, F, Jp = slip.aam_predict(x, dt, k, c, rho_r if x[3] < 0 else rho_lo,
-                                       params=True)
+        pred, F, Jp = fn(x, dt, k, c, rho_r if x[3] < 0 else rho_lo, params=True, **kw)
         # d/d log k = k d/dk
         return pred, F, np.column_stack([k * Jp[:, 0], Jp[:, 1]])
 

@@ -41,7 +41,10 @@ from legfg.linalg import is_valid_gaussian
 from legfg.models import slip
 from legfg.types import FRAME_KINDS, Dataset, Frame, GaussianEstimate
 
-MOTIONS = ("CAM", "AAM")
+MOTIONS = ("CAM", "AAM")  # seed 000's stance models (the Table I pairs)
+#: every stance model by name: seed 000's, and RK4, the exact dynamics integrated
+#: numerically (:func:`legfg.models.slip.rk4_predict`)
+STANCE_MODELS = {"CAM": slip.cam_predict, "AAM": slip.aam_predict, "RK4": slip.rk4_predict}
 SENSORS = ("OSM", "RSM", "ESM", "ESMt")
 #: measurement channel order of the packed frame arrays
 CHANNELS = slip.STANCE_NAMES + ("t_flight",)
@@ -55,7 +58,8 @@ Q_FLOOR = 1e-12
 class SlipEKFConfig:
     """EKF configuration.
 
-    motion : "CAM" or "AAM".  sensor : "OSM", "RSM", "ESM" or "ESMt".
+    motion : "CAM", "AAM" or "RK4" (see ``STANCE_MODELS``).
+    sensor : "OSM", "RSM", "ESM" or "ESMt".
     k, c, rho_r : the model's spring constant, damping and rest length (dimensionless).
     T : nominal sampling period that ``Q`` refers to.
     Q : 4x4 stance process-noise covariance per period T (see :func:`calibrate_process_noise`).
@@ -113,7 +117,7 @@ class SlipEKFConfig:
                 continue
             if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
                 raise InvalidParameterError(f"must be a number, got {v!r}", field=name)
-        if self.motion not in MOTIONS:
+        if self.motion not in STANCE_MODELS:
             raise InvalidParameterError(f"unknown motion model {self.motion!r}", field="motion")
         if self.sensor not in SENSORS:
             raise InvalidParameterError(f"unknown sensor suite {self.sensor!r}", field="sensor")
@@ -160,8 +164,8 @@ def rest_length(x: np.ndarray, rho_r, rho_lo) -> np.ndarray:
 
 
 def motion_model(motion: str):
-    """The stance prediction function of a motion model name ("AAM" or "CAM")."""
-    return slip.aam_predict if motion == "AAM" else slip.cam_predict
+    """The stance prediction function of a motion model name (see ``STANCE_MODELS``)."""
+    return STANCE_MODELS[motion]
 
 
 def _stance_ids(truth: dict) -> np.ndarray:

@@ -145,6 +145,130 @@ def cam_predict(x: np.ndarray, dt, k, c=0.0, rho_r=1.0) -> tuple[np.ndarray, np.
     return out, J
 
 
+def _stance_param_jacobian(x: np.ndarray, k, rho_r) -> np.ndarray:
+    """``d x_dot / d (k, c, rho_r)`` of :func:`stance_dynamics`, shape ``(..., 4, 3)``."""
+    x = np.asarray(x, dtype=float)
+    B = np.zeros(x.shape + (3,))
+    B[..., 3, 0] = -(x[..., 2] - rho_r)
+    B[..., 3, 1] = -x[..., 3]
+    B[..., 3, 2] = k
+    return B
+
+
+RK4_MAX_STEP = 0.15  # largest sqrt(k) * h of one RK4 sub-step (phase advance, radians)
+
+
+def rk4_substeps(dt, k) -> int:
+    """The number of RK4 sub-steps :func:`rk4_predict` takes over ``dt`` at spring ``k``."""
+    return max(1, int(np.ceil(np.max(np.sqrt(np.asarray(k, dtype=float))
+                                      * np.abs(np.asarray(dt, dtype=float))) / RK4_MAX_STEP)))
+
+
+def rk4_predict(x: np.ndarray, dt, k, c=0.0, rho_r=1.0, params: bool = False,
+                substeps: int | None = None):
+    """The exact stance dynamics (:func:`stance_dynamics`) integrated by classical
+    Runge-Kutta over ``dt``, in equal sub-steps of at most ``RK4_MAX_STEP / sqrt(k)``
+    (relative error ~1e-7 per sub-step): a stance model without the AAM's approximations
+    (constant angular momentum, ``cos(theta) ~ 1``, linearised ``p^2 / rho^3``), for
+    identifying the leg's parameters without the model's bias.  The rest length is the one
+    given for the whole interval, as for the AAM.
+
+    Returns ``(X(dt), dX(dt)/dX0)``, and with ``params=True`` also ``dX(dt)/d(k, c,
+    rho_r)``: the exact derivatives of the discrete map (chain rule through the stages).
+    ``substeps`` fixes the number of sub-steps (default :func:`rk4_substeps`, which depends
+    on ``k``: a caller estimating ``k`` fixes it, so that the map is smooth in ``k``).
+    """
+    x = np.asarray(x, dtype=float)
+    dt_arr = np.asarray(dt, dtype=float)
+    n = rk4_substeps(dt, k) if substeps is None else int(substeps)
+    if n < 1:
+        raise ValueError(f"substeps must be >= 1, got {substeps!r}")
+    if x.ndim == 1 and all(np.ndim(v) == 0 for v in (dt, k, c, rho_r)):
+        return _rk4_one(x, float(dt) / n, n, float(k), float(c), float(rho_r), params)
+    h = (dt_arr / n)[..., None, None]
+    shape = np.broadcast_shapes(x.shape[:-1], np.shape(dt), np.shape(k), np.shape(c),
+                                np.shape(rho_r))
+    x = np.broadcast_to(x, shape + (4,)).copy()
+    eye = np.broadcast_to(np.eye(4), shape + (4, 4))
+    J = eye.copy()
+    Jp = np.zeros(shape + (4, 3))
+    hv = h[..., 0]
+
+    def f(y):
+        return stance_dynamics(y, k, c, rho_r)
+
+    for _ in range(n):
+        k1, A1 = f(x)
+        x2 = x + 0.5 * hv * k1
+        k2, A2 = f(x2)
+        x3 = x + 0.5 * hv * k2
+        k3, A3 = f(x3)
+        x4 = x + hv * k3
+        k4, A4 = f(x4)
+        S1 = A1
+        S2 = A2 @ (eye + 0.5 * h * S1)
+        S3 = A3 @ (eye + 0.5 * h * S2)
+        S4 = A4 @ (eye + h * S3)
+        step = eye + (h / 6.0) * (S1 + 2 * S2 + 2 * S3 + S4)
+        if params:
+            P1 = _stance_param_jacobian(x, k, rho_r)
+            P2 = _stance_param_jacobian(x2, k, rho_r) + A2 @ (0.5 * h * P1)
+            P3 = _stance_param_jacobian(x3, k, rho_r) + A3 @ (0.5 * h * P2)
+            P4 = _stance_param_jacobian(x4, k, rho_r) + A4 @ (h * P3)
+            Jp = step @ Jp + (h / 6.0) * (P1 + 2 * P2 + 2 * P3 + P4)
+        J = step @ J
+        x = x + (hv / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+    return (x, J, Jp) if params else (x, J)
+
+
+def _rk4_one(x, h, n, k, c, rr, params):
+    """:func:`rk4_predict` for one state (plain floats for the vector field, 4x4 numpy
+    products for the Jacobians; about 15x faster than the batched path on one state)."""
+    sin, cos = math.sin, math.cos
+
+    def f(y):
+        th, thd, r, rd = y
+        s, co = sin(th), cos(th)
+        xd = np.array([thd, (-2.0 * rd * thd + s) / r, rd,
+                       r * thd * thd - co - k * (r - rr) - c * rd])
+        A = np.array([[0.0, 1.0, 0.0, 0.0],
+                      [co / r, -2.0 * rd / r, (2.0 * rd * thd - s) / r**2, -2.0 * thd / r],
+                      [0.0, 0.0, 0.0, 1.0],
+                      [s, 2.0 * r * thd, thd * thd - k, -c]])
+        return xd, A
+
+    def B(y):
+        out = np.zeros((4, 3))
+        out[3] = (rr - y[2], -y[3], k)
+        return out
+
+    eye = np.eye(4)
+    x = np.array(x, dtype=float)
+    J = eye.copy()
+    Jp = np.zeros((4, 3))
+    for _ in range(n):
+        k1, A1 = f(x)
+        x2 = x + 0.5 * h * k1
+        k2, A2 = f(x2)
+        x3 = x + 0.5 * h * k2
+        k3, A3 = f(x3)
+        x4 = x + h * k3
+        k4, A4 = f(x4)
+        S2 = A2 @ (eye + 0.5 * h * A1)
+        S3 = A3 @ (eye + 0.5 * h * S2)
+        S4 = A4 @ (eye + h * S3)
+        step = eye + (h / 6.0) * (A1 + 2 * S2 + 2 * S3 + S4)
+        if params:
+            P1 = B(x)
+            P2 = B(x2) + A2 @ (0.5 * h * P1)
+            P3 = B(x3) + A3 @ (0.5 * h * P2)
+            P4 = B(x4) + A4 @ (h * P3)
+            Jp = step @ Jp + (h / 6.0) * (P1 + 2 * P2 + 2 * P3 + P4)
+        J = step @ J
+        x = x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+    return (x, J, Jp) if params else (x, J)
+
+
 def aam_predict(x: np.ndarray, dt, k, c=0.0, rho_r=1.0, params: bool = False):
     """Approximate analytic stance model (AAM), seed 000 eqs. (7)-(15), damped extension.
 

@@ -9,6 +9,10 @@ The problem-specific part is a *graph builder* with two methods:
   none); ``mean_of(key)`` gives the current estimate of a variable in the window, for
   initial values.
 
+A builder with model-parameter variables also has ``param_key()`` (the current one, or None)
+and ``param_estimate(mean, cov) -> ParameterEstimate``: every estimate then carries the
+parameters' marginal (``GaussianEstimate.params``).
+
 A :class:`GraphUpdate` also names the variable whose estimate ``step`` returns (``key``) and
 may carry ``predict``, a function mapping that variable's (mean, covariance) to the frame's
 estimate when the frame adds no variable of its own (a flight sample bridged by one ballistic
@@ -323,7 +327,21 @@ class FixedLagSmoother:
         outside = getattr(self.builder, "outside_domain", None)
         if outside is not None and outside(mean, upd):
             raise _Diverged("state outside the model's domain")
-        return GaussianEstimate(frame.t, mean.copy(), cov.copy(), phase=upd.phase)
+        return GaussianEstimate(frame.t, mean.copy(), cov.copy(), phase=upd.phase,
+                                params=self._params())
+
+    def _params(self):
+        """The builder's model-parameter estimate, if it has parameter variables: the
+        marginal of its current one (``builder.param_key()``), converted by
+        ``builder.param_estimate(mean, cov)``."""
+        key_of = getattr(self.builder, "param_key", None)
+        key = key_of() if key_of is not None else None
+        if key is None:
+            return None
+        mean, cov = self._estimate(key)
+        if not is_valid_gaussian(mean, cov):
+            raise _Diverged("parameter marginal not finite or not positive definite")
+        return self.builder.param_estimate(mean, cov)
 
     def _check_residuals(self, readings: list) -> None:
         """The sustained-inconsistency check (see ``divergence_chi2``)."""

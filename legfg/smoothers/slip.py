@@ -27,6 +27,8 @@ Factors per frame, on the same channels as :class:`legfg.filters.slip_ekf.SlipEK
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import gtsam
 import numpy as np
 
@@ -34,7 +36,7 @@ from legfg.errors import InvalidParameterError
 from legfg.factors.events import liftoff_factor, touchdown_factor
 from legfg.factors.flight import flight_factor
 from legfg.factors.measurement import state_factor, time_of_flight_factor
-from legfg.factors.stance import stance_factor
+from legfg.factors.stance import PARAM_MODELS, leg_parameters, stance_factor
 from legfg.filters.slip_ekf import (
     _LO,
     _SAMPLE,
@@ -51,10 +53,10 @@ from legfg.filters.slip_ekf import (
     motion_model,
     rest_length,
 )
-from legfg.keys import model_error_key, state_key
+from legfg.keys import model_error_key, param_key, state_key
 from legfg.models import slip
 from legfg.smoothers.fixed_lag import FixedLagSmoother, GraphUpdate
-from legfg.types import Frame, GaussianEstimate
+from legfg.types import Frame, GaussianEstimate, ParameterEstimate
 
 CHART_SIGMA = 1e-7  # the incremental smoother's event constraint: a tight Gaussian
 
@@ -76,6 +78,63 @@ def _diag(sig: np.ndarray) -> gtsam.noiseModel.Base:
     return gtsam.noiseModel.Diagonal.Sigmas(np.asarray(sig, dtype=float))
 
 
+@dataclass(frozen=True)
+class LegParamsModel:
+    """The leg-parameter variables of seed 002's identification: ``[log k, c]`` (spring
+    and damping constants; the log keeps k > 0 and makes its sigma relative), one per
+    stride, shared by every stance factor of the stride and tied stride to stride by a
+    random walk, so they follow a slow drift and stay alive however long the run.
+
+    k, c : the nominal values (the prior's mean).
+    sigma_log_k : prior sigma of log k (0.25: a 20 % miscalibration is 0.8 sigma).
+    sigma_c : prior sigma of c; default ``max(0.25 c, 0.1 sqrt(k))`` (a quarter of the
+        nominal, at least 5 % of critical damping, so an undamped nominal can learn some).
+    walk_log_k, walk_c : random-walk sigma per stride (default 0.5 % of k, and 0.5 % of
+        critical damping ``2 sqrt(k)``): the drift the smoother can follow.
+    """
+
+    k: float
+    c: float
+    sigma_log_k: float = 0.25
+    sigma_c: float | None = None
+    walk_log_k: float = 0.005
+    walk_c: float | None = None
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.k) and self.k > 0):
+            raise InvalidParameterError(f"must be > 0, got {self.k!r}", field="k")
+        if not (np.isfinite(self.c) and 0 <= self.c < 2 * np.sqrt(self.k)):
+            raise InvalidParameterError(f"must be in [0, 2 sqrt(k)), got {self.c!r}",
+                                        field="c")
+        for name in ("sigma_log_k", "sigma_c", "walk_log_k", "walk_c"):
+            v = getattr(self, name)
+            if v is not None and not (np.isfinite(v) and v > 0):
+                raise InvalidParameterError(f"must be > 0, got {v!r}", field=name)
+
+    @property
+    def mean(self) -> np.ndarray:
+        return np.array([np.log(self.k), self.c])
+
+    @property
+    def prior_cov(self) -> np.ndarray:
+        sc = self.sigma_c if self.sigma_c is not None else max(0.25 * self.c,
+                                                               0.1 * np.sqrt(self.k))
+        return np.diag([self.sigma_log_k**2, sc**2])
+
+    @property
+    def walk_cov(self) -> np.ndarray:
+        wc = self.walk_c if self.walk_c is not None else 0.005 * 2 * np.sqrt(self.k)
+        return np.diag([self.walk_log_k**2, wc**2])
+
+    @staticmethod
+    def estimate(mean: np.ndarray, cov: np.ndarray) -> ParameterEstimate:
+        """``(k, c)`` and their covariance from the variable's ``[log k, c]`` marginal
+        (``k = exp(log k)``, covariance by the Jacobian ``diag(k, 1)``)."""
+        k, c = leg_parameters(mean)
+        J = np.diag([k, 1.0])
+        return ParameterEstimate(("k", "c"), np.array([k, c]), J @ cov @ J.T)
+
+
 class SlipGraphBuilder:
     """Turns a SLIP frame stream into variables and factors (see the module docstring).
 
@@ -85,8 +144,15 @@ class SlipGraphBuilder:
 
     def __init__(self, config: SlipEKFConfig, model_error: ModelErrorNoise | None = None,
                  lag: float = np.inf, robust: tuple[str, float] | None = None,
-                 hard_events: bool = False):
+                 hard_events: bool = False, leg_params: LegParamsModel | None = None):
         self.cfg = config
+        if leg_params is not None and config.motion not in PARAM_MODELS:
+            raise InvalidParameterError(f"leg-parameter variables need a stance model with "
+                                        f"a parameter Jacobian {PARAM_MODELS}",
+                                        field="leg_params")
+        self.leg_params = leg_params
+        self.param, self.np_, self.param_t = None, -1, -np.inf
+        self.param_mean = None if leg_params is None else leg_params.mean
         self.sig = np.array([config.sigma[ch] for ch in CHANNELS])
         self.rho_lo = config.rho_r if config.rho_lo is None else config.rho_lo
         self.model = motion_model(config.motion)
@@ -130,6 +196,33 @@ class SlipGraphBuilder:
         self.bias, self.bias_t = keys, t
         return factors, values, stamps
 
+    # -- leg-parameter variables ----------------------------------------------------------
+    def _new_params(self, t: float, mean_of) -> tuple[list, dict, dict]:
+        """The next stride's leg-parameter variable: a random walk from the previous one
+        while it is in the window, else the prior (at the last mean after a restart)."""
+        lp = self.leg_params
+        self.np_ += 1
+        kp = param_key(self.np_)
+        old = self.param
+        if old is not None and self.param_t > t - 0.9 * self.lag:
+            mean = mean_of(old)
+            f = gtsam.BetweenFactorVector(old, kp, np.zeros(2),
+                                          gtsam.noiseModel.Gaussian.Covariance(lp.walk_cov))
+        else:
+            mean = self.param_mean
+            f = gtsam.PriorFactorVector(kp, mean,
+                                        gtsam.noiseModel.Gaussian.Covariance(lp.prior_cov))
+        self.param, self.param_t = kp, t
+        return [f], {kp: mean}, {kp: t}
+
+    def param_key(self) -> int | None:
+        """The current leg-parameter variable (None without ``leg_params``)."""
+        return self.param
+
+    def param_estimate(self, mean: np.ndarray, cov: np.ndarray) -> ParameterEstimate:
+        self.param_mean = np.asarray(mean, dtype=float).copy()
+        return LegParamsModel.estimate(mean, cov)
+
     # -- helpers --------------------------------------------------------------------------
     def _robust(self, noise: gtsam.noiseModel.Base) -> gtsam.noiseModel.Base:
         """``noise`` wrapped in the configured M-estimator (sensor readings only)."""
@@ -168,21 +261,27 @@ class SlipGraphBuilder:
         x0 = mean_of(ki)
         kj = self._new_key()
         c = self.cfg
-        guess, _ = self.model(x0, dt, c.k, c.c, float(rest_length(x0, c.rho_r, self.rho_lo)))
+        k, cc, kp, stamps = c.k, c.c, None, {}
+        if self.leg_params is not None:  # the stride's parameter variable, kept in the window
+            kp = self.param
+            k, cc = leg_parameters(mean_of(kp))
+            self.param_t = t
+            stamps[kp] = t
+        guess, _ = self.model(x0, dt, k, cc, float(rest_length(x0, c.rho_r, self.rho_lo)))
         if self.model_error is None:
             f = stance_factor(ki, kj, dt, c.k, self._q(dt), c.motion, c.c, c.rho_r,
-                              self.rho_lo)
-            return kj, [f], guess, {}
+                              self.rho_lo, key_params=kp)
+            return kj, [f], guess, stamps
         h = int(x0[3] >= 0)
         kb = self.bias[h]
         # remembered for the next stance in case this variable has left the window by then
         self.bias_mean[h] = mean_of(kb)
         guess = guess + (dt / c.T) * self.bias_mean[h]
         f = stance_factor(ki, kj, dt, c.k, self._q(dt), c.motion, c.c, c.rho_r, self.rho_lo,
-                          key_bias=kb, T=c.T)
+                          key_bias=kb, T=c.T, key_params=kp)
         # both halves' variables stay in the window while the stance lasts
         self.bias_t = t
-        return kj, [f], guess, {b: t for b in self.bias}
+        return kj, [f], guess, {**stamps, **{b: t for b in self.bias}}
 
     def stats(self) -> dict:
         """Counts for the run result: events made from samples (see
@@ -221,6 +320,14 @@ class SlipGraphBuilder:
             self.rho_lo = c.rho_r if c.rho_lo is None else c.rho_lo  # until a command
         if self.model_error is not None and self.stance:
             f, v, st = self._new_biases(self.t, None)
+            factors += f
+            values.update(v)
+            stamps.update(st)
+        if self.leg_params is not None:
+            if not restart:
+                self.param_mean = self.leg_params.mean
+            self.param, self.param_t = None, -np.inf
+            f, v, st = self._new_params(self.t, None)
             factors += f
             values.update(v)
             stamps.update(st)
@@ -288,6 +395,11 @@ class SlipGraphBuilder:
             factors += f
             values.update(v)
             stamps.update(st)
+        if self.leg_params is not None:
+            f, v, st = self._new_params(t, mean_of)
+            factors += f
+            values.update(v)
+            stamps.update(st)
         self.key, self.t, self.stance = ks, t, True
         reanchor = (self.key_lo, kf, lambda t_frame: self._flight_predict(t_frame, t))
         # a touchdown made from a stance sample is that sample's estimate too
@@ -298,7 +410,8 @@ class SlipGraphBuilder:
 
 def slip_smoother(config: SlipEKFConfig, lag: float, kind: str = "incremental",
                   model_error: ModelErrorNoise | None = None,
-                  robust: tuple[str, float] | None = None, **kwargs) -> FixedLagSmoother:
+                  robust: tuple[str, float] | None = None,
+                  leg_params: LegParamsModel | None = None, **kwargs) -> FixedLagSmoother:
     """The SLIP fixed-lag smoother: :class:`SlipGraphBuilder` in a
     :class:`~legfg.smoothers.fixed_lag.FixedLagSmoother` with lag ``lag`` (dimensionless
     time; e.g. one stride period).  With ``model_error`` (see
@@ -306,6 +419,9 @@ def slip_smoother(config: SlipEKFConfig, lag: float, kind: str = "incremental",
     variable per stance half instead of white noise alone.  ``robust=("huber", 1.345)``
     (or ``"cauchy"``) wraps every sensor reading's noise in that M-estimator (gtsam
     ``noiseModel.Robust``): outliers are down-weighted instead of trusted.
+    ``leg_params`` (a :class:`LegParamsModel`): the leg's spring and damping constants are
+    variables estimated with the state (seed 002); every estimate then carries ``params``
+    (their marginal), and ``config.k``/``config.c`` are not used by the stance model.
 
     Variables leave the window in blocks of a quarter lag by default
     (``marginalize_every``, see :class:`~legfg.smoothers.fixed_lag.FixedLagSmoother`): at
@@ -317,5 +433,6 @@ def slip_smoother(config: SlipEKFConfig, lag: float, kind: str = "incremental",
                                     "1e-7-sigma) need QR factorisation: Cholesky fails on "
                                     "them", field="qr")
     kwargs.setdefault("marginalize_every", lag / 4)
-    builder = SlipGraphBuilder(config, model_error, lag, robust, hard_events=kind == "batch")
+    builder = SlipGraphBuilder(config, model_error, lag, robust, hard_events=kind == "batch",
+                               leg_params=leg_params)
     return FixedLagSmoother(builder, lag, kind, **kwargs)

@@ -44,8 +44,9 @@ def test_jacobians_with_a_model_error_variable(model):
             0.0313 / T * v.atVector(state_key(2)), rtol=1e-12, atol=1e-15)
 
 
+@pytest.mark.parametrize("model", ["AAM", "RK4"])
 @pytest.mark.parametrize("bias", [False, True])
-def test_jacobians_with_a_parameter_variable(bias):
+def test_jacobians_with_a_parameter_variable(model, bias):
     """[log k, c] as a variable: Jacobians against central differences (undamped and
     damping ratios up to 0.2), and the same error as the fixed-parameter factor."""
     rng = np.random.default_rng(3)
@@ -54,16 +55,17 @@ def test_jacobians_with_a_parameter_variable(bias):
         k = rng.uniform(25, 200)
         c = rng.choice([0.0, 0.1, 0.4]) * np.sqrt(k)
         par = np.array([np.log(k), c])
-        f = stance_factor(state_key(0), state_key(1), 0.0313, 1.0, NOISE, key_bias=kb, T=0.01,
-                          key_params=param_key(0))
+        f = stance_factor(state_key(0), state_key(1), 0.0313, k, NOISE, model, key_bias=kb,
+                          T=0.01, key_params=param_key(0))
         xs = [x, x + rng.normal(size=4) * 0.01] + ([rng.normal(size=4) * 1e-3] if bias else [])
         v = values_of(*xs)
         v.insert(param_key(0), par)
         check_jacobians(f, v)
-        fixed = stance_factor(state_key(0), state_key(1), 0.0313, k, NOISE, c=c, key_bias=kb,
-                              T=0.01)
+        fixed = stance_factor(state_key(0), state_key(1), 0.0313, k, NOISE, model, c=c,
+                              key_bias=kb, T=0.01)
+        # (RK4: the parameter factor takes more sub-steps, for headroom in k)
         np.testing.assert_allclose(f.unwhitenedError(v), fixed.unwhitenedError(v), rtol=1e-12,
-                                   atol=1e-15)
+                                   atol=1e-15 if model == "AAM" else 2e-5)
     assert leg_parameters(par) == pytest.approx((k, c))
     with pytest.raises(InvalidParameterError):
         stance_factor(state_key(0), state_key(1), 0.01, 1.0, NOISE, "CAM",

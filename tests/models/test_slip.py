@@ -67,6 +67,43 @@ def test_aam_parameter_jacobian(zeta):
         np.testing.assert_allclose(Jpb[i], Jpi, rtol=1e-12, atol=1e-14)
 
 
+@pytest.mark.parametrize("zeta", [0.0, 0.2])
+def test_rk4_jacobians_and_exactness(zeta):
+    """RK4: state and parameter Jacobians against central differences (scalar and batched
+    paths agree), and the map against solve_ivp on the exact dynamics, far closer than the
+    AAM."""
+    from scipy.integrate import solve_ivp
+
+    rng = np.random.default_rng(6)
+    pts = stance_points(rng)
+    for x in pts:
+        k = rng.uniform(25, 200)
+        c = 2 * zeta * math.sqrt(k)
+        for dt in (0.00313, 0.0313):
+            out, J, Jp = slip.rk4_predict(x, dt, k, c, 1.02, params=True)
+            Jn = numeric_jacobian(lambda v: slip.rk4_predict(v, dt, k, c, 1.02)[0], x)
+            np.testing.assert_allclose(J, Jn, atol=2e-7, rtol=1e-6)
+            n = slip.rk4_substeps(dt, k)
+            Jpn = numeric_jacobian(
+                lambda v: slip.rk4_predict(x, dt, v[0], v[1], v[2], substeps=n)[0],
+                np.array([k, c, 1.02]))
+            np.testing.assert_allclose(Jp, Jpn, atol=2e-7, rtol=1e-6)
+            ref = solve_ivp(lambda t, y: slip.stance_dynamics(y, k, c, 1.02)[0], (0, dt), x,
+                            method="DOP853", rtol=1e-12, atol=1e-13).y[:, -1]
+            np.testing.assert_allclose(out, ref, atol=2e-5)
+        _, Jb, Jpb = slip.rk4_predict(np.array([x, x]), 0.0313, np.array([k, k]), c, 1.02,
+                                      params=True)
+        np.testing.assert_allclose(Jb[0], J, rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(Jpb[1], Jp, rtol=1e-12, atol=1e-14)
+    # over a 100 Hz period at k = 200 the RK4 is orders of magnitude closer than the AAM
+    x = np.array([-0.25, 2.0, 0.98, -1.4])
+    ref = solve_ivp(lambda t, y: slip.stance_dynamics(y, 200.0, 0.0)[0], (0, 0.0313), x,
+                    method="DOP853", rtol=1e-12, atol=1e-13).y[:, -1]
+    e_rk4 = np.abs(slip.rk4_predict(x, 0.0313, 200.0)[0] - ref).max()
+    e_aam = np.abs(slip.aam_predict(x, 0.0313, 200.0)[0] - ref).max()
+    assert e_rk4 < 1e-3 * e_aam
+
+
 def test_coordinate_and_sensor_jacobians():
     rng = np.random.default_rng(2)
     for x in stance_points(rng):
