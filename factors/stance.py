@@ -1,7 +1,7 @@
 """Stance transition between consecutive stance states: ``e = g(x_i, dt) - x_j`` with ``g``
 the AAM (seed 000 eqs. (7)-(15), damped extension) or the CAM (eq. (6)), the same
 functions the EKF uses.  The rest length is ``rho_r`` while compressing (``rho_dot_i < 0``)
-and ``rho_lo`` after, as in :func:`legfg.filters.slip_ekf.rest_length` (with
+and ``rho_lo`` after, as in :func:`legfg.models.slip.rest_length` (with
 ``rho_lo != rho_r`` the transition jumps at ``rho_dot_i = 0``, the bottom of the stance)."""
 
 from __future__ import annotations
@@ -49,7 +49,7 @@ def stance_factor(key_i: int, key_j: int, dt: float, k: float,
 
     def residual(xs):
         x = xs[0]
-        pred, F = fn(x, dt, k, c, rho_r if x[3] < 0 else rho_lo)
+        pred, F = fn(x, dt, k, c, rho_r, rho_lo)
         return pred - xs[1], [F, _MINUS_I]
 
     if key_bias is None:
@@ -59,7 +59,7 @@ def stance_factor(key_i: int, key_j: int, dt: float, k: float,
 
     def residual_b(xs):
         x = xs[0]
-        pred, F = fn(x, dt, k, c, rho_r if x[3] < 0 else rho_lo)
+        pred, F = fn(x, dt, k, c, rho_r, rho_lo)
         return pred + s * xs[2] - xs[1], [F, _MINUS_I, S]
 
     return custom_factor(noise, [key_i, key_j, key_bias], residual_b)
@@ -84,7 +84,7 @@ def _stance_with_params(fn, key_i, key_j, dt, noise, rho_r, rho_lo, key_bias, T,
     def predict(xs):
         x, par = xs[0], xs[-1]
         k, c = leg_parameters(par)
-        pred, F, Jp = fn(x, dt, k, c, rho_r if x[3] < 0 else rho_lo, params=True, **kw)
+        pred, F, Jp = fn(x, dt, k, c, rho_r, rho_lo, params=True, **kw)
         # d/d log k = k d/dk
         return pred, F, np.column_stack([k * Jp[:, 0], Jp[:, 1]])
 

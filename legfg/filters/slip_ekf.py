@@ -157,10 +157,7 @@ class SlipEKFConfig:
                                         f"{self.gate!r}", field="gate")
 
 
-def rest_length(x: np.ndarray, rho_r, rho_lo) -> np.ndarray:
-    """The leg's rest length at stance state ``x``: ``rho_r`` while compressing
-    (``rho_dot < 0``), ``rho_lo`` while extending."""
-    return np.where(np.asarray(x)[..., 3] < 0, rho_r, rho_lo)
+rest_length = slip.rest_length  # (also importable from here)
 
 
 def motion_model(motion: str):
@@ -208,7 +205,7 @@ def calibrate_process_noise(dataset: Dataset, motion: str, k: float, c: float = 
     xp = x[i].copy()
     for m in range(h):
         dt = t[i + m + 1] - t[i + m]
-        xp, _ = fn(xp, dt, k, c, rest_length(xp, rho_r, rl))
+        xp, _ = fn(xp, dt, k, c, rho_r, rl)
     E = x[i + h] - xp
     return E.T @ E / (E.shape[0] * h) + np.eye(4) * Q_FLOOR
 
@@ -248,8 +245,7 @@ def calibrate_model_error(dataset: Dataset, motion: str, k: float, c: float = 0.
     meta = getattr(dataset, "meta", None) or {}
     T = float(meta.get("T", np.median(dt)))
     fn = motion_model(motion)
-    rr = rest_length(x[i], rho_r, rho_r if rho_lo is None else rho_lo)
-    pred, _ = fn(x[i], dt, k, c, rr)
+    pred, _ = fn(x[i], dt, k, c, rho_r, rho_r if rho_lo is None else rho_lo)
     b = (x[i + 1] - pred) * (T / dt)[:, None]  # error per period T
     half = (x[i, 3] >= 0).astype(int)
     sid = stance_id[i]
@@ -368,8 +364,8 @@ class _Batch:
         if st.any():  # stance prediction to the frame time
             r = rows[st]
             d = t[st] - self.t[r]
-            rr = rest_length(self.x[r], self.rho_r[r], self.rho_lo[r])
-            x, F = self.model(self.x[r], d, self.k[r], self.c[r], rr)
+            x, F = self.model(self.x[r], d, self.k[r], self.c[r], self.rho_r[r],
+                              self.rho_lo[r])
             Q = self.Q[r] * (d / self.T[r])[:, None, None]
             self.x[r], self.P[r] = kalman_predict(x, self.P[r], F, Q)
         if td.any():  # flight to the touchdown, then the change of chart

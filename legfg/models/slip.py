@@ -75,9 +75,19 @@ def leg_force(x: np.ndarray, k, c=0.0, rho_r=1.0) -> np.ndarray:
     return k * (rho_r - x[..., 2]) - c * x[..., 3]
 
 
+def rest_length(x: np.ndarray, rho_r, rho_lo) -> np.ndarray:
+    """The leg's rest length at stance state ``x``: ``rho_r`` while compressing
+    (``rho_dot < 0``), ``rho_lo`` while extending."""
+    return np.where(np.asarray(x)[..., 3] < 0, rho_r, rho_lo)
+
+
 # --------------------------------------------------------------------------------------------
 # Discrete motion models
 # --------------------------------------------------------------------------------------------
+# Every stance model takes ``(x, dt, k, c, rho_r, rho_lo=None)``: with ``rho_lo`` the rest
+# length is ``rho_r`` while compressing and ``rho_lo`` while extending; the AAM and CAM pick
+# one for the whole step from the starting state (:func:`rest_length`), RK4 switches where
+# the leg's motion reverses within the step.
 def flight_predict(x: np.ndarray, dt) -> tuple[np.ndarray, np.ndarray]:
     """Exact ballistic flight over ``dt``, seed 000 eq. (5): ``X_n = Phi X_{n-1} + u``."""
     x = np.asarray(x, dtype=float)
@@ -113,7 +123,8 @@ def flight_propagate_cov(P: np.ndarray, dt) -> np.ndarray:
     return B
 
 
-def cam_predict(x: np.ndarray, dt, k, c=0.0, rho_r=1.0) -> tuple[np.ndarray, np.ndarray]:
+def cam_predict(x: np.ndarray, dt, k, c=0.0, rho_r=1.0,
+                rho_lo=None) -> tuple[np.ndarray, np.ndarray]:
     """Constant-acceleration stance model (CAM), seed 000 eq. (6).
 
     ``X_n = Phi X_{n-1} + G a(X_{n-1})`` with ``a = [theta_ddot, rho_ddot]`` from eq. (2) held
@@ -123,6 +134,8 @@ def cam_predict(x: np.ndarray, dt, k, c=0.0, rho_r=1.0) -> tuple[np.ndarray, np.
     """
     x = np.asarray(x, dtype=float)
     dt = np.asarray(dt, dtype=float)
+    if rho_lo is not None:
+        rho_r = rest_length(x, rho_r, rho_lo)
     xdot, A = stance_dynamics(x, k, c, rho_r)
     thdd, rdd = xdot[..., 1], xdot[..., 3]
     th, thd, r, rd = np.moveaxis(x, -1, 0)
@@ -164,14 +177,16 @@ def rk4_substeps(dt, k) -> int:
                                       * np.abs(np.asarray(dt, dtype=float))) / RK4_MAX_STEP)))
 
 
-def rk4_predict(x: np.ndarray, dt, k, c=0.0, rho_r=1.0, params: bool = False,
+def rk4_predict(x: np.ndarray, dt, k, c=0.0, rho_r=1.0, rho_lo=None, params: bool = False,
                 substeps: int | None = None):
     """The exact stance dynamics (:func:`stance_dynamics`) integrated by classical
     Runge-Kutta over ``dt``, in equal sub-steps of at most ``RK4_MAX_STEP / sqrt(k)``
     (relative error ~1e-7 per sub-step): a stance model without the AAM's approximations
     (constant angular momentum, ``cos(theta) ~ 1``, linearised ``p^2 / rho^3``), for
-    identifying the leg's parameters without the model's bias.  The rest length is the one
-    given for the whole interval, as for the AAM.
+    identifying the leg's parameters without the model's bias.  With ``rho_lo`` the rest
+    length switches from ``rho_r`` to ``rho_lo`` stage by stage where ``rho_dot`` turns
+    non-negative (the bottom of the stance inside a step costs O(h^2) in the stage that crosses it); the
+    parameter Jacobian's third column is then the derivative with respect to ``rho_r``.
 
     Returns ``(X(dt), dX(dt)/dX0)``, and with ``params=True`` also ``dX(dt)/d(k, c,
     rho_r)``: the exact derivatives of the discrete map (chain rule through the stages).
@@ -183,8 +198,9 @@ def rk4_predict(x: np.ndarray, dt, k, c=0.0, rho_r=1.0, params: bool = False,
     n = rk4_substeps(dt, k) if substeps is None else int(substeps)
     if n < 1:
         raise ValueError(f"substeps must be >= 1, got {substeps!r}")
-    if x.ndim == 1 and all(np.ndim(v) == 0 for v in (dt, k, c, rho_r)):
-        return _rk4_one(x, float(dt) / n, n, float(k), float(c), float(rho_r), params)
+    if x.ndim == 1 and all(np.ndim(v) == 0 for v in (dt, k, c, rho_r, rho_lo)):
+        return _rk4_one(x, float(dt) / n, n, float(k), float(c), float(rho_r),
+                        None if rho_lo is None else float(rho_lo), params)
     h = (dt_arr / n)[..., None, None]
     shape = np.broadcast_shapes(x.shape[:-1], np.shape(dt), np.shape(k), np.shape(c),
                                 np.shape(rho_r))
@@ -194,8 +210,17 @@ def rk4_predict(x: np.ndarray, dt, k, c=0.0, rho_r=1.0, params: bool = False,
     Jp = np.zeros(shape + (4, 3))
     hv = h[..., 0]
 
+    def rr(y):
+        return rho_r if rho_lo is None else rest_length(y, rho_r, rho_lo)
+
     def f(y):
-        return stance_dynamics(y, k, c, rho_r)
+        return stance_dynamics(y, k, c, rr(y))
+
+    def B(y):
+        out = _stance_param_jacobian(y, k, rr(y))
+        if rho_lo is not None:
+            out[..., 3, 2] *= y[..., 3] < 0
+        return out
 
     for _ in range(n):
         k1, A1 = f(x)
@@ -211,23 +236,24 @@ def rk4_predict(x: np.ndarray, dt, k, c=0.0, rho_r=1.0, params: bool = False,
         S4 = A4 @ (eye + h * S3)
         step = eye + (h / 6.0) * (S1 + 2 * S2 + 2 * S3 + S4)
         if params:
-            P1 = _stance_param_jacobian(x, k, rho_r)
-            P2 = _stance_param_jacobian(x2, k, rho_r) + A2 @ (0.5 * h * P1)
-            P3 = _stance_param_jacobian(x3, k, rho_r) + A3 @ (0.5 * h * P2)
-            P4 = _stance_param_jacobian(x4, k, rho_r) + A4 @ (h * P3)
+            P1 = B(x)
+            P2 = B(x2) + A2 @ (0.5 * h * P1)
+            P3 = B(x3) + A3 @ (0.5 * h * P2)
+            P4 = B(x4) + A4 @ (h * P3)
             Jp = step @ Jp + (h / 6.0) * (P1 + 2 * P2 + 2 * P3 + P4)
         J = step @ J
         x = x + (hv / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
     return (x, J, Jp) if params else (x, J)
 
 
-def _rk4_one(x, h, n, k, c, rr, params):
+def _rk4_one(x, h, n, k, c, rho_r, rho_lo, params):
     """:func:`rk4_predict` for one state (plain floats for the vector field, 4x4 numpy
     products for the Jacobians; about 15x faster than the batched path on one state)."""
     sin, cos = math.sin, math.cos
 
     def f(y):
         th, thd, r, rd = y
+        rr = rho_r if rho_lo is None or rd < 0 else rho_lo
         s, co = sin(th), cos(th)
         xd = np.array([thd, (-2.0 * rd * thd + s) / r, rd,
                        r * thd * thd - co - k * (r - rr) - c * rd])
@@ -238,8 +264,9 @@ def _rk4_one(x, h, n, k, c, rr, params):
         return xd, A
 
     def B(y):
+        compressing = rho_lo is None or y[3] < 0
         out = np.zeros((4, 3))
-        out[3] = (rr - y[2], -y[3], k)
+        out[3] = ((rho_r if compressing else rho_lo) - y[2], -y[3], k if compressing else 0.0)
         return out
 
     eye = np.eye(4)
@@ -269,7 +296,7 @@ def _rk4_one(x, h, n, k, c, rr, params):
     return (x, J, Jp) if params else (x, J)
 
 
-def aam_predict(x: np.ndarray, dt, k, c=0.0, rho_r=1.0, params: bool = False):
+def aam_predict(x: np.ndarray, dt, k, c=0.0, rho_r=1.0, rho_lo=None, params: bool = False):
     """Approximate analytic stance model (AAM), seed 000 eqs. (7)-(15), damped extension.
 
     The radial equation is linearised about the current state ``X0`` (first-order expansion of
@@ -293,6 +320,9 @@ def aam_predict(x: np.ndarray, dt, k, c=0.0, rho_r=1.0, params: bool = False):
     chain rule (for identifying the leg's parameters, seed 002).
     """
     x = np.asarray(x, dtype=float)
+    if rho_lo is not None:
+        rho_r = (rho_r if x[3] < 0 else rho_lo) if x.ndim == 1 and np.ndim(rho_r) == 0 \
+            and np.ndim(rho_lo) == 0 else rest_length(x, rho_r, rho_lo)
     scalar = x.ndim == 1 and all(np.ndim(v) == 0 for v in (dt, k, c, rho_r))
     if scalar:  # one state: plain floats and the math module (same equations, ~20x faster)
         xp = math

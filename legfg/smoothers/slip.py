@@ -51,7 +51,6 @@ from legfg.filters.slip_ekf import (
     flight_from_anchor,
     interpret_frame,
     motion_model,
-    rest_length,
 )
 from legfg.keys import model_error_key, param_key, state_key
 from legfg.models import slip
@@ -267,7 +266,7 @@ class SlipGraphBuilder:
             k, cc = leg_parameters(mean_of(kp))
             self.param_t = t
             stamps[kp] = t
-        guess, _ = self.model(x0, dt, k, cc, float(rest_length(x0, c.rho_r, self.rho_lo)))
+        guess, _ = self.model(x0, dt, k, cc, c.rho_r, self.rho_lo)
         if self.model_error is None:
             f = stance_factor(ki, kj, dt, c.k, self._q(dt), c.motion, c.c, c.rho_r,
                               self.rho_lo, key_params=kp)

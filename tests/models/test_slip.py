@@ -104,6 +104,39 @@ def test_rk4_jacobians_and_exactness(zeta):
     assert e_rk4 < 1e-3 * e_aam
 
 
+def test_rk4_switches_the_rest_length_at_the_bottom_of_the_stance():
+    """A damped stance with rho_lo > rho_r (the deadbeat controller injecting energy):
+    chained RK4 steps at 100 Hz from touchdown follow the exact solution (rest length
+    switched at the event rho_dot = 0) far closer than steps that keep the starting rest
+    length; the Jacobians still match central differences away from the switch."""
+    from legfg.problems.slip_hopper import integrate_stance
+
+    k, c, rlo = 80.0, 2.0, 1.05
+    x_td = np.array([-0.2, 2.0, 1.0, -1.3])
+    tb, _, tlo, x_lo, sols = integrate_stance(x_td, k, c, 1.0, rlo, 1e-12, 1e-13, dense=True)
+    dt = 0.0313
+    x_sw, x_fix = x_td.copy(), x_td.copy()
+    for _ in range(int(tlo / dt)):
+        x_sw = slip.rk4_predict(x_sw, dt, k, c, 1.0, rlo)[0]
+        x_fix = slip.rk4_predict(x_fix, dt, k, c, float(slip.rest_length(x_fix, 1.0, rlo)))[0]
+    t_end = int(tlo / dt) * dt
+    ref = sols[1](t_end) if t_end > tb else sols[0](t_end)
+    e_sw, e_fix = np.abs(x_sw - ref).max(), np.abs(x_fix - ref).max()
+    assert e_sw < 2e-3 and e_sw < 0.1 * e_fix  # O(h^2) at the switch instead of O(h)
+    rng = np.random.default_rng(7)
+    for x in stance_points(rng):
+        if abs(x[3]) < 0.3:  # the switch would fall inside the difference stencil
+            continue
+        _, J, Jp = slip.rk4_predict(x, 0.00313, k, c, 1.0, rlo, params=True)
+        np.testing.assert_allclose(
+            J, numeric_jacobian(lambda v: slip.rk4_predict(v, 0.00313, k, c, 1.0, rlo)[0], x),
+            atol=2e-7, rtol=1e-6)
+        n = slip.rk4_substeps(0.00313, k)
+        np.testing.assert_allclose(Jp, numeric_jacobian(
+            lambda v: slip.rk4_predict(x, 0.00313, v[0], v[1], v[2], rlo, substeps=n)[0],
+            np.array([k, c, 1.0])), atol=2e-7, rtol=1e-6)
+
+
 def test_coordinate_and_sensor_jacobians():
     rng = np.random.default_rng(2)
     for x in stance_points(rng):
