@@ -185,8 +185,9 @@ def rk4_predict(x: np.ndarray, dt, k, c=0.0, rho_r=1.0, rho_lo=None, params: boo
     (constant angular momentum, ``cos(theta) ~ 1``, linearised ``p^2 / rho^3``), for
     identifying the leg's parameters without the model's bias.  With ``rho_lo`` the rest
     length switches from ``rho_r`` to ``rho_lo`` stage by stage where ``rho_dot`` turns
-    non-negative (the bottom of the stance inside a step costs O(h^2) in the stage that crosses it); the
-    parameter Jacobian's third column is then the derivative with respect to ``rho_r``.
+    non-negative (the bottom of the stance inside a step then costs O(h^2), in the stage
+    that crosses it); the parameter Jacobian's third column is then the derivative with
+    respect to ``rho_r``.
 
     Returns ``(X(dt), dX(dt)/dX0)``, and with ``params=True`` also ``dX(dt)/d(k, c,
     rho_r)``: the exact derivatives of the discrete map (chain rule through the stages).
