@@ -555,3 +555,89 @@ def outside_domain(x: np.ndarray, stance, rho_r=1.0) -> np.ndarray:
             x[..., 2] >= 2.0 * np.asarray(rho_r, dtype=float))
         bad_fl = x[..., 2] <= 0
     return np.where(stance, bad_st, bad_fl) | ~np.isfinite(x).all(axis=-1)
+
+
+# --------------------------------------------------------------------------------------------
+# Apex return map (seed 002's step-to-step predictor)
+# --------------------------------------------------------------------------------------------
+def _touchdown_from_apex(apex, theta_td: float, rho_td: float = 1.0) -> np.ndarray:
+    """Stance state at touchdown from an apex ``(z, y_dot)`` with the leg at
+    ``theta_td`` (ballistic fall to ``z = rho_td cos(theta_td)``)."""
+    z, yd = float(apex[0]), float(apex[1])
+    z_td = rho_td * math.cos(theta_td)
+    if not z > z_td:
+        raise ValueError(f"apex {z:.4f} below the touchdown height {z_td:.4f}")
+    zd = -math.sqrt(2.0 * (z - z_td))
+    x_f = np.array([0.0, yd, z_td, zd])
+    return flight_to_stance(x_f, theta_td)[0]
+
+
+def _apex_of_liftoff(x_lo: np.ndarray) -> np.ndarray:
+    _, yd, z, zd = stance_to_flight(x_lo)[0]
+    if zd <= 0:
+        raise ValueError("liftoff with downward velocity")
+    return np.array([z + 0.5 * zd * zd, yd])
+
+
+def apex_return_map(apex, u, k: float, c: float = 0.0, method: str = "exact",
+                    rho_td: float = 1.0) -> np.ndarray:
+    """Seed 002's apex return map ``g_p(X_n, u_n)``: the next apex ``(z, y_dot)`` from the
+    apex ``X_n`` under control ``u = (theta_td, rho_lo)`` and leg ``p = (k, c)``.
+
+    ``method="exact"``: the stance vector field (:func:`stance_dynamics`) integrated by
+    ``solve_ivp`` (DOP853) to maximum compression (where the rest length switches from
+    ``rho_td`` to ``rho_lo``) and to liftoff (zero leg force, :func:`leg_force`).
+    ``method="aam"``: the same two pieces with the damped AAM (seed 002's approximate
+    analytic solution): maximum compression and liftoff are found on the closed-form
+    ``rho(t)``.  Raises ``ValueError`` where the stride is impossible (touchdown above the
+    apex, no liftoff, a fall)."""
+    from scipy.integrate import solve_ivp
+    from scipy.optimize import brentq
+
+    th_td, rho_lo = float(u[0]), float(u[1])
+    x_td = _touchdown_from_apex(apex, th_td, rho_td)
+    if method == "exact":
+        def rhs(rr):
+            return lambda t, x: stance_dynamics(x, k, c, rr)[0]
+
+        def bottom(t, x):
+            return x[3]
+        bottom.terminal, bottom.direction = True, 1.0
+
+        def lift(t, x):
+            return k * (rho_lo - x[2]) - c * x[3]
+        lift.terminal, lift.direction = True, -1.0
+
+        def fall(t, x):
+            return min(x[2] - 0.05, 1.5 - abs(x[0]))
+        fall.terminal = True
+        opts = dict(method="DOP853", rtol=1e-10, atol=1e-12)
+        s1 = solve_ivp(rhs(rho_td), (0.0, 20.0), x_td, events=(bottom, fall), **opts)
+        if s1.status != 1 or not s1.t_events[0].size:
+            raise ValueError("stance: no maximum compression")
+        s2 = solve_ivp(rhs(rho_lo), (0.0, 20.0), s1.y_events[0][0], events=(lift, fall),
+                       **opts)
+        if s2.status != 1 or not s2.t_events[0].size:
+            raise ValueError("stance: no liftoff")
+        return _apex_of_liftoff(s2.y_events[0][0])
+    if method != "aam":
+        raise ValueError(f"unknown method {method!r}")
+
+    def first_root(fn, t_max):
+        ts = np.linspace(1e-9, t_max, 64)
+        vs = [fn(t) for t in ts]
+        for a, b, va, vb in zip(ts[:-1], ts[1:], vs[:-1], vs[1:]):
+            if va == 0 or va * vb < 0:
+                return brentq(fn, a, b, xtol=1e-13)
+        raise ValueError("stance: no event found on the AAM solution")
+
+    w = math.sqrt(k)
+    t_b = first_root(lambda t: aam_predict(x_td, t, k, c, rho_td)[0][3], 2.5 * math.pi / w)
+    x_b = aam_predict(x_td, t_b, k, c, rho_td)[0]
+    x_b[3] = 0.0
+    t_l = first_root(lambda t: float(leg_force(aam_predict(x_b, t, k, c, rho_lo)[0], k, c,
+                                               rho_lo)), 2.5 * math.pi / w)
+    x_lo = aam_predict(x_b, t_l, k, c, rho_lo)[0]
+    # angular momentum carried from the bottom (SLIP_EQUATIONS.md): theta_dot = p / rho^2
+    x_lo[1] = x_b[2] ** 2 * x_b[1] / x_lo[2] ** 2
+    return _apex_of_liftoff(x_lo)

@@ -1,0 +1,105 @@
+"""legfg.filters.slip_params: the augmented EKF and seed 002's adaptive law, and the apex
+return map they and the controller rest on."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+import legfg
+from legfg import InvalidParameterError
+from legfg.bench.slip_table1 import plant_leg
+from legfg.filters import SlipEKF, SlipEKFConfig, calibrate_process_noise
+from legfg.filters.slip_params import AdaptiveLawEKF, AugmentedSlipEKF
+from legfg.models import slip
+from legfg.problems.slip_hopper import SlipHopperConfig, apex_map, deadbeat_control, simulate
+from legfg.problems.slip_params import ClosedLoopHopper, DeadbeatController, SlipParamsConfig
+from legfg.runner import run_closed_loop
+from legfg.smoothers.slip import LegParamsModel
+
+
+@pytest.fixture(scope="module")
+def damped():
+    ds = simulate(SlipHopperConfig(k=90.0, c=2.0, freq_hz=150.0, n_steps=4),
+                  np.random.default_rng(11))
+    leg = plant_leg(ds)
+    return ds, leg
+
+
+def _cfg(ds, leg, motion="RK4", sensor="OSM", **kw):
+    Q = calibrate_process_noise(ds, motion, **leg)
+    return SlipEKFConfig(motion, sensor, T=ds.meta["T"], Q=Q, sigma=ds.meta["sigma"],
+                         **{**leg, **kw})
+
+
+@pytest.mark.parametrize("motion", ["AAM", "RK4"])
+def test_augmented_ekf_with_known_parameters_is_the_plain_ekf(damped, motion):
+    """Limit case: parameters known (prior and walk sigmas ~0), the augmented EKF equals
+    the SLIP EKF with those parameters on every frame."""
+    ds, leg = damped
+    cfg = _cfg(ds, leg, motion, "ESMt")
+    known = LegParamsModel(leg["k"], leg["c"], sigma_log_k=1e-9, sigma_c=1e-9,
+                           walk_log_k=1e-12, walk_c=1e-12)
+    a = legfg.run(AugmentedSlipEKF(cfg, known), ds)
+    b = legfg.run(SlipEKF(cfg), ds)
+    np.testing.assert_array_equal(a.frame_index, b.frame_index)
+    np.testing.assert_allclose(a.means(), b.means(), atol=1e-7)
+    np.testing.assert_allclose(a.covs(), b.covs(), atol=1e-9, rtol=1e-5)
+    p = a.estimates[-1].params
+    assert p.names == ("k", "c") and p["k"] == pytest.approx(leg["k"])
+
+
+def test_augmented_ekf_identifies_a_miscalibrated_leg(damped):
+    ds, leg = damped
+    cfg = _cfg(ds, leg, "RK4", "OSM", k=leg["k"] * 1.2, c=leg["c"] * 0.8)
+    lp = LegParamsModel(leg["k"] * 1.2, leg["c"] * 0.8)
+    res = legfg.run(AugmentedSlipEKF(cfg, lp), ds)
+    p = res.estimates[-1].params
+    for name, true in (("k", leg["k"]), ("c", leg["c"])):
+        assert abs(p[name] - true) < 3 * p.std(name) + 1e-9, name
+        assert abs(p[name] / true - 1) < 0.05, name  # from 20 % off
+    assert p.std("k") / p["k"] < 0.05
+
+
+def test_augmented_ekf_refuses_a_model_without_a_parameter_jacobian(damped):
+    ds, leg = damped
+    with pytest.raises(InvalidParameterError):
+        AugmentedSlipEKF(_cfg(ds, leg, "CAM"), LegParamsModel(leg["k"], leg["c"]))
+
+
+def test_apex_return_map_exact_and_approximate():
+    """The exact map equals the hopper simulator's (independent integrator); the
+    approximate analytic map is within a few percent at stiff legs."""
+    rng = np.random.default_rng(12)
+    for _ in range(5):
+        k, zeta = rng.uniform(60, 200), rng.uniform(0, 0.2)
+        c = 2 * zeta * np.sqrt(k)
+        apex = np.array([rng.uniform(1.15, 1.4), rng.uniform(1.0, 1.8)])
+        u = deadbeat_control(apex, apex, k, c)
+        ref = apex_map(apex, u, k, c)
+        np.testing.assert_allclose(slip.apex_return_map(apex, u, k, c), ref, atol=1e-8)
+        rel = np.abs(slip.apex_return_map(apex, u, k, c, "aam") / ref - 1)
+        assert rel[0] < 0.02 and rel[1] < 0.06, rel
+    with pytest.raises(ValueError):
+        slip.apex_return_map(np.array([0.9, 1.0]), np.array([0.0, 1.0]), 80.0)
+
+
+def test_adaptive_law_moves_toward_the_true_leg_in_closed_loop():
+    cfg = SlipParamsConfig(k=100.0, zeta=0.1, n_strides=6, freq_hz=150.0, miscal_k=0.2,
+                           miscal_c=-0.2)
+    plant = ClosedLoopHopper(cfg, np.random.default_rng(13))
+    kn, cn = cfg.nominal
+    design = simulate(SlipHopperConfig(k=kn, c=cn, freq_hz=cfg.freq_hz, n_steps=2),
+                      np.random.default_rng(1))
+    Q = calibrate_process_noise(design, "RK4", **plant_leg(design))
+    ecfg = SlipEKFConfig("RK4", "OSM", k=kn, c=cn, T=cfg.T, Q=Q, sigma=plant.sigma)
+    law = AdaptiveLawEKF(ecfg, "exact", gain=0.5)
+    res = run_closed_loop(law, plant, DeadbeatController(cfg), plant.prior(), 6)
+    assert res.fell is None and law.stats["updates"] == 6
+    k_hat = res.result.estimates[-1].params["k"]
+    assert abs(k_hat / cfg.k - 1) < 0.1  # from 20 %, halving the error per stride or so
+    with pytest.raises(InvalidParameterError):
+        AdaptiveLawEKF(ecfg, "euler")
+    with pytest.raises(InvalidParameterError):
+        AdaptiveLawEKF(ecfg, gain=1.5)
+    assert dataclasses.is_dataclass(cfg)
