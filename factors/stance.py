@@ -77,9 +77,9 @@ def _stance_with_params(fn, key_i, key_j, dt, noise, rho_r, rho_lo, key_bias, T,
     s = dt / T
     S = s * np.eye(4)
 
-    # RK4: a sub-step count fixed from the nominal k (with headroom), so the map is smooth
-    # in the estimated k
-    kw = {} if fn is not slip.rk4_predict else {"substeps": slip.rk4_substeps(dt, 1.5 * k_nom)}
+    # RK4: the sub-step count fixed from the nominal k, so that the map is smooth in the
+    # estimated k (and equal to the fixed-parameter factor's at the nominal)
+    kw = {} if fn is not slip.rk4_predict else {"substeps": slip.rk4_substeps(dt, k_nom)}
 
     def predict(xs):
         x, par = xs[0], xs[-1]

@@ -63,9 +63,8 @@ def test_jacobians_with_a_parameter_variable(model, bias):
         check_jacobians(f, v)
         fixed = stance_factor(state_key(0), state_key(1), 0.0313, k, NOISE, model, c=c,
                               key_bias=kb, T=0.01)
-        # (RK4: the parameter factor takes more sub-steps, for headroom in k)
         np.testing.assert_allclose(f.unwhitenedError(v), fixed.unwhitenedError(v), rtol=1e-12,
-                                   atol=1e-15 if model == "AAM" else 2e-5)
+                                   atol=1e-15)
     assert leg_parameters(par) == pytest.approx((k, c))
     with pytest.raises(InvalidParameterError):
         stance_factor(state_key(0), state_key(1), 0.01, 1.0, NOISE, "CAM",

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import legfg
-from legfg import InvalidDataError
+from legfg import InvalidDataError, InvalidParameterError
 from legfg.bench.slip_table1 import paper_prior, plant_leg
 from legfg.filters import SlipEKF, SlipEKFConfig, calibrate_process_noise
 from legfg.metrics import error_series, es
@@ -170,3 +170,40 @@ def test_slip_smoother_needs_qr():
     with pytest.raises(legfg.InvalidParameterError) as e:
         slip_smoother(cfg, lag=1.0, qr=False)
     assert e.value.field == "qr"
+
+
+def test_leg_parameter_variables_known_limit_and_identification():
+    """Leg-parameter variables [log k, c]: with the parameters known (sigmas ~0) the
+    smoother equals the one without them; from a 20 % miscalibration it identifies the
+    leg within its own 3 sigma and 5 %, and every estimate carries the marginal."""
+    import legfg
+    from legfg.bench.slip_table1 import plant_leg
+    from legfg.filters import SlipEKFConfig, calibrate_process_noise
+    from legfg.problems.slip_hopper import SlipHopperConfig, simulate
+    from legfg.smoothers.slip import LegParamsModel, slip_smoother
+
+    ds = simulate(SlipHopperConfig(k=90.0, c=2.0, freq_hz=120.0, n_steps=3),
+                  np.random.default_rng(21))
+    leg = plant_leg(ds)
+    Q = calibrate_process_noise(ds, "RK4", **leg)
+    cfg = SlipEKFConfig("RK4", "OSM", T=ds.meta["T"], Q=Q, sigma=ds.meta["sigma"], **leg)
+    lag = ds.meta["stride_period"]
+    known = LegParamsModel(leg["k"], leg["c"], sigma_log_k=1e-9, sigma_c=1e-9,
+                           walk_log_k=1e-12, walk_c=1e-12)
+    a = legfg.run(slip_smoother(cfg, lag=lag, leg_params=known), ds)
+    b = legfg.run(slip_smoother(cfg, lag=lag), ds)
+    np.testing.assert_allclose(a.means(), b.means(), atol=1e-5)  # (iSAM2's relinearisation)
+    assert all(e.params is not None for e in a.estimates) and b.estimates[-1].params is None
+    wrong = dataclasses.replace(cfg, k=leg["k"] * 1.2, c=leg["c"] * 0.8)
+    res = legfg.run(slip_smoother(wrong, lag=lag,
+                                  leg_params=LegParamsModel(leg["k"] * 1.2, leg["c"] * 0.8)),
+                    ds)
+    p = res.estimates[-1].params
+    for name, true in (("k", leg["k"]), ("c", leg["c"])):
+        assert abs(p[name] - true) < 3 * p.std(name), name
+        assert abs(p[name] / true - 1) < 0.05, name
+    with pytest.raises(InvalidParameterError):
+        slip_smoother(dataclasses.replace(cfg, motion="CAM"), lag=lag,
+                      leg_params=LegParamsModel(90.0, 2.0))
+    with pytest.raises(InvalidParameterError):
+        LegParamsModel(-1.0, 0.0)
