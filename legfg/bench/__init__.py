@@ -11,12 +11,14 @@ SUITES = {
     "slip-lag": "legfg.bench.slip_lag:main",
     "sweep-scaling": "legfg.bench.sweep_scaling:main",
     "faults": "legfg.bench.faults:main",
+    "slip-params": "legfg.bench.slip_params:main",
 }
 # suites whose results live in a result store, and their report functions
 REPORTS = {
     "slip-table1": "legfg.bench.slip_table1:report_from_store",
     "slip-lag": "legfg.bench.slip_lag:report_from_store",
     "faults": "legfg.bench.faults:report_from_store",
+    "slip-params": "legfg.bench.slip_params:report_from_store",
 }
 
 

@@ -69,14 +69,15 @@ def scenarios(runs: int, seed: int, overrides: dict | None = None):
     return table1_scenarios(runs, np.random.default_rng([seed, 0]), **(overrides or {}))
 
 
-def parse_overrides(items: list[str] | None) -> dict:
-    """``["freq_hz=50:100", "event_timing=sample", "n_steps=5"]`` -> config overrides."""
+def parse_overrides(items: list[str] | None, config_cls=None) -> dict:
+    """``["freq_hz=50:100", "event_timing=sample", "n_steps=5"]`` -> overrides of the fields
+    of ``config_cls`` (default :class:`~legfg.problems.slip_hopper.SlipHopperConfig`)."""
     from dataclasses import fields
 
     from legfg.errors import InvalidParameterError
     from legfg.problems.slip_hopper import SlipHopperConfig
 
-    types = {f.name: f.type for f in fields(SlipHopperConfig)}
+    types = {f.name: f.type for f in fields(config_cls or SlipHopperConfig)}
     out: dict = {}
     for item in items or []:
         key, sep, val = item.partition("=")

@@ -1,0 +1,338 @@
+"""Suite ``slip-params``: online identification of the SLIP leg's spring and damping
+constants in closed loop (seed 002), every estimator on the same scenarios.
+
+Each run draws a scenario (:func:`legfg.problems.slip_params.scenarios`: k in [25, 200],
+damping ratio in [0, 0.2], apex goal, sample rate 100-250 Hz, the nominal leg 20 % off in
+k and c with random signs; ``--scenario FIELD=VALUE`` overrides) and plays it in four
+settings (:data:`SETTINGS`):
+
+- ``constant`` with full-state readings (OSM) and with the event sensors (ESMt): the leg
+  does not change; the question is how fast and how well it is identified;
+- ``step`` (OSM): the true k and c step by +15 % and +30 % at the middle stride;
+- ``sinusoid`` (OSM): sinusoidal apex goals (seed 002's dynamic tracking test).
+
+Estimators (each drives the same deadbeat controller,
+:class:`~legfg.problems.slip_params.DeadbeatController`, with its current estimate):
+
+- ``ekf-nominal``: the SLIP EKF with the nominal leg (no identification: the reference);
+- ``law-exact`` / ``law-aam``: seed 002's once-per-step adaptive law with the exact or the
+  approximate analytic return map (gain 0.5);
+- ``ekf-aug``: the EKF with the state augmented by [log k, c];
+- ``fls``: the fixed-lag smoother with leg-parameter variables (lag one stride);
+- ``fls-AAM``: the same with the AAM stance model instead of RK4 (what the AAM's
+  approximations cost an identification).
+
+All but ``fls-AAM`` use the RK4 stance model; ``Q`` is calibrated on a design gait of the
+*nominal* leg (what the estimator's designer can simulate).  Metrics per stride ``n``: the
+parameter estimate the controller used for stride ``n`` against the true leg during it
+(``k_err_pct``; ``d_err_pct`` relative to the true c, floored at 5 % of critical damping so
+an undamped leg has a finite figure), and the apex reached after it against its goal
+(``apex_err_pct``: RMS of the relative errors of height and speed).  Outputs in ``--out``:
+``summary.json`` (rows with setting, estimator, ``k_err_pct``, ``d_err_pct``,
+``apex_err_pct``, ``steps_to_1pct``, ...), ``runs.parquet`` (one row per stride),
+``slip-params.md`` and ``k_error_vs_stride.png``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import sys
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from legfg.errors import SimulationError
+
+#: (setting, sensor suite, config overrides given the run's stride count)
+SETTINGS = {
+    "constant-OSM": ("OSM", lambda n: {}),
+    "constant-ESMt": ("ESMt", lambda n: {}),
+    "step-OSM": ("OSM", lambda n: {"step_stride": n // 2, "step_k": 0.15, "step_c": 0.3}),
+    "sinusoid-OSM": ("OSM", lambda n: {"goal_amp_z": 0.05, "goal_amp_ydot": 0.15,
+                                       "goal_period": 6.0}),
+}
+ESTIMATORS = ("ekf-nominal", "law-exact", "law-aam", "ekf-aug", "fls", "fls-AAM")
+DEFAULT_STRIDES = 12
+
+
+def design_noise(cfg, motion: str, seed: int):
+    """Q of a stance model, calibrated on a noise-free gait of the *nominal* leg at the
+    nominal apex goal (the design the estimator's author can simulate)."""
+    from legfg.bench.slip_table1 import plant_leg
+    from legfg.filters.slip_ekf import calibrate_process_noise
+    from legfg.problems.slip_hopper import SlipHopperConfig, simulate
+
+    kn, cn = cfg.nominal
+    design = simulate(SlipHopperConfig(k=kn, c=cn, apex_z=cfg.apex_z, apex_ydot=cfg.apex_ydot,
+                                       freq_hz=cfg.freq_hz, rho0_m=cfg.rho0_m, n_steps=3),
+                      np.random.default_rng([seed, 7]))
+    return calibrate_process_noise(design, motion, **plant_leg(design))
+
+
+def make_estimator(name: str, cfg, sensor: str, sigma: dict, Q: dict):
+    from legfg.filters import SlipEKF, SlipEKFConfig
+    from legfg.filters.slip_params import AdaptiveLawEKF, AugmentedSlipEKF
+    from legfg.smoothers.slip import LegParamsModel, slip_smoother
+
+    kn, cn = cfg.nominal
+    motion = "AAM" if name == "fls-AAM" else "RK4"
+    ecfg = SlipEKFConfig(motion, sensor, k=kn, c=cn, T=cfg.T, Q=Q[motion], sigma=sigma)
+    lp = LegParamsModel(kn, cn)
+    if name == "ekf-nominal":
+        return SlipEKF(ecfg)
+    if name.startswith("law-"):
+        return AdaptiveLawEKF(ecfg, name.split("-", 1)[1], gain=0.5)
+    if name == "ekf-aug":
+        return AugmentedSlipEKF(ecfg, lp)
+    stride = 2 * np.sqrt(2 * (cfg.apex_z - 0.95)) + np.pi / np.sqrt(kn)  # flight + stance
+    return slip_smoother(ecfg, lag=stride, leg_params=lp)
+
+
+def evaluate_run(i: int, cfg, seed: int, estimators=ESTIMATORS, settings=tuple(SETTINGS)):
+    """Rows (one per stride) of every setting x estimator for scenario ``cfg``."""
+    from legfg.problems.slip_params import ClosedLoopHopper, DeadbeatController
+    from legfg.runner import run_closed_loop
+
+    rows = []
+    try:
+        Q = {m: design_noise(cfg, m, seed * 100003 + i) for m in ("RK4", "AAM")}
+    except SimulationError as e:
+        return [{"run": i, "setting": s, "estimator": name, "stride": -1, "fell": True,
+                 "error": f"design gait: {e}"[:200]} for s in settings for name in estimators]
+    for setting in settings:
+        sensor, over = SETTINGS[setting]
+        scfg = dataclasses.replace(cfg, **over(cfg.n_strides))
+        for name in estimators:
+            plant = ClosedLoopHopper(scfg, np.random.default_rng([seed, 2, i]))
+            ctl = DeadbeatController(scfg)
+            est = make_estimator(name, scfg, sensor, plant.sigma, Q)
+            base = {"run": i, "setting": setting, "estimator": name, "k": scfg.k,
+                    "zeta": scfg.zeta, "freq_hz": scfg.freq_hz}
+            t0 = time.perf_counter()
+            try:
+                res = run_closed_loop(est, plant, ctl, plant.prior(), scfg.n_strides)
+            except Exception as e:  # noqa: BLE001 - reported: the estimator did not complete
+                rows.append({**base, "stride": -1, "fell": True,
+                             "error": f"{type(e).__name__}: {e}"[:200]})
+                continue
+            wall = time.perf_counter() - t0
+            stats = res.result.stats
+            clipped = int(ctl.stats["clipped"]) + int(stats.get("clipped", 0))
+            for n, s in enumerate(plant.strides):
+                p = res.decisions[n].params
+                k_hat, c_hat = (scfg.nominal if p is None else (p["k"], p["c"]))
+                k_sd = np.nan if p is None else p.std("k")
+                c_sd = np.nan if p is None else p.std("c")
+                d_ref = max(s.c, 0.1 * np.sqrt(s.k))
+                rel = (s.apex - s.goal) / s.goal
+                rows.append({**base, "stride": n, "fell": False, "error": "",
+                             "k_true": s.k, "c_true": s.c, "k_hat": k_hat, "c_hat": c_hat,
+                             "k_std": k_sd, "c_std": c_sd,
+                             "k_err_pct": 100 * (k_hat - s.k) / s.k,
+                             "d_err_pct": 100 * (c_hat - s.c) / d_ref,
+                             "apex_err_pct": 100 * float(np.sqrt(np.mean(rel**2))),
+                             "clipped": clipped, "recoveries": int(stats.get("recoveries", 0)),
+                             "s": wall})
+            if res.fell is not None:
+                rows.append({**base, "stride": res.fell, "fell": True,
+                             "error": res.fall_reason[:200]})
+    return rows
+
+
+def _task(items, seed):
+    t0 = time.perf_counter()
+    rows = [r for i, cfg in items for r in evaluate_run(i, cfg, seed)]
+    return rows, {"core_s": time.perf_counter() - t0}
+
+
+def _steps_to(err: np.ndarray, tol: float) -> float:
+    """The first stride from which ``|err| <= tol`` for every later stride (inf: never)."""
+    ok = np.abs(err) <= tol
+    if not ok[-1]:
+        return float("inf")
+    bad = np.nonzero(~ok)[0]
+    return float(bad[-1] + 1) if bad.size else 0.0
+
+
+def summarize(df: pd.DataFrame) -> list[dict]:
+    out = []
+    ok = df[(df.stride >= 0) & ~df.fell.astype(bool)] if "k_err_pct" in df else df.iloc[:0]
+    for (setting, est), g in df.groupby(["setting", "estimator"], sort=False):
+        runs = sorted(g.run.unique())
+        fell = {int(r) for r in g[g.fell.astype(bool)].run}
+        s = ok[(ok.setting == setting) & (ok.estimator == est)]
+        if s.empty:
+            out.append({"setting": setting, "estimator": est, "runs": len(runs),
+                        "fell_pct": 100.0, "k_err_pct": np.inf, "d_err_pct": np.inf,
+                        "apex_err_pct": np.inf, "steps_to_1pct": np.inf})
+            continue
+        n_str = int(s.stride.max()) + 1
+        late = s[s.stride >= n_str // 2]
+        steps, k5, d5, cover = [], [], [], []
+        for _, r in s.groupby("run"):
+            r = r.sort_values("stride")
+            steps.append(max(_steps_to(r.k_err_pct.to_numpy(), 1.0),
+                             _steps_to(r.d_err_pct.to_numpy(), 1.0)))
+            at5 = r[r.stride == min(5, n_str - 1)]  # (a run that fell before: inf)
+            k5.append(float(np.abs(at5.k_err_pct).iloc[0]) if len(at5) else np.inf)
+            d5.append(float(np.abs(at5.d_err_pct).iloc[0]) if len(at5) else np.inf)
+            if int(r.run.iloc[0]) in fell:
+                steps[-1] = np.inf
+        kz = (s.k_hat - s.k_true).abs() / s.k_std
+        row = {
+            "setting": setting, "estimator": est, "runs": len(runs),
+            "fell_pct": 100 * len(fell) / len(runs),
+            "k_err_pct": float(np.abs(late.k_err_pct).mean()),
+            "d_err_pct": float(np.abs(late.d_err_pct).mean()),
+            "apex_err_pct": float(late.apex_err_pct.mean()),
+            "steps_to_1pct": float(np.median(steps)),
+            "reached_1pct_pct": 100 * float(np.isfinite(steps).mean()),
+            "k_err_at_5_pct": float(np.mean(k5)),
+            "d_err_at_5_pct": float(np.mean(d5)),
+            "k_within_1pct_at_5_pct": 100 * float((np.array(k5) <= 1).mean()),
+            "k_rel_std_pct": float((100 * s.k_std / s.k_hat)[late.index].mean())
+            if np.isfinite(s.k_std).any() else np.nan,
+            "k_within_2sd_pct": 100 * float((kz[np.isfinite(kz)] <= 2).mean())
+            if np.isfinite(kz).any() else np.nan,
+            "clipped_mean": float(s.groupby("run").clipped.first().mean()),
+        }
+        if setting.startswith("step"):
+            step = n_str // 2
+            after = s[(s.stride > step) & (s.stride <= step + 3)]
+            row["k_err_after_step_pct"] = float(np.abs(after.k_err_pct).mean())
+            row["k_err_end_pct"] = float(np.abs(s[s.stride >= n_str - 2].k_err_pct).mean())
+        out.append(row)
+    return out
+
+
+def _fmt(v, digits=2):
+    if v is None or (isinstance(v, float) and np.isnan(v)):
+        return "-"
+    if isinstance(v, float) and np.isinf(v):
+        return "never"
+    return f"{v:.{digits}f}"
+
+
+def markdown(summary: list[dict], info: dict) -> str:
+    md = ["# slip-params: identifying the leg's spring and damping in closed loop (seed 002)",
+          "", f"Command: `{info['command']}`  ",
+          f"Wall time: {info['wall_s']:.1f} s on {info['workers']} worker(s); "
+          f"{info['runs']} runs, {info['strides']} strides each, scenario "
+          f"{info['scenario']}" + (f" ({info['tasks_reused']} runs read back from the store)"
+                                   if info.get("tasks_reused") else "") + ".", "",
+          "Errors over the second half of the strides (steady state); `k at 5`: mean |k "
+          "error| of the estimate used for stride 5; `steps to 1 %`: median over runs of the "
+          "first stride from which both k and d stay within 1 % (`reached`: runs where they "
+          "do by the end); `k sd`: the estimator's own relative sigma of k; `k in 2 sd`: "
+          "strides where the k error is within two of its sigmas.", "",
+          "| setting | estimator | runs | fell | k err % | d err % | apex err % | k at 5 % "
+          "| k <= 1 % at 5 | steps to 1 % | reached | k sd % | k in 2 sd | clipped |",
+          "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in summary:
+        md.append(
+            f"| {r['setting']} | {r['estimator']} | {r['runs']} | {r['fell_pct']:.0f} % "
+            f"| {_fmt(r['k_err_pct'])} | {_fmt(r['d_err_pct'])} | {_fmt(r['apex_err_pct'])} "
+            f"| {_fmt(r.get('k_err_at_5_pct'))} | {_fmt(r.get('k_within_1pct_at_5_pct'), 0)} % "
+            f"| {_fmt(r['steps_to_1pct'], 1)} | {_fmt(r.get('reached_1pct_pct'), 0)} % "
+            f"| {_fmt(r.get('k_rel_std_pct'))} | {_fmt(r.get('k_within_2sd_pct'), 0)} % "
+            f"| {_fmt(r.get('clipped_mean'), 1)} |")
+    steps = [r for r in summary if "k_err_after_step_pct" in r]
+    if steps:
+        md += ["", "Step change (true k +15 %, c +30 % at the middle stride): mean |k error| "
+               "over the three strides after it and over the last two.", "",
+               "| estimator | k err after step % | k err at the end % |", "|---|---|---|"]
+        for r in steps:
+            md.append(f"| {r['estimator']} | {_fmt(r['k_err_after_step_pct'])} "
+                      f"| {_fmt(r['k_err_end_pct'])} |")
+    return "\n".join(md)
+
+
+def plot(out: Path, df: pd.DataFrame) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ok = df[(df.stride >= 0) & ~df.fell.astype(bool)]
+    settings = list(dict.fromkeys(ok.setting))
+    fig, axes = plt.subplots(2, len(settings), figsize=(4 * len(settings), 6), squeeze=False)
+    for j, setting in enumerate(settings):
+        s = ok[ok.setting == setting]
+        for est, g in s.groupby("estimator", sort=False):
+            m = g.groupby("stride")
+            axes[0, j].semilogy(m.k_err_pct.apply(lambda v: np.median(np.abs(v))), label=est)
+            axes[1, j].semilogy(m.apex_err_pct.median(), label=est)
+        axes[0, j].set_title(setting)
+        axes[0, j].axhline(1.0, color="k", lw=0.5, ls="--")
+        axes[1, j].set_xlabel("stride")
+    axes[0, 0].set_ylabel("median |k error| %")
+    axes[1, 0].set_ylabel("median apex error %")
+    axes[0, -1].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out / "k_error_vs_stride.png", dpi=110)
+    plt.close(fig)
+
+
+def write_report(out: Path, df: pd.DataFrame, info: dict, plots: bool = True) -> str:
+    out.mkdir(parents=True, exist_ok=True)
+    df.to_parquet(out / "runs.parquet", index=False)
+    summary = summarize(df)
+    (out / "summary.json").write_text(json.dumps(
+        {"rows": summary, "info": {k: v for k, v in info.items() if k != "keys"}},
+        indent=2, default=str))
+    text = markdown(summary, info)
+    (out / "slip-params.md").write_text(text + "\n")
+    if plots and "k_err_pct" in df:
+        plot(out, df)
+    return text
+
+
+def main(args) -> int:
+    from functools import partial
+
+    from legfg.bench.executor import make_executor
+    from legfg.bench.slip_table1 import parse_overrides
+    from legfg.bench.store import ResultStore
+    from legfg.bench.sweep import run_tasks
+    from legfg.problems.slip_params import SlipParamsConfig, scenarios
+
+    runs, seed = args.runs, args.seed
+    over = {"n_strides": DEFAULT_STRIDES, **parse_overrides(args.scenario, SlipParamsConfig)}
+    cfgs = scenarios(runs, np.random.default_rng([seed, 0]), **over)
+    out = Path(args.out or "bench-out/slip-params")
+    store = ResultStore(out, "slip-params")
+    t0 = time.perf_counter()
+    tasks = [[(i, c)] for i, c in enumerate(cfgs)]
+    payloads = [{"task": "slip-params", "seed": seed, "run": i, "config": asdict(c),
+                 "settings": list(SETTINGS), "estimators": list(ESTIMATORS)}
+                for i, c in enumerate(cfgs)]
+    with make_executor(getattr(args, "executor", None) or "local", args.workers,
+                       getattr(args, "scheduler", None)) as ex:
+        keys, stats = run_tasks(store, ex, partial(_task, seed=seed), tasks, payloads,
+                                desc="slip-params", progress=False if args.quiet else None)
+        workers = ex.workers
+    info = {"suite": "slip-params", "keys": keys, "runs": runs, "seed": seed,
+            "strides": over["n_strides"],
+            "scenario": {k: list(v) if isinstance(v, tuple) else v for k, v in over.items()},
+            "wall_s": time.perf_counter() - t0, "workers": workers,
+            "tasks_computed": stats.computed, "tasks_reused": stats.reused,
+            "command": args.command or f"legfg bench slip-params --runs {runs} --seed {seed}"}
+    store.record_run(info)
+    print(write_report(out, store.frame(keys), info))
+    print(f"\nwrote {out}/summary.json, runs.parquet, slip-params.md ({stats.computed} "
+          f"task(s) computed, {stats.reused} reused)", file=sys.stderr)
+    return 0
+
+
+def report_from_store(store, tables: bool = True, plots: bool = True) -> int:
+    info = store.last_run()
+    df = store.frame(info["keys"])
+    if tables:
+        print(write_report(store.root, df, info, plots=plots))
+    elif plots:
+        plot(store.root, df)
+    return 0

@@ -1,0 +1,40 @@
+"""The ``slip-params`` suite on a tiny size: every setting x estimator, the summary's
+fields, the per-stride table, and a rerun read back from the store."""
+
+import json
+
+import pandas as pd
+
+from legfg.bench.slip_params import ESTIMATORS, SETTINGS, _steps_to
+from legfg.cli import main
+
+TINY = ["bench", "slip-params", "--runs", "1", "--seed", "5", "--scenario", "n_strides=3",
+        "--scenario", "k=120", "--scenario", "freq_hz=100", "--workers", "1", "--quiet"]
+
+
+def test_slip_params_suite_writes_every_setting_and_reuses_the_store(tmp_path, capsys):
+    assert main([*TINY, "--out", str(tmp_path)]) == 0
+    rows = json.loads((tmp_path / "summary.json").read_text())["rows"]
+    assert {(r["setting"], r["estimator"]) for r in rows} == {
+        (s, e) for s in SETTINGS for e in ESTIMATORS}
+    for r in rows:
+        assert {"estimator", "k_err_pct", "d_err_pct", "apex_err_pct", "steps_to_1pct"} <= set(r)
+    by = {(r["setting"], r["estimator"]): r for r in rows}
+    # no identification: the nominal leg stays 20 % off
+    assert abs(by["constant-OSM", "ekf-nominal"]["k_err_pct"] - 20.0) < 1e-9
+    # the smoother with full-state readings moves well toward the true leg in 3 strides
+    assert by["constant-OSM", "fls"]["k_err_pct"] < 10.0
+    runs = pd.read_parquet(tmp_path / "runs.parquet")
+    assert set(runs.stride[runs.stride >= 0]) <= {0, 1, 2}
+    assert (tmp_path / "k_error_vs_stride.png").exists()
+    assert "seed 002" in (tmp_path / "slip-params.md").read_text()
+    capsys.readouterr()
+    assert main([*TINY, "--out", str(tmp_path)]) == 0
+    assert "0 task(s) computed, 1 reused" in capsys.readouterr().err
+
+
+def test_steps_to_tolerance():
+    assert _steps_to([5.0, 2.0, 0.5, 0.2], 1.0) == 2
+    assert _steps_to([0.5, 2.0, 0.5, 0.2], 1.0) == 2
+    assert _steps_to([0.5, 0.5], 1.0) == 0
+    assert _steps_to([0.5, 3.0], 1.0) == float("inf")
