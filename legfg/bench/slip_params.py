@@ -172,7 +172,7 @@ def summarize(df: pd.DataFrame) -> list[dict]:
             continue
         n_str = int(s.stride.max()) + 1
         late = s[s.stride >= n_str // 2]
-        steps, k5, d5, cover = [], [], [], []
+        steps, k5, d5 = [], [], []
         for _, r in s.groupby("run"):
             r = r.sort_values("stride")
             steps.append(max(_steps_to(r.k_err_pct.to_numpy(), 1.0),
