@@ -50,3 +50,9 @@ class ExecutorError(LegfgError, RuntimeError):
 class StoreError(LegfgError, RuntimeError):
     """A result store cannot be used as asked (written by an incompatible version, another
     suite, or damaged); nothing in it is changed."""
+
+
+class ClippedEstimateWarning(UserWarning):
+    """A non-physical estimate (e.g. a negative spring constant) was kept away from a
+    consumer (a controller) by clipping or rejection; the event is also counted in the
+    run's statistics."""

@@ -28,11 +28,12 @@ apex goal under exact deadbeat control (sigma = RMS / 10^(snr_db / 20) per chann
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from legfg.errors import InvalidParameterError, SimulationError
+from legfg.errors import ClippedEstimateWarning, InvalidParameterError, SimulationError
 from legfg.models.slip import STANCE_NAMES
 from legfg.problems.slip_hopper import (
     G,
@@ -354,7 +355,8 @@ class DeadbeatController:
     Non-physical parameter estimates never reach the inversion: ``k <= 0`` (or non-finite)
     is replaced by the last accepted ``k``, negative damping is clipped to 0 and
     over-critical damping to 0.95 of critical; each case is counted in ``stats["clipped"]``
-    (with the stride in ``stats["clipped_strides"]``).  When the inversion finds no
+    (with the stride in ``stats["clipped_strides"]``) and warned about
+    (:class:`~legfg.errors.ClippedEstimateWarning`).  When the inversion finds no
     solution the previous control is kept (``stats["control_failures"]``)."""
 
     def __init__(self, cfg: SlipParamsConfig):
@@ -378,6 +380,8 @@ class DeadbeatController:
         if clipped:
             self.stats["clipped"] += 1
             self.stats["clipped_strides"].append(n)
+            warnings.warn(f"stride {n}: non-physical leg estimate clipped to k={k:.4g}, "
+                          f"c={c:.4g}", ClippedEstimateWarning, stacklevel=2)
         return float(k), float(c)
 
     def __call__(self, est: GaussianEstimate, n: int) -> np.ndarray:

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from legfg import GaussianEstimate, InvalidParameterError, ParameterEstimate, SimulationError
+from legfg.errors import ClippedEstimateWarning
 from legfg.problems.slip_hopper import apex_map, deadbeat_control
 from legfg.problems.slip_params import (
     ClosedLoopHopper,
@@ -116,9 +117,12 @@ def test_controller_keeps_non_physical_parameters_away_from_the_inversion():
                                                          np.eye(2)))
 
     assert ctl.parameters(est(90.0, 1.0), 0) == (90.0, 1.0)
-    assert ctl.parameters(est(-5.0, 1.0), 1) == (90.0, 1.0)  # the last accepted k
-    assert ctl.parameters(est(90.0, -0.5), 2) == (90.0, 0.0)
-    k, c = ctl.parameters(est(90.0, 50.0), 3)
+    with pytest.warns(ClippedEstimateWarning, match="stride 1"):
+        assert ctl.parameters(est(-5.0, 1.0), 1) == (90.0, 1.0)  # the last accepted k
+    with pytest.warns(ClippedEstimateWarning):
+        assert ctl.parameters(est(90.0, -0.5), 2) == (90.0, 0.0)
+    with pytest.warns(ClippedEstimateWarning):
+        k, c = ctl.parameters(est(90.0, 50.0), 3)
     assert c == pytest.approx(0.95 * 2 * np.sqrt(90.0))
     assert ctl.stats["clipped"] == 3 and ctl.stats["clipped_strides"] == [1, 2, 3]
     u = ctl(est(90.0, 1.0), 4)
