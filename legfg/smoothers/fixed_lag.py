@@ -245,10 +245,7 @@ class FixedLagSmoother:
 
     def step(self, frame: Frame) -> GaussianEstimate | None:
         try:
-            try:
-                est = self._step(frame)
-            except _Restarted:  # inconsistent: start again from the last good estimate
-                est = self._step(frame)
+            est = self._attempt(frame)
         except _FAILURES as e:  # gtsam: indeterminant system; a model overflowing on a
             # diverged state (a finite but huge mean); and the like
             if self._last is None:
@@ -258,7 +255,7 @@ class FixedLagSmoother:
             self._stats["recoveries"] += 1
             try:
                 self._restart(self._last)  # exactly the last good estimate: a gtsam failure
-                est = self._step(frame)  # is often the linearisation's, not the state's
+                est = self._attempt(frame)  # is often the linearisation's, not the state's
             except _FAILURES as e2:  # the frame itself is the trouble: it is not applied
                 self._reject(frame, e2)
                 return None
@@ -267,6 +264,18 @@ class FixedLagSmoother:
         if est is not None:
             self._last = est
         return est
+
+    def _attempt(self, frame: Frame) -> GaussianEstimate | None:
+        """``_step``, once more after a sustained-inconsistency restart; inconsistent again
+        right after it is a divergence like any other."""
+        try:
+            return self._step(frame)
+        except _Restarted:  # inconsistent: start again from the last good estimate
+            pass
+        try:
+            return self._step(frame)
+        except _Restarted as e:
+            raise _Diverged("inconsistent again right after a restart") from e
 
     def _reject(self, frame: Frame, error: Exception) -> None:
         """A frame that fails again after a restart is not applied: restart from the last
@@ -289,12 +298,11 @@ class FixedLagSmoother:
                                    index=frame.index) from e
 
     def _restart(self, prior: GaussianEstimate) -> None:
-        """A fresh gtsam smoother from ``prior`` (the last good estimate); pending lagged
-        records are taken from the old smoother where it can still give them."""
-        try:
-            self._record_leaving(np.inf)
-        except _FAILURES:  # the failed smoother cannot give them
-            self._stats["lost_smoothed"] = self._stats.get("lost_smoothed", 0) + len(self._window)
+        """A fresh gtsam smoother from ``prior`` (the last good estimate).  The pending
+        lagged records are lost (counted in ``stats["lost_smoothed"]``): the old smoother
+        already holds the frame that failed, so what it would give for them is not an
+        estimate from good data."""
+        self._stats["lost_smoothed"] = self._stats.get("lost_smoothed", 0) + len(self._window)
         self._window = deque()
         self._smoother = self._new_smoother()
         self._stamp, self._cache, self._t_now = {}, {}, -np.inf
@@ -313,9 +321,8 @@ class FixedLagSmoother:
             self._push(upd)
             if self._div_chi2 is not None and upd.readings:
                 self._check_residuals(upd.readings)
-        for key, t, index, predict, phase in upd.record:
-            self._window.append((key, self._stamp[key], index, predict, phase, t))
         if upd.key is None:
+            self._keep_records(upd)
             return None
         mean, cov = self._estimate(upd.key)
         if upd.predict is not None:
@@ -327,8 +334,14 @@ class FixedLagSmoother:
         outside = getattr(self.builder, "outside_domain", None)
         if outside is not None and outside(mean, upd):
             raise _Diverged("state outside the model's domain")
-        return GaussianEstimate(frame.t, mean.copy(), cov.copy(), phase=upd.phase,
-                                params=self._params())
+        est = GaussianEstimate(frame.t, mean.copy(), cov.copy(), phase=upd.phase,
+                               params=self._params())
+        self._keep_records(upd)  # only once the frame is accepted
+        return est
+
+    def _keep_records(self, upd: GraphUpdate) -> None:
+        for key, t, index, predict, phase in upd.record:
+            self._window.append((key, self._stamp[key], index, predict, phase, t))
 
     def _params(self):
         """The builder's model-parameter estimate, if it has parameter variables: the

@@ -247,3 +247,49 @@ def test_a_model_overflow_is_recovered_like_a_gtsam_failure():
     res = legfg.run(sm, ds, prior)
     assert sm.stats["recoveries"] == 1 and sm.stats["failures"][0][0] == 5
     assert res.frame_index.size == 20 and np.isfinite(res.means()).all()
+
+
+class AlwaysOutside(LinearGaussianBuilder):
+    """Frame 7's estimate is outside the domain however often it is retried."""
+
+    def add(self, frame, mean_of=None):
+        self.frame = frame.index
+        return super().add(frame, mean_of)
+
+    def outside_domain(self, mean, upd):
+        return self.frame == 7
+
+
+def test_a_rejected_frame_leaves_no_smoothed_estimate_from_the_failed_smoother():
+    """The failed smoother already holds the rejected frame: its pending lagged records
+    are lost (counted), never read from it, and the rejected frame has none."""
+    F, Q, H, R, ds, prior = toy(n=20)
+    sm = FixedLagSmoother(AlwaysOutside(F, Q, H, R), lag=0.35)
+    res = legfg.run(sm, ds, prior)
+    assert [i for i, _ in sm.stats["rejected_frames"]] == [7]
+    smoothed = sm.finish()
+    assert 7 not in smoothed and 7 not in res.frame_index
+    assert len(smoothed) + sm.stats["lost_smoothed"] == 19
+    # what is kept equals a smoother that never saw frame 7 (same restarts aside): finite
+    assert all(np.isfinite(e.mean).all() for e in smoothed.values())
+
+
+class WithReadings(LinearGaussianBuilder):
+    def add(self, frame, mean_of=None):
+        upd = super().add(frame, mean_of)
+        upd.readings = upd.factors[1:]
+        return upd
+
+
+def test_sustained_inconsistency_right_after_a_restart_never_escapes():
+    """Gross outliers with a one-reading residual window: the residual check fires on the
+    retried frame too; that is a divergence handled like any other, not an escape."""
+    F, Q, H, R, ds, prior = toy(n=20)
+    z = ds.frames.channels["z"].copy()
+    z[8:12] += 50.0
+    bad = Dataset(FrameTable(ds.frames.t, ["sample"] * 20, {"z": z}))
+    sm = FixedLagSmoother(WithReadings(F, Q, H, R), lag=100.0, divergence_chi2=2.0,
+                          divergence_window=1)
+    res = legfg.run(sm, bad, prior)
+    assert np.isfinite(res.means()).all()
+    assert sm.stats.get("nis_resets", 0) >= 1
