@@ -8,7 +8,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from legfg.errors import InvalidDataError, InvalidParameterError, SimulationError
+from legfg.errors import (
+    EstimatorFailure,
+    InvalidDataError,
+    InvalidParameterError,
+    SimulationError,
+)
 from legfg.types import Dataset, Estimator, GaussianEstimate, RunResult
 from legfg.validation import Problem, frame_problem
 
@@ -92,15 +97,18 @@ def _stats(estimator: Estimator, skipped: list | None) -> dict:
 @dataclass(frozen=True)
 class ClosedLoopResult:
     """What :func:`run_closed_loop` returns: the run's estimates (as :func:`run`), the
-    control of each stride, the estimate the controller acted on before each stride, and
-    ``fell``: the stride at which the plant failed (the hopper fell, or the control could not
-    be executed), None if it completed."""
+    control of each completed stride and the estimate the controller acted on before it;
+    ``fell``: the stride at which the plant or the controller failed (the hopper fell, or no
+    control could be found or executed), and ``failed``: the stride at which the estimator
+    gave up (:class:`~legfg.errors.EstimatorFailure`); None if the run completed."""
 
     result: RunResult
     controls: list[np.ndarray]
     decisions: list[GaussianEstimate]
     fell: int | None = None
     fall_reason: str = ""
+    failed: int | None = None  # the stride at which the estimator failed (EstimatorFailure)
+    failure: str = ""
 
 
 def run_closed_loop(estimator: Estimator, plant, controller, prior: GaussianEstimate,
@@ -111,8 +119,9 @@ def run_closed_loop(estimator: Estimator, plant, controller, prior: GaussianEsti
     prior, then the estimate after the previous stride's last frame), then the stride's
     frames ``plant.stride(u)`` go to the estimator one by one, checked as in :func:`run`
     (``on_invalid`` likewise).  A :class:`~legfg.errors.SimulationError` from the plant
-    ends the run (``fell``).  The controller's ``stats``, if any, are in
-    ``result.stats["controller"]``."""
+    or the controller ends the run (``fell``), an
+    :class:`~legfg.errors.EstimatorFailure` too (``failed``); what was done so far is
+    returned.  The controller's ``stats``, if any, are in ``result.stats["controller"]``."""
     if on_invalid not in ON_INVALID:
         raise InvalidParameterError(f"must be one of {ON_INVALID}, got {on_invalid!r}",
                                     field="on_invalid")
@@ -130,29 +139,34 @@ def run_closed_loop(estimator: Estimator, plant, controller, prior: GaussianEsti
     fell, reason = None, ""
     t_last = float(prior.t) if np.isfinite(prior.t) else -np.inf
     clock = time.perf_counter
+    failed, failure = None, ""
     for n in range(n_strides):
-        u = np.asarray(controller(est, n), dtype=float)
-        decisions.append(est)
         try:
+            u = np.asarray(controller(est, n), dtype=float)
             frames = plant.stride(u)
         except SimulationError as e:
             fell, reason = n, str(e)
             break
+        decisions.append(est)
         controls.append(u)
-        for frame in frames:
-            t0 = clock()
-            new, problem = _feed(estimator, frame, t_last, True, skip)
-            wall.append(clock() - t0)
-            if problem is not None:
-                skipped.append(problem)
-                continue
-            t_last = frame.t
-            if new is not None:
-                est = new
-                estimates.append(new)
-                index.append(frame.index)
+        try:
+            for frame in frames:
+                t0 = clock()
+                new, problem = _feed(estimator, frame, t_last, True, skip)
+                wall.append(clock() - t0)
+                if problem is not None:
+                    skipped.append(problem)
+                    continue
+                t_last = frame.t
+                if new is not None:
+                    est = new
+                    estimates.append(new)
+                    index.append(frame.index)
+        except EstimatorFailure as e:
+            failed, failure = n, str(e)
+            break
     stats = _stats(estimator, skipped if skip else None)
     if getattr(controller, "stats", None) is not None:
         stats["controller"] = dict(controller.stats)
     res = RunResult(estimates, np.asarray(index, dtype=int), np.asarray(wall), stats)
-    return ClosedLoopResult(res, controls, decisions, fell, reason)
+    return ClosedLoopResult(res, controls, decisions, fell, reason, failed, failure)

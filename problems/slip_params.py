@@ -4,7 +4,7 @@ spring and damping constants (seed 002).
 Unlike :mod:`legfg.problems.slip_hopper`, whose deadbeat controller knows the true leg, here
 the controller acts on what an estimator believes: the data of stride ``n + 1`` depend on
 the estimates after stride ``n``.  So the plant is simulated one stride at a time
-(:meth:`ClosedLoopHopper.stride`), and :func:`legfg.closed_loop.run_closed_loop` alternates
+(:meth:`ClosedLoopHopper.stride`), and :func:`legfg.runner.run_closed_loop` alternates
 estimator, controller and plant.
 
 Physics, sensors and units are those of :mod:`~legfg.problems.slip_hopper` (exact stance by
@@ -385,19 +385,28 @@ class DeadbeatController:
         return float(k), float(c)
 
     def __call__(self, est: GaussianEstimate, n: int) -> np.ndarray:
-        if est.phase != "flight":
-            raise InvalidParameterError("the apex controller acts on a flight estimate",
-                                        field="phase")
+        """The control of stride ``n``.  Without a usable flight estimate (the estimator
+        ended the previous stride in stance, e.g. after a recovery at the liftoff) or when
+        the inversion fails, the previous control is kept (``stats["stale_estimates"]``,
+        ``stats["control_failures"]``); before any control, the inversion at the goal
+        apex with the nominal leg.  Raises :class:`SimulationError` only if even that
+        fails."""
         k, c = self.parameters(est, n)
         self.stats["params_used"].append((k, c))
+        goal = self.cfg.goal(n)
+        if est.phase != "flight":
+            self.stats["stale_estimates"] = self.stats.get("stale_estimates", 0) + 1
+            return self.u if self.u is not None else self._fallback(goal)
         _, yd, z, zd = (float(v) for v in est.mean)
         apex = np.array([z + 0.5 * max(zd, 0.0) ** 2, yd])
         try:
-            self.u = deadbeat_control(apex, self.cfg.goal(n), k, c, guess=self.u,
-                                      rtol=1e-8, atol=1e-10)
+            self.u = deadbeat_control(apex, goal, k, c, guess=self.u, rtol=1e-8, atol=1e-10)
         except SimulationError:
             self.stats["control_failures"] += 1
             if self.u is None:
-                self.u = deadbeat_control(apex, apex, *self.cfg.nominal, rtol=1e-8,
-                                          atol=1e-10)
+                self.u = self._fallback(goal)
+        return self.u
+
+    def _fallback(self, goal: np.ndarray) -> np.ndarray:
+        self.u = deadbeat_control(goal, goal, *self.cfg.nominal, rtol=1e-8, atol=1e-10)
         return self.u

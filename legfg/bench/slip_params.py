@@ -45,7 +45,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from legfg.errors import SimulationError
+from legfg.errors import LegfgError, SimulationError
 
 #: (setting, sensor suite, config overrides given the run's stride count)
 SETTINGS = {
@@ -88,8 +88,10 @@ def make_estimator(name: str, cfg, sensor: str, sigma: dict, Q: dict):
         return AdaptiveLawEKF(ecfg, name.split("-", 1)[1], gain=0.5)
     if name == "ekf-aug":
         return AugmentedSlipEKF(ecfg, lp)
-    stride = 2 * np.sqrt(2 * (cfg.apex_z - 0.95)) + np.pi / np.sqrt(kn)  # flight + stance
-    return slip_smoother(ecfg, lag=stride, leg_params=lp)
+    # about one stride (flight from an apex at the goal to a touchdown at z ~ 0.95, plus a
+    # stance of half a spring period), with a margin: the lag need not be exact
+    stride = 2 * np.sqrt(2 * (cfg.apex_z - 0.95)) + np.pi / np.sqrt(kn)
+    return slip_smoother(ecfg, lag=1.5 * stride, leg_params=lp)
 
 
 def evaluate_run(i: int, cfg, seed: int, estimators=ESTIMATORS, settings=tuple(SETTINGS)):
@@ -100,9 +102,10 @@ def evaluate_run(i: int, cfg, seed: int, estimators=ESTIMATORS, settings=tuple(S
     rows = []
     try:
         Q = {m: design_noise(cfg, m, seed * 100003 + i) for m in ("RK4", "AAM")}
-    except SimulationError as e:
-        return [{"run": i, "setting": s, "estimator": name, "stride": -1, "fell": True,
-                 "error": f"design gait: {e}"[:200]} for s in settings for name in estimators]
+    except SimulationError as e:  # no gait for the nominal leg: the scenario is reported
+        return [{"run": i, "setting": s, "estimator": name, "stride": -1, "fell": False,
+                 "failed": True, "error": f"design gait: {e}"[:200]}
+                for s in settings for name in estimators]
     for setting in settings:
         sensor, over = SETTINGS[setting]
         scfg = dataclasses.replace(cfg, **over(cfg.n_strides))
@@ -111,12 +114,13 @@ def evaluate_run(i: int, cfg, seed: int, estimators=ESTIMATORS, settings=tuple(S
             ctl = DeadbeatController(scfg)
             est = make_estimator(name, scfg, sensor, plant.sigma, Q)
             base = {"run": i, "setting": setting, "estimator": name, "k": scfg.k,
-                    "zeta": scfg.zeta, "freq_hz": scfg.freq_hz}
+                    "zeta": scfg.zeta, "freq_hz": scfg.freq_hz,
+                    "step_stride": -1 if scfg.step_stride is None else scfg.step_stride}
             t0 = time.perf_counter()
             try:
                 res = run_closed_loop(est, plant, ctl, plant.prior(), scfg.n_strides)
-            except Exception as e:  # noqa: BLE001 - reported: the estimator did not complete
-                rows.append({**base, "stride": -1, "fell": True,
+            except LegfgError as e:  # reported: the estimator did not complete
+                rows.append({**base, "stride": -1, "fell": False, "failed": True,
                              "error": f"{type(e).__name__}: {e}"[:200]})
                 continue
             wall = time.perf_counter() - t0
@@ -129,7 +133,7 @@ def evaluate_run(i: int, cfg, seed: int, estimators=ESTIMATORS, settings=tuple(S
                 c_sd = np.nan if p is None else p.std("c")
                 d_ref = max(s.c, 0.1 * np.sqrt(s.k))
                 rel = (s.apex - s.goal) / s.goal
-                rows.append({**base, "stride": n, "fell": False, "error": "",
+                rows.append({**base, "stride": n, "fell": False, "failed": False, "error": "",
                              "k_true": s.k, "c_true": s.c, "k_hat": k_hat, "c_hat": c_hat,
                              "k_std": k_sd, "c_std": c_sd,
                              "k_err_pct": 100 * (k_hat - s.k) / s.k,
@@ -138,8 +142,11 @@ def evaluate_run(i: int, cfg, seed: int, estimators=ESTIMATORS, settings=tuple(S
                              "clipped": clipped, "recoveries": int(stats.get("recoveries", 0)),
                              "s": wall})
             if res.fell is not None:
-                rows.append({**base, "stride": res.fell, "fell": True,
+                rows.append({**base, "stride": res.fell, "fell": True, "failed": False,
                              "error": res.fall_reason[:200]})
+            if res.failed is not None:
+                rows.append({**base, "stride": res.failed, "fell": False, "failed": True,
+                             "error": res.failure[:200]})
     return rows
 
 
@@ -160,32 +167,38 @@ def _steps_to(err: np.ndarray, tol: float) -> float:
 
 def summarize(df: pd.DataFrame) -> list[dict]:
     out = []
-    ok = df[(df.stride >= 0) & ~df.fell.astype(bool)] if "k_err_pct" in df else df.iloc[:0]
+    df = df.assign(failed=df.failed.fillna(False).astype(bool) if "failed" in df else False,
+                   fell=df.fell.astype(bool))
+    done = (df.stride >= 0) & ~df.fell & ~df.failed
+    ok = df[done] if "k_err_pct" in df else df.iloc[:0]
     for (setting, est), g in df.groupby(["setting", "estimator"], sort=False):
         runs = sorted(g.run.unique())
-        fell = {int(r) for r in g[g.fell.astype(bool)].run}
+        fell = {int(r) for r in g[g.fell].run}
+        failed = {int(r) for r in g[g.failed].run}
         s = ok[(ok.setting == setting) & (ok.estimator == est)]
+        head = {"setting": setting, "estimator": est, "runs": len(runs),
+                "fell_pct": 100 * len(fell) / len(runs),
+                "failed_pct": 100 * len(failed) / len(runs)}
         if s.empty:
-            out.append({"setting": setting, "estimator": est, "runs": len(runs),
-                        "fell_pct": 100.0, "k_err_pct": np.inf, "d_err_pct": np.inf,
+            out.append({**head, "k_err_pct": np.inf, "d_err_pct": np.inf,
                         "apex_err_pct": np.inf, "steps_to_1pct": np.inf})
             continue
         n_str = int(s.stride.max()) + 1
         late = s[s.stride >= n_str // 2]
         steps, k5, d5 = [], [], []
-        for _, r in s.groupby("run"):
-            r = r.sort_values("stride")
-            steps.append(max(_steps_to(r.k_err_pct.to_numpy(), 1.0),
-                             _steps_to(r.d_err_pct.to_numpy(), 1.0)))
-            at5 = r[r.stride == min(5, n_str - 1)]  # (a run that fell before: inf)
+        for run in runs:  # a run that fell or failed counts as never (inf)
+            r = s[s.run == run].sort_values("stride")
+            at5 = r[r.stride == min(5, n_str - 1)]
+            if int(run) in fell | failed or r.empty:
+                steps.append(np.inf)
+            else:
+                steps.append(max(_steps_to(r.k_err_pct.to_numpy(), 1.0),
+                                 _steps_to(r.d_err_pct.to_numpy(), 1.0)))
             k5.append(float(np.abs(at5.k_err_pct).iloc[0]) if len(at5) else np.inf)
             d5.append(float(np.abs(at5.d_err_pct).iloc[0]) if len(at5) else np.inf)
-            if int(r.run.iloc[0]) in fell:
-                steps[-1] = np.inf
         kz = (s.k_hat - s.k_true).abs() / s.k_std
         row = {
-            "setting": setting, "estimator": est, "runs": len(runs),
-            "fell_pct": 100 * len(fell) / len(runs),
+            **head,
             "k_err_pct": float(np.abs(late.k_err_pct).mean()),
             "d_err_pct": float(np.abs(late.d_err_pct).mean()),
             "apex_err_pct": float(late.apex_err_pct.mean()),
@@ -201,7 +214,7 @@ def summarize(df: pd.DataFrame) -> list[dict]:
             "clipped_mean": float(s.groupby("run").clipped.first().mean()),
         }
         if setting.startswith("step"):
-            step = n_str // 2
+            step = int(s.step_stride.iloc[0])
             after = s[(s.stride > step) & (s.stride <= step + 3)]
             row["k_err_after_step_pct"] = float(np.abs(after.k_err_pct).mean())
             row["k_err_end_pct"] = float(np.abs(s[s.stride >= n_str - 2].k_err_pct).mean())
@@ -224,17 +237,21 @@ def markdown(summary: list[dict], info: dict) -> str:
           f"{info['runs']} runs, {info['strides']} strides each, scenario "
           f"{info['scenario']}" + (f" ({info['tasks_reused']} runs read back from the store)"
                                    if info.get("tasks_reused") else "") + ".", "",
+          "`fell`: runs in which the hopper fell or no control could be found; `failed`: "
+          "the estimator gave up (EstimatorFailure); such runs count as never reaching 1 %.  "
           "Errors over the second half of the strides (steady state); `k at 5`: mean |k "
           "error| of the estimate used for stride 5; `steps to 1 %`: median over runs of the "
           "first stride from which both k and d stay within 1 % (`reached`: runs where they "
           "do by the end); `k sd`: the estimator's own relative sigma of k; `k in 2 sd`: "
           "strides where the k error is within two of its sigmas.", "",
-          "| setting | estimator | runs | fell | k err % | d err % | apex err % | k at 5 % "
-          "| k <= 1 % at 5 | steps to 1 % | reached | k sd % | k in 2 sd | clipped |",
-          "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+          "| setting | estimator | runs | fell | failed | k err % | d err % | apex err % "
+          "| k at 5 % | k <= 1 % at 5 | steps to 1 % | reached | k sd % | k in 2 sd "
+          "| clipped |",
+          "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in summary:
         md.append(
             f"| {r['setting']} | {r['estimator']} | {r['runs']} | {r['fell_pct']:.0f} % "
+            f"| {r['failed_pct']:.0f} % "
             f"| {_fmt(r['k_err_pct'])} | {_fmt(r['d_err_pct'])} | {_fmt(r['apex_err_pct'])} "
             f"| {_fmt(r.get('k_err_at_5_pct'))} | {_fmt(r.get('k_within_1pct_at_5_pct'), 0)} % "
             f"| {_fmt(r['steps_to_1pct'], 1)} | {_fmt(r.get('reached_1pct_pct'), 0)} % "
@@ -257,7 +274,9 @@ def plot(out: Path, df: pd.DataFrame) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    ok = df[(df.stride >= 0) & ~df.fell.astype(bool)]
+    bad = df.fell.astype(bool) | (df.failed.fillna(False).astype(bool) if "failed" in df
+                                  else False)
+    ok = df[(df.stride >= 0) & ~bad]
     settings = list(dict.fromkeys(ok.setting))
     fig, axes = plt.subplots(2, len(settings), figsize=(4 * len(settings), 6), squeeze=False)
     for j, setting in enumerate(settings):

@@ -67,12 +67,13 @@ def kalman_update(x: np.ndarray, P: np.ndarray, innov: np.ndarray, H: np.ndarray
 
 
 def consistent_inflation(innov: np.ndarray, HPHt: np.ndarray, R: np.ndarray, target,
-                         max_factor: float = 1e12) -> np.ndarray:
+                         max_factor: float = 1e4) -> np.ndarray:
     """The smallest factor ``a >= 1`` per batch row with ``innov^T (a HPH^T + R)^-1 innov
     <= target``: how much a prior covariance ``P`` must be inflated (``a P``) for the
     innovation to be consistent with it at the given NIS.  Rows already consistent get 1;
-    rows whose innovation is inconsistent even with the measurement noise alone saturate at
-    ``max_factor``.  Bisection on ``log a`` (the NIS decreases monotonically in ``a``)."""
+    rows that would need more than ``max_factor`` get ``max_factor`` (a standard deviation
+    100x larger by default: one gross outlier must not make the filter forget
+    everything).  Bisection on ``log a`` (the NIS decreases monotonically in ``a``)."""
     innov, HPHt, R = (np.asarray(a, dtype=float) for a in (innov, HPHt, R))
     target = np.broadcast_to(np.asarray(target, dtype=float), innov.shape[:1])
 

@@ -477,7 +477,9 @@ def run_batch(
     carry no body-state information, are estimated afterwards in closed form from each
     flight's liftoff estimate, in blocks of ``block`` samples.  ``observer(rows, frames, x,
     P, stance)`` receives the estimate of every periodic sample: run indices ``rows``, frame
-    indices ``frames`` (in no particular order across calls).
+    indices ``frames`` (in no particular order across calls).  Datasets whose touchdowns
+    carry a per-stride rest-length command (``u_rho_lo``, closed-loop data) are refused:
+    :class:`SlipEKF` applies it.
     """
     if priors is None:
         priors = [d.meta["prior"] for d in datasets]
@@ -489,6 +491,10 @@ def run_batch(
     active, flights = [], []
     n_lo = 0
     for i, d in enumerate(datasets):
+        if CONTROL_RHO_LO in d.frames.channels:  # per-stride commands: SlipEKF reads them
+            raise InvalidParameterError(f"dataset {i} carries per-stride control "
+                                        f"({CONTROL_RHO_LO!r}): run it with SlipEKF",
+                                        field="datasets")
         t, kc, z = pack_frames(d)
         ev = (kc == _TD) | (kc == _LO)
         stance = batch.stance[i] ^ (np.cumsum(ev) % 2 == 1)  # phase after each frame

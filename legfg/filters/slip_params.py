@@ -75,6 +75,10 @@ class AugmentedSlipEKF:
         if config.motion not in ("AAM", "RK4"):
             raise InvalidParameterError("the augmented EKF needs a stance model with a "
                                         "parameter Jacobian (AAM or RK4)", field="motion")
+        for name in ("gate", "divergence_nis"):  # SlipEKF's, not (yet) this filter's
+            if getattr(config, name) is not None:
+                raise InvalidParameterError("not supported by the augmented EKF",
+                                            field=name)
         self.config, self.leg_params = config, leg_params
         self.model = motion_model(config.motion)
         self.sig = np.array([config.sigma[ch] for ch in ("theta", "theta_dot", "rho",
@@ -178,10 +182,9 @@ class AugmentedSlipEKF:
                                              cfg.recover_events)
         rho_lo = commanded_rest_length(frame)
         self.stats["frames"] += 1
-        good = (self.x.copy(), self.P.copy(), self.stance, self.t, self.z_lo, self.var_z_lo,
-                self.rho_lo)
-        if rho_lo is not None:
+        if rho_lo is not None:  # the stride's command holds whatever happens to the frame
             self.rho_lo = rho_lo
+        good = (self.x.copy(), self.P.copy(), self.stance, self.t, self.z_lo, self.var_z_lo)
         if synthetic is not None:
             self.stats["synthetic_events"] += 1
         try:
@@ -197,7 +200,7 @@ class AugmentedSlipEKF:
         except (ArithmeticError, ValueError) as e:
             problem = f"model failure: {e}"
         if problem is not None:
-            (x, P, self.stance, self.t, self.z_lo, self.var_z_lo, self.rho_lo) = good
+            (x, P, self.stance, self.t, self.z_lo, self.var_z_lo) = good
             self.x, self.P = x, P * cfg.recovery_inflation
             self.stats["recoveries"] += 1
             self.stats["failures"].append((frame.index, problem))
@@ -217,7 +220,9 @@ class AdaptiveLawEKF:
     Non-physical corrections never reach the EKF: a step that would make ``k <= 0`` is
     halved until it does not; negative damping is clipped to 0 (``stats["clipped"]``).  A
     stride whose prediction fails (an impossible stride under the current parameters) or
-    whose ``J`` is singular makes no correction (``stats["law_failures"]``)."""
+    whose ``J`` is singular makes no correction (``stats["law_failures"]``); nor does a
+    stride whose apexes do not pair cleanly with its control (the liftoff made from a
+    sample, or a restart of the EKF within the stride: ``stats["skipped_strides"]``)."""
 
     def __init__(self, config: SlipEKFConfig, predictor: str = "exact", gain: float = 0.5,
                  k: float | None = None, c: float | None = None):
@@ -243,7 +248,8 @@ class AdaptiveLawEKF:
         self._set_ekf_params()
         self.apex_prev = _apex(prior.mean) if prior.phase == "flight" else None
         self.u = None
-        self.law_stats = {"updates": 0, "clipped": 0, "law_failures": 0}
+        self._clean = True
+        self.law_stats = {"updates": 0, "clipped": 0, "law_failures": 0, "skipped_strides": 0}
 
     def _set_ekf_params(self) -> None:
         b = self.ekf._batch
@@ -292,13 +298,20 @@ class AdaptiveLawEKF:
                 raise InvalidDataError("channel missing", index=frame.index, field="theta")
             b = self.ekf._batch
             self._u_next = np.array([float(th), b.rho_lo[0] if rho_lo is None else rho_lo])
+        was_stance = bool(self.ekf._batch.stance[0])
+        recoveries = self.ekf.stats.get("recoveries", 0)
         est = self.ekf.step(frame)
-        if frame.kind == "touchdown":
+        if self.ekf.stats.get("recoveries", 0) > recoveries:
+            self._clean = False  # a restart inside this stride: its apexes do not pair
+        if frame.kind == "touchdown" and est.phase == "stance":
             self.u = self._u_next
-        if frame.kind == "liftoff" and est.phase == "flight":
+        if was_stance and est.phase == "flight":  # a liftoff, read or made from a sample
             apex_now = _apex(est.mean)
-            if self.apex_prev is not None and self.u is not None:
+            if self.apex_prev is not None and self.u is not None and self._clean \
+                    and frame.kind == "liftoff":
                 self._correct(apex_now)
-            self.apex_prev = apex_now
+            else:
+                self.law_stats["skipped_strides"] += 1
+            self.apex_prev, self._clean = apex_now, True
         return GaussianEstimate(est.t, est.mean, est.cov, phase=est.phase,
                                 params=_params_of(np.array([np.log(self.p[0]), self.p[1]])))

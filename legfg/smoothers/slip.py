@@ -152,6 +152,7 @@ class SlipGraphBuilder:
         self.leg_params = leg_params
         self.param, self.np_, self.param_t = None, -1, -np.inf
         self.param_mean = None if leg_params is None else leg_params.mean
+        self.param_cov = None  # the last marginal (None: not seen yet)
         self.sig = np.array([config.sigma[ch] for ch in CHANNELS])
         self.rho_lo = config.rho_r if config.rho_lo is None else config.rho_lo
         self.model = motion_model(config.motion)
@@ -198,7 +199,8 @@ class SlipGraphBuilder:
     # -- leg-parameter variables ----------------------------------------------------------
     def _new_params(self, t: float, mean_of) -> tuple[list, dict, dict]:
         """The next stride's leg-parameter variable: a random walk from the previous one
-        while it is in the window, else the prior (at the last mean after a restart)."""
+        while it is in the window; else (a lag shorter than a flight, a restart) a prior at
+        the last marginal plus one step of the walk, or at first the nominal prior."""
         lp = self.leg_params
         self.np_ += 1
         kp = param_key(self.np_)
@@ -209,8 +211,8 @@ class SlipGraphBuilder:
                                           gtsam.noiseModel.Gaussian.Covariance(lp.walk_cov))
         else:
             mean = self.param_mean
-            f = gtsam.PriorFactorVector(kp, mean,
-                                        gtsam.noiseModel.Gaussian.Covariance(lp.prior_cov))
+            cov = lp.prior_cov if self.param_cov is None else self.param_cov + lp.walk_cov
+            f = gtsam.PriorFactorVector(kp, mean, gtsam.noiseModel.Gaussian.Covariance(cov))
         self.param, self.param_t = kp, t
         return [f], {kp: mean}, {kp: t}
 
@@ -220,6 +222,7 @@ class SlipGraphBuilder:
 
     def param_estimate(self, mean: np.ndarray, cov: np.ndarray) -> ParameterEstimate:
         self.param_mean = np.asarray(mean, dtype=float).copy()
+        self.param_cov = np.asarray(cov, dtype=float).copy()
         return LegParamsModel.estimate(mean, cov)
 
     # -- helpers --------------------------------------------------------------------------
@@ -324,7 +327,7 @@ class SlipGraphBuilder:
             stamps.update(st)
         if self.leg_params is not None:
             if not restart:
-                self.param_mean = self.leg_params.mean
+                self.param_mean, self.param_cov = self.leg_params.mean, None
             self.param, self.param_t = None, -np.inf
             f, v, st = self._new_params(self.t, None)
             factors += f

@@ -78,7 +78,7 @@ def test_consistent_inflation_is_the_smallest_factor_passing_the_gate():
     R = np.eye(m) * 0.05 ** 2
     innov = rng.normal(size=(n, m)) * rng.choice([0.05, 1.0, 30.0], size=(n, 1))
     q = 11.34  # chi2(3) at 0.99
-    a = consistent_inflation(innov, HPHt, R, q)
+    a = consistent_inflation(innov, HPHt, R, q, max_factor=1e12)
 
     def nis(f):
         return np.einsum("ni,ni->n", innov, np.linalg.solve(
@@ -90,3 +90,5 @@ def test_consistent_inflation_is_the_smallest_factor_passing_the_gate():
     np.testing.assert_allclose(nis(a)[~passing], q, rtol=1e-6)  # exactly at the gate
     assert (nis(a * (1 - 1e-4))[~passing] > q).all()  # and no smaller factor passes
     assert (a >= 1).all()
+    capped = consistent_inflation(innov, HPHt, R, q)  # the default cap, 1e4
+    np.testing.assert_allclose(capped, np.minimum(a, 1e4), rtol=1e-9)

@@ -103,3 +103,27 @@ def test_adaptive_law_moves_toward_the_true_leg_in_closed_loop():
     with pytest.raises(InvalidParameterError):
         AdaptiveLawEKF(ecfg, gain=1.5)
     assert dataclasses.is_dataclass(cfg)
+
+
+def test_closed_loop_data_and_unsupported_options_are_refused(damped):
+    """run_batch cannot apply per-stride commands (SlipEKF does); the augmented EKF does not
+    take SlipEKF's gate or NIS check rather than ignoring them."""
+    from legfg import Dataset, FrameTable
+    from legfg.filters.slip_ekf import run_batch
+
+    cfg = SlipParamsConfig(k=100.0, zeta=0.1, n_strides=2)
+    plant = ClosedLoopHopper(cfg, np.random.default_rng(14))
+    ctl = DeadbeatController(cfg)
+    frames = []
+    est = plant.prior()
+    for n in range(2):
+        frames += plant.stride(ctl(est, n))
+    ds = Dataset(FrameTable.from_frames(frames), {}, {"initial_phase": "flight"})
+    ds_, leg = damped
+    ecfg = _cfg(ds_, leg, "RK4", "ESMt")
+    with pytest.raises(InvalidParameterError) as e:
+        run_batch([ds], [ecfg], [plant.prior()])
+    assert "SlipEKF" in str(e.value)
+    for bad in ({"gate": 0.999}, {"divergence_nis": 5.0}):
+        with pytest.raises(InvalidParameterError):
+            AugmentedSlipEKF(dataclasses.replace(ecfg, **bad), LegParamsModel(90.0, 2.0))

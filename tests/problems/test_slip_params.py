@@ -127,8 +127,12 @@ def test_controller_keeps_non_physical_parameters_away_from_the_inversion():
     assert ctl.stats["clipped"] == 3 and ctl.stats["clipped_strides"] == [1, 2, 3]
     u = ctl(est(90.0, 1.0), 4)
     assert u.shape == (2,) and np.isfinite(u).all()
-    with pytest.raises(InvalidParameterError):
-        ctl(GaussianEstimate(0.0, np.zeros(4), np.eye(4), phase="stance"), 5)
+    # a stance estimate (a recovery at the liftoff): the previous control is kept, counted
+    stance = GaussianEstimate(0.0, np.array([0.1, 2.0, 0.9, 0.5]), np.eye(4), phase="stance")
+    np.testing.assert_array_equal(ctl(stance, 5), u)
+    assert ctl.stats["stale_estimates"] == 1
+    first = DeadbeatController(cfg)(stance, 0)  # none yet: the goal with the nominal leg
+    assert np.isfinite(first).all()
 
 
 def test_a_falling_hopper_ends_the_run_and_says_so():
@@ -137,3 +141,20 @@ def test_a_falling_hopper_ends_the_run_and_says_so():
     res = run_closed_loop(Passive(), plant, lambda est, n: np.array([-1.55, 1.0]),
                           plant.prior(), 3)
     assert res.fell == 0 and "stride 0" in res.fall_reason and not res.controls
+    assert not res.decisions and res.failed is None
+
+
+class Failing(Passive):
+    def step(self, frame):
+        if frame.kind == "liftoff":
+            from legfg import EstimatorFailure
+            raise EstimatorFailure("gave up", index=frame.index)
+        return None
+
+
+def test_an_estimator_failure_ends_the_run_keeping_what_was_done():
+    cfg = SlipParamsConfig(k=100.0, zeta=0.0, n_strides=3)
+    plant = ClosedLoopHopper(cfg, np.random.default_rng(5))
+    res = run_closed_loop(Failing(), plant, oracle(plant), plant.prior(), 3)
+    assert res.failed == 0 and "gave up" in res.failure and res.fell is None
+    assert len(res.controls) == 1 == len(res.decisions)
