@@ -10,7 +10,12 @@ on_invalid="skip")``.  Estimators (AAM/CAM stance model, ESMt sensors):
 - ``ekf-AAM-gated``: the same with a 0.999 chi-square innovation gate;
 - ``fls-online`` / ``fls-smoothed``: the fixed-lag smoother (model-error variables, lag
   one stride);
-- ``fls-huber-online`` / ``fls-huber-smoothed``: the same with Huber-robust readings.
+- ``fls-huber-online`` / ``fls-huber-smoothed``: the same with Huber-robust readings;
+- the leg-parameter estimators of seed 002, started from a nominal k 20 % off (AAM):
+  ``ekf-aug`` (the EKF augmented with [log k, c]), ``law-aam`` (seed 002's adaptive law
+  with the approximate analytic return map; the exact-map law is the same law with a
+  costlier predictor) and ``fls-params-online`` / ``-smoothed`` (the smoother with
+  leg-parameter variables).
 
 Every estimator recovers from inconsistent events (see
 :func:`legfg.filters.slip_ekf.interpret_frame`) and from non-finite estimates.  The metric
@@ -79,7 +84,8 @@ MATRIX = [(f, s) for f, s, _ in _matrix(1.0)]
 
 def _estimators(d, leg):
     """name -> (factory, online or smoothed rows)."""
-    from legfg.smoothers.slip import slip_smoother
+    from legfg.filters.slip_params import AdaptiveLawEKF, AugmentedSlipEKF
+    from legfg.smoothers.slip import LegParamsModel, slip_smoother
 
     out = {}
     for motion in ("AAM", "CAM"):
@@ -96,6 +102,14 @@ def _estimators(d, leg):
                 out[name] = (lambda robust=robust, cfg=cfg, lag=lag, me=me: slip_smoother(
                     cfg, lag=lag, model_error=me, robust=robust,
                     relinearize_threshold=1e-2, relinearize_skip=10), prior, True)
+            # the leg-parameter estimators (seed 002), from a nominal k 20 % off
+            lp = LegParamsModel(1.2 * leg["k"], leg["c"])
+            pcfg = dataclasses.replace(cfg, k=lp.k)
+            out["ekf-aug"] = (lambda c=pcfg, lp=lp: AugmentedSlipEKF(c, lp), prior, False)
+            out["law-aam"] = (lambda c=pcfg: AdaptiveLawEKF(c, "aam"), prior, False)
+            out["fls-params"] = (lambda c=pcfg, lag=lag, lp=lp: slip_smoother(
+                c, lag=lag, leg_params=lp, relinearize_threshold=1e-2, relinearize_skip=10),
+                prior, True)
     return out
 
 
