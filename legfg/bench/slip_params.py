@@ -214,7 +214,7 @@ def summarize(df: pd.DataFrame) -> list[dict]:
             "clipped_mean": float(s.groupby("run").clipped.first().mean()),
         }
         if setting.startswith("step"):
-            step = int(s.step_stride.iloc[0])
+            step = int(s.step_stride.iloc[0]) if "step_stride" in s else n_str // 2
             after = s[(s.stride > step) & (s.stride <= step + 3)]
             row["k_err_after_step_pct"] = float(np.abs(after.k_err_pct).mean())
             row["k_err_end_pct"] = float(np.abs(s[s.stride >= n_str - 2].k_err_pct).mean())
@@ -268,6 +268,36 @@ def markdown(summary: list[dict], info: dict) -> str:
     return "\n".join(md)
 
 
+K_BANDS = ((25.0, 80.0), (80.0, 140.0), (140.0, 200.0))
+ZETA_BANDS = ((0.0, 0.1), (0.1, 0.2))
+
+
+def band_table(df: pd.DataFrame, setting: str = "constant-OSM") -> list[str]:
+    """Markdown: mean |k| and |d| error of the estimate used for stride 5 (or the last),
+    per estimator, by band of the true k and damping ratio (runs that fell or failed are
+    left out here; the main table counts them)."""
+    bad = df.fell.astype(bool) | (df.failed.fillna(False).astype(bool) if "failed" in df
+                                  else False)
+    s = df[(df.setting == setting) & (df.stride >= 0) & ~bad]
+    if s.empty or "k_err_pct" not in s:
+        return []
+    at = s[s.stride == min(5, int(s.stride.max()))]
+    bands = [(f"k {a:.0f}-{b:.0f}", (at.k >= a) & (at.k <= b)) for a, b in K_BANDS]
+    bands += [(f"zeta {a:.1f}-{b:.1f}", (at.zeta >= a) & (at.zeta <= b)) for a, b in ZETA_BANDS]
+    md = ["", f"By band ({setting}, the estimate used for stride 5): mean |k error| % / mean "
+          "|d error| % (runs in the band).", "",
+          "| estimator | " + " | ".join(name for name, _ in bands) + " |",
+          "|---|" + "---|" * len(bands)]
+    for est, g in at.groupby("estimator", sort=False):
+        cells = []
+        for _, m in bands:
+            x = g[m.loc[g.index]]
+            cells.append(f"{x.k_err_pct.abs().mean():.2f} / {x.d_err_pct.abs().mean():.2f} "
+                         f"({len(x)})" if len(x) else "-")
+        md.append(f"| {est} | " + " | ".join(cells) + " |")
+    return md
+
+
 def plot(out: Path, df: pd.DataFrame) -> None:
     import matplotlib
 
@@ -303,7 +333,7 @@ def write_report(out: Path, df: pd.DataFrame, info: dict, plots: bool = True) ->
     (out / "summary.json").write_text(json.dumps(
         {"rows": summary, "info": {k: v for k, v in info.items() if k != "keys"}},
         indent=2, default=str))
-    text = markdown(summary, info)
+    text = "\n".join([markdown(summary, info), *band_table(df)])
     (out / "slip-params.md").write_text(text + "\n")
     if plots and "k_err_pct" in df:
         plot(out, df)
