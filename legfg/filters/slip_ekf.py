@@ -388,10 +388,7 @@ class _Batch:
             x, J = slip.stance_to_flight(self.x[r])
             self.x[r], self.P[r] = kalman_predict(x, self.P[r], J, 0.0)
             self.stance[r] = False
-            th, rho = zz[:, 0], zz[:, 2]
-            self.z_lo[r] = rho * np.cos(th)
-            self.var_z_lo[r] = (np.cos(th) * self.sig[r, 2]) ** 2 + (
-                rho * np.sin(th) * self.sig[r, 0]) ** 2
+            self.z_lo[r], self.var_z_lo[r] = liftoff_height(zz, self.sig[r])
         sm = kind == _SAMPLE
         if sm.any():
             self._update(rows[sm], z[sm], self.sample_set)
@@ -402,19 +399,7 @@ class _Batch:
         if n == 0 or m == 0:
             return
         x, P = self.x[r], self.P[r]
-        lin = channels[channels < 4]  # stance-state components: OSM/RSM/ESM sensors
-        h_lin, H_lin = slip.state_measurement(x, lin)
-        H = np.zeros((n, m, 4))
-        h = np.empty((n, m))
-        R = np.zeros((n, m, m))
-        rows = np.nonzero(channels < 4)[0]
-        H[:, rows], h[:, rows] = H_lin, h_lin
-        R[:, rows, rows] = self.sig[r][:, lin] ** 2
-        for j in np.nonzero(channels == 4)[0]:  # time of flight (ESMt)
-            tf, Jtf, Jz = slip.time_of_flight(x, self.z_lo[r])
-            H[:, j] = Jtf
-            h[:, j] = tf
-            R[:, j, j] = self.sig[r, 4] ** 2 + Jz**2 * self.var_z_lo[r]
+        h, H, R = measurement_model(x, channels, self.sig[r], self.z_lo[r], self.var_z_lo[r])
         innov = z[:, channels] - h
         x_new, P_new, nis = kalman_update(x, P, innov, H, R)
         self.last_nis[r] = nis / m
@@ -435,6 +420,37 @@ class _Batch:
                 self.inflations[r[lost]] += 1
             self.gated_run[r] = np.where(bad, self.gated_run[r] + 1, 0)
         self.x[r], self.P[r] = x_new, P_new
+
+
+def measurement_model(x: np.ndarray, channels: np.ndarray, sig: np.ndarray, z_lo: np.ndarray,
+                      var_z_lo: np.ndarray):
+    """``(h, H, R)`` of a batch of stance states ``x (n, 4)`` for the readings ``channels``
+    (indices into ``CHANNELS``; 4 is the time of flight from the liftoff height ``z_lo``,
+    its variance ``var_z_lo`` added to the reading's).  ``sig (n, 5)``: the sensor sigmas.
+    The one copy of the SLIP sensor equations every SLIP filter uses."""
+    channels = np.asarray(channels)
+    n, m = x.shape[0], channels.size
+    lin = channels[channels < 4]  # stance-state components: OSM/RSM/ESM sensors
+    h_lin, H_lin = slip.state_measurement(x, lin)
+    H = np.zeros((n, m, 4))
+    h = np.empty((n, m))
+    R = np.zeros((n, m, m))
+    rows = np.nonzero(channels < 4)[0]
+    H[:, rows], h[:, rows] = H_lin, h_lin
+    R[:, rows, rows] = sig[:, lin] ** 2
+    for j in np.nonzero(channels == 4)[0]:  # time of flight (ESMt)
+        tf, Jtf, Jz = slip.time_of_flight(x, z_lo)
+        H[:, j] = Jtf
+        h[:, j] = tf
+        R[:, j, j] = sig[:, 4] ** 2 + Jz**2 * var_z_lo
+    return h, H, R
+
+
+def liftoff_height(z: np.ndarray, sig: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The liftoff height ``rho cos(theta)`` from liftoff readings ``z (n, 5)`` and its
+    variance from the leg sensors' sigmas ``sig (n, 5)`` (for the next time of flight)."""
+    th, rho = z[:, 0], z[:, 2]
+    return rho * np.cos(th), (np.cos(th) * sig[:, 2]) ** 2 + (rho * np.sin(th) * sig[:, 0]) ** 2
 
 
 def pack_frames(dataset: Dataset) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

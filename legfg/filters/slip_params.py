@@ -11,6 +11,10 @@
   analytic one (:func:`legfg.models.slip.apex_return_map`, seed 002's two options); the
   apexes ``X`` are the EKF's own estimates at liftoff (the law has no other sensor).
 
+The augmented EKF shares the SLIP EKF's equations (the model functions, the Kalman
+predict/update, the sensor model :func:`~legfg.filters.slip_ekf.measurement_model` and the
+liftoff height); only the bookkeeping of the augmented state is its own.
+
 Both implement the estimator interface, read the stride's control from the touchdown
 frames (``u_theta_td``, ``u_rho_lo``), and return estimates whose ``params`` carry the
 current ``(k, c)`` (the augmented EKF with their marginal covariance, the adaptive law with
@@ -35,6 +39,8 @@ from legfg.filters.slip_ekf import (
     SlipEKFConfig,
     commanded_rest_length,
     interpret_frame,
+    liftoff_height,
+    measurement_model,
     motion_model,
 )
 from legfg.linalg import is_valid_gaussian
@@ -125,23 +131,14 @@ class AugmentedSlipEKF:
         self._predict(F4, x4, np.eye(4) * Q_FLOOR * abs(dt) / self.config.T)
 
     def _update(self, z: np.ndarray, channels) -> None:
-        channels = list(channels)
-        if not channels:
+        channels = np.asarray(list(channels), dtype=int)
+        if not channels.size:
             return
-        lin = [ch for ch in channels if ch < 4]
-        h_lin, H_lin = slip.state_measurement(self.x[:4], lin)
-        m = len(channels)
-        H, h, R = np.zeros((m, 6)), np.zeros(m), np.zeros((m, m))
-        rows = [i for i, ch in enumerate(channels) if ch < 4]
-        H[rows, :4], h[rows] = H_lin, h_lin
-        R[rows, rows] = self.sig[lin] ** 2
-        for i, ch in enumerate(channels):
-            if ch == 4:
-                tf, Jtf, Jz = slip.time_of_flight(self.x[:4], self.z_lo)
-                H[i, :4], h[i] = Jtf, tf
-                R[i, i] = self.sig[4] ** 2 + Jz**2 * self.var_z_lo
-        x, P, _ = kalman_update(self.x[None], self.P[None], (z[channels] - h)[None], H[None],
-                                R[None])
+        h, H4, R = measurement_model(self.x[None, :4], channels, self.sig[None],
+                                     np.array([self.z_lo]), np.array([self.var_z_lo]))
+        H = np.zeros((1, channels.size, 6))
+        H[:, :, :4] = H4  # the readings do not see the leg parameters directly
+        x, P, _ = kalman_update(self.x[None], self.P[None], z[channels][None] - h, H, R)
         self.x, self.P = x[0], P[0]
 
     def _apply(self, kind: int, z: np.ndarray, t: float, synthetic) -> None:
@@ -162,11 +159,9 @@ class AugmentedSlipEKF:
             x4, J = slip.stance_to_flight(self.x[:4])
             self._predict(J, x4, np.zeros((4, 4)))
             self.stance = False
-            th, rho = z[0], z[2]
             if synthetic is None:
-                self.z_lo = rho * np.cos(th)
-                self.var_z_lo = (np.cos(th) * self.sig[2]) ** 2 + (
-                    rho * np.sin(th) * self.sig[0]) ** 2
+                z_lo, var = liftoff_height(z[None], self.sig[None])
+                self.z_lo, self.var_z_lo = float(z_lo[0]), float(var[0])
             else:
                 self.z_lo = np.nan
         elif self.stance:
