@@ -309,3 +309,31 @@ def test_smoother_sustained_residuals_restart_it(run):
     assert clean.stats.get("nis_resets", 0) == 0
     with pytest.raises(InvalidParameterError):
         slip_smoother(cfg, lag=lag, divergence_chi2=0.5)
+
+
+def test_ekf_restart_at_a_liftoff_still_lifts_off(run, monkeypatch):
+    """A liftoff whose update diverges is not applied, but the leg did leave the ground:
+    the restored stance state lifts off where it is, and the run goes on in flight (before,
+    every later flight sample retried the liftoff from the old stance state, and failed)."""
+    ds, cfg, prior, _ = run
+    ekf = SlipEKF(cfg)
+    ekf.reset(prior)
+    frames = list(ds.frames)
+    lo = next(i for i, f in enumerate(frames) if f.kind == "liftoff")
+    for f in frames[:lo]:
+        ekf.step(f)
+    orig = ekf._batch.step
+
+    def poisoned(*a, **k):
+        orig(*a, **k)
+        ekf._batch.x[0, 2] = np.nan
+
+    monkeypatch.setattr(ekf._batch, "step", poisoned)
+    est = ekf.step(frames[lo])
+    monkeypatch.undo()
+    assert est.phase == "flight" and ekf.stats["failures"] == [(lo, "non-finite or "
+                                                                 "indefinite estimate")]
+    for f in frames[lo + 1:]:
+        e = ekf.step(f)
+        assert np.isfinite(e.mean).all()
+    assert ekf.stats["recoveries"] == 1 and ekf.stats["synthetic_events"] == 0

@@ -281,17 +281,17 @@ def band_table(df: pd.DataFrame, setting: str = "constant-OSM") -> list[str]:
     s = df[(df.setting == setting) & (df.stride >= 0) & ~bad]
     if s.empty or "k_err_pct" not in s:
         return []
-    at = s[s.stride == min(5, int(s.stride.max()))]
-    bands = [(f"k {a:.0f}-{b:.0f}", (at.k >= a) & (at.k <= b)) for a, b in K_BANDS]
-    bands += [(f"zeta {a:.1f}-{b:.1f}", (at.zeta >= a) & (at.zeta <= b)) for a, b in ZETA_BANDS]
+    at = s[s.stride == min(5, int(s.stride.max()))].reset_index(drop=True)
+    bands = [(f"k {a:.0f}-{b:.0f}", "k", a, b) for a, b in K_BANDS]
+    bands += [(f"zeta {a:.1f}-{b:.1f}", "zeta", a, b) for a, b in ZETA_BANDS]
     md = ["", f"By band ({setting}, the estimate used for stride 5): mean |k error| % / mean "
           "|d error| % (runs in the band).", "",
-          "| estimator | " + " | ".join(name for name, _ in bands) + " |",
+          "| estimator | " + " | ".join(name for name, *_ in bands) + " |",
           "|---|" + "---|" * len(bands)]
     for est, g in at.groupby("estimator", sort=False):
         cells = []
-        for _, m in bands:
-            x = g[m.loc[g.index]]
+        for _, col, lo, hi in bands:
+            x = g[(g[col] >= lo) & (g[col] <= hi)]
             cells.append(f"{x.k_err_pct.abs().mean():.2f} / {x.d_err_pct.abs().mean():.2f} "
                          f"({len(x)})" if len(x) else "-")
         md.append(f"| {est} | " + " | ".join(cells) + " |")

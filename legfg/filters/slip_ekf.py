@@ -738,20 +738,27 @@ class SlipEKF:
             b.z_lo[0] = np.nan  # nor at the next one
         self.stats["gated"] = int(b.gated[0])
         self.stats["gate_inflations"] = int(b.inflations[0])
-        self._check_divergence(b, good, frame)
+        self._check_divergence(b, good, frame, kind)
         return GaussianEstimate(frame.t, b.x[0].copy(), b.P[0].copy(),
                                 phase="stance" if b.stance[0] else "flight")
 
-    def _check_divergence(self, b, good: dict, frame: Frame) -> None:
+    def _check_divergence(self, b, good: dict, frame: Frame, kind: int) -> None:
         cfg = self.config
-        if not is_valid_gaussian(b.x[0], b.P[0]):
-            problem = "non-finite or indefinite estimate"
-        elif slip.outside_domain(b.x[0], b.stance[0], cfg.rho_r):
-            problem = "state outside the model's domain"
-        else:
-            problem = None
+        with np.errstate(all="ignore"):
+            if not is_valid_gaussian(b.x[0], b.P[0]):
+                problem = "non-finite or indefinite estimate"
+            elif slip.outside_domain(b.x[0], b.stance[0], cfg.rho_r):
+                problem = "state outside the model's domain"
+            else:
+                problem = None
         if problem is not None:  # restart from the last good, less confident
-            b.restore(0, good, cfg.recovery_inflation)  # the frame is not applied
+            b.restore(0, good, cfg.recovery_inflation)  # the frame is not applied...
+            if kind == _LO and b.stance[0]:  # ...but the phase follows the data: the leg
+                # left the ground, so the last good stance state lifts off where it is
+                # (else every later flight sample would retry the liftoff from it)
+                x, J = slip.stance_to_flight(b.x[0])
+                b.x[0], b.P[0] = x, J @ b.P[0] @ J.T
+                b.stance[0], b.z_lo[0] = False, np.nan
             self.stats["recoveries"] += 1
             self.stats["failures"].append((frame.index, problem))
             self._nis.clear()

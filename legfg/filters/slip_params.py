@@ -197,6 +197,10 @@ class AugmentedSlipEKF:
         if problem is not None:
             (x, P, self.stance, self.t, self.z_lo, self.var_z_lo) = good
             self.x, self.P = x, P * cfg.recovery_inflation
+            if kind == _LO and self.stance:  # the phase follows the data (as in SlipEKF)
+                x4, J = slip.stance_to_flight(self.x[:4])
+                self._predict(J, x4, np.zeros((4, 4)))
+                self.stance, self.z_lo = False, np.nan
             self.stats["recoveries"] += 1
             self.stats["failures"].append((frame.index, problem))
         return GaussianEstimate(frame.t, self.x[:4].copy(), self.P[:4, :4].copy(),
