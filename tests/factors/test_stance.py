@@ -94,3 +94,15 @@ def test_bad_parameters():
                 "noise": NOISE, **kw}
         with pytest.raises(InvalidParameterError):
             stance_factor(**args)
+
+
+def test_an_over_damped_leg_estimate_is_an_arithmetic_failure():
+    """A parameter variable the AAM cannot describe (c^2 >= 4 w0^2) raises an
+    ArithmeticError, which the smoother treats as a divergence (not a ValueError, which
+    would escape it)."""
+    f = stance_factor(state_key(0), state_key(1), 0.0313, 80.0, NOISE,
+                      key_params=param_key(0))
+    v = values_of(np.array([0.1, 1.5, 0.9, -0.5]), np.array([0.1, 1.5, 0.9, -0.5]))
+    v.insert(param_key(0), np.array([np.log(80.0), 100.0]))
+    with pytest.raises(ArithmeticError):
+        f.unwhitenedError(v)
