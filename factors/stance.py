@@ -84,11 +84,9 @@ def _stance_with_params(fn, key_i, key_j, dt, noise, rho_r, rho_lo, key_bias, T,
     def predict(xs):
         x, par = xs[0], xs[-1]
         k, c = leg_parameters(par)
-        try:
-            pred, F, Jp = fn(x, dt, k, c, rho_r, rho_lo, params=True, **kw)
-        except ValueError as e:  # math domain: an over-damped leg estimate (c^2 >= 4 w0^2)
-            raise FloatingPointError(f"leg parameters outside the model's domain "
-                                     f"(k={k:.4g}, c={c:.4g}): {e}") from e
+        # (an over-damped leg estimate raises FloatingPointError: a divergence the
+        # smoother recovers from)
+        pred, F, Jp = fn(x, dt, k, c, rho_r, rho_lo, params=True, **kw)
         # d/d log k = k d/dk
         return pred, F, np.column_stack([k * Jp[:, 0], Jp[:, 1]])
 

@@ -341,6 +341,9 @@ def aam_predict(x: np.ndarray, dt, k, c=0.0, rho_r=1.0, rho_lo=None, params: boo
     F = k * rho_r - 1 + 4 * p**2 / r0**3
     q = F / W
     A = r0 - q
+    if scalar and not W - sig**2 > 0:  # (the batched path gives NaN)
+        raise FloatingPointError(f"AAM: an over-damped leg (c^2 >= 4 w0^2: c={2 * sig:.4g}, "
+                                 f"w0^2={W:.4g}) is outside the model's domain")
     wd = xp.sqrt(W - sig**2)
     B = (rd0 + sig * A) / wd
     E = xp.exp(-sig * t)

@@ -23,6 +23,7 @@ linear-system failure.
 
 from __future__ import annotations
 
+import dataclasses
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -288,14 +289,19 @@ class FixedLagSmoother:
             raise EstimatorFailure(f"{self._rejected_run} consecutive frames failed after "
                                    f"re-initialising; the last: {error}",
                                    index=frame.index) from error
-        last = self._last
         try:
-            self._restart(GaussianEstimate(
-                last.t, last.mean, self._inflation ** self._rejected_run * last.cov,
-                phase=last.phase))
+            self._restart(self._inflated(self._last, self._inflation ** self._rejected_run))
         except _FAILURES as e:
             raise EstimatorFailure(f"cannot re-initialise from the last good estimate: {e}",
                                    index=frame.index) from e
+
+    def _inflated(self, est: GaussianEstimate, factor: float) -> GaussianEstimate:
+        """``est`` with its covariance times ``factor`` (its model parameters', if any, times
+        ``recovery_inflation`` at most: slow variables, not what ran away)."""
+        p = est.params
+        if p is not None:
+            p = dataclasses.replace(p, cov=min(factor, self._inflation) * p.cov)
+        return GaussianEstimate(est.t, est.mean, factor * est.cov, phase=est.phase, params=p)
 
     def _restart(self, prior: GaussianEstimate) -> None:
         """A fresh gtsam smoother from ``prior`` (the last good estimate).  The pending
@@ -369,8 +375,7 @@ class FixedLagSmoother:
             if m > self._div_chi2 and self._last is not None:
                 last = self._last
                 self._stats["nis_resets"] = self._stats.get("nis_resets", 0) + 1
-                self._restart(GaussianEstimate(last.t, last.mean, self._inflation * last.cov,
-                                               phase=last.phase))
+                self._restart(self._inflated(last, self._inflation))
                 raise _Restarted
 
     def _record_leaving(self, t_next: float) -> None:

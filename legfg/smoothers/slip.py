@@ -126,6 +126,14 @@ class LegParamsModel:
         return np.diag([self.walk_log_k**2, wc**2])
 
     @staticmethod
+    def variable(p: ParameterEstimate) -> tuple[np.ndarray, np.ndarray]:
+        """The ``[log k, c]`` mean and covariance of a ``(k, c)`` estimate (the inverse of
+        :meth:`estimate`)."""
+        k, c = p["k"], p["c"]
+        J = np.diag([1.0 / k, 1.0])
+        return np.array([np.log(k), c]), J @ np.asarray(p.cov, dtype=float) @ J.T
+
+    @staticmethod
     def estimate(mean: np.ndarray, cov: np.ndarray) -> ParameterEstimate:
         """``(k, c)`` and their covariance from the variable's ``[log k, c]`` marginal
         (``k = exp(log k)``, covariance by the Jacobian ``diag(k, 1)``)."""
@@ -221,6 +229,13 @@ class SlipGraphBuilder:
         return self.param
 
     def param_estimate(self, mean: np.ndarray, cov: np.ndarray) -> ParameterEstimate:
+        """The leg estimate; one the stance model cannot describe (``|c| >= 2 sqrt(k)``:
+        over-damped, or as strongly negative) raises ``FloatingPointError``, a divergence
+        the smoother restarts from, with the last good estimate's leg."""
+        k, c = leg_parameters(mean)
+        if not (np.isfinite(k) and np.isfinite(c) and abs(c) < 2.0 * np.sqrt(k)):
+            raise FloatingPointError(f"leg estimate outside the model's domain: k={k:.4g}, "
+                                     f"c={c:.4g}")
         self.param_mean = np.asarray(mean, dtype=float).copy()
         self.param_cov = np.asarray(cov, dtype=float).copy()
         return LegParamsModel.estimate(mean, cov)
@@ -302,7 +317,8 @@ class SlipGraphBuilder:
     # -- builder protocol -----------------------------------------------------------------
     def reset(self, prior: GaussianEstimate, restart: bool = False) -> GraphUpdate:
         """The first variable and its prior; ``restart`` (a re-initialisation after a
-        gtsam failure, not a new run) keeps the model-error variables' learned means."""
+        gtsam failure, not a new run) keeps the model-error variables' learned means and
+        takes the leg variable from the prior's ``params`` (the last good estimate's)."""
         self.n = 0
         self.key = state_key(0)
         self.t = float(prior.t)
@@ -328,6 +344,8 @@ class SlipGraphBuilder:
         if self.leg_params is not None:
             if not restart:
                 self.param_mean, self.param_cov = self.leg_params.mean, None
+            elif prior.params is not None:  # the last good estimate's leg, not the last one
+                self.param_mean, self.param_cov = LegParamsModel.variable(prior.params)
             self.param, self.param_t = None, -np.inf
             f, v, st = self._new_params(self.t, None)
             factors += f

@@ -207,3 +207,15 @@ def test_leg_parameter_variables_known_limit_and_identification():
                       leg_params=LegParamsModel(90.0, 2.0))
     with pytest.raises(InvalidParameterError):
         LegParamsModel(-1.0, 0.0)
+
+
+def test_an_over_damped_leg_estimate_inside_the_builder_is_a_divergence():
+    """The builder's initial guess evaluates the AAM at the current leg estimate too: an
+    over-damped one raises an ArithmeticError there (the smoother's failure path), never a
+    ValueError."""
+    from legfg.models import slip
+
+    with pytest.raises(ArithmeticError):
+        slip.aam_predict(np.array([0.1, 1.5, 0.9, -0.5]), 0.01, 80.0, 100.0)
+    v, _ = slip.aam_predict(np.array([[0.1, 1.5, 0.9, -0.5]]), 0.01, 80.0, 100.0)
+    assert np.isnan(v).all()  # the batched path: NaN, caught as a non-finite estimate
