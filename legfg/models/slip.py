@@ -207,9 +207,6 @@ def rk4_predict(x: np.ndarray, dt, k, c=0.0, rho_r=1.0, rho_lo=None, params: boo
                                 np.shape(rho_r))
     x = np.broadcast_to(x, shape + (4,)).copy()
     eye = np.broadcast_to(np.eye(4), shape + (4, 4))
-    J = eye.copy()
-    Jp = np.zeros(shape + (4, 3))
-    hv = h[..., 0]
 
     def rr(y):
         return rho_r if rho_lo is None else rest_length(y, rho_r, rho_lo)
@@ -223,6 +220,15 @@ def rk4_predict(x: np.ndarray, dt, k, c=0.0, rho_r=1.0, rho_lo=None, params: boo
             out[..., 3, 2] *= y[..., 3] < 0
         return out
 
+    return _rk4_chain(x, n, h, h[..., 0], f, B, eye, params)
+
+
+def _rk4_chain(x, n, h, hv, f, B, eye, params):
+    """``n`` RK4 sub-steps of ``x_dot = f(x)`` with the Jacobians by the chain rule through
+    the stages: ``f(y) -> (x_dot, d x_dot / d y)``, ``B(y)``: ``d x_dot / d params``.  ``h``
+    multiplies matrices, ``hv`` vectors (the same sub-step, shaped for each)."""
+    J = eye.copy()
+    Jp = np.zeros(eye.shape[:-1] + (3,))
     for _ in range(n):
         k1, A1 = f(x)
         x2 = x + 0.5 * hv * k1
@@ -231,11 +237,10 @@ def rk4_predict(x: np.ndarray, dt, k, c=0.0, rho_r=1.0, rho_lo=None, params: boo
         k3, A3 = f(x3)
         x4 = x + hv * k3
         k4, A4 = f(x4)
-        S1 = A1
-        S2 = A2 @ (eye + 0.5 * h * S1)
+        S2 = A2 @ (eye + 0.5 * h * A1)
         S3 = A3 @ (eye + 0.5 * h * S2)
         S4 = A4 @ (eye + h * S3)
-        step = eye + (h / 6.0) * (S1 + 2 * S2 + 2 * S3 + S4)
+        step = eye + (h / 6.0) * (A1 + 2 * S2 + 2 * S3 + S4)
         if params:
             P1 = B(x)
             P2 = B(x2) + A2 @ (0.5 * h * P1)
@@ -270,31 +275,7 @@ def _rk4_one(x, h, n, k, c, rho_r, rho_lo, params):
         out[3] = ((rho_r if compressing else rho_lo) - y[2], -y[3], k if compressing else 0.0)
         return out
 
-    eye = np.eye(4)
-    x = np.array(x, dtype=float)
-    J = eye.copy()
-    Jp = np.zeros((4, 3))
-    for _ in range(n):
-        k1, A1 = f(x)
-        x2 = x + 0.5 * h * k1
-        k2, A2 = f(x2)
-        x3 = x + 0.5 * h * k2
-        k3, A3 = f(x3)
-        x4 = x + h * k3
-        k4, A4 = f(x4)
-        S2 = A2 @ (eye + 0.5 * h * A1)
-        S3 = A3 @ (eye + 0.5 * h * S2)
-        S4 = A4 @ (eye + h * S3)
-        step = eye + (h / 6.0) * (A1 + 2 * S2 + 2 * S3 + S4)
-        if params:
-            P1 = B(x)
-            P2 = B(x2) + A2 @ (0.5 * h * P1)
-            P3 = B(x3) + A3 @ (0.5 * h * P2)
-            P4 = B(x4) + A4 @ (h * P3)
-            Jp = step @ Jp + (h / 6.0) * (P1 + 2 * P2 + 2 * P3 + P4)
-        J = step @ J
-        x = x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
-    return (x, J, Jp) if params else (x, J)
+    return _rk4_chain(np.array(x, dtype=float), n, h, h, f, B, np.eye(4), params)
 
 
 def aam_predict(x: np.ndarray, dt, k, c=0.0, rho_r=1.0, rho_lo=None, params: bool = False):
