@@ -8,7 +8,8 @@ raised:
   timestamps, non-finite channel values where present);
 - :func:`event_order_problems`: touchdowns and liftoffs must alternate;
 - :func:`frame_problem`: one frame against the last accepted time, for estimators fed a
-  stream that was not validated as a whole (``legfg.run(..., on_invalid="skip")``).
+  stream that was not validated as a whole (``legfg.run(..., on_invalid="skip")``);
+- :func:`check_fields`: a configuration's numeric fields (the problems' configs).
 
 :class:`~legfg.types.FrameTable` and :class:`~legfg.types.Dataset` run the first two on
 construction (``strict=True``, the default) and raise the first problem; with
@@ -115,3 +116,23 @@ def frame_problem(frame, t_last: float) -> Problem | None:
         if not np.isfinite(a).all():
             return Problem(frame.index, name, "non-finite value")
     return None
+
+
+def check_fields(config, checks, integers=()) -> None:
+    """Check a configuration's numeric fields: ``checks`` is a list of ``(name, ok, msg)``;
+    each field must be a finite number (an integer for ``integers``) with ``ok(value)``
+    true, else :class:`~legfg.errors.InvalidParameterError` names it (``"{msg}, got
+    value"``)."""
+    import math
+
+    from legfg.errors import InvalidParameterError
+
+    for name, ok, msg in checks:
+        v = getattr(config, name)
+        integer = name in integers
+        kinds = (int, np.integer) if integer else (int, float, np.integer, np.floating)
+        if isinstance(v, bool) or not isinstance(v, kinds) or not math.isfinite(v):
+            what = "an integer" if integer else "a finite number"
+            raise InvalidParameterError(f"must be {what}, got {v!r}", field=name)
+        if not ok(v):
+            raise InvalidParameterError(f"{msg}, got {v!r}", field=name)

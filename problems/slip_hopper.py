@@ -36,6 +36,7 @@ from scipy.optimize import root, root_scalar
 from legfg.errors import InvalidParameterError, SimulationError
 from legfg.models.slip import STANCE_NAMES
 from legfg.types import Dataset, FrameTable, GaussianEstimate
+from legfg.validation import check_fields
 
 G = 9.81  # m/s^2, only for the Hz <-> dimensionless-time conversion
 
@@ -75,14 +76,6 @@ class SlipHopperConfig:
     atol: float = 1e-12
 
     def __post_init__(self) -> None:
-        def number(name, integer=False):
-            v = getattr(self, name)
-            kinds = (int, np.integer) if integer else (int, float, np.integer, np.floating)
-            if isinstance(v, bool) or not isinstance(v, kinds) or not math.isfinite(v):
-                what = "an integer" if integer else "a finite number"
-                raise InvalidParameterError(f"must be {what}, got {v!r}", field=name)
-            return v
-
         checks = [
             ("k", lambda v: v > 0, "must be > 0"),
             ("c", lambda v: v >= 0, "must be >= 0"),
@@ -98,10 +91,7 @@ class SlipHopperConfig:
             ("rtol", lambda v: 0 < v < 1e-3, "must be in (0, 1e-3)"),
             ("atol", lambda v: 0 < v < 1e-3, "must be in (0, 1e-3)"),
         ]
-        for name, ok, msg in checks:
-            value = number(name, integer=name in ("n_steps", "n_settle"))
-            if not ok(value):
-                raise InvalidParameterError(f"{msg}, got {value!r}", field=name)
+        check_fields(self, checks, integers=("n_steps", "n_settle"))
         if self.event_timing not in ("exact", "sample"):
             raise InvalidParameterError(f"must be 'exact' or 'sample', got {self.event_timing!r}",
                                         field="event_timing")

@@ -43,6 +43,7 @@ from legfg.problems.slip_hopper import (
     integrate_stance,
 )
 from legfg.types import Frame, GaussianEstimate
+from legfg.validation import check_fields
 
 CHANNELS = STANCE_NAMES
 
@@ -92,28 +93,18 @@ class SlipParamsConfig:
     atol: float = 1e-12
 
     def __post_init__(self) -> None:
-        def check(name, ok, what):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float, np.integer, np.floating)) and np.isfinite(v)
-                    and ok(v)):
-                raise InvalidParameterError(f"must be {what}, got {v!r}", field=name)
-
-        check("k", lambda v: v > 0, "> 0")
-        check("zeta", lambda v: 0 <= v < 1, "in [0, 1)")
-        for name in ("miscal_k", "miscal_c", "step_k", "step_c"):
-            check(name, lambda v: v > -1, "> -1")
-        for name in ("drift_k", "drift_c", "goal_amp_z", "goal_amp_ydot"):
-            check(name, lambda v: True, "finite")
-        check("apex_z", lambda v: v > 1, "> 1 (above the rest length)")
-        check("apex_ydot", lambda v: v > 0, "> 0")
-        check("goal_period", lambda v: v > 0, "> 0")
-        check("freq_hz", lambda v: v > 0, "> 0")
-        check("rho0_m", lambda v: v > 0, "> 0")
-        check("snr_db", lambda v: True, "finite")
-        check("prior_err", lambda v: v >= 0, ">= 0")
-        if not (isinstance(self.n_strides, (int, np.integer)) and self.n_strides >= 1):
-            raise InvalidParameterError(f"must be an integer >= 1, got {self.n_strides!r}",
-                                        field="n_strides")
+        positive = ("k", "apex_ydot", "goal_period", "freq_hz", "rho0_m")
+        check_fields(self, [
+            *((name, lambda v: v > 0, "must be > 0") for name in positive),
+            ("zeta", lambda v: 0 <= v < 1, "must be in [0, 1)"),
+            *((name, lambda v: v > -1, "must be > -1")
+              for name in ("miscal_k", "miscal_c", "step_k", "step_c")),
+            *((name, lambda v: True, "") for name in ("drift_k", "drift_c", "goal_amp_z",
+                                                      "goal_amp_ydot", "snr_db")),
+            ("apex_z", lambda v: v > 1, "must be > 1 (above the rest length)"),
+            ("prior_err", lambda v: v >= 0, "must be >= 0"),
+            ("n_strides", lambda v: v >= 1, "must be >= 1"),
+        ], integers=("n_strides",))
         if self.step_stride is not None and not (
                 isinstance(self.step_stride, (int, np.integer)) and self.step_stride >= 0):
             raise InvalidParameterError("must be an integer >= 0 or None", field="step_stride")
