@@ -19,12 +19,13 @@ keep every problem in ``.problems`` and leave the decision to the run loop.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
 
-from legfg.errors import InvalidDataError
+from legfg.errors import InvalidDataError, InvalidParameterError
 
 #: Frame kinds known to legfg: periodic samples and asynchronous events.
 FRAME_KINDS = ("sample", "touchdown", "liftoff", "stride", "contact")
@@ -123,10 +124,6 @@ def check_fields(config, checks, integers=()) -> None:
     each field must be a finite number (an integer for ``integers``) with ``ok(value)``
     true, else :class:`~legfg.errors.InvalidParameterError` names it (``"{msg}, got
     value"``)."""
-    import math
-
-    from legfg.errors import InvalidParameterError
-
     for name, ok, msg in checks:
         v = getattr(config, name)
         integer = name in integers
