@@ -262,9 +262,8 @@ def write_report(out: Path, df: pd.DataFrame, info: dict) -> str:
 def main(args) -> int:
     from functools import partial
 
-    from legfg.bench.executor import make_executor
     from legfg.bench.store import ResultStore
-    from legfg.bench.sweep import run_tasks
+    from legfg.bench.sweep import run_suite_tasks
 
     runs, seed = args.runs, args.seed
     over = {**DEFAULT_SCENARIO, **parse_overrides(args.scenario)}
@@ -275,12 +274,9 @@ def main(args) -> int:
     tasks = [[(i, c)] for i, c in enumerate(cfgs)]  # one run (all cells) per task
     payloads = [{"task": "faults", "seed": seed, "run": i, "config": asdict(c),
                  "matrix": MATRIX} for i, c in enumerate(cfgs)]
-    with make_executor(getattr(args, "executor", None) or "local", args.workers,
-                       getattr(args, "scheduler", None)) as ex:
-        keys, stats = run_tasks(store, ex, partial(_task, seed=seed, use_cache=not args.no_cache),
-                                tasks, payloads, desc="faults",
-                                progress=False if args.quiet else None)
-        workers = ex.workers
+    keys, stats, workers = run_suite_tasks(
+        args, store, partial(_task, seed=seed, use_cache=not args.no_cache), tasks, payloads,
+        "faults")
     info = {"suite": "faults", "keys": keys, "runs": runs, "seed": seed,
             "scenario": {k: list(v) if isinstance(v, tuple) else v for k, v in over.items()},
             "wall_s": time.perf_counter() - t0, "workers": workers,

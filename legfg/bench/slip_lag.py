@@ -119,9 +119,8 @@ def _lag_task(items, seed, motion, sensor, lags, use_cache):
 def main(args) -> int:
     from functools import partial
 
-    from legfg.bench.executor import make_executor
     from legfg.bench.store import ResultStore
-    from legfg.bench.sweep import run_tasks
+    from legfg.bench.sweep import run_suite_tasks
 
     runs, seed = args.runs, args.seed
     pair = (args.pairs or "AAM-ESMt").split(",")[0].split("-")
@@ -141,13 +140,9 @@ def main(args) -> int:
     payloads = [{"task": "slip-lag", "seed": seed, "motion": motion,
                  "sensor": sensor, "lags": lags, "run": i, "config": asdict(c)}
                 for i, c in enumerate(cfgs)]
-    with make_executor(getattr(args, "executor", None) or "local", args.workers,
-                       getattr(args, "scheduler", None)) as ex:
-        fn = partial(_lag_task, seed=seed, motion=motion, sensor=sensor, lags=lags,
-                     use_cache=not args.no_cache)
-        keys, stats = run_tasks(store, ex, fn, tasks, payloads, desc="slip-lag",
-                                progress=False if args.quiet else None)
-        workers = ex.workers
+    fn = partial(_lag_task, seed=seed, motion=motion, sensor=sensor, lags=lags,
+                 use_cache=not args.no_cache)
+    keys, stats, workers = run_suite_tasks(args, store, fn, tasks, payloads, "slip-lag")
     wall = time.perf_counter() - t0
     speed = [] if args.no_anchor else run_length_speed(motion, sensor)
     info = {"suite": "slip-lag", "keys": keys, "runs": runs, "seed": seed, "motion": motion,

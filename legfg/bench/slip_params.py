@@ -343,10 +343,9 @@ def write_report(out: Path, df: pd.DataFrame, info: dict, plots: bool = True) ->
 def main(args) -> int:
     from functools import partial
 
-    from legfg.bench.executor import make_executor
     from legfg.bench.slip_table1 import parse_overrides
     from legfg.bench.store import ResultStore
-    from legfg.bench.sweep import run_tasks
+    from legfg.bench.sweep import run_suite_tasks
     from legfg.problems.slip_params import SlipParamsConfig, scenarios
 
     runs, seed = args.runs, args.seed
@@ -359,11 +358,8 @@ def main(args) -> int:
     payloads = [{"task": "slip-params", "seed": seed, "run": i, "config": asdict(c),
                  "settings": list(SETTINGS), "estimators": list(ESTIMATORS)}
                 for i, c in enumerate(cfgs)]
-    with make_executor(getattr(args, "executor", None) or "local", args.workers,
-                       getattr(args, "scheduler", None)) as ex:
-        keys, stats = run_tasks(store, ex, partial(_task, seed=seed), tasks, payloads,
-                                desc="slip-params", progress=False if args.quiet else None)
-        workers = ex.workers
+    keys, stats, workers = run_suite_tasks(args, store, partial(_task, seed=seed), tasks,
+                                           payloads, "slip-params")
     info = {"suite": "slip-params", "keys": keys, "runs": runs, "seed": seed,
             "strides": over["n_strides"],
             "scenario": {k: list(v) if isinstance(v, tuple) else v for k, v in over.items()},

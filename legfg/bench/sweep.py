@@ -55,6 +55,19 @@ def run_tasks(store: ResultStore, executor: Executor, fn: Callable[[Any], tuple[
                             time.perf_counter() - t0)
 
 
+def run_suite_tasks(args, store: ResultStore, fn, tasks: Sequence[Any], payloads: Sequence[Any],
+                    desc: str) -> tuple[list[str], SweepStats, int]:
+    """:func:`run_tasks` on the executor the command line chose (``--executor``,
+    ``--workers``, ``--scheduler``; a bar unless ``--quiet``): ``(keys, stats, workers)``."""
+    from legfg.bench.executor import make_executor
+
+    with make_executor(getattr(args, "executor", None) or "local", args.workers,
+                       getattr(args, "scheduler", None)) as ex:
+        keys, stats = run_tasks(store, ex, fn, tasks, payloads, desc=desc,
+                                progress=False if args.quiet else None)
+        return keys, stats, ex.workers
+
+
 def report_tables(store, write_report, report_name: str, tables: bool = True) -> int:
     """``legfg table/plot`` for a suite that draws no figures: rewrite the newest command's
     outputs with ``write_report(dir, frame, info)`` (which returns the markdown)."""
