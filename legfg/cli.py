@@ -55,6 +55,9 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--nees", action="store_true",
                    help="slip-table1: also the EKF's NEES (always on with fls; off by default "
                         "because it slows the sweep's hot path)")
+    b.add_argument("--repeat", type=int, default=3,
+                   help="sweep-scaling: timed trials per executor and worker count, "
+                        "interleaved (the median is reported)")
     b.add_argument("--quiet", action="store_true", help="no progress bar")
     b.add_argument("--command", default=None, help=argparse.SUPPRESS)
     for name, what in (("table", "markdown tables and summaries"), ("plot", "figures")):

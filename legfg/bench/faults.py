@@ -12,10 +12,11 @@ on_invalid="skip")``.  Estimators (AAM/CAM stance model, ESMt sensors):
   one stride);
 - ``fls-huber-online`` / ``fls-huber-smoothed``: the same with Huber-robust readings;
 - the leg-parameter estimators of seed 002, started from a nominal k 20 % off (AAM):
-  ``ekf-aug`` (the EKF augmented with [log k, c]), ``law-aam`` (seed 002's adaptive law
-  with the approximate analytic return map; the exact-map law is the same law with a
-  costlier predictor) and ``fls-params-online`` / ``-smoothed`` (the smoother with
-  leg-parameter variables).
+  ``ekf-aug`` (the EKF augmented with [log k, c]) and ``ekf-aug-gated`` (the same with
+  the 0.999 gate), ``law-aam`` (seed 002's adaptive law with the approximate analytic
+  return map; the exact-map law is the same law with a costlier predictor) and
+  ``fls-params-huber-online`` / ``-smoothed`` (the smoother with leg-parameter
+  variables and Huber-robust readings: the configuration for faulty sensors).
 
 Every estimator recovers from inconsistent events (see
 :func:`legfg.filters.slip_ekf.interpret_frame`) and from non-finite estimates.  The metric
@@ -106,10 +107,13 @@ def _estimators(d, leg):
             lp = LegParamsModel(1.2 * leg["k"], leg["c"])
             pcfg = dataclasses.replace(cfg, k=lp.k)
             out["ekf-aug"] = (lambda c=pcfg, lp=lp: AugmentedSlipEKF(c, lp), prior, False)
+            pgated = dataclasses.replace(pcfg, gate=0.999)
+            out["ekf-aug-gated"] = (lambda c=pgated, lp=lp: AugmentedSlipEKF(c, lp), prior,
+                                    False)
             out["law-aam"] = (lambda c=pcfg: AdaptiveLawEKF(c, "aam"), prior, False)
-            out["fls-params"] = (lambda c=pcfg, lag=lag, lp=lp: slip_smoother(
-                c, lag=lag, leg_params=lp, relinearize_threshold=1e-2, relinearize_skip=10),
-                prior, True)
+            out["fls-params-huber"] = (lambda c=pcfg, lag=lag, lp=lp: slip_smoother(
+                c, lag=lag, leg_params=lp, robust=("huber", 1.345),
+                relinearize_threshold=1e-2, relinearize_skip=10), prior, True)
     return out
 
 

@@ -8,11 +8,18 @@ wall time of a no-op task round trip (submit, run, return) measured on the same 
 Executors and their workers are started outside the timed part (a LocalCluster takes
 about a second to start); the local executor runs a one-process pool for one worker (not
 in-process), so both worker counts pay the same pickling costs.
+
+The machine may be shared and its speed drifts: each configuration is timed ``--repeat``
+times (default 3), the trials interleaved over the configurations so a slow spell hits
+all of them, and the median wall time is reported with every trial's efficiency.  The
+time spent inside the tasks per run is reported too: when it rises with two workers, the
+loss is contention for the machine (memory bus, shared caches), not the executor.
 """
 
 from __future__ import annotations
 
 import json
+import statistics
 import sys
 import time
 from functools import partial
@@ -24,6 +31,24 @@ from legfg.bench.slip_table1 import _chunk_task, plan
 
 def _noop(task):
     return [], {}
+
+
+def _trial(name: str, workers: int, fn, tasks) -> dict:
+    """One timed pass of ``tasks`` on a freshly started executor (start-up and a warm-up
+    outside the timing), and the no-op task round trip on the same executor."""
+    # a one-process pool, not in-process, so 1 and 2 workers pay the same costs
+    ex = LocalExecutor(workers, in_process=False) if name == "local" else \
+        make_executor(name, workers)
+    with ex:
+        list(ex.map_unordered(_noop, [None] * 2))  # warm the workers up
+        n_noop = 200
+        t0 = time.perf_counter()
+        list(ex.map_unordered(_noop, [None] * n_noop))
+        overhead = (time.perf_counter() - t0) / n_noop
+        t0 = time.perf_counter()
+        core = sum(m["t_gen"] + m["t_ekf"] for _, (r, m) in ex.map_unordered(fn, tasks))
+        wall = time.perf_counter() - t0
+    return {"wall_s": wall, "core_s": core, "overhead_ms": 1e3 * overhead}
 
 
 def main(args) -> int:
@@ -40,41 +65,47 @@ def main(args) -> int:
     fn = partial(_chunk_task, settings=settings, use_cache=True)
     with make_executor("local", 2) as ex:  # fill the dataset cache, untimed
         list(ex.map_unordered(fn, tasks))
+    repeat = max(1, int(getattr(args, "repeat", 1) or 1))
+    configs = [(name, workers) for name in executors for workers in (1, 2)]
+    trials = {c: [] for c in configs}
+    for _ in range(repeat):  # interleaved, so a slow spell of the machine hits every config
+        for name, workers in configs:
+            trials[(name, workers)].append(_trial(name, workers, fn, tasks))
     rows = []
-    for name in executors:
-        for workers in (1, 2):
-            # a one-process pool, not in-process, so 1 and 2 workers pay the same costs
-            ex = LocalExecutor(workers, in_process=False) if name == "local" else \
-                make_executor(name, workers)
-            with ex:
-                list(ex.map_unordered(_noop, [None] * 2))  # warm the workers up
-                n_noop = 200
-                t0 = time.perf_counter()
-                list(ex.map_unordered(_noop, [None] * n_noop))
-                overhead = (time.perf_counter() - t0) / n_noop
-                t0 = time.perf_counter()
-                core = sum(m["t_gen"] + m["t_ekf"] for _, (r, m) in
-                           ex.map_unordered(fn, tasks))
-                wall = time.perf_counter() - t0
-            rows.append({"executor": name, "workers": workers, "tasks": len(tasks),
-                         "runs": args.runs, "wall_s": wall, "task_core_s": core,
-                         "runs_per_s": args.runs / wall, "per_task_overhead_ms": 1e3 * overhead})
-            print(f"{name} x{workers}: {wall:.1f} s, {args.runs / wall:.1f} runs/s, "
-                  f"no-op task {1e3 * overhead:.2f} ms", file=sys.stderr)
+    for (name, workers), ts in trials.items():
+        wall = statistics.median(t["wall_s"] for t in ts)
+        rows.append({"executor": name, "workers": workers, "tasks": len(tasks),
+                     "runs": args.runs, "trials": len(ts), "wall_s": wall,
+                     "wall_s_trials": [t["wall_s"] for t in ts],
+                     "task_core_s": statistics.median(t["core_s"] for t in ts),
+                     "runs_per_s": args.runs / wall,
+                     "per_task_overhead_ms": statistics.median(t["overhead_ms"] for t in ts)})
+        print(f"{name} x{workers}: median {wall:.1f} s over {len(ts)} trial(s), "
+              f"{args.runs / wall:.1f} runs/s", file=sys.stderr)
     for r in rows:
         one = next(x for x in rows if x["executor"] == r["executor"] and x["workers"] == 1)
         r["efficiency_pct"] = 100.0 * r["runs_per_s"] / (r["workers"] * one["runs_per_s"])
+        # the same ratio trial by trial (trial i of N workers against trial i of one)
+        r["efficiency_pct_trials"] = [100.0 * w1 / (r["workers"] * w) for w, w1 in
+                                      zip(r["wall_s_trials"], one["wall_s_trials"])]
+        # time inside the tasks per run: its rise with 2 workers is contention for the
+        # machine (memory bus, caches), not the executor
+        r["task_core_ms_per_run"] = 1e3 * r["task_core_s"] / args.runs
     command = args.command or f"legfg bench sweep-scaling --runs {args.runs}"
     md = ["# sweep-scaling", "", f"Command: `{command}`  ",
           f"{args.runs} runs x {len(settings['pairs'])} pairs, EKF, in {len(tasks)} tasks of "
-          f"up to {chunk} runs; datasets from the cache.  Efficiency = throughput with N "
+          f"up to {chunk} runs; datasets from the cache; {repeat} timed trial(s) per row, "
+          "interleaved over the rows, median reported.  Efficiency = throughput with N "
           "workers / (N x throughput with 1 worker), same executor, same run.", "",
-          "| executor | workers | wall [s] | runs/s | efficiency | per-task overhead (no-op "
-          "round trip) |", "|---|---|---|---|---|---|"]
+          "| executor | workers | wall [s] (median) | runs/s | efficiency | efficiency per "
+          "trial | task time per run | per-task overhead (no-op round trip) |",
+          "|---|---|---|---|---|---|---|---|"]
     for r in rows:
         ok = "" if r["workers"] == 1 or r["efficiency_pct"] >= 80 else " **< 80 %**"
+        per = ", ".join(f"{e:.0f}" for e in r["efficiency_pct_trials"]) + " %"
         md.append(f"| {r['executor']} | {r['workers']} | {r['wall_s']:.1f} "
-                  f"| {r['runs_per_s']:.1f} | {r['efficiency_pct']:.0f} %{ok} "
+                  f"| {r['runs_per_s']:.1f} | {r['efficiency_pct']:.0f} %{ok} | {per} "
+                  f"| {r['task_core_ms_per_run']:.1f} ms "
                   f"| {r['per_task_overhead_ms']:.2f} ms |")
     text = "\n".join(md) + "\n"
     (out / "summary.json").write_text(json.dumps(rows, indent=2))

@@ -91,6 +91,45 @@ def consistent_inflation(innov: np.ndarray, HPHt: np.ndarray, R: np.ndarray, tar
     return np.where(ok, 1.0, np.exp(hi))
 
 
+def chi2_quantile(p, dof: int) -> np.ndarray:
+    """The chi-square quantile of probability ``p`` (per row; NaN: no gate, +inf)."""
+    from scipy.stats import chi2
+
+    p = np.asarray(p, dtype=float)
+    return np.where(np.isfinite(p), chi2.ppf(np.nan_to_num(p, nan=0.5), dof), np.inf)
+
+
+def gated_update(x: np.ndarray, P: np.ndarray, innov: np.ndarray, H: np.ndarray,
+                 R: np.ndarray, gate, run: np.ndarray, patience):
+    """:func:`kalman_update` behind a chi-square innovation gate, per batch row.
+
+    ``gate``: the gate's probability per row (NaN: no gate); ``run``: the row's count of
+    consecutive gated updates so far; ``patience``: how many in a row may be rejected.  A
+    row whose NIS exceeds the gate's quantile keeps its prior (an outlier, as far as the
+    gate can tell) unless its patience ran out: then the filter, not the data, is off, and
+    the prior covariance is inflated by the smallest factor that makes the innovation pass
+    (:func:`consistent_inflation`) before the update is applied.
+
+    Returns ``(x', P', nis, rejected, inflated)`` (boolean masks per row); the caller
+    updates ``run`` to ``where(rejected, run + 1, 0)``."""
+    x_new, P_new, nis = kalman_update(x, P, innov, H, R)
+    gate = np.broadcast_to(np.asarray(gate, dtype=float), nis.shape)
+    if not np.isfinite(gate).any():  # the hot path of ungated sweeps: no quantile
+        none = np.zeros(nis.shape, dtype=bool)
+        return x_new, P_new, nis, none, none
+    q = chi2_quantile(gate, innov.shape[-1])
+    fail = nis > q
+    rejected = fail & (np.asarray(run) < np.asarray(patience))
+    x_new[rejected], P_new[rejected] = x[rejected], P[rejected]
+    inflated = fail & ~rejected
+    if inflated.any():
+        i = inflated
+        a = consistent_inflation(innov[i], H[i] @ P[i] @ _t(H[i]), R[i], q[i])
+        x_new[i], P_new[i], _ = kalman_update(x[i], P[i] * a[:, None, None], innov[i], H[i],
+                                              R[i])
+    return x_new, P_new, nis, rejected, inflated
+
+
 class KalmanFilter:
     """Linear-Gaussian Kalman filter ``x_k = F x_{k-1} + w``, ``z_k = H x_k + v`` as an
     :class:`legfg.types.Estimator`: every ``"sample"`` frame with channel ``"z"`` is one

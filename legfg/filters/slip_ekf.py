@@ -36,7 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from legfg.errors import InvalidDataError, InvalidParameterError
-from legfg.filters.kalman import consistent_inflation, kalman_predict, kalman_update
+from legfg.filters.kalman import gated_update, kalman_predict
 from legfg.linalg import is_valid_gaussian
 from legfg.models import slip
 from legfg.types import FRAME_KINDS, Dataset, Frame, GaussianEstimate
@@ -401,24 +401,12 @@ class _Batch:
         x, P = self.x[r], self.P[r]
         h, H, R = measurement_model(x, channels, self.sig[r], self.z_lo[r], self.var_z_lo[r])
         innov = z[:, channels] - h
-        x_new, P_new, nis = kalman_update(x, P, innov, H, R)
+        x_new, P_new, nis, bad, lost = gated_update(x, P, innov, H, R, self.gate[r],
+                                                    self.gated_run[r], self.patience[r])
         self.last_nis[r] = nis / m
-        gate = self.gate[r]
-        if np.isfinite(gate).any():  # chi-square innovation gate
-            q = _chi2_quantile(gate, m)
-            fail = np.isfinite(gate) & (nis > q)
-            bad = fail & (self.gated_run[r] < self.patience[r])
-            if bad.any():  # rejected: an outlier, as far as the gate can tell
-                x_new[bad], P_new[bad] = x[bad], P[bad]
-                self.gated[r[bad]] += 1
-            lost = fail & ~bad  # patience exhausted: the filter, not the data, is off
-            if lost.any():  # inflate the prior until the innovation is consistent, apply
-                a = consistent_inflation(innov[lost], H[lost] @ P[lost] @ np.swapaxes(
-                    H[lost], -1, -2), R[lost], q[lost])
-                x_new[lost], P_new[lost], _ = kalman_update(
-                    x[lost], P[lost] * a[:, None, None], innov[lost], H[lost], R[lost])
-                self.inflations[r[lost]] += 1
-            self.gated_run[r] = np.where(bad, self.gated_run[r] + 1, 0)
+        self.gated[r[bad]] += 1  # rejected: an outlier, as far as the gate can tell
+        self.inflations[r[lost]] += 1  # patience exhausted: prior inflated, then applied
+        self.gated_run[r] = np.where(bad, self.gated_run[r] + 1, 0)
         self.x[r], self.P[r] = x_new, P_new
 
 
@@ -631,12 +619,6 @@ def read_frame(frame: Frame, stance: bool, sensor: str, t_last: float) -> tuple[
         if not present.get(CHANNELS[ch]):
             raise InvalidDataError("channel missing", index=frame.index, field=CHANNELS[ch])
     return kind, z
-
-
-def _chi2_quantile(p: np.ndarray, dof: int) -> np.ndarray:
-    from scipy.stats import chi2
-
-    return np.where(np.isfinite(p), chi2.ppf(np.nan_to_num(p, nan=0.5), dof), np.inf)
 
 
 STANCE_ONLY = ("theta_dot", "rho", "rho_dot")  # channels only a stance sample carries

@@ -27,7 +27,7 @@ from __future__ import annotations
 import numpy as np
 
 from legfg.errors import InvalidDataError, InvalidParameterError
-from legfg.filters.kalman import kalman_predict, kalman_update
+from legfg.filters.kalman import gated_update, kalman_predict
 from legfg.filters.slip_ekf import (
     _LO,
     _TD,
@@ -75,16 +75,18 @@ class AugmentedSlipEKF:
     touchdown and liftoff change the chart of the first four components, the parameters
     carry over.  A non-finite or indefinite estimate, or a state outside the models' domain,
     restarts from the last good estimate with the covariance times
-    ``config.recovery_inflation`` (``stats["recoveries"]``)."""
+    ``config.recovery_inflation`` (``stats["recoveries"]``).  ``config.gate`` and
+    ``config.gate_patience`` gate the readings as in the SLIP EKF
+    (:func:`~legfg.filters.kalman.gated_update`; ``stats["gated"]``,
+    ``stats["gate_inflations"]``)."""
 
     def __init__(self, config: SlipEKFConfig, leg_params):
         if config.motion not in ("AAM", "RK4"):
             raise InvalidParameterError("the augmented EKF needs a stance model with a "
                                         "parameter Jacobian (AAM or RK4)", field="motion")
-        for name in ("gate", "divergence_nis"):  # SlipEKF's, not (yet) this filter's
-            if getattr(config, name) is not None:
-                raise InvalidParameterError("not supported by the augmented EKF",
-                                            field=name)
+        if config.divergence_nis is not None:  # SlipEKF's, not (yet) this filter's
+            raise InvalidParameterError("not supported by the augmented EKF",
+                                        field="divergence_nis")
         self.config, self.leg_params = config, leg_params
         self.model = motion_model(config.motion)
         self.sig = np.array([config.sigma[ch] for ch in ("theta", "theta_dot", "rho",
@@ -102,7 +104,9 @@ class AugmentedSlipEKF:
         self.z_lo = np.nan  # liftoff height for the next time of flight
         self.var_z_lo = np.nan
         self.rho_lo = cfg.rho_r if cfg.rho_lo is None else cfg.rho_lo
-        self.stats = {"frames": 0, "recoveries": 0, "failures": [], "synthetic_events": 0}
+        self.gated_run = 0  # consecutive gated updates
+        self.stats = {"frames": 0, "recoveries": 0, "failures": [], "synthetic_events": 0,
+                      "gated": 0, "gate_inflations": 0}
 
     # -- the filter ---------------------------------------------------------------------
     def _predict(self, F4: np.ndarray, x4: np.ndarray, Q4: np.ndarray,
@@ -138,8 +142,14 @@ class AugmentedSlipEKF:
                                      np.array([self.z_lo]), np.array([self.var_z_lo]))
         H = np.zeros((1, channels.size, 6))
         H[:, :, :4] = H4  # the readings do not see the leg parameters directly
-        x, P, _ = kalman_update(self.x[None], self.P[None], z[channels][None] - h, H, R)
+        gate = np.nan if self.config.gate is None else self.config.gate
+        x, P, _, rejected, inflated = gated_update(
+            self.x[None], self.P[None], z[channels][None] - h, H, R, gate,
+            np.array([self.gated_run]), self.config.gate_patience)
         self.x, self.P = x[0], P[0]
+        self.gated_run = self.gated_run + 1 if rejected[0] else 0
+        self.stats["gated"] += int(rejected[0])
+        self.stats["gate_inflations"] += int(inflated[0])
 
     def _apply(self, kind: int, z: np.ndarray, t: float, synthetic) -> None:
         cfg = self.config

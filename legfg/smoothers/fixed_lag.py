@@ -41,6 +41,10 @@ HARD_SIGMA = 1e-9  # the sigma of a hard constraint's rows in the batch smoother
 #: what a failed update raises: gtsam's RuntimeError (indeterminant system), IndexError,
 #: and ArithmeticError from a model evaluated at a diverged (finite but huge) state
 _FAILURES = (RuntimeError, IndexError, ArithmeticError)
+#: the largest covariance factor of a restart after rejected frames (standard deviations
+#: 100x the last good estimate's): beyond it the marginals lose positive definiteness in
+#: floating point and a cold restart is the better answer
+MAX_RESTART_INFLATION = 1e4
 
 
 class _Restarted(Exception):
@@ -102,8 +106,11 @@ class FixedLagSmoother:
         failure, a non-finite or indefinite estimate, or -- when the builder has an
         ``outside_domain(mean, update)`` method -- a state outside the model's domain) is
         not applied: the smoother restarts from the last good estimate with the covariance
-        times ``recovery_inflation ** n`` (n consecutive rejections) and lists the frame in
-        ``stats["rejected_frames"]``.  More consecutive rejections than this raise
+        times ``recovery_inflation ** n`` (n consecutive rejections, the factor at most
+        :data:`MAX_RESTART_INFLATION`) and lists the frame in ``stats["rejected_frames"]``.
+        More consecutive rejections than this make a cold restart (from the last good mean
+        with the run's prior covariance added, the builder's learned quantities back to
+        their priors; ``stats["cold_restarts"]``); as many again after it raise
         :class:`~legfg.errors.EstimatorFailure`.
     """
 
@@ -240,8 +247,9 @@ class FixedLagSmoother:
         self.smoothed = {}
         self._stats = {"frames": 0, "recoveries": 0, "failures": [], "rejected_frames": []}
         self._rejected_run = 0
+        self._cold = False  # a cold restart since the last accepted frame
         self._residuals: deque = deque(maxlen=self._div_window)
-        self._last = prior
+        self._last = self._prior = prior
         self._push(self.builder.reset(prior))
 
     def step(self, frame: Frame) -> GaussianEstimate | None:
@@ -260,7 +268,7 @@ class FixedLagSmoother:
             except _FAILURES as e2:  # the frame itself is the trouble: it is not applied
                 self._reject(frame, e2)
                 return None
-        self._rejected_run = 0
+        self._rejected_run, self._cold = 0, False
         self._stats["frames"] += 1  # accepted frames
         if est is not None:
             self._last = est
@@ -281,16 +289,31 @@ class FixedLagSmoother:
     def _reject(self, frame: Frame, error: Exception) -> None:
         """A frame that fails again after a restart is not applied: restart from the last
         good estimate, less confident (the covariance times ``recovery_inflation`` to the
-        number of consecutive rejections: a state off by many sigmas is let go of
-        geometrically), and count it."""
+        number of consecutive rejections, at most :data:`MAX_RESTART_INFLATION`: a state
+        off by many sigmas is let go of geometrically), and count it.  After
+        ``max_consecutive_rejections`` in a row the smoother is lost: it starts afresh (a
+        cold restart, ``stats["cold_restarts"]``) from the last good mean with the run's
+        initial prior covariance, forgetting what it learned (model-error means, the leg's
+        parameters: back to their priors); as many rejections again raise
+        :class:`~legfg.errors.EstimatorFailure`."""
         self._stats["rejected_frames"].append((frame.index, str(error).splitlines()[0][:200]))
         self._rejected_run += 1
-        if self._rejected_run > self._max_rejected:
-            raise EstimatorFailure(f"{self._rejected_run} consecutive frames failed after "
-                                   f"re-initialising; the last: {error}",
-                                   index=frame.index) from error
+        if self._rejected_run > self._max_rejected and self._cold:
+            raise EstimatorFailure(
+                f"{self._rejected_run} consecutive frames failed after re-initialising, a "
+                f"cold restart included; the last: {error}", index=frame.index) from error
         try:
-            self._restart(self._inflated(self._last, self._inflation ** self._rejected_run))
+            if self._rejected_run <= self._max_rejected:
+                factor = min(self._inflation ** self._rejected_run, MAX_RESTART_INFLATION)
+                self._restart(self._inflated(self._last, factor))
+                return
+            self._cold, self._rejected_run = True, 0
+            self._stats["cold_restarts"] = self._stats.get("cold_restarts", 0) + 1
+            last = self._last  # (the prior and the last good covariance: at least as wide as
+            # either, and positive definite)
+            cov = np.asarray(self._prior.cov, float) + np.asarray(last.cov, float)
+            self._restart(GaussianEstimate(last.t, last.mean, cov, phase=last.phase),
+                          cold=True)
         except _FAILURES as e:
             raise EstimatorFailure(f"cannot re-initialise from the last good estimate: {e}",
                                    index=frame.index) from e
@@ -303,7 +326,7 @@ class FixedLagSmoother:
             p = dataclasses.replace(p, cov=min(factor, self._inflation) * p.cov)
         return GaussianEstimate(est.t, est.mean, factor * est.cov, phase=est.phase, params=p)
 
-    def _restart(self, prior: GaussianEstimate) -> None:
+    def _restart(self, prior: GaussianEstimate, cold: bool = False) -> None:
         """A fresh gtsam smoother from ``prior`` (the last good estimate).  The pending
         lagged records are lost (counted in ``stats["lost_smoothed"]``): the old smoother
         already holds the frame that failed, so what it would give for them is not an
@@ -312,7 +335,7 @@ class FixedLagSmoother:
         self._window = deque()
         self._smoother = self._new_smoother()
         self._stamp, self._cache, self._t_now = {}, {}, -np.inf
-        self._push(self.builder.reset(prior, restart=True))
+        self._push(self.builder.reset(prior, restart=not cold))
 
     def _step(self, frame: Frame) -> GaussianEstimate | None:
         upd = self.builder.add(frame, self._mean)

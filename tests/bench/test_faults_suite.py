@@ -17,8 +17,9 @@ def test_faults_suite_writes_the_matrix_and_reuses_the_store(tmp_path, capsys):
     assert cells == {("clean", ""), *MATRIX}
     estimators = {r["estimator"] for r in rows}
     assert estimators == {"ekf-AAM", "ekf-AAM-gated", "ekf-CAM", "fls-online", "fls-smoothed",
-                          "fls-huber-online", "fls-huber-smoothed", "ekf-aug", "law-aam",
-                          "fls-params-online", "fls-params-smoothed"}
+                          "fls-huber-online", "fls-huber-smoothed", "ekf-aug", "ekf-aug-gated",
+                          "law-aam",
+                          "fls-params-huber-online", "fls-params-huber-smoothed"}
     for r in rows:
         assert {"fault", "severity", "estimator", "completed_pct", "nonfinite_pct",
                 "recoveries_mean", "metric_ratio"} <= set(r)

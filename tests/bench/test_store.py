@@ -131,13 +131,17 @@ def test_dask_local_cluster_gives_the_local_numbers(tmp_path):
 def test_sweep_scaling_suite(tmp_path):
     pytest.importorskip("distributed")
     assert main(["bench", "sweep-scaling", "--runs", "4", "--chunk", "1", "--pairs",
-                 "AAM-ESMt", "--scenario", "n_steps=3", "--out", str(tmp_path), "--quiet"]) == 0
+                 "AAM-ESMt", "--scenario", "n_steps=3", "--repeat", "2", "--out", str(tmp_path),
+                 "--quiet"]) == 0
     rows = json.loads((tmp_path / "summary.json").read_text())
     assert [(r["executor"], r["workers"]) for r in rows] == [
         ("local", 1), ("local", 2), ("dask", 1), ("dask", 2)]
     for r in rows:
         assert r["runs_per_s"] > 0 and r["per_task_overhead_ms"] > 0 and r["tasks"] == 4
-        assert r["efficiency_pct"] > 0
+        assert r["efficiency_pct"] > 0 and r["trials"] == 2
+        assert len(r["wall_s_trials"]) == len(r["efficiency_pct_trials"]) == 2
+        assert r["wall_s"] == pytest.approx(sorted(r["wall_s_trials"])[0] / 2
+                                            + sorted(r["wall_s_trials"])[1] / 2)
     assert "efficiency" in (tmp_path / "sweep-scaling.md").read_text()
 
 

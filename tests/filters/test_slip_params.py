@@ -107,7 +107,7 @@ def test_adaptive_law_moves_toward_the_true_leg_in_closed_loop():
 
 def test_closed_loop_data_and_unsupported_options_are_refused(damped):
     """run_batch cannot apply per-stride commands (SlipEKF does); the augmented EKF does not
-    take SlipEKF's gate or NIS check rather than ignoring them."""
+    take SlipEKF's NIS check rather than ignoring it."""
     from legfg import Dataset, FrameTable
     from legfg.filters.slip_ekf import run_batch
 
@@ -124,6 +124,24 @@ def test_closed_loop_data_and_unsupported_options_are_refused(damped):
     with pytest.raises(InvalidParameterError) as e:
         run_batch([ds], [ecfg], [plant.prior()])
     assert "SlipEKF" in str(e.value)
-    for bad in ({"gate": 0.999}, {"divergence_nis": 5.0}):
-        with pytest.raises(InvalidParameterError):
-            AugmentedSlipEKF(dataclasses.replace(ecfg, **bad), LegParamsModel(90.0, 2.0))
+    with pytest.raises(InvalidParameterError):
+        AugmentedSlipEKF(dataclasses.replace(ecfg, divergence_nis=5.0),
+                         LegParamsModel(90.0, 2.0))
+
+
+def test_gated_augmented_ekf_with_known_parameters_is_the_gated_ekf(damped):
+    """The gate (one copy, legfg.filters.kalman.gated_update) acts as in SlipEKF: with the
+    parameters known, the gated augmented EKF equals the gated SLIP EKF frame by frame on
+    readings with outliers, and both count the same rejections and inflations."""
+    from legfg import faults as F
+
+    ds, leg = damped
+    bad = F.inject(ds, [F.OutlierBursts(0.1, 10.0)], seed=3)
+    cfg = _cfg(ds, leg, "AAM", "ESMt", gate=0.999, gate_patience=2)
+    known = LegParamsModel(leg["k"], leg["c"], sigma_log_k=1e-9, sigma_c=1e-9,
+                           walk_log_k=1e-12, walk_c=1e-12)
+    aug, ekf = AugmentedSlipEKF(cfg, known), SlipEKF(cfg)
+    a, b = legfg.run(aug, bad, on_invalid="skip"), legfg.run(ekf, bad, on_invalid="skip")
+    np.testing.assert_allclose(a.means(), b.means(), atol=1e-6)
+    assert aug.stats["gated"] == ekf.stats["gated"] > 0
+    assert aug.stats["gate_inflations"] == ekf.stats["gate_inflations"]

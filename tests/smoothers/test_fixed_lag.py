@@ -114,15 +114,17 @@ def test_bad_lag():
 
 
 class FailingOnce(LinearGaussianBuilder):
-    """Adds an unconstrained variable at frame 5 on the first attempt: gtsam cannot solve."""
+    """Adds an unconstrained variable at frame 5 (or at each frame of ``fail_at``) on the
+    first ``times`` attempts: gtsam cannot solve."""
 
     def __init__(self, *a, fail_at=5, times=1):
         super().__init__(*a)
-        self.fail_at, self.times = fail_at, times
+        self.fail_at = {fail_at} if isinstance(fail_at, int) else set(fail_at)
+        self.times = times
 
     def add(self, frame, mean_of=None):
         upd = super().add(frame, mean_of)
-        if frame.index == self.fail_at and self.times > 0:
+        if frame.index in self.fail_at and self.times > 0:
             self.times -= 1
             import gtsam
 
@@ -166,15 +168,59 @@ def test_a_frame_failing_again_after_the_restart_is_rejected_and_counted():
     np.testing.assert_allclose(got.cov, ref.cov, atol=1e-6)
 
 
+def _kf_from(F, Q, H, R, ds, prior, last: int, cov_of, frame: int):
+    """A Kalman filter's estimate at ``frame`` after stepping frames 0..``last`` and
+    restarting there with covariance ``cov_of(estimate)`` (skipping what lies between)."""
+    kf = KalmanFilter(F, Q, H, R)
+    kf.reset(prior)
+    for f in list(ds.frames)[: last + 1]:
+        e = kf.step(f)
+    kf.reset(GaussianEstimate(e.t, e.mean, cov_of(e)))
+    return kf.step(ds.frames[frame])
+
+
+def test_restart_inflation_is_capped():
+    """Seven rejections in a row: the restart before frame 12 inflates frame 4's covariance
+    by MAX_RESTART_INFLATION, not by 4**7."""
+    from legfg.smoothers.fixed_lag import MAX_RESTART_INFLATION
+
+    F, Q, H, R, ds, prior = toy(n=20)
+    sm = FixedLagSmoother(FailingOnce(F, Q, H, R, fail_at=range(5, 12), times=100),
+                          lag=100.0, qr=False)
+    res = legfg.run(sm, ds, prior)
+    assert [i for i, _ in sm.stats["rejected_frames"]] == list(range(5, 12))
+    assert 4.0 ** 7 > MAX_RESTART_INFLATION and "cold_restarts" not in sm.stats
+    ref = _kf_from(F, Q, H, R, ds, prior, 4, lambda e: MAX_RESTART_INFLATION * e.cov, 12)
+    got = res.estimates[list(res.frame_index).index(12)]
+    np.testing.assert_allclose(got.mean, ref.mean, atol=1e-6)
+    np.testing.assert_allclose(got.cov, ref.cov, rtol=1e-5, atol=1e-6)
+
+
+def test_a_lost_smoother_restarts_cold_from_the_prior_covariance():
+    """More than max_consecutive_rejections in a row: the smoother starts afresh from the
+    last good mean with the run's prior covariance added to the last good one."""
+    F, Q, H, R, ds, prior = toy(n=20)
+    sm = FixedLagSmoother(FailingOnce(F, Q, H, R, fail_at=range(5, 8), times=100),
+                          lag=100.0, qr=False, max_consecutive_rejections=2)
+    res = legfg.run(sm, ds, prior)
+    assert [i for i, _ in sm.stats["rejected_frames"]] == [5, 6, 7]
+    assert sm.stats["cold_restarts"] == 1 and res.frame_index.size == 17
+    ref = _kf_from(F, Q, H, R, ds, prior, 4, lambda e: e.cov + prior.cov, 8)
+    got = res.estimates[list(res.frame_index).index(8)]
+    np.testing.assert_allclose(got.mean, ref.mean, atol=1e-6)
+    np.testing.assert_allclose(got.cov, ref.cov, rtol=1e-5, atol=1e-6)
+
+
 def test_too_many_consecutive_rejections_are_a_typed_error():
+    """...and rejections continuing after the cold restart raise EstimatorFailure."""
     from legfg import EstimatorFailure
 
     F, Q, H, R, ds, prior = toy(n=20)
-    sm = FixedLagSmoother(FailingOnce(F, Q, H, R, times=100), lag=100.0, qr=False,
-                          max_consecutive_rejections=0)
+    sm = FixedLagSmoother(FailingOnce(F, Q, H, R, fail_at=range(5, 20), times=100),
+                          lag=100.0, qr=False, max_consecutive_rejections=0)
     with pytest.raises(EstimatorFailure) as e:
         legfg.run(sm, ds, prior)
-    assert e.value.index == 5
+    assert e.value.index == 6 and sm.stats["cold_restarts"] == 1  # frame 5: the cold restart
     with pytest.raises(InvalidParameterError):
         FixedLagSmoother(FailingOnce(F, Q, H, R), lag=1.0, max_consecutive_rejections=-1)
 
