@@ -13,7 +13,10 @@ The machine may be shared and its speed drifts: each configuration is timed ``--
 times (default 3), the trials interleaved over the configurations so a slow spell hits
 all of them, and the median wall time is reported with every trial's efficiency.  The
 time spent inside the tasks per run is reported too: when it rises with two workers, the
-loss is contention for the machine (memory bus, shared caches), not the executor.
+loss is contention for the machine (memory bus, shared caches), not the executor.  The
+machine's own ceiling is measured in the same run: 8 tasks of plain batched NumPy (the
+shape of the EKF's work, no data, no store) on a one- and a two-process pool
+(``machine.json``).
 """
 
 from __future__ import annotations
@@ -25,12 +28,37 @@ import time
 from functools import partial
 from pathlib import Path
 
+import numpy as np
+
 from legfg.bench.executor import LocalExecutor, make_executor
 from legfg.bench.slip_table1 import _chunk_task, plan
 
 
 def _noop(task):
     return [], {}
+
+
+def _probe(n_iter: int) -> float:
+    """The machine's own ceiling: batched 4x4 covariance propagations (the shape of the
+    batched EKF's work) with no data, no store and no executor work to speak of."""
+    rng = np.random.default_rng(0)
+    F = np.eye(4) + 0.01 * rng.standard_normal((50, 4, 4))
+    P = np.tile(np.eye(4), (50, 1, 1))
+    Q = 1e-3 * np.eye(4)
+    for _ in range(n_iter):
+        P = F @ P @ np.swapaxes(F, -1, -2) + Q
+        P = 0.5 * (P + np.swapaxes(P, -1, -2)) / np.trace(P, axis1=-2, axis2=-1)[:, None, None]
+    return float(P.sum())
+
+
+def _probe_trial(workers: int, n_tasks: int = 8, n_iter: int = 40000) -> float:
+    """Wall time of ``n_tasks`` probe tasks on a ``workers``-process pool (started and
+    warmed up outside the timing)."""
+    with LocalExecutor(workers, in_process=False) as ex:
+        list(ex.map_unordered(_probe, [10] * workers))
+        t0 = time.perf_counter()
+        list(ex.map_unordered(_probe, [n_iter] * n_tasks))
+        return time.perf_counter() - t0
 
 
 def _trial(name: str, workers: int, fn, tasks) -> dict:
@@ -68,9 +96,15 @@ def main(args) -> int:
     repeat = max(1, int(getattr(args, "repeat", 1) or 1))
     configs = [(name, workers) for name in executors for workers in (1, 2)]
     trials = {c: [] for c in configs}
+    probe = {1: [], 2: []}
+    n_iter = min(40000, 2000 * args.runs)  # ~1 s per probe task at full size; less in tests
     for _ in range(repeat):  # interleaved, so a slow spell of the machine hits every config
         for name, workers in configs:
             trials[(name, workers)].append(_trial(name, workers, fn, tasks))
+        for workers in (1, 2):
+            probe[workers].append(_probe_trial(workers, n_iter=n_iter))
+    # the ceiling: the same 8 probe tasks on 1 and on 2 processes, trial by trial
+    ceiling = [100.0 * w1 / (2 * w2) for w1, w2 in zip(probe[1], probe[2])]
     rows = []
     for (name, workers), ts in trials.items():
         wall = statistics.median(t["wall_s"] for t in ts)
@@ -91,6 +125,9 @@ def main(args) -> int:
         # time inside the tasks per run: its rise with 2 workers is contention for the
         # machine (memory bus, caches), not the executor
         r["task_core_ms_per_run"] = 1e3 * r["task_core_s"] / args.runs
+    machine = {"probe_wall_s_1": probe[1], "probe_wall_s_2": probe[2],
+               "ceiling_efficiency_pct_trials": ceiling,
+               "ceiling_efficiency_pct": statistics.median(ceiling)}
     command = args.command or f"legfg bench sweep-scaling --runs {args.runs}"
     md = ["# sweep-scaling", "", f"Command: `{command}`  ",
           f"{args.runs} runs x {len(settings['pairs'])} pairs, EKF, in {len(tasks)} tasks of "
@@ -107,8 +144,14 @@ def main(args) -> int:
                   f"| {r['runs_per_s']:.1f} | {r['efficiency_pct']:.0f} %{ok} | {per} "
                   f"| {r['task_core_ms_per_run']:.1f} ms "
                   f"| {r['per_task_overhead_ms']:.2f} ms |")
+    md += ["", f"Machine ceiling (same run, no executor work): 8 tasks of batched 4x4 "
+           f"covariance propagations on a 1- and a 2-process pool, efficiency "
+           f"**{machine['ceiling_efficiency_pct']:.0f} %** (median; per trial "
+           + ", ".join(f"{e:.0f}" for e in ceiling) + " %).  The executors' efficiency "
+           "cannot exceed what two processes of plain NumPy reach on this machine."]
     text = "\n".join(md) + "\n"
     (out / "summary.json").write_text(json.dumps(rows, indent=2))
+    (out / "machine.json").write_text(json.dumps(machine, indent=2))
     (out / "sweep-scaling.md").write_text(text)
     print(text)
     return 0

@@ -143,6 +143,9 @@ def test_sweep_scaling_suite(tmp_path):
         assert r["wall_s"] == pytest.approx(sorted(r["wall_s_trials"])[0] / 2
                                             + sorted(r["wall_s_trials"])[1] / 2)
     assert "efficiency" in (tmp_path / "sweep-scaling.md").read_text()
+    machine = json.loads((tmp_path / "machine.json").read_text())
+    assert len(machine["ceiling_efficiency_pct_trials"]) == 2
+    assert machine["ceiling_efficiency_pct"] > 0
 
 
 def test_keys_change_with_the_code(monkeypatch):
