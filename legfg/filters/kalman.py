@@ -91,6 +91,18 @@ def consistent_inflation(innov: np.ndarray, HPHt: np.ndarray, R: np.ndarray, tar
     return np.where(ok, 1.0, np.exp(hi))
 
 
+#: the largest covariance factor an EKF restart applies to its last accepted estimate, over
+#: consecutive failed frames (standard deviations 100x): beyond it the covariance only
+#: overflows, and one wrong frame must not make a filter forget everything
+MAX_RESTART_INFLATION = 1e4
+
+
+def restart_factor(so_far: float, inflation: float) -> float:
+    """The factor of the next restart after failures whose factors multiply to
+    ``so_far``: ``inflation``, capped so the product stays <= :data:`MAX_RESTART_INFLATION`."""
+    return max(1.0, min(float(inflation), MAX_RESTART_INFLATION / max(so_far, 1.0)))
+
+
 def chi2_quantile(p, dof: int) -> np.ndarray:
     """The chi-square quantile of probability ``p`` (per row; NaN: no gate, +inf)."""
     from scipy.stats import chi2

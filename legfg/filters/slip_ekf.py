@@ -36,7 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from legfg.errors import InvalidDataError, InvalidParameterError
-from legfg.filters.kalman import gated_update, kalman_predict
+from legfg.filters.kalman import gated_update, kalman_predict, restart_factor
 from legfg.linalg import is_valid_gaussian
 from legfg.models import slip
 from legfg.types import FRAME_KINDS, Dataset, Frame, GaussianEstimate
@@ -91,7 +91,9 @@ class SlipEKFConfig:
         outside (0, 2 rho_r), a body below the ground) is always caught by
         :class:`SlipEKF`: the frame is not applied and the filter restarts from its last
         good estimate with the covariance times ``recovery_inflation``
-        (``stats["recoveries"]``, with the frame index and reason in ``stats["failures"]``).
+        (``stats["recoveries"]``, with the frame index and reason in ``stats["failures"]``);
+        over consecutive failed frames the factors multiply up to
+        :data:`~legfg.filters.kalman.MAX_RESTART_INFLATION` at most.
     """
 
     motion: str
@@ -693,6 +695,7 @@ class SlipEKF:
         self.stats = {"frames": 0, "synthetic_events": 0, "synthetic": [], "gated": 0,
                       "gate_inflations": 0, "recoveries": 0, "failures": [], "nis_resets": 0}
         self._nis: deque = deque(maxlen=self.config.divergence_window)
+        self._restart_factor = 1.0  # product of the restart factors since an accepted frame
 
     def step(self, frame: Frame) -> GaussianEstimate:
         b = self._batch
@@ -734,7 +737,9 @@ class SlipEKF:
             else:
                 problem = None
         if problem is not None:  # restart from the last good, less confident
-            b.restore(0, good, cfg.recovery_inflation)  # the frame is not applied...
+            f = restart_factor(self._restart_factor, cfg.recovery_inflation)
+            self._restart_factor *= f
+            b.restore(0, good, f)  # the frame is not applied...
             if kind == _LO and b.stance[0]:  # ...but the phase follows the data: the leg
                 # left the ground, so the last good stance state lifts off where it is
                 # (else every later flight sample would retry the liftoff from it)
@@ -745,6 +750,7 @@ class SlipEKF:
             self.stats["failures"].append((frame.index, problem))
             self._nis.clear()
             return
+        self._restart_factor = 1.0
         if cfg.divergence_nis is None or not np.isfinite(b.last_nis[0]):
             return
         self._nis.append(float(b.last_nis[0]))

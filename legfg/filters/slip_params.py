@@ -27,7 +27,7 @@ from __future__ import annotations
 import numpy as np
 
 from legfg.errors import InvalidDataError, InvalidParameterError
-from legfg.filters.kalman import gated_update, kalman_predict
+from legfg.filters.kalman import gated_update, kalman_predict, restart_factor
 from legfg.filters.slip_ekf import (
     _LO,
     _TD,
@@ -105,6 +105,7 @@ class AugmentedSlipEKF:
         self.var_z_lo = np.nan
         self.rho_lo = cfg.rho_r if cfg.rho_lo is None else cfg.rho_lo
         self.gated_run = 0  # consecutive gated updates
+        self._restart_factor = 1.0  # product of the restart factors since an accepted frame
         self.stats = {"frames": 0, "recoveries": 0, "failures": [], "synthetic_events": 0,
                       "gated": 0, "gate_inflations": 0}
 
@@ -206,13 +207,17 @@ class AugmentedSlipEKF:
             problem = f"model failure: {e}"
         if problem is not None:
             (x, P, self.stance, self.t, self.z_lo, self.var_z_lo) = good
-            self.x, self.P = x, P * cfg.recovery_inflation
+            f = restart_factor(self._restart_factor, cfg.recovery_inflation)
+            self._restart_factor *= f
+            self.x, self.P = x, P * f
             if kind == _LO and self.stance:  # the phase follows the data (as in SlipEKF)
                 x4, J = slip.stance_to_flight(self.x[:4])
                 self._predict(J, x4, np.zeros((4, 4)))
                 self.stance, self.z_lo = False, np.nan
             self.stats["recoveries"] += 1
             self.stats["failures"].append((frame.index, problem))
+        else:
+            self._restart_factor = 1.0
         return GaussianEstimate(frame.t, self.x[:4].copy(), self.P[:4, :4].copy(),
                                 phase="stance" if self.stance else "flight",
                                 params=_params_of(self.x[4:], self.P[4:, 4:]))

@@ -32,6 +32,7 @@ import gtsam
 import numpy as np
 
 from legfg.errors import EstimatorFailure, InvalidParameterError
+from legfg.filters.kalman import MAX_RESTART_INFLATION
 from legfg.linalg import is_valid_gaussian
 from legfg.types import Frame, GaussianEstimate
 
@@ -41,10 +42,8 @@ HARD_SIGMA = 1e-9  # the sigma of a hard constraint's rows in the batch smoother
 #: what a failed update raises: gtsam's RuntimeError (indeterminant system), IndexError,
 #: and ArithmeticError from a model evaluated at a diverged (finite but huge) state
 _FAILURES = (RuntimeError, IndexError, ArithmeticError)
-#: the largest covariance factor of a restart after rejected frames (standard deviations
-#: 100x the last good estimate's): beyond it the marginals lose positive definiteness in
-#: floating point and a cold restart is the better answer
-MAX_RESTART_INFLATION = 1e4
+# (MAX_RESTART_INFLATION, the EKFs' cap too: beyond it the marginals lose positive
+# definiteness in floating point, and a cold restart is the better answer)
 
 
 class _Restarted(Exception):

@@ -145,3 +145,31 @@ def test_gated_augmented_ekf_with_known_parameters_is_the_gated_ekf(damped):
     np.testing.assert_allclose(a.means(), b.means(), atol=1e-6)
     assert aug.stats["gated"] == ekf.stats["gated"] > 0
     assert aug.stats["gate_inflations"] == ekf.stats["gate_inflations"]
+
+
+@pytest.mark.parametrize("which", ["ekf", "aug"])
+def test_restarts_over_consecutive_bad_frames_are_capped(damped, which):
+    """Ten stance samples in a row whose leg length drives the estimate outside the
+    model's domain: every one is a restart, and the covariance grows by at most
+    MAX_RESTART_INFLATION over them (4**10 without the cap; it used to overflow)."""
+    from legfg import Dataset, FrameTable
+    from legfg.filters.kalman import MAX_RESTART_INFLATION
+
+    ds, leg = damped
+    f = ds.frames
+    ch = {k: v.copy() for k, v in f.channels.items()}
+    stance = np.nonzero(f.present["rho_dot"] & (f.kind_code == 0))[0]
+    runs = np.split(stance, np.nonzero(np.diff(stance) > 1)[0] + 1)
+    bad = next(r for r in runs[1:] if r.size >= 12)[1:11]  # one stance's samples
+    ch["rho"][bad] = 50.0
+    corrupt = Dataset(FrameTable(f.t, f.kind_code, ch, dict(f.present)), ds.truth, ds.meta)
+    cfg = _cfg(ds, leg, "AAM", "OSM")
+    est = SlipEKF(cfg) if which == "ekf" else AugmentedSlipEKF(
+        cfg, LegParamsModel(leg["k"], leg["c"]))
+    res = legfg.run(est, corrupt)
+    assert est.stats["recoveries"] >= len(bad)
+    covs = res.covs()
+    assert np.isfinite(covs).all()
+    before = np.trace(covs[list(res.frame_index).index(bad[0] - 1)])
+    worst = max(np.trace(covs[list(res.frame_index).index(j)]) for j in bad)
+    assert worst <= 1.0001 * MAX_RESTART_INFLATION * before * 2  # (plus one prediction)
