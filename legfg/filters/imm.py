@@ -73,7 +73,10 @@ class IMM:
     def mix(self) -> tuple[np.ndarray, np.ndarray]:
         """The mixed initial conditions of every mode filter."""
         cbar = self.mu @ self.M
-        omega = self.M * self.mu[:, None] / cbar[None, :]  # omega[i, j] = P(i | j)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            omega = self.M * self.mu[:, None] / cbar[None, :]  # omega[i, j] = P(i | j)
+        dead = cbar <= 0  # a mode nothing can reach keeps its own state
+        omega[:, dead] = np.eye(len(cbar))[:, dead]
         x0 = omega.T @ self.xs
         P0 = np.empty_like(self.Ps)
         for j in range(len(self.filters)):

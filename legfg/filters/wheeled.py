@@ -1,0 +1,306 @@
+"""Seed 004's dead-reckoning filters for a differential-drive robot, planar.
+
+State (8): ``[x, y, psi, v, omega, a, b_g, b_a]``: position, heading, forward speed, yaw
+rate, forward acceleration, gyro bias, forward-accelerometer bias (seed 004's state
+reduced to the plane; lateral velocity is zero by construction, so the seed's virtual
+zero-lateral-velocity reading is implicit).
+
+- Mode 1 (no slip, :class:`NoSlipMode`): the IMU is the control input (``omega = gyro -
+  b_g``, ``a = acc_x - b_a``), the encoders' body speed and yaw rate are the readings.
+- Mode 2 (slip, :class:`SlipMode`): a constant-acceleration, constant-turn-rate dynamics
+  model with linear and angular jitter, the IMU the readings (``gyro = omega + b_g``,
+  ``acc_x = a + b_a``); the encoders are not used.
+
+:class:`WheeledEstimator` runs one mode alone (the mode-1 EKF of seed 004's Table 4, or
+mode 2), the IMM of both with seed 004's transition matrix, or FLAIMM (a fuzzy slip
+degree instead of the likelihoods in the mode update).  A cycle runs at every encoder
+sample, with the latest IMU sample held (zero-order hold); IMU-only frames update the
+held sample and return no estimate.  :class:`WheelOdometry` integrates the encoders alone.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from legfg.errors import InvalidDataError, InvalidParameterError
+from legfg.filters.imm import IMM, gaussian_loglik
+from legfg.filters.kalman import kalman_update
+from legfg.types import Frame, GaussianEstimate
+from legfg.validation import check_fields
+
+STATE_NAMES = ("x", "y", "psi", "v", "omega", "a", "b_g", "b_a")
+X, Y, PSI, V, W, A, BG, BA = range(8)
+
+#: seed 004's mode transition matrix (no slip, slip)
+SEED_TRANSITION = ((0.99, 0.01), (0.005, 0.995))
+
+
+@dataclass(frozen=True)
+class WheeledFilterConfig:
+    """Robot geometry and the filters' noise (SI units; the IMU sigmas are per sample).
+
+    ``jitter_lin`` / ``jitter_ang``: mode 2's acceleration and yaw-rate random walk
+    (per sqrt(s)); ``q_pos``: both modes' position process noise (per sqrt(s), model
+    error of the planar kinematics)."""
+
+    wheel_radius: float = 0.05
+    track: float = 0.3
+    sigma_enc: float = 0.02
+    sigma_gyro: float = 0.005
+    sigma_acc: float = 0.05
+    gyro_bias_walk: float = 2e-4
+    acc_bias_walk: float = 1e-3
+    jitter_lin: float = 2.0
+    jitter_ang: float = 3.0
+    q_pos: float = 0.01
+
+    def __post_init__(self) -> None:
+        check_fields(self, [(f, (lambda v: v > 0), "must be > 0") for f in (
+            "wheel_radius", "track", "sigma_enc", "sigma_gyro", "sigma_acc", "jitter_lin",
+            "jitter_ang")] + [(f, (lambda v: v >= 0), "must be >= 0") for f in (
+                "gyro_bias_walk", "acc_bias_walk", "q_pos")])
+
+    @classmethod
+    def from_dataset(cls, ds, **overrides) -> WheeledFilterConfig:
+        """The robot's geometry and sensor sigmas from a :mod:`legfg.problems.wheeled`
+        dataset's metadata (what a datasheet would give; no ground truth)."""
+        c, s = ds.meta["config"], ds.meta["sigma"]
+        return cls(**{"wheel_radius": c.wheel_radius, "track": c.track,
+                      "sigma_enc": s["enc"], "sigma_gyro": s["gyro"], "sigma_acc": s["acc"],
+                      "gyro_bias_walk": c.gyro_bias_walk, "acc_bias_walk": c.acc_bias_walk,
+                      **overrides})
+
+    def encoder_body_rates(self, enc: np.ndarray) -> np.ndarray:
+        """``[v, omega]`` from the left and right wheel rates."""
+        wl, wr = float(enc[0]), float(enc[1])
+        r = self.wheel_radius
+        return np.array([0.5 * r * (wl + wr), r * (wr - wl) / self.track])
+
+    def encoder_cov(self) -> np.ndarray:
+        r, s = self.wheel_radius, self.sigma_enc
+        return np.diag([0.5 * (r * s) ** 2, 2.0 * (r * s / self.track) ** 2])
+
+
+def _move(x: np.ndarray, v_m: float, psi_m: float, dt: float, F: np.ndarray,
+          dv: np.ndarray, dpsi: np.ndarray) -> None:
+    """Position over ``dt`` at the midpoint speed and heading; ``dv``/``dpsi`` are the
+    midpoint speed's and heading's derivatives w.r.t. the state (rows of F)."""
+    c, s = math.cos(psi_m), math.sin(psi_m)
+    x[X] += v_m * dt * c
+    x[Y] += v_m * dt * s
+    F[X] += dt * (c * dv - v_m * s * dpsi)
+    F[Y] += dt * (s * dv + v_m * c * dpsi)
+
+
+class NoSlipMode:
+    """Mode 1: IMU as control input, encoder speed and yaw rate as readings."""
+
+    def __init__(self, cfg: WheeledFilterConfig):
+        self.cfg = cfg
+
+    def predict(self, x, P, dt, ctx):
+        cfg = self.cfg
+        g, ax = ctx["imu"]
+        xn = x.copy()
+        F = np.zeros((8, 8))
+        F[X, X] = F[Y, Y] = F[PSI, PSI] = F[V, V] = F[BG, BG] = F[BA, BA] = 1.0
+        a = ax - x[BA]
+        w = g - x[BG]
+        dv = np.zeros(8)
+        dv[V], dv[BA] = 1.0, -0.5 * dt
+        dpsi = np.zeros(8)
+        dpsi[PSI], dpsi[BG] = 1.0, -0.5 * dt
+        _move(xn, x[V] + 0.5 * a * dt, x[PSI] + 0.5 * w * dt, dt, F, dv, dpsi)
+        xn[V] = x[V] + a * dt
+        F[V, BA] = -dt
+        xn[PSI] = x[PSI] + w * dt
+        F[PSI, BG] = -dt
+        xn[W], F[W, BG] = w, -1.0
+        xn[A], F[A, BA] = a, -1.0
+        # the IMU's noise enters as the bias does (d x'/d u = -d x'/d b), plus the walks
+        G = -F[:, [BG, BA]]
+        Q = G @ np.diag([cfg.sigma_gyro ** 2, cfg.sigma_acc ** 2]) @ G.T
+        Q[X, X] += cfg.q_pos ** 2 * dt
+        Q[Y, Y] += cfg.q_pos ** 2 * dt
+        Q[BG, BG] += cfg.gyro_bias_walk ** 2 * dt
+        Q[BA, BA] += cfg.acc_bias_walk ** 2 * dt
+        return xn, F @ P @ F.T + Q
+
+    def update(self, x, P, ctx):
+        z = ctx.get("enc")
+        if z is None:
+            return x, P, None
+        H = np.zeros((2, 8))
+        H[0, V] = H[1, W] = 1.0
+        return _update(x, P, z - x[[V, W]], H, self.cfg.encoder_cov())
+
+
+class SlipMode:
+    """Mode 2: constant acceleration and turn rate with jitter; IMU as readings."""
+
+    def __init__(self, cfg: WheeledFilterConfig):
+        self.cfg = cfg
+
+    def predict(self, x, P, dt, ctx):
+        cfg = self.cfg
+        xn = x.copy()
+        F = np.eye(8)
+        dv = np.zeros(8)
+        dv[V], dv[A] = 1.0, 0.5 * dt
+        dpsi = np.zeros(8)
+        dpsi[PSI], dpsi[W] = 1.0, 0.5 * dt
+        _move(xn, x[V] + 0.5 * x[A] * dt, x[PSI] + 0.5 * x[W] * dt, dt, F, dv, dpsi)
+        xn[V] = x[V] + x[A] * dt
+        F[V, A] = dt
+        xn[PSI] = x[PSI] + x[W] * dt
+        F[PSI, W] = dt
+        Q = np.zeros((8, 8))
+        Q[A, A] = cfg.jitter_lin ** 2 * dt
+        Q[W, W] = cfg.jitter_ang ** 2 * dt
+        Q[X, X] = Q[Y, Y] = cfg.q_pos ** 2 * dt
+        Q[BG, BG] = cfg.gyro_bias_walk ** 2 * dt
+        Q[BA, BA] = cfg.acc_bias_walk ** 2 * dt
+        return xn, F @ P @ F.T + Q
+
+    def update(self, x, P, ctx):
+        g, ax = ctx["imu"]
+        H = np.zeros((2, 8))
+        H[0, W] = H[0, BG] = 1.0
+        H[1, A] = H[1, BA] = 1.0
+        R = np.diag([self.cfg.sigma_gyro ** 2, self.cfg.sigma_acc ** 2])
+        return _update(x, P, np.array([g, ax]) - H @ x, H, R)
+
+
+def _update(x, P, innov, H, R):
+    S = H @ P @ H.T + R
+    xn, Pn, _ = kalman_update(x[None], P[None], innov[None], H[None], R[None])
+    return xn[0], Pn[0], gaussian_loglik(innov, S)
+
+
+def initial_estimate(ds, cfg_problem=None, sigma_pose=1e-3) -> GaussianEstimate:
+    """The prior every wheeled estimator starts from: the start pose (the motion-capture
+    origin, as in seed 004) known to ``sigma_pose``, the robot at rest, the IMU biases
+    zero with the datasheet's bias magnitude as their sigma."""
+    c = ds.meta["config"] if cfg_problem is None else cfg_problem
+    x = np.zeros(8)
+    x[[X, Y, PSI]] = ds.meta["pose0"]
+    sig = np.array([sigma_pose, sigma_pose, sigma_pose, 0.01, 0.01, 0.05,
+                    max(c.gyro_bias, 1e-4), max(c.acc_bias, 1e-3)])
+    return GaussianEstimate(float(ds.frames.t[0]) - 1.0 / c.enc_hz, x, np.diag(sig ** 2))
+
+
+class WheeledEstimator:
+    """Seed 004's estimators behind legfg's interface.
+
+    ``kind``: ``"ekf1"`` (mode 1 alone: the EKF of Table 4), ``"ekf2"`` (mode 2 alone),
+    ``"imm"`` (both, seed 004's transition matrix unless ``transition`` is given) or
+    ``"flaimm"`` (the IMM with ``slip_degree(ctx) -> mu in [0, 1]`` replacing the
+    likelihoods: weights ``(1 - mu, mu)``), starting from mode probabilities ``mu0``
+    (no slip, almost surely).  Estimates carry ``modes={"slip": P(slip)}``
+    (1 for ekf2, 0 for ekf1)."""
+
+    KINDS = ("ekf1", "ekf2", "imm", "flaimm")
+
+    def __init__(self, config: WheeledFilterConfig, kind: str = "imm", transition=None,
+                 slip_degree=None, mu0=(0.999, 0.001)):
+        if kind not in self.KINDS:
+            raise InvalidParameterError(f"unknown kind {kind!r}; use one of "
+                                        f"{list(self.KINDS)}", field="kind")
+        if kind == "flaimm" and slip_degree is None:
+            raise InvalidParameterError("FLAIMM needs a slip_degree function (a trained "
+                                        "fuzzy system)", field="slip_degree")
+        self.config, self.kind, self.slip_degree = config, kind, slip_degree
+        self.modes = [NoSlipMode(config), SlipMode(config)]
+        self.transition = np.asarray(SEED_TRANSITION if transition is None else transition)
+        self.mu0 = mu0
+        self.stats: dict = {}
+
+    def reset(self, prior: GaussianEstimate) -> None:
+        x, P = np.asarray(prior.mean, float), np.asarray(prior.cov, float)
+        if x.shape != (8,) or P.shape != (8, 8):
+            raise InvalidDataError(f"a wheeled prior has shape (8,)/(8, 8), got {x.shape}/"
+                                   f"{P.shape}", field="prior")
+        self.t = float(prior.t)
+        self.imu = None
+        self.prev_enc = None
+        if self.kind in ("imm", "flaimm"):
+            self.imm = IMM(self.modes, self.transition, self.mu0)
+            self.imm.reset(x, P)
+        else:
+            self.x, self.P = x.copy(), P.copy()
+        self.stats = {"frames": 0, "cycles": 0, "waiting_for_imu": 0}
+
+    def step(self, frame: Frame) -> GaussianEstimate | None:
+        self.stats["frames"] += 1
+        d = frame.data
+        if "gyro" in d and "acc" in d:
+            self.imu = (float(np.asarray(d["gyro"]).reshape(-1)[0]),
+                        float(np.asarray(d["acc"]).reshape(-1)[0]))
+        if "enc" not in d:
+            return None
+        if self.imu is None:  # no IMU sample yet: nothing to predict with
+            self.stats["waiting_for_imu"] += 1
+            self.t = float(frame.t)
+            return None
+        dt = float(frame.t) - self.t
+        enc = np.asarray(d["enc"], float)
+        ctx = {"imu": self.imu, "enc": self.config.encoder_body_rates(enc), "t": frame.t,
+               "dt": dt, "wheel_rates": enc}
+        if self.kind in ("imm", "flaimm"):
+            w = None
+            if self.kind == "flaimm":
+                mu = float(np.clip(self.slip_degree(ctx), 0.0, 1.0))
+                w = [1.0 - mu, mu]
+            self.imm.cycle(dt, ctx, mode_weights=w)
+            mean, cov = self.imm.combined()
+            p_slip = float(self.imm.mu[1])
+        else:
+            m = self.modes[0 if self.kind == "ekf1" else 1]
+            x, P = m.predict(self.x, self.P, dt, ctx)
+            self.x, self.P, _ = m.update(x, P, ctx)
+            mean, cov, p_slip = self.x, self.P, float(self.kind == "ekf2")
+        self.t = float(frame.t)
+        self.stats["cycles"] += 1
+        return GaussianEstimate(frame.t, mean.copy(), cov.copy(),
+                                modes={"slip": np.array([p_slip])})
+
+
+class WheelOdometry:
+    """Dead reckoning from the wheel encoders alone (seed 004's "odometry"): the encoders'
+    speed and yaw rate integrated at the midpoint heading; the estimate's covariance grows
+    with the encoder noise (no other information)."""
+
+    def __init__(self, config: WheeledFilterConfig):
+        self.config = config
+
+    def reset(self, prior: GaussianEstimate) -> None:
+        self.x = np.asarray(prior.mean, float).copy()
+        self.P = np.asarray(prior.cov, float).copy()
+        self.t = float(prior.t)
+        self.stats = {"frames": 0}
+
+    def step(self, frame: Frame) -> GaussianEstimate | None:
+        self.stats["frames"] += 1
+        if "enc" not in frame.data:
+            return None
+        v, w = self.config.encoder_body_rates(np.asarray(frame.data["enc"], float))
+        dt = float(frame.t) - self.t
+        psi_m = self.x[PSI] + 0.5 * w * dt
+        F = np.eye(8)
+        F[X, PSI], F[Y, PSI] = -v * dt * math.sin(psi_m), v * dt * math.cos(psi_m)
+        G = np.zeros((8, 2))
+        G[X, 0], G[Y, 0] = dt * math.cos(psi_m), dt * math.sin(psi_m)
+        G[PSI, 1] = dt
+        G[V, 0] = G[W, 1] = 1.0
+        self.x[X] += v * dt * math.cos(psi_m)
+        self.x[Y] += v * dt * math.sin(psi_m)
+        self.x[PSI] += w * dt
+        self.x[V], self.x[W] = v, w
+        F[V, V] = F[W, W] = 0.0  # speed and yaw rate: this reading's, not carried over
+        self.P = F @ self.P @ F.T + G @ self.config.encoder_cov() @ G.T
+        self.t = float(frame.t)
+        return GaussianEstimate(frame.t, self.x.copy(), self.P.copy(),
+                                modes={"slip": np.array([0.0])})
