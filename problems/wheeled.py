@@ -84,15 +84,15 @@ def course(layout: str = "A", side: float = 2.0) -> tuple[SlipRegion, ...]:
     if layout == "A":
         return (
             SlipRegion("doorsill", 0.45 * s, -0.3, 0.45 * s + 0.04, 0.3, 0.6, 0.3),
-            SlipRegion("rug", s - 0.3, 0.25 * s, s + 0.3, 0.6 * s, 0.25),
-            SlipRegion("mat", 0.3 * s, s - 0.25, 0.55 * s, s - 0.05, 0.45),  # inner wheel only
+            SlipRegion("rug", s - 0.3, 0.25 * s, s + 0.3, 0.6 * s, 0.12),
+            SlipRegion("mat", 0.3 * s, s - 0.25, 0.55 * s, s - 0.05, 0.25),  # inner wheel only
             SlipRegion("doorsill", -0.3, 0.5 * s, 0.3, 0.5 * s + 0.04, 0.6, 0.3),
         )
     if layout == "B":
         return (
-            SlipRegion("mat", 0.55 * s, -0.3, 0.8 * s, 0.3, 0.35),
+            SlipRegion("mat", 0.55 * s, -0.3, 0.8 * s, 0.3, 0.2),
             SlipRegion("doorsill", s - 0.3, 0.65 * s, s + 0.3, 0.65 * s + 0.04, 0.6, 0.3),
-            SlipRegion("rug", 0.2 * s, s - 0.3, 0.45 * s, s + 0.3, 0.3),
+            SlipRegion("rug", 0.2 * s, s - 0.3, 0.45 * s, s + 0.3, 0.15),
         )
     raise InvalidParameterError(f"unknown layout {layout!r}; use 'A' or 'B'", field="layout")
 
@@ -114,12 +114,12 @@ class WheeledConfig:
     turn_rate: float = 1.0
     motor_tau: float = 0.1
     side: float = 2.0
-    laps: int = 2
+    laps: int = 1
     clockwise: bool = False
     layout: str = "A"
     regions: tuple[SlipRegion, ...] | None = None
     slip_spread: float = 0.3
-    block_s: float = 1.0
+    block_s: float = 0.5
     backoff_s: float = 1.0
     sim_hz: float = 1000.0
     enc_hz: float = 100.0

@@ -122,6 +122,7 @@ class NoSlipMode:
         xn[A], F[A, BA] = a, -1.0
         # the IMU's noise enters as the bias does (d x'/d u = -d x'/d b), plus the walks
         G = -F[:, [BG, BA]]
+        G[[BG, BA]] = 0.0  # (the biases' own rows: they do not see the IMU's noise)
         Q = G @ np.diag([cfg.sigma_gyro ** 2, cfg.sigma_acc ** 2]) @ G.T
         Q[X, X] += cfg.q_pos ** 2 * dt
         Q[Y, Y] += cfg.q_pos ** 2 * dt

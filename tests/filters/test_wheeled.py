@@ -43,6 +43,10 @@ def test_prediction_jacobians_match_central_differences(Mode):
         dt = rng.uniform(0.005, 0.05)
         ctx = {"imu": (rng.normal(), rng.normal())}
         _, Q = mode.predict(x, np.zeros((8, 8)), dt, ctx)
+        cfg = mode.cfg  # the biases only random-walk (the IMU's noise is not theirs)
+        np.testing.assert_allclose(np.diag(Q)[6:], [cfg.gyro_bias_walk ** 2 * dt,
+                                                    cfg.acc_bias_walk ** 2 * dt])
+        assert np.allclose(Q[6:, :6], 0) and Q[6, 7] == 0
         num = _numeric_F(mode, x, dt, ctx)
         for i in range(8):  # column i of F: (F e_i e_i^T F^T) = f_i f_i^T
             P = np.zeros((8, 8))
