@@ -226,7 +226,8 @@ class WheeledEstimator:
                                    f"{P.shape}", field="prior")
         self.t = float(prior.t)
         self.imu = None
-        self.prev_enc = None
+        if hasattr(self.slip_degree, "reset"):
+            self.slip_degree.reset()
         if self.kind in ("imm", "flaimm"):
             self.imm = IMM(self.modes, self.transition, self.mu0)
             self.imm.reset(x, P)
@@ -234,8 +235,11 @@ class WheeledEstimator:
             self.x, self.P = x.copy(), P.copy()
         self.stats = {"frames": 0, "cycles": 0, "waiting_for_imu": 0}
 
-    def step(self, frame: Frame) -> GaussianEstimate | None:
-        self.stats["frames"] += 1
+    def context(self, frame: Frame) -> dict | None:
+        """What a cycle at ``frame`` sees: the held IMU sample ``imu = (gyro, acc_x)``,
+        the encoders' body rates ``enc = [v, omega]`` and wheel rates, the time and the
+        step ``dt``; None for a frame without encoders (its IMU sample is held) or before
+        the first IMU sample."""
         d = frame.data
         if "gyro" in d and "acc" in d:
             self.imu = (float(np.asarray(d["gyro"]).reshape(-1)[0]),
@@ -246,10 +250,16 @@ class WheeledEstimator:
             self.stats["waiting_for_imu"] += 1
             self.t = float(frame.t)
             return None
-        dt = float(frame.t) - self.t
         enc = np.asarray(d["enc"], float)
-        ctx = {"imu": self.imu, "enc": self.config.encoder_body_rates(enc), "t": frame.t,
-               "dt": dt, "wheel_rates": enc}
+        return {"imu": self.imu, "enc": self.config.encoder_body_rates(enc), "t": frame.t,
+                "dt": float(frame.t) - self.t, "wheel_rates": enc}
+
+    def step(self, frame: Frame) -> GaussianEstimate | None:
+        self.stats["frames"] += 1
+        ctx = self.context(frame)
+        if ctx is None:
+            return None
+        dt = ctx["dt"]
         if self.kind in ("imm", "flaimm"):
             w = None
             if self.kind == "flaimm":
@@ -305,3 +315,90 @@ class WheelOdometry:
         self.t = float(frame.t)
         return GaussianEstimate(frame.t, self.x.copy(), self.P.copy(),
                                 modes={"slip": np.array([0.0])})
+
+
+class SlipFeatures:
+    """Seed 004's three FIS inputs per cycle, each low-passed (first order, time constant
+    ``tau`` s): the encoders' forward acceleration minus the accelerometer's, the right
+    minus the left wheel's ground speed as the encoders report it, and the gyro's yaw rate
+    minus the encoders'."""
+
+    def __init__(self, config: WheeledFilterConfig, tau: float = 0.1):
+        if not (np.isfinite(tau) and tau >= 0):
+            raise InvalidParameterError(f"must be >= 0, got {tau!r}", field="tau")
+        self.config, self.tau = config, float(tau)
+        self.reset()
+
+    def reset(self) -> None:
+        self.v_prev = None
+        self.state = None
+
+    def __call__(self, ctx: dict) -> np.ndarray:
+        v, w_enc = ctx["enc"]
+        g, ax = ctx["imu"]
+        dt = max(float(ctx["dt"]), 1e-9)
+        a_enc = 0.0 if self.v_prev is None else (v - self.v_prev) / dt
+        self.v_prev = v
+        wl, wr = ctx["wheel_rates"]
+        raw = np.array([a_enc - ax, self.config.wheel_radius * (wr - wl), g - w_enc])
+        if self.state is None:
+            self.state = raw
+        else:
+            k = 1.0 if self.tau == 0 else 1.0 - math.exp(-dt / self.tau)
+            self.state = self.state + k * (raw - self.state)
+        return self.state.copy()
+
+
+class FuzzySlipDetector:
+    """FLAIMM's slip degree: a trained Sugeno FIS (:mod:`legfg.filters.fuzzy`) on
+    :class:`SlipFeatures`, clipped to [0, 1]."""
+
+    def __init__(self, fis, features: SlipFeatures):
+        self.fis, self.features = fis, features
+
+    def reset(self) -> None:
+        self.features.reset()
+
+    def __call__(self, ctx: dict) -> float:
+        return float(np.clip(self.fis(self.features(ctx)[None])[0], 0.0, 1.0))
+
+
+def feature_table(ds, config: WheeledFilterConfig, tau: float = 0.1):
+    """``(X, t)``: the FIS inputs at every encoder cycle of ``ds`` (a training set with the
+    truth's slip labels at the same times)."""
+    est = WheeledEstimator(config, "ekf1")
+    est.reset(initial_estimate(ds))
+    feats = SlipFeatures(config, tau)
+    rows, ts = [], []
+    for frame in ds.frames:
+        ctx = est.context(frame)
+        if ctx is None:
+            continue
+        est.t = float(frame.t)
+        rows.append(feats(ctx))
+        ts.append(float(frame.t))
+    return np.array(rows), np.array(ts)
+
+
+def train_slip_fis(train, check, config_of=WheeledFilterConfig.from_dataset, tau: float = 0.1,
+                   epochs: int = 30, max_samples: int = 6000, seed: int = 0):
+    """Seed 004's FIS trained by ANFIS on the ``train`` datasets with ``check`` as the
+    checking data; the target is the truth's slip label (1 slip, 0 not) at each encoder
+    cycle.  At most ``max_samples`` cycles of each (drawn with ``seed``) enter the fit.
+    Returns ``(fis, info)``."""
+    from legfg.filters.fuzzy import train_anfis
+
+    def table(dss):
+        Xs, ys = [], []
+        for ds in dss:
+            X, t = feature_table(ds, config_of(ds), tau)
+            k = np.searchsorted(ds.truth["t"], t - 1e-9)
+            Xs.append(X)
+            ys.append(ds.truth["slip"][k].astype(float))
+        return np.vstack(Xs), np.concatenate(ys)
+
+    rng = np.random.default_rng(seed)
+    (X, y), (Xc, yc) = table(train), table(check)
+    i = rng.permutation(len(y))[:max_samples]
+    j = rng.permutation(len(yc))[:max_samples]
+    return train_anfis(X[i], y[i], Xc[j], yc[j], n_mf=3, epochs=epochs)

@@ -116,3 +116,36 @@ def test_bad_kinds_and_configs():
     with pytest.raises(InvalidParameterError) as e:
         WheeledFilterConfig(track=0.0)
     assert e.value.field == "track"
+
+
+def test_flaimm_with_slip_degree_zero_is_the_mode_1_ekf(course_run):
+    """Limit case of FLAIMM's mode update: a detector that never sees slip keeps mode 1
+    certain, so FLAIMM equals the mode-1 EKF whatever the transition matrix."""
+    ekf = _run("ekf1", course_run)
+    fl = _run("flaimm", course_run, slip_degree=lambda ctx: 0.0, mu0=(1.0, 0.0))
+    np.testing.assert_allclose(fl.means(), ekf.means(), atol=1e-10)
+    assert all(e.modes["slip"][0] == 0.0 for e in fl.estimates)
+
+
+def test_a_trained_fis_detects_slip_and_flaimm_beats_the_encoders():
+    from legfg.filters.wheeled import FuzzySlipDetector, SlipFeatures, train_slip_fis
+    from legfg.problems.wheeled import scenarios
+
+    cfgs = scenarios(3)
+    train = [simulate(c, np.random.default_rng([1, i])) for i, c in enumerate(cfgs[:2])]
+    check = [simulate(cfgs[2], np.random.default_rng([2, 0]))]
+    fis, info = train_slip_fis(train, check, epochs=6, max_samples=1500)
+    assert info["best_check_rmse"] <= info["check_rmse"][0]
+    ds = simulate(cfgs[0], np.random.default_rng([0, 0]))  # an unseen run
+    fc = WheeledFilterConfig.from_dataset(ds)
+    res = legfg.run(WheeledEstimator(fc, "flaimm", slip_degree=FuzzySlipDetector(
+        fis, SlipFeatures(fc))), ds, initial_estimate(ds))
+    odo = _run("odometry", ds)
+    tr = ds.truth
+    k = np.searchsorted(tr["t"], res.times() - 1e-9)
+    p = np.array([e.modes["slip"][0] for e in res.estimates]) > 0.5
+    lab = tr["slip"][k]
+    assert (p & lab).sum() / max(p.sum(), 1) > 0.7  # precision of the slip calls
+    end = [np.hypot(r.means()[-1, 0] - tr["x"][-1], r.means()[-1, 1] - tr["y"][-1])
+           for r in (res, odo)]
+    assert end[0] < 0.5 * end[1]
