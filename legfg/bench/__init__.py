@@ -12,6 +12,7 @@ SUITES = {
     "sweep-scaling": "legfg.bench.sweep_scaling:main",
     "faults": "legfg.bench.faults:main",
     "slip-params": "legfg.bench.slip_params:main",
+    "wheeled-slip": "legfg.bench.wheeled_slip:main",
 }
 # suites whose results live in a result store, and their report functions
 REPORTS = {
@@ -19,6 +20,7 @@ REPORTS = {
     "slip-lag": "legfg.bench.slip_lag:report_from_store",
     "faults": "legfg.bench.faults:report_from_store",
     "slip-params": "legfg.bench.slip_params:report_from_store",
+    "wheeled-slip": "legfg.bench.wheeled_slip:report_from_store",
 }
 
 

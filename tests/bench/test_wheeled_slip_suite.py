@@ -1,0 +1,27 @@
+"""The wheeled-slip suite end to end on one run per layout, and its store."""
+
+import json
+
+from legfg.cli import main
+
+
+def test_wheeled_slip_suite_writes_table4_and_reuses_the_store(tmp_path, capsys):
+    args = ["bench", "wheeled-slip", "--runs", "1", "--workers", "1", "--quiet",
+            "--scenario", "side=1.5", "--out", str(tmp_path)]
+    assert main(args) == 0
+    rows = json.loads((tmp_path / "summary.json").read_text())["rows"]
+    assert {(r["layout"], r["estimator"]) for r in rows} == {
+        (lay, e) for lay in "AB" for e in ("odometry", "ekf1", "imm", "flaimm")}
+    for r in rows:
+        assert {"estimator", "mean_err_m", "median_err_m", "slip_precision", "slip_recall",
+                "us_per_step"} <= set(r)
+        assert r["points"] == 8 and r["mean_err_m"] >= 0 and r["us_per_step"] > 0
+        assert 0 <= r["slip_precision"] <= 1 and 0 <= r["slip_recall"] <= 1
+    odo = {r["layout"]: r for r in rows if r["estimator"] == "odometry"}
+    assert all(o["slip_recall"] == 0 for o in odo.values())  # it never calls slip
+    assert (tmp_path / "mode_probabilities.png").exists()
+    assert len(list((tmp_path / "store" / "artifacts").glob("fis-*.pkl"))) == 1
+    capsys.readouterr()
+    assert main(args) == 0  # the same command again: every task read from the store
+    assert "0 task(s) computed, 2 reused" in capsys.readouterr().err
+    assert main(["table", str(tmp_path)]) == 0
