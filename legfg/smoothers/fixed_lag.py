@@ -362,8 +362,10 @@ class FixedLagSmoother:
         outside = getattr(self.builder, "outside_domain", None)
         if outside is not None and outside(mean, upd):
             raise _Diverged("state outside the model's domain")
+        modes_of = getattr(self.builder, "modes_of", None)  # discrete modes, if it has any
         est = GaussianEstimate(frame.t, mean.copy(), cov.copy(), phase=upd.phase,
-                               params=self._params())
+                               params=self._params(),
+                               modes=None if modes_of is None else modes_of(self._mean))
         self._keep_records(upd)  # only once the frame is accepted
         return est
 
