@@ -58,6 +58,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--repeat", type=int, default=3,
                    help="sweep-scaling: timed trials per executor and worker count, "
                         "interleaved (the median is reported)")
+    b.add_argument("--no-long", action="store_true",
+                   help="wheeled-slip: skip the 10-minute timing run of the smoother")
     b.add_argument("--quiet", action="store_true", help="no progress bar")
     b.add_argument("--command", default=None, help=argparse.SUPPRESS)
     for name, what in (("table", "markdown tables and summaries"), ("plot", "figures")):

@@ -9,7 +9,10 @@ driving tests for 10) and as many of the held-back layout B run every estimator:
 - ``ekf1``: seed 004's mode-1 (no-slip) EKF;
 - ``imm``: the IMM of the no-slip and slip EKFs, transition matrix [[0.99, 0.01],
   [0.005, 0.995]];
-- ``flaimm``: the same IMM with the trained FIS's slip degree in the mode update.
+- ``flaimm``: the same IMM with the trained FIS's slip degree in the mode update;
+- ``fls-slip-online`` / ``fls-slip-smoothed``: legfg's slip-mode fixed-lag smoother
+  (:mod:`legfg.smoothers.wheeled`, lag ``LAG_S``; seed 004's transition matrix, nothing
+  trained): the estimate at each cycle, and at the end of the lag.
 
 Scored at each run's reference points (``n_ref``, evenly spaced in time: 80 over 10 runs
 with the defaults): mean and median position error; slip precision and recall of
@@ -35,7 +38,8 @@ import pandas as pd
 
 import legfg
 
-ESTIMATORS = ("odometry", "ekf1", "imm", "flaimm")
+ESTIMATORS = ("odometry", "ekf1", "imm", "flaimm", "fls-slip")
+LAG_S = 1.0  # the slip-mode smoother's lag (s)
 TRAIN_RUNS, CHECK_RUNS = 4, 2
 #: seed 004's Table 4 (mean position error, m)
 PAPER = {"odometry": 0.525, "ekf1": 0.224, "imm": 0.229, "flaimm": 0.062}
@@ -95,7 +99,11 @@ def evaluate_run(layout: str, i: int, cfg, seed: int, fis) -> list[dict]:
     fc = WheeledFilterConfig.from_dataset(ds)
     rows = []
     for name in ESTIMATORS:
-        if name == "odometry":
+        if name == "fls-slip":
+            from legfg.smoothers.wheeled import wheeled_smoother
+
+            est = wheeled_smoother(fc, lag=LAG_S)
+        elif name == "odometry":
             est = WheelOdometry(fc)
         elif name == "flaimm":
             est = WheeledEstimator(fc, "flaimm",
@@ -105,35 +113,69 @@ def evaluate_run(layout: str, i: int, cfg, seed: int, fis) -> list[dict]:
         t0 = time.perf_counter()
         res = legfg.run(est, ds, initial_estimate(ds))
         wall = time.perf_counter() - t0
-        m = res.means()
         k = np.searchsorted(tr["t"], res.times() - 1e-9)
-        at = {kk: j for j, kk in enumerate(k)}
-        ref = [r for r in tr["ref_index"] if r in at]
-        err = [float(np.hypot(m[at[r], 0] - tr["x"][r], m[at[r], 1] - tr["y"][r]))
-               for r in ref]
         p = np.array([e.modes["slip"][0] for e in res.estimates])
         call, lab = p > 0.5, tr["slip"][k]
-        rows.append({"layout": layout, "run": i, "estimator": name,
-                     "clockwise": cfg.clockwise, "duration_s": ds.meta["duration"],
-                     "ref_err_m": err, "n_ref": len(err),
-                     "tp": int((call & lab).sum()), "fp": int((call & ~lab).sum()),
-                     "fn": int((~call & lab).sum()), "slip_frac": float(lab.mean()),
-                     "us_per_step": 1e6 * wall / max(1, len(ds.frames)),
-                     "p_slip": p[:: max(1, p.size // 2000)].tolist() if i == 0 else [],
-                     "t_p": res.times()[:: max(1, p.size // 2000)].tolist() if i == 0 else []})
+        common = {"layout": layout, "run": i, "clockwise": cfg.clockwise,
+                  "duration_s": ds.meta["duration"], "tp": int((call & lab).sum()),
+                  "fp": int((call & ~lab).sum()), "fn": int((~call & lab).sum()),
+                  "slip_frac": float(lab.mean()),
+                  "us_per_step": 1e6 * wall / max(1, len(ds.frames)),
+                  "p_slip": p[:: max(1, p.size // 2000)].tolist() if i == 0 else [],
+                  "t_p": res.times()[:: max(1, p.size // 2000)].tolist() if i == 0 else []}
+        at = {int(kk): e for kk, e in zip(k, res.estimates)}
+        outs = [(name if name != "fls-slip" else "fls-slip-online", at)]
+        if name == "fls-slip":
+            lagged = est.finish()
+            by_frame = dict(zip(res.frame_index.tolist(), k.tolist()))
+            outs.append(("fls-slip-smoothed", {by_frame[j]: e for j, e in lagged.items()
+                                               if j in by_frame}))
+        for label, est_at in outs:
+            ref = [r for r in tr["ref_index"] if int(r) in est_at]
+            err = [float(np.hypot(est_at[int(r)].mean[0] - tr["x"][r],
+                                  est_at[int(r)].mean[1] - tr["y"][r])) for r in ref]
+            rows.append({**common, "estimator": label, "ref_err_m": err, "n_ref": len(err)})
     return rows
+
+
+LONG_LAPS = 17  # about 10.5 minutes of driving with the default course
+
+
+def long_run(cfg, seed: int) -> list[dict]:
+    """Time per step of the slip-mode smoother over one long run (``LONG_LAPS`` laps):
+    the median over the first minute, and over a minute around 5 and 10 minutes."""
+    from legfg.filters.wheeled import WheeledFilterConfig, initial_estimate
+    from legfg.problems.wheeled import simulate
+    from legfg.smoothers.wheeled import wheeled_smoother
+
+    ds = simulate(cfg, np.random.default_rng([seed, 4, 0]))
+    res = legfg.run(wheeled_smoother(WheeledFilterConfig.from_dataset(ds), lag=LAG_S), ds,
+                    initial_estimate(ds))
+    t = ds.frames.t
+    row = {"layout": "long", "run": 0, "estimator": "fls-slip-online",
+           "duration_s": ds.meta["duration"], "frames": len(t)}
+    for minute in (1, 5, 10):
+        a, b = (0.0, 60.0) if minute == 1 else (60.0 * minute - 30, 60.0 * minute + 30)
+        sel = (t >= a) & (t < b)
+        row[f"us_per_step_{minute}min"] = (float(1e6 * np.median(res.wall_time[sel]))
+                                           if sel.any() else float("nan"))
+        row[f"us_per_step_mean_{minute}min"] = (float(1e6 * np.mean(res.wall_time[sel]))
+                                                if sel.any() else float("nan"))
+    return [row]
 
 
 def _task(items, seed, fis_blob):
     fis = pickle.loads(fis_blob)
     t0 = time.perf_counter()
-    rows = [r for layout, i, cfg in items for r in evaluate_run(layout, i, cfg, seed, fis)]
+    rows = [r for layout, i, cfg in items for r in (
+        long_run(cfg, seed) if layout == "long" else evaluate_run(layout, i, cfg, seed, fis))]
     return rows, {"core_s": time.perf_counter() - t0}
 
 
 def summarize(df: pd.DataFrame) -> list[dict]:
     out = []
-    for (layout, est), g in df.groupby(["layout", "estimator"], sort=False):
+    for (layout, est), g in df[df.layout.isin(["A", "B"])].groupby(["layout", "estimator"],
+                                                                     sort=False):
         err = np.concatenate([np.asarray(e, float) for e in g.ref_err_m])
         tp, fp, fn = int(g.tp.sum()), int(g.fp.sum()), int(g.fn.sum())
         out.append({"layout": layout, "estimator": est, "runs": int(len(g)),
@@ -144,6 +186,19 @@ def summarize(df: pd.DataFrame) -> list[dict]:
                     "us_per_step": float(g.us_per_step.median()),
                     "paper_mean_err_m": PAPER.get(est)})
     return out
+
+
+def long_table(df: pd.DataFrame) -> list[str]:
+    g = df[df.layout == "long"]
+    if g.empty:
+        return []
+    r = g.iloc[0]
+    return ["", f"Slip-mode smoother over one long run ({r.duration_s / 60:.1f} min, "
+            f"{int(r.frames)} frames): time per step, median (mean) over a minute", "",
+            "| at | 1 min | 5 min | 10 min |", "|---|---|---|---|",
+            "| us/step | " + " | ".join(f"{r[f'us_per_step_{m}min']:.0f} "
+                                        f"({r[f'us_per_step_mean_{m}min']:.0f})"
+                                        for m in (1, 5, 10)) + " |"]
 
 
 def markdown(summary: list[dict], info: dict) -> str:
@@ -195,7 +250,7 @@ def write_report(out: Path, df: pd.DataFrame, info: dict, plots: bool = True) ->
     summary = summarize(df)
     (out / "summary.json").write_text(json.dumps({"rows": summary, "info": {
         k: v for k, v in info.items() if k != "keys"}}, indent=2, default=str))
-    text = markdown(summary, info)
+    text = markdown(summary, info) + "\n".join(long_table(df))
     (out / "wheeled-slip.md").write_text(text + "\n")
     if plots:
         plot(out, df)
@@ -226,6 +281,11 @@ def main(args) -> int:
             payloads.append({"task": "wheeled-slip", "seed": seed, "layout": layout, "run": i,
                              "config": asdict(c), "fis": fis_hash,
                              "estimators": list(ESTIMATORS)})
+    if not args.no_long:
+        c = _configs(1, "A", {**over, "laps": LONG_LAPS})[0]
+        tasks.insert(0, [("long", 0, c)])  # the longest task first
+        payloads.insert(0, {"task": "wheeled-slip-long", "seed": seed, "config": asdict(c),
+                            "lag": LAG_S})
     keys, stats, workers = run_suite_tasks(args, store, partial(_task, seed=seed,
                                                                 fis_blob=blob),
                                            tasks, payloads, "wheeled-slip")

@@ -5,13 +5,18 @@ import json
 from legfg.cli import main
 
 
-def test_wheeled_slip_suite_writes_table4_and_reuses_the_store(tmp_path, capsys):
+def test_wheeled_slip_suite_writes_table4_and_reuses_the_store(tmp_path, capsys,
+                                                               monkeypatch):
+    from legfg.bench import wheeled_slip
+
+    monkeypatch.setattr(wheeled_slip, "LONG_LAPS", 2)  # the timing run, short
     args = ["bench", "wheeled-slip", "--runs", "1", "--workers", "1", "--quiet",
             "--scenario", "side=1.5", "--out", str(tmp_path)]
     assert main(args) == 0
     rows = json.loads((tmp_path / "summary.json").read_text())["rows"]
     assert {(r["layout"], r["estimator"]) for r in rows} == {
-        (lay, e) for lay in "AB" for e in ("odometry", "ekf1", "imm", "flaimm")}
+        (lay, e) for lay in "AB" for e in ("odometry", "ekf1", "imm", "flaimm",
+                                            "fls-slip-online", "fls-slip-smoothed")}
     for r in rows:
         assert {"estimator", "mean_err_m", "median_err_m", "slip_precision", "slip_recall",
                 "us_per_step"} <= set(r)
@@ -23,5 +28,7 @@ def test_wheeled_slip_suite_writes_table4_and_reuses_the_store(tmp_path, capsys)
     assert len(list((tmp_path / "store" / "artifacts").glob("fis-*.pkl"))) == 1
     capsys.readouterr()
     assert main(args) == 0  # the same command again: every task read from the store
-    assert "0 task(s) computed, 2 reused" in capsys.readouterr().err
+    assert "0 task(s) computed, 3 reused" in capsys.readouterr().err
+    md = (tmp_path / "wheeled-slip.md").read_text()
+    assert "long run" in md and "| us/step |" in md
     assert main(["table", str(tmp_path)]) == 0
