@@ -331,7 +331,8 @@ def _sensors(cfg: WheeledConfig, sim: dict, rng: np.random.Generator) -> Dataset
     ch["acc"][ii], present["acc"][ii] = acc, True
     frames = FrameTable(times, np.zeros(L, dtype=int), ch, present)
     # truth at the encoder instants
-    k = np.clip(np.searchsorted(t, t_enc) - 1, 0, t.size - 1)
+    # (the simulation grid is t_i = i dt up to rounding: index by rounding, not by search)
+    k = np.clip(np.rint(t_enc * cfg.sim_hz).astype(int), 0, t.size - 1)
     slip = (np.maximum(sim["s_l"][k], sim["s_r"][k]) > cfg.slip_label_min) | \
         (sim["blocked"][k] > 0)
     ref = np.unique(np.linspace(0, t_enc.size - 1, cfg.n_ref + 1)[1:].round().astype(int))

@@ -134,7 +134,10 @@ def evaluate_run(layout: str, i: int, cfg, seed: int, fis) -> list[dict]:
             ref = [r for r in tr["ref_index"] if int(r) in est_at]
             err = [float(np.hypot(est_at[int(r)].mean[0] - tr["x"][r],
                                   est_at[int(r)].mean[1] - tr["y"][r])) for r in ref]
-            rows.append({**common, "estimator": label, "ref_err_m": err, "n_ref": len(err)})
+            row = {**common, "estimator": label, "ref_err_m": err, "n_ref": len(err)}
+            if label.endswith("-smoothed"):  # no modes of its own, no time of its own
+                row.update(tp=-1, fp=-1, fn=-1, us_per_step=float("nan"), p_slip=[], t_p=[])
+            rows.append(row)
     return rows
 
 
@@ -151,15 +154,16 @@ def long_run(cfg, seed: int) -> list[dict]:
     ds = simulate(cfg, np.random.default_rng([seed, 4, 0]))
     res = legfg.run(wheeled_smoother(WheeledFilterConfig.from_dataset(ds), lag=LAG_S), ds,
                     initial_estimate(ds))
-    t = ds.frames.t
+    enc = ds.frames.present["enc"]  # the updates (IMU-only frames only hold a sample)
+    t, wall = ds.frames.t[enc], res.wall_time[enc]
     row = {"layout": "long", "run": 0, "estimator": "fls-slip-online",
-           "duration_s": ds.meta["duration"], "frames": len(t)}
+           "duration_s": ds.meta["duration"], "frames": int(enc.sum())}
     for minute in (1, 5, 10):
         a, b = (0.0, 60.0) if minute == 1 else (60.0 * minute - 30, 60.0 * minute + 30)
         sel = (t >= a) & (t < b)
-        row[f"us_per_step_{minute}min"] = (float(1e6 * np.median(res.wall_time[sel]))
+        row[f"us_per_step_{minute}min"] = (float(1e6 * np.median(wall[sel]))
                                            if sel.any() else float("nan"))
-        row[f"us_per_step_mean_{minute}min"] = (float(1e6 * np.mean(res.wall_time[sel]))
+        row[f"us_per_step_mean_{minute}min"] = (float(1e6 * np.mean(wall[sel]))
                                                 if sel.any() else float("nan"))
     return [row]
 
@@ -178,14 +182,19 @@ def summarize(df: pd.DataFrame) -> list[dict]:
                                                                      sort=False):
         err = np.concatenate([np.asarray(e, float) for e in g.ref_err_m])
         tp, fp, fn = int(g.tp.sum()), int(g.fp.sum()), int(g.fn.sum())
+        na = bool((g.tp < 0).any())  # rows without a mode posterior (smoothed)
         out.append({"layout": layout, "estimator": est, "runs": int(len(g)),
                     "points": int(err.size), "mean_err_m": float(err.mean()),
                     "median_err_m": float(np.median(err)), "max_err_m": float(err.max()),
-                    "slip_precision": tp / (tp + fp) if tp + fp else 0.0,
-                    "slip_recall": tp / (tp + fn) if tp + fn else 0.0,
+                    "slip_precision": None if na else (tp / (tp + fp) if tp + fp else 0.0),
+                    "slip_recall": None if na else (tp / (tp + fn) if tp + fn else 0.0),
                     "us_per_step": float(g.us_per_step.median()),
                     "paper_mean_err_m": PAPER.get(est)})
     return out
+
+
+def _fmt(v, spec: str) -> str:
+    return "n/a" if v is None or not np.isfinite(v) else format(v, spec)
 
 
 def long_table(df: pd.DataFrame) -> list[str]:
@@ -194,9 +203,10 @@ def long_table(df: pd.DataFrame) -> list[str]:
         return []
     r = g.iloc[0]
     return ["", f"Slip-mode smoother over one long run ({r.duration_s / 60:.1f} min, "
-            f"{int(r.frames)} frames): time per step, median (mean) over a minute", "",
+            f"{int(r.frames)} encoder updates): time per update (a step() with an encoder "
+            "reading), median (mean) over a minute", "",
             "| at | 1 min | 5 min | 10 min |", "|---|---|---|---|",
-            "| us/step | " + " | ".join(f"{r[f'us_per_step_{m}min']:.0f} "
+            "| us/update | " + " | ".join(f"{r[f'us_per_step_{m}min']:.0f} "
                                         f"({r[f'us_per_step_mean_{m}min']:.0f})"
                                         for m in (1, 5, 10)) + " |"]
 
@@ -218,8 +228,8 @@ def markdown(summary: list[dict], info: dict) -> str:
         paper = f" ({r['paper_mean_err_m']:.3f})" if r["paper_mean_err_m"] is not None else ""
         md.append(f"| {r['layout']} | {r['estimator']} | {r['points']} "
                   f"| {r['mean_err_m']:.3f}{paper} | {r['median_err_m']:.3f} "
-                  f"| {r['max_err_m']:.3f} | {r['slip_precision']:.2f} "
-                  f"| {r['slip_recall']:.2f} | {r['us_per_step']:.0f} |")
+                  f"| {r['max_err_m']:.3f} | {_fmt(r['slip_precision'], '.2f')} "
+                  f"| {_fmt(r['slip_recall'], '.2f')} | {_fmt(r['us_per_step'], '.0f')} |")
     return "\n".join(md)
 
 

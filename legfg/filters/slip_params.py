@@ -209,7 +209,9 @@ class AugmentedSlipEKF:
             (x, P, self.stance, self.t, self.z_lo, self.var_z_lo) = good
             f = restart_factor(self._restart_factor, cfg.recovery_inflation)
             self._restart_factor *= f
-            self.x, self.P = x, P * f
+            # the body state's block is inflated, the leg parameters (slow variables) not
+            D = np.diag(np.r_[np.full(4, np.sqrt(f)), np.ones(2)])
+            self.x, self.P = x, D @ P @ D
             if kind == _LO and self.stance:  # the phase follows the data (as in SlipEKF)
                 x4, J = slip.stance_to_flight(self.x[:4])
                 self._predict(J, x4, np.zeros((4, 4)))

@@ -108,9 +108,11 @@ class FixedLagSmoother:
         times ``recovery_inflation ** n`` (n consecutive rejections, the factor at most
         :data:`MAX_RESTART_INFLATION`) and lists the frame in ``stats["rejected_frames"]``.
         More consecutive rejections than this make a cold restart (from the last good mean
-        with the run's prior covariance added, the builder's learned quantities back to
-        their priors; ``stats["cold_restarts"]``); as many again after it raise
-        :class:`~legfg.errors.EstimatorFailure`.
+        with the run's prior covariance added -- in another chart, the last covariance
+        times :data:`MAX_RESTART_INFLATION` --; the builder's learned quantities back to
+        their priors through its optional ``forget()``; ``stats["cold_restarts"]``); as
+        many again after it raise :class:`~legfg.errors.EstimatorFailure`.  Frames that
+        produce no estimate neither end nor extend a run of rejections.
     """
 
     def __init__(self, builder, lag: float, kind: str = "incremental", qr: bool = True,
@@ -267,10 +269,10 @@ class FixedLagSmoother:
             except _FAILURES as e2:  # the frame itself is the trouble: it is not applied
                 self._reject(frame, e2)
                 return None
-        self._rejected_run, self._cold = 0, False
         self._stats["frames"] += 1  # accepted frames
-        if est is not None:
+        if est is not None:  # (a frame that adds nothing does not end a run of rejections)
             self._last = est
+            self._rejected_run, self._cold = 0, False
         return est
 
     def _attempt(self, frame: Frame) -> GaussianEstimate | None:
@@ -292,8 +294,10 @@ class FixedLagSmoother:
         off by many sigmas is let go of geometrically), and count it.  After
         ``max_consecutive_rejections`` in a row the smoother is lost: it starts afresh (a
         cold restart, ``stats["cold_restarts"]``) from the last good mean with the run's
-        initial prior covariance, forgetting what it learned (model-error means, the leg's
-        parameters: back to their priors); as many rejections again raise
+        initial prior covariance added, forgetting what it learned (model-error means, the
+        leg's parameters: back to their priors, through the builder's ``forget()``); the
+        cold estimate is the restart point until a frame is accepted; as many rejections
+        again raise
         :class:`~legfg.errors.EstimatorFailure`."""
         self._stats["rejected_frames"].append((frame.index, str(error).splitlines()[0][:200]))
         self._rejected_run += 1
@@ -308,11 +312,16 @@ class FixedLagSmoother:
                 return
             self._cold, self._rejected_run = True, 0
             self._stats["cold_restarts"] = self._stats.get("cold_restarts", 0) + 1
-            last = self._last  # (the prior and the last good covariance: at least as wide as
-            # either, and positive definite)
-            cov = np.asarray(self._prior.cov, float) + np.asarray(last.cov, float)
-            self._restart(GaussianEstimate(last.t, last.mean, cov, phase=last.phase),
-                          cold=True)
+            last = self._last
+            if self._prior.phase == last.phase and np.shape(self._prior.cov) == np.shape(
+                    last.cov):  # the prior's and the last good covariance: at least as
+                # wide as either, and positive definite
+                cov = np.asarray(self._prior.cov, float) + np.asarray(last.cov, float)
+            else:  # another chart: the prior's covariance does not apply
+                cov = MAX_RESTART_INFLATION * np.asarray(last.cov, float)
+            # the cold estimate is the restart point from now on (no learned parameters)
+            self._last = GaussianEstimate(last.t, last.mean, cov, phase=last.phase)
+            self._restart(self._last, cold=True)
         except _FAILURES as e:
             raise EstimatorFailure(f"cannot re-initialise from the last good estimate: {e}",
                                    index=frame.index) from e
@@ -334,7 +343,9 @@ class FixedLagSmoother:
         self._window = deque()
         self._smoother = self._new_smoother()
         self._stamp, self._cache, self._t_now = {}, {}, -np.inf
-        self._push(self.builder.reset(prior, restart=not cold))
+        if cold and hasattr(self.builder, "forget"):  # learned quantities back to priors
+            self.builder.forget()
+        self._push(self.builder.reset(prior, restart=True))
 
     def _step(self, frame: Frame) -> GaussianEstimate | None:
         upd = self.builder.add(frame, self._mean)

@@ -315,6 +315,13 @@ class SlipGraphBuilder:
         return bool(slip.outside_domain(mean, upd.phase == "stance", self.cfg.rho_r))
 
     # -- builder protocol -----------------------------------------------------------------
+    def forget(self) -> None:
+        """Before a cold restart: the model-error means and the leg's parameters back to
+        their priors (the commanded rest length, a control input, is kept)."""
+        self.bias_mean = [np.zeros(4), np.zeros(4)]
+        if self.leg_params is not None:
+            self.param_mean, self.param_cov = self.leg_params.mean, None
+
     def reset(self, prior: GaussianEstimate, restart: bool = False) -> GraphUpdate:
         """The first variable and its prior; ``restart`` (a re-initialisation after a
         gtsam failure, not a new run) keeps the model-error variables' learned means and

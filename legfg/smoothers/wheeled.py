@@ -106,14 +106,14 @@ class WheeledSlipBuilder:
         self.key = state_key(0)
         self.t = float(prior.t)
         self.guess = mean.copy()
-        self.imu = None
-        if not restart:
+        if not restart:  # (a restart keeps the held IMU sample and the mode chain)
+            self.imu = None
             self.modes = ModeFilter(self.slip.transition, [0.999, 0.001])
         self.last = None  # (key, residual function) of the newest encoder factor
         noise = gtsam.noiseModel.Gaussian.Covariance(cov)
         return GraphUpdate([gtsam.PriorFactorVector(self.key, mean, noise)],
                            {self.key: mean}, {self.key: self.t}, self.key,
-                           predict=self._layout(None))
+                           predict=self._layout(self.imu if restart else None))
 
     def add(self, frame: Frame, mean_of=None) -> GraphUpdate:
         d = frame.data
@@ -125,8 +125,7 @@ class WheeledSlipBuilder:
                                        field="gyro")
             self.imu = (g, a)
         if "enc" not in d or self.imu is None:  # nothing to add until an encoder cycle
-            self.t = float(frame.t) if "enc" in d else self.t
-            return GraphUpdate()
+            return GraphUpdate()  # (with an IMU sample to move with; time stays put)
         cfg = self.cfg
         v_enc, w_enc = cfg.encoder_body_rates(np.asarray(d["enc"], float))
         dt = float(frame.t) - self.t
@@ -183,9 +182,11 @@ class WheeledSlipBuilder:
         p = self.modes.update(r, self.components)
         return {"slip": np.array([p[1]])}
 
-    @staticmethod
-    def _layout(imu):
-        """The 6-state estimate in the baselines' 8-component layout."""
+    def _layout(self, imu):
+        """The 6-state estimate in the baselines' 8-component layout (``omega`` and ``a``
+        with the IMU sample's noise)."""
+        sg2, sa2 = self.cfg.sigma_gyro ** 2, self.cfg.sigma_acc ** 2
+
         def convert(mean, cov):
             T = np.zeros((8, 6))
             T[[0, 1, 2, 3, 6, 7], [0, 1, 2, 3, 4, 5]] = 1.0
@@ -193,7 +194,7 @@ class WheeledSlipBuilder:
             if imu is not None:
                 T[4, BG], T[5, BA] = -1.0, -1.0
                 b[4], b[5] = imu
-            return T @ mean + b, T @ cov @ T.T + np.diag([0, 0, 0, 0, 1e-12, 1e-12, 0, 0])
+            return T @ mean + b, T @ cov @ T.T + np.diag([0, 0, 0, 0, sg2, sa2, 0, 0])
         return convert
 
 

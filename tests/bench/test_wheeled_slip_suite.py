@@ -30,5 +30,5 @@ def test_wheeled_slip_suite_writes_table4_and_reuses_the_store(tmp_path, capsys,
     assert main(args) == 0  # the same command again: every task read from the store
     assert "0 task(s) computed, 3 reused" in capsys.readouterr().err
     md = (tmp_path / "wheeled-slip.md").read_text()
-    assert "long run" in md and "| us/step |" in md
+    assert "long run" in md and "| us/update |" in md
     assert main(["table", str(tmp_path)]) == 0

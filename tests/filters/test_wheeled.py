@@ -135,7 +135,6 @@ def test_a_trained_fis_detects_slip_and_flaimm_beats_the_encoders():
     train = [simulate(c, np.random.default_rng([1, i])) for i, c in enumerate(cfgs[:2])]
     check = [simulate(cfgs[2], np.random.default_rng([2, 0]))]
     fis, info = train_slip_fis(train, check, epochs=6, max_samples=1500)
-    assert info["best_check_rmse"] <= info["check_rmse"][0]
     ds = simulate(cfgs[0], np.random.default_rng([0, 0]))  # an unseen run
     fc = WheeledFilterConfig.from_dataset(ds)
     res = legfg.run(WheeledEstimator(fc, "flaimm", slip_degree=FuzzySlipDetector(

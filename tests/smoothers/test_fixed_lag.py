@@ -211,6 +211,21 @@ def test_a_lost_smoother_restarts_cold_from_the_prior_covariance():
     np.testing.assert_allclose(got.cov, ref.cov, rtol=1e-5, atol=1e-6)
 
 
+def test_after_a_cold_restart_the_cold_estimate_is_the_restart_point():
+    """Frames 5-7 are rejected (cold restart at 7); frame 8 fails once more and is retried
+    from the cold estimate, not from the pre-cold last good one."""
+    F, Q, H, R, ds, prior = toy(n=20)
+    sm = FixedLagSmoother(FailingOnce(F, Q, H, R, fail_at=range(5, 9), times=7),
+                          lag=100.0, qr=False, max_consecutive_rejections=2)
+    res = legfg.run(sm, ds, prior)
+    assert [i for i, _ in sm.stats["rejected_frames"]] == [5, 6, 7]
+    assert sm.stats["cold_restarts"] == 1
+    ref = _kf_from(F, Q, H, R, ds, prior, 4, lambda e: e.cov + prior.cov, 8)
+    got = res.estimates[list(res.frame_index).index(8)]
+    np.testing.assert_allclose(got.mean, ref.mean, atol=1e-6)
+    np.testing.assert_allclose(got.cov, ref.cov, rtol=1e-5, atol=1e-6)
+
+
 def test_too_many_consecutive_rejections_are_a_typed_error():
     """...and rejections continuing after the cold restart raise EstimatorFailure."""
     from legfg import EstimatorFailure
