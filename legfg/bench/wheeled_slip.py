@@ -141,7 +141,7 @@ def evaluate_run(layout: str, i: int, cfg, seed: int, fis) -> list[dict]:
     return rows
 
 
-LONG_LAPS = 17  # about 10.5 minutes of driving with the default course
+LONG_LAPS = 18  # about 10.2 minutes of driving with the default course
 
 
 def long_run(cfg, seed: int) -> list[dict]:
