@@ -188,7 +188,7 @@ def summarize(df: pd.DataFrame) -> list[dict]:
                     "median_err_m": float(np.median(err)), "max_err_m": float(err.max()),
                     "slip_precision": None if na else (tp / (tp + fp) if tp + fp else 0.0),
                     "slip_recall": None if na else (tp / (tp + fn) if tp + fn else 0.0),
-                    "us_per_step": float(g.us_per_step.median()),
+                    "us_per_step": None if na else float(g.us_per_step.median()),
                     "paper_mean_err_m": PAPER.get(est)})
     return out
 

@@ -20,7 +20,11 @@ def test_wheeled_slip_suite_writes_table4_and_reuses_the_store(tmp_path, capsys,
     for r in rows:
         assert {"estimator", "mean_err_m", "median_err_m", "slip_precision", "slip_recall",
                 "us_per_step"} <= set(r)
-        assert r["points"] == 8 and r["mean_err_m"] >= 0 and r["us_per_step"] > 0
+        assert r["points"] == 8 and r["mean_err_m"] >= 0
+        if r["estimator"].endswith("-smoothed"):  # no modes or time of its own
+            assert r["slip_precision"] is None and r["slip_recall"] is None
+            continue
+        assert r["us_per_step"] > 0
         assert 0 <= r["slip_precision"] <= 1 and 0 <= r["slip_recall"] <= 1
     odo = {r["layout"]: r for r in rows if r["estimator"] == "odometry"}
     assert all(o["slip_recall"] == 0 for o in odo.values())  # it never calls slip
