@@ -79,3 +79,17 @@ def report_tables(store, write_report, report_name: str, tables: bool = True) ->
     else:
         print(f"{info['suite']} draws no figures")
     return 0
+
+
+def report_tables_and_plots(store, write_report, plot, tables: bool = True,
+                            plots: bool = True) -> int:
+    """``legfg table/plot`` for a suite with figures: ``write_report(dir, frame, info,
+    plots=...)`` rewrites the tables (and figures, if asked), ``plot(dir, frame)`` the
+    figures alone."""
+    info = store.last_run()
+    df = store.frame(info["keys"])
+    if tables:
+        print(write_report(store.root, df, info, plots=plots))
+    elif plots:
+        plot(store.root, df)
+    return 0

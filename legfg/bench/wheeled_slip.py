@@ -313,10 +313,6 @@ def main(args) -> int:
 
 
 def report_from_store(store, tables: bool = True, plots: bool = True) -> int:
-    info = store.last_run()
-    df = store.frame(info["keys"])
-    if tables:
-        print(write_report(store.root, df, info, plots=plots))
-    elif plots:
-        plot(store.root, df)
-    return 0
+    from legfg.bench.sweep import report_tables_and_plots
+
+    return report_tables_and_plots(store, write_report, plot, tables, plots)
