@@ -84,7 +84,7 @@ class WheeledFilterConfig:
         return np.diag([0.5 * (r * s) ** 2, 2.0 * (r * s / self.track) ** 2])
 
 
-def _move(x: np.ndarray, v_m: float, psi_m: float, dt: float, F: np.ndarray,
+def move_midpoint(x: np.ndarray, v_m: float, psi_m: float, dt: float, F: np.ndarray,
           dv: np.ndarray, dpsi: np.ndarray) -> None:
     """Position over ``dt`` at the midpoint speed and heading; ``dv``/``dpsi`` are the
     midpoint speed's and heading's derivatives w.r.t. the state (rows of F)."""
@@ -113,7 +113,7 @@ class NoSlipMode:
         dv[V], dv[BA] = 1.0, -0.5 * dt
         dpsi = np.zeros(8)
         dpsi[PSI], dpsi[BG] = 1.0, -0.5 * dt
-        _move(xn, x[V] + 0.5 * a * dt, x[PSI] + 0.5 * w * dt, dt, F, dv, dpsi)
+        move_midpoint(xn, x[V] + 0.5 * a * dt, x[PSI] + 0.5 * w * dt, dt, F, dv, dpsi)
         xn[V] = x[V] + a * dt
         F[V, BA] = -dt
         xn[PSI] = x[PSI] + w * dt
@@ -153,7 +153,7 @@ class SlipMode:
         dv[V], dv[A] = 1.0, 0.5 * dt
         dpsi = np.zeros(8)
         dpsi[PSI], dpsi[W] = 1.0, 0.5 * dt
-        _move(xn, x[V] + 0.5 * x[A] * dt, x[PSI] + 0.5 * x[W] * dt, dt, F, dv, dpsi)
+        move_midpoint(xn, x[V] + 0.5 * x[A] * dt, x[PSI] + 0.5 * x[W] * dt, dt, F, dv, dpsi)
         xn[V] = x[V] + x[A] * dt
         F[V, A] = dt
         xn[PSI] = x[PSI] + x[W] * dt

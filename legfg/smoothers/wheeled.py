@@ -29,7 +29,7 @@ import numpy as np
 from legfg.errors import InvalidDataError, InvalidParameterError
 from legfg.factors.base import custom_factor
 from legfg.factors.slip_mode import Component, ModeFilter, max_mixture_factor
-from legfg.filters.wheeled import SEED_TRANSITION, WheeledFilterConfig
+from legfg.filters.wheeled import SEED_TRANSITION, WheeledFilterConfig, move_midpoint
 from legfg.keys import state_key
 from legfg.smoothers.fixed_lag import FixedLagSmoother, GraphUpdate
 from legfg.types import Frame, GaussianEstimate
@@ -61,20 +61,16 @@ def motion(x: np.ndarray, imu, dt: float):
     """The IMU motion model: ``(x', dx'/dx)`` over ``dt`` with input ``imu = (gyro, acc_x)``."""
     g, ax = imu
     w, a = g - x[BG], ax - x[BA]
-    v_m, psi_m = x[V] + 0.5 * a * dt, x[PSI] + 0.5 * w * dt
-    c, s = math.cos(psi_m), math.sin(psi_m)
     xn = x.copy()
-    xn[X] += v_m * dt * c
-    xn[Y] += v_m * dt * s
-    xn[PSI] += w * dt
-    xn[V] += a * dt
     F = np.eye(6)
     dv = np.zeros(6)
     dv[V], dv[BA] = 1.0, -0.5 * dt
     dpsi = np.zeros(6)
     dpsi[PSI], dpsi[BG] = 1.0, -0.5 * dt
-    F[X] += dt * (c * dv - v_m * s * dpsi)
-    F[Y] += dt * (s * dv + v_m * c * dpsi)
+    # the midpoint position step of the mode-1 EKF (the same kinematics)
+    move_midpoint(xn, x[V] + 0.5 * a * dt, x[PSI] + 0.5 * w * dt, dt, F, dv, dpsi)
+    xn[PSI] += w * dt
+    xn[V] += a * dt
     F[PSI, BG] = -dt
     F[V, BA] = -dt
     return xn, F
