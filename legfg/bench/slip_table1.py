@@ -15,10 +15,7 @@ and pair), ``table1.md`` (beside the paper's numbers, with the command and wall 
 
 from __future__ import annotations
 
-import hashlib
 import json
-import os
-import pickle
 import time
 from dataclasses import asdict
 from pathlib import Path
@@ -51,11 +48,10 @@ PAPER = {
 }
 def simulator_version() -> str:
     """Hash of the simulator's source: a changed simulator never reads a stale cache."""
-    import inspect
-
+    from legfg.cache import source_hash
     from legfg.problems import slip_hopper
 
-    return hashlib.sha256(inspect.getsource(slip_hopper).encode()).hexdigest()[:16]
+    return source_hash(slip_hopper)
 
 
 # ------------------------------------------------------------------------------------------
@@ -99,36 +95,17 @@ def parse_overrides(items: list[str] | None, config_cls=None) -> dict:
     return out
 
 
-def cache_dir() -> Path:
-    return Path(os.environ.get("LEGFG_CACHE", Path.home() / ".cache" / "legfg"))
-
-
 def load_dataset(cfg, seed: int, i: int, use_cache: bool = True):
     """The dataset of run ``i``: simulated with ``default_rng([seed, 1, i])``, cached on disk
     under ``$LEGFG_CACHE`` (default ``~/.cache/legfg``) keyed by config, seed, legfg version,
-    the data classes' format and a hash of the simulator's source."""
+    the data classes' format and a hash of the simulator's source (:mod:`legfg.cache`)."""
+    from legfg.cache import cached
     from legfg.problems.slip_hopper import simulate
     from legfg.types import DATA_FORMAT
 
-    key = hashlib.sha256(
-        json.dumps([simulator_version(), legfg.__version__, DATA_FORMAT, asdict(cfg), seed, i],
-                   sort_keys=True).encode()
-    ).hexdigest()[:24]
-    path = cache_dir() / "slip_hopper" / f"{key}.pkl"
-    if use_cache and path.exists():
-        try:
-            with open(path, "rb") as fh:
-                return pickle.load(fh)
-        except Exception:  # a corrupt or partial cache file is regenerated
-            pass
-    ds = simulate(cfg, np.random.default_rng([seed, 1, i]))
-    if use_cache:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(f".{os.getpid()}.tmp")
-        with open(tmp, "wb") as fh:
-            pickle.dump(ds, fh, protocol=pickle.HIGHEST_PROTOCOL)
-        os.replace(tmp, path)
-    return ds
+    return cached("slip_hopper",
+                  [simulator_version(), legfg.__version__, DATA_FORMAT, asdict(cfg), seed, i],
+                  lambda: simulate(cfg, np.random.default_rng([seed, 1, i])), use_cache)
 
 
 def plant_leg(ds) -> dict:

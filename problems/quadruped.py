@@ -1,0 +1,392 @@
+"""A small bounding quadruped in MuJoCo (seed 001's "Puppy" set-up).
+
+The robot is generated as MJCF from :class:`QuadrupedConfig` (every dimension a field): a
+box body, four legs with a position-servo hip (gain ``hip_kp``, a torque limit) and a
+passive compliant knee (a spring of stiffness ``knee_stiffness`` about a bent rest angle,
+and damping), sphere feet with a touch (pressure) sensor, and an IMU (gyro and
+accelerometer) at the body origin.  The legs swing in the sagittal plane (hip and knee
+axes along the body's y axis); front knees bend backwards, hind knees forwards.
+
+Gait: the open-loop oscillation of seed 001, ``theta*_i(t) = A_i sin(2 pi f t + phi_i) +
+B_i`` on the four hips.  ``gait="bound"``: front legs together (phase 0), hind legs together
+(phase ``hind_phase``); ``gait="turn"``: the same with the right legs' amplitude scaled by
+``turn_ratio`` (< 1 turns right, as seed 001's right-turning bounding gait).  The robot
+stands still for ``static_s`` seconds first (for the estimators' static alignment), then
+the amplitude ramps up over one period.
+
+Ground: a plane of friction ``friction`` (:data:`GROUNDS` has seed 001's five substrates).
+MuJoCo takes the larger friction of two touching geoms, so the feet have a tiny friction
+and the floor's value rules.  MuJoCo's friction is isotropic: seed 001's asymmetric
+(forward/backward) skin cannot be reproduced; :data:`GROUNDS` uses the low-friction
+(sliding) direction's coefficient and keeps the other for reference.
+
+Sensors (the seed's rates): IMU at ``imu_hz`` (gyro rad/s, accelerometer specific force
+m/s^2, in the body frame) with white noise and biases drawn per run that random-walk;
+joint angles (hips then knees, order :data:`FEET`) and foot pressures (touch force, N) at
+``joint_hz``, with white noise; a contact flag per foot (noisy pressure above
+``contact_threshold``) and the body-frame foot positions from forward kinematics of the
+*noisy* joint angles (:func:`foot_positions`), so contact-based estimators can run.
+
+Frames (times in s): a ``"sample"`` frame per IMU sample (channels ``gyro``, ``acc``; at
+every joint sample also ``joints`` (8), ``pressure`` (4), ``contact`` (4, 0/1) and
+``foot_pos`` (12, x y z per foot)); the sample at each gait-period boundary (the first
+sample at or after ``t_gait + k / f``) is a ``"stride"`` frame carrying ``freq`` (the
+commanded motor frequency) as well.
+
+Truth at every IMU sample: ``t``, ``pos`` (world, z up), ``quat`` (w x y z, body to
+world), ``vel`` (world), ``omega`` (body), ``contact`` (4, true touch force > 0),
+``foot_slip`` (4, tangential speed of each foot's contact point, m/s, 0 off the ground);
+``stride_index`` (the samples of the gait-period boundaries).  ``meta``: config, seed,
+ground, noise, ``g``, ``duration``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, replace
+
+import numpy as np
+
+from legfg.errors import InvalidParameterError, SimulationError
+from legfg.types import Dataset, FrameTable
+from legfg.validation import check_fields
+
+FEET = ("FL", "FR", "HL", "HR")
+#: seed 001's Table I: static friction of the robot's skin on five substrates, in the
+#: low-friction (sliding) and the high-friction direction.
+GROUNDS = {
+    "linoleum": (0.31, 0.40),
+    "foil": (0.39, 0.39),
+    "cardboard": (0.64, 1.10),
+    "styrofoam": (0.74, 1.06),
+    "rubber": (0.76, 0.91),
+}
+GAITS = ("bound", "turn")
+G = 9.81
+
+
+@dataclass(frozen=True)
+class QuadrupedConfig:
+    """One quadruped run.  Lengths in m, masses in kg, angles in rad, times in s.
+
+    Body: ``body_length``, ``body_width``, ``body_height``, ``body_mass``; hips at
+    ``(+-hip_x, +-hip_y, 0)`` in the body frame.  Legs: ``thigh_length``, ``shin_length``,
+    ``leg_mass`` (per segment pair), ``foot_radius``; hip servo ``hip_kp`` (N m/rad),
+    ``hip_kv``, ``hip_torque``; knee ``knee_stiffness`` (N m/rad), ``knee_damping``,
+    ``knee_rest`` (rest bend, rad).  Gait: see the module docstring (``amplitude`` A,
+    ``offset_front`` / ``offset_hind`` B, ``freq`` f in Hz).  Ground: ``friction`` or, if
+    ``ground`` names one of :data:`GROUNDS`, its sliding coefficient.  Sensors:
+    ``*_noise`` white noise (per sample), ``*_bias`` the standard deviation of the
+    per-run bias, ``*_bias_walk`` its random walk per sqrt(s).
+    """
+
+    body_length: float = 0.19
+    body_width: float = 0.10
+    body_height: float = 0.03
+    body_mass: float = 0.35
+    hip_x: float = 0.08
+    hip_y: float = 0.058
+    thigh_length: float = 0.05
+    shin_length: float = 0.05
+    leg_mass: float = 0.035
+    foot_radius: float = 0.008
+    hip_kp: float = 3.0
+    hip_kv: float = 0.03
+    hip_torque: float = 0.6
+    knee_stiffness: float = 1.0
+    knee_damping: float = 0.02
+    knee_rest: float = 0.4
+    gait: str = "bound"
+    freq: float = 1.0
+    amplitude: float = 0.35
+    offset_front: float = -0.5
+    offset_hind: float = -0.2
+    hind_phase: float = math.pi / 2
+    turn_ratio: float = 0.8
+    ground: str | None = "cardboard"
+    friction: float = 0.64
+    static_s: float = 2.0
+    duration: float = 30.0
+    timestep: float = 0.001
+    imu_hz: float = 100.0
+    joint_hz: float = 50.0
+    gyro_noise: float = 0.005
+    gyro_bias: float = 0.01
+    gyro_bias_walk: float = 1e-4
+    acc_noise: float = 0.05
+    acc_bias: float = 0.05
+    acc_bias_walk: float = 1e-3
+    joint_noise: float = 0.005
+    pressure_noise: float = 0.05
+    contact_threshold: float = 0.2
+
+    def __post_init__(self) -> None:
+        pos = (lambda v: v > 0, "must be > 0")
+        nonneg = (lambda v: v >= 0, "must be >= 0")
+        check_fields(self, [
+            *[(f, *pos) for f in ("body_length", "body_width", "body_height", "body_mass",
+                                  "hip_x", "hip_y", "thigh_length", "shin_length",
+                                  "leg_mass", "foot_radius", "hip_kp", "hip_torque",
+                                  "knee_stiffness", "freq", "friction", "duration",
+                                  "timestep", "imu_hz", "joint_hz", "contact_threshold")],
+            *[(f, *nonneg) for f in ("hip_kv", "knee_damping", "static_s", "gyro_noise",
+                                     "gyro_bias", "gyro_bias_walk", "acc_noise", "acc_bias",
+                                     "acc_bias_walk", "joint_noise", "pressure_noise")],
+            ("amplitude", lambda v: 0 <= v < 1.5, "must be in [0, 1.5)"),
+            ("offset_front", lambda v: abs(v) < 1.5, "must be in (-1.5, 1.5)"),
+            ("offset_hind", lambda v: abs(v) < 1.5, "must be in (-1.5, 1.5)"),
+            ("hind_phase", lambda v: True, ""),
+            ("turn_ratio", lambda v: 0 <= v <= 1, "must be in [0, 1]"),
+            ("knee_rest", lambda v: abs(v) < 1.2, "must be in (-1.2, 1.2)"),
+        ])
+        if self.gait not in GAITS:
+            raise InvalidParameterError(f"must be one of {GAITS}, got {self.gait!r}",
+                                        field="gait")
+        if self.ground is not None:
+            if self.ground not in GROUNDS:
+                raise InvalidParameterError(f"must be one of {tuple(GROUNDS)} or None, got "
+                                            f"{self.ground!r}", field="ground")
+            object.__setattr__(self, "friction", GROUNDS[self.ground][0])
+        if self.hip_x * 2 > self.body_length or self.hip_y * 2 > self.body_width + 0.05:
+            raise InvalidParameterError("hips must sit on the body", field="hip_x")
+        if self.foot_radius >= self.shin_length:
+            raise InvalidParameterError("must be shorter than the shin", field="foot_radius")
+        n_imu = self.imu_hz * self.timestep
+        if abs(1 / n_imu - round(1 / n_imu)) > 1e-9 or round(1 / n_imu) < 1:
+            raise InvalidParameterError("the IMU period must be a multiple of the timestep",
+                                        field="imu_hz")
+        ratio = self.imu_hz / self.joint_hz
+        if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+            raise InvalidParameterError("imu_hz must be a multiple of joint_hz",
+                                        field="joint_hz")
+
+    @property
+    def leg_length(self) -> float:
+        return self.thigh_length + self.shin_length
+
+
+def on_ground(cfg: QuadrupedConfig, ground: str) -> QuadrupedConfig:
+    """``cfg`` on one of seed 001's grounds."""
+    return replace(cfg, ground=ground)
+
+
+# ------------------------------------------------------------------------------------------
+# Model
+# ------------------------------------------------------------------------------------------
+def _hips(cfg: QuadrupedConfig) -> np.ndarray:
+    """(4, 3) hip positions in the body frame, order :data:`FEET`."""
+    return np.array([[cfg.hip_x, cfg.hip_y, 0.0], [cfg.hip_x, -cfg.hip_y, 0.0],
+                     [-cfg.hip_x, cfg.hip_y, 0.0], [-cfg.hip_x, -cfg.hip_y, 0.0]])
+
+
+def _knee_sign() -> np.ndarray:
+    return np.array([-1.0, -1.0, 1.0, 1.0])  # front knees bend backwards
+
+
+def stand_height(cfg: QuadrupedConfig) -> float:
+    """Body height with the legs at their offsets and the knees at rest (approximate)."""
+    z = []
+    for b, s in ((cfg.offset_front, -1.0), (cfg.offset_hind, 1.0)):
+        z.append(cfg.thigh_length * math.cos(b)
+                 + cfg.shin_length * math.cos(b + s * cfg.knee_rest))
+    return max(z) + cfg.foot_radius
+
+
+def mjcf(cfg: QuadrupedConfig) -> str:
+    """The MJCF text of the robot on its ground."""
+    r = cfg.foot_radius
+    seg = cfg.leg_mass / 2
+    legs = []
+    for name, hip, ks in zip(FEET, _hips(cfg), _knee_sign()):
+        rest = ks * cfg.knee_rest
+        lo, hi = sorted((rest + 1.0 * ks, -0.3 * ks))
+        legs.append(f"""
+    <body name="{name}_thigh" pos="{hip[0]} {hip[1]} {hip[2]}">
+      <joint name="{name}_hip" type="hinge" axis="0 1 0" damping="0.01" armature="0.0005"/>
+      <geom type="capsule" fromto="0 0 0 0 0 {-cfg.thigh_length}" size="0.005" mass="{seg}"
+            contype="0" conaffinity="0"/>
+      <body name="{name}_shin" pos="0 0 {-cfg.thigh_length}">
+        <joint name="{name}_knee" type="hinge" axis="0 1 0" stiffness="{cfg.knee_stiffness}"
+               damping="{cfg.knee_damping}" springref="{rest}" limited="true"
+               range="{lo} {hi}" armature="0.0002"/>
+        <geom type="capsule" fromto="0 0 0 0 0 {-cfg.shin_length}" size="0.004"
+              mass="{seg * 0.7}" contype="0" conaffinity="0"/>
+        <geom name="{name}_foot" type="sphere" pos="0 0 {-cfg.shin_length}" size="{r}"
+              mass="{seg * 0.3}" friction="0.001 0.005 0.0001"/>
+        <site name="{name}_touch" type="sphere" pos="0 0 {-cfg.shin_length}" size="{r * 1.3}"/>
+      </body>
+    </body>""")
+    servos = "".join(f'\n    <position name="{n}_servo" joint="{n}_hip" kp="{cfg.hip_kp}" '
+                     f'kv="{cfg.hip_kv}" forcerange="{-cfg.hip_torque} {cfg.hip_torque}"/>'
+                     for n in FEET)
+    joints = "".join(f'\n    <jointpos name="{n}_{j}_q" joint="{n}_{j}"/>'
+                     for j in ("hip", "knee") for n in FEET)
+    touch = "".join(f'\n    <touch name="{n}_p" site="{n}_touch"/>' for n in FEET)
+    z0 = stand_height(cfg) + 0.01
+    return f"""<mujoco model="legfg_quadruped">
+  <option timestep="{cfg.timestep}" integrator="implicitfast" gravity="0 0 {-G}"/>
+  <worldbody>
+    <geom name="floor" type="plane" size="500 500 0.1" friction="{cfg.friction} 0.005 0.0001"/>
+    <body name="torso" pos="0 0 {z0}">
+      <freejoint name="root"/>
+      <geom type="box" size="{cfg.body_length / 2} {cfg.body_width / 2} {cfg.body_height / 2}"
+            mass="{cfg.body_mass}"/>
+      <site name="imu" pos="0 0 0"/>{"".join(legs)}
+    </body>
+  </worldbody>
+  <actuator>{servos}
+  </actuator>
+  <sensor>
+    <gyro name="gyro" site="imu"/>
+    <accelerometer name="acc" site="imu"/>{joints}{touch}
+  </sensor>
+</mujoco>"""
+
+
+def foot_positions(cfg: QuadrupedConfig, joints: np.ndarray) -> np.ndarray:
+    """Body-frame foot (sphere centre) positions from joint angles, forward kinematics.
+
+    joints : (..., 8) hips then knees, order :data:`FEET`.  Returns (..., 4, 3)."""
+    q = np.asarray(joints, dtype=float)
+    hip, knee = q[..., :4], q[..., :4] + q[..., 4:]
+    x = -cfg.thigh_length * np.sin(hip) - cfg.shin_length * np.sin(knee)
+    z = -cfg.thigh_length * np.cos(hip) - cfg.shin_length * np.cos(knee)
+    out = np.zeros(q.shape[:-1] + (4, 3))
+    out[..., 0] = x
+    out[..., 2] = z
+    return out + _hips(cfg)
+
+
+def hip_targets(cfg: QuadrupedConfig, t: np.ndarray | float) -> np.ndarray:
+    """(..., 4) commanded hip angles at time(s) ``t`` (0 = start of the recording)."""
+    t = np.asarray(t, dtype=float)
+    tg = t - cfg.static_s
+    ramp = np.clip(tg * cfg.freq, 0.0, 1.0)
+    amp = np.full(4, cfg.amplitude)
+    if cfg.gait == "turn":
+        amp[[1, 3]] *= cfg.turn_ratio  # the right legs
+    phase = np.array([0.0, 0.0, cfg.hind_phase, cfg.hind_phase])
+    base = np.array([cfg.offset_front, cfg.offset_front, cfg.offset_hind, cfg.offset_hind])
+    s = np.sin(2 * np.pi * cfg.freq * np.maximum(tg, 0.0)[..., None] + phase)
+    return base + (ramp[..., None] * amp) * s
+
+
+# ------------------------------------------------------------------------------------------
+# Simulation
+# ------------------------------------------------------------------------------------------
+SETTLE_S = 0.5  # the robot is dropped and settles this long before the recording starts
+
+
+def simulate(cfg: QuadrupedConfig, rng: np.random.Generator) -> Dataset:
+    """Simulate one run and its sensor streams (see the module docstring)."""
+    import mujoco
+
+    model = mujoco.MjModel.from_xml_string(mjcf(cfg))
+    data = mujoco.MjData(model)
+    per_imu = int(round(1.0 / (cfg.imu_hz * cfg.timestep)))
+    n_settle = int(round(SETTLE_S / cfg.timestep))
+    n_samples = int(round((cfg.static_s + cfg.duration) * cfg.imu_hz)) + 1
+    data.ctrl[:] = hip_targets(cfg, 0.0)
+    for _ in range(n_settle):
+        mujoco.mj_step(model, data)
+    torso = model.body("torso").id
+    foot_geoms = [model.geom(f"{n}_foot").id for n in FEET]
+    adr = {s: model.sensor(s).adr[0] for s in ("gyro", "acc")}
+    q_adr = [model.sensor(f"{n}_{j}_q").adr[0] for j in ("hip", "knee") for n in FEET]
+    p_adr = [model.sensor(f"{n}_p").adr[0] for n in FEET]
+    t0 = data.time
+    out = {k: np.zeros((n_samples, d)) for k, d in (("pos", 3), ("quat", 4), ("vel", 3),
+                                                    ("omega", 3), ("gyro", 3), ("acc", 3),
+                                                    ("joints", 8), ("pressure", 4),
+                                                    ("foot_slip", 4))}
+    vel6 = np.zeros(6)
+    for i in range(n_samples):
+        if i:
+            data.ctrl[:] = hip_targets(cfg, data.time - t0 + cfg.timestep)
+            for _ in range(per_imu):
+                mujoco.mj_step(model, data)
+        mujoco.mj_forward(model, data)  # sensors and truth at the same instant
+        if not np.all(np.isfinite(data.qpos)):
+            raise SimulationError(f"the simulation diverged at t = {data.time - t0:.3f} s")
+        out["pos"][i] = data.qpos[:3]
+        out["quat"][i] = data.qpos[3:7]
+        out["vel"][i] = data.qvel[:3]
+        out["omega"][i] = data.qvel[3:6]
+        out["gyro"][i] = data.sensordata[adr["gyro"]:adr["gyro"] + 3]
+        out["acc"][i] = data.sensordata[adr["acc"]:adr["acc"] + 3]
+        out["joints"][i] = data.sensordata[q_adr]
+        out["pressure"][i] = data.sensordata[p_adr]
+        for j, g in enumerate(foot_geoms):
+            if out["pressure"][i, j] > 0:
+                mujoco.mj_objectVelocity(model, data, mujoco.mjtObj.mjOBJ_GEOM, g, vel6, 0)
+                v = vel6[3:] + np.cross(vel6[:3], [0.0, 0.0, -cfg.foot_radius])
+                out["foot_slip"][i, j] = math.hypot(v[0], v[1])
+        if data.xmat[torso][8] < 0.2:
+            raise SimulationError(f"the robot tipped over at t = {data.time - t0:.3f} s")
+    t = np.arange(n_samples) / cfg.imu_hz
+    return _sensors(cfg, t, out, rng)
+
+
+def _walk(rng, n: int, sigma0: float, walk: float, dt: float) -> np.ndarray:
+    """(n, 3) biases: a per-run constant drawn with ``sigma0`` plus a random walk."""
+    b0 = rng.normal(0.0, sigma0, 3)
+    steps = rng.normal(0.0, walk * math.sqrt(dt), (n, 3))
+    steps[0] = 0.0
+    return b0 + np.cumsum(steps, axis=0)
+
+
+def _sensors(cfg: QuadrupedConfig, t: np.ndarray, sim: dict, rng) -> Dataset:
+    n = t.size
+    dt = 1.0 / cfg.imu_hz
+    b_g = _walk(rng, n, cfg.gyro_bias, cfg.gyro_bias_walk, dt)
+    b_a = _walk(rng, n, cfg.acc_bias, cfg.acc_bias_walk, dt)
+    gyro = sim["gyro"] + b_g + rng.normal(0.0, cfg.gyro_noise, (n, 3))
+    acc = sim["acc"] + b_a + rng.normal(0.0, cfg.acc_noise, (n, 3))
+    every = int(round(cfg.imu_hz / cfg.joint_hz))
+    js = np.zeros(n, dtype=bool)
+    js[::every] = True
+    joints = sim["joints"] + rng.normal(0.0, cfg.joint_noise, (n, 8))
+    pressure = sim["pressure"] + rng.normal(0.0, cfg.pressure_noise, (n, 4))
+    contact = (pressure > cfg.contact_threshold).astype(float)
+    feet = foot_positions(cfg, joints).reshape(n, 12)
+    t_gait = cfg.static_s
+    k_max = int(math.floor((t[-1] - t_gait) * cfg.freq + 1e-9))
+    bounds = np.unique(np.searchsorted(t, t_gait + np.arange(k_max + 1) / cfg.freq - 1e-9))
+    bounds = bounds[bounds < n]
+    kind = np.array(["sample"] * n, dtype=object)
+    kind[bounds] = "stride"
+    is_stride = np.zeros(n, dtype=bool)
+    is_stride[bounds] = True
+    channels = {"gyro": gyro, "acc": acc, "joints": joints, "pressure": pressure,
+                "contact": contact, "foot_pos": feet, "freq": np.full(n, cfg.freq)}
+    present = {"joints": js, "pressure": js, "contact": js, "foot_pos": js,
+               "freq": is_stride}
+    frames = FrameTable(t, kind.astype(str), channels, present)
+    truth = {"t": t, "pos": sim["pos"], "quat": sim["quat"], "vel": sim["vel"],
+             "omega": sim["omega"], "contact": sim["pressure"] > 0,
+             "foot_slip": sim["foot_slip"], "stride_index": bounds,
+             "gyro_bias": b_g, "acc_bias": b_a}
+    meta = {"problem": "quadruped", "config": asdict(cfg), "g": G, "duration": float(t[-1]),
+            "ground": cfg.ground, "friction": cfg.friction, "feet": FEET,
+            "units": {"t": "s", "pos": "m", "vel": "m/s", "gyro": "rad/s", "acc": "m/s^2",
+                      "joints": "rad", "pressure": "N"},
+            "noise": {"gyro": cfg.gyro_noise, "acc": cfg.acc_noise,
+                      "joints": cfg.joint_noise, "pressure": cfg.pressure_noise}}
+    return Dataset(frames, truth, meta)
+
+
+def load(cfg: QuadrupedConfig, seed: int, i: int = 0, use_cache: bool = True) -> Dataset:
+    """Run ``i`` simulated with ``default_rng([seed, i])``, cached under ``$LEGFG_CACHE``
+    (:mod:`legfg.cache`; the key includes the simulator's source and MuJoCo's version)."""
+    import sys
+
+    import mujoco
+
+    import legfg
+    from legfg.cache import cached, source_hash
+    from legfg.types import DATA_FORMAT
+
+    key = [source_hash(sys.modules[__name__]), mujoco.__version__, legfg.__version__,
+           DATA_FORMAT, asdict(cfg), seed, i]
+    return cached("quadruped", key,
+                  lambda: simulate(cfg, np.random.default_rng([seed, i])), use_cache)

@@ -1,0 +1,106 @@
+import math
+
+import numpy as np
+import pytest
+
+from legfg.errors import InvalidParameterError
+from legfg.problems.quadruped import (
+    FEET,
+    GROUNDS,
+    QuadrupedConfig,
+    foot_positions,
+    hip_targets,
+    load,
+    mjcf,
+    simulate,
+)
+
+mujoco = pytest.importorskip("mujoco")
+SHORT = QuadrupedConfig(duration=4.0, static_s=1.0)
+
+
+@pytest.fixture(scope="module")
+def run():
+    return simulate(SHORT, np.random.default_rng(3))
+
+
+def test_forward_kinematics_matches_mujoco():
+    cfg = QuadrupedConfig()
+    model = mujoco.MjModel.from_xml_string(mjcf(cfg))
+    data = mujoco.MjData(model)
+    rng = np.random.default_rng(0)
+    names = [f"{n}_{j}" for j in ("hip", "knee") for n in FEET]
+    for _ in range(20):
+        q = rng.uniform(-1.0, 1.0, 8)
+        for name, v in zip(names, q):
+            data.qpos[model.jnt_qposadr[model.joint(name).id]] = v
+        data.qpos[3:7] = rng.normal(size=4)
+        data.qpos[3:7] /= np.linalg.norm(data.qpos[3:7])
+        mujoco.mj_forward(model, data)
+        R = data.xmat[model.body("torso").id].reshape(3, 3)
+        p = data.xpos[model.body("torso").id]
+        want = np.array([R.T @ (data.geom_xpos[model.geom(f"{n}_foot").id] - p) for n in FEET])
+        np.testing.assert_allclose(foot_positions(cfg, q), want, atol=1e-12)
+
+
+def test_streams_rates_and_static_start(run):
+    fr, tr = run.frames, run.truth
+    dt = np.diff(fr.t)
+    np.testing.assert_allclose(dt, 1 / SHORT.imu_hz)
+    assert fr.present["joints"].sum() == math.ceil(len(fr) / 2)  # 50 Hz of 100 Hz
+    # standing still: the accelerometer reads +g up, the body does not move
+    still = tr["t"] < SHORT.static_s - 0.1
+    assert np.abs(tr["vel"][still]).max() < 1e-2
+    acc = fr.channels["acc"][still].mean(axis=0) - tr["acc_bias"][still].mean(axis=0)
+    w, x, y, z = tr["quat"][0]
+    R = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                  [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                  [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+    np.testing.assert_allclose(acc, R.T @ [0, 0, 9.81], atol=0.03)
+    # gait-period boundaries: one per period after the static phase
+    si = tr["stride_index"]
+    np.testing.assert_allclose(np.diff(tr["t"][si]), 1 / SHORT.freq, atol=1.5 / SHORT.imu_hz)
+    assert tr["t"][si[0]] == pytest.approx(SHORT.static_s, abs=1e-9)
+    assert [fr.kinds()[i] for i in si] == ["stride"] * si.size
+    # the robot walks forward, and its feet slide on part of the contact samples
+    assert tr["pos"][-1, 0] - tr["pos"][si[0], 0] > 0.05
+    assert 0.05 < (tr["foot_slip"][tr["contact"]] > 0.01).mean() < 0.95
+
+
+def test_noisy_feet_are_the_kinematics_of_the_noisy_joints(run):
+    js = run.frames.present["joints"]
+    q = run.frames.channels["joints"][js]
+    np.testing.assert_allclose(run.frames.channels["foot_pos"][js],
+                               foot_positions(SHORT, q).reshape(-1, 12))
+
+
+def test_seeded_and_cached(tmp_path, monkeypatch):
+    monkeypatch.setenv("LEGFG_CACHE", str(tmp_path))
+    cfg = QuadrupedConfig(duration=1.0, static_s=0.5)
+    a = load(cfg, 5)
+    b = load(cfg, 5)  # from the cache
+    c = simulate(cfg, np.random.default_rng([5, 0]))
+    for k in ("gyro", "acc", "joints"):
+        np.testing.assert_array_equal(a.frames.channels[k], c.frames.channels[k])
+        np.testing.assert_array_equal(a.frames.channels[k], b.frames.channels[k])
+    d = load(cfg, 6)
+    assert not np.array_equal(a.frames.channels["gyro"], d.frames.channels["gyro"])
+
+
+def test_friction_changes_speed():
+    cfg = QuadrupedConfig(duration=6.0, static_s=0.5)
+    d = [simulate(QuadrupedConfig(**{**cfg.__dict__, "ground": g}), np.random.default_rng(0))
+         .truth["pos"][-1, 0] for g in ("linoleum", "rubber")]
+    assert d[0] > 1.1 * d[1]  # the same commands, slip makes the difference
+
+
+def test_gait_and_config_checks():
+    cfg = QuadrupedConfig(gait="turn", turn_ratio=0.5)
+    h = hip_targets(cfg, np.array([cfg.static_s + 1.25]))[0]
+    assert abs(h[1] - cfg.offset_front) == pytest.approx(0.5 * abs(h[0] - cfg.offset_front))
+    assert QuadrupedConfig(ground="linoleum").friction == GROUNDS["linoleum"][0]
+    for bad in ({"freq": 0.0}, {"friction": -1, "ground": None}, {"gait": "gallop"},
+                {"ground": "ice"}, {"timestep": 0.003}, {"joint_hz": 30.0},
+                {"duration": float("nan")}, {"foot_radius": 0.2}):
+        with pytest.raises(InvalidParameterError):
+            QuadrupedConfig(**bad)
