@@ -21,7 +21,9 @@ and the floor's value rules.  MuJoCo's friction is isotropic: seed 001's asymmet
 (sliding) direction's coefficient and keeps the other for reference.
 
 Sensors (the seed's rates): IMU at ``imu_hz`` (gyro rad/s, accelerometer specific force
-m/s^2, in the body frame) with white noise and biases drawn per run that random-walk;
+m/s^2, in the body frame; each sample is the mean over the physics steps of the period
+that ends at its time, as a MEMS IMU's decimation filter averages -- instantaneous samples
+at 100 Hz would alias the foot impacts) with white noise and biases drawn per run that random-walk;
 joint angles (hips then knees, order :data:`FEET`) and foot pressures (touch force, N) at
 ``joint_hz``, with white noise; a contact flag per foot (noisy pressure above
 ``contact_threshold``) and the body-frame foot positions from forward kinematics of the
@@ -301,19 +303,25 @@ def simulate(cfg: QuadrupedConfig, rng: np.random.Generator) -> Dataset:
                                                     ("foot_slip", 4))}
     vel6 = np.zeros(6)
     for i in range(n_samples):
+        imu = np.zeros(6)
         if i:
             data.ctrl[:] = hip_targets(cfg, data.time - t0 + cfg.timestep)
             for _ in range(per_imu):
-                mujoco.mj_step(model, data)
-        mujoco.mj_forward(model, data)  # sensors and truth at the same instant
+                mujoco.mj_step(model, data)  # sensordata: at the state the step began from
+                imu[:3] += data.sensordata[adr["gyro"]:adr["gyro"] + 3]
+                imu[3:] += data.sensordata[adr["acc"]:adr["acc"] + 3]
+        mujoco.mj_forward(model, data)  # truth and the other sensors at the same instant
         if not np.all(np.isfinite(data.qpos)):
             raise SimulationError(f"the simulation diverged at t = {data.time - t0:.3f} s")
         out["pos"][i] = data.qpos[:3]
         out["quat"][i] = data.qpos[3:7]
         out["vel"][i] = data.qvel[:3]
         out["omega"][i] = data.qvel[3:6]
-        out["gyro"][i] = data.sensordata[adr["gyro"]:adr["gyro"] + 3]
-        out["acc"][i] = data.sensordata[adr["acc"]:adr["acc"] + 3]
+        if i:  # the IMU's output: the mean over the period since the last sample
+            out["gyro"][i], out["acc"][i] = imu[:3] / per_imu, imu[3:] / per_imu
+        else:
+            out["gyro"][i] = data.sensordata[adr["gyro"]:adr["gyro"] + 3]
+            out["acc"][i] = data.sensordata[adr["acc"]:adr["acc"] + 3]
         out["joints"][i] = data.sensordata[q_adr]
         out["pressure"][i] = data.sensordata[p_adr]
         for j, g in enumerate(foot_geoms):

@@ -1,0 +1,298 @@
+"""Strapdown inertial navigation and seed 001's INS-LO error-state EKF.
+
+Frames: world z up, gravity ``(0, 0, -g)``, the IMU at the body origin (as in
+:mod:`legfg.problems.quadruped`).  Nominal state: position ``p`` and velocity ``v``
+(world), attitude ``R`` (body to world, kept as a rotation matrix, reported as a
+quaternion w x y z), accelerometer and gyro biases ``b_a``, ``b_g``.
+
+Mechanization (:func:`strapdown_step`): an IMU sample is the mean over the period that
+ends at its frame's time, so it moves the state from the previous frame to its own (and
+is held over later frames without one): ``R <- R exp((gyro - b_g) dt)``, ``a = R (acc - b_a) + g``,
+``p <- p + v dt + a dt^2 / 2``, ``v <- v + a dt``.
+
+Error state (15): ``[dp, dv, dtheta, db_a, db_g]`` with the attitude error in the world
+frame (``R_true = exp([dtheta]x) R``); linearised dynamics ``dp' = dv``, ``dv' = -[R f]x
+dtheta - R db_a``, ``dtheta' = -R db_g``, biases random walks; discretised to first order.
+After each update the error is injected into the nominal state and reset to zero
+(closed-loop correction, seed 001).
+
+Aiding (:class:`InsEkf`):
+
+- stride length, once per gait period: the stride odometer's length of the period just
+  ended against the horizontal distance the INS travelled over it.  The position at the
+  period's start is kept as a clone in the filter (stochastic cloning: 3 extra error
+  states for the start of the current period), so the reading constrains the displacement
+  it measures, not an absolute position;
+- non-holonomic constraints: zero lateral and vertical velocity in the body frame, at
+  ``nhc_hz`` (seed 001: aiding at 20 Hz);
+- static alignment: over the first ``align_s`` seconds the robot stands still; roll and
+  pitch come from the mean accelerometer reading, the gyro bias from the mean gyro
+  reading, the heading from the prior.  Position and velocity are held at the prior.
+
+With no odometer and no constraints, :class:`InsEkf` is the INS alone (seed 001's
+"LO switched off"), its covariance propagated.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from legfg.errors import InvalidDataError, InvalidParameterError
+from legfg.filters.kalman import kalman_update
+from legfg.models.rigid import rot_to_quat, skew, so3_exp, tilt_from_gravity, yaw_of
+from legfg.types import Frame, GaussianEstimate
+from legfg.validation import check_fields
+
+POS, VEL, ATT, BA, BG, CLONE = (slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12),
+                               slice(12, 15), slice(15, 18))
+N_ERR = 15
+
+
+@dataclass(frozen=True)
+class InsConfig:
+    """Sensor and aiding noise (SI units).  ``gyro_noise`` / ``acc_noise``: white noise per
+    IMU sample at ``imu_hz``; ``*_bias_walk``: bias random walk per sqrt(s);
+    ``gyro_bias0`` / ``acc_bias0``: prior bias sigma; ``nhc_sigma``: the non-holonomic
+    constraint's lateral velocity sigma (m/s; the body of a bounding robot does not move
+    purely forward); ``nhc_vertical_sigma``: the same for the vertical body velocity (a
+    bounding body pitches and bobs, so it is looser); ``stride_sigma``: the odometer's
+    stride-length sigma (m; its validation error); ``align_s``: the static alignment time
+    (0: none, the prior's attitude and zero biases are kept)."""
+
+    imu_hz: float = 100.0
+    gyro_noise: float = 0.005
+    acc_noise: float = 0.05
+    gyro_bias_walk: float = 1e-4
+    acc_bias_walk: float = 1e-3
+    gyro_bias0: float = 0.01
+    acc_bias0: float = 0.05
+    nhc_sigma: float = 0.05
+    nhc_vertical_sigma: float = 0.1
+    nhc_hz: float = 20.0
+    stride_sigma: float = 0.01
+    align_s: float = 1.5
+    g: float = 9.81
+
+    def __post_init__(self) -> None:
+        pos = ("imu_hz", "gyro_noise", "acc_noise", "gyro_bias0", "acc_bias0", "nhc_sigma",
+               "nhc_vertical_sigma", "nhc_hz", "stride_sigma", "g")
+        nonneg = ("gyro_bias_walk", "acc_bias_walk", "align_s")
+        check_fields(self, [(f, (lambda v: v > 0), "must be > 0") for f in pos]
+                     + [(f, (lambda v: v >= 0), "must be >= 0") for f in nonneg])
+
+    @classmethod
+    def from_dataset(cls, ds, **overrides) -> InsConfig:
+        """The IMU's datasheet values from a :mod:`legfg.problems.quadruped` dataset's
+        metadata (no ground truth), with the alignment inside its static phase."""
+        c = ds.meta["config"]
+        fields = {"imu_hz": c["imu_hz"], "gyro_noise": c["gyro_noise"],
+                  "acc_noise": c["acc_noise"], "gyro_bias_walk": c["gyro_bias_walk"],
+                  "acc_bias_walk": c["acc_bias_walk"],
+                  "gyro_bias0": max(c["gyro_bias"], 1e-4), "acc_bias0": max(c["acc_bias"], 1e-3),
+                  "align_s": max(0.0, min(1.5, c["static_s"] - 0.2)), "g": ds.meta["g"]}
+        return cls(**{**fields, **overrides})
+
+
+def strapdown_step(p, v, R, gyro, acc, dt: float, g: float):
+    """One mechanization step with bias-corrected readings held over ``dt``; returns
+    ``(p, v, R, f_world)`` (``f_world``: the specific force in the world frame)."""
+    f_w = R @ acc
+    a = f_w + np.array([0.0, 0.0, -g])
+    return p + v * dt + 0.5 * a * dt * dt, v + a * dt, R @ so3_exp(gyro * dt), f_w
+
+
+def error_transition(R: np.ndarray, f_w: np.ndarray, dt: float) -> np.ndarray:
+    """The 15-state error transition ``I + F dt`` over one IMU period."""
+    F = np.eye(N_ERR)
+    F[POS, VEL] = np.eye(3) * dt
+    F[VEL, ATT] = -skew(f_w) * dt
+    F[VEL, BA] = -R * dt
+    F[ATT, BG] = -R * dt
+    return F
+
+
+def initial_estimate(ds, sigma_p: float = 1e-3, sigma_v: float = 1e-3,
+                     sigma_att: float = 0.02) -> GaussianEstimate:
+    """The common prior of the quadruped estimators: the true pose and velocity at the
+    first frame (the reference the seed's runs start from), with small uncertainty."""
+    tr = ds.truth
+    mean = np.concatenate([tr["pos"][0], tr["vel"][0], tr["quat"][0]])
+    cov = np.diag([sigma_p ** 2] * 3 + [sigma_v ** 2] * 3 + [sigma_att ** 2] * 3)
+    return GaussianEstimate(float(ds.frames.t[0]) - 1e-9, mean, cov)
+
+
+class InsEkf:
+    """Seed 001's INS-LO EKF (see the module docstring).
+
+    odometer : an object with ``step(frame) -> float | None`` (a stride length at the
+        end of each gait period, e.g. :class:`legfg.filters.legged_odometer.StrideOdometer`)
+        and ``reset()``; None: no stride aiding.
+    nhc : apply the non-holonomic constraints.
+    Estimates: ``mean = [p, v, q_wxyz]``, ``cov`` 9x9 over ``(dp, dv, dtheta)``; the
+    biases in ``params`` (names ``b_ax .. b_gz``)."""
+
+    def __init__(self, config: InsConfig | None = None, odometer=None, nhc: bool = True,
+                 stride_sigma: float | None = None):
+        self.config = config or InsConfig()
+        self.odometer = odometer
+        self.nhc = bool(nhc)
+        self.stride_sigma = float(stride_sigma if stride_sigma is not None else getattr(
+            odometer, "sigma", self.config.stride_sigma))
+        if not (self.stride_sigma > 0 and math.isfinite(self.stride_sigma)):
+            raise InvalidParameterError(f"must be > 0, got {self.stride_sigma}",
+                                        field="stride_sigma")
+        self.stats: dict = {}
+
+    # -- interface -------------------------------------------------------------------------
+    def reset(self, prior: GaussianEstimate) -> None:
+        m = np.asarray(prior.mean, dtype=float)
+        if m.shape != (10,) or np.asarray(prior.cov).shape != (9, 9):
+            raise InvalidDataError("the prior must have mean [p, v, q_wxyz] (10) and a 9x9 "
+                                   "covariance", field="prior")
+        from legfg.models.rigid import quat_to_rot
+
+        c = self.config
+        self.t = float(prior.t)
+        self.p, self.v, self.R = m[:3].copy(), m[3:6].copy(), quat_to_rot(m[6:])
+        self.b_a, self.b_g = np.zeros(3), np.zeros(3)
+        self.P = np.zeros((N_ERR, N_ERR))
+        self.P[:9, :9] = prior.cov
+        self.P[BA, BA] = np.eye(3) * c.acc_bias0 ** 2
+        self.P[BG, BG] = np.eye(3) * c.gyro_bias0 ** 2
+        self._held: tuple[np.ndarray, np.ndarray] | None = None
+        self._align: list[tuple[np.ndarray, np.ndarray]] = []
+        self._aligned = c.align_s <= 0
+        self._t0 = None
+        self._clone: np.ndarray | None = None  # position at the start of the gait period
+        self._next_nhc = -np.inf
+        if self.odometer is not None:
+            self.odometer.reset()
+        self.stats = {"strides": 0, "nhc": 0, "aligned_at": None}
+
+    def step(self, frame: Frame) -> GaussianEstimate | None:
+        gyro, acc = frame.data.get("gyro"), frame.data.get("acc")
+        for name, val in (("gyro", gyro), ("acc", acc)):
+            if val is not None and (np.shape(val) != (3,) or not np.all(np.isfinite(val))):
+                raise InvalidDataError("must be 3 finite numbers", index=frame.index,
+                                       field=name)
+        if (gyro is None) != (acc is None):
+            raise InvalidDataError("an IMU sample needs gyro and acc", index=frame.index,
+                                   field="gyro" if gyro is None else "acc")
+        stride = self.odometer.step(frame) if self.odometer is not None else None
+        if self._t0 is None:
+            self._t0 = frame.t
+        if gyro is not None:
+            self._held = (np.asarray(gyro, float), np.asarray(acc, float))
+        if self._held is not None and frame.t > self.t:
+            self._propagate(frame.t - self.t)
+        self.t = frame.t
+        if gyro is not None:
+            if not self._aligned:
+                self._align.append(self._held)
+                if frame.t - self._t0 >= self.config.align_s:
+                    self._finish_alignment()
+        if self._aligned:
+            if frame.kind == "stride":
+                self._stride(stride)
+            if self.nhc and frame.t >= self._next_nhc:
+                self._nhc_update()
+                self._next_nhc = frame.t + 1.0 / self.config.nhc_hz - 1e-9
+        return self.estimate()
+
+    def estimate(self) -> GaussianEstimate:
+        from legfg.types import ParameterEstimate
+
+        mean = np.concatenate([self.p, self.v, rot_to_quat(self.R)])
+        params = ParameterEstimate(("b_ax", "b_ay", "b_az", "b_gx", "b_gy", "b_gz"),
+                                   np.concatenate([self.b_a, self.b_g]),
+                                   self.P[9:15, 9:15].copy())
+        return GaussianEstimate(self.t, mean, self.P[:9, :9].copy(), params=params)
+
+    # -- internals --------------------------------------------------------------------------
+    def _propagate(self, dt: float) -> None:
+        gyro, acc = self._held
+        if not self._aligned:  # standing still: nothing moves, only time passes
+            return
+        R0 = self.R
+        self.p, self.v, self.R, f_w = strapdown_step(self.p, self.v, self.R, gyro - self.b_g,
+                                                     acc - self.b_a, dt, self.config.g)
+        F = error_transition(R0, f_w, dt)
+        n = self.P.shape[0]
+        if n > N_ERR:  # the clone does not move
+            Fa = np.eye(n)
+            Fa[:N_ERR, :N_ERR] = F
+            F = Fa
+        c = self.config  # a held sample's white noise integrates over dt; biases walk
+        Q = np.zeros(n)
+        Q[VEL] = (c.acc_noise * dt) ** 2
+        Q[ATT] = (c.gyro_noise * dt) ** 2
+        Q[BA] = c.acc_bias_walk ** 2 * dt
+        Q[BG] = c.gyro_bias_walk ** 2 * dt
+        self.P = F @ self.P @ F.T + np.diag(Q)
+
+    def _finish_alignment(self) -> None:
+        g_mean = np.mean([a for _, a in self._align], axis=0)
+        w_mean = np.mean([w for w, _ in self._align], axis=0)
+        self.R = tilt_from_gravity(g_mean, yaw_of(self.R))
+        self.b_g = w_mean
+        m = len(self._align)
+        c = self.config
+        tilt = c.acc_noise / c.g / math.sqrt(m) + c.acc_bias0 / c.g  # bias maps into tilt
+        self.P[ATT, ATT] = np.diag([tilt ** 2, tilt ** 2, self.P[8, 8]])
+        self.P[BG, BG] = np.eye(3) * (c.gyro_noise ** 2 / m + (1e-4) ** 2)
+        self.P[:9, 9:] = 0.0
+        self.P[9:, :9] = 0.0
+        self.v = np.zeros(3)
+        self._aligned = True
+        self.stats["aligned_at"] = self.t
+
+    def _update(self, innov: np.ndarray, H: np.ndarray, Rn: np.ndarray) -> None:
+        x, Pn, _ = kalman_update(np.zeros((1, self.P.shape[0])), self.P[None], innov[None],
+                                H[None], Rn[None])
+        dx, self.P = x[0], Pn[0]
+        self.p += dx[POS]
+        self.v += dx[VEL]
+        self.R = so3_exp(dx[ATT]) @ self.R
+        self.b_a += dx[BA]
+        self.b_g += dx[BG]
+        if self._clone is not None:
+            self._clone = self._clone + dx[CLONE]
+
+    def _nhc_update(self) -> None:
+        n = self.P.shape[0]
+        H = np.zeros((2, n))
+        RT = self.R.T
+        H[:, VEL] = RT[1:]
+        H[:, ATT] = (RT @ skew(self.v))[1:]
+        vb = RT @ self.v
+        c = self.config
+        self._update(-vb[1:], H, np.diag([c.nhc_sigma ** 2, c.nhc_vertical_sigma ** 2]))
+        self.stats["nhc"] += 1
+
+    def _stride(self, length: float | None) -> None:
+        if self._clone is not None and length is not None and np.isfinite(length):
+            d = self.p[:2] - self._clone[:2]
+            dist = float(np.hypot(*d))
+            if dist > 1e-6:
+                u = d / dist
+                H = np.zeros((1, self.P.shape[0]))
+                H[0, 0:2] = u
+                H[0, 15:17] = -u
+                self._update(np.array([length - dist]), H,
+                             np.array([[self.stride_sigma ** 2]]))
+                self.stats["strides"] += 1
+        self._reclone()
+
+    def _reclone(self) -> None:
+        """Start a new gait period: the clone is the current position (its error fully
+        correlated with the current position error)."""
+        P15 = self.P[:N_ERR, :N_ERR]
+        J = np.zeros((18, N_ERR))
+        J[:N_ERR] = np.eye(N_ERR)
+        J[CLONE, POS] = np.eye(3)
+        self.P = J @ P15 @ J.T
+        self._clone = self.p.copy()
+

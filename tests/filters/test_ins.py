@@ -1,0 +1,130 @@
+import numpy as np
+import pytest
+
+import legfg
+from legfg.errors import InvalidDataError, InvalidParameterError
+from legfg.filters.ins import (
+    InsConfig,
+    InsEkf,
+    error_transition,
+    initial_estimate,
+    strapdown_step,
+)
+from legfg.models.rigid import so3_exp, so3_log
+from legfg.problems.quadruped import QuadrupedConfig, simulate
+from legfg.types import Frame, GaussianEstimate
+
+
+def _flow(x, dt, g=9.81):
+    """The strapdown step as a function of the 15-vector (dp, dv, dtheta, db_a, db_g) added
+    to a fixed nominal state, returning the same error coordinates of the result."""
+    p0, v0, R0 = np.array([0.1, -0.2, 0.3]), np.array([0.5, 0.1, -0.2]), so3_exp([0.3, -0.2, 1])
+    gyro, acc = np.array([0.4, -0.3, 0.8]), np.array([1.0, -0.5, 9.5])
+    p, v, R = p0 + x[:3], v0 + x[3:6], so3_exp(x[6:9]) @ R0
+    return strapdown_step(p, v, R, gyro - x[12:15], acc - x[9:12], dt, g), (p0, v0, R0, gyro, acc)
+
+
+def test_error_transition_against_central_differences():
+    dt = 0.01
+    (p, v, R, f_w), (p0, v0, R0, gyro, acc) = _flow(np.zeros(15), dt)
+    F = error_transition(R0, R0 @ acc, dt)
+    eps = 1e-6
+    J = np.zeros((9, 15))
+    for k in range(15):
+        outs = []
+        for s in (eps, -eps):
+            x = np.zeros(15)
+            x[k] = s
+            (pp, vv, RR, _), _ = _flow(x, dt)
+            outs.append(np.concatenate([pp - p, vv - v, so3_log(RR @ R.T)]))
+        J[:, k] = (outs[0] - outs[1]) / (2 * eps)
+    # first-order discretisation: exact up to O(dt^2) terms
+    np.testing.assert_allclose(J, F[:9], atol=5 * dt ** 2 * 10)
+
+
+def test_strapdown_is_exact_for_a_constant_turn():
+    """Noise-free readings of a body turning at a constant yaw rate on a circle at
+    constant speed: mechanization follows the circle to O(dt^2)."""
+    w, speed, g, dt = 0.5, 0.3, 9.81, 0.001
+    p, v, R = np.zeros(3), np.array([speed, 0.0, 0.0]), np.eye(3)
+    gyro = np.array([0.0, 0.0, w])
+    acc = np.array([0.0, speed * w, g])  # centripetal in body y, plus gravity
+    n = int(2 * np.pi / w / dt)
+    for _ in range(n):
+        p, v, R, _ = strapdown_step(p, v, R, gyro, acc, dt, g)
+    assert np.linalg.norm(p) < 5e-3  # back at the start after one full circle
+    np.testing.assert_allclose(v, [speed, 0, 0], atol=5e-3)
+
+
+@pytest.fixture(scope="module")
+def run():
+    return simulate(QuadrupedConfig(duration=25.0, ground="linoleum"), np.random.default_rng(2))
+
+
+class _TrueStride:
+    """Stride lengths from the truth (the aiding's best case)."""
+
+    sigma = 0.005
+
+    def __init__(self, ds):
+        self.pos = ds.truth["pos"]
+
+    def reset(self):
+        self.k = None
+
+    def step(self, frame):
+        if frame.kind != "stride":
+            return None
+        k, self.k = self.k, frame.index
+        return None if k is None else float(np.hypot(*(self.pos[frame.index, :2]
+                                                        - self.pos[k, :2])))
+
+
+def _horizontal_error(ds, est):
+    res = legfg.run(est, ds, initial_estimate(ds))
+    return np.linalg.norm(res.means()[:, :2] - ds.truth["pos"][:, :2], axis=1), res
+
+
+def test_aiding_bounds_the_drift(run):
+    cfg = InsConfig.from_dataset(run)
+    e_ins, _ = _horizontal_error(run, InsEkf(cfg, nhc=False))
+    e_nhc, _ = _horizontal_error(run, InsEkf(cfg))
+    e_lo, res = _horizontal_error(run, InsEkf(cfg, odometer=_TrueStride(run)))
+    assert e_ins[-1] > 1.0  # the INS alone drifts by metres
+    assert e_lo[-1] < 0.5 * e_nhc[-1] and e_lo[-1] < 0.3
+    assert res.estimates[-1].params is not None
+    n_periods = run.truth["stride_index"].size
+    assert res.stats["strides"] == n_periods - 1
+
+
+def test_static_alignment_recovers_tilt_and_gyro_bias(run):
+    cfg = InsConfig.from_dataset(run)
+    est = InsEkf(cfg, nhc=False)
+    prior = initial_estimate(run)
+    tilted = GaussianEstimate(prior.t, np.r_[prior.mean[:6], [np.cos(0.1), np.sin(0.1), 0, 0]],
+                              prior.cov)
+    est.reset(tilted)
+    k = 0
+    while est.stats["aligned_at"] is None:
+        est.step(run.frames[k])
+        k += 1
+    from legfg.models.rigid import quat_to_rot
+
+    R_true = quat_to_rot(run.truth["quat"][k - 1])
+    assert np.linalg.norm(so3_log(est.R.T @ R_true)) < 0.02  # the 0.2 rad roll is gone
+    np.testing.assert_allclose(est.b_g, run.truth["gyro_bias"][k - 1], atol=2e-3)
+
+
+def test_bad_input():
+    est = InsEkf()
+    prior = GaussianEstimate(0.0, np.r_[np.zeros(6), 1, 0, 0, 0], np.eye(9) * 1e-4)
+    est.reset(prior)
+    with pytest.raises(InvalidDataError, match="gyro"):
+        est.step(Frame(0.01, "sample", {"gyro": np.array([np.nan, 0, 0]),
+                                        "acc": np.zeros(3)}, 7))
+    with pytest.raises(InvalidDataError, match="acc"):
+        est.step(Frame(0.01, "sample", {"gyro": np.zeros(3)}, 8))
+    with pytest.raises(InvalidDataError, match="prior"):
+        est.reset(GaussianEstimate(0.0, np.zeros(9), np.eye(9)))
+    with pytest.raises(InvalidParameterError, match="nhc_sigma"):
+        InsConfig(nhc_sigma=0.0)

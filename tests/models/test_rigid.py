@@ -1,0 +1,35 @@
+import gtsam
+import numpy as np
+
+from legfg.models.rigid import (
+    quat_to_rot,
+    rot_to_quat,
+    skew,
+    so3_exp,
+    so3_log,
+    tilt_from_gravity,
+    yaw_of,
+)
+
+
+def test_against_gtsam():
+    rng = np.random.default_rng(0)
+    for w in [*rng.normal(size=(30, 3)), np.array([1e-10, 0, 0]), np.array([np.pi - 1e-7, 0, 0])]:
+        R = so3_exp(w)
+        np.testing.assert_allclose(R, gtsam.Rot3.Expmap(w).matrix(), atol=1e-12)
+        np.testing.assert_allclose(so3_exp(so3_log(R)), R, atol=1e-8)  # acos near pi
+        q = gtsam.Rot3(R).toQuaternion()
+        want = np.array([q.w(), q.x(), q.y(), q.z()]) * (1 if q.w() >= 0 else -1)
+        np.testing.assert_allclose(rot_to_quat(R), want, atol=1e-9)
+        np.testing.assert_allclose(quat_to_rot(rot_to_quat(R)), R, atol=1e-12)
+        v = rng.normal(size=3)
+        np.testing.assert_allclose(skew(w) @ v, np.cross(w, v))
+
+
+def test_static_alignment_inverts_gravity():
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        roll, pitch, yaw = rng.uniform(-1.2, 1.2, 3)
+        R = gtsam.Rot3.Ypr(yaw, pitch, roll).matrix()
+        f = R.T @ [0, 0, 9.81]
+        np.testing.assert_allclose(tilt_from_gravity(f, yaw_of(R)), R, atol=1e-12)
