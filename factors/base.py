@@ -33,12 +33,25 @@ def custom_factor(noise: gtsam.noiseModel.Base, keys: Sequence[int],
     return gtsam.CustomFactor(noise, keys, error_func)
 
 
+def tangent_dim(values: gtsam.Values, key: int) -> int:
+    """The tangent dimension of a variable: a vector's size, 6 for a Pose3 or an IMU bias,
+    3 for a Rot3."""
+    for getter, dim in (("atPose3", 6), ("atConstantBias", 6), ("atRot3", 3)):
+        try:
+            getattr(values, getter)(key)
+            return dim
+        except (RuntimeError, TypeError, AttributeError):
+            continue
+    return values.atVector(key).size
+
+
 def linearize_numerically(factor: gtsam.NonlinearFactor, values: gtsam.Values,
                           delta: float = 1e-6) -> list[np.ndarray]:
     """Central-difference Jacobians of a factor's *unwhitened* error through
-    ``Values.retract`` (GTSAM's ``linearizeNumerically``, for vector variables)."""
+    ``Values.retract`` (GTSAM's ``linearizeNumerically``; vector, Pose3, Rot3 and IMU-bias
+    variables)."""
     keys = list(factor.keys())
-    dims = [values.atVector(k).size for k in keys]
+    dims = [tangent_dim(values, k) for k in keys]
 
     def unwhitened(v: gtsam.Values) -> np.ndarray:
         return np.asarray(factor.unwhitenedError(v), dtype=float)
@@ -70,7 +83,7 @@ def analytic_jacobians(factor: gtsam.NonlinearFactor, values: gtsam.Values) -> l
     J = np.linalg.solve(W, A)
     out, col = [], 0
     for k in keys:
-        d = values.atVector(k).size
+        d = tangent_dim(values, k)
         out.append(J[:, col : col + d])
         col += d
     return out

@@ -375,6 +375,7 @@ def _sensors(cfg: QuadrupedConfig, t: np.ndarray, sim: dict, rng) -> Dataset:
              "foot_slip": sim["foot_slip"], "stride_index": bounds,
              "gyro_bias": b_g, "acc_bias": b_a}
     meta = {"problem": "quadruped", "config": asdict(cfg), "g": G, "duration": float(t[-1]),
+            "imu_sample": "period-mean",  # a sample covers the period ending at its time
             "ground": cfg.ground, "friction": cfg.friction, "feet": FEET,
             "units": {"t": "s", "pos": "m", "vel": "m/s", "gyro": "rad/s", "acc": "m/s^2",
                       "joints": "rad", "pressure": "N"},

@@ -1,0 +1,313 @@
+"""legfg's stride-increment fixed-lag smoother for a legged robot (seed 001's sensors).
+
+Variables at *keyframes* -- every ``1 / keyframe_hz`` seconds and at every gait-period
+boundary (a ``"stride"`` frame) --: pose ``X(k)`` (gtsam ``Pose3``, body to world),
+velocity ``V(k)`` (world) and IMU bias ``B(k)``.  Factors:
+
+- gtsam's ``CombinedImuFactor`` between consecutive keyframes (IMU preintegration with
+  the bias random walk; an IMU sample covers the period that ends at its frame, as in
+  :mod:`legfg.filters.ins`);
+- a stride-length factor (:func:`legfg.factors.stride.stride_factor`) between the
+  keyframes at the start and end of each gait period, its sigma the odometer's
+  validation error;
+- non-holonomic constraints (:func:`legfg.factors.stride.nhc_factor`) at every keyframe
+  after the static phase;
+- during the static phase (the first ``align_s`` seconds, as the EKF's alignment):
+  zero-velocity priors and zero-motion between keyframes (which makes the gyro bias
+  observable, as the EKF's alignment assumes a zero rate), so attitude and biases are
+  estimated by the graph instead of by a separate alignment;
+- priors on the first keyframe from the run's prior, and on its bias.
+
+The window is gtsam's ``IncrementalFixedLagSmoother`` (iSAM2) with lag ``lag`` seconds;
+the lag must exceed a gait period (a stride factor needs the keyframe at its period's
+start still in the window: if it has left, the stride is skipped and counted in
+``stats["strides_skipped"]``).  ``step`` returns, at a keyframe, the smoother's estimate
+of the current keyframe with its marginal covariance; between keyframes, the IMU
+prediction from the last keyframe (its covariance the keyframe's plus the preintegrated
+noise, approximately).  Every keyframe's estimate at the moment it is about to leave the
+window is kept (``smoothed``, by frame index) and :meth:`finish` adds the rest.
+
+Estimates follow :mod:`legfg.filters.ins`: ``mean = [p, v, q_wxyz]``, ``cov`` 9x9 over
+``(dp, dv, dtheta)`` in the world frame, biases in ``params``.  The smoother keeps its own
+(manifold) variables, so it does not use :class:`legfg.smoothers.fixed_lag.FixedLagSmoother`,
+whose builders have vector variables; a gtsam failure restarts it from the last estimate
+with an inflated covariance (``stats["restarts"]``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import gtsam
+import numpy as np
+
+from legfg.errors import EstimatorFailure, InvalidDataError, InvalidParameterError
+from legfg.factors.stride import nhc_factor, stride_factor, stride_increment_factor
+from legfg.filters.ins import InsConfig
+from legfg.models.rigid import quat_to_rot, rot_to_quat
+from legfg.types import Frame, GaussianEstimate, ParameterEstimate
+
+X = gtsam.symbol_shorthand.X
+V = gtsam.symbol_shorthand.V
+B = gtsam.symbol_shorthand.B
+BIAS_NAMES = ("b_ax", "b_ay", "b_az", "b_gx", "b_gy", "b_gz")
+
+
+def preintegration_params(c: InsConfig) -> gtsam.PreintegrationCombinedParams:
+    """gtsam's IMU noise from legfg's per-sample sigmas (continuous densities: a per-sample
+    sigma at ``imu_hz`` is ``sigma / sqrt(imu_hz)`` per sqrt(Hz))."""
+    p = gtsam.PreintegrationCombinedParams.MakeSharedU(c.g)
+    p.setAccelerometerCovariance(np.eye(3) * c.acc_noise ** 2 / c.imu_hz)
+    p.setGyroscopeCovariance(np.eye(3) * c.gyro_noise ** 2 / c.imu_hz)
+    p.setIntegrationCovariance(np.eye(3) * 1e-8)
+    p.setBiasAccCovariance(np.eye(3) * max(c.acc_bias_walk, 1e-6) ** 2)
+    p.setBiasOmegaCovariance(np.eye(3) * max(c.gyro_bias_walk, 1e-7) ** 2)
+    return p
+
+
+def _world_cov(R: np.ndarray, pose_cov: np.ndarray, vel_cov: np.ndarray) -> np.ndarray:
+    """9x9 ``(dp, dv, dtheta)`` world-frame covariance from gtsam's Pose3 marginal
+    (``[omega, v]`` in the body frame) and the velocity marginal."""
+    A = np.zeros((9, 9))
+    A[0:3, 0:3] = pose_cov[3:, 3:]
+    A[0:3, 6:9] = pose_cov[3:, :3]
+    A[6:9, 0:3] = pose_cov[:3, 3:]
+    A[6:9, 6:9] = pose_cov[:3, :3]
+    T = np.eye(9)
+    T[0:3, 0:3] = R
+    T[6:9, 6:9] = R
+    out = T @ A @ T.T
+    out[3:6, 3:6] = vel_cov
+    return out
+
+
+class StrideSmoother:
+    """The smoother of the module docstring.
+
+    config : IMU and aiding noise (:class:`legfg.filters.ins.InsConfig`; its
+        ``align_s`` is the zero-velocity window, ``nhc_*`` the constraints' sigmas).
+    odometer : ``step(frame) -> float | None`` and ``reset()`` (e.g.
+        :class:`legfg.filters.legged_odometer.StrideOdometer`); None: no stride factors.
+    lag : window (s); keyframe_hz : keyframe rate (Hz).
+    smoothed_cov : "strides" (default): the smoothed record has marginal covariances at the
+        gait-period boundaries only (the points seed 001 scores) and NaN elsewhere -- the
+        marginal of a keyframe at the old end of the window costs ~0.5 ms, 5-10x the
+        current one's; "all": everywhere.
+    """
+
+    def __init__(self, config: InsConfig | None = None, odometer=None, lag: float = 3.0,
+                 keyframe_hz: float = 5.0, nhc: str = "vertical", increment: bool = True,
+                 lateral_sigma: float = 0.01,
+                 stride_sigma: float | None = None, relinearize_threshold: float = 0.01,
+                 relinearize_skip: int = 1, smoothed_cov: str = "strides"):
+        self.config = config or InsConfig()
+        for name, v in (("lag", lag), ("keyframe_hz", keyframe_hz)):
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise InvalidParameterError(f"must be > 0, got {v!r}", field=name)
+        if nhc not in ("full", "vertical", "none"):
+            raise InvalidParameterError(f"must be 'full', 'vertical' or 'none', got {nhc!r}",
+                                        field="nhc")
+        self.odometer, self.lag, self.keyframe_hz, self.nhc = odometer, float(lag), \
+            float(keyframe_hz), nhc
+        self.increment, self.lateral_sigma = bool(increment), float(lateral_sigma)
+        self.stride_sigma = float(stride_sigma if stride_sigma is not None else getattr(
+            odometer, "sigma", self.config.stride_sigma))
+        if not (self.stride_sigma > 0 and math.isfinite(self.stride_sigma)):
+            raise InvalidParameterError(f"must be > 0, got {self.stride_sigma}",
+                                        field="stride_sigma")
+        if smoothed_cov not in ("all", "strides"):
+            raise InvalidParameterError(f"must be 'all' or 'strides', got {smoothed_cov!r}",
+                                        field="smoothed_cov")
+        self._cov_all = smoothed_cov == "all"
+        self._thr, self._skip = float(relinearize_threshold), int(relinearize_skip)
+        self._pim_params = preintegration_params(self.config)
+        self.stats: dict = {}
+        self.smoothed: dict[int, GaussianEstimate] = {}
+
+    # -- interface -------------------------------------------------------------------------
+    def reset(self, prior: GaussianEstimate) -> None:
+        m = np.asarray(prior.mean, dtype=float)
+        if m.shape != (10,) or np.asarray(prior.cov).shape != (9, 9):
+            raise InvalidDataError("the prior must have mean [p, v, q_wxyz] (10) and a 9x9 "
+                                   "covariance", field="prior")
+        self._prior = prior
+        self.stats = {"keyframes": 0, "strides": 0, "strides_skipped": 0, "restarts": 0}
+        self.smoothed = {}
+        self._held = None
+        if self.odometer is not None:
+            self.odometer.reset()
+        self._start(float(prior.t), m, np.asarray(prior.cov, dtype=float),
+                    gtsam.imuBias.ConstantBias(), None)
+        self._t0 = None
+
+    def step(self, frame: Frame) -> GaussianEstimate | None:
+        gyro, acc = frame.data.get("gyro"), frame.data.get("acc")
+        for name, val in (("gyro", gyro), ("acc", acc)):
+            if val is not None and (np.shape(val) != (3,) or not np.all(np.isfinite(val))):
+                raise InvalidDataError("must be 3 finite numbers", index=frame.index,
+                                       field=name)
+        if (gyro is None) != (acc is None):
+            raise InvalidDataError("an IMU sample needs gyro and acc", index=frame.index,
+                                   field="gyro" if gyro is None else "acc")
+        length = self.odometer.step(frame) if self.odometer is not None else None
+        if self._t0 is None:
+            self._t0 = frame.t
+        if gyro is not None:
+            self._held = (np.asarray(acc, float), np.asarray(gyro, float))
+        dt = frame.t - self._t_last
+        if self._held is not None and dt > 0:
+            self._pim.integrateMeasurement(self._held[0], self._held[1], dt)
+        self._t_last = frame.t
+        stride = frame.kind == "stride"
+        if stride or frame.t - self._t_kf >= 1.0 / self.keyframe_hz - 1e-9:
+            try:
+                self._keyframe(frame, stride, length)
+            except RuntimeError as e:  # gtsam: an indeterminant system
+                self._restart(frame, e)
+            return self._current
+        return self._predicted(frame.t)
+
+    def finish(self) -> dict[int, GaussianEstimate]:
+        """Smoothed estimates of every keyframe (frame index -> estimate): those recorded
+        as they left the window, and the final window's."""
+        for k, (idx, _) in list(self._kf.items()):
+            if idx not in self.smoothed:
+                self.smoothed[idx] = self._estimate(k, self._kf[k][1])
+        return dict(sorted(self.smoothed.items()))
+
+    # -- internals --------------------------------------------------------------------------
+    def _start(self, t: float, mean: np.ndarray, cov: np.ndarray, bias, bias_cov) -> None:
+        p = gtsam.ISAM2Params()
+        p.setRelinearizeThreshold(self._thr)
+        p.relinearizeSkip = self._skip
+        p.setFactorization("QR")  # the bias random walk is tight next to the readings
+        self._smoother = gtsam.IncrementalFixedLagSmoother(self.lag, p)
+        self._k = 0
+        R = quat_to_rot(mean[6:])
+        pose = gtsam.Pose3(gtsam.Rot3(R), mean[:3])
+        pose_cov = np.zeros((6, 6))  # body-frame [omega, v]
+        RT = R.T
+        pose_cov[:3, :3] = RT @ cov[6:9, 6:9] @ R
+        pose_cov[3:, 3:] = RT @ cov[0:3, 0:3] @ R
+        pose_cov[:3, 3:] = RT @ cov[6:9, 0:3] @ R
+        pose_cov[3:, :3] = pose_cov[:3, 3:].T
+        c = self.config
+        if bias_cov is None:
+            bias_cov = np.diag([c.acc_bias0 ** 2] * 3 + [c.gyro_bias0 ** 2] * 3)
+        graph = gtsam.NonlinearFactorGraph()
+        graph.add(gtsam.PriorFactorPose3(X(0), pose, gtsam.noiseModel.Gaussian.Covariance(
+            pose_cov + np.eye(6) * 1e-12)))
+        graph.add(gtsam.PriorFactorVector(V(0), mean[3:6], gtsam.noiseModel.Gaussian.Covariance(
+            cov[3:6, 3:6] + np.eye(3) * 1e-12)))
+        graph.add(gtsam.PriorFactorConstantBias(B(0), bias, gtsam.noiseModel.Gaussian.Covariance(
+            bias_cov)))
+        values = gtsam.Values()
+        values.insert(X(0), pose)
+        values.insert(V(0), mean[3:6])
+        values.insert(B(0), bias)
+        self._smoother.update(graph, values, {X(0): t, V(0): t, B(0): t})
+        self._t_kf = self._t_last = t
+        self._kf: dict[int, tuple[int, float]] = {0: (-1, t)}  # keyframe -> (frame, time)
+        self._nav = gtsam.NavState(pose, mean[3:6])
+        self._bias = bias
+        self._pim = gtsam.PreintegratedCombinedMeasurements(self._pim_params, bias)
+        self._stride_kf: int | None = None
+        self._stride_kfs: set[int] = set()
+        self._current = self._estimate(0, t)
+
+    def _keyframe(self, frame: Frame, stride: bool, length) -> None:
+        k0, k = self._k, self._k + 1
+        pred = self._pim.predict(self._nav, self._bias)
+        graph = gtsam.NonlinearFactorGraph()
+        graph.add(gtsam.CombinedImuFactor(X(k0), V(k0), X(k), V(k), B(k0), B(k), self._pim))
+        c = self.config
+        static = frame.t - self._t0 <= c.align_s and c.align_s > 0
+        if static:  # standing still: zero velocity, and no rotation (the gyro bias)
+            graph.add(gtsam.PriorFactorVector(V(k), np.zeros(3),
+                                              gtsam.noiseModel.Isotropic.Sigma(3, 1e-3)))
+            graph.add(gtsam.BetweenFactorPose3(X(k0), X(k), gtsam.Pose3(),
+                                               gtsam.noiseModel.Isotropic.Sigma(6, 1e-4)))
+        elif self.nhc != "none":
+            lateral = c.nhc_sigma if self.nhc == "full" else 1e3  # "vertical": no lateral
+            graph.add(nhc_factor(X(k), V(k), lateral, c.nhc_vertical_sigma))
+        if stride:
+            if self._stride_kf is not None and length is not None and np.isfinite(length):
+                if self._smoother.getLinearizationPoint().exists(X(self._stride_kf)):
+                    if self.increment:
+                        graph.add(stride_increment_factor(X(self._stride_kf), X(k),
+                                                          float(length), self.stride_sigma,
+                                                          self.lateral_sigma))
+                    else:
+                        graph.add(stride_factor(X(self._stride_kf), X(k), float(length),
+                                                self.stride_sigma))
+                    self.stats["strides"] += 1
+                else:
+                    self.stats["strides_skipped"] += 1
+            self._stride_kf = k
+            self._stride_kfs.add(k)
+        values = gtsam.Values()
+        values.insert(X(k), pred.pose())
+        values.insert(V(k), pred.velocity())
+        values.insert(B(k), self._bias)
+        self._record(frame.t)  # before the update marginalises them
+        self._smoother.update(graph, values, {X(k): frame.t, V(k): frame.t, B(k): frame.t})
+        self._k = k
+        self._kf[k] = (frame.index, frame.t)
+        self._t_kf = frame.t
+        self.stats["keyframes"] += 1
+        est = self._smoother.calculateEstimate()
+        self._nav = gtsam.NavState(est.atPose3(X(k)), est.atVector(V(k)))
+        self._bias = est.atConstantBias(B(k))
+        self._pim = gtsam.PreintegratedCombinedMeasurements(self._pim_params, self._bias)
+        self._current = self._estimate(k, frame.t, est)
+
+    def _estimate(self, k: int, t: float, est: gtsam.Values | None = None,
+                  cov: bool = True) -> GaussianEstimate:
+        s = self._smoother
+        if est is None:
+            pose, v = s.calculateEstimatePose3(X(k)), s.calculateEstimateVector(V(k))
+            b = s.calculateEstimateConstantBias(B(k))
+        else:
+            pose, v, b = est.atPose3(X(k)), est.atVector(V(k)), est.atConstantBias(B(k))
+        R = pose.rotation().matrix()
+        if cov:
+            P9 = _world_cov(R, s.marginalCovariance(X(k)), s.marginalCovariance(V(k)))
+            Pb = s.marginalCovariance(B(k))
+        else:
+            P9, Pb = np.full((9, 9), np.nan), np.full((6, 6), np.nan)
+        mean = np.concatenate([pose.translation(), v, rot_to_quat(R)])
+        bias = np.concatenate([b.accelerometer(), b.gyroscope()])
+        params = ParameterEstimate(BIAS_NAMES, bias, Pb)
+        return GaussianEstimate(t, mean, P9, params=params)
+
+    def _predicted(self, t: float) -> GaussianEstimate:
+        nav = self._pim.predict(self._nav, self._bias)
+        R = nav.attitude().matrix()
+        mean = np.concatenate([nav.position(), nav.velocity(), rot_to_quat(R)])
+        # preintegrated noise in the NavState tangent [theta, p, v] (body frame)
+        Q = np.asarray(self._pim.preintMeasCov())[:9, :9]
+        T = np.zeros((9, 9))  # -> (p, v, theta), world frame
+        T[0:3, 3:6] = R
+        T[3:6, 6:9] = R
+        T[6:9, 0:3] = R
+        cov = self._current.cov + T @ Q @ T.T
+        return GaussianEstimate(t, mean, cov, params=self._current.params)
+
+    def _record(self, t_new: float) -> None:
+        """Keep the estimates of the keyframes an update at ``t_new`` marginalises (with a
+        margin: gtsam's own comparison of time stamps is not exact)."""
+        edge = t_new - self.lag + 0.5 / self.keyframe_hz
+        for k in [k for k, (_, tk) in self._kf.items() if tk < edge]:
+            idx, tk = self._kf.pop(k)
+            if idx >= 0:
+                self.smoothed[idx] = self._estimate(
+                    k, tk, cov=self._cov_all or k in self._stride_kfs)
+            self._stride_kfs.discard(k)
+
+    def _restart(self, frame: Frame, err: Exception) -> None:
+        self.stats["restarts"] += 1
+        if self.stats["restarts"] > 20:
+            raise EstimatorFailure(f"gtsam failed repeatedly: {err}", index=frame.index)
+        last = self._current
+        bias = gtsam.imuBias.ConstantBias(last.params.mean[:3], last.params.mean[3:])
+        self._start(frame.t, last.mean, last.cov * 4.0, bias, last.params.cov * 4.0)

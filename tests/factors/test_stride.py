@@ -1,0 +1,65 @@
+import gtsam
+import numpy as np
+
+from legfg.factors.base import analytic_jacobians, linearize_numerically
+from legfg.factors.stride import nhc_factor, stride_factor, stride_increment_factor
+
+
+def _pose(rng, near_vertical=False):
+    w = rng.normal(size=3) * (0.2 if near_vertical else 1.0)
+    return gtsam.Pose3(gtsam.Rot3.Expmap(w), rng.normal(size=3))
+
+
+def test_stride_jacobians_and_zero_error():
+    rng = np.random.default_rng(0)
+    for n in range(25):
+        Ti, Tj = _pose(rng), _pose(rng)
+        if n == 0:  # nearly the same place: a tiny stride
+            Tj = gtsam.Pose3(Tj.rotation(), Ti.translation() + [1e-4, 2e-4, 0.3])
+        d = np.hypot(*(Tj.translation() - Ti.translation())[:2])
+        v = gtsam.Values()
+        v.insert(1, Ti)
+        v.insert(2, Tj)
+        f = stride_factor(1, 2, d, 0.01)
+        assert abs(f.unwhitenedError(v)[0]) < 1e-12  # noise-free: zero error
+        f = stride_factor(1, 2, 0.7 * d, 0.01)
+        for a, b in zip(analytic_jacobians(f, v), linearize_numerically(f, v, 1e-7)):
+            np.testing.assert_allclose(a, b, atol=1e-5)
+
+
+def test_nhc_jacobians_and_zero_error():
+    rng = np.random.default_rng(1)
+    for n in range(25):
+        T = _pose(rng, near_vertical=n % 2 == 0)
+        v = gtsam.Values()
+        v.insert(1, T)
+        v.insert(2, rng.normal(size=3) * (1e-6 if n == 3 else 1.0))  # incl. standing still
+        f = nhc_factor(1, 2, 0.05, 0.1)
+        for a, b in zip(analytic_jacobians(f, v), linearize_numerically(f, v)):
+            np.testing.assert_allclose(a, b, atol=1e-6)
+        forward = gtsam.Values()
+        forward.insert(1, T)
+        forward.insert(2, T.rotation().matrix() @ [0.4, 0, 0])  # moving along body x
+        np.testing.assert_allclose(f.unwhitenedError(forward), 0, atol=1e-12)
+
+
+def test_stride_increment_jacobians_and_zero_error():
+    rng = np.random.default_rng(2)
+    for n in range(25):
+        Ti = _pose(rng, near_vertical=True)
+        turn = rng.uniform(-1.0, 1.0) if n else np.pi - 1e-3  # incl. across the +-pi wrap
+        yaw_i = np.arctan2(Ti.rotation().matrix()[1, 0], Ti.rotation().matrix()[0, 0])
+        phi = yaw_i + turn / 2
+        length = rng.uniform(0.01, 0.2)
+        # the end pose: turned by `turn` about the world z axis, moved along the mean heading
+        Rj = gtsam.Rot3.Rz(turn).compose(Ti.rotation())
+        tj = Ti.translation() + length * np.array([np.cos(phi), np.sin(phi), 0.0]) + [0, 0, 0.01]
+        Tj = gtsam.Pose3(Rj, tj)
+        v = gtsam.Values()
+        v.insert(1, Ti)
+        v.insert(2, Tj)
+        f = stride_increment_factor(1, 2, length, 0.01, 0.01)
+        np.testing.assert_allclose(f.unwhitenedError(v), 0, atol=1e-12)
+        f = stride_increment_factor(1, 2, 0.5 * length, 0.01, 0.01)
+        for a, b in zip(analytic_jacobians(f, v), linearize_numerically(f, v, 1e-7)):
+            np.testing.assert_allclose(a, b, atol=1e-6)

@@ -1,0 +1,92 @@
+"""legfg.smoothers.quadruped: the stride-increment smoother against the strapdown INS (its
+limit without aiding), with stride aiding against seed 001's EKF on the same run, its
+smoothed record, and bad input."""
+
+import numpy as np
+import pytest
+
+import legfg
+from legfg.errors import InvalidDataError, InvalidParameterError
+from legfg.filters.ins import InsConfig, InsEkf, initial_estimate
+from legfg.problems.quadruped import QuadrupedConfig, simulate
+from legfg.smoothers.quadruped import StrideSmoother
+from legfg.types import Frame
+
+
+@pytest.fixture(scope="module")
+def run():
+    return simulate(QuadrupedConfig(duration=20.0, ground="foil"), np.random.default_rng(4))
+
+
+class TrueStride:
+    sigma = 0.005
+
+    def __init__(self, ds):
+        self.pos = ds.truth["pos"]
+
+    def reset(self):
+        self.k = None
+
+    def step(self, frame):
+        if frame.kind != "stride":
+            return None
+        k, self.k = self.k, frame.index
+        return None if k is None else float(np.hypot(*(self.pos[frame.index, :2]
+                                                        - self.pos[k, :2])))
+
+
+def test_without_aiding_it_is_the_strapdown_ins(run):
+    """No alignment, no constraints, no strides: the smoother's only information is the
+    prior and the IMU, so its estimate is the mechanization's (gtsam's preintegration vs
+    legfg's strapdown step, both exact for a held sample) -- to integration accuracy."""
+    ds = run
+    cfg = InsConfig.from_dataset(ds, align_s=0.0)
+    n = 600
+    frames = ds.frames[:n]
+    prior = initial_estimate(ds)
+    ins, fls = InsEkf(cfg, nhc=False), StrideSmoother(cfg, nhc="none")
+    ins.reset(prior)
+    fls.reset(prior)
+    for f in frames:
+        a, b = ins.step(f), fls.step(f)
+    np.testing.assert_allclose(b.mean[:6], a.mean[:6], atol=2e-4)
+    assert fls.stats["keyframes"] >= 6 * 5 - 1
+
+
+def test_stride_aiding_on_the_same_run_as_the_ekf(run):
+    cfg = InsConfig.from_dataset(run)
+    tr = run.truth
+    si = tr["stride_index"]
+    err = {}
+    for name, est in (("ekf", InsEkf(cfg, odometer=TrueStride(run))),
+                      ("fls", StrideSmoother(cfg, odometer=TrueStride(run))),
+                      ("ins", StrideSmoother(cfg, nhc="none"))):
+        res = legfg.run(est, run, initial_estimate(run))
+        e = np.linalg.norm(res.means()[:, :2] - tr["pos"][:, :2], axis=1)
+        err[name] = e[si].mean()
+        if name == "fls":
+            assert est.stats["strides"] == si.size - 1 and est.stats["restarts"] == 0
+            smoothed = est.finish()
+            assert set(si.tolist()) <= set(smoothed)  # every gait-period end is recorded
+            for i in si:
+                assert np.all(np.isfinite(smoothed[int(i)].cov))
+                assert np.all(np.linalg.eigvalsh(smoothed[int(i)].cov) > 0)
+            es = np.mean([np.hypot(*(smoothed[int(i)].mean[:2] - tr["pos"][i, :2])) for i in si])
+            err["smoothed"] = es
+    length = np.sum(np.linalg.norm(np.diff(tr["pos"][si, :2], axis=0), axis=1))
+    assert err["fls"] < 0.02 * length and err["smoothed"] < 0.02 * length
+    assert err["fls"] < 1.5 * err["ekf"]
+    assert err["ins"] > 5 * err["fls"]
+
+
+def test_bad_input_and_parameters(run):
+    est = StrideSmoother(InsConfig.from_dataset(run))
+    est.reset(initial_estimate(run))
+    with pytest.raises(InvalidDataError, match="gyro"):
+        est.step(Frame(0.01, "sample", {"gyro": np.array([0, np.inf, 0]), "acc": np.zeros(3)},
+                       3))
+    assert est.stats["keyframes"] == 0
+    for kw in ({"lag": 0.0}, {"keyframe_hz": -1.0}, {"nhc": "sideways"},
+               {"smoothed_cov": "some"}, {"stride_sigma": 0.0}):
+        with pytest.raises(InvalidParameterError):
+            StrideSmoother(**kw)
