@@ -18,11 +18,15 @@ After each update the error is injected into the nominal state and reset to zero
 
 Aiding (:class:`InsEkf`):
 
-- stride length, once per gait period: the stride odometer's length of the period just
-  ended against the horizontal distance the INS travelled over it.  The position at the
-  period's start is kept as a clone in the filter (stochastic cloning: 3 extra error
-  states for the start of the current period), so the reading constrains the displacement
-  it measures, not an absolute position;
+- stride increment, once per gait period (seed 001's "stride increment as position
+  aiding"): the stride odometer's length of the period just ended, along the INS's mean
+  heading over the period (the chord of an arc of constant turn rate), against the
+  horizontal displacement the INS travelled over it -- the length with ``stride_sigma``,
+  the sideways part with ``stride_lateral_sigma``.  The position at the period's start is
+  kept as a clone in the filter (stochastic cloning: 3 extra error states for the start
+  of the current period), so the reading constrains the displacement it measures, not an
+  absolute position.  (A length alone, ``|dp| = s``, cannot tell forward from backward:
+  an EKF aided by it ran backwards on some runs.);
 - non-holonomic constraints: zero lateral and vertical velocity in the body frame, at
   ``nhc_hz`` (seed 001: aiding at 20 Hz);
 - static alignment: over the first ``align_s`` seconds the robot stands still; roll and
@@ -59,8 +63,9 @@ class InsConfig:
     constraint's lateral velocity sigma (m/s; the body of a bounding robot does not move
     purely forward); ``nhc_vertical_sigma``: the same for the vertical body velocity (a
     bounding body pitches and bobs, so it is looser); ``stride_sigma``: the odometer's
-    stride-length sigma (m; its validation error); ``align_s``: the static alignment time
-    (0: none, the prior's attitude and zero biases are kept)."""
+    stride-length sigma (m; its validation error); ``stride_lateral_sigma``: the sideways
+    displacement's over a gait period (m; a turning gait crabs a little); ``align_s``: the
+    static alignment time (0: none, the prior's attitude and zero biases are kept)."""
 
     imu_hz: float = 100.0
     gyro_noise: float = 0.005
@@ -73,12 +78,13 @@ class InsConfig:
     nhc_vertical_sigma: float = 0.1
     nhc_hz: float = 20.0
     stride_sigma: float = 0.01
+    stride_lateral_sigma: float = 0.01
     align_s: float = 1.5
     g: float = 9.81
 
     def __post_init__(self) -> None:
         pos = ("imu_hz", "gyro_noise", "acc_noise", "gyro_bias0", "acc_bias0", "nhc_sigma",
-               "nhc_vertical_sigma", "nhc_hz", "stride_sigma", "g")
+               "nhc_vertical_sigma", "nhc_hz", "stride_sigma", "stride_lateral_sigma", "g")
         nonneg = ("gyro_bias_walk", "acc_bias_walk", "align_s")
         check_fields(self, [(f, (lambda v: v > 0), "must be > 0") for f in pos]
                      + [(f, (lambda v: v >= 0), "must be >= 0") for f in nonneg])
@@ -274,16 +280,18 @@ class InsEkf:
 
     def _stride(self, length: float | None) -> None:
         if self._clone is not None and length is not None and np.isfinite(length):
-            d = self.p[:2] - self._clone[:2]
-            dist = float(np.hypot(*d))
-            if dist > 1e-6:
-                u = d / dist
-                H = np.zeros((1, self.P.shape[0]))
-                H[0, 0:2] = u
-                H[0, 15:17] = -u
-                self._update(np.array([length - dist]), H,
-                             np.array([[self.stride_sigma ** 2]]))
-                self.stats["strides"] += 1
+            yaw = yaw_of(self.R)
+            phi = self._clone_yaw + 0.5 * ((yaw - self._clone_yaw + np.pi) % (2 * np.pi)
+                                           - np.pi)
+            u = np.array([np.cos(phi), np.sin(phi)])
+            H = np.zeros((2, self.P.shape[0]))
+            H[:, 0:2] = np.eye(2)
+            H[:, 15:17] = -np.eye(2)
+            Rz = np.array([[u[0], -u[1]], [u[1], u[0]]])
+            Rn = Rz @ np.diag([self.stride_sigma ** 2, self.config.stride_lateral_sigma ** 2]
+                              ) @ Rz.T
+            self._update(length * u - (self.p[:2] - self._clone[:2]), H, Rn)
+            self.stats["strides"] += 1
         self._reclone()
 
     def _reclone(self) -> None:
@@ -295,4 +303,5 @@ class InsEkf:
         J[CLONE, POS] = np.eye(3)
         self.P = J @ P15 @ J.T
         self._clone = self.p.copy()
+        self._clone_yaw = yaw_of(self.R)
 

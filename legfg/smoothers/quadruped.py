@@ -97,7 +97,7 @@ class StrideSmoother:
 
     def __init__(self, config: InsConfig | None = None, odometer=None, lag: float = 3.0,
                  keyframe_hz: float = 5.0, nhc: str = "vertical", increment: bool = True,
-                 lateral_sigma: float = 0.01,
+                 lateral_sigma: float | None = None,
                  stride_sigma: float | None = None, relinearize_threshold: float = 0.01,
                  relinearize_skip: int = 1, smoothed_cov: str = "strides"):
         self.config = config or InsConfig()
@@ -109,7 +109,9 @@ class StrideSmoother:
                                         field="nhc")
         self.odometer, self.lag, self.keyframe_hz, self.nhc = odometer, float(lag), \
             float(keyframe_hz), nhc
-        self.increment, self.lateral_sigma = bool(increment), float(lateral_sigma)
+        self.increment = bool(increment)
+        self.lateral_sigma = float(self.config.stride_lateral_sigma if lateral_sigma is None
+                                   else lateral_sigma)
         self.stride_sigma = float(stride_sigma if stride_sigma is not None else getattr(
             odometer, "sigma", self.config.stride_sigma))
         if not (self.stride_sigma > 0 and math.isfinite(self.stride_sigma)):

@@ -1,0 +1,40 @@
+"""Trajectory metrics through evo: absolute and relative position error of an estimated
+trajectory against the reference, without alignment (a dead-reckoned trajectory starts
+from the reference's start; aligning it would hide the drift being measured)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def _traj(t, p, q):
+    from evo.core.trajectory import PoseTrajectory3D
+
+    return PoseTrajectory3D(positions_xyz=np.asarray(p, float),
+                            orientations_quat_wxyz=np.asarray(q, float),
+                            timestamps=np.asarray(t, float))
+
+
+def ape_rpe(t, p_est, q_est, p_ref, q_ref, planar: bool = False) -> dict:
+    """``{"ape_rmse_m", "ape_max_m", "rpe_rmse_m"}``: evo's APE and RPE (translation part,
+    RPE between consecutive poses given -- e.g. gait-period ends) over matching samples.
+    ``planar``: horizontal position only (z set to 0 in both)."""
+    from evo.core import metrics
+
+    p_est, p_ref = np.array(p_est, float), np.array(p_ref, float)
+    if planar:
+        p_est[:, 2] = 0.0
+        p_ref[:, 2] = 0.0
+    ref, est = _traj(t, p_ref, q_ref), _traj(t, p_est, q_est)
+    ape = metrics.APE(metrics.PoseRelation.translation_part)
+    ape.process_data((ref, est))
+    out = {"ape_rmse_m": float(ape.get_statistic(metrics.StatisticsType.rmse)),
+           "ape_max_m": float(ape.get_statistic(metrics.StatisticsType.max))}
+    if len(t) > 1:
+        rpe = metrics.RPE(metrics.PoseRelation.translation_part, delta=1,
+                          delta_unit=metrics.Unit.frames, all_pairs=False)
+        rpe.process_data((ref, est))
+        out["rpe_rmse_m"] = float(rpe.get_statistic(metrics.StatisticsType.rmse))
+    else:
+        out["rpe_rmse_m"] = float("nan")
+    return out
