@@ -77,7 +77,11 @@ class QuadrupedConfig:
     ``hip_kv``, ``hip_torque``; knee ``knee_stiffness`` (N m/rad), ``knee_damping``,
     ``knee_rest`` (rest bend, rad).  Gait: see the module docstring (``amplitude`` A,
     ``offset_front`` / ``offset_hind`` B, ``freq`` f in Hz).  Ground: ``friction`` or, if
-    ``ground`` names one of :data:`GROUNDS`, its sliding coefficient.  Sensors:
+    ``ground`` names one of :data:`GROUNDS`, its sliding coefficient; each run draws its
+    floor's friction from a normal of that mean and ``friction_sd`` (seed 001's Table I
+    spread, +-0.00-0.07) and adds white noise of ``servo_noise`` (rad) to the hip commands
+    at every IMU period once the gait runs (servo jitter): two runs of one config differ
+    in their motion, not only in their sensor noise.  Sensors:
     ``*_noise`` white noise (per sample), ``*_bias`` the standard deviation of the
     per-run bias, ``*_bias_walk`` its random walk per sqrt(s).
     """
@@ -107,6 +111,8 @@ class QuadrupedConfig:
     turn_ratio: float = 0.8
     ground: str | None = "cardboard"
     friction: float = 0.64
+    friction_sd: float = 0.03
+    servo_noise: float = 0.01
     static_s: float = 2.0
     duration: float = 30.0
     timestep: float = 0.001
@@ -131,7 +137,8 @@ class QuadrupedConfig:
                                   "leg_mass", "foot_radius", "hip_kp", "hip_torque",
                                   "knee_stiffness", "freq", "friction", "duration",
                                   "timestep", "imu_hz", "joint_hz", "contact_threshold")],
-            *[(f, *nonneg) for f in ("hip_kv", "knee_damping", "static_s", "gyro_noise",
+            *[(f, *nonneg) for f in ("hip_kv", "knee_damping", "static_s", "friction_sd",
+                                     "servo_noise", "gyro_noise",
                                      "gyro_bias", "gyro_bias_walk", "acc_noise", "acc_bias",
                                      "acc_bias_walk", "joint_noise", "pressure_noise")],
             ("amplitude", lambda v: 0 <= v < 1.5, "must be in [0, 1.5)"),
@@ -194,8 +201,10 @@ def stand_height(cfg: QuadrupedConfig) -> float:
     return max(z) + cfg.foot_radius
 
 
-def mjcf(cfg: QuadrupedConfig) -> str:
-    """The MJCF text of the robot on its ground."""
+def mjcf(cfg: QuadrupedConfig, friction: float | None = None) -> str:
+    """The MJCF text of the robot on its ground (``friction``: the floor's, default the
+    config's)."""
+    friction = cfg.friction if friction is None else float(friction)
     r = cfg.foot_radius
     seg = cfg.leg_mass / 2
     legs = []
@@ -228,7 +237,7 @@ def mjcf(cfg: QuadrupedConfig) -> str:
     return f"""<mujoco model="legfg_quadruped">
   <option timestep="{cfg.timestep}" integrator="implicitfast" gravity="0 0 {-G}"/>
   <worldbody>
-    <geom name="floor" type="plane" size="500 500 0.1" friction="{cfg.friction} 0.005 0.0001"/>
+    <geom name="floor" type="plane" size="500 500 0.1" friction="{friction} 0.005 0.0001"/>
     <body name="torso" pos="0 0 {z0}">
       <freejoint name="root"/>
       <geom type="box" size="{cfg.body_length / 2} {cfg.body_width / 2} {cfg.body_height / 2}"
@@ -283,8 +292,11 @@ def simulate(cfg: QuadrupedConfig, rng: np.random.Generator) -> Dataset:
     """Simulate one run and its sensor streams (see the module docstring)."""
     import mujoco
 
-    model = mujoco.MjModel.from_xml_string(mjcf(cfg))
+    friction = max(0.02, cfg.friction + cfg.friction_sd * rng.standard_normal())
+    model = mujoco.MjModel.from_xml_string(mjcf(cfg, friction))
     data = mujoco.MjData(model)
+    servo = rng.normal(0.0, cfg.servo_noise, (int(round((cfg.static_s + cfg.duration)
+                                                        * cfg.imu_hz)) + 1, 4))
     per_imu = int(round(1.0 / (cfg.imu_hz * cfg.timestep)))
     n_settle = int(round(SETTLE_S / cfg.timestep))
     n_samples = int(round((cfg.static_s + cfg.duration) * cfg.imu_hz)) + 1
@@ -305,7 +317,8 @@ def simulate(cfg: QuadrupedConfig, rng: np.random.Generator) -> Dataset:
     for i in range(n_samples):
         imu = np.zeros(6)
         if i:
-            data.ctrl[:] = hip_targets(cfg, data.time - t0 + cfg.timestep)
+            tc = data.time - t0 + cfg.timestep
+            data.ctrl[:] = hip_targets(cfg, tc) + (servo[i] if tc > cfg.static_s else 0.0)
             for _ in range(per_imu):
                 mujoco.mj_step(model, data)  # sensordata: at the state the step began from
                 imu[:3] += data.sensordata[adr["gyro"]:adr["gyro"] + 3]
@@ -332,7 +345,7 @@ def simulate(cfg: QuadrupedConfig, rng: np.random.Generator) -> Dataset:
         if data.xmat[torso][8] < 0.2:
             raise SimulationError(f"the robot tipped over at t = {data.time - t0:.3f} s")
     t = np.arange(n_samples) / cfg.imu_hz
-    return _sensors(cfg, t, out, rng)
+    return _sensors(cfg, t, out, rng, friction)
 
 
 def _walk(rng, n: int, sigma0: float, walk: float, dt: float) -> np.ndarray:
@@ -343,7 +356,7 @@ def _walk(rng, n: int, sigma0: float, walk: float, dt: float) -> np.ndarray:
     return b0 + np.cumsum(steps, axis=0)
 
 
-def _sensors(cfg: QuadrupedConfig, t: np.ndarray, sim: dict, rng) -> Dataset:
+def _sensors(cfg: QuadrupedConfig, t: np.ndarray, sim: dict, rng, friction: float) -> Dataset:
     n = t.size
     dt = 1.0 / cfg.imu_hz
     b_g = _walk(rng, n, cfg.gyro_bias, cfg.gyro_bias_walk, dt)
@@ -376,7 +389,7 @@ def _sensors(cfg: QuadrupedConfig, t: np.ndarray, sim: dict, rng) -> Dataset:
              "gyro_bias": b_g, "acc_bias": b_a}
     meta = {"problem": "quadruped", "config": asdict(cfg), "g": G, "duration": float(t[-1]),
             "imu_sample": "period-mean",  # a sample covers the period ending at its time
-            "ground": cfg.ground, "friction": cfg.friction, "feet": FEET,
+            "ground": cfg.ground, "friction": friction, "feet": FEET,
             "units": {"t": "s", "pos": "m", "vel": "m/s", "gyro": "rad/s", "acc": "m/s^2",
                       "joints": "rad", "pressure": "N"},
             "noise": {"gyro": cfg.gyro_noise, "acc": cfg.acc_noise,

@@ -13,6 +13,7 @@ SUITES = {
     "faults": "legfg.bench.faults:main",
     "slip-params": "legfg.bench.slip_params:main",
     "wheeled-slip": "legfg.bench.wheeled_slip:main",
+    "quadruped-odometry": "legfg.bench.quadruped_odometry:main",
 }
 # suites whose results live in a result store, and their report functions
 REPORTS = {
@@ -21,6 +22,7 @@ REPORTS = {
     "faults": "legfg.bench.faults:report_from_store",
     "slip-params": "legfg.bench.slip_params:report_from_store",
     "wheeled-slip": "legfg.bench.wheeled_slip:report_from_store",
+    "quadruped-odometry": "legfg.bench.quadruped_odometry:report_from_store",
 }
 
 

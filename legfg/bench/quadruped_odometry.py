@@ -1,0 +1,359 @@
+"""Suite ``quadruped-odometry``: seed 001's Tables II and III on the simulated quadruped.
+
+Training (once per seed and scenario, stored as an artifact): the legged odometers are
+fitted on runs of the training grounds (:data:`TRAIN_GROUNDS`: foil, cardboard,
+styrofoam) at the training frequencies (:data:`TRAIN_FREQS`; 1 Hz excluded),
+:data:`TRAIN_RUNS_PER_CELL` runs per ground and frequency, each modality
+(:data:`MODALITIES`) on the same runs.
+
+Test: ``--runs`` runs per ground on all five grounds of seed 001 at 1 Hz (the right-turning
+bounding gait, ``gait="turn"``; linoleum and rubber unseen), each estimator on the same
+run:
+
+- ``ins``: the strapdown INS alone (after static alignment);
+- ``ekf-frequency``, ``ekf-hips``, ``ekf-knees``, ``ekf-pressure``, ``ekf-multimodal``:
+  seed 001's INS-LO EKF with the odometer of that modality (stride-length aiding and the
+  non-holonomic constraints);
+- ``fls-stride-online`` / ``fls-stride-smoothed``: legfg's stride-increment smoother with
+  the multimodal odometer, the estimate at each gait-period end when it arrives and at the
+  end of the lag;
+- ``gtsam-invariant-ekf``, ``gtsam-fixed-lag``: GTSAM's ``LeggedInvariantEKF`` and
+  ``LeggedFixedLagSmoother`` fed the same IMU and contact packets (foot positions from the
+  noisy joint angles, contact from the noisy pressure), with the IMU's datasheet noise.
+
+Scored at every gait-period end: the mean absolute horizontal position error (seed 001's
+MAE; its overhead camera tracked the plane) in m and in % of the trajectory's length, and
+evo's APE and RPE (per gait period) of the horizontal position; the mean time per frame
+(every estimator sees the same frames).
+Outputs in ``--out``: ``summary.json`` (rows with ground, estimator, mae_m,
+mae_pct_distance, ape_rmse_m, rpe_rmse_m, us_per_frame, ratio to gtsam-fixed-lag),
+``runs.parquet``, ``quadruped-odometry.md``, ``trajectories.png`` (seed 001's Fig. 4) and
+``stride_lengths.png`` (Fig. 5).  ``--scenario FIELD=VALUE`` sets fields of
+:class:`legfg.problems.quadruped.QuadrupedConfig` (test and training runs).
+"""
+
+from __future__ import annotations
+
+import json
+import pickle
+import sys
+import time
+from dataclasses import asdict, replace
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+import legfg
+
+GROUNDS = ("foil", "cardboard", "styrofoam", "linoleum", "rubber")
+TRAIN_GROUNDS = ("foil", "cardboard", "styrofoam")
+TRAIN_FREQS = (0.5, 0.75, 1.25, 1.5)
+TEST_FREQ = 1.0
+TRAIN_DURATION = 40.0
+TRAIN_RUNS_PER_CELL = 2  # runs per training ground and frequency
+MODALITIES = ("frequency", "hips", "knees", "pressure", "multimodal")
+ESTIMATORS = ("ins", *(f"ekf-{m}" for m in MODALITIES), "fls-stride", "gtsam-invariant-ekf",
+              "gtsam-fixed-lag")
+ANCHOR = "gtsam-fixed-lag"
+#: seed 001's Table II, MAE in % of trajectory length with the multimodal odometer
+PAPER_PCT = {"foil": 1.0, "cardboard": 1.5, "styrofoam": 1.2, "linoleum": 1.2, "rubber": 1.4}
+
+
+def base_config(over: dict):
+    from legfg.problems.quadruped import QuadrupedConfig
+
+    return QuadrupedConfig(**{"gait": "turn", "freq": TEST_FREQ, **over})
+
+
+def training_runs(seed: int, over: dict) -> list:
+    from legfg.problems.quadruped import load
+
+    base = replace(base_config(over), duration=TRAIN_DURATION)
+    cells = [(g, f) for g in TRAIN_GROUNDS for f in TRAIN_FREQS
+             for _ in range(TRAIN_RUNS_PER_CELL)]
+    return [load(replace(base, ground=g, freq=f), seed + 1000, i)
+            for i, (g, f) in enumerate(cells)]
+
+
+def train_odometers(seed: int, over: dict) -> tuple[dict, dict]:
+    from legfg.filters.legged_odometer import LeggedOdometer
+
+    runs = training_runs(seed, over)
+    odos, info = {}, {}
+    for m in MODALITIES:
+        odos[m] = LeggedOdometer(m).fit(runs)
+        info[m] = {"validation_rmse_m": float(odos[m].validation_rmse_),
+                   "strides": int(odos[m].n_strides_)}
+    return odos, info
+
+
+def _stored_odometers(store, seed: int, over: dict):
+    from legfg.bench.store import _atomic_write
+
+    key = store.key({"task": "quadruped-odometers", "seed": seed, "scenario": over,
+                     "grounds": TRAIN_GROUNDS, "freqs": TRAIN_FREQS,
+                     "runs_per_cell": TRAIN_RUNS_PER_CELL, "duration": TRAIN_DURATION})
+    path = store.dir / "artifacts" / f"odometers-{key}.pkl"
+    if path.exists():
+        return pickle.loads(path.read_bytes())
+    t0 = time.perf_counter()
+    odos, info = train_odometers(seed, over)
+    info = {"modalities": info, "train_s": time.perf_counter() - t0}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    _atomic_write(path, lambda p: p.write_bytes(pickle.dumps((odos, info))))
+    return odos, info
+
+
+def make_estimator(name: str, ds, odos: dict):
+    from legfg.filters.ins import InsConfig, InsEkf
+    from legfg.filters.legged_odometer import StrideOdometer
+
+    cfg = InsConfig.from_dataset(ds)
+    if name == "ins":
+        return InsEkf(cfg, nhc=False)
+    if name.startswith("ekf-"):
+        return InsEkf(cfg, odometer=StrideOdometer(odos[name[4:]]))
+    if name == "fls-stride":
+        from legfg.smoothers.quadruped import StrideSmoother
+
+        lag = max(3.0, 2.5 / ds.meta["config"]["freq"])  # more than two gait periods
+        return StrideSmoother(cfg, odometer=StrideOdometer(odos["multimodal"]), lag=lag)
+    if name.startswith("gtsam-"):
+        from legfg.filters.gtsam_legged import GtsamLeggedEstimator, make_params
+
+        c = ds.meta["config"]
+        params = make_params(gyro_sigma=c["gyro_noise"] / np.sqrt(c["imu_hz"]),
+                             acc_sigma=c["acc_noise"] / np.sqrt(c["imu_hz"]))
+        return GtsamLeggedEstimator(name[6:], params=params, hold="current", lag=1.0)
+    raise KeyError(name)
+
+
+def evaluate_run(ground: str, i: int, cfg, seed: int, odos: dict,
+                 estimators=ESTIMATORS) -> list[dict]:
+    from legfg.filters.ins import initial_estimate
+    from legfg.metrics.trajectory import ape_rpe
+    from legfg.problems.quadruped import load
+
+    ds = load(cfg, seed, i)
+    tr = ds.truth
+    si = tr["stride_index"]
+    length = float(np.sum(np.linalg.norm(np.diff(tr["pos"][si, :2], axis=0), axis=1)))
+    rows = []
+    for name in estimators:
+        est = make_estimator(name, ds, odos)
+        t0 = time.perf_counter()
+        res = legfg.run(est, ds, initial_estimate(ds))
+        wall = time.perf_counter() - t0
+        outs = [(name if name != "fls-stride" else "fls-stride-online",
+                 dict(zip(res.frame_index.tolist(), res.estimates)))]
+        if name == "fls-stride":
+            outs.append(("fls-stride-smoothed", est.finish()))
+        for label, at in outs:
+            ends = [int(k) for k in si[1:] if int(k) in at]
+            p = np.array([at[k].mean[:3] for k in ends])
+            q = np.array([at[k].mean[6:10] for k in ends])
+            err = np.linalg.norm(p[:, :2] - tr["pos"][ends, :2], axis=1)
+            m = ape_rpe(tr["t"][ends], p, q, tr["pos"][ends], tr["quat"][ends], planar=True)
+            row = {"ground": ground, "run": i, "estimator": label, "length_m": length,
+                   "periods": len(ends), "mae_m": float(err.mean()),
+                   "final_err_m": float(err[-1]), **m,
+                   "us_per_frame": (float("nan") if label.endswith("-smoothed")
+                                    else 1e6 * wall / len(ds.frames)),
+                   "stats": json.dumps({k: v for k, v in res.stats.items()
+                                        if isinstance(v, (int, float, type(None)))})}
+            if i == 0:  # figures: the trajectory and the odometer's stride lengths
+                row["xy"] = p[:, :2].round(4).tolist()
+                row["xy_true"] = tr["pos"][ends, :2].round(4).tolist()
+            rows.append(row)
+    if i == 0:
+        from legfg.filters.legged_odometer import stride_table
+
+        X, y, _ = stride_table([ds], "multimodal")
+        rows.append({"ground": ground, "run": i, "estimator": "odometer-strides",
+                     "stride_pred": odos["multimodal"].predict(X).round(5).tolist(),
+                     "stride_true": np.asarray(y).round(5).tolist()})
+    return rows
+
+
+def _task(items, seed, odo_blob, estimators):
+    odos = pickle.loads(odo_blob)
+    t0 = time.perf_counter()
+    rows = [r for ground, i, cfg in items
+            for r in evaluate_run(ground, i, cfg, seed, odos, estimators)]
+    return rows, {"core_s": time.perf_counter() - t0}
+
+
+def summarize(df: pd.DataFrame) -> list[dict]:
+    df = df[df.estimator != "odometer-strides"]
+    out = []
+    anchor = {g: float(d.us_per_frame.mean()) for g, d in df[df.estimator == ANCHOR]
+              .groupby("ground")}
+    for (ground, est), g in df.groupby(["ground", "estimator"], sort=False):
+        us = float(g.us_per_frame.mean())
+        out.append({"ground": ground, "estimator": est, "runs": int(len(g)),
+                    "periods": int(g.periods.sum()),
+                    "mae_m": float(np.average(g.mae_m, weights=g.periods)),
+                    "mae_pct_distance": float(100 * np.mean(g.mae_m / g.length_m)),
+                    "final_err_m": float(g.final_err_m.mean()),
+                    "ape_rmse_m": float(g.ape_rmse_m.mean()),
+                    "rpe_rmse_m": float(g.rpe_rmse_m.mean()),
+                    "length_m": float(g.length_m.mean()),
+                    "us_per_frame": None if not np.isfinite(us) else us,
+                    "time_ratio_to_gtsam_fixed_lag": (us / anchor[ground]
+                                                      if np.isfinite(us) and ground in anchor
+                                                      else None),
+                    "paper_pct": PAPER_PCT.get(ground) if est == "ekf-multimodal" else None})
+    return out
+
+
+def _fmt(v, spec):
+    return "n/a" if v is None or not np.isfinite(v) else format(v, spec)
+
+
+def markdown(summary: list[dict], info: dict) -> str:
+    md = ["# quadruped-odometry: seed 001's Tables II and III on the simulated quadruped", "",
+          f"Command: `{info['command']}`  ",
+          f"Wall time: {info['wall_s']:.1f} s on {info['workers']} worker(s), odometer "
+          f"training {info['train_s']:.1f} s ({len(TRAIN_GROUNDS)} grounds x "
+          f"{len(TRAIN_FREQS)} frequencies x {TRAIN_RUNS_PER_CELL} runs, "
+          f"{TRAIN_DURATION:.0f} s each); {info['runs']} "
+          f"test run(s) per ground at {TEST_FREQ:g} Hz, scenario {info['scenario']}.", "",
+          "Odometer validation RMSE per stride (grouped by run): " + ", ".join(
+              f"{m} {v['validation_rmse_m'] * 100:.2f} cm" for m, v in
+              info["odometers"].items()) + ".", "",
+          "Horizontal position error at every gait-period end: MAE (m and % of the "
+          "trajectory's length; seed 001's Table II value for the multimodal EKF in "
+          "brackets), evo APE and RPE per period; time per frame (mean; ratio to "
+          f"{ANCHOR} on the same runs).  Linoleum and rubber were not seen in training.", "",
+          "| ground | estimator | MAE [m] | MAE [% dist] (seed) | APE RMSE [m] "
+          "| RPE RMSE [m] | final [m] | us/frame | x gtsam-fixed-lag |",
+          "|---|---|---|---|---|---|---|---|---|"]
+    for r in summary:
+        paper = f" ({r['paper_pct']:.1f})" if r["paper_pct"] is not None else ""
+        md.append(f"| {r['ground']} | {r['estimator']} | {r['mae_m']:.3f} "
+                  f"| {r['mae_pct_distance']:.2f}{paper} | {r['ape_rmse_m']:.3f} "
+                  f"| {r['rpe_rmse_m']:.4f} | {r['final_err_m']:.3f} "
+                  f"| {_fmt(r['us_per_frame'], '.0f')} "
+                  f"| {_fmt(r['time_ratio_to_gtsam_fixed_lag'], '.2f')} |")
+    return "\n".join(md)
+
+
+def _xy(v) -> np.ndarray:
+    """A stored list of points (a list, or an array of arrays after Parquet) as (n, 2)."""
+    return np.array([np.asarray(p, dtype=float) for p in v]).reshape(-1, 2)
+
+
+def plot(out: Path, df: pd.DataFrame) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    g = df[(df.run == 0) & (df.estimator != "odometer-strides")]
+    if "xy" not in df or g.empty:
+        return
+    grounds = [x for x in GROUNDS if x in set(g.ground)]
+    fig, axes = plt.subplots(1, len(grounds), figsize=(3.4 * len(grounds), 3.4))
+    axes = np.atleast_1d(axes)
+    for ax, ground in zip(axes, grounds):
+        h = g[g.ground == ground]
+        ref = _xy(h.iloc[0].xy_true)
+        ax.plot(ref[:, 0], ref[:, 1], "k-", lw=2, label="reference")
+        for _, r in h.iterrows():
+            if r.estimator in ("ins",):
+                continue
+            xy = _xy(r.xy)
+            ax.plot(xy[:, 0], xy[:, 1], lw=0.9, label=r.estimator)
+        ax.set_title(ground)
+        ax.set_aspect("equal", "datalim")
+        ax.set_xlabel("x [m]")
+    axes[0].set_ylabel("y [m]")
+    axes[-1].legend(fontsize=6, loc="best")
+    fig.tight_layout()
+    fig.savefig(out / "trajectories.png", dpi=110)
+    plt.close(fig)
+    s = df[(df.run == 0) & (df.estimator == "odometer-strides")]
+    if s.empty:
+        return
+    fig, axes = plt.subplots(len(s), 1, figsize=(8, 1.6 * len(s)), sharex=True)
+    for ax, (_, r) in zip(np.atleast_1d(axes), s.iterrows()):
+        ax.plot(100 * np.asarray(r.stride_true), "k.-", label="reference")
+        ax.plot(100 * np.asarray(r.stride_pred), "r.-", label="odometer (multimodal)")
+        ax.set_ylabel(f"{r.ground}\n[cm]")
+    np.atleast_1d(axes)[0].legend(fontsize=7)
+    np.atleast_1d(axes)[-1].set_xlabel("gait period")
+    fig.suptitle("stride length per gait period, run 0")
+    fig.tight_layout()
+    fig.savefig(out / "stride_lengths.png", dpi=110)
+    plt.close(fig)
+
+
+def write_report(out: Path, df: pd.DataFrame, info: dict, plots: bool = True) -> str:
+    out.mkdir(parents=True, exist_ok=True)
+    drop = [c for c in ("xy", "xy_true", "stride_pred", "stride_true") if c in df]
+    df[df.estimator != "odometer-strides"].drop(columns=drop).to_parquet(
+        out / "runs.parquet", index=False)
+    summary = summarize(df)
+    (out / "summary.json").write_text(json.dumps({"rows": summary, "info": {
+        k: v for k, v in info.items() if k != "keys"}}, indent=2, default=str))
+    text = markdown(summary, info)
+    (out / "quadruped-odometry.md").write_text(text + "\n")
+    if plots:
+        plot(out, df)
+    return text
+
+
+def main(args) -> int:
+    from functools import partial
+
+    from legfg.bench.slip_table1 import parse_overrides
+    from legfg.bench.store import ResultStore
+    from legfg.bench.sweep import run_suite_tasks
+    from legfg.problems.quadruped import QuadrupedConfig
+
+    runs, seed = args.runs, args.seed
+    over = parse_overrides(args.scenario, QuadrupedConfig)
+    estimators = ESTIMATORS
+    if getattr(args, "estimators", None) not in (None, "ekf"):
+        estimators = tuple(args.estimators.split(","))
+        unknown = set(estimators) - set(ESTIMATORS)
+        if unknown:
+            from legfg.errors import InvalidParameterError
+
+            raise InvalidParameterError(f"unknown {sorted(unknown)}; known: {ESTIMATORS}",
+                                        field="estimators")
+    out = Path(args.out or "bench-out/quadruped-odometry")
+    store = ResultStore(out, "quadruped-odometry")
+    t0 = time.perf_counter()
+    odos, odo_info = _stored_odometers(store, seed, over)
+    blob = pickle.dumps(odos)
+    base = base_config(over)
+    tasks, payloads = [], []
+    for ground in GROUNDS:
+        cfg = replace(base, ground=ground)
+        for i in range(runs):
+            tasks.append([(ground, i, cfg)])
+            payloads.append({"task": "quadruped-odometry", "seed": seed, "ground": ground,
+                             "run": i, "config": asdict(cfg), "estimators": list(estimators),
+                             "odometers": odo_info["modalities"]})
+    keys, stats, workers = run_suite_tasks(
+        args, store, partial(_task, seed=seed, odo_blob=blob, estimators=estimators),
+        tasks, payloads, "quadruped-odometry")
+    info = {"suite": "quadruped-odometry", "keys": keys, "runs": runs, "seed": seed,
+            "scenario": over, "wall_s": time.perf_counter() - t0, "workers": workers,
+            "train_s": odo_info["train_s"], "odometers": odo_info["modalities"],
+            "tasks_computed": stats.computed, "tasks_reused": stats.reused,
+            "command": args.command or f"legfg bench quadruped-odometry --runs {runs} "
+                                       f"--seed {seed}"}
+    store.record_run(info)
+    print(write_report(out, store.frame(keys), info))
+    print(f"\nwrote {out}/summary.json, runs.parquet, quadruped-odometry.md "
+          f"({stats.computed} task(s) computed, {stats.reused} reused)", file=sys.stderr)
+    return 0
+
+
+def report_from_store(store, tables: bool = True, plots: bool = True) -> int:
+    from legfg.bench.sweep import report_tables_and_plots
+
+    return report_tables_and_plots(store, write_report, plot, tables, plots)

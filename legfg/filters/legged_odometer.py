@@ -1,0 +1,406 @@
+"""Seed 001's data-driven "legged odometer" (Reinstein & Hoffmann): stride length from
+proprioception, one regression per gait period.
+
+Per gait period (the joint samples from one ``"stride"`` boundary frame inclusive to the
+next exclusive, see :mod:`legfg.problems.quadruped`), :func:`period_features` computes, per
+channel (4 hips, 4 knees, 4 foot pressures; :data:`MODALITIES` picks subsets):
+
+1. base features: amplitude (max - min), mean, variance (population) and integral
+   (trapezoid with the sample period ``dt``): 12 channels x 4 = 48, seed 001's set;
+2. their squares and cubes (48 + 48);
+3. cross-channel combinations of the amplitudes and of the means (not of the variances or
+   integrals, to keep the count manageable): for every channel pair ``i < j`` the sum, the
+   ratio ``a_i a_j / (a_j^2 + eps^2)`` (a safe ``a_i / a_j``) and the product
+   (66 pairs x 3 x 2 = 396 for the 12 channels);
+4. the commanded motor frequency ``f``, ``f^2``, ``f^3`` (in every modality: the
+   controller knows its command; ``"frequency"`` is these alone, seed 001's control).
+
+Multimodal: 543 features; one sensor modality (4 channels): 87; frequency: 3.
+
+:class:`LeggedOdometer` fits a scikit-learn pipeline on the periods of training runs
+(:func:`stride_table`): :class:`~sklearn.preprocessing.StandardScaler` ->
+:class:`~sklearn.feature_selection.SelectKBest` (univariate ``f_regression``; 200 features
+by default, as many as seed 001 kept) ->
+:class:`~sklearn.linear_model.RidgeCV`.  Seed 001 selected its ~200 of thousands of
+features by forward/backward stepwise regression on hours of data; here the univariate
+screen (milliseconds, deterministic) is followed by a ridge penalty chosen by efficient
+leave-one-out, which tames the screen's correlated, redundant picks.  On 30 simulated runs
+(5 grounds x 6 frequencies) this predicted held-out runs as well as or better than a
+forward search (:class:`~sklearn.feature_selection.SequentialFeatureSelector` from a
+pre-screened pool) or a LassoCV selection, at 1/100 of their time.  Fits run with
+single-threaded BLAS: these matrices are small, and threaded OpenBLAS on a busy 2-core
+machine was 100x slower.
+``validation_rmse_`` is the out-of-fold RMSE of a cross-validation grouped by run (no run
+in both the fitting and the checking folds): the stride factor's noise sigma downstream.
+
+:class:`StrideOdometer` runs a fitted odometer online, frame by frame.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+from threadpoolctl import threadpool_limits
+
+from legfg.errors import InvalidDataError, InvalidParameterError
+from legfg.types import Dataset, Frame
+from legfg.validation import FRAME_KINDS
+
+FEET = ("FL", "FR", "HL", "HR")
+#: The 12 channels, in the order of ``[joints (8), pressure (4)]``.
+CHANNELS = (*(f"hip_{f}" for f in FEET), *(f"knee_{f}" for f in FEET),
+            *(f"p_{f}" for f in FEET))
+#: Modality -> indices into :data:`CHANNELS` ("frequency": none, the motor command alone).
+MODALITIES: Mapping[str, tuple[int, ...]] = {
+    "multimodal": tuple(range(12)),
+    "hips": (0, 1, 2, 3),
+    "knees": (4, 5, 6, 7),
+    "pressure": (8, 9, 10, 11),
+    "frequency": (),
+}
+BASE_TYPES = ("amp", "mean", "var", "int")
+#: Base feature types combined across channel pairs.
+CROSS_TYPES = ("amp", "mean")
+#: Softening of the ratios' denominator (rad or N).
+RATIO_EPS = 1e-3
+#: RidgeCV's penalty grid (on standardised features).
+DEFAULT_ALPHAS = tuple(np.logspace(-4, 3, 15))
+
+_STRIDE = FRAME_KINDS.index("stride")
+_N_JOINTS, _N_PRESSURE = 8, 4
+
+
+def _check_modality(modality: str) -> tuple[int, ...]:
+    if modality not in MODALITIES:
+        raise InvalidParameterError(f"must be one of {tuple(MODALITIES)}, got {modality!r}",
+                                    field="modality")
+    return MODALITIES[modality]
+
+
+def feature_names(modality: str = "multimodal") -> list[str]:
+    """Names of :func:`period_features`' vector, in its order."""
+    chans = [CHANNELS[c] for c in _check_modality(modality)]
+    names = [f"{t}({c})" for t in BASE_TYPES for c in chans]
+    names += [f"{n}^2" for n in names] + [f"{n}^3" for n in names]
+    for t in CROSS_TYPES:
+        for i in range(len(chans)):
+            for j in range(i + 1, len(chans)):
+                a, b = f"{t}({chans[i]})", f"{t}({chans[j]})"
+                names += [f"{a}+{b}", f"{a}/{b}", f"{a}*{b}"]
+    return names + ["freq", "freq^2", "freq^3"]
+
+
+def period_features(joints: np.ndarray, pressure: np.ndarray, dt: float, freq: float,
+                    modality: str = "multimodal") -> tuple[np.ndarray, list[str]]:
+    """The feature vector of one gait period and its names (see the module docstring).
+
+    Parameters
+    ----------
+    joints : (N, 8) joint angles of the period's samples, hips then knees (feet FL FR HL HR).
+    pressure : (N, 4) foot pressures at the same samples.
+    dt : the joint sample period (s), for the integrals.
+    freq : the commanded motor frequency (Hz) of the period.
+    modality : one of :data:`MODALITIES`.
+    """
+    chans = _check_modality(modality)
+    J = np.asarray(joints, dtype=float)
+    P = np.asarray(pressure, dtype=float)
+    if J.ndim != 2 or J.shape[1] != _N_JOINTS or J.shape[0] < 1:
+        raise InvalidDataError(f"expected (N >= 1, 8) joint samples, got {J.shape}",
+                               field="joints")
+    if P.shape != (J.shape[0], _N_PRESSURE):
+        raise InvalidDataError(f"expected ({J.shape[0]}, 4) pressures, got {P.shape}",
+                               field="pressure")
+    if not (np.isfinite(dt) and dt > 0):
+        raise InvalidParameterError(f"must be > 0, got {dt!r}", field="dt")
+    if not np.isfinite(freq):
+        raise InvalidDataError(f"non-finite motor frequency {freq!r}", field="freq")
+    f = float(freq)
+    out = []
+    if chans:
+        x = np.hstack([J, P])[:, list(chans)]
+        base = np.stack([np.ptp(x, axis=0), x.mean(axis=0), x.var(axis=0),
+                         np.trapezoid(x, dx=float(dt), axis=0)])  # (4 types, C)
+        flat = base.ravel()
+        out += [flat, flat ** 2, flat ** 3]
+        iu, ju = np.triu_indices(len(chans), k=1)
+        for t in CROSS_TYPES:
+            v = base[BASE_TYPES.index(t)]
+            a, b = v[iu], v[ju]
+            ratio = a * b / (b * b + RATIO_EPS ** 2)
+            out.append(np.stack([a + b, ratio, a * b], axis=1).ravel())
+    out.append(np.array([f, f * f, f ** 3]))
+    return np.concatenate(out), feature_names(modality)
+
+
+# ------------------------------------------------------------------------------------------
+# Training table
+# ------------------------------------------------------------------------------------------
+def _sample_mask(ds: Dataset) -> np.ndarray:
+    ft = ds.frames
+    for name in ("joints", "pressure"):
+        if name not in ft.channels:
+            raise InvalidDataError("a legged odometer needs joint and pressure channels",
+                                   field=name)
+    return ft.present["joints"] & ft.present["pressure"]
+
+
+def joint_dt(ds: Dataset) -> float:
+    """The joint sample period of ``ds``: ``1 / joint_hz`` of its config where the problem
+    gives one, else the median spacing of the samples carrying joints and pressures."""
+    cfg = ds.meta.get("config")
+    hz = cfg.get("joint_hz") if isinstance(cfg, Mapping) else getattr(cfg, "joint_hz", None)
+    if hz is not None:
+        return 1.0 / float(hz)
+    t = ds.frames.t[_sample_mask(ds)]
+    if t.size < 2:
+        raise InvalidDataError("fewer than two joint samples: no sample period",
+                               field="joints")
+    return float(np.median(np.diff(t)))
+
+
+def _boundary_xy(ds: Dataset, idx: np.ndarray) -> np.ndarray:
+    """Truth horizontal positions at the frames ``idx`` (interpolated at their times when
+    the truth has its own time grid, e.g. after a fault changed the frames)."""
+    if "pos" not in ds.truth:
+        raise InvalidDataError("a training run needs the truth's positions", field="pos")
+    pos = np.asarray(ds.truth["pos"], dtype=float)
+    tt = ds.truth.get("t")
+    if tt is None:
+        if pos.shape[0] != len(ds.frames):
+            raise InvalidDataError("truth positions without times must be given at every "
+                                   "frame", field="pos")
+        return pos[idx, :2]
+    tt = np.asarray(tt, dtype=float)
+    t = ds.frames.t[idx]
+    return np.stack([np.interp(t, tt, pos[:, 0]), np.interp(t, tt, pos[:, 1])], axis=1)
+
+
+def stride_table(datasets: Sequence[Dataset], modality: str = "multimodal", *,
+                 counts: dict | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(X, y, groups)`` over every complete gait period of every dataset.
+
+    A period runs from one ``"stride"`` frame to the next (the partial ones before the
+    first and after the last boundary are left out); ``X`` holds its features
+    (:func:`period_features`, samples = frames carrying both joints and pressures, ``freq``
+    from the opening boundary), ``y`` its stride length (the truth's horizontal distance
+    between the two boundaries, m) and ``groups`` the index of its dataset.  Periods
+    without joint samples and periods with non-finite values are skipped; ``counts`` (a
+    dict, if given) receives ``periods`` (kept), ``no_joint_samples`` and ``non_finite``.
+    """
+    _check_modality(modality)
+    n_feat = len(feature_names(modality))
+    rows, ys, groups = [], [], []
+    c = {"periods": 0, "no_joint_samples": 0, "non_finite": 0}
+    for g, ds in enumerate(datasets):
+        ft = ds.frames
+        mask = _sample_mask(ds)
+        bounds = np.nonzero(ft.kind_code == _STRIDE)[0]
+        if bounds.size < 2:
+            continue
+        dt = joint_dt(ds)
+        samples = np.nonzero(mask)[0]
+        xy = _boundary_xy(ds, bounds)
+        has_f = "freq" in ft.channels
+        for p, (k0, k1) in enumerate(zip(bounds[:-1], bounds[1:])):
+            r = samples[(samples >= k0) & (samples < k1)]
+            if r.size == 0:
+                c["no_joint_samples"] += 1
+                continue
+            J, P = ft.channels["joints"][r], ft.channels["pressure"][r]
+            f = float(ft.channels["freq"][k0]) if has_f and ft.present["freq"][k0] else np.nan
+            y = float(np.hypot(*(xy[p + 1] - xy[p])))
+            if not (np.isfinite(J).all() and np.isfinite(P).all() and np.isfinite(f)
+                    and np.isfinite(y)):
+                c["non_finite"] += 1
+                continue
+            rows.append(period_features(J, P, dt, f, modality)[0])
+            c["periods"] += 1
+            ys.append(y)
+            groups.append(g)
+    if counts is not None:
+        counts.update(c)
+    X = np.array(rows).reshape(len(rows), n_feat)
+    return X, np.array(ys, dtype=float), np.array(groups, dtype=int)
+
+
+# ------------------------------------------------------------------------------------------
+# The odometer
+# ------------------------------------------------------------------------------------------
+class LeggedOdometer:
+    """Seed 001's legged odometer: stride length from one gait period's features.
+
+    Parameters
+    ----------
+    modality : one of :data:`MODALITIES`.
+    n_features : how many features :class:`~sklearn.feature_selection.SelectKBest` keeps
+        (at most all of the modality's).
+    alphas : RidgeCV's penalty grid.
+    n_splits : folds of the grouped cross-validation (at most the number of runs).
+    min_strides : the fewest training periods :meth:`fit` accepts.
+
+    After :meth:`fit`: ``pipeline_``, ``feature_names_``, ``selected_features_``,
+    ``validation_rmse_`` (m per stride, out-of-fold, folds grouped by run),
+    ``mean_stride_``, ``n_strides_``, ``n_runs_``, ``dt_`` (the training runs' joint sample
+    period) and ``counts_`` (:func:`stride_table`'s kept and skipped periods).
+    """
+
+    def __init__(self, modality: str = "multimodal", n_features: int = 200,
+                 alphas: Sequence[float] = DEFAULT_ALPHAS, n_splits: int = 5,
+                 min_strides: int = 10):
+        _check_modality(modality)
+        for name, v, lo in (("n_features", n_features, 1), ("n_splits", n_splits, 2),
+                            ("min_strides", min_strides, 2)):
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
+                raise InvalidParameterError(f"must be an integer >= {lo}, got {v!r}",
+                                            field=name)
+        a = np.asarray(alphas, dtype=float)
+        if a.ndim != 1 or a.size == 0 or not (np.isfinite(a).all() and (a > 0).all()):
+            raise InvalidParameterError("must be a non-empty sequence of positive numbers",
+                                        field="alphas")
+        self.modality, self.n_features = modality, int(n_features)
+        self.alphas, self.n_splits, self.min_strides = a, int(n_splits), int(min_strides)
+
+    def _pipeline(self, n_cols: int):
+        from sklearn.feature_selection import SelectKBest, f_regression
+        from sklearn.linear_model import RidgeCV
+        from sklearn.pipeline import Pipeline
+        from sklearn.preprocessing import StandardScaler
+
+        return Pipeline([("scale", StandardScaler()),
+                         ("select", SelectKBest(f_regression, k=min(self.n_features, n_cols))),
+                         ("regress", RidgeCV(alphas=self.alphas))])
+
+    def fit(self, datasets: Sequence[Dataset]) -> LeggedOdometer:
+        """Fit on every complete gait period of the training runs (their truth gives the
+        stride lengths); returns ``self``."""
+        datasets = list(datasets)
+        counts: dict = {}
+        X, y, groups = stride_table(datasets, self.modality, counts=counts)
+        dts = {round(joint_dt(datasets[g]), 12) for g in np.unique(groups)}
+        if len(dts) > 1:
+            raise InvalidDataError(f"the training runs' joint sample periods differ: "
+                                   f"{sorted(dts)}", field="joints")
+        self.fit_table(X, y, groups)
+        self.dt_ = dts.pop()
+        self.counts_ = counts
+        return self
+
+    def fit_table(self, X: np.ndarray, y: np.ndarray, groups: np.ndarray) -> LeggedOdometer:
+        """Fit on a :func:`stride_table` (rows of this odometer's modality); returns
+        ``self``.  ``dt_`` is not set (:meth:`fit` sets it)."""
+        from sklearn.model_selection import GroupKFold, cross_val_predict
+
+        names = feature_names(self.modality)
+        X = np.asarray(X, dtype=float)
+        y = np.asarray(y, dtype=float).reshape(-1)
+        groups = np.asarray(groups).reshape(-1)
+        if X.ndim != 2 or X.shape[1] != len(names):
+            raise InvalidDataError(f"expected ({len(names)})-column rows of modality "
+                                   f"{self.modality!r}, got {X.shape}", field="X")
+        if not (X.shape[0] == y.size == groups.size):
+            raise InvalidDataError(f"{X.shape[0]} rows, {y.size} targets, {groups.size} "
+                                   "groups", field="y")
+        if y.size < self.min_strides:
+            raise InvalidDataError(f"{y.size} gait periods; the odometer needs at least "
+                                   f"{self.min_strides}", field="y")
+        if not (np.isfinite(X).all() and np.isfinite(y).all()):
+            raise InvalidDataError("non-finite features or stride lengths", field="X")
+        n_groups = np.unique(groups).size
+        if n_groups < 2:
+            raise InvalidDataError("the grouped cross-validation needs at least two runs",
+                                   field="groups")
+        cv = GroupKFold(n_splits=min(self.n_splits, n_groups))
+        with threadpool_limits(1, user_api="blas"):
+            y_cv = cross_val_predict(self._pipeline(X.shape[1]), X, y, groups=groups, cv=cv)
+            self.pipeline_ = self._pipeline(X.shape[1]).fit(X, y)
+        support = self.pipeline_.named_steps["select"].get_support()
+        self.feature_names_ = names
+        self.selected_features_ = [n for n, s in zip(names, support) if s]
+        self.validation_predictions_ = y_cv
+        self.validation_rmse_ = float(np.sqrt(np.mean((y_cv - y) ** 2)))
+        self.mean_stride_ = float(y.mean())
+        self.n_strides_, self.n_runs_ = int(y.size), int(n_groups)
+        return self
+
+    def _check_fitted(self) -> None:
+        if not hasattr(self, "pipeline_"):
+            raise InvalidParameterError("the odometer is not fitted (call fit first)",
+                                        field="odometer")
+
+    def predict(self, X: np.ndarray) -> np.ndarray:
+        """Stride lengths (m) of the periods whose features are the rows of ``X``."""
+        self._check_fitted()
+        X = np.asarray(X, dtype=float)
+        n = len(self.feature_names_)
+        if X.ndim != 2 or X.shape[1] != n:
+            raise InvalidDataError(f"expected (N, {n}) features, got {X.shape}", field="X")
+        if not np.isfinite(X).all():
+            raise InvalidDataError("non-finite features", field="X")
+        with threadpool_limits(1, user_api="blas"):
+            return self.pipeline_.predict(X)
+
+
+class StrideOdometer:
+    """A fitted :class:`LeggedOdometer` online: :meth:`step` buffers the joint and pressure
+    samples of the current gait period and, at each ``"stride"`` frame, returns the
+    predicted length (m) of the period just ended (None at the first boundary, at every
+    other frame, and for a period without joint samples, counted in ``stats``).
+
+    ``dt``: the joint sample period for the integrals (default: the training runs').
+    ``sigma`` is the odometer's ``validation_rmse_``, the prediction's noise sigma.
+    """
+
+    def __init__(self, odometer: LeggedOdometer, dt: float | None = None):
+        odometer._check_fitted()
+        dt = getattr(odometer, "dt_", None) if dt is None else dt
+        if dt is None or not (np.isfinite(dt) and dt > 0):
+            raise InvalidParameterError(f"must be > 0, got {dt!r} (an odometer fitted by "
+                                        "fit_table needs dt)", field="dt")
+        self.odometer, self.dt = odometer, float(dt)
+        self.sigma = odometer.validation_rmse_
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the current period (the next boundary opens the first one)."""
+        self._joints: list[np.ndarray] = []
+        self._pressure: list[np.ndarray] = []
+        self._freq: float | None = None
+        self.stats = {"frames": 0, "strides": 0, "empty_periods": 0}
+
+    def step(self, frame: Frame) -> float | None:
+        d = frame.data
+        reading = {}
+        for name, size in (("joints", _N_JOINTS), ("pressure", _N_PRESSURE)):
+            if name in d:
+                v = np.asarray(d[name], dtype=float)
+                if v.shape != (size,):
+                    raise InvalidDataError(f"expected shape ({size},), got {v.shape}",
+                                           index=frame.index, field=name)
+                if not np.isfinite(v).all():
+                    raise InvalidDataError("non-finite value", index=frame.index, field=name)
+                reading[name] = v
+        stride = frame.kind == "stride"
+        if stride:
+            f = d.get("freq")
+            if f is None or np.size(f) != 1 or not np.isfinite(np.asarray(f, float)).all():
+                raise InvalidDataError(f"a stride frame needs a finite motor frequency, got "
+                                       f"{f!r}", index=frame.index, field="freq")
+        self.stats["frames"] += 1
+        out = None
+        if stride:
+            if self._freq is not None:
+                if self._joints:
+                    x, _ = period_features(np.array(self._joints), np.array(self._pressure),
+                                           self.dt, self._freq, self.odometer.modality)
+                    out = float(self.odometer.predict(x[None])[0])
+                    self.stats["strides"] += 1
+                else:
+                    self.stats["empty_periods"] += 1
+            self._joints, self._pressure = [], []
+            self._freq = float(np.asarray(d["freq"], float).reshape(-1)[0])
+        if self._freq is not None and len(reading) == 2:
+            self._joints.append(reading["joints"])
+            self._pressure.append(reading["pressure"])
+        return out
