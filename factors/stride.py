@@ -11,6 +11,8 @@ at the body origin) and world-frame velocity (``Vector3``) variables.
   its end headings): the length along it and no sideways displacement over the period --
   the non-holonomic constraint averaged over a gait period, where it holds for a bounding
   body, instead of at every instant, where it does not.
+- :func:`foot_fixed_factor`: leg odometry from contact packets, a stance foot's world
+  position seen from two poses is the same.
 - :func:`nhc_factor`: the non-holonomic constraints, zero lateral and vertical velocity in
   the body frame, ``[(R^T v)_y, (R^T v)_z]``.
 
@@ -112,3 +114,85 @@ def nhc_factor(key_pose: int, key_vel: int, sigma_lateral: float,
         return e
 
     return gtsam.CustomFactor(noise, [key_pose, key_vel], error)
+
+
+def foot_fixed_residual(Ti: gtsam.Pose3, Tj: gtsam.Pose3, fi: np.ndarray, fj: np.ndarray):
+    """``(error (3,), [H_i (3, 6), H_j (3, 6)])``: the world position of a stance foot seen
+    from two poses, ``(t_j + R_j f_j) - (t_i + R_i f_i)`` (``f``: the foot in the pose's
+    frame, from forward kinematics)."""
+    Ri, Rj = Ti.rotation().matrix(), Tj.rotation().matrix()
+    e = (np.asarray(Tj.translation()) + Rj @ fj) - (np.asarray(Ti.translation()) + Ri @ fi)
+    Hi, Hj = np.zeros((3, 6)), np.zeros((3, 6))
+    Hi[:, :3] = Ri @ skew(fi)  # d(R exp(w) f) = -R [f]x w
+    Hi[:, 3:] = -Ri
+    Hj[:, :3] = -Rj @ skew(fj)
+    Hj[:, 3:] = Rj
+    return e, [Hi, Hj]
+
+
+def foot_fixed_factor(key_i: int, key_j: int, foot_i: np.ndarray, foot_j: np.ndarray,
+                      noise: gtsam.noiseModel.Base) -> gtsam.CustomFactor:
+    """Leg odometry without a foothold variable: a foot in stance at both poses did not
+    move in the world (:func:`foot_fixed_residual`).  ``noise``: 3-D (e.g. the forward
+    kinematics' error at both ends, or a robust model)."""
+    fi, fj = np.asarray(foot_i, float).copy(), np.asarray(foot_j, float).copy()
+
+    def error(this, values, H):
+        e, J = foot_fixed_residual(values.atPose3(key_i), values.atPose3(key_j), fi, fj)
+        if H is not None:
+            H[0], H[1] = J
+        return e
+
+    return gtsam.CustomFactor(noise, [key_i, key_j], error)
+
+
+def foot_height_residual(T: gtsam.Pose3, foot: np.ndarray, height: float):
+    """``(error (1,), [H (1, 6)])``: a stance foot's world height against the terrain's,
+    ``(t + R f)_z - h``."""
+    R = T.rotation().matrix()
+    e = np.array([float(np.asarray(T.translation())[2] + (R @ foot)[2] - height)])
+    H = np.zeros((1, 6))
+    H[0, :3] = -(R @ skew(foot))[2]
+    H[0, 3:] = R[2]
+    return e, [H]
+
+
+def foot_height_factor(key: int, foot: np.ndarray, height: float,
+                       sigma: float) -> gtsam.CustomFactor:
+    """A terrain-height prior on a stance foot (GTSAM's legged estimators' height prior)."""
+    f = np.asarray(foot, float).copy()
+    noise = gtsam.noiseModel.Isotropic.Sigma(1, float(sigma))
+
+    def error(this, values, H):
+        e, J = foot_height_residual(values.atPose3(key), f, height)
+        if H is not None:
+            H[0] = J[0]
+        return e
+
+    return gtsam.CustomFactor(noise, [key], error)
+
+
+def foothold_residual(T: gtsam.Pose3, F: np.ndarray, foot: np.ndarray):
+    """``(error (3,), [H_pose (3, 6), H_F (3, 3)])``: a stance foot seen from a pose
+    against its foothold variable, ``t + R f - F``."""
+    R = T.rotation().matrix()
+    e = np.asarray(T.translation()) + R @ foot - F
+    H = np.zeros((3, 6))
+    H[:, :3] = -R @ skew(foot)
+    H[:, 3:] = R
+    return e, [H, -np.eye(3)]
+
+
+def foothold_factor(key_pose: int, key_foothold: int, foot: np.ndarray,
+                    noise: gtsam.noiseModel.Base) -> gtsam.CustomFactor:
+    """Contact with a foothold variable (a world point, fixed while the foot is in
+    stance): GTSAM's legged estimators' contact model, here as a factor."""
+    f = np.asarray(foot, float).copy()
+
+    def error(this, values, H):
+        e, J = foothold_residual(values.atPose3(key_pose), values.atVector(key_foothold), f)
+        if H is not None:
+            H[0], H[1] = J
+        return e
+
+    return gtsam.CustomFactor(noise, [key_pose, key_foothold], error)

@@ -42,7 +42,14 @@ import gtsam
 import numpy as np
 
 from legfg.errors import EstimatorFailure, InvalidDataError, InvalidParameterError
-from legfg.factors.stride import nhc_factor, stride_factor, stride_increment_factor
+from legfg.factors.stride import (
+    foot_fixed_factor,
+    foot_height_factor,
+    foothold_factor,
+    nhc_factor,
+    stride_factor,
+    stride_increment_factor,
+)
 from legfg.filters.ins import InsConfig
 from legfg.models.rigid import quat_to_rot, rot_to_quat
 from legfg.types import Frame, GaussianEstimate, ParameterEstimate
@@ -50,6 +57,7 @@ from legfg.types import Frame, GaussianEstimate, ParameterEstimate
 X = gtsam.symbol_shorthand.X
 V = gtsam.symbol_shorthand.V
 B = gtsam.symbol_shorthand.B
+F = gtsam.symbol_shorthand.F  # footholds
 BIAS_NAMES = ("b_ax", "b_ay", "b_az", "b_gx", "b_gy", "b_gz")
 
 
@@ -89,6 +97,18 @@ class StrideSmoother:
     odometer : ``step(frame) -> float | None`` and ``reset()`` (e.g.
         :class:`legfg.filters.legged_odometer.StrideOdometer`); None: no stride factors.
     lag : window (s); keyframe_hz : keyframe rate (Hz).
+    contacts : leg odometry from contact packets (frames with ``contact`` and
+        ``foot_pos``, optionally ``touchdown``): a keyframe at every ``contact_every``-th
+        packet, and for every foot in contact at this packet and the previous one (and
+        not touching down anew) a :func:`~legfg.factors.stride.foot_fixed_factor`
+        ``contact_model="pairwise"``), or -- the default, ``"foothold"`` -- a foothold
+        variable per stance episode with a :func:`~legfg.factors.stride.foothold_factor`
+        at every packet (sigma ``contact_sigma`` m per axis; a Huber kernel of threshold
+        ``contact_huber`` if given).  ``body_P_imu``: the IMU's pose in the body frame
+        (4x4) when the feet are given in the body frame and the IMU is elsewhere.
+        ``terrain_height``: a height prior (sigma ``height_prior_sigma``) on every stance
+        foot of a packet within ``height_prior_for`` seconds of the first frame (None:
+        always) -- GTSAM's legged estimators' option of the same name.
     smoothed_cov : "strides" (default): the smoothed record has marginal covariances at the
         gait-period boundaries only (the points seed 001 scores) and NaN elsewhere -- the
         marginal of a keyframe at the old end of the window costs ~0.5 ms, 5-10x the
@@ -99,7 +119,12 @@ class StrideSmoother:
                  keyframe_hz: float = 5.0, nhc: str = "vertical", increment: bool = True,
                  lateral_sigma: float | None = None,
                  stride_sigma: float | None = None, relinearize_threshold: float = 0.01,
-                 relinearize_skip: int = 1, smoothed_cov: str = "strides"):
+                 relinearize_skip: int = 1, smoothed_cov: str = "strides",
+                 contacts: bool = False, contact_sigma: float = 0.02,
+                 contact_every: int = 1, contact_huber: float | None = None,
+                 contact_model: str = "foothold",
+                 body_P_imu: np.ndarray | None = None, terrain_height: float | None = None,
+                 height_prior_for: float | None = None, height_prior_sigma: float = 0.02):
         self.config = config or InsConfig()
         for name, v in (("lag", lag), ("keyframe_hz", keyframe_hz)):
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
@@ -122,6 +147,33 @@ class StrideSmoother:
                                         field="smoothed_cov")
         self._cov_all = smoothed_cov == "all"
         self._thr, self._skip = float(relinearize_threshold), int(relinearize_skip)
+        self.contacts = bool(contacts)
+        if not (math.isfinite(contact_sigma) and contact_sigma > 0):
+            raise InvalidParameterError(f"must be > 0, got {contact_sigma!r}",
+                                        field="contact_sigma")
+        if not (isinstance(contact_every, int) and contact_every >= 1):
+            raise InvalidParameterError(f"must be an integer >= 1, got {contact_every!r}",
+                                        field="contact_every")
+        self.contact_every = contact_every
+        if contact_model not in ("foothold", "pairwise"):
+            raise InvalidParameterError(f"must be 'foothold' or 'pairwise', got "
+                                        f"{contact_model!r}", field="contact_model")
+        self.contact_model = contact_model
+        noise = gtsam.noiseModel.Isotropic.Sigma(3, float(contact_sigma))
+        if contact_huber is not None:
+            if not (math.isfinite(contact_huber) and contact_huber > 0):
+                raise InvalidParameterError(f"must be > 0 or None, got {contact_huber!r}",
+                                            field="contact_huber")
+            noise = gtsam.noiseModel.Robust.Create(
+                gtsam.noiseModel.mEstimator.Huber.Create(float(contact_huber)), noise)
+        self._contact_noise = noise
+        T = np.eye(4) if body_P_imu is None else np.asarray(body_P_imu, dtype=float)
+        if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+            raise InvalidParameterError("must be a 4x4 homogeneous matrix", field="body_P_imu")
+        self._imu_R_body, self._imu_t_body = T[:3, :3].T, -T[:3, :3].T @ T[:3, 3]
+        self.terrain_height = None if terrain_height is None else float(terrain_height)
+        self.height_prior_for = None if height_prior_for is None else float(height_prior_for)
+        self.height_prior_sigma = float(height_prior_sigma)
         self._pim_params = preintegration_params(self.config)
         self.stats: dict = {}
         self.smoothed: dict[int, GaussianEstimate] = {}
@@ -133,7 +185,9 @@ class StrideSmoother:
             raise InvalidDataError("the prior must have mean [p, v, q_wxyz] (10) and a 9x9 "
                                    "covariance", field="prior")
         self._prior = prior
-        self.stats = {"keyframes": 0, "strides": 0, "strides_skipped": 0, "restarts": 0}
+        self.stats = {"keyframes": 0, "strides": 0, "strides_skipped": 0, "restarts": 0,
+                      "contacts": 0}
+        self._n_packets = 0
         self.smoothed = {}
         self._held = None
         if self.odometer is not None:
@@ -151,6 +205,7 @@ class StrideSmoother:
         if (gyro is None) != (acc is None):
             raise InvalidDataError("an IMU sample needs gyro and acc", index=frame.index,
                                    field="gyro" if gyro is None else "acc")
+        packet = self._packet(frame) if self.contacts else None
         length = self.odometer.step(frame) if self.odometer is not None else None
         if self._t0 is None:
             self._t0 = frame.t
@@ -161,9 +216,14 @@ class StrideSmoother:
             self._pim.integrateMeasurement(self._held[0], self._held[1], dt)
         self._t_last = frame.t
         stride = frame.kind == "stride"
-        if stride or frame.t - self._t_kf >= 1.0 / self.keyframe_hz - 1e-9:
+        if packet is not None:
+            self._n_packets += 1
+            if (self._n_packets - 1) % self.contact_every:
+                packet = None
+        if (stride or packet is not None
+                or frame.t - self._t_kf >= 1.0 / self.keyframe_hz - 1e-9):
             try:
-                self._keyframe(frame, stride, length)
+                self._keyframe(frame, stride, length, packet)
             except RuntimeError as e:  # gtsam: an indeterminant system
                 self._restart(frame, e)
             return self._current
@@ -215,12 +275,40 @@ class StrideSmoother:
         self._pim = gtsam.PreintegratedCombinedMeasurements(self._pim_params, bias)
         self._stride_kf: int | None = None
         self._stride_kfs: set[int] = set()
+        self._last_packet = None
+        self._footholds: dict[int, int] = {}  # foot -> its current foothold variable
+        self._n_footholds = getattr(self, "_n_footholds", 0)
         self._current = self._estimate(0, t)
 
-    def _keyframe(self, frame: Frame, stride: bool, length) -> None:
+    def _packet(self, frame: Frame):
+        """A frame's contact packet as ``(in_contact (k,), feet (k, 3) in the IMU frame,
+        touchdown (k,) or None)``, checked; None without one."""
+        c = frame.data.get("contact")
+        if c is None:
+            return None
+        c = np.asarray(c, dtype=float)
+        f = np.asarray(frame.data.get("foot_pos", np.full(3 * c.size, np.nan)), dtype=float)
+        if c.ndim != 1 or not np.all(np.isfinite(c)):
+            raise InvalidDataError("must be a finite vector", index=frame.index,
+                                   field="contact")
+        if f.size != 3 * c.size or not np.all(np.isfinite(f)):
+            raise InvalidDataError(f"must be {3 * c.size} finite numbers", index=frame.index,
+                                   field="foot_pos")
+        td = frame.data.get("touchdown")
+        if td is not None:
+            td = np.asarray(td, dtype=float)
+            if td.shape != c.shape or not np.all(np.isfinite(td)):
+                raise InvalidDataError("must match contact", index=frame.index,
+                                       field="touchdown")
+            td = td > 0.5
+        feet = f.reshape(-1, 3) @ self._imu_R_body.T + self._imu_t_body
+        return c > 0.5, feet, td
+
+    def _keyframe(self, frame: Frame, stride: bool, length, packet=None) -> None:
         k0, k = self._k, self._k + 1
         pred = self._pim.predict(self._nav, self._bias)
         graph = gtsam.NonlinearFactorGraph()
+        values, stamps = gtsam.Values(), {}
         graph.add(gtsam.CombinedImuFactor(X(k0), V(k0), X(k), V(k), B(k0), B(k), self._pim))
         c = self.config
         static = frame.t - self._t0 <= c.align_s and c.align_s > 0
@@ -247,12 +335,42 @@ class StrideSmoother:
                     self.stats["strides_skipped"] += 1
             self._stride_kf = k
             self._stride_kfs.add(k)
-        values = gtsam.Values()
+        if packet is not None:
+            on, feet, td = packet
+            last = self._last_packet
+            on_last = last[1] if last is not None else np.zeros_like(on)
+            new = td if td is not None else on & ~on_last
+            lp = self._smoother.getLinearizationPoint()
+            if self.contact_model == "pairwise" and last is not None and lp.exists(
+                    X(last[0])):
+                for i in np.nonzero(on & on_last & ~new)[0]:
+                    graph.add(foot_fixed_factor(X(last[0]), X(k), last[2][i], feet[i],
+                                                self._contact_noise))
+                    self.stats["contacts"] += 1
+            elif self.contact_model == "foothold":
+                for i in np.nonzero(on)[0]:
+                    key = self._footholds.get(int(i))
+                    if new[i] or not on_last[i] or key is None or not lp.exists(key):
+                        key = F(self._n_footholds)
+                        self._n_footholds += 1
+                        self._footholds[int(i)] = key
+                        values.insert(key, pred.pose().transformFrom(feet[i]))
+                    stamps[key] = frame.t  # kept in the window while in use
+                    graph.add(foothold_factor(X(k), key, feet[i], self._contact_noise))
+                    self.stats["contacts"] += 1
+            self._last_packet = (k, on, feet)
+            if self.terrain_height is not None and (
+                    self.height_prior_for is None
+                    or frame.t - self._t0 <= self.height_prior_for):
+                for i in np.nonzero(on)[0]:
+                    graph.add(foot_height_factor(X(k), feet[i], self.terrain_height,
+                                                 self.height_prior_sigma))
         values.insert(X(k), pred.pose())
         values.insert(V(k), pred.velocity())
         values.insert(B(k), self._bias)
+        stamps.update({X(k): frame.t, V(k): frame.t, B(k): frame.t})
         self._record(frame.t)  # before the update marginalises them
-        self._smoother.update(graph, values, {X(k): frame.t, V(k): frame.t, B(k): frame.t})
+        self._smoother.update(graph, values, stamps)
         self._k = k
         self._kf[k] = (frame.index, frame.t)
         self._t_kf = frame.t

@@ -2,7 +2,14 @@ import gtsam
 import numpy as np
 
 from legfg.factors.base import analytic_jacobians, linearize_numerically
-from legfg.factors.stride import nhc_factor, stride_factor, stride_increment_factor
+from legfg.factors.stride import (
+    foot_fixed_factor,
+    foot_height_factor,
+    foothold_factor,
+    nhc_factor,
+    stride_factor,
+    stride_increment_factor,
+)
 
 
 def _pose(rng, near_vertical=False):
@@ -62,4 +69,53 @@ def test_stride_increment_jacobians_and_zero_error():
         np.testing.assert_allclose(f.unwhitenedError(v), 0, atol=1e-12)
         f = stride_increment_factor(1, 2, 0.5 * length, 0.01, 0.01)
         for a, b in zip(analytic_jacobians(f, v), linearize_numerically(f, v, 1e-7)):
+            np.testing.assert_allclose(a, b, atol=1e-6)
+
+
+def test_foot_fixed_jacobians_and_zero_error():
+    rng = np.random.default_rng(3)
+    noise = gtsam.noiseModel.Isotropic.Sigma(3, 0.01)
+    for n in range(25):
+        Ti, Tj = _pose(rng), _pose(rng, near_vertical=n % 2 == 0)
+        foot = rng.normal(size=3)  # a world foothold
+        fi = Ti.transformTo(foot)
+        fj = Tj.transformTo(foot) if n != 4 else np.zeros(3)  # incl. a foot at the origin
+        v = gtsam.Values()
+        v.insert(1, Ti)
+        v.insert(2, Tj)
+        f = foot_fixed_factor(1, 2, fi, fj, noise)
+        if n != 4:
+            np.testing.assert_allclose(f.unwhitenedError(v), 0, atol=1e-12)
+        f = foot_fixed_factor(1, 2, fi + 0.1, fj, noise)
+        for a, b in zip(analytic_jacobians(f, v), linearize_numerically(f, v)):
+            np.testing.assert_allclose(a, b, atol=1e-6)
+
+
+def test_foot_height_jacobian_and_zero_error():
+    rng = np.random.default_rng(4)
+    for n in range(25):
+        T = _pose(rng, near_vertical=n % 2 == 0)
+        foot = rng.normal(size=3)
+        v = gtsam.Values()
+        v.insert(1, T)
+        f = foot_height_factor(1, foot, float(T.transformFrom(foot)[2]), 0.02)
+        np.testing.assert_allclose(f.unwhitenedError(v), 0, atol=1e-12)
+        f = foot_height_factor(1, foot, 0.3, 0.02)
+        for a, b in zip(analytic_jacobians(f, v), linearize_numerically(f, v)):
+            np.testing.assert_allclose(a, b, atol=1e-6)
+
+
+def test_foothold_jacobians_and_zero_error():
+    rng = np.random.default_rng(5)
+    noise = gtsam.noiseModel.Isotropic.Sigma(3, 0.01)
+    for n in range(25):
+        T = _pose(rng, near_vertical=n % 2 == 0)
+        F = rng.normal(size=3)
+        v = gtsam.Values()
+        v.insert(1, T)
+        v.insert(2, F)
+        f = foothold_factor(1, 2, T.transformTo(F), noise)
+        np.testing.assert_allclose(f.unwhitenedError(v), 0, atol=1e-12)
+        f = foothold_factor(1, 2, rng.normal(size=3), noise)
+        for a, b in zip(analytic_jacobians(f, v), linearize_numerically(f, v)):
             np.testing.assert_allclose(a, b, atol=1e-6)
