@@ -60,6 +60,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "interleaved (the median is reported)")
     b.add_argument("--no-long", action="store_true",
                    help="wheeled-slip: skip the 10-minute timing run of the smoother")
+    b.add_argument("--no-staircase", action="store_true",
+                   help="quadruped-odometry: skip GTSAM's recorded staircase")
     b.add_argument("--quiet", action="store_true", help="no progress bar")
     b.add_argument("--command", default=None, help=argparse.SUPPRESS)
     for name, what in (("table", "markdown tables and summaries"), ("plot", "figures")):

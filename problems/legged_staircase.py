@@ -45,6 +45,11 @@ import numpy as np
 
 from legfg.types import Dataset, FrameTable, GaussianEstimate
 
+#: Flat parts of the recording (s): the ground floor (until the climb starts), the landing
+#: and the top floor -- read off the height plateaus of GTSAM's four estimators, which
+#: agree on their timing to 0.1 s.  Foothold heights there should be one number each.
+FLAT_SEGMENTS = {"ground floor": (0.6, 7.5), "landing": (14.25, 15.75),
+                 "top floor": (22.25, 24.0)}
 MERGE_TOL = 1e-12  # GTSAM's example treats times this close as one instant
 G = 9.81
 BODY_P_IMU = np.array([[1.0, 0.0, 0.0, 0.30], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.15],

@@ -28,8 +28,16 @@ evo's APE and RPE (per gait period) of the horizontal position; the mean time pe
 Outputs in ``--out``: ``summary.json`` (rows with ground, estimator, mae_m,
 mae_pct_distance, ape_rmse_m, rpe_rmse_m, us_per_frame, ratio to gtsam-fixed-lag),
 ``runs.parquet``, ``quadruped-odometry.md``, ``trajectories.png`` (seed 001's Fig. 4) and
-``stride_lengths.png`` (Fig. 5).  ``--scenario FIELD=VALUE`` sets fields of
-:class:`legfg.problems.quadruped.QuadrupedConfig` (test and training runs).
+``stride_lengths.png`` (Fig. 5).
+
+Also (``--no-staircase`` skips it): every estimator of :data:`STAIRCASE` on GTSAM's
+recorded staircase (:mod:`legfg.problems.legged_staircase`; no ground truth): legfg's
+smoother with leg odometry from the contact packets and GTSAM's four estimators, compared
+by final position, the spread of the stance feet's heights on the flat parts (flatness as
+a proxy for accuracy), agreement, and time per frame and per packet.
+
+``--scenario FIELD=VALUE`` sets fields of :class:`legfg.problems.quadruped.QuadrupedConfig`
+(test and training runs).
 """
 
 from __future__ import annotations
@@ -176,16 +184,135 @@ def evaluate_run(ground: str, i: int, cfg, seed: int, odos: dict,
     return rows
 
 
+STAIRCASE = ("fls-contact", "gtsam-invariant-ekf", "gtsam-invariant-iekf", "gtsam-fixed-lag",
+             "gtsam-combined-fixed-lag")
+
+
+def staircase_estimator(name: str, ds):
+    """legfg's smoother with leg odometry from the contact packets (no gait periods in
+    this recording), GTSAM's four estimators with GTSAM's example settings; all with the
+    example's IMU noise, its height prior (0 m for 8 s) and a 1 s lag."""
+    from legfg.filters.gtsam_legged import GtsamLeggedEstimator, make_params
+
+    m = ds.meta
+    gp, ge = m["gtsam_params"], m["gtsam_estimator"]
+    if name == "fls-contact":
+        from legfg.filters.ins import InsConfig
+        from legfg.smoothers.quadruped import StrideSmoother
+
+        hz = 100.0  # the densities of GTSAM's example as per-sample sigmas at 100 Hz
+        cfg = InsConfig(imu_hz=hz, gyro_noise=gp["gyro_sigma"] * np.sqrt(hz),
+                        acc_noise=gp["acc_sigma"] * np.sqrt(hz),
+                        gyro_bias_walk=gp["bias_gyro_walk"], acc_bias_walk=gp["bias_acc_walk"],
+                        gyro_bias0=1e-3, acc_bias0=0.05, align_s=0.0, g=gp["gravity"])
+        return StrideSmoother(cfg, nhc="none", contacts=True,
+                              contact_sigma=float(np.max(gp["contact_sigma"])),
+                              body_P_imu=m["body_P_imu"], lag=ge["lag"],
+                              terrain_height=ge["terrain_height"],
+                              height_prior_for=ge["height_prior_for"])
+    return GtsamLeggedEstimator(name[6:], params=make_params(**gp), **ge)
+
+
+def staircase_rows() -> list[dict]:
+    """Every estimator on GTSAM's recorded staircase: the final position, the spread of
+    the stance feet's heights on each flat part (:data:`FLAT_SEGMENTS`), the time per
+    frame and per contact packet."""
+    from legfg.problems.legged_staircase import FLAT_SEGMENTS, load_staircase
+
+    ds = load_staircase()
+    T = np.asarray(ds.meta["body_P_imu"], float)
+    fr = ds.frames
+    pk = np.nonzero(fr.present["contact"])[0]
+    rows = []
+    for name in STAIRCASE:
+        est = staircase_estimator(name, ds)
+        res = legfg.run(est, ds)
+        at = dict(zip(res.frame_index.tolist(), res.estimates))
+        heights = {seg: [] for seg in FLAT_SEGMENTS}
+        from legfg.models.rigid import quat_to_rot
+
+        for i in pk:
+            if int(i) not in at:
+                continue
+            e = at[int(i)]
+            R = quat_to_rot(e.mean[6:10])
+            on = fr.channels["contact"][i] > 0.5
+            feet = fr.channels["foot_pos"][i].reshape(-1, 3)[on]
+            f_imu = (feet - T[:3, 3]) @ T[:3, :3]  # body frame -> IMU frame
+            z = e.mean[2] + (f_imu @ R.T)[:, 2]
+            for seg, (a, b) in FLAT_SEGMENTS.items():
+                if a <= fr.t[i] <= b:
+                    heights[seg].extend(z.tolist())
+        wall = res.wall_time
+        rows.append({"ground": "staircase", "run": 0, "estimator": name,
+                     "final_xyz": res.estimates[-1].mean[:3].round(4).tolist(),
+                     **{f"spread_{seg.replace(' ', '_')}_m": float(np.std(h)) if h else
+                        float("nan") for seg, h in heights.items()},
+                     **{f"height_{seg.replace(' ', '_')}_m": float(np.mean(h)) if h else
+                        float("nan") for seg, h in heights.items()},
+                     "us_per_frame": 1e6 * float(wall.mean()),
+                     "us_per_packet": 1e6 * float(wall[pk].mean())})
+    return rows
+
+
 def _task(items, seed, odo_blob, estimators):
     odos = pickle.loads(odo_blob)
     t0 = time.perf_counter()
-    rows = [r for ground, i, cfg in items
-            for r in evaluate_run(ground, i, cfg, seed, odos, estimators)]
+    rows = [r for ground, i, cfg in items for r in (
+        staircase_rows() if ground == "staircase"
+        else evaluate_run(ground, i, cfg, seed, odos, estimators))]
     return rows, {"core_s": time.perf_counter() - t0}
 
 
+def summarize_staircase(df: pd.DataFrame) -> list[dict]:
+    g = df[df.ground == "staircase"]
+    if g.empty:
+        return []
+    final = {r.estimator: np.asarray(r.final_xyz, float) for _, r in g.iterrows()}
+    peers = [v for k, v in final.items() if k.startswith("gtsam-")]
+    centre = np.mean(peers, axis=0) if peers else np.full(3, np.nan)
+    anchor = g[g.estimator == ANCHOR]
+    out = []
+    for _, r in g.iterrows():
+        row = {k: r[k] for k in r.index if k.startswith(("spread_", "height_"))}
+        out.append({"estimator": r.estimator, "final_xyz": final[r.estimator].tolist(),
+                    "final_from_gtsam_mean_m": float(np.linalg.norm(final[r.estimator]
+                                                                    - centre)),
+                    **row, "us_per_frame": float(r.us_per_frame),
+                    "us_per_packet": float(r.us_per_packet),
+                    "packet_time_ratio_to_gtsam_fixed_lag": (
+                        float(r.us_per_packet / anchor.us_per_packet.iloc[0])
+                        if not anchor.empty else None)})
+    return out
+
+
+def staircase_markdown(rows: list[dict]) -> list[str]:
+    if not rows:
+        return []
+    from legfg.problems.legged_staircase import FLAT_SEGMENTS
+
+    segs = [s.replace(" ", "_") for s in FLAT_SEGMENTS]
+    md = ["", "## GTSAM's recorded staircase (no ground truth)", "",
+          "legfg's smoother with leg odometry from the contact packets (a foothold per "
+          "stance episode), side by side with GTSAM's four estimators, all with GTSAM's "
+          "example settings.  Flatness proxy: the standard deviation of the stance feet's "
+          "estimated heights on each flat part (" + ", ".join(
+              f"{k} {a:g}-{b:g} s" for k, (a, b) in FLAT_SEGMENTS.items()) + ").", "",
+          "| estimator | final x, y, z [m] | from GTSAM's mean [m] | "
+          + " | ".join(f"spread {s.replace('_', ' ')} [m]" for s in segs)
+          + " | us/frame | us/packet | x gtsam-fixed-lag |",
+          "|---|---|---|" + "---|" * len(segs) + "---|---|---|"]
+    for r in rows:
+        md.append(f"| {r['estimator']} | " + ", ".join(f"{v:.2f}" for v in r["final_xyz"])
+                  + f" | {r['final_from_gtsam_mean_m']:.2f} | "
+                  + " | ".join(f"{r[f'spread_{s}_m']:.3f}" for s in segs)
+                  + f" | {r['us_per_frame']:.0f} | {r['us_per_packet']:.0f} | "
+                  + f"{_fmt(r['packet_time_ratio_to_gtsam_fixed_lag'], '.2f')} |")
+    return md
+
+
 def summarize(df: pd.DataFrame) -> list[dict]:
-    df = df[df.estimator != "odometer-strides"]
+    df = df[(df.estimator != "odometer-strides") & (df.ground != "staircase")]
     out = []
     anchor = {g: float(d.us_per_frame.mean()) for g, d in df[df.estimator == ANCHOR]
               .groupby("ground")}
@@ -250,7 +377,7 @@ def plot(out: Path, df: pd.DataFrame) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    g = df[(df.run == 0) & (df.estimator != "odometer-strides")]
+    g = df[(df.run == 0) & (df.estimator != "odometer-strides") & (df.ground != "staircase")]
     if "xy" not in df or g.empty:
         return
     grounds = [x for x in GROUNDS if x in set(g.ground)]
@@ -291,13 +418,17 @@ def plot(out: Path, df: pd.DataFrame) -> None:
 
 def write_report(out: Path, df: pd.DataFrame, info: dict, plots: bool = True) -> str:
     out.mkdir(parents=True, exist_ok=True)
-    drop = [c for c in ("xy", "xy_true", "stride_pred", "stride_true") if c in df]
+    drop = [c for c in ("xy", "xy_true", "stride_pred", "stride_true", "final_xyz")
+            if c in df]
     df[df.estimator != "odometer-strides"].drop(columns=drop).to_parquet(
         out / "runs.parquet", index=False)
     summary = summarize(df)
-    (out / "summary.json").write_text(json.dumps({"rows": summary, "info": {
-        k: v for k, v in info.items() if k != "keys"}}, indent=2, default=str))
-    text = markdown(summary, info)
+    stairs = summarize_staircase(df)
+    (out / "summary.json").write_text(json.dumps({"rows": summary, "staircase": stairs,
+                                                  "info": {k: v for k, v in info.items()
+                                                           if k != "keys"}},
+                                                 indent=2, default=str))
+    text = markdown(summary, info) + "\n".join(staircase_markdown(stairs))
     (out / "quadruped-odometry.md").write_text(text + "\n")
     if plots:
         plot(out, df)
@@ -337,6 +468,10 @@ def main(args) -> int:
             payloads.append({"task": "quadruped-odometry", "seed": seed, "ground": ground,
                              "run": i, "config": asdict(cfg), "estimators": list(estimators),
                              "odometers": odo_info["modalities"]})
+    if not getattr(args, "no_staircase", False):
+        tasks.insert(0, [("staircase", 0, None)])
+        payloads.insert(0, {"task": "quadruped-odometry-staircase",
+                            "estimators": list(STAIRCASE)})
     keys, stats, workers = run_suite_tasks(
         args, store, partial(_task, seed=seed, odo_blob=blob, estimators=estimators),
         tasks, payloads, "quadruped-odometry")
