@@ -1,0 +1,41 @@
+"""The quadruped-odometry suite end to end on short runs, its store and its staircase
+section."""
+
+import json
+
+from legfg.cli import main
+
+
+def test_quadruped_suite_writes_tables_and_reuses_the_store(tmp_path, capsys, monkeypatch):
+    from legfg.bench import quadruped_odometry as q
+
+    monkeypatch.setattr(q, "TRAIN_FREQS", (0.75, 1.25))  # a small training set
+    monkeypatch.setattr(q, "TRAIN_DURATION", 10.0)
+    monkeypatch.setattr(q, "TRAIN_RUNS_PER_CELL", 1)
+    monkeypatch.setattr(q, "GROUNDS", ("foil", "linoleum"))
+    est = "ins,ekf-frequency,ekf-multimodal,fls-stride,gtsam-invariant-ekf"
+    args = ["bench", "quadruped-odometry", "--runs", "1", "--workers", "1", "--quiet",
+            "--scenario", "duration=8", "--estimators", est, "--out", str(tmp_path)]
+    assert main(args) == 0
+    out = json.loads((tmp_path / "summary.json").read_text())
+    rows = out["rows"]
+    names = {*est.split(",")} - {"fls-stride"} | {"fls-stride-online", "fls-stride-smoothed"}
+    assert {(r["ground"], r["estimator"]) for r in rows} == {
+        (g, e) for g in ("foil", "linoleum") for e in names}
+    for r in rows:
+        assert {"ground", "estimator", "mae_m", "mae_pct_distance", "ape_rmse_m"} <= set(r)
+        assert r["mae_m"] >= 0 and r["periods"] >= 4
+    by = {(r["ground"], r["estimator"]): r for r in rows}
+    for g in ("foil", "linoleum"):  # aiding bounds the INS's drift
+        assert by[g, "ekf-multimodal"]["mae_m"] < by[g, "ins"]["mae_m"]
+        assert by[g, "fls-stride-online"]["mae_m"] < by[g, "ins"]["mae_m"]
+    stairs = {r["estimator"]: r for r in out["staircase"]}
+    assert set(stairs) == set(q.STAIRCASE)
+    for r in stairs.values():  # every estimator climbs the stairs (about 5 m up)
+        assert 4.0 < r["final_xyz"][2] < 6.0 and r["spread_top_floor_m"] < 0.1
+    assert (tmp_path / "trajectories.png").exists() and (tmp_path / "stride_lengths.png").exists()
+    capsys.readouterr()
+    assert main(args) == 0  # the same command again: every task read from the store
+    assert "0 task(s) computed, 3 reused" in capsys.readouterr().err
+    assert "staircase" in (tmp_path / "quadruped-odometry.md").read_text()
+    assert main(["table", str(tmp_path)]) == 0
