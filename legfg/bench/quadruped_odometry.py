@@ -17,9 +17,11 @@ run:
 - ``fls-stride-online`` / ``fls-stride-smoothed``: legfg's stride-increment smoother with
   the multimodal odometer, the estimate at each gait-period end when it arrives and at the
   end of the lag;
-- ``gtsam-invariant-ekf``, ``gtsam-fixed-lag``: GTSAM's ``LeggedInvariantEKF`` and
-  ``LeggedFixedLagSmoother`` fed the same IMU and contact packets (foot positions from the
-  noisy joint angles, contact from the noisy pressure), with the IMU's datasheet noise.
+- ``gtsam-invariant-ekf``, ``gtsam-fixed-lag``, ``gtsam-combined-fixed-lag``: GTSAM's
+  ``LeggedInvariantEKF``, ``LeggedFixedLagSmoother`` and ``LeggedCombinedFixedLagSmoother``
+  (the only one of them that estimates the IMU bias) fed the same IMU and contact packets
+  (foot positions from the noisy joint angles, contact from the noisy pressure), with the
+  IMU's datasheet noise and GTSAM's example settings otherwise.
 
 Scored at every gait-period end: the mean absolute horizontal position error (seed 001's
 MAE; its overhead camera tracked the plane) in m and in % of the trajectory's length, and
@@ -56,13 +58,13 @@ import legfg
 
 GROUNDS = ("foil", "cardboard", "styrofoam", "linoleum", "rubber")
 TRAIN_GROUNDS = ("foil", "cardboard", "styrofoam")
-TRAIN_FREQS = (0.5, 0.75, 1.25, 1.5)
+TRAIN_FREQS = (0.5, 0.75, 1.25, 1.5, 1.75)  # seed 001's range without 1 Hz (0.25: no gait)
 TEST_FREQ = 1.0
 TRAIN_DURATION = 40.0
 TRAIN_RUNS_PER_CELL = 2  # runs per training ground and frequency
 MODALITIES = ("frequency", "hips", "knees", "pressure", "multimodal")
 ESTIMATORS = ("ins", *(f"ekf-{m}" for m in MODALITIES), "fls-stride", "gtsam-invariant-ekf",
-              "gtsam-fixed-lag")
+              "gtsam-fixed-lag", "gtsam-combined-fixed-lag")
 ANCHOR = "gtsam-fixed-lag"
 #: seed 001's Table II, MAE in % of trajectory length with the multimodal odometer
 PAPER_PCT = {"foil": 1.0, "cardboard": 1.5, "styrofoam": 1.2, "linoleum": 1.2, "rubber": 1.4}
