@@ -12,8 +12,8 @@ run:
 
 - ``ins``: the strapdown INS alone (after static alignment);
 - ``ekf-frequency``, ``ekf-hips``, ``ekf-knees``, ``ekf-pressure``, ``ekf-multimodal``:
-  seed 001's INS-LO EKF with the odometer of that modality (stride-length aiding and the
-  non-holonomic constraints);
+  seed 001's INS-LO EKF with the odometer of that modality (stride-increment aiding and
+  the non-holonomic constraints);
 - ``fls-stride-online`` / ``fls-stride-smoothed``: legfg's stride-increment smoother with
   the multimodal odometer, the estimate at each gait-period end when it arrives and at the
   end of the lag;
@@ -21,7 +21,9 @@ run:
   ``LeggedInvariantEKF``, ``LeggedFixedLagSmoother`` and ``LeggedCombinedFixedLagSmoother``
   (the only one of them that estimates the IMU bias) fed the same IMU and contact packets
   (foot positions from the noisy joint angles, contact from the noisy pressure), with the
-  IMU's datasheet noise and GTSAM's example settings otherwise.
+  IMU's datasheet noise and bias random walks, the gyro bias from the static phase (the
+  mean gyro reading over the EKF's alignment time, as legfg's estimators get it) and
+  GTSAM's example settings otherwise.
 
 Scored at every gait-period end: the mean absolute horizontal position error (seed 001's
 MAE; its overhead camera tracked the plane) in m and in % of the trajectory's length, and
@@ -133,8 +135,13 @@ def make_estimator(name: str, ds, odos: dict):
         from legfg.filters.gtsam_legged import GtsamLeggedEstimator, make_params
 
         c = ds.meta["config"]
+        fr = ds.frames
+        still = (fr.t - fr.t[0] <= cfg.align_s) & fr.present["gyro"]
+        b_g = fr.channels["gyro"][still].mean(axis=0)  # static alignment, as the EKF's
         params = make_params(gyro_sigma=c["gyro_noise"] / np.sqrt(c["imu_hz"]),
-                             acc_sigma=c["acc_noise"] / np.sqrt(c["imu_hz"]))
+                             acc_sigma=c["acc_noise"] / np.sqrt(c["imu_hz"]),
+                             bias=[0.0, 0.0, 0.0, *b_g], bias_acc_walk=c["acc_bias_walk"],
+                             bias_gyro_walk=c["gyro_bias_walk"])
         return GtsamLeggedEstimator(name[6:], params=params, hold="current", lag=1.0)
     raise KeyError(name)
 
@@ -176,13 +183,18 @@ def evaluate_run(ground: str, i: int, cfg, seed: int, odos: dict,
                 row["xy"] = p[:, :2].round(4).tolist()
                 row["xy_true"] = tr["pos"][ends, :2].round(4).tolist()
             rows.append(row)
-    if i == 0:
-        from legfg.filters.legged_odometer import stride_table
+    from legfg.filters.legged_odometer import stride_table
 
-        X, y, _ = stride_table([ds], "multimodal")
-        rows.append({"ground": ground, "run": i, "estimator": "odometer-strides",
-                     "stride_pred": odos["multimodal"].predict(X).round(5).tolist(),
-                     "stride_true": np.asarray(y).round(5).tolist()})
+    row = {"ground": ground, "run": i, "estimator": "odometer-strides"}
+    for m in MODALITIES:  # each odometer's error on this (held-out) run
+        X, y, _ = stride_table([ds], m)
+        pred = odos[m].predict(X)
+        row[f"odo_rmse_{m}_m"] = float(np.sqrt(np.mean((pred - y) ** 2)))
+        row[f"odo_bias_{m}_m"] = float(np.mean(pred - y))
+        if i == 0 and m == "multimodal":
+            row["stride_pred"] = pred.round(5).tolist()
+            row["stride_true"] = np.asarray(y).round(5).tolist()
+    rows.append(row)
     return rows
 
 
@@ -211,7 +223,8 @@ def staircase_estimator(name: str, ds):
                               contact_sigma=float(np.max(gp["contact_sigma"])),
                               body_P_imu=m["body_P_imu"], lag=ge["lag"],
                               terrain_height=ge["terrain_height"],
-                              height_prior_for=ge["height_prior_for"])
+                              height_prior_for=ge["height_prior_for"],
+                              hold="previous")  # the example's convention for this data
     return GtsamLeggedEstimator(name[6:], params=make_params(**gp), **ge)
 
 
@@ -340,6 +353,21 @@ def _fmt(v, spec):
     return "n/a" if v is None or not np.isfinite(v) else format(v, spec)
 
 
+def odometer_table(df: pd.DataFrame) -> list[str]:
+    g = df[(df.estimator == "odometer-strides") & (df.ground != "staircase")]
+    if g.empty or "odo_rmse_multimodal_m" not in g:
+        return []
+    md = ["", "Odometers on the test runs (held out: 1 Hz, and two unseen grounds): stride "
+          "RMSE (bias) per stride, cm, mean over runs", "",
+          "| ground | " + " | ".join(MODALITIES) + " |", "|---|" + "---|" * len(MODALITIES)]
+    for ground in [x for x in GROUNDS if x in set(g.ground)]:
+        h = g[g.ground == ground]
+        md.append(f"| {ground} | " + " | ".join(
+            f"{100 * h[f'odo_rmse_{m}_m'].mean():.2f} ({100 * h[f'odo_bias_{m}_m'].mean():+.2f})"
+            for m in MODALITIES) + " |")
+    return md
+
+
 def markdown(summary: list[dict], info: dict) -> str:
     md = ["# quadruped-odometry: seed 001's Tables II and III on the simulated quadruped", "",
           f"Command: `{info['command']}`  ",
@@ -430,7 +458,8 @@ def write_report(out: Path, df: pd.DataFrame, info: dict, plots: bool = True) ->
                                                   "info": {k: v for k, v in info.items()
                                                            if k != "keys"}},
                                                  indent=2, default=str))
-    text = markdown(summary, info) + "\n".join(staircase_markdown(stairs))
+    text = (markdown(summary, info) + "\n".join(odometer_table(df))
+            + "\n".join(staircase_markdown(stairs)))
     (out / "quadruped-odometry.md").write_text(text + "\n")
     if plots:
         plot(out, df)

@@ -31,7 +31,8 @@ Aiding (:class:`InsEkf`):
   ``nhc_hz`` (seed 001: aiding at 20 Hz);
 - static alignment: over the first ``align_s`` seconds the robot stands still; roll and
   pitch come from the mean accelerometer reading, the gyro bias from the mean gyro
-  reading, the heading from the prior.  Position and velocity are held at the prior.
+  reading, the heading from the prior.  The position is held at the prior and the
+  velocity set to zero.
 
 With no odometer and no constraints, :class:`InsEkf` is the INS alone (seed 001's
 "LO switched off"), its covariance propagated.

@@ -15,16 +15,27 @@ def _traj(t, p, q):
                             timestamps=np.asarray(t, float))
 
 
+def _yaw_only(q: np.ndarray) -> np.ndarray:
+    from legfg.models.rigid import quat_to_rot, yaw_of
+
+    yaw = np.array([yaw_of(quat_to_rot(x)) for x in q])
+    return np.stack([np.cos(yaw / 2), 0 * yaw, 0 * yaw, np.sin(yaw / 2)], axis=1)
+
+
 def ape_rpe(t, p_est, q_est, p_ref, q_ref, planar: bool = False) -> dict:
     """``{"ape_rmse_m", "ape_max_m", "rpe_rmse_m"}``: evo's APE and RPE (translation part,
     RPE between consecutive poses given -- e.g. gait-period ends) over matching samples.
-    ``planar``: horizontal position only (z set to 0 in both)."""
+    ``planar``: the horizontal position only -- z set to 0 and the attitudes reduced to
+    their heading in both, so that the RPE's displacements are expressed in a
+    heading-only frame (roll and pitch errors do not leak into it)."""
     from evo.core import metrics
 
     p_est, p_ref = np.array(p_est, float), np.array(p_ref, float)
+    q_est, q_ref = np.array(q_est, float), np.array(q_ref, float)
     if planar:
         p_est[:, 2] = 0.0
         p_ref[:, 2] = 0.0
+        q_est, q_ref = _yaw_only(q_est), _yaw_only(q_ref)
     ref, est = _traj(t, p_ref, q_ref), _traj(t, p_est, q_est)
     ape = metrics.APE(metrics.PoseRelation.translation_part)
     ape.process_data((ref, est))

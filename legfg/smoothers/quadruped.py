@@ -7,11 +7,14 @@ velocity ``V(k)`` (world) and IMU bias ``B(k)``.  Factors:
 - gtsam's ``CombinedImuFactor`` between consecutive keyframes (IMU preintegration with
   the bias random walk; an IMU sample covers the period that ends at its frame, as in
   :mod:`legfg.filters.ins`);
-- a stride-length factor (:func:`legfg.factors.stride.stride_factor`) between the
-  keyframes at the start and end of each gait period, its sigma the odometer's
-  validation error;
+- a stride-increment factor (:func:`legfg.factors.stride.stride_increment_factor`; with
+  ``increment=False`` the length-only :func:`~legfg.factors.stride.stride_factor`)
+  between the keyframes at the start and end of each gait period, the length's sigma
+  the odometer's validation error, the sideways displacement's ``lateral_sigma``;
 - non-holonomic constraints (:func:`legfg.factors.stride.nhc_factor`) at every keyframe
-  after the static phase;
+  after the static phase: by default (``nhc="vertical"``) on the vertical body velocity
+  only, the increment factor carrying the lateral one over each period (``"full"``: both
+  at every keyframe, ``"none"``);
 - during the static phase (the first ``align_s`` seconds, as the EKF's alignment):
   zero-velocity priors and zero-motion between keyframes (which makes the gyro bias
   observable, as the EKF's alignment assumes a zero rate), so attitude and biases are
@@ -124,7 +127,8 @@ class StrideSmoother:
                  contact_every: int = 1, contact_huber: float | None = None,
                  contact_model: str = "foothold",
                  body_P_imu: np.ndarray | None = None, terrain_height: float | None = None,
-                 height_prior_for: float | None = None, height_prior_sigma: float = 0.02):
+                 height_prior_for: float | None = None, height_prior_sigma: float = 0.02,
+                 hold: str = "current"):
         self.config = config or InsConfig()
         for name, v in (("lag", lag), ("keyframe_hz", keyframe_hz)):
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
@@ -147,6 +151,10 @@ class StrideSmoother:
                                         field="smoothed_cov")
         self._cov_all = smoothed_cov == "all"
         self._thr, self._skip = float(relinearize_threshold), int(relinearize_skip)
+        if hold not in ("current", "previous"):
+            raise InvalidParameterError(f"must be 'current' or 'previous', got {hold!r}",
+                                        field="hold")
+        self.hold = hold
         self.contacts = bool(contacts)
         if not (math.isfinite(contact_sigma) and contact_sigma > 0):
             raise InvalidParameterError(f"must be > 0, got {contact_sigma!r}",
@@ -188,6 +196,7 @@ class StrideSmoother:
         self.stats = {"keyframes": 0, "strides": 0, "strides_skipped": 0, "restarts": 0,
                       "contacts": 0}
         self._n_packets = 0
+        self._lifted = None
         self.smoothed = {}
         self._held = None
         if self.odometer is not None:
@@ -209,17 +218,28 @@ class StrideSmoother:
         length = self.odometer.step(frame) if self.odometer is not None else None
         if self._t0 is None:
             self._t0 = frame.t
-        if gyro is not None:
-            self._held = (np.asarray(acc, float), np.asarray(gyro, float))
+        sample = None if gyro is None else (np.asarray(acc, float), np.asarray(gyro, float))
+        if sample is not None and self.hold == "current":
+            self._held = sample
         dt = frame.t - self._t_last
         if self._held is not None and dt > 0:
             self._pim.integrateMeasurement(self._held[0], self._held[1], dt)
+        if sample is not None:
+            self._held = sample
         self._t_last = frame.t
         stride = frame.kind == "stride"
         if packet is not None:
             self._n_packets += 1
+            on = packet[0]
+            # a foot that was up or touched down in a skipped packet starts a new stance
+            lifted = ~on if packet[2] is None else (~on | packet[2])
+            self._lifted = lifted if self._lifted is None else (self._lifted | lifted)
             if (self._n_packets - 1) % self.contact_every:
                 packet = None
+            else:
+                td = self._lifted & on
+                packet = (on, packet[1], td if packet[2] is None else (td | packet[2]))
+                self._lifted = None
         if (stride or packet is not None
                 or frame.t - self._t_kf >= 1.0 / self.keyframe_hz - 1e-9):
             try:
@@ -232,13 +252,14 @@ class StrideSmoother:
     def finish(self) -> dict[int, GaussianEstimate]:
         """Smoothed estimates of every keyframe (frame index -> estimate): those recorded
         as they left the window, and the final window's."""
-        for k, (idx, _) in list(self._kf.items()):
-            if idx not in self.smoothed:
-                self.smoothed[idx] = self._estimate(k, self._kf[k][1])
+        for k, (idx, tk) in list(self._kf.items()):
+            if idx >= 0 and idx not in self.smoothed:
+                self.smoothed[idx] = self._estimate(k, tk)
         return dict(sorted(self.smoothed.items()))
 
     # -- internals --------------------------------------------------------------------------
-    def _start(self, t: float, mean: np.ndarray, cov: np.ndarray, bias, bias_cov) -> None:
+    def _start(self, t: float, mean: np.ndarray, cov: np.ndarray, bias, bias_cov,
+               index: int = -1) -> None:
         p = gtsam.ISAM2Params()
         p.setRelinearizeThreshold(self._thr)
         p.relinearizeSkip = self._skip
@@ -269,7 +290,7 @@ class StrideSmoother:
         values.insert(B(0), bias)
         self._smoother.update(graph, values, {X(0): t, V(0): t, B(0): t})
         self._t_kf = self._t_last = t
-        self._kf: dict[int, tuple[int, float]] = {0: (-1, t)}  # keyframe -> (frame, time)
+        self._kf: dict[int, tuple[int, float]] = {0: (index, t)}  # keyframe -> (frame, t)
         self._nav = gtsam.NavState(pose, mean[3:6])
         self._bias = bias
         self._pim = gtsam.PreintegratedCombinedMeasurements(self._pim_params, bias)
@@ -404,12 +425,15 @@ class StrideSmoother:
         nav = self._pim.predict(self._nav, self._bias)
         R = nav.attitude().matrix()
         mean = np.concatenate([nav.position(), nav.velocity(), rot_to_quat(R)])
-        # preintegrated noise in the NavState tangent [theta, p, v] (body frame)
+        # preintegrated noise in the tangent [theta, p, v] of the keyframe's frame; the
+        # keyframe's own covariance is added unpropagated (an approximation between
+        # keyframes: it understates the position uncertainty a velocity error builds)
         Q = np.asarray(self._pim.preintMeasCov())[:9, :9]
+        Ri = self._nav.attitude().matrix()
         T = np.zeros((9, 9))  # -> (p, v, theta), world frame
-        T[0:3, 3:6] = R
-        T[3:6, 6:9] = R
-        T[6:9, 0:3] = R
+        T[0:3, 3:6] = Ri
+        T[3:6, 6:9] = Ri
+        T[6:9, 0:3] = Ri
         cov = self._current.cov + T @ Q @ T.T
         return GaussianEstimate(t, mean, cov, params=self._current.params)
 
@@ -425,9 +449,16 @@ class StrideSmoother:
             self._stride_kfs.discard(k)
 
     def _restart(self, frame: Frame, err: Exception) -> None:
+        """A gtsam failure: record what the old window holds, then start afresh from the
+        IMU prediction to this frame with an inflated covariance."""
         self.stats["restarts"] += 1
         if self.stats["restarts"] > 20:
             raise EstimatorFailure(f"gtsam failed repeatedly: {err}", index=frame.index)
-        last = self._current
+        try:
+            self._record(np.inf)  # every keyframe of the old window
+        except RuntimeError:
+            pass
+        last = self._predicted(frame.t)
         bias = gtsam.imuBias.ConstantBias(last.params.mean[:3], last.params.mean[3:])
-        self._start(frame.t, last.mean, last.cov * 4.0, bias, last.params.cov * 4.0)
+        self._start(frame.t, last.mean, last.cov * 4.0, bias, last.params.cov * 4.0,
+                    index=frame.index)

@@ -25,7 +25,7 @@ def _flow(x, dt, g=9.81):
 
 
 def test_error_transition_against_central_differences():
-    dt = 0.01
+    dt = 1e-3
     (p, v, R, f_w), (p0, v0, R0, gyro, acc) = _flow(np.zeros(15), dt)
     F = error_transition(R0, R0 @ acc, dt)
     eps = 1e-6
@@ -38,8 +38,10 @@ def test_error_transition_against_central_differences():
             (pp, vv, RR, _), _ = _flow(x, dt)
             outs.append(np.concatenate([pp - p, vv - v, so3_log(RR @ R.T)]))
         J[:, k] = (outs[0] - outs[1]) / (2 * eps)
-    # first-order discretisation: exact up to O(dt^2) terms
-    np.testing.assert_allclose(J, F[:9], atol=5 * dt ** 2 * 10)
+    # first-order discretisation: exact up to O(dt^2) terms (|f| ~ 10 m/s^2); the blocks
+    # are O(dt), so a dropped or sign-flipped block fails by far
+    np.testing.assert_allclose(J, F[:9], atol=2e-5)
+    assert np.abs(F[3:6, 9:12]).max() > 5e-4 and np.abs(F[6:9, 12:15]).max() > 5e-4
 
 
 def test_strapdown_is_exact_for_a_constant_turn():

@@ -90,3 +90,38 @@ def test_bad_input_and_parameters(run):
                {"smoothed_cov": "some"}, {"stride_sigma": 0.0}):
         with pytest.raises(InvalidParameterError):
             StrideSmoother(**kw)
+
+
+def test_a_gtsam_failure_restarts_from_the_prediction_and_keeps_the_record(run):
+    est = StrideSmoother(InsConfig.from_dataset(run), odometer=TrueStride(run))
+    est.reset(initial_estimate(run))
+    real = est._keyframe
+    failed = []
+
+    def flaky(frame, *a):
+        if frame.index > 600 and not failed:  # the next keyframe: gtsam fails once
+            failed.append(frame.index)
+            raise RuntimeError("indeterminant system (injected)")
+        return real(frame, *a)
+
+    est._keyframe = flaky
+    out = {}
+    for f in run.frames[:900]:
+        out[f.index] = est.step(f)
+    k = failed[0]
+    assert est.stats["restarts"] == 1
+    pos = run.truth["pos"]
+    # the restart starts from the IMU prediction to the failed frame, not from the last
+    # keyframe's estimate: it is on the trajectory where the robot has moved on since
+    moved = np.linalg.norm(pos[k, :2] - pos[k - 40, :2])
+    assert moved > 0.005
+    assert out[k].t == run.frames.t[k]
+    ref = StrideSmoother(InsConfig.from_dataset(run), odometer=TrueStride(run))
+    ref.reset(initial_estimate(run))
+    for f in run.frames[:k + 1]:
+        e = ref.step(f)  # the same run without the failure
+    assert np.linalg.norm(out[k].mean[:2] - e.mean[:2]) < 0.3 * moved
+    smoothed = est.finish()
+    kept = [i for i in smoothed if 300 < i < k]
+    assert len(kept) >= 10  # the old window's keyframes were recorded at the restart
+    assert -1 not in smoothed and k in smoothed
