@@ -30,7 +30,8 @@ def test_planar_rpe_ignores_roll_and_pitch():
     t = np.arange(n) * 0.5
     yaw = np.cumsum(rng.normal(0, 0.1, n))
     q = np.array([rot_to_quat(so3_exp([0, 0, a])) for a in yaw])
-    tilted = np.array([rot_to_quat(so3_exp([0, 0, a]) @ so3_exp([0.3, -0.2, 0])) for a in yaw])
+    tilt = so3_exp([0, -0.2, 0]) @ so3_exp([0.3, 0, 0])  # Z-Y-X: pitched and rolled
+    tilted = np.array([rot_to_quat(so3_exp([0, 0, a]) @ tilt) for a in yaw])
     p_ref = np.cumsum(rng.normal(0, 0.1, (n, 3)), axis=0)
     p_est = p_ref + rng.normal(0, 0.05, (n, 3))
     flat = ape_rpe(t, p_est, q, p_ref, q, planar=True)
