@@ -177,7 +177,7 @@ class InsEkf:
         self._next_nhc = -np.inf
         if self.odometer is not None:
             self.odometer.reset()
-        self.stats = {"strides": 0, "nhc": 0, "aligned_at": None}
+        self.stats = {"strides": 0, "nhc": 0, "aligned_at": None, "no_imu": 0}
 
     def step(self, frame: Frame) -> GaussianEstimate | None:
         gyro, acc = frame.data.get("gyro"), frame.data.get("acc")
@@ -191,6 +191,8 @@ class InsEkf:
         stride = self.odometer.step(frame) if self.odometer is not None else None
         if self._t0 is None:
             self._t0 = frame.t
+        if gyro is None:  # a missing IMU sample: the last one is held over the gap
+            self.stats["no_imu"] += 1
         if gyro is not None:
             self._held = (np.asarray(gyro, float), np.asarray(acc, float))
         if self._held is not None and frame.t > self.t:

@@ -346,19 +346,26 @@ class StrideOdometer:
     """A fitted :class:`LeggedOdometer` online: :meth:`step` buffers the joint and pressure
     samples of the current gait period and, at each ``"stride"`` frame, returns the
     predicted length (m) of the period just ended (None at the first boundary, at every
-    other frame, and for a period without joint samples, counted in ``stats``).
+    other frame, for a period without joint samples and for one in which no foot's
+    pressure reached ``contact_threshold`` (N) -- the robot did not walk on the ground --,
+    both counted in ``stats``).
 
     ``dt``: the joint sample period for the integrals (default: the training runs').
     ``sigma`` is the odometer's ``validation_rmse_``, the prediction's noise sigma.
     """
 
-    def __init__(self, odometer: LeggedOdometer, dt: float | None = None):
+    def __init__(self, odometer: LeggedOdometer, dt: float | None = None,
+                 contact_threshold: float = 0.2):
         odometer._check_fitted()
         dt = getattr(odometer, "dt_", None) if dt is None else dt
         if dt is None or not (np.isfinite(dt) and dt > 0):
             raise InvalidParameterError(f"must be > 0, got {dt!r} (an odometer fitted by "
                                         "fit_table needs dt)", field="dt")
+        if not (np.isfinite(contact_threshold) and contact_threshold >= 0):
+            raise InvalidParameterError(f"must be >= 0, got {contact_threshold!r}",
+                                        field="contact_threshold")
         self.odometer, self.dt = odometer, float(dt)
+        self.contact_threshold = float(contact_threshold)
         self.sigma = odometer.validation_rmse_
         self.reset()
 
@@ -367,7 +374,7 @@ class StrideOdometer:
         self._joints: list[np.ndarray] = []
         self._pressure: list[np.ndarray] = []
         self._freq: float | None = None
-        self.stats = {"frames": 0, "strides": 0, "empty_periods": 0}
+        self.stats = {"frames": 0, "strides": 0, "empty_periods": 0, "no_contact_periods": 0}
 
     def step(self, frame: Frame) -> float | None:
         d = frame.data
@@ -391,7 +398,9 @@ class StrideOdometer:
         out = None
         if stride:
             if self._freq is not None:
-                if self._joints:
+                if self._joints and np.max(self._pressure) < self.contact_threshold:
+                    self.stats["no_contact_periods"] += 1
+                elif self._joints:
                     x, _ = period_features(np.array(self._joints), np.array(self._pressure),
                                            self.dt, self._freq, self.odometer.modality)
                     out = float(self.odometer.predict(x[None])[0])

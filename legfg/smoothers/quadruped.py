@@ -194,7 +194,7 @@ class StrideSmoother:
                                    "covariance", field="prior")
         self._prior = prior
         self.stats = {"keyframes": 0, "strides": 0, "strides_skipped": 0, "restarts": 0,
-                      "contacts": 0}
+                      "contacts": 0, "no_imu": 0}
         self._n_packets = 0
         self._lifted = None
         self.smoothed = {}
@@ -218,6 +218,8 @@ class StrideSmoother:
         length = self.odometer.step(frame) if self.odometer is not None else None
         if self._t0 is None:
             self._t0 = frame.t
+        if gyro is None:  # a missing IMU sample: the last one is held over the gap
+            self.stats["no_imu"] += 1
         sample = None if gyro is None else (np.asarray(acc, float), np.asarray(gyro, float))
         if sample is not None and self.hold == "current":
             self._held = sample

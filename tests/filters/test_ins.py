@@ -126,6 +126,8 @@ def test_bad_input():
                                         "acc": np.zeros(3)}, 7))
     with pytest.raises(InvalidDataError, match="acc"):
         est.step(Frame(0.01, "sample", {"gyro": np.zeros(3)}, 8))
+    est.step(Frame(0.01, "sample", {"joints": np.zeros(8)}, 9))  # a frame without IMU
+    assert est.stats["no_imu"] == 1  # held over, counted
     with pytest.raises(InvalidDataError, match="prior"):
         est.reset(GaussianEstimate(0.0, np.zeros(9), np.eye(9)))
     with pytest.raises(InvalidParameterError, match="nhc_sigma"):

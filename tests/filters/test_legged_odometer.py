@@ -209,6 +209,21 @@ def test_online_odometer_gives_the_batch_predictions(odometer, held_out):
     assert _online(so, ds) == out
 
 
+def test_a_period_without_ground_contact_is_skipped_and_counted(odometer, held_out):
+    ds = held_out[3]
+    b = ds.truth["stride_index"]
+    so = StrideOdometer(odometer)
+    out = []
+    for fr in ds.frames:
+        data = dict(fr.data)
+        if b[2] <= fr.index < b[3] and "pressure" in data:  # period 2: lifted off the floor
+            data["pressure"] = np.zeros(4)
+        out.append(so.step(Frame(fr.t, fr.kind, data, fr.index)))
+    assert out[b[3]] is None and so.stats["no_contact_periods"] == 1
+    assert out[b[2]] is not None and out[b[4]] is not None
+    assert so.stats["strides"] == len(b) - 2
+
+
 @pytest.mark.parametrize("field", ["joints", "pressure", "freq"])
 def test_online_rejects_non_finite_input_before_changing_state(odometer, held_out, field):
     ds = held_out[0]
