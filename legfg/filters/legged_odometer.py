@@ -19,19 +19,26 @@ Multimodal: 543 features; one sensor modality (4 channels): 87; frequency: 3.
 
 :class:`LeggedOdometer` fits a scikit-learn pipeline on the periods of training runs
 (:func:`stride_table`): :class:`~sklearn.preprocessing.StandardScaler` ->
-:class:`~sklearn.feature_selection.SelectKBest` (univariate ``f_regression``; 200 features
-by default, as many as seed 001 kept) ->
-:class:`~sklearn.linear_model.RidgeCV`.  Seed 001 selected its ~200 of thousands of
+:class:`~sklearn.feature_selection.SelectKBest` (univariate ``f_regression``) ->
+:class:`~sklearn.linear_model.Ridge`.  Seed 001 selected its ~200 of thousands of
 features by forward/backward stepwise regression on hours of data; here the univariate
-screen (milliseconds, deterministic) is followed by a ridge penalty chosen by efficient
-leave-one-out, which tames the screen's correlated, redundant picks.  On 30 simulated runs
-(5 grounds x 6 frequencies) this predicted held-out runs as well as or better than a
-forward search (:class:`~sklearn.feature_selection.SequentialFeatureSelector` from a
-pre-screened pool) or a LassoCV selection, at 1/100 of their time.  Fits run with
-single-threaded BLAS: these matrices are small, and threaded OpenBLAS on a busy 2-core
-machine was 100x slower.
-``validation_rmse_`` is the out-of-fold RMSE of a cross-validation grouped by run (no run
-in both the fitting and the checking folds): the stride factor's noise sigma downstream.
+screen (milliseconds, deterministic) is followed by a ridge penalty, which tames the
+screen's correlated, redundant picks.  How many features to keep (:data:`K_GRID`, at most
+``n_features``, 200 by default as seed 001 kept) and the penalty are chosen together by a
+cross-validation grouped by run (strides within a run are correlated, so row-wise folds
+would leak).  ``cv_by="frequency"`` holds out whole motor frequencies instead (seed 001's
+test frequency is one the odometer has not seen); on validation runs of the
+quadruped-odometry set-up (another seed than the benchmark's) it chose heavy penalties,
+whose shrinkage biased the odometer on the low-friction grounds, and the INS-LO EKF did
+worse with every modality than with folds by run.
+On 30 simulated runs (5 grounds x 6 frequencies) the screen + ridge
+predicted held-out runs as well as or better than a forward search
+(:class:`~sklearn.feature_selection.SequentialFeatureSelector` from a pre-screened pool)
+or a LassoCV selection, at 1/100 of their time.  Fits run with single-threaded BLAS:
+these matrices are small, and threaded OpenBLAS on a busy 2-core machine was 100x slower.
+``validation_rmse_`` is the out-of-fold RMSE of the chosen pipeline in the same folds
+(slightly optimistic: the folds also chose ``k`` and the penalty): the stride factor's
+noise sigma downstream.
 
 :class:`StrideOdometer` runs a fitted odometer online, frame by frame.
 """
@@ -64,7 +71,10 @@ BASE_TYPES = ("amp", "mean", "var", "int")
 CROSS_TYPES = ("amp", "mean")
 #: Softening of the ratios' denominator (rad or N).
 RATIO_EPS = 1e-3
-#: RidgeCV's penalty grid (on standardised features).
+#: How many features SelectKBest may keep: chosen with the ridge penalty by the grouped
+#: cross-validation (at most ``n_features``).
+K_GRID = (5, 10, 25, 50, 100, 200)
+#: The ridge penalty grid (on standardised features).
 DEFAULT_ALPHAS = tuple(np.logspace(-4, 3, 15))
 
 _STRIDE = FRAME_KINDS.index("stride")
@@ -236,19 +246,21 @@ class LeggedOdometer:
     modality : one of :data:`MODALITIES`.
     n_features : how many features :class:`~sklearn.feature_selection.SelectKBest` keeps
         (at most all of the modality's).
-    alphas : RidgeCV's penalty grid.
+    alphas : the ridge penalty grid.
     n_splits : folds of the grouped cross-validation (at most the number of runs).
     min_strides : the fewest training periods :meth:`fit` accepts.
+    cv_by : "frequency" or "run": what the cross-validation's folds hold out.
 
     After :meth:`fit`: ``pipeline_``, ``feature_names_``, ``selected_features_``,
-    ``validation_rmse_`` (m per stride, out-of-fold, folds grouped by run),
+    ``k_`` and ``alpha_`` (chosen), ``validation_rmse_`` (m per stride, out-of-fold, folds
+    grouped by run or frequency),
     ``mean_stride_``, ``n_strides_``, ``n_runs_``, ``dt_`` (the training runs' joint sample
     period) and ``counts_`` (:func:`stride_table`'s kept and skipped periods).
     """
 
     def __init__(self, modality: str = "multimodal", n_features: int = 200,
                  alphas: Sequence[float] = DEFAULT_ALPHAS, n_splits: int = 5,
-                 min_strides: int = 10):
+                 min_strides: int = 10, cv_by: str = "run"):
         _check_modality(modality)
         for name, v, lo in (("n_features", n_features, 1), ("n_splits", n_splits, 2),
                             ("min_strides", min_strides, 2)):
@@ -261,16 +273,29 @@ class LeggedOdometer:
                                         field="alphas")
         self.modality, self.n_features = modality, int(n_features)
         self.alphas, self.n_splits, self.min_strides = a, int(n_splits), int(min_strides)
+        self.k_grid = K_GRID
+        if cv_by not in ("frequency", "run"):
+            raise InvalidParameterError(f"must be 'frequency' or 'run', got {cv_by!r}",
+                                        field="cv_by")
+        self.cv_by = cv_by
 
-    def _pipeline(self, n_cols: int):
+    def _pipeline(self, n_cols: int, k: int | None = None, alpha: float = 1.0):
         from sklearn.feature_selection import SelectKBest, f_regression
-        from sklearn.linear_model import RidgeCV
+        from sklearn.linear_model import Ridge
         from sklearn.pipeline import Pipeline
         from sklearn.preprocessing import StandardScaler
 
+        k = min(self.n_features if k is None else k, n_cols)
         return Pipeline([("scale", StandardScaler()),
-                         ("select", SelectKBest(f_regression, k=min(self.n_features, n_cols))),
-                         ("regress", RidgeCV(alphas=self.alphas))])
+                         ("select", SelectKBest(f_regression, k=k)),
+                         ("regress", Ridge(alpha=alpha))])
+
+    def _cv_groups(self, X: np.ndarray, groups: np.ndarray) -> np.ndarray:
+        """The cross-validation's groups: the run (default), or with
+        ``cv_by="frequency"`` the motor frequency when the training runs span several."""
+        f = X[:, feature_names(self.modality).index("freq")]
+        by_freq = self.cv_by == "frequency" and np.unique(np.round(f, 9)).size >= 2
+        return np.round(f, 9) if by_freq else groups
 
     def fit(self, datasets: Sequence[Dataset]) -> LeggedOdometer:
         """Fit on every complete gait period of the training runs (their truth gives the
@@ -311,10 +336,22 @@ class LeggedOdometer:
         if n_groups < 2:
             raise InvalidDataError("the grouped cross-validation needs at least two runs",
                                    field="groups")
-        cv = GroupKFold(n_splits=min(self.n_splits, n_groups))
+        from sklearn.model_selection import GridSearchCV
+
+        cv_groups = self._cv_groups(X, groups)
+        cv = GroupKFold(n_splits=min(self.n_splits, np.unique(cv_groups).size))
+        ks = sorted({min(k, X.shape[1]) for k in self.k_grid if k <= self.n_features}
+                    | {min(self.n_features, X.shape[1])})
+        grid = {"select__k": ks, "regress__alpha": list(self.alphas)}
         with threadpool_limits(1, user_api="blas"):
-            y_cv = cross_val_predict(self._pipeline(X.shape[1]), X, y, groups=groups, cv=cv)
-            self.pipeline_ = self._pipeline(X.shape[1]).fit(X, y)
+            search = GridSearchCV(self._pipeline(X.shape[1]), grid, cv=cv,
+                                  scoring="neg_mean_squared_error")
+            search.fit(X, y, groups=cv_groups)
+            best = search.best_params_
+            self.k_, self.alpha_ = int(best["select__k"]), float(best["regress__alpha"])
+            y_cv = cross_val_predict(self._pipeline(X.shape[1], self.k_, self.alpha_), X, y,
+                                     groups=cv_groups, cv=cv)
+            self.pipeline_ = self._pipeline(X.shape[1], self.k_, self.alpha_).fit(X, y)
         support = self.pipeline_.named_steps["select"].get_support()
         self.feature_names_ = names
         self.selected_features_ = [n for n, s in zip(names, support) if s]

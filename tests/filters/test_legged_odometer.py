@@ -9,6 +9,7 @@ import pytest
 
 from legfg import Dataset, Frame, FrameTable, InvalidDataError, InvalidParameterError
 from legfg.filters.legged_odometer import (
+    K_GRID,
     MODALITIES,
     LeggedOdometer,
     StrideOdometer,
@@ -180,7 +181,8 @@ def test_multimodal_odometer_beats_the_mean_stride_on_held_out_runs(odometer, tr
     # the grouped cross-validation's sigma is the held-out error's order of magnitude
     assert 0.4 < od.validation_rmse_ / rmse < 2.5, (od.validation_rmse_, rmse)
     assert od.n_runs_ == 12 and od.dt_ == 0.02
-    assert len(od.selected_features_) == 200 and od.counts_["non_finite"] == 0
+    assert len(od.selected_features_) == od.k_ and od.k_ in K_GRID
+    assert od.counts_["non_finite"] == 0
 
 
 # ------------------------------------------------------------------------------------------
