@@ -14,7 +14,12 @@ B_i`` on the four hips.  ``gait="bound"``: front legs together (phase 0), hind l
 stands still for ``static_s`` seconds first (for the estimators' static alignment), then
 the amplitude ramps up over one period.
 
-Ground: a plane of friction ``friction`` (:data:`GROUNDS` has seed 001's five substrates).
+Ground: a plane of friction ``friction`` (:data:`GROUNDS` has seed 001's five substrates),
+or with ``patches`` (``(x0, x1, friction)`` strips across the x axis, e.g. a wet
+whiteboard at 0.1) a floor of box strips.  ``pushes`` (``(t, foot, fx, fy, duration)``)
+push one foot horizontally (N, on its shin) like seed 003's manual displacement.  Gaits
+``"trot"`` and ``"walk"`` use the same hip oscillation with the phases of
+:data:`GAIT_PHASES`.
 MuJoCo takes the larger friction of two touching geoms, so the feet have a tiny friction
 and the floor's value rules.  MuJoCo's friction is isotropic: seed 001's asymmetric
 (forward/backward) skin cannot be reproduced; :data:`GROUNDS` uses the low-friction
@@ -37,7 +42,8 @@ commanded motor frequency) as well.
 
 Truth at every IMU sample: ``t``, ``pos`` (world, z up), ``quat`` (w x y z, body to
 world), ``vel`` (world), ``omega`` (body), ``contact`` (4, true touch force > 0),
-``foot_slip`` (4, tangential speed of each foot's contact point, m/s, 0 off the ground);
+``foot_slip`` (4, tangential speed of each foot's contact point, m/s, 0 off the ground),
+``slip`` (4, the label: in contact and ``foot_slip > slip_speed``);
 ``stride_index`` (the samples of the gait-period boundaries).  ``meta``: config, seed,
 ground, noise, ``g``, ``duration``.
 """
@@ -63,7 +69,11 @@ GROUNDS = {
     "styrofoam": (0.74, 1.06),
     "rubber": (0.76, 0.91),
 }
-GAITS = ("bound", "turn")
+GAITS = ("bound", "turn", "trot", "walk")
+#: hip phases (rad, order :data:`FEET`) of the symmetric gaits; "bound" and "turn" use
+#: ``hind_phase``
+GAIT_PHASES = {"trot": (0.0, math.pi, math.pi, 0.0),  # diagonal pairs
+               "walk": (0.0, math.pi, 1.5 * math.pi, 0.5 * math.pi)}  # lateral sequence
 G = 9.81
 
 
@@ -111,6 +121,9 @@ class QuadrupedConfig:
     turn_ratio: float = 0.8
     ground: str | None = "cardboard"
     friction: float = 0.64
+    patches: tuple[tuple[float, float, float], ...] = ()
+    pushes: tuple[tuple[float, int, float, float, float], ...] = ()
+    slip_speed: float = 0.05
     friction_sd: float = 0.03
     servo_noise: float = 0.01
     static_s: float = 2.0
@@ -147,7 +160,10 @@ class QuadrupedConfig:
             ("hind_phase", lambda v: True, ""),
             ("turn_ratio", lambda v: 0 <= v <= 1, "must be in [0, 1]"),
             ("knee_rest", lambda v: abs(v) < 1.2, "must be in (-1.2, 1.2)"),
+            ("slip_speed", lambda v: v > 0, "must be > 0"),
         ])
+        object.__setattr__(self, "patches", _check_patches(self.patches))
+        object.__setattr__(self, "pushes", _check_pushes(self.pushes))
         if self.gait not in GAITS:
             raise InvalidParameterError(f"must be one of {GAITS}, got {self.gait!r}",
                                         field="gait")
@@ -172,6 +188,47 @@ class QuadrupedConfig:
     @property
     def leg_length(self) -> float:
         return self.thigh_length + self.shin_length
+
+
+def _check_patches(patches) -> tuple:
+    out = []
+    for i, p in enumerate(patches):
+        try:
+            x0, x1, mu = (float(v) for v in p)
+        except (TypeError, ValueError):
+            raise InvalidParameterError(f"patch {i} must be (x0, x1, friction), got {p!r}",
+                                        field="patches") from None
+        if not (math.isfinite(x0) and math.isfinite(x1) and x0 < x1):
+            raise InvalidParameterError(f"patch {i} needs finite x0 < x1, got {p!r}",
+                                        field="patches")
+        if not (math.isfinite(mu) and mu > 0):
+            raise InvalidParameterError(f"patch {i} needs a friction > 0, got {mu!r}",
+                                        field="patches")
+        out.append((x0, x1, mu))
+    out.sort()
+    for a, b in zip(out, out[1:]):
+        if b[0] < a[1]:
+            raise InvalidParameterError(f"patches {a} and {b} overlap", field="patches")
+    return tuple(out)
+
+
+def _check_pushes(pushes) -> tuple:
+    out = []
+    for i, p in enumerate(pushes):
+        try:
+            t, foot, fx, fy, dur = p
+            t, fx, fy, dur = float(t), float(fx), float(fy), float(dur)
+        except (TypeError, ValueError):
+            raise InvalidParameterError(f"push {i} must be (t, foot, fx, fy, duration), got "
+                                        f"{p!r}", field="pushes") from None
+        if not (isinstance(foot, (int, np.integer)) and 0 <= foot < len(FEET)):
+            raise InvalidParameterError(f"push {i}: foot index must be in 0..{len(FEET) - 1},"
+                                        f" got {foot!r}", field="pushes")
+        if not (all(map(math.isfinite, (t, fx, fy, dur))) and t >= 0 and dur > 0):
+            raise InvalidParameterError(f"push {i} needs finite values, t >= 0, duration > "
+                                        "0", field="pushes")
+        out.append((t, int(foot), fx, fy, dur))
+    return tuple(sorted(out))
 
 
 def on_ground(cfg: QuadrupedConfig, ground: str) -> QuadrupedConfig:
@@ -237,7 +294,7 @@ def mjcf(cfg: QuadrupedConfig, friction: float | None = None) -> str:
     return f"""<mujoco model="legfg_quadruped">
   <option timestep="{cfg.timestep}" integrator="implicitfast" gravity="0 0 {-G}"/>
   <worldbody>
-    <geom name="floor" type="plane" size="500 500 0.1" friction="{friction} 0.005 0.0001"/>
+    {_floor(cfg, friction)}
     <body name="torso" pos="0 0 {z0}">
       <freejoint name="root"/>
       <geom type="box" size="{cfg.body_length / 2} {cfg.body_width / 2} {cfg.body_height / 2}"
@@ -252,6 +309,25 @@ def mjcf(cfg: QuadrupedConfig, friction: float | None = None) -> str:
     <accelerometer name="acc" site="imu"/>{joints}{touch}
   </sensor>
 </mujoco>"""
+
+
+def _floor(cfg: QuadrupedConfig, friction: float) -> str:
+    """A plane of the ground's friction, or, with ``patches``, strips of boxes (tops at z =
+    0) of the patches' and the ground's friction along x."""
+    if not cfg.patches:
+        return f'<geom name="floor" type="plane" size="500 500 0.1" friction="{friction} ' \
+               '0.005 0.0001"/>'
+    edges, strips = -500.0, []
+    for x0, x1, mu in cfg.patches:
+        if x0 > edges:
+            strips.append((edges, x0, friction))
+        strips.append((x0, x1, mu))
+        edges = x1
+    strips.append((edges, 500.0, friction))
+    return "\n    ".join(
+        f'<geom name="floor{i}" type="box" pos="{(a + b) / 2} 0 -0.05" '
+        f'size="{(b - a) / 2} 500 0.05" friction="{mu} 0.005 0.0001"/>'
+        for i, (a, b, mu) in enumerate(strips))
 
 
 def foot_positions(cfg: QuadrupedConfig, joints: np.ndarray) -> np.ndarray:
@@ -276,7 +352,7 @@ def hip_targets(cfg: QuadrupedConfig, t: np.ndarray | float) -> np.ndarray:
     amp = np.full(4, cfg.amplitude)
     if cfg.gait == "turn":
         amp[[1, 3]] *= cfg.turn_ratio  # the right legs
-    phase = np.array([0.0, 0.0, cfg.hind_phase, cfg.hind_phase])
+    phase = np.array(GAIT_PHASES.get(cfg.gait, (0.0, 0.0, cfg.hind_phase, cfg.hind_phase)))
     base = np.array([cfg.offset_front, cfg.offset_front, cfg.offset_hind, cfg.offset_hind])
     s = np.sin(2 * np.pi * cfg.freq * np.maximum(tg, 0.0)[..., None] + phase)
     return base + (ramp[..., None] * amp) * s
@@ -304,6 +380,7 @@ def simulate(cfg: QuadrupedConfig, rng: np.random.Generator) -> Dataset:
     for _ in range(n_settle):
         mujoco.mj_step(model, data)
     torso = model.body("torso").id
+    shins = [model.body(f"{n}_shin").id for n in FEET]
     foot_geoms = [model.geom(f"{n}_foot").id for n in FEET]
     adr = {s: model.sensor(s).adr[0] for s in ("gyro", "acc")}
     q_adr = [model.sensor(f"{n}_{j}_q").adr[0] for j in ("hip", "knee") for n in FEET]
@@ -319,6 +396,10 @@ def simulate(cfg: QuadrupedConfig, rng: np.random.Generator) -> Dataset:
         if i:
             tc = data.time - t0 + cfg.timestep
             data.ctrl[:] = hip_targets(cfg, tc) + (servo[i] if tc > cfg.static_s else 0.0)
+            data.xfrc_applied[:] = 0.0
+            for t_p, foot, fx, fy, dur in cfg.pushes:  # a hand pushing one foot
+                if t_p <= tc < t_p + dur:
+                    data.xfrc_applied[shins[foot], :2] += (fx, fy)
             for _ in range(per_imu):
                 mujoco.mj_step(model, data)  # sensordata: at the state the step began from
                 imu[:3] += data.sensordata[adr["gyro"]:adr["gyro"] + 3]
@@ -385,6 +466,7 @@ def _sensors(cfg: QuadrupedConfig, t: np.ndarray, sim: dict, rng, friction: floa
     frames = FrameTable(t, kind.astype(str), channels, present)
     truth = {"t": t, "pos": sim["pos"], "quat": sim["quat"], "vel": sim["vel"],
              "omega": sim["omega"], "contact": sim["pressure"] > 0,
+             "slip": (sim["pressure"] > 0) & (sim["foot_slip"] > cfg.slip_speed),
              "foot_slip": sim["foot_slip"], "stride_index": bounds,
              "gyro_bias": b_g, "acc_bias": b_a}
     meta = {"problem": "quadruped", "config": asdict(cfg), "g": G, "duration": float(t[-1]),

@@ -104,3 +104,31 @@ def test_gait_and_config_checks():
                 {"duration": float("nan")}, {"foot_radius": 0.2}):
         with pytest.raises(InvalidParameterError):
             QuadrupedConfig(**bad)
+
+
+def test_slippery_patch_pushes_and_slip_labels():
+    cfg = QuadrupedConfig(gait="trot", ground=None, friction=1.0, patches=((0.3, 0.6, 0.1),),
+                          pushes=((6.0, 0, 0.5, 0.0, 0.3),), duration=14.0)
+    model = mujoco.MjModel.from_xml_string(mjcf(cfg))
+    frictions = sorted({round(float(model.geom_friction[g, 0]), 3)
+                        for g in range(model.ngeom) if model.geom(g).name.startswith("floor")})
+    assert frictions == [0.1, 1.0]  # the patch and the dry floor (config friction here)
+    ds = simulate(cfg, np.random.default_rng(0))
+    tr = ds.truth
+    x = tr["pos"][:, 0]
+    on = (x > 0.3) & (x < 0.6)
+    c, s = tr["contact"], tr["slip"]
+    assert on.any() and np.all(s <= c)  # a slip label only in contact
+    np.testing.assert_array_equal(s, c & (tr["foot_slip"] > cfg.slip_speed))
+    assert s[on][c[on]].mean() > 2 * s[~on][c[~on]].mean()  # the patch is slippery
+    k = (tr["t"] > 6.0) & (tr["t"] < 6.3)
+    assert s[k, 0].mean() > 0.5  # the pushed foot slides
+
+
+def test_patch_and_push_checks():
+    for bad in ({"patches": ((0.5, 0.2, 0.1),)}, {"patches": ((0.0, 1.0, 0.0),)},
+                {"patches": ((0.0, 1.0, 0.1), (0.5, 2.0, 0.1))}, {"patches": ((0, 1),)},
+                {"pushes": ((1.0, 4, 1.0, 0.0, 0.1),)}, {"pushes": ((1.0, 0, 1.0, 0.0, 0.0),)},
+                {"slip_speed": 0.0}):
+        with pytest.raises(InvalidParameterError):
+            QuadrupedConfig(**bad)
