@@ -18,12 +18,20 @@ Residual = Callable[[list[np.ndarray]], tuple[np.ndarray, list[np.ndarray]]]
 
 
 def custom_factor(noise: gtsam.noiseModel.Base, keys: Sequence[int],
-                  residual: Residual) -> gtsam.CustomFactor:
-    """A ``gtsam.CustomFactor`` over vector-valued variables ``keys`` with error ``residual``."""
+                  residual: Residual, kinds: Sequence[str] | None = None) -> gtsam.CustomFactor:
+    """A ``gtsam.CustomFactor`` over the variables ``keys`` with error ``residual``.
+
+    ``kinds``: per key, ``"vector"`` (default: a numpy vector is passed to ``residual``)
+    or ``"pose3"`` (a ``gtsam.Pose3``; its Jacobian columns in gtsam's tangent order)."""
     keys = list(keys)
+    kinds = ["vector"] * len(keys) if kinds is None else list(kinds)
+    if len(kinds) != len(keys) or not set(kinds) <= {"vector", "pose3"}:
+        raise ValueError(f"kinds must be 'vector' or 'pose3' per key, got {kinds!r}")
+    getters = [(lambda v, k: v.atVector(k)) if kind == "vector" else
+               (lambda v, k: v.atPose3(k)) for kind in kinds]
 
     def error_func(this: gtsam.CustomFactor, values: gtsam.Values, H):
-        xs = [values.atVector(k) for k in keys]
+        xs = [g(values, k) for g, k in zip(getters, keys)]
         e, J = residual(xs)
         if H is not None:
             for i, Ji in enumerate(J):

@@ -83,10 +83,12 @@ def responsibilities(r: np.ndarray, components: Sequence[Component], weights) ->
 
 def max_mixture_factor(keys: Sequence[int],
                        residual: Callable[[list], tuple[np.ndarray, list]],
-                       components: Sequence[Component], weights) -> gtsam.CustomFactor:
+                       components: Sequence[Component], weights,
+                       kinds: Sequence[str] | None = None) -> gtsam.CustomFactor:
     """A gtsam factor over ``keys`` whose reading ``residual(xs) -> (r, [dr/dx_i])``
     follows the max-mixture of ``components`` with prior ``weights`` (see the module
-    docstring)."""
+    docstring).  ``kinds``: the variables' kinds (:func:`legfg.factors.base.custom_factor`;
+    e.g. a pose and a foothold, ``["pose3", "vector"]``)."""
     comps = list(components)
     w = _check_weights(weights, len(comps))
     d = comps[0].mean.size
@@ -104,7 +106,7 @@ def max_mixture_factor(keys: Sequence[int],
         e = np.append(c.whiten(r), np.sqrt(2.0 * (kappa[j] - kmin)))
         return e, [np.vstack([c._Linv @ Ji, np.zeros((1, Ji.shape[1]))]) for Ji in J]
 
-    return custom_factor(gtsam.noiseModel.Unit.Create(d + 1), keys, error)
+    return custom_factor(gtsam.noiseModel.Unit.Create(d + 1), keys, error, kinds)
 
 
 class ModeFilter:

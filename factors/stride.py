@@ -196,3 +196,31 @@ def foothold_factor(key_pose: int, key_foothold: int, foot: np.ndarray,
         return e
 
     return gtsam.CustomFactor(noise, [key_pose, key_foothold], error)
+
+
+def slip_components(sigma_stick: float, sigma_slip: float):
+    """The two modes of a stance foot's foothold residual: stuck (``sigma_stick`` per axis,
+    the kinematics' error) and slipping (``sigma_slip``: the foot moved over the floor)."""
+    from legfg.factors.slip_mode import Component
+
+    return (Component(np.zeros(3), np.eye(3) * sigma_stick ** 2),
+            Component(np.zeros(3), np.eye(3) * sigma_slip ** 2))
+
+
+def slip_mode_foothold_factor(key_pose: int, key_foothold: int, foot: np.ndarray,
+                              sigma_stick: float, sigma_slip: float,
+                              p_slip: float) -> gtsam.CustomFactor:
+    """:func:`foothold_factor` with a discrete slip mode: a max-mixture
+    (:mod:`legfg.factors.slip_mode`) of the stuck and slipping components with prior
+    weights ``(1 - p_slip, p_slip)`` -- e.g. a slip detector's probability."""
+    from legfg.factors.slip_mode import max_mixture_factor
+
+    f = np.asarray(foot, float).copy()
+    p = float(np.clip(p_slip, 1e-6, 1 - 1e-6))
+
+    def residual(xs):
+        return foothold_residual(xs[0], xs[1], f)
+
+    return max_mixture_factor([key_pose, key_foothold], residual,
+                              slip_components(sigma_stick, sigma_slip), [1 - p, p],
+                              kinds=["pose3", "vector"])

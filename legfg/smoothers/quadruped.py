@@ -39,6 +39,7 @@ with an inflated covariance (``stats["restarts"]``).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import gtsam
@@ -49,7 +50,10 @@ from legfg.factors.stride import (
     foot_fixed_factor,
     foot_height_factor,
     foothold_factor,
+    foothold_residual,
     nhc_factor,
+    slip_components,
+    slip_mode_foothold_factor,
     stride_factor,
     stride_increment_factor,
 )
@@ -112,6 +116,12 @@ class StrideSmoother:
         ``terrain_height``: a height prior (sigma ``height_prior_sigma``) on every stance
         foot of a packet within ``height_prior_for`` seconds of the first frame (None:
         always) -- GTSAM's legged estimators' option of the same name.
+    slip_sigma : with footholds, a discrete slip mode per stance foot and packet: the
+        foothold factor becomes a max-mixture (:mod:`legfg.factors.slip_mode`) of stuck
+        (``contact_sigma``) and slipping (``slip_sigma``, m) components, prior weights
+        from the frame's ``p_slip`` channel (one probability per foot, e.g. seed 003's
+        slip HMM) or ``slip_prior``; estimates then carry ``modes={"slip": (k,)}``, each
+        stance foot's mode posterior at the estimate.
     smoothed_cov : "strides" (default): the smoothed record has marginal covariances at the
         gait-period boundaries only (the points seed 001 scores) and NaN elsewhere -- the
         marginal of a keyframe at the old end of the window costs ~0.5 ms, 5-10x the
@@ -128,7 +138,8 @@ class StrideSmoother:
                  contact_model: str = "foothold",
                  body_P_imu: np.ndarray | None = None, terrain_height: float | None = None,
                  height_prior_for: float | None = None, height_prior_sigma: float = 0.02,
-                 hold: str = "current"):
+                 hold: str = "current", slip_sigma: float | None = None,
+                 slip_prior: float = 0.1):
         self.config = config or InsConfig()
         for name, v in (("lag", lag), ("keyframe_hz", keyframe_hz)):
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
@@ -155,6 +166,15 @@ class StrideSmoother:
             raise InvalidParameterError(f"must be 'current' or 'previous', got {hold!r}",
                                         field="hold")
         self.hold = hold
+        if slip_sigma is not None and not (math.isfinite(slip_sigma)
+                                           and slip_sigma > contact_sigma):
+            raise InvalidParameterError(f"must exceed contact_sigma, got {slip_sigma!r}",
+                                        field="slip_sigma")
+        if not (0 < slip_prior < 1):
+            raise InvalidParameterError(f"must be in (0, 1), got {slip_prior!r}",
+                                        field="slip_prior")
+        self.slip_sigma, self.slip_prior = slip_sigma, float(slip_prior)
+        self._contact_sigma = float(contact_sigma)
         self.contacts = bool(contacts)
         if not (math.isfinite(contact_sigma) and contact_sigma > 0):
             raise InvalidParameterError(f"must be > 0, got {contact_sigma!r}",
@@ -197,6 +217,9 @@ class StrideSmoother:
                       "contacts": 0, "no_imu": 0}
         self._n_packets = 0
         self._lifted = None
+        self._p_slip = None
+        self._mode_feet: list = []
+        self._n_feet = 0
         self.smoothed = {}
         self._held = None
         if self.odometer is not None:
@@ -325,6 +348,13 @@ class StrideSmoother:
                                        field="touchdown")
             td = td > 0.5
         feet = f.reshape(-1, 3) @ self._imu_R_body.T + self._imu_t_body
+        ps = frame.data.get("p_slip")
+        if ps is not None:
+            ps = np.asarray(ps, dtype=float)
+            if ps.shape != c.shape or not np.all((ps >= 0) & (ps <= 1)):
+                raise InvalidDataError("must be one probability per foot", index=frame.index,
+                                       field="p_slip")
+        self._p_slip = ps
         return c > 0.5, feet, td
 
     def _keyframe(self, frame: Frame, stride: bool, length, packet=None) -> None:
@@ -360,6 +390,7 @@ class StrideSmoother:
             self._stride_kfs.add(k)
         if packet is not None:
             on, feet, td = packet
+            self._n_feet = on.size
             last = self._last_packet
             on_last = last[1] if last is not None else np.zeros_like(on)
             new = td if td is not None else on & ~on_last
@@ -379,7 +410,14 @@ class StrideSmoother:
                         self._footholds[int(i)] = key
                         values.insert(key, pred.pose().transformFrom(feet[i]))
                     stamps[key] = frame.t  # kept in the window while in use
-                    graph.add(foothold_factor(X(k), key, feet[i], self._contact_noise))
+                    if self.slip_sigma is None:
+                        graph.add(foothold_factor(X(k), key, feet[i], self._contact_noise))
+                    else:
+                        p = self.slip_prior if self._p_slip is None else self._p_slip[i]
+                        graph.add(slip_mode_foothold_factor(X(k), key, feet[i],
+                                                            self._contact_sigma,
+                                                            self.slip_sigma, p))
+                        self._mode_feet.append((int(i), key, feet[i].copy(), float(p)))
                     self.stats["contacts"] += 1
             self._last_packet = (k, on, feet)
             if self.terrain_height is not None and (
@@ -403,6 +441,23 @@ class StrideSmoother:
         self._bias = est.atConstantBias(B(k))
         self._pim = gtsam.PreintegratedCombinedMeasurements(self._pim_params, self._bias)
         self._current = self._estimate(k, frame.t, est)
+        if self._mode_feet:
+            self._current = dataclasses.replace(self._current,
+                                                modes={"slip": self._slip_posterior(k, est)})
+            self._mode_feet = []
+
+    def _slip_posterior(self, k: int, est: gtsam.Values) -> np.ndarray:
+        """Each stance foot's slip probability at the current estimate: the mode
+        posterior of its foothold residual (0 for feet without a slip-mode factor here)."""
+        from legfg.factors.slip_mode import responsibilities
+
+        comps = slip_components(self._contact_sigma, self.slip_sigma)
+        out = np.zeros(self._n_feet)
+        pose = est.atPose3(X(k))
+        for i, key, foot, p in self._mode_feet:
+            r, _ = foothold_residual(pose, est.atVector(key), foot)
+            out[i] = responsibilities(r, comps, [1 - p, p])[1]
+        return out
 
     def _estimate(self, k: int, t: float, est: gtsam.Values | None = None,
                   cov: bool = True) -> GaussianEstimate:

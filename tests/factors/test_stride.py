@@ -7,6 +7,7 @@ from legfg.factors.stride import (
     foot_height_factor,
     foothold_factor,
     nhc_factor,
+    slip_mode_foothold_factor,
     stride_factor,
     stride_increment_factor,
 )
@@ -119,3 +120,25 @@ def test_foothold_jacobians_and_zero_error():
         f = foothold_factor(1, 2, rng.normal(size=3), noise)
         for a, b in zip(analytic_jacobians(f, v), linearize_numerically(f, v)):
             np.testing.assert_allclose(a, b, atol=1e-6)
+
+
+def test_slip_mode_foothold_picks_the_likelier_mode_and_has_its_jacobians():
+    rng = np.random.default_rng(6)
+    for n in range(20):
+        T = _pose(rng)
+        F = rng.normal(size=3)
+        foot = T.transformTo(F) + (rng.normal(0, 0.002, 3) if n % 2 else [0.08, 0, 0])
+        v = gtsam.Values()
+        v.insert(1, T)
+        v.insert(2, F)
+        f = slip_mode_foothold_factor(1, 2, foot, 0.01, 0.1, 0.2)
+        e = np.asarray(f.unwhitenedError(v))
+        r = T.transformFrom(foot) - F
+        stuck = r / 0.01  # the stuck component's whitened residual
+        if n % 2:  # a small residual: the stuck mode, no normalisation row
+            np.testing.assert_allclose(e[:3], stuck)
+        else:  # 8 cm off: the slipping mode, its larger sigma and its constant
+            np.testing.assert_allclose(e[:3], r / 0.1)
+            assert e[3] > 0
+        for a, b in zip(analytic_jacobians(f, v), linearize_numerically(f, v)):
+            np.testing.assert_allclose(a, b, atol=1e-5)

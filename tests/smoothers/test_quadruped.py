@@ -125,3 +125,34 @@ def test_a_gtsam_failure_restarts_from_the_prediction_and_keeps_the_record(run):
     kept = [i for i in smoothed if 300 < i < k]
     assert len(kept) >= 10  # the old window's keyframes were recorded at the restart
     assert -1 not in smoothed and k in smoothed
+
+
+def test_slip_modes_flag_a_foot_that_moves_during_stance():
+    """A stance foot's reported position jumps 8 cm mid-stance (as if it slid): with slip
+    modes its foothold factor switches to the slipping component (posterior ~1) while the
+    other feet stay stuck; without the jump nothing is flagged."""
+    ds = simulate(QuadrupedConfig(gait="trot", ground=None, friction=1.0, duration=7.0),
+                  np.random.default_rng(3))
+    fr = ds.frames
+    pk = np.nonzero(fr.present["contact"])[0]
+    first = next(i for i in pk if fr.t[i] > 5 and fr.channels["contact"][i][0] > 0.5)
+    start = first + 6  # three packets into the stance
+    end = start
+    while fr.channels["contact"][end][0] > 0.5:
+        end += 2
+    est = StrideSmoother(InsConfig.from_dataset(ds), contacts=True, contact_sigma=0.01,
+                         slip_sigma=0.1)
+    est.reset(initial_estimate(ds))
+    p = {}
+    for f in fr:
+        if start <= f.index < end and "foot_pos" in f.data:
+            d = dict(f.data)
+            d["foot_pos"] = np.array(d["foot_pos"]) + np.r_[0.08, np.zeros(11)]
+            f = Frame(f.t, f.kind, d, f.index)
+        e = est.step(f)
+        if e.modes is not None:
+            p[f.index] = e.modes["slip"]
+    during = np.array([p[i] for i in range(start, end) if i in p])
+    before = np.array([p[i] for i in range(first - 100, first) if i in p])
+    assert during.shape[0] >= 5 and np.all(during[:, 0] > 0.9)
+    assert before.max() < 0.1 and np.all(during[:, 1:] < 0.5)
