@@ -1,0 +1,124 @@
+"""Seed 003's loop (its Fig. 2): per-foot contact and slip HMMs fed by legfg's own state
+estimate, and the estimate fed by their slip probabilities.
+
+:class:`SlipAwareEstimator` wraps a state estimator (e.g.
+:class:`legfg.smoothers.quadruped.StrideSmoother` with ``contacts=True`` and ``slip_sigma``
+set) and a :class:`legfg.filters.contact_hmm.FootStateEstimator`.  At every frame with a
+contact packet (``contact``, ``foot_pos`` in the body frame, optionally ``pressure``):
+
+1. the feet's inputs from the latest estimate (the previous frame's: position ``p``,
+   velocity ``v``, attitude ``R``, gyro bias ``b_g``) and this frame's kinematics: the
+   foot velocity in the world ``v + R (omega x f + df/dt)`` (``omega`` the bias-corrected
+   gyro, ``df/dt`` the body-frame foot velocity by finite differences of the
+   forward-kinematics positions between packets), its height above the flat terrain
+   ``p_z + (R f)_z - terrain_height - foot_radius``, and the pressure as the force
+   reading (a frame without ``pressure``: the packet's contact flag times
+   ``flag_force``);
+2. one step of the HMMs;
+3. the frame, with ``p_slip`` (the HMMs' slip probability per foot) added, goes to the
+   wrapped estimator, whose slip-mode factors take it as their prior.
+
+The terrain frame is the world frame (flat ground).  Estimates are the wrapped
+estimator's, with ``modes`` holding ``"contact_hmm"`` and ``"slip_hmm"`` (per foot) and the
+wrapped estimator's own modes (the smoother's ``"slip"`` posterior).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from legfg.errors import InvalidDataError, InvalidParameterError
+from legfg.filters.contact_hmm import FootStateEstimator
+from legfg.models.rigid import quat_to_rot
+from legfg.types import Frame, GaussianEstimate
+
+
+class SlipAwareEstimator:
+    """See the module docstring.  ``terrain_height`` (m), ``foot_radius`` (m: the foot
+    positions are sphere centres), ``flag_force`` (the force reading standing for a
+    contact flag when a frame has no ``pressure``)."""
+
+    def __init__(self, inner, detector: FootStateEstimator, terrain_height: float = 0.0,
+                 foot_radius: float = 0.0, flag_force: float = 5.0):
+        for name, v in (("terrain_height", terrain_height), ("foot_radius", foot_radius),
+                        ("flag_force", flag_force)):
+            if not np.isfinite(v):
+                raise InvalidParameterError(f"must be finite, got {v!r}", field=name)
+        self.inner, self.detector = inner, detector
+        self.terrain_height, self.foot_radius = float(terrain_height), float(foot_radius)
+        self.flag_force = float(flag_force)
+        self.stats: dict = {}
+
+    def reset(self, prior: GaussianEstimate) -> None:
+        self.inner.reset(prior)
+        self.detector.reset()
+        self._last = prior
+        self._prev: tuple[float, np.ndarray] | None = None
+        self._gyro = np.zeros(3)
+        self._modes = None
+        self.stats = {"packets": 0}
+
+    @property
+    def smoothed(self):
+        return getattr(self.inner, "smoothed", {})
+
+    def finish(self):
+        return self.inner.finish()
+
+    def step(self, frame: Frame) -> GaussianEstimate | None:
+        d = frame.data
+        if "gyro" in d:
+            g = np.asarray(d["gyro"], dtype=float)
+            if g.shape != (3,) or not np.all(np.isfinite(g)):
+                raise InvalidDataError("must be 3 finite numbers", index=frame.index,
+                                       field="gyro")
+            self._gyro = g
+        if "contact" in d:
+            frame = self._with_slip(frame)
+        est = self.inner.step(frame)
+        if est is None:
+            return None
+        self._last = est
+        modes = dict(est.modes or {})
+        if self._modes is not None:
+            modes.update(self._modes)
+        return dataclasses.replace(est, modes=modes)
+
+    def _with_slip(self, frame: Frame) -> Frame:
+        d = frame.data
+        n = self.detector.n_feet
+        c = np.asarray(d["contact"], dtype=float)
+        f = np.asarray(d.get("foot_pos", np.full(3 * n, np.nan)), dtype=float)
+        if c.shape != (n,) or not np.all(np.isfinite(c)):
+            raise InvalidDataError(f"must be {n} finite flags", index=frame.index,
+                                   field="contact")
+        if f.size != 3 * n or not np.all(np.isfinite(f)):
+            raise InvalidDataError(f"must be {3 * n} finite numbers", index=frame.index,
+                                   field="foot_pos")
+        feet = f.reshape(n, 3)
+        if "pressure" in d:
+            force = np.asarray(d["pressure"], dtype=float)
+            if force.shape != (n,) or not np.all(np.isfinite(force)):
+                raise InvalidDataError(f"must be {n} finite numbers", index=frame.index,
+                                       field="pressure")
+        else:
+            force = (c > 0.5) * self.flag_force
+        m = self._last.mean
+        p, v, R = m[:3], m[3:6], quat_to_rot(m[6:10])
+        b_g = (self._last.params.mean[3:6] if self._last.params is not None
+               and self._last.params.mean.size >= 6 else np.zeros(3))
+        omega = self._gyro - b_g
+        if self._prev is None or frame.t <= self._prev[0]:
+            fdot, dt = np.zeros_like(feet), None
+        else:
+            dt = frame.t - self._prev[0]
+            fdot = (feet - self._prev[1]) / dt
+        self._prev = (frame.t, feet.copy())
+        vel = v + (np.cross(omega, feet) + fdot) @ R.T
+        height = p[2] + feet @ R[2] - self.terrain_height - self.foot_radius
+        pc, ps = self.detector.update(dt if dt is not None else 1e-3, force, vel, height)
+        self._modes = {"contact_hmm": pc, "slip_hmm": ps}
+        self.stats["packets"] += 1
+        return Frame(frame.t, frame.kind, {**d, "p_slip": ps}, frame.index)

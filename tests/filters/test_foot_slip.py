@@ -1,0 +1,66 @@
+"""legfg.filters.foot_slip: seed 003's HMMs fed by legfg's estimate, their slip
+probability fed to the slip-mode smoother, on a simulated trot over a slippery patch."""
+
+import numpy as np
+import pytest
+
+import legfg
+from legfg.errors import InvalidDataError
+from legfg.filters.contact_hmm import ContactHMMConfig, FootStateEstimator, SlipHMMConfig
+from legfg.filters.foot_slip import SlipAwareEstimator
+from legfg.filters.ins import InsConfig, initial_estimate
+from legfg.problems.quadruped import QuadrupedConfig, simulate
+from legfg.smoothers.quadruped import StrideSmoother
+from legfg.types import Frame
+
+
+def _estimator(ds, cfg):
+    det = FootStateEstimator(4, ContactHMMConfig(sigma_force=1.0, sigma_vz=0.1,
+                                                 sigma_height=0.01),
+                             SlipHMMConfig(sigma_v=0.05))
+    inner = StrideSmoother(InsConfig.from_dataset(ds), contacts=True, contact_sigma=0.01,
+                           slip_sigma=0.1)
+    return SlipAwareEstimator(inner, det, foot_radius=cfg.foot_radius)
+
+
+@pytest.fixture(scope="module")
+def trot():
+    cfg = QuadrupedConfig(gait="trot", ground=None, friction=1.0,
+                          patches=((0.1, 0.4, 0.1),), duration=10.0)
+    return cfg, simulate(cfg, np.random.default_rng(3))
+
+
+def test_the_loop_detects_slip_against_the_simulator_labels(trot):
+    cfg, ds = trot
+    res = legfg.run(_estimator(ds, cfg), ds, initial_estimate(ds))
+    tr, idx = ds.truth, res.frame_index
+    pk = [j for j, i in enumerate(idx) if ds.frames.present["contact"][i]]
+    lab = tr["slip"][idx[pk]]
+    hmm = np.array([res.estimates[j].modes["slip_hmm"] for j in pk]) > 0.5
+    tp, fp, fn = (hmm & lab).sum(), (hmm & ~lab).sum(), (~hmm & lab).sum()
+    f1 = 2 * tp / (2 * tp + fp + fn)
+    assert 0.2 < lab.mean() < 0.8 and f1 > 0.6  # better than chance by far
+    contact = np.array([res.estimates[j].modes["contact_hmm"] for j in pk]) > 0.5
+    assert (contact == tr["contact"][idx[pk]]).mean() > 0.8
+    # the smoother's own slip posterior is more conservative: few false calls
+    sm = np.array([res.estimates[j].modes.get("slip", np.zeros(4)) for j in pk]) > 0.5
+    assert (sm & ~lab).sum() < 0.1 * max(1, sm.sum()) + 5
+    e = np.linalg.norm(res.means()[:, :2] - tr["pos"][idx, :2], axis=1)
+    assert e[-1] < 0.2
+
+
+def test_bad_packets_are_rejected_before_anything_changes(trot):
+    cfg, ds = trot
+    est = _estimator(ds, cfg)
+    est.reset(initial_estimate(ds))
+    k = int(np.nonzero(ds.frames.present["contact"])[0][3])
+    for f in ds.frames[:k]:
+        est.step(f)
+    f = ds.frames[k]
+    for field, bad in (("foot_pos", np.full(12, np.nan)), ("contact", np.ones(3)),
+                       ("pressure", np.array([1.0, np.inf, 0, 0]))):
+        with pytest.raises(InvalidDataError) as e:
+            est.step(Frame(f.t, f.kind, {**f.data, field: bad}, f.index))
+        assert e.value.field == field
+    assert est.detector.stats["updates"] == est.stats["packets"]
+    assert est.step(f) is not None  # the good frame still goes through
