@@ -14,6 +14,7 @@ SUITES = {
     "slip-params": "legfg.bench.slip_params:main",
     "wheeled-slip": "legfg.bench.wheeled_slip:main",
     "quadruped-odometry": "legfg.bench.quadruped_odometry:main",
+    "legged-slip": "legfg.bench.legged_slip:main",
 }
 # suites whose results live in a result store, and their report functions
 REPORTS = {
@@ -23,6 +24,7 @@ REPORTS = {
     "slip-params": "legfg.bench.slip_params:report_from_store",
     "wheeled-slip": "legfg.bench.wheeled_slip:report_from_store",
     "quadruped-odometry": "legfg.bench.quadruped_odometry:report_from_store",
+    "legged-slip": "legfg.bench.legged_slip:report_from_store",
 }
 
 

@@ -122,6 +122,9 @@ class StrideSmoother:
         from the frame's ``p_slip`` channel (one probability per foot, e.g. seed 003's
         slip HMM) or ``slip_prior``; estimates then carry ``modes={"slip": (k,)}``, each
         stance foot's mode posterior at the estimate.
+    slip_gate : drop a stance foot's foothold factor at a packet whose ``p_slip`` for it
+        exceeds this (seed 003's use of its detector: a slipping foot is not a contact);
+        counted in ``stats["gated"]``.
     smoothed_cov : "strides" (default): the smoothed record has marginal covariances at the
         gait-period boundaries only (the points seed 001 scores) and NaN elsewhere -- the
         marginal of a keyframe at the old end of the window costs ~0.5 ms, 5-10x the
@@ -139,7 +142,7 @@ class StrideSmoother:
                  body_P_imu: np.ndarray | None = None, terrain_height: float | None = None,
                  height_prior_for: float | None = None, height_prior_sigma: float = 0.02,
                  hold: str = "current", slip_sigma: float | None = None,
-                 slip_prior: float = 0.1):
+                 slip_prior: float = 0.1, slip_gate: float | None = None):
         self.config = config or InsConfig()
         for name, v in (("lag", lag), ("keyframe_hz", keyframe_hz)):
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
@@ -174,6 +177,10 @@ class StrideSmoother:
             raise InvalidParameterError(f"must be in (0, 1), got {slip_prior!r}",
                                         field="slip_prior")
         self.slip_sigma, self.slip_prior = slip_sigma, float(slip_prior)
+        if slip_gate is not None and not (0 < slip_gate < 1):
+            raise InvalidParameterError(f"must be in (0, 1) or None, got {slip_gate!r}",
+                                        field="slip_gate")
+        self.slip_gate = slip_gate
         self._contact_sigma = float(contact_sigma)
         self.contacts = bool(contacts)
         if not (math.isfinite(contact_sigma) and contact_sigma > 0):
@@ -214,7 +221,7 @@ class StrideSmoother:
                                    "covariance", field="prior")
         self._prior = prior
         self.stats = {"keyframes": 0, "strides": 0, "strides_skipped": 0, "restarts": 0,
-                      "contacts": 0, "no_imu": 0}
+                      "contacts": 0, "no_imu": 0, "gated": 0}
         self._n_packets = 0
         self._lifted = None
         self._p_slip = None
@@ -403,6 +410,11 @@ class StrideSmoother:
                     self.stats["contacts"] += 1
             elif self.contact_model == "foothold":
                 for i in np.nonzero(on)[0]:
+                    if (self.slip_gate is not None and self._p_slip is not None
+                            and self._p_slip[i] > self.slip_gate):
+                        self.stats["gated"] += 1  # a slipping foot: its contact dropped,
+                        self._footholds.pop(int(i), None)  # a new foothold when it sticks
+                        continue
                     key = self._footholds.get(int(i))
                     if new[i] or not on_last[i] or key is None or not lp.exists(key):
                         key = F(self._n_footholds)

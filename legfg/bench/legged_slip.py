@@ -1,0 +1,351 @@
+"""Suite ``legged-slip``: seed 003's detection and estimation on the simulated quadruped
+(first version: the problem, detectors and estimators are in place; see
+``docs/results/legged-slip.md`` for what it shows and what it does not yet).
+
+Runs (``--runs`` per gait and ground): the MuJoCo quadruped of
+:mod:`legfg.problems.quadruped` with gait ``trot`` or ``bound`` (:data:`GAITS`) at
+:data:`FREQ` Hz on dry ground (friction :data:`DRY`) and on dry ground with slippery
+patches (:data:`PATCHES`, friction 0.1 -- a wet whiteboard), every run also with one
+push of a foot (seed 003's Fig. 7).  Ground truth: the simulator's per-foot slip labels
+(in contact and sliding faster than ``slip_speed``).
+
+Estimators on the same runs (all fed the same IMU and contact packets; legfg's smoothers
+make a keyframe at every :data:`CONTACT_EVERY`-th packet, 10 Hz, the rate of GTSAM's own
+staircase example, while GTSAM's estimators take all 50 Hz):
+
+- ``fls-contact``: legfg's smoother with leg odometry from footholds (no slip model);
+- ``fls-contact-huber``: the same with a Huber kernel on the contact factors;
+- ``fls-hmm-gated``: seed 003's HMMs fed by the smoother's estimate; a foot they call
+  slipping has its contact dropped;
+- ``fls-slip-modes``: the same HMMs' slip probability as the prior of per-foot slip-mode
+  (max-mixture) foothold factors, the slip estimated with the trajectory;
+- ``gtsam-fixed-lag`` / ``gtsam-fixed-lag-robust``, ``gtsam-invariant-ekf`` /
+  ``gtsam-invariant-ekf-robust``: GTSAM's legged estimators without and with
+  ``useRobustContactNoise`` (the static-phase gyro bias, datasheet noise, as in
+  ``quadruped-odometry``).
+
+Scored: slip detection against the labels at every contact packet, for the HMMs alone
+(``slip_source = "hmm"``) and for the smoother's mode posterior (``"smoother"``): false
+slip time on dry ground (% of the stance samples per leg flagged without a label),
+precision, recall, F1 and the detection latency (ms from a label's onset to the first call
+within it); estimation: evo APE of the horizontal position, drift (final horizontal error
+in % of distance), time per frame and its ratio to ``gtsam-fixed-lag-robust``.
+Outputs in ``--out``: ``summary.json`` (rows with gait, ground, estimator, false_slip_pct,
+slip_f1, latency_ms, ape_rmse_m, drift_pct_distance, us_per_update), ``runs.parquet``,
+``legged-slip.md`` and ``slip_probabilities.png`` (the seed's Figs. 7, 8 and 10: per-foot
+contact and slip probabilities over time, true slip shaded).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+import legfg
+
+GAITS = ("trot", "bound")
+GROUNDS = ("dry", "patches")
+FREQ = 1.0
+DRY = 1.0
+PATCHES = ((0.15, 0.35, 0.1), (0.6, 0.8, 0.1))
+PUSH = (6.0, 0, 0.5, 0.0, 0.3)  # t, foot, fx, fy, duration
+ESTIMATORS = ("fls-contact", "fls-contact-huber", "fls-hmm-gated", "fls-slip-modes",
+              "gtsam-fixed-lag", "gtsam-fixed-lag-robust", "gtsam-invariant-ekf",
+              "gtsam-invariant-ekf-robust")
+ANCHOR = "gtsam-fixed-lag-robust"
+CONTACT_SIGMA = 0.01  # m per axis, the forward kinematics' error at a packet
+CONTACT_EVERY = 5  # legfg's smoothers keyframe every 5th packet (10 Hz; GTSAM's get all 50)
+SLIP_SIGMA = 0.1  # m, the slipping component's spread
+
+
+def run_config(gait: str, ground: str, over: dict):
+    from legfg.problems.quadruped import QuadrupedConfig
+
+    fields = {"gait": gait, "freq": FREQ, "ground": None, "friction": DRY, "duration": 20.0,
+              "pushes": (PUSH,), **over}
+    if ground == "patches":
+        fields.setdefault("patches", PATCHES)
+    return QuadrupedConfig(**fields)
+
+
+def _detector(cfg_dict):
+    from legfg.filters.contact_hmm import ContactHMMConfig, FootStateEstimator, SlipHMMConfig
+
+    weight = (cfg_dict["body_mass"] + 4 * cfg_dict["leg_mass"]) * 9.81
+    return FootStateEstimator(
+        4, ContactHMMConfig(sigma_force=weight / 4, sigma_vz=0.1, sigma_height=0.01),
+        SlipHMMConfig(sigma_v=cfg_dict["slip_speed"]))
+
+
+def make_estimator(name: str, ds):
+    from legfg.filters.ins import InsConfig
+
+    c = ds.meta["config"]
+    cfg = InsConfig.from_dataset(ds)
+    if name.startswith("fls-"):
+        from legfg.filters.foot_slip import SlipAwareEstimator
+        from legfg.smoothers.quadruped import StrideSmoother
+
+        kw = {"contacts": True, "contact_sigma": CONTACT_SIGMA,
+              "contact_every": CONTACT_EVERY}
+        if name == "fls-contact-huber":
+            kw["contact_huber"] = 1.345
+        if name == "fls-hmm-gated":
+            kw["slip_gate"] = 0.5
+        if name == "fls-slip-modes":
+            kw["slip_sigma"] = SLIP_SIGMA
+        sm = StrideSmoother(cfg, **kw)
+        if name in ("fls-hmm-gated", "fls-slip-modes"):
+            return SlipAwareEstimator(sm, _detector(c), foot_radius=c["foot_radius"])
+        return sm
+    from legfg.filters.gtsam_legged import GtsamLeggedEstimator, make_params
+
+    fr = ds.frames
+    still = (fr.t - fr.t[0] <= cfg.align_s) & fr.present["gyro"]
+    b_g = fr.channels["gyro"][still].mean(axis=0)
+    params = make_params(gyro_sigma=c["gyro_noise"] / np.sqrt(c["imu_hz"]),
+                         acc_sigma=c["acc_noise"] / np.sqrt(c["imu_hz"]),
+                         bias=[0.0, 0.0, 0.0, *b_g], bias_acc_walk=c["acc_bias_walk"],
+                         bias_gyro_walk=c["gyro_bias_walk"])
+    kind = name[6:].replace("-robust", "")
+    return GtsamLeggedEstimator(kind, params=params, hold="current", lag=1.0,
+                                robust=name.endswith("-robust"))
+
+
+def detection(p: np.ndarray, label: np.ndarray, stance: np.ndarray, t: np.ndarray) -> dict:
+    """Slip calls ``p > 0.5`` against the labels (per foot-sample): false slip time (% of
+    the unlabelled stance samples flagged), precision, recall, F1, and the mean latency
+    (ms) from each labelled episode's onset to its first call (episodes never called are
+    left out of the latency and counted as misses in the recall)."""
+    call = p > 0.5
+    tp, fp, fn = int((call & label).sum()), int((call & ~label).sum()), int((~call & label).sum())
+    quiet = stance & ~label
+    lat = []
+    for j in range(label.shape[1]):
+        lab = label[:, j]
+        onsets = np.nonzero(lab & ~np.r_[False, lab[:-1]])[0]
+        for o in onsets:
+            end = o
+            while end < lab.size and lab[end]:
+                end += 1
+            hit = np.nonzero(call[o:end, j])[0]
+            if hit.size:
+                lat.append(1e3 * (t[o + hit[0]] - t[o]))
+    prec = tp / (tp + fp) if tp + fp else float("nan")
+    rec = tp / (tp + fn) if tp + fn else float("nan")
+    return {"false_slip_pct": float(100 * (call & quiet).sum() / max(1, quiet.sum())),
+            "slip_precision": prec, "slip_recall": rec,
+            "slip_f1": (2 * tp / (2 * tp + fp + fn)) if tp + fp + fn else float("nan"),
+            "latency_ms": float(np.mean(lat)) if lat else float("nan"),
+            "tp": tp, "fp": fp, "fn": fn}
+
+
+def evaluate_run(gait: str, ground: str, i: int, cfg, seed: int, estimators) -> list[dict]:
+    from legfg.filters.ins import initial_estimate
+    from legfg.metrics.trajectory import ape_rpe
+    from legfg.problems.quadruped import load
+
+    ds = load(cfg, seed, i)
+    tr = ds.truth
+    fr = ds.frames
+    length = float(np.sum(np.linalg.norm(np.diff(tr["pos"][::10, :2], axis=0), axis=1)))
+    rows = []
+    for name in estimators:
+        est = make_estimator(name, ds)
+        t0 = time.perf_counter()
+        res = legfg.run(est, ds, initial_estimate(ds))
+        wall = time.perf_counter() - t0
+        idx = res.frame_index
+        p = res.means()
+        err = np.linalg.norm(p[:, :2] - tr["pos"][idx, :2], axis=1)
+        m = ape_rpe(tr["t"][idx][::10], p[::10, :3], p[::10, 6:10], tr["pos"][idx][::10],
+                    tr["quat"][idx][::10], planar=True)
+        base = {"gait": gait, "ground": ground, "run": i, "estimator": name,
+                "length_m": length, "ape_rmse_m": m["ape_rmse_m"],
+                "drift_pct_distance": float(100 * err[-1] / max(length, 1e-9)),
+                "us_per_update": 1e6 * wall / len(fr)}
+        sources = []
+        if name in ("fls-hmm-gated", "fls-slip-modes"):
+            sources.append("hmm")
+        if name == "fls-slip-modes":
+            sources.append("smoother")
+        if not sources:
+            rows.append({**base, "slip_source": "none"})
+        for src in sources:
+            key = "slip_hmm" if src == "hmm" else "slip"
+            pk = [j for j, k in enumerate(idx) if fr.present["contact"][k]]
+            P = np.array([(res.estimates[j].modes or {}).get(key, np.zeros(4)) for j in pk])
+            k = idx[pk]
+            row = {**base, "slip_source": src,
+                   **detection(P, tr["slip"][k], tr["contact"][k], fr.t[k])}
+            if i == 0 and gait == GAITS[0]:
+                C = np.array([(res.estimates[j].modes or {}).get("contact_hmm", np.zeros(4))
+                              for j in pk])
+                row.update({"t_p": fr.t[k][::2].round(3).tolist(),
+                            "p_slip": P[::2].round(3).tolist(),
+                            "p_contact": C[::2].round(3).tolist(),
+                            "label": tr["slip"][k][::2].tolist()})
+            rows.append(row)
+    return rows
+
+
+def _task(items, seed, estimators):
+    t0 = time.perf_counter()
+    rows = [r for gait, ground, i, cfg in items
+            for r in evaluate_run(gait, ground, i, cfg, seed, estimators)]
+    return rows, {"core_s": time.perf_counter() - t0}
+
+
+def summarize(df: pd.DataFrame) -> list[dict]:
+    out = []
+    anchor = {(g, gr): float(d.us_per_update.mean()) for (g, gr), d in
+              df[df.estimator == ANCHOR].groupby(["gait", "ground"])}
+    for (gait, ground, est, src), g in df.groupby(["gait", "ground", "estimator",
+                                                    "slip_source"], sort=False):
+        det = src != "none"
+        tp, fp, fn = (int(g[c].sum()) if det else 0 for c in ("tp", "fp", "fn"))
+        us = float(g.us_per_update.mean())
+        a = anchor.get((gait, ground))
+        out.append({"gait": gait, "ground": ground, "estimator": est, "slip_source": src,
+                    "runs": int(len(g)),
+                    "false_slip_pct": float(g.false_slip_pct.mean()) if det else None,
+                    "slip_f1": (2 * tp / (2 * tp + fp + fn)) if det and tp + fp + fn else None,
+                    "slip_precision": tp / (tp + fp) if det and tp + fp else None,
+                    "slip_recall": tp / (tp + fn) if det and tp + fn else None,
+                    "latency_ms": float(np.nanmean(g.latency_ms)) if det else None,
+                    "ape_rmse_m": float(g.ape_rmse_m.mean()),
+                    "drift_pct_distance": float(g.drift_pct_distance.mean()),
+                    "us_per_update": us, "time_ratio_to_gtsam_robust": us / a if a else None})
+    return out
+
+
+def _fmt(v, spec):
+    return "n/a" if v is None or not np.isfinite(v) else format(v, spec)
+
+
+def markdown(summary: list[dict], info: dict) -> str:
+    md = ["# legged-slip: seed 003's slip detection and slip-aware estimation", "",
+          f"Command: `{info['command']}`  ",
+          f"Wall time: {info['wall_s']:.1f} s on {info['workers']} worker(s); {info['runs']} "
+          f"run(s) per gait and ground, scenario {info['scenario']}.", "",
+          "Detection at every contact packet against the simulator's labels (slip source: "
+          "the HMMs, or the smoother's mode posterior); estimation: horizontal APE and final "
+          f"drift; time per frame and its ratio to {ANCHOR}.", "",
+          "| gait | ground | estimator | slip source | false slip [%] | precision | recall "
+          "| F1 | latency [ms] | APE [m] | drift [% dist] | us/frame | x gtsam robust |",
+          "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in summary:
+        md.append(f"| {r['gait']} | {r['ground']} | {r['estimator']} | {r['slip_source']} "
+                  f"| {_fmt(r['false_slip_pct'], '.2f')} | {_fmt(r['slip_precision'], '.2f')} "
+                  f"| {_fmt(r['slip_recall'], '.2f')} | {_fmt(r['slip_f1'], '.2f')} "
+                  f"| {_fmt(r['latency_ms'], '.0f')} | {r['ape_rmse_m']:.3f} "
+                  f"| {r['drift_pct_distance']:.1f} | {r['us_per_update']:.0f} "
+                  f"| {_fmt(r['time_ratio_to_gtsam_robust'], '.2f')} |")
+    return "\n".join(md)
+
+
+def plot(out: Path, df: pd.DataFrame) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    if "p_slip" not in df:
+        return
+    g = df[(df.run == 0) & (df.ground == "patches") & (df.slip_source == "hmm")
+           & df.p_slip.notna()]
+    if g.empty:
+        return
+    r = g.iloc[0]
+    t = np.asarray(r.t_p, float)
+    P = np.array([np.asarray(x, float) for x in r.p_slip])
+    C = np.array([np.asarray(x, float) for x in r.p_contact])
+    L = np.array([np.asarray(x, bool) for x in r.label])
+    fig, axes = plt.subplots(4, 1, figsize=(10, 7), sharex=True)
+    from legfg.problems.quadruped import FEET
+
+    for j, ax in enumerate(axes):
+        ax.fill_between(t, 0, 1, where=L[:, j], color="tab:red", alpha=0.2, step="mid",
+                        label="true slip")
+        ax.plot(t, C[:, j], "k-", lw=0.7, label="P(contact)")
+        ax.plot(t, P[:, j], "b-", lw=0.9, label="P(slip)")
+        ax.set_ylabel(FEET[j])
+        ax.set_ylim(-0.05, 1.05)
+    axes[0].legend(fontsize=7, loc="upper right")
+    axes[-1].set_xlabel("t [s]")
+    fig.suptitle(f"{r.estimator}: per-foot contact and slip probabilities, {r.gait} over "
+                 "slippery patches, run 0")
+    fig.tight_layout()
+    fig.savefig(out / "slip_probabilities.png", dpi=110)
+    plt.close(fig)
+
+
+def write_report(out: Path, df: pd.DataFrame, info: dict, plots: bool = True) -> str:
+    out.mkdir(parents=True, exist_ok=True)
+    drop = [c for c in ("t_p", "p_slip", "p_contact", "label") if c in df]
+    df.drop(columns=drop).to_parquet(out / "runs.parquet", index=False)
+    summary = summarize(df)
+    (out / "summary.json").write_text(json.dumps({"rows": summary, "info": {
+        k: v for k, v in info.items() if k != "keys"}}, indent=2, default=str))
+    text = markdown(summary, info)
+    (out / "legged-slip.md").write_text(text + "\n")
+    if plots:
+        plot(out, df)
+    return text
+
+
+def main(args) -> int:
+    from functools import partial
+
+    from legfg.bench.slip_table1 import parse_overrides
+    from legfg.bench.store import ResultStore
+    from legfg.bench.sweep import run_suite_tasks
+    from legfg.problems.quadruped import QuadrupedConfig
+
+    runs, seed = args.runs, args.seed
+    over = parse_overrides(args.scenario, QuadrupedConfig)
+    estimators = ESTIMATORS
+    if getattr(args, "estimators", None) not in (None, "ekf"):
+        estimators = tuple(args.estimators.split(","))
+        unknown = set(estimators) - set(ESTIMATORS)
+        if unknown:
+            from legfg.errors import InvalidParameterError
+
+            raise InvalidParameterError(f"unknown {sorted(unknown)}; known: {ESTIMATORS}",
+                                        field="estimators")
+    out = Path(args.out or "bench-out/legged-slip")
+    store = ResultStore(out, "legged-slip")
+    t0 = time.perf_counter()
+    tasks, payloads = [], []
+    for gait in GAITS:
+        for ground in GROUNDS:
+            cfg = run_config(gait, ground, over)
+            for i in range(runs):
+                tasks.append([(gait, ground, i, cfg)])
+                payloads.append({"task": "legged-slip", "seed": seed, "gait": gait,
+                                 "ground": ground, "run": i, "config": asdict(cfg),
+                                 "estimators": list(estimators)})
+    keys, stats, workers = run_suite_tasks(args, store, partial(_task, seed=seed,
+                                                                estimators=estimators),
+                                           tasks, payloads, "legged-slip")
+    info = {"suite": "legged-slip", "keys": keys, "runs": runs, "seed": seed,
+            "scenario": over, "wall_s": time.perf_counter() - t0, "workers": workers,
+            "tasks_computed": stats.computed, "tasks_reused": stats.reused,
+            "command": args.command or f"legfg bench legged-slip --runs {runs} --seed {seed}"}
+    store.record_run(info)
+    print(write_report(out, store.frame(keys), info))
+    print(f"\nwrote {out}/summary.json, runs.parquet, legged-slip.md ({stats.computed} "
+          f"task(s) computed, {stats.reused} reused)", file=sys.stderr)
+    return 0
+
+
+def report_from_store(store, tables: bool = True, plots: bool = True) -> int:
+    from legfg.bench.sweep import report_tables_and_plots
+
+    return report_tables_and_plots(store, write_report, plot, tables, plots)

@@ -1,0 +1,44 @@
+"""The legged-slip suite end to end on short runs, and its store."""
+
+import json
+
+import numpy as np
+
+from legfg.bench.legged_slip import detection
+from legfg.cli import main
+
+
+def test_detection_metrics_by_hand():
+    t = np.arange(10) * 0.01
+    label = np.zeros((10, 2), bool)
+    label[3:7, 0] = True
+    p = np.zeros((10, 2))
+    p[5:8, 0] = 0.9  # called 20 ms after the onset, one sample too long
+    p[1, 1] = 0.9  # a false call on the other foot
+    stance = np.ones((10, 2), bool)
+    d = detection(p, label, stance, t)
+    assert (d["tp"], d["fp"], d["fn"]) == (2, 2, 2)
+    assert np.isclose(d["latency_ms"], 20.0) and np.isclose(d["slip_f1"], 0.5)
+    assert np.isclose(d["false_slip_pct"], 100 * 2 / 16)
+
+
+def test_legged_slip_suite_writes_its_tables(tmp_path, capsys):
+    est = "fls-contact,fls-slip-modes,gtsam-invariant-ekf-robust"
+    args = ["bench", "legged-slip", "--runs", "1", "--workers", "1", "--quiet",
+            "--scenario", "duration=7", "--estimators", est, "--out", str(tmp_path)]
+    assert main(args) == 0
+    rows = json.loads((tmp_path / "summary.json").read_text())["rows"]
+    got = {(r["gait"], r["ground"], r["estimator"], r["slip_source"]) for r in rows}
+    for g in ("trot", "bound"):
+        for gr in ("dry", "patches"):
+            assert {(g, gr, "fls-contact", "none"), (g, gr, "fls-slip-modes", "hmm"),
+                    (g, gr, "fls-slip-modes", "smoother")} <= got
+    for r in rows:
+        assert {"gait", "ground", "estimator", "false_slip_pct", "slip_f1", "latency_ms",
+                "ape_rmse_m", "drift_pct_distance", "us_per_update"} <= set(r)
+        if r["slip_source"] != "none":
+            assert 0 <= r["slip_f1"] <= 1 and 0 <= r["false_slip_pct"] <= 100
+    assert (tmp_path / "slip_probabilities.png").exists()
+    capsys.readouterr()
+    assert main(args) == 0
+    assert "0 task(s) computed, 4 reused" in capsys.readouterr().err
