@@ -11,7 +11,9 @@ push of a foot (seed 003's Fig. 7).  Ground truth: the simulator's per-foot slip
 
 Estimators on the same runs (all fed the same IMU and contact packets; legfg's smoothers
 make a keyframe at every :data:`CONTACT_EVERY`-th packet, 10 Hz, the rate of GTSAM's own
-staircase example, while GTSAM's estimators take all 50 Hz):
+staircase example, lag 3 s, contact sigma :data:`CONTACT_SIGMA`; GTSAM's estimators take
+all 50 Hz packets with their example's settings -- lag 1 s, contact sigma (0.03, 0.03,
+0.02) m):
 
 - ``fls-contact``: legfg's smoother with leg odometry from footholds (no slip model);
 - ``fls-contact-huber``: the same with a Huber kernel on the contact factors;
@@ -25,11 +27,13 @@ staircase example, while GTSAM's estimators take all 50 Hz):
   ``quadruped-odometry``).
 
 Scored: slip detection against the labels at every contact packet, for the HMMs alone
-(``slip_source = "hmm"``) and for the smoother's mode posterior (``"smoother"``): false
-slip time on dry ground (% of the stance samples per leg flagged without a label),
-precision, recall, F1 and the detection latency (ms from a label's onset to the first call
-within it); estimation: evo APE of the horizontal position, drift (final horizontal error
-in % of distance), time per frame and its ratio to ``gtsam-fixed-lag-robust``.
+(``slip_source = "hmm"``, at every contact packet) and for the smoother's mode posterior
+(``"smoother"``, at the packets of its keyframes, 10 Hz: its latency has that resolution):
+false slip time (% of the unlabelled stance samples flagged, all legs pooled), precision,
+recall, F1, the detection latency (ms from a label's onset to the first call within it)
+and the share of slip episodes detected at all; estimation: evo APE of the horizontal
+position, drift (final horizontal error in % of distance), time per frame and its ratio to
+``gtsam-fixed-lag-robust``.
 Outputs in ``--out``: ``summary.json`` (rows with gait, ground, estimator, false_slip_pct,
 slip_f1, latency_ms, ape_rmse_m, drift_pct_distance, us_per_update), ``runs.parquet``,
 ``legged-slip.md`` and ``slip_probabilities.png`` (the seed's Figs. 7, 8 and 10: per-foot
@@ -119,18 +123,20 @@ def make_estimator(name: str, ds):
 
 
 def detection(p: np.ndarray, label: np.ndarray, stance: np.ndarray, t: np.ndarray) -> dict:
-    """Slip calls ``p > 0.5`` against the labels (per foot-sample): false slip time (% of
-    the unlabelled stance samples flagged), precision, recall, F1, and the mean latency
-    (ms) from each labelled episode's onset to its first call (episodes never called are
-    left out of the latency and counted as misses in the recall)."""
+    """Slip calls ``p > 0.5`` against the labels (per foot-sample, all feet pooled): false
+    slip time (% of the unlabelled stance samples flagged), precision, recall, F1, and the
+    mean latency (ms) from each labelled episode's onset to its first call (episodes never
+    called are left out of the latency, counted in ``episodes`` but not in
+    ``episodes_detected``, and their samples are misses in the recall)."""
     call = p > 0.5
     tp, fp, fn = int((call & label).sum()), int((call & ~label).sum()), int((~call & label).sum())
     quiet = stance & ~label
-    lat = []
+    lat, episodes = [], 0
     for j in range(label.shape[1]):
         lab = label[:, j]
         onsets = np.nonzero(lab & ~np.r_[False, lab[:-1]])[0]
         for o in onsets:
+            episodes += 1
             end = o
             while end < lab.size and lab[end]:
                 end += 1
@@ -140,6 +146,8 @@ def detection(p: np.ndarray, label: np.ndarray, stance: np.ndarray, t: np.ndarra
     prec = tp / (tp + fp) if tp + fp else float("nan")
     rec = tp / (tp + fn) if tp + fn else float("nan")
     return {"false_slip_pct": float(100 * (call & quiet).sum() / max(1, quiet.sum())),
+            "false_calls": int((call & quiet).sum()), "quiet_samples": int(quiet.sum()),
+            "episodes": episodes, "episodes_detected": len(lat),
             "slip_precision": prec, "slip_recall": rec,
             "slip_f1": (2 * tp / (2 * tp + fp + fn)) if tp + fp + fn else float("nan"),
             "latency_ms": float(np.mean(lat)) if lat else float("nan"),
@@ -179,8 +187,10 @@ def evaluate_run(gait: str, ground: str, i: int, cfg, seed: int, estimators) -> 
             rows.append({**base, "slip_source": "none"})
         for src in sources:
             key = "slip_hmm" if src == "hmm" else "slip"
-            pk = [j for j, k in enumerate(idx) if fr.present["contact"][k]]
-            P = np.array([(res.estimates[j].modes or {}).get(key, np.zeros(4)) for j in pk])
+            # the HMMs call at every packet; the smoother at its keyframes' packets only
+            pk = [j for j, k in enumerate(idx) if fr.present["contact"][k]
+                  and key in (res.estimates[j].modes or {})]
+            P = np.array([res.estimates[j].modes[key] for j in pk])
             k = idx[pk]
             row = {**base, "slip_source": src,
                    **detection(P, tr["slip"][k], tr["contact"][k], fr.t[k])}
@@ -214,7 +224,10 @@ def summarize(df: pd.DataFrame) -> list[dict]:
         a = anchor.get((gait, ground))
         out.append({"gait": gait, "ground": ground, "estimator": est, "slip_source": src,
                     "runs": int(len(g)),
-                    "false_slip_pct": float(g.false_slip_pct.mean()) if det else None,
+                    "false_slip_pct": (float(100 * g.false_calls.sum()
+                                             / max(1, g.quiet_samples.sum())) if det else None),
+                    "episode_recall": (float(g.episodes_detected.sum()
+                                             / max(1, g.episodes.sum())) if det else None),
                     "slip_f1": (2 * tp / (2 * tp + fp + fn)) if det and tp + fp + fn else None,
                     "slip_precision": tp / (tp + fp) if det and tp + fp else None,
                     "slip_recall": tp / (tp + fn) if det and tp + fn else None,
@@ -238,13 +251,15 @@ def markdown(summary: list[dict], info: dict) -> str:
           "the HMMs, or the smoother's mode posterior); estimation: horizontal APE and final "
           f"drift; time per frame and its ratio to {ANCHOR}.", "",
           "| gait | ground | estimator | slip source | false slip [%] | precision | recall "
-          "| F1 | latency [ms] | APE [m] | drift [% dist] | us/frame | x gtsam robust |",
-          "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+          "| F1 | latency [ms] | episodes found | APE [m] | drift [% dist] | us/frame "
+          "| x gtsam robust |",
+          "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in summary:
         md.append(f"| {r['gait']} | {r['ground']} | {r['estimator']} | {r['slip_source']} "
                   f"| {_fmt(r['false_slip_pct'], '.2f')} | {_fmt(r['slip_precision'], '.2f')} "
                   f"| {_fmt(r['slip_recall'], '.2f')} | {_fmt(r['slip_f1'], '.2f')} "
-                  f"| {_fmt(r['latency_ms'], '.0f')} | {r['ape_rmse_m']:.3f} "
+                  f"| {_fmt(r['latency_ms'], '.0f')} | {_fmt(r['episode_recall'], '.2f')} "
+                  f"| {r['ape_rmse_m']:.3f} "
                   f"| {r['drift_pct_distance']:.1f} | {r['us_per_update']:.0f} "
                   f"| {_fmt(r['time_ratio_to_gtsam_robust'], '.2f')} |")
     return "\n".join(md)

@@ -18,13 +18,18 @@ contact packet (``contact``, ``foot_pos`` in the body frame, optionally ``pressu
 3. the frame, with ``p_slip`` (the HMMs' slip probability per foot) added, goes to the
    wrapped estimator, whose slip-mode factors take it as their prior.
 
-The terrain frame is the world frame (flat ground).  Estimates are the wrapped
+A frame the wrapped estimator rejects (:class:`~legfg.errors.InvalidDataError`) leaves the
+detectors as they were.  The terrain frame is the world frame (flat ground); the feet are
+taken in the estimate's frame (the IMU at the body origin, as in
+:mod:`legfg.problems.quadruped`), and the height uses the estimate's absolute z, which
+only the smoother's vertical constraint and priors anchor.  Estimates are the wrapped
 estimator's, with ``modes`` holding ``"contact_hmm"`` and ``"slip_hmm"`` (per foot) and the
 wrapped estimator's own modes (the smoother's ``"slip"`` posterior).
 """
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 
 import numpy as np
@@ -69,15 +74,26 @@ class SlipAwareEstimator:
 
     def step(self, frame: Frame) -> GaussianEstimate | None:
         d = frame.data
+        gyro = saved_gyro = self._gyro
         if "gyro" in d:
             g = np.asarray(d["gyro"], dtype=float)
             if g.shape != (3,) or not np.all(np.isfinite(g)):
                 raise InvalidDataError("must be 3 finite numbers", index=frame.index,
                                        field="gyro")
-            self._gyro = g
+            gyro = g
+        saved = ((copy.deepcopy(self.detector), self._prev, self._modes, dict(self.stats),
+                  self._gyro) if "contact" in d else None)
+        self._gyro = gyro
         if "contact" in d:
             frame = self._with_slip(frame)
-        est = self.inner.step(frame)
+        try:
+            est = self.inner.step(frame)
+        except InvalidDataError:  # the wrapped estimator rejected the frame: so do we
+            if saved is not None:
+                self.detector, self._prev, self._modes, self.stats, self._gyro = saved
+            else:
+                self._gyro = saved_gyro
+            raise
         if est is None:
             return None
         self._last = est

@@ -120,7 +120,8 @@ class StrideSmoother:
         foothold factor becomes a max-mixture (:mod:`legfg.factors.slip_mode`) of stuck
         (``contact_sigma``) and slipping (``slip_sigma``, m) components, prior weights
         from the frame's ``p_slip`` channel (one probability per foot, e.g. seed 003's
-        slip HMM) or ``slip_prior``; estimates then carry ``modes={"slip": (k,)}``, each
+        slip HMM; with ``contact_every > 1`` the largest since the last packet used) or
+        ``slip_prior``; estimates then carry ``modes={"slip": (k,)}``, each
         stance foot's mode posterior at the estimate.
     slip_gate : drop a stance foot's foothold factor at a packet whose ``p_slip`` for it
         exceeds this (seed 003's use of its detector: a slipping foot is not a contact);
@@ -225,6 +226,7 @@ class StrideSmoother:
         self._n_packets = 0
         self._lifted = None
         self._p_slip = None
+        self._p_slip_acc = None
         self._mode_feet: list = []
         self._n_feet = 0
         self.smoothed = {}
@@ -266,9 +268,14 @@ class StrideSmoother:
             # a foot that was up or touched down in a skipped packet starts a new stance
             lifted = ~on if packet[2] is None else (~on | packet[2])
             self._lifted = lifted if self._lifted is None else (self._lifted | lifted)
+            if self._p_slip is not None:  # the most slip any skipped packet reported
+                self._p_slip_acc = (self._p_slip if self._p_slip_acc is None
+                                    else np.maximum(self._p_slip_acc, self._p_slip))
             if (self._n_packets - 1) % self.contact_every:
                 packet = None
             else:
+                if self._p_slip_acc is not None:
+                    self._p_slip, self._p_slip_acc = self._p_slip_acc, None
                 td = self._lifted & on
                 packet = (on, packet[1], td if packet[2] is None else (td | packet[2]))
                 self._lifted = None
@@ -329,6 +336,7 @@ class StrideSmoother:
         self._stride_kf: int | None = None
         self._stride_kfs: set[int] = set()
         self._last_packet = None
+        self._mode_feet = []  # a restart forgets the failed update's slip-mode factors
         self._footholds: dict[int, int] = {}  # foot -> its current foothold variable
         self._n_footholds = getattr(self, "_n_footholds", 0)
         self._current = self._estimate(0, t)
@@ -468,7 +476,8 @@ class StrideSmoother:
         pose = est.atPose3(X(k))
         for i, key, foot, p in self._mode_feet:
             r, _ = foothold_residual(pose, est.atVector(key), foot)
-            out[i] = responsibilities(r, comps, [1 - p, p])[1]
+            q = min(max(p, 1e-6), 1 - 1e-6)  # as the factor's weights
+            out[i] = responsibilities(r, comps, [1 - q, q])[1]
         return out
 
     def _estimate(self, k: int, t: float, est: gtsam.Values | None = None,

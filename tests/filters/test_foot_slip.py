@@ -64,3 +64,19 @@ def test_bad_packets_are_rejected_before_anything_changes(trot):
         assert e.value.field == field
     assert est.detector.stats["updates"] == est.stats["packets"]
     assert est.step(f) is not None  # the good frame still goes through
+
+
+def test_a_frame_the_smoother_rejects_leaves_the_detectors_alone(trot):
+    cfg, ds = trot
+    est = _estimator(ds, cfg)
+    est.reset(initial_estimate(ds))
+    k = int(np.nonzero(ds.frames.present["contact"])[0][3])
+    for f in ds.frames[:k]:
+        est.step(f)
+    f = ds.frames[k]
+    before = (est.detector.p_slip.copy(), est.detector.stats["updates"], est.stats["packets"])
+    with pytest.raises(InvalidDataError) as e:  # checked by the smoother, not the wrapper
+        est.step(Frame(f.t, f.kind, {**f.data, "acc": np.array([np.nan, 0.0, 9.8])}, f.index))
+    assert e.value.field == "acc"
+    np.testing.assert_array_equal(est.detector.p_slip, before[0])
+    assert (est.detector.stats["updates"], est.stats["packets"]) == before[1:]

@@ -9,7 +9,7 @@ import legfg
 from legfg.errors import InvalidDataError, InvalidParameterError
 from legfg.filters.ins import InsConfig, InsEkf, initial_estimate
 from legfg.problems.quadruped import QuadrupedConfig, simulate
-from legfg.smoothers.quadruped import StrideSmoother
+from legfg.smoothers.quadruped import F, StrideSmoother
 from legfg.types import Frame
 
 
@@ -156,3 +156,30 @@ def test_slip_modes_flag_a_foot_that_moves_during_stance():
     before = np.array([p[i] for i in range(first - 100, first) if i in p])
     assert during.shape[0] >= 5 and np.all(during[:, 0] > 0.9)
     assert before.max() < 0.1 and np.all(during[:, 1:] < 0.5)
+
+
+def test_slip_modes_survive_certain_priors_and_a_restart():
+    ds = simulate(QuadrupedConfig(gait="trot", ground=None, friction=1.0, duration=4.0),
+                  np.random.default_rng(5))
+    est = StrideSmoother(InsConfig.from_dataset(ds), contacts=True, contact_sigma=0.01,
+                         slip_sigma=0.1, contact_every=2)
+    est.reset(initial_estimate(ds))
+    real = est._keyframe
+    failed = []
+
+    def flaky(frame, *a):
+        if frame.index > 300 and "contact" in frame.data and not failed:
+            failed.append(frame.index)
+            # gtsam fails inside the update, after the packet's slip-mode factors were built
+            est._mode_feet.append((0, F(10 ** 6), np.zeros(3), 0.5))
+            raise RuntimeError("indeterminant system (injected)")
+        return real(frame, *a)
+
+    est._keyframe = flaky
+    for f in ds.frames:
+        if "contact" in f.data:  # a detector certain either way: 0 and 1 exactly
+            f = Frame(f.t, f.kind, {**f.data, "p_slip": np.array([0.0, 1.0, 0.0, 1.0])},
+                      f.index)
+        e = est.step(f)
+    assert failed and est.stats["restarts"] == 1
+    assert e is not None and np.all(np.isfinite(e.mean))
