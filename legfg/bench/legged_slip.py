@@ -2,7 +2,8 @@
 (first version: the problem, detectors and estimators are in place; see
 ``docs/results/legged-slip.md`` for what it shows and what it does not yet).
 
-Runs (``--runs`` per gait and ground): the MuJoCo quadruped of
+Runs (``--runs`` per gait and ground; ``--scenario`` sets other fields of the config,
+``patches`` those of the patches runs): the MuJoCo quadruped of
 :mod:`legfg.problems.quadruped` with gait ``trot`` or ``bound`` (:data:`GAITS`) at
 :data:`FREQ` Hz on dry ground (friction :data:`DRY`) and on dry ground with slippery
 patches (:data:`PATCHES`, friction 0.1 -- a wet whiteboard), every run also with one
@@ -71,10 +72,9 @@ SLIP_SIGMA = 0.1  # m, the slipping component's spread
 def run_config(gait: str, ground: str, over: dict):
     from legfg.problems.quadruped import QuadrupedConfig
 
-    fields = {"gait": gait, "freq": FREQ, "ground": None, "friction": DRY, "duration": 20.0,
-              "pushes": (PUSH,), **over}
-    if ground == "patches":
-        fields.setdefault("patches", PATCHES)
+    fields = {"freq": FREQ, "ground": None, "friction": DRY, "duration": 20.0,
+              "pushes": (PUSH,), **over, "gait": gait}
+    fields["patches"] = over.get("patches", PATCHES) if ground == "patches" else ()
     return QuadrupedConfig(**fields)
 
 
@@ -325,6 +325,12 @@ def main(args) -> int:
 
     runs, seed = args.runs, args.seed
     over = parse_overrides(args.scenario, QuadrupedConfig)
+    for name in ("gait", "ground"):
+        if name in over:
+            from legfg.errors import InvalidParameterError
+
+            raise InvalidParameterError(f"the suite runs {GAITS} on dry ground and over "
+                                        "patches; it cannot be set", field=name)
     estimators = ESTIMATORS
     if getattr(args, "estimators", None) not in (None, "ekf"):
         estimators = tuple(args.estimators.split(","))

@@ -41,7 +41,9 @@ by final position, the spread of the stance feet's heights on the flat parts (fl
 a proxy for accuracy), agreement, and time per frame and per packet.
 
 ``--scenario FIELD=VALUE`` sets fields of :class:`legfg.problems.quadruped.QuadrupedConfig`
-(test and training runs).
+(test and training runs; ``freq`` sets the test runs' frequency only -- training stays at
+:data:`TRAIN_FREQS` --, and ``ground`` / ``friction`` are refused: the suite runs every
+ground).
 """
 
 from __future__ import annotations
@@ -78,10 +80,15 @@ def base_config(over: dict):
     return QuadrupedConfig(**{"gait": "turn", "freq": TEST_FREQ, **over})
 
 
+def training_config(over: dict):
+    """The training runs' base: the scenario without its test frequency."""
+    return base_config({k: v for k, v in over.items() if k != "freq"})
+
+
 def training_runs(seed: int, over: dict) -> list:
     from legfg.problems.quadruped import load
 
-    base = replace(base_config(over), duration=TRAIN_DURATION)
+    base = replace(training_config(over), duration=TRAIN_DURATION)
     cells = [(g, f) for g in TRAIN_GROUNDS for f in TRAIN_FREQS
              for _ in range(TRAIN_RUNS_PER_CELL)]
     return [load(replace(base, ground=g, freq=f), seed + 1000, i)
@@ -476,6 +483,12 @@ def main(args) -> int:
 
     runs, seed = args.runs, args.seed
     over = parse_overrides(args.scenario, QuadrupedConfig)
+    for name in ("ground", "friction"):
+        if name in over:
+            from legfg.errors import InvalidParameterError
+
+            raise InvalidParameterError("the suite runs every ground of seed 001 (set "
+                                        "friction_sd or other fields instead)", field=name)
     estimators = ESTIMATORS
     if getattr(args, "estimators", None) not in (None, "ekf"):
         estimators = tuple(args.estimators.split(","))
