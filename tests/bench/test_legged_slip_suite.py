@@ -42,3 +42,10 @@ def test_legged_slip_suite_writes_its_tables(tmp_path, capsys):
     capsys.readouterr()
     assert main(args) == 0
     assert "0 task(s) computed, 4 reused" in capsys.readouterr().err
+
+
+def test_fields_the_suites_iterate_over_are_refused(tmp_path, capsys):
+    for suite, field in (("legged-slip", "gait=walk"), ("quadruped-odometry", "ground=foil")):
+        assert main(["bench", suite, "--runs", "1", "--scenario", field, "--out",
+                     str(tmp_path / suite)]) == 2
+        assert "InvalidParameterError" in capsys.readouterr().err
