@@ -65,7 +65,7 @@ TRAIN_GROUNDS = ("foil", "cardboard", "styrofoam")
 TRAIN_FREQS = (0.5, 0.75, 1.25, 1.5, 1.75)  # seed 001's range without 1 Hz (0.25: no gait)
 TEST_FREQ = 1.0
 TRAIN_DURATION = 40.0
-TRAIN_RUNS_PER_CELL = 2  # runs per training ground and frequency
+TRAIN_RUNS_PER_CELL = 6  # runs per training ground and frequency (2: the odometers overfit)
 MODALITIES = ("frequency", "hips", "knees", "pressure", "multimodal")
 ESTIMATORS = ("ins", *(f"ekf-{m}" for m in MODALITIES), "fls-stride", "gtsam-invariant-ekf",
               "gtsam-fixed-lag", "gtsam-combined-fixed-lag")
