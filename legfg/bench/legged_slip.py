@@ -108,18 +108,12 @@ def make_estimator(name: str, ds):
         if name in ("fls-hmm-gated", "fls-slip-modes"):
             return SlipAwareEstimator(sm, _detector(c), foot_radius=c["foot_radius"])
         return sm
-    from legfg.filters.gtsam_legged import GtsamLeggedEstimator, make_params
+    from legfg.bench.quadruped_odometry import gtsam_params
+    from legfg.filters.gtsam_legged import GtsamLeggedEstimator
 
-    fr = ds.frames
-    still = (fr.t - fr.t[0] <= cfg.align_s) & fr.present["gyro"]
-    b_g = fr.channels["gyro"][still].mean(axis=0)
-    params = make_params(gyro_sigma=c["gyro_noise"] / np.sqrt(c["imu_hz"]),
-                         acc_sigma=c["acc_noise"] / np.sqrt(c["imu_hz"]),
-                         bias=[0.0, 0.0, 0.0, *b_g], bias_acc_walk=c["acc_bias_walk"],
-                         bias_gyro_walk=c["gyro_bias_walk"])
     kind = name[6:].replace("-robust", "")
-    return GtsamLeggedEstimator(kind, params=params, hold="current", lag=1.0,
-                                robust=name.endswith("-robust"))
+    return GtsamLeggedEstimator(kind, params=gtsam_params(ds, cfg.align_s), hold="current",
+                                lag=1.0, robust=name.endswith("-robust"))
 
 
 def detection(p: np.ndarray, label: np.ndarray, stance: np.ndarray, t: np.ndarray) -> dict:
@@ -318,6 +312,7 @@ def write_report(out: Path, df: pd.DataFrame, info: dict, plots: bool = True) ->
 def main(args) -> int:
     from functools import partial
 
+    from legfg.bench.quadruped_odometry import chosen_estimators
     from legfg.bench.slip_table1 import parse_overrides
     from legfg.bench.store import ResultStore
     from legfg.bench.sweep import run_suite_tasks
@@ -331,15 +326,7 @@ def main(args) -> int:
 
             raise InvalidParameterError(f"the suite runs {GAITS} on dry ground and over "
                                         "patches; it cannot be set", field=name)
-    estimators = ESTIMATORS
-    if getattr(args, "estimators", None) not in (None, "ekf"):
-        estimators = tuple(args.estimators.split(","))
-        unknown = set(estimators) - set(ESTIMATORS)
-        if unknown:
-            from legfg.errors import InvalidParameterError
-
-            raise InvalidParameterError(f"unknown {sorted(unknown)}; known: {ESTIMATORS}",
-                                        field="estimators")
+    estimators = chosen_estimators(args, ESTIMATORS)
     out = Path(args.out or "bench-out/legged-slip")
     store = ResultStore(out, "legged-slip")
     t0 = time.perf_counter()

@@ -124,6 +124,36 @@ def _stored_odometers(store, seed: int, over: dict):
     return odos, info
 
 
+def gtsam_params(ds, align_s: float, **overrides):
+    """GTSAM's legged-estimator parameters for a :mod:`legfg.problems.quadruped` run: the
+    IMU's datasheet noise and bias walks, the gyro bias from the static phase (the mean
+    gyro reading over ``align_s``, as legfg's estimators get it), GTSAM's example
+    settings otherwise."""
+    from legfg.filters.gtsam_legged import make_params
+
+    c, fr = ds.meta["config"], ds.frames
+    still = (fr.t - fr.t[0] <= align_s) & fr.present["gyro"]
+    b_g = fr.channels["gyro"][still].mean(axis=0)
+    return make_params(gyro_sigma=c["gyro_noise"] / np.sqrt(c["imu_hz"]),
+                       acc_sigma=c["acc_noise"] / np.sqrt(c["imu_hz"]),
+                       bias=[0.0, 0.0, 0.0, *b_g], bias_acc_walk=c["acc_bias_walk"],
+                       bias_gyro_walk=c["gyro_bias_walk"], **overrides)
+
+
+def chosen_estimators(args, known: tuple[str, ...]) -> tuple[str, ...]:
+    """``--estimators a,b`` (default: all of ``known``), checked against ``known``."""
+    if getattr(args, "estimators", None) in (None, "ekf"):  # "ekf": the CLI's default
+        return known
+    chosen = tuple(args.estimators.split(","))
+    unknown = set(chosen) - set(known)
+    if unknown:
+        from legfg.errors import InvalidParameterError
+
+        raise InvalidParameterError(f"unknown {sorted(unknown)}; known: {known}",
+                                    field="estimators")
+    return chosen
+
+
 def make_estimator(name: str, ds, odos: dict):
     from legfg.filters.ins import InsConfig, InsEkf
     from legfg.filters.legged_odometer import StrideOdometer
@@ -139,17 +169,10 @@ def make_estimator(name: str, ds, odos: dict):
         lag = max(3.0, 2.5 / ds.meta["config"]["freq"])  # more than two gait periods
         return StrideSmoother(cfg, odometer=StrideOdometer(odos["multimodal"]), lag=lag)
     if name.startswith("gtsam-"):
-        from legfg.filters.gtsam_legged import GtsamLeggedEstimator, make_params
+        from legfg.filters.gtsam_legged import GtsamLeggedEstimator
 
-        c = ds.meta["config"]
-        fr = ds.frames
-        still = (fr.t - fr.t[0] <= cfg.align_s) & fr.present["gyro"]
-        b_g = fr.channels["gyro"][still].mean(axis=0)  # static alignment, as the EKF's
-        params = make_params(gyro_sigma=c["gyro_noise"] / np.sqrt(c["imu_hz"]),
-                             acc_sigma=c["acc_noise"] / np.sqrt(c["imu_hz"]),
-                             bias=[0.0, 0.0, 0.0, *b_g], bias_acc_walk=c["acc_bias_walk"],
-                             bias_gyro_walk=c["gyro_bias_walk"])
-        return GtsamLeggedEstimator(name[6:], params=params, hold="current", lag=1.0)
+        return GtsamLeggedEstimator(name[6:], params=gtsam_params(ds, cfg.align_s),
+                                    hold="current", lag=1.0)
     raise KeyError(name)
 
 
@@ -489,15 +512,7 @@ def main(args) -> int:
 
             raise InvalidParameterError("the suite runs every ground of seed 001 (set "
                                         "friction_sd or other fields instead)", field=name)
-    estimators = ESTIMATORS
-    if getattr(args, "estimators", None) not in (None, "ekf"):
-        estimators = tuple(args.estimators.split(","))
-        unknown = set(estimators) - set(ESTIMATORS)
-        if unknown:
-            from legfg.errors import InvalidParameterError
-
-            raise InvalidParameterError(f"unknown {sorted(unknown)}; known: {ESTIMATORS}",
-                                        field="estimators")
+    estimators = chosen_estimators(args, ESTIMATORS)
     out = Path(args.out or "bench-out/quadruped-odometry")
     store = ResultStore(out, "quadruped-odometry")
     t0 = time.perf_counter()

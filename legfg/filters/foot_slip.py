@@ -36,6 +36,7 @@ import numpy as np
 
 from legfg.errors import InvalidDataError, InvalidParameterError
 from legfg.filters.contact_hmm import FootStateEstimator
+from legfg.filters.ins import imu_sample
 from legfg.models.rigid import quat_to_rot
 from legfg.types import Frame, GaussianEstimate
 
@@ -74,13 +75,9 @@ class SlipAwareEstimator:
 
     def step(self, frame: Frame) -> GaussianEstimate | None:
         d = frame.data
-        gyro = saved_gyro = self._gyro
-        if "gyro" in d:
-            g = np.asarray(d["gyro"], dtype=float)
-            if g.shape != (3,) or not np.all(np.isfinite(g)):
-                raise InvalidDataError("must be 3 finite numbers", index=frame.index,
-                                       field="gyro")
-            gyro = g
+        saved_gyro = self._gyro
+        g, _ = imu_sample(frame)
+        gyro = saved_gyro if g is None else g
         saved = ((copy.deepcopy(self.detector), self._prev, self._modes, dict(self.stats),
                   self._gyro) if "contact" in d else None)
         self._gyro = gyro

@@ -103,6 +103,21 @@ class InsConfig:
         return cls(**{**fields, **overrides})
 
 
+def imu_sample(frame: Frame) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """A frame's ``(gyro, acc)``, checked (3 finite numbers each, both or neither; a
+    typed error naming the frame and field otherwise); ``(None, None)`` without one."""
+    gyro, acc = frame.data.get("gyro"), frame.data.get("acc")
+    for name, val in (("gyro", gyro), ("acc", acc)):
+        if val is not None and (np.shape(val) != (3,) or not np.all(np.isfinite(val))):
+            raise InvalidDataError("must be 3 finite numbers", index=frame.index, field=name)
+    if (gyro is None) != (acc is None):
+        raise InvalidDataError("an IMU sample needs gyro and acc", index=frame.index,
+                               field="gyro" if gyro is None else "acc")
+    if gyro is None:
+        return None, None
+    return np.asarray(gyro, dtype=float), np.asarray(acc, dtype=float)
+
+
 def strapdown_step(p, v, R, gyro, acc, dt: float, g: float):
     """One mechanization step with bias-corrected readings held over ``dt``; returns
     ``(p, v, R, f_world)`` (``f_world``: the specific force in the world frame)."""
@@ -180,14 +195,7 @@ class InsEkf:
         self.stats = {"strides": 0, "nhc": 0, "aligned_at": None, "no_imu": 0}
 
     def step(self, frame: Frame) -> GaussianEstimate | None:
-        gyro, acc = frame.data.get("gyro"), frame.data.get("acc")
-        for name, val in (("gyro", gyro), ("acc", acc)):
-            if val is not None and (np.shape(val) != (3,) or not np.all(np.isfinite(val))):
-                raise InvalidDataError("must be 3 finite numbers", index=frame.index,
-                                       field=name)
-        if (gyro is None) != (acc is None):
-            raise InvalidDataError("an IMU sample needs gyro and acc", index=frame.index,
-                                   field="gyro" if gyro is None else "acc")
+        gyro, acc = imu_sample(frame)
         stride = self.odometer.step(frame) if self.odometer is not None else None
         if self._t0 is None:
             self._t0 = frame.t

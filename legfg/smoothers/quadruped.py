@@ -57,7 +57,7 @@ from legfg.factors.stride import (
     stride_factor,
     stride_increment_factor,
 )
-from legfg.filters.ins import InsConfig
+from legfg.filters.ins import InsConfig, imu_sample
 from legfg.models.rigid import quat_to_rot, rot_to_quat
 from legfg.types import Frame, GaussianEstimate, ParameterEstimate
 
@@ -238,14 +238,7 @@ class StrideSmoother:
         self._t0 = None
 
     def step(self, frame: Frame) -> GaussianEstimate | None:
-        gyro, acc = frame.data.get("gyro"), frame.data.get("acc")
-        for name, val in (("gyro", gyro), ("acc", acc)):
-            if val is not None and (np.shape(val) != (3,) or not np.all(np.isfinite(val))):
-                raise InvalidDataError("must be 3 finite numbers", index=frame.index,
-                                       field=name)
-        if (gyro is None) != (acc is None):
-            raise InvalidDataError("an IMU sample needs gyro and acc", index=frame.index,
-                                   field="gyro" if gyro is None else "acc")
+        gyro, acc = imu_sample(frame)
         packet = self._packet(frame) if self.contacts else None
         length = self.odometer.step(frame) if self.odometer is not None else None
         if self._t0 is None:

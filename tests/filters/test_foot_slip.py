@@ -23,6 +23,16 @@ def _estimator(ds, cfg):
     return SlipAwareEstimator(inner, det, foot_radius=cfg.foot_radius)
 
 
+def _up_to_fourth_packet(ds, cfg):
+    """The estimator after every frame before the fourth contact packet, and that frame."""
+    est = _estimator(ds, cfg)
+    est.reset(initial_estimate(ds))
+    k = int(np.nonzero(ds.frames.present["contact"])[0][3])
+    for f in ds.frames[:k]:
+        est.step(f)
+    return est, ds.frames[k]
+
+
 @pytest.fixture(scope="module")
 def trot():
     cfg = QuadrupedConfig(gait="trot", ground=None, friction=1.0,
@@ -51,12 +61,7 @@ def test_the_loop_detects_slip_against_the_simulator_labels(trot):
 
 def test_bad_packets_are_rejected_before_anything_changes(trot):
     cfg, ds = trot
-    est = _estimator(ds, cfg)
-    est.reset(initial_estimate(ds))
-    k = int(np.nonzero(ds.frames.present["contact"])[0][3])
-    for f in ds.frames[:k]:
-        est.step(f)
-    f = ds.frames[k]
+    est, f = _up_to_fourth_packet(ds, cfg)
     for field, bad in (("foot_pos", np.full(12, np.nan)), ("contact", np.ones(3)),
                        ("pressure", np.array([1.0, np.inf, 0, 0]))):
         with pytest.raises(InvalidDataError) as e:
@@ -68,12 +73,7 @@ def test_bad_packets_are_rejected_before_anything_changes(trot):
 
 def test_a_frame_the_smoother_rejects_leaves_the_detectors_alone(trot):
     cfg, ds = trot
-    est = _estimator(ds, cfg)
-    est.reset(initial_estimate(ds))
-    k = int(np.nonzero(ds.frames.present["contact"])[0][3])
-    for f in ds.frames[:k]:
-        est.step(f)
-    f = ds.frames[k]
+    est, f = _up_to_fourth_packet(ds, cfg)
     before = (est.detector.p_slip.copy(), est.detector.stats["updates"], est.stats["packets"])
     with pytest.raises(InvalidDataError) as e:  # checked by the smoother, not the wrapper
         est.step(Frame(f.t, f.kind, {**f.data, "acc": np.array([np.nan, 0.0, 9.8])}, f.index))

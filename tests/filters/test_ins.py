@@ -13,6 +13,7 @@ from legfg.filters.ins import (
 from legfg.models.rigid import so3_exp, so3_log
 from legfg.problems.quadruped import QuadrupedConfig, simulate
 from legfg.types import Frame, GaussianEstimate
+from tests.quadruped_helpers import TrueStride
 
 
 def _flow(x, dt, g=9.81):
@@ -63,25 +64,6 @@ def run():
     return simulate(QuadrupedConfig(duration=25.0, ground="linoleum"), np.random.default_rng(2))
 
 
-class _TrueStride:
-    """Stride lengths from the truth (the aiding's best case)."""
-
-    sigma = 0.005
-
-    def __init__(self, ds):
-        self.pos = ds.truth["pos"]
-
-    def reset(self):
-        self.k = None
-
-    def step(self, frame):
-        if frame.kind != "stride":
-            return None
-        k, self.k = self.k, frame.index
-        return None if k is None else float(np.hypot(*(self.pos[frame.index, :2]
-                                                        - self.pos[k, :2])))
-
-
 def _horizontal_error(ds, est):
     res = legfg.run(est, ds, initial_estimate(ds))
     return np.linalg.norm(res.means()[:, :2] - ds.truth["pos"][:, :2], axis=1), res
@@ -91,7 +73,7 @@ def test_aiding_bounds_the_drift(run):
     cfg = InsConfig.from_dataset(run)
     e_ins, _ = _horizontal_error(run, InsEkf(cfg, nhc=False))
     e_nhc, _ = _horizontal_error(run, InsEkf(cfg))
-    e_lo, res = _horizontal_error(run, InsEkf(cfg, odometer=_TrueStride(run)))
+    e_lo, res = _horizontal_error(run, InsEkf(cfg, odometer=TrueStride(run)))
     assert e_ins[-1] > 1.0  # the INS alone drifts by metres
     assert e_lo[-1] < 0.5 * e_nhc[-1] and e_lo[-1] < 0.3
     assert res.estimates[-1].params is not None

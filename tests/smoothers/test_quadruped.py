@@ -11,28 +11,12 @@ from legfg.filters.ins import InsConfig, InsEkf, initial_estimate
 from legfg.problems.quadruped import QuadrupedConfig, simulate
 from legfg.smoothers.quadruped import F, StrideSmoother
 from legfg.types import Frame
+from tests.quadruped_helpers import TrueStride
 
 
 @pytest.fixture(scope="module")
 def run():
     return simulate(QuadrupedConfig(duration=20.0, ground="foil"), np.random.default_rng(4))
-
-
-class TrueStride:
-    sigma = 0.005
-
-    def __init__(self, ds):
-        self.pos = ds.truth["pos"]
-
-    def reset(self):
-        self.k = None
-
-    def step(self, frame):
-        if frame.kind != "stride":
-            return None
-        k, self.k = self.k, frame.index
-        return None if k is None else float(np.hypot(*(self.pos[frame.index, :2]
-                                                        - self.pos[k, :2])))
 
 
 def test_without_aiding_it_is_the_strapdown_ins(run):
