@@ -53,6 +53,7 @@ import numpy as np
 import pandas as pd
 
 import legfg
+from legfg.bench.quadruped_odometry import CONTACT_EVERY, CONTACT_HUBER, CONTACT_SIGMA
 
 GAITS = ("trot", "bound")
 GROUNDS = ("dry", "patches")
@@ -64,8 +65,6 @@ ESTIMATORS = ("fls-contact", "fls-contact-huber", "fls-hmm-gated", "fls-slip-mod
               "gtsam-fixed-lag", "gtsam-fixed-lag-robust", "gtsam-invariant-ekf",
               "gtsam-invariant-ekf-robust")
 ANCHOR = "gtsam-fixed-lag-robust"
-CONTACT_SIGMA = 0.01  # m per axis, the forward kinematics' error at a packet
-CONTACT_EVERY = 5  # legfg's smoothers keyframe every 5th packet (10 Hz; GTSAM's get all 50)
 SLIP_SIGMA = 0.1  # m, the slipping component's spread
 
 
@@ -99,7 +98,7 @@ def make_estimator(name: str, ds):
         kw = {"contacts": True, "contact_sigma": CONTACT_SIGMA,
               "contact_every": CONTACT_EVERY}
         if name == "fls-contact-huber":
-            kw["contact_huber"] = 1.345
+            kw["contact_huber"] = CONTACT_HUBER
         if name == "fls-hmm-gated":
             kw["slip_gate"] = 0.5
         if name == "fls-slip-modes":

@@ -17,6 +17,11 @@ run:
 - ``fls-stride-online`` / ``fls-stride-smoothed``: legfg's stride-increment smoother with
   the multimodal odometer, the estimate at each gait-period end when it arrives and at the
   end of the lag;
+- ``fls-contact-online`` / ``fls-contact-smoothed``: the same smoother with, in addition,
+  the contact packets' footholds (a foothold per stance, Huber kernel) at every
+  :data:`CONTACT_EVERY`-th packet with sigma :data:`CONTACT_SIGMA` -- the settings of the
+  ``legged-slip`` suite's ``fls-contact-huber``; leg kinematics observe the body's motion
+  within a stride, which the stride odometer's per-period length does not;
 - ``gtsam-invariant-ekf``, ``gtsam-fixed-lag``, ``gtsam-combined-fixed-lag``: GTSAM's
   ``LeggedInvariantEKF``, ``LeggedFixedLagSmoother`` and ``LeggedCombinedFixedLagSmoother``
   (the only one of them that estimates the IMU bias) fed the same IMU and contact packets
@@ -67,8 +72,13 @@ TEST_FREQ = 1.0
 TRAIN_DURATION = 40.0
 TRAIN_RUNS_PER_CELL = 6  # runs per training ground and frequency (2: the odometers overfit)
 MODALITIES = ("frequency", "hips", "knees", "pressure", "multimodal")
-ESTIMATORS = ("ins", *(f"ekf-{m}" for m in MODALITIES), "fls-stride", "gtsam-invariant-ekf",
-              "gtsam-fixed-lag", "gtsam-combined-fixed-lag")
+ESTIMATORS = ("ins", *(f"ekf-{m}" for m in MODALITIES), "fls-stride", "fls-contact",
+              "gtsam-invariant-ekf", "gtsam-fixed-lag", "gtsam-combined-fixed-lag")
+#: legfg's smoothers (online and smoothed rows)
+SMOOTHERS = ("fls-stride", "fls-contact")
+CONTACT_SIGMA = 0.01  # m per axis, the forward kinematics' error at a packet
+CONTACT_EVERY = 5  # legfg's contact smoothers keyframe every 5th packet (10 Hz of 50)
+CONTACT_HUBER = 1.345  # the Huber kernel's threshold (in sigmas) on the footholds
 ANCHOR = "gtsam-fixed-lag"
 #: seed 001's Table II, MAE in % of trajectory length with the multimodal odometer
 PAPER_PCT = {"foil": 1.0, "cardboard": 1.5, "styrofoam": 1.2, "linoleum": 1.2, "rubber": 1.4}
@@ -163,11 +173,14 @@ def make_estimator(name: str, ds, odos: dict):
         return InsEkf(cfg, nhc=False)
     if name.startswith("ekf-"):
         return InsEkf(cfg, odometer=StrideOdometer(odos[name[4:]]))
-    if name == "fls-stride":
+    if name in SMOOTHERS:
         from legfg.smoothers.quadruped import StrideSmoother
 
         lag = max(3.0, 2.5 / ds.meta["config"]["freq"])  # more than two gait periods
-        return StrideSmoother(cfg, odometer=StrideOdometer(odos["multimodal"]), lag=lag)
+        kw = {} if name == "fls-stride" else {
+            "contacts": True, "contact_sigma": CONTACT_SIGMA, "contact_every": CONTACT_EVERY,
+            "contact_huber": CONTACT_HUBER}
+        return StrideSmoother(cfg, odometer=StrideOdometer(odos["multimodal"]), lag=lag, **kw)
     if name.startswith("gtsam-"):
         from legfg.filters.gtsam_legged import GtsamLeggedEstimator
 
@@ -192,10 +205,10 @@ def evaluate_run(ground: str, i: int, cfg, seed: int, odos: dict,
         t0 = time.perf_counter()
         res = legfg.run(est, ds, initial_estimate(ds))
         wall = time.perf_counter() - t0
-        outs = [(name if name != "fls-stride" else "fls-stride-online",
+        outs = [(name if name not in SMOOTHERS else f"{name}-online",
                  dict(zip(res.frame_index.tolist(), res.estimates)))]
-        if name == "fls-stride":
-            outs.append(("fls-stride-smoothed", est.finish()))
+        if name in SMOOTHERS:
+            outs.append((f"{name}-smoothed", est.finish()))
         for label, at in outs:
             ends = [int(k) for k in si[1:] if int(k) in at]
             p = np.array([at[k].mean[:3] for k in ends])

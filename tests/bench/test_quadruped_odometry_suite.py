@@ -13,13 +13,14 @@ def test_quadruped_suite_writes_tables_and_reuses_the_store(tmp_path, capsys, mo
     monkeypatch.setattr(q, "TRAIN_DURATION", 10.0)
     monkeypatch.setattr(q, "TRAIN_RUNS_PER_CELL", 1)
     monkeypatch.setattr(q, "GROUNDS", ("foil", "linoleum"))
-    est = "ins,ekf-frequency,ekf-multimodal,fls-stride,gtsam-invariant-ekf"
+    est = "ins,ekf-frequency,ekf-multimodal,fls-stride,fls-contact,gtsam-invariant-ekf"
     args = ["bench", "quadruped-odometry", "--runs", "1", "--workers", "1", "--quiet",
             "--scenario", "duration=8", "--estimators", est, "--out", str(tmp_path)]
     assert main(args) == 0
     out = json.loads((tmp_path / "summary.json").read_text())
     rows = out["rows"]
-    names = {*est.split(",")} - {"fls-stride"} | {"fls-stride-online", "fls-stride-smoothed"}
+    names = {*est.split(",")} - set(q.SMOOTHERS) | {
+        f"{s}-{w}" for s in q.SMOOTHERS for w in ("online", "smoothed")}
     assert {(r["ground"], r["estimator"]) for r in rows} == {
         (g, e) for g in ("foil", "linoleum") for e in names}
     for r in rows:
@@ -28,7 +29,8 @@ def test_quadruped_suite_writes_tables_and_reuses_the_store(tmp_path, capsys, mo
     by = {(r["ground"], r["estimator"]): r for r in rows}
     for g in ("foil", "linoleum"):  # aiding bounds the INS's drift
         assert by[g, "ekf-multimodal"]["mae_m"] < by[g, "ins"]["mae_m"]
-        assert by[g, "fls-stride-online"]["mae_m"] < by[g, "ins"]["mae_m"]
+        for s in q.SMOOTHERS:
+            assert by[g, f"{s}-online"]["mae_m"] < by[g, "ins"]["mae_m"]
     stairs = {r["estimator"]: r for r in out["staircase"]}
     assert set(stairs) == set(q.STAIRCASE)
     for r in stairs.values():  # every estimator climbs the stairs (about 5 m up)
