@@ -8,19 +8,24 @@ Layout under ``OUT/store/``::
     tasks/KEY.json       the task's metadata (timings); written last, it marks the task done
     last_run.json        the task keys and report settings of the newest completed command
 
-``KEY`` is a content hash of (suite, legfg version, a hash of legfg's Python sources, the
-task's payload: scenario configs, estimator settings, seeds, run indices), so re-running a
-command skips finished tasks, a changed config recomputes only the tasks it changes, and
-changed code recomputes everything.  Files are written to a temporary name
-and renamed, so a task is either whole or absent.
+``KEY`` is a content hash of (suite, legfg version, a hash of the suite's code, the task's
+payload: scenario configs, estimator settings, seeds, run indices), so re-running a command
+skips finished tasks, a changed config recomputes only the tasks it changes, and changed
+code recomputes the suites that use it.  The suite's code is its module and every legfg
+module it imports, directly or through others, found statically (every ``import`` statement
+of a module, those inside functions included; :func:`source_closure`): suites import their
+code by name, never through ``importlib`` (only the suite registry does).  Files are written
+to a temporary name and renamed, so a task is either whole or absent.
 """
 
 from __future__ import annotations
 
+import ast
 import hashlib
+import importlib.util
 import json
 import os
-from functools import lru_cache
+from functools import cache
 from pathlib import Path
 from typing import Any
 
@@ -32,15 +37,70 @@ from legfg.errors import StoreError
 STORE_FORMAT = 1
 
 
-@lru_cache(maxsize=1)
-def code_version() -> str:
-    """Hash of legfg's own Python sources (``legfg``, ``legfg.factors``,
-    ``legfg.problems``): results computed by other code are never reused, even within
-    one release."""
+def _imports(name: str, path: Path, prefix: str) -> set[str]:
+    """Names of the modules (or of attributes of modules) under ``prefix`` that the module
+    ``name`` at ``path`` imports anywhere in its source, relative imports resolved."""
+    package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+    out = set()
+    for node in ast.walk(ast.parse(path.read_bytes(), str(path))):
+        if isinstance(node, ast.Import):
+            out.update(a.name for a in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                parts = package.split(".")
+                root = ".".join(parts[: len(parts) - node.level + 1])
+                base = f"{root}.{base}" if base else root
+            out.add(base)
+            out.update(f"{base}.{a.name}" for a in node.names if a.name != "*")
+    return {n for n in out if n == prefix or n.startswith(prefix + ".")}
+
+
+def source_closure(module: str, prefix: str = "legfg") -> dict[str, Path]:
+    """The source files of ``module`` and of every module under ``prefix`` it imports,
+    directly or through the others, with the ``__init__`` of each one's packages: what the
+    module's behaviour can depend on among ``prefix``'s sources.  Imports are found in the
+    source (``ast``), those inside functions included; names that are attributes rather
+    than modules are skipped.  Returns {module name: path}."""
+    found: dict[str, Path] = {}
+    todo, seen = [module], set()
+    while todo:
+        name = todo.pop()
+        if name in seen:
+            continue
+        seen.add(name)
+        try:
+            spec = importlib.util.find_spec(name)
+        except (ImportError, ValueError, AttributeError):  # an attribute, not a module
+            spec = None
+        if spec is None or not spec.origin or not spec.origin.endswith(".py"):
+            continue
+        path = Path(spec.origin)
+        found[name] = path
+        parts = name.split(".")
+        todo.extend(".".join(parts[:i]) for i in range(1, len(parts)))
+        todo.extend(_imports(name, path, prefix))
+    return found
+
+
+@cache
+def code_version(suite: str | None = None) -> str:
+    """Hash of the code a suite's results depend on: the sources of :func:`source_closure`
+    of its module (from the suite registry).  ``None`` or a name outside the registry: all
+    of legfg's own Python sources (``legfg``, ``legfg.factors``, ``legfg.problems``).
+    Results computed by other code are never reused, even within one release."""
+    from legfg.bench import SUITES
+
+    h = hashlib.sha256()
+    if suite in SUITES:
+        files = source_closure(SUITES[suite].split(":")[0])
+        for name in sorted(files):
+            h.update(name.encode())
+            h.update(files[name].read_bytes())
+        return h.hexdigest()[:16]
     import legfg.factors
     import legfg.problems
 
-    h = hashlib.sha256()
     for pkg in (legfg, legfg.factors, legfg.problems):
         root = Path(pkg.__file__).parent
         for path in sorted(root.rglob("*.py")):
@@ -52,10 +112,10 @@ def code_version() -> str:
 
 
 def content_key(suite: str, payload: Any) -> str:
-    """Hash of a task's identity: the suite, legfg's version, the hash of its code and the
-    task's payload."""
-    text = json.dumps([suite, legfg.__version__, code_version(), payload], sort_keys=True,
-                      default=str)
+    """Hash of a task's identity: the suite, legfg's version, the hash of the suite's code
+    (:func:`code_version`) and the task's payload."""
+    text = json.dumps([suite, legfg.__version__, code_version(suite), payload],
+                      sort_keys=True, default=str)
     return hashlib.sha256(text.encode()).hexdigest()[:32]
 
 

@@ -149,10 +149,69 @@ def test_sweep_scaling_suite(tmp_path):
 
 
 def test_keys_change_with_the_code(monkeypatch):
-    """Results of other code are never reused: the key hashes legfg's sources."""
+    """Results of other code are never reused: the key hashes the suite's sources."""
     import legfg.bench.store as store
 
     k = store.content_key("slip-table1", {"runs": [1]})
-    assert len(store.code_version()) == 16 and store.code_version() == store.code_version()
-    monkeypatch.setattr(store, "code_version", lambda: "0" * 16)
+    v = store.code_version("slip-table1")
+    assert len(v) == 16 and v == store.code_version("slip-table1")
+    assert v != store.code_version(None)  # the suite's sources, not all of legfg's
+    monkeypatch.setattr(store, "code_version", lambda suite=None: "0" * 16)
     assert store.content_key("slip-table1", {"runs": [1]}) != k
+
+
+def test_suite_code_is_its_import_closure():
+    """A suite's key covers the modules it imports (through others, and from inside
+    functions) and not the other suites' problems."""
+    from legfg.bench.store import source_closure
+
+    quad = source_closure("legfg.bench.quadruped_odometry")
+    for name in ("legfg", "legfg.bench.store", "legfg.problems.quadruped",
+                 "legfg.smoothers.quadruped", "legfg.filters.legged_odometer",
+                 "legfg.factors.stride", "legfg.metrics.trajectory"):
+        assert name in quad, name
+    table1 = source_closure("legfg.bench.slip_table1")
+    assert "legfg.problems.slip_hopper" in table1 and "legfg.smoothers.slip" in table1
+    for name in ("legfg.problems.quadruped", "legfg.problems.wheeled",
+                 "legfg.bench.quadruped_odometry", "legfg.smoothers.quadruped"):
+        assert name not in table1, name
+
+
+def test_source_closure_follows_imports_and_ignores_the_rest(tmp_path, monkeypatch):
+    """On a throw-away package: relative, absolute and function-local imports are
+    followed, an unimported module is not hashed, and editing an imported one changes the
+    hash while editing the unimported one does not."""
+    import hashlib
+    import importlib
+    import sys
+
+    from legfg.bench.store import source_closure
+
+    pkg = tmp_path / "fakepkg"
+    (pkg / "sub").mkdir(parents=True)
+    (pkg / "__init__.py").write_text("")
+    (pkg / "sub" / "__init__.py").write_text("")
+    (pkg / "a.py").write_text("from . import b\n\ndef f():\n    from fakepkg.sub.c import g\n"
+                              "    return g\n")
+    (pkg / "b.py").write_text("import numpy as np\nfrom .sub import c  # noqa\n")
+    (pkg / "sub" / "c.py").write_text("def g():\n    return 1\n")
+    (pkg / "d.py").write_text("X = 1\n")  # imported by nobody
+    monkeypatch.syspath_prepend(str(tmp_path))
+    importlib.invalidate_caches()
+    try:
+        files = source_closure("fakepkg.a", prefix="fakepkg")
+        assert set(files) == {"fakepkg", "fakepkg.a", "fakepkg.b", "fakepkg.sub",
+                              "fakepkg.sub.c"}
+
+        def digest():
+            fs = source_closure("fakepkg.a", prefix="fakepkg")
+            return hashlib.sha256(b"".join(fs[n].read_bytes() for n in sorted(fs))).digest()
+
+        h = digest()
+        (pkg / "d.py").write_text("X = 2\n")
+        assert digest() == h
+        (pkg / "sub" / "c.py").write_text("def g():\n    return 2\n")
+        assert digest() != h
+    finally:
+        for name in [m for m in sys.modules if m == "fakepkg" or m.startswith("fakepkg.")]:
+            del sys.modules[name]
