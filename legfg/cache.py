@@ -2,13 +2,16 @@
 
 Files live under ``$LEGFG_CACHE`` (default ``~/.cache/legfg``), one pickle per key; the key
 hashes whatever determines the result (config, seed, legfg's version, the data classes'
-format, the simulator's source), so a changed simulator never reads a stale file.  Writes
+format, the simulator's code: its source and that of every legfg module it imports,
+:func:`source_closure`), so a changed simulator never reads a stale file.  Writes
 are atomic (a temporary file renamed into place) and a corrupt file is regenerated.
 """
 
 from __future__ import annotations
 
+import ast
 import hashlib
+import importlib.util
 import inspect
 import json
 import os
@@ -22,9 +25,67 @@ def cache_dir() -> Path:
     return Path(os.environ.get("LEGFG_CACHE", Path.home() / ".cache" / "legfg"))
 
 
-def source_hash(module) -> str:
-    """Hash of a module's source (a simulator's version)."""
-    return hashlib.sha256(inspect.getsource(module).encode()).hexdigest()[:16]
+def _imports(name: str, path: Path, prefix: str) -> set[str]:
+    """Names of the modules (or of attributes of modules) under ``prefix`` that the module
+    ``name`` at ``path`` imports anywhere in its source, relative imports resolved."""
+    package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+    out = set()
+    for node in ast.walk(ast.parse(path.read_bytes(), str(path))):
+        if isinstance(node, ast.Import):
+            out.update(a.name for a in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                parts = package.split(".")
+                root = ".".join(parts[: len(parts) - node.level + 1])
+                base = f"{root}.{base}" if base else root
+            out.add(base)
+            out.update(f"{base}.{a.name}" for a in node.names if a.name != "*")
+    return {n for n in out if n == prefix or n.startswith(prefix + ".")}
+
+
+def source_closure(module: str, prefix: str = "legfg") -> dict[str, Path]:
+    """The source files of ``module`` and of every module under ``prefix`` it imports,
+    directly or through the others, with the ``__init__`` of each one's packages: what the
+    module's behaviour can depend on among ``prefix``'s sources.  Imports are found in the
+    source (``ast``), those inside functions included; names that are attributes rather
+    than modules are skipped.  Returns {module name: path}."""
+    found: dict[str, Path] = {}
+    todo, seen = [module], set()
+    while todo:
+        name = todo.pop()
+        if name in seen:
+            continue
+        seen.add(name)
+        try:
+            spec = importlib.util.find_spec(name)
+        except (ImportError, ValueError, AttributeError):  # an attribute, not a module
+            spec = None
+        if spec is None or not spec.origin or not spec.origin.endswith(".py"):
+            continue
+        path = Path(spec.origin)
+        found[name] = path
+        parts = name.split(".")
+        todo.extend(".".join(parts[:i]) for i in range(1, len(parts)))
+        todo.extend(_imports(name, path, prefix))
+    return found
+
+
+def source_hash(module, prefix: str = "legfg") -> str:
+    """Hash of a module's code (a simulator's version): its source and the sources of the
+    modules under ``prefix`` it imports, directly or through others
+    (:func:`source_closure`)."""
+    h = hashlib.sha256()
+    try:
+        files = source_closure(module.__name__, prefix)
+    except Exception:  # noqa: BLE001 -- fall back to the module's own source
+        files = {}
+    if module.__name__ not in files:
+        h.update(inspect.getsource(module).encode())
+    for name in sorted(files):
+        h.update(name.encode())
+        h.update(files[name].read_bytes())
+    return h.hexdigest()[:16]
 
 
 def cached(namespace: str, key_parts: Any, make: Callable[[], Any], use_cache: bool = True):

@@ -11,10 +11,11 @@ push of a foot (seed 003's Fig. 7).  Ground truth: the simulator's per-foot slip
 (in contact and sliding faster than ``slip_speed``).
 
 Estimators on the same runs (all fed the same IMU and contact packets; legfg's smoothers
-make a keyframe at every :data:`CONTACT_EVERY`-th packet, 10 Hz, the rate of GTSAM's own
-staircase example, lag 3 s, contact sigma :data:`CONTACT_SIGMA`; GTSAM's estimators take
-all 50 Hz packets with their example's settings -- lag 1 s, contact sigma (0.03, 0.03,
-0.02) m):
+make a keyframe at every ``CONTACT_EVERY``-th packet, 10 Hz, the rate of GTSAM's own
+staircase example, lag 3 s, contact sigma ``CONTACT_SIGMA``, both
+:mod:`legfg.bench.quadruped_odometry`'s, shared with its contact smoother; GTSAM's
+estimators take all 50 Hz packets with their example's settings -- lag 1 s, contact sigma
+(0.03, 0.03, 0.02) m):
 
 - ``fls-contact``: legfg's smoother with leg odometry from footholds (no slip model);
 - ``fls-contact-huber``: the same with a Huber kernel on the contact factors;

@@ -17,11 +17,11 @@ run:
 - ``fls-stride-online`` / ``fls-stride-smoothed``: legfg's stride-increment smoother with
   the multimodal odometer, the estimate at each gait-period end when it arrives and at the
   end of the lag;
-- ``fls-contact-online`` / ``fls-contact-smoothed``: the same smoother with, in addition,
-  the contact packets' footholds (a foothold per stance, Huber kernel) at every
-  :data:`CONTACT_EVERY`-th packet with sigma :data:`CONTACT_SIGMA` -- the settings of the
-  ``legged-slip`` suite's ``fls-contact-huber``; leg kinematics observe the body's motion
-  within a stride, which the stride odometer's per-period length does not;
+- ``fls-stride-contact-online`` / ``fls-stride-contact-smoothed``: the same smoother with,
+  in addition, the contact packets' footholds (a foothold per stance, Huber kernel) at
+  every :data:`CONTACT_EVERY`-th packet with sigma :data:`CONTACT_SIGMA` -- the settings of
+  the ``legged-slip`` suite's ``fls-contact-huber``; leg kinematics observe the body's
+  motion within a stride, which the stride odometer's per-period length does not;
 - ``gtsam-invariant-ekf``, ``gtsam-fixed-lag``, ``gtsam-combined-fixed-lag``: GTSAM's
   ``LeggedInvariantEKF``, ``LeggedFixedLagSmoother`` and ``LeggedCombinedFixedLagSmoother``
   (the only one of them that estimates the IMU bias) fed the same IMU and contact packets
@@ -72,10 +72,10 @@ TEST_FREQ = 1.0
 TRAIN_DURATION = 40.0
 TRAIN_RUNS_PER_CELL = 6  # runs per training ground and frequency (2: the odometers overfit)
 MODALITIES = ("frequency", "hips", "knees", "pressure", "multimodal")
-ESTIMATORS = ("ins", *(f"ekf-{m}" for m in MODALITIES), "fls-stride", "fls-contact",
+ESTIMATORS = ("ins", *(f"ekf-{m}" for m in MODALITIES), "fls-stride", "fls-stride-contact",
               "gtsam-invariant-ekf", "gtsam-fixed-lag", "gtsam-combined-fixed-lag")
 #: legfg's smoothers (online and smoothed rows)
-SMOOTHERS = ("fls-stride", "fls-contact")
+SMOOTHERS = ("fls-stride", "fls-stride-contact")
 CONTACT_SIGMA = 0.01  # m per axis, the forward kinematics' error at a packet
 CONTACT_EVERY = 5  # legfg's contact smoothers keyframe every 5th packet (10 Hz of 50)
 CONTACT_HUBER = 1.345  # the Huber kernel's threshold (in sigmas) on the footholds

@@ -20,9 +20,7 @@ to a temporary name and renamed, so a task is either whole or absent.
 
 from __future__ import annotations
 
-import ast
 import hashlib
-import importlib.util
 import json
 import os
 from functools import cache
@@ -32,72 +30,36 @@ from typing import Any
 import pandas as pd
 
 import legfg
+from legfg.cache import source_closure
 from legfg.errors import StoreError
 
+__all__ = ["ResultStore", "code_version", "content_key", "source_closure"]
+
 STORE_FORMAT = 1
-
-
-def _imports(name: str, path: Path, prefix: str) -> set[str]:
-    """Names of the modules (or of attributes of modules) under ``prefix`` that the module
-    ``name`` at ``path`` imports anywhere in its source, relative imports resolved."""
-    package = name if path.name == "__init__.py" else name.rpartition(".")[0]
-    out = set()
-    for node in ast.walk(ast.parse(path.read_bytes(), str(path))):
-        if isinstance(node, ast.Import):
-            out.update(a.name for a in node.names)
-        elif isinstance(node, ast.ImportFrom):
-            base = node.module or ""
-            if node.level:
-                parts = package.split(".")
-                root = ".".join(parts[: len(parts) - node.level + 1])
-                base = f"{root}.{base}" if base else root
-            out.add(base)
-            out.update(f"{base}.{a.name}" for a in node.names if a.name != "*")
-    return {n for n in out if n == prefix or n.startswith(prefix + ".")}
-
-
-def source_closure(module: str, prefix: str = "legfg") -> dict[str, Path]:
-    """The source files of ``module`` and of every module under ``prefix`` it imports,
-    directly or through the others, with the ``__init__`` of each one's packages: what the
-    module's behaviour can depend on among ``prefix``'s sources.  Imports are found in the
-    source (``ast``), those inside functions included; names that are attributes rather
-    than modules are skipped.  Returns {module name: path}."""
-    found: dict[str, Path] = {}
-    todo, seen = [module], set()
-    while todo:
-        name = todo.pop()
-        if name in seen:
-            continue
-        seen.add(name)
-        try:
-            spec = importlib.util.find_spec(name)
-        except (ImportError, ValueError, AttributeError):  # an attribute, not a module
-            spec = None
-        if spec is None or not spec.origin or not spec.origin.endswith(".py"):
-            continue
-        path = Path(spec.origin)
-        found[name] = path
-        parts = name.split(".")
-        todo.extend(".".join(parts[:i]) for i in range(1, len(parts)))
-        todo.extend(_imports(name, path, prefix))
-    return found
 
 
 @cache
 def code_version(suite: str | None = None) -> str:
     """Hash of the code a suite's results depend on: the sources of :func:`source_closure`
-    of its module (from the suite registry).  ``None`` or a name outside the registry: all
-    of legfg's own Python sources (``legfg``, ``legfg.factors``, ``legfg.problems``).
+    of its module (from the suite registry).  ``None``, a name outside the registry, or a
+    suite whose module's source cannot be read: all of legfg's own Python sources
+    (``legfg``, ``legfg.factors``, ``legfg.problems``).
     Results computed by other code are never reused, even within one release."""
     from legfg.bench import SUITES
 
     h = hashlib.sha256()
     if suite in SUITES:
-        files = source_closure(SUITES[suite].split(":")[0])
-        for name in sorted(files):
-            h.update(name.encode())
-            h.update(files[name].read_bytes())
-        return h.hexdigest()[:16]
+        module = SUITES[suite].split(":")[0]
+        try:
+            files = source_closure(module)
+        except Exception:  # noqa: BLE001 -- a module that fails to import: hash everything
+            files = {}
+        if module in files:
+            for name in sorted(files):
+                h.update(name.encode())
+                h.update(files[name].read_bytes())
+            return h.hexdigest()[:16]
+        # the suite's module has no source file here (a .pyc-only install): all sources
     import legfg.factors
     import legfg.problems
 

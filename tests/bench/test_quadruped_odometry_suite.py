@@ -3,6 +3,8 @@ section."""
 
 import json
 
+import pandas as pd
+
 from legfg.cli import main
 
 
@@ -13,7 +15,7 @@ def test_quadruped_suite_writes_tables_and_reuses_the_store(tmp_path, capsys, mo
     monkeypatch.setattr(q, "TRAIN_DURATION", 10.0)
     monkeypatch.setattr(q, "TRAIN_RUNS_PER_CELL", 1)
     monkeypatch.setattr(q, "GROUNDS", ("foil", "linoleum"))
-    est = "ins,ekf-frequency,ekf-multimodal,fls-stride,fls-contact,gtsam-invariant-ekf"
+    est = "ins,ekf-frequency,ekf-multimodal,fls-stride,fls-stride-contact,gtsam-invariant-ekf"
     args = ["bench", "quadruped-odometry", "--runs", "1", "--workers", "1", "--quiet",
             "--scenario", "duration=8", "--estimators", est, "--out", str(tmp_path)]
     assert main(args) == 0
@@ -31,6 +33,12 @@ def test_quadruped_suite_writes_tables_and_reuses_the_store(tmp_path, capsys, mo
         assert by[g, "ekf-multimodal"]["mae_m"] < by[g, "ins"]["mae_m"]
         for s in q.SMOOTHERS:
             assert by[g, f"{s}-online"]["mae_m"] < by[g, "ins"]["mae_m"]
+    # the contact smoother does use the packets' footholds; the stride smoother does not
+    runs = pd.read_parquet(tmp_path / "runs.parquet").set_index(["ground", "estimator"])
+    for g in ("foil", "linoleum"):
+        assert json.loads(runs.loc[(g, "fls-stride-contact-online"), "stats"])["contacts"] > 0
+        assert json.loads(runs.loc[(g, "fls-stride-online"), "stats"])["contacts"] == 0
+        assert by[g, "fls-stride-contact-online"]["mae_m"] != by[g, "fls-stride-online"]["mae_m"]
     stairs = {r["estimator"]: r for r in out["staircase"]}
     assert set(stairs) == set(q.STAIRCASE)
     for r in stairs.values():  # every estimator climbs the stairs (about 5 m up)

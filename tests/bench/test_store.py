@@ -207,11 +207,14 @@ def test_source_closure_follows_imports_and_ignores_the_rest(tmp_path, monkeypat
             fs = source_closure("fakepkg.a", prefix="fakepkg")
             return hashlib.sha256(b"".join(fs[n].read_bytes() for n in sorted(fs))).digest()
 
-        h = digest()
+        from legfg.cache import source_hash
+
+        a = importlib.import_module("fakepkg.a")  # a simulator's version, the same way
+        h, v = digest(), source_hash(a, prefix="fakepkg")
         (pkg / "d.py").write_text("X = 2\n")
-        assert digest() == h
+        assert digest() == h and source_hash(a, prefix="fakepkg") == v
         (pkg / "sub" / "c.py").write_text("def g():\n    return 2\n")
-        assert digest() != h
+        assert digest() != h and source_hash(a, prefix="fakepkg") != v
     finally:
         for name in [m for m in sys.modules if m == "fakepkg" or m.startswith("fakepkg.")]:
             del sys.modules[name]
