@@ -17,6 +17,7 @@ import json
 import os
 import pickle
 from collections.abc import Callable
+from functools import cache
 from pathlib import Path
 from typing import Any
 
@@ -71,21 +72,35 @@ def source_closure(module: str, prefix: str = "legfg") -> dict[str, Path]:
     return found
 
 
+@cache
+def _closure_of(module: str, prefix: str) -> dict[str, Path]:
+    """:func:`source_closure`, once per process (a dataset load asks for it every time; the
+    files' bytes are still read at each :func:`source_hash`)."""
+    try:
+        return source_closure(module, prefix)
+    except Exception:  # noqa: BLE001 -- a module that fails to import: no closure
+        return {}
+
+
+def hash_sources(files: dict[str, Path], h=None):
+    """``h`` (a new sha256 by default) updated with each module's name and source bytes, in
+    name order."""
+    h = hashlib.sha256() if h is None else h
+    for name in sorted(files):
+        h.update(name.encode())
+        h.update(files[name].read_bytes())
+    return h
+
+
 def source_hash(module, prefix: str = "legfg") -> str:
     """Hash of a module's code (a simulator's version): its source and the sources of the
     modules under ``prefix`` it imports, directly or through others
     (:func:`source_closure`)."""
+    files = _closure_of(module.__name__, prefix)
     h = hashlib.sha256()
-    try:
-        files = source_closure(module.__name__, prefix)
-    except Exception:  # noqa: BLE001 -- fall back to the module's own source
-        files = {}
-    if module.__name__ not in files:
+    if module.__name__ not in files:  # fall back to the module's own source
         h.update(inspect.getsource(module).encode())
-    for name in sorted(files):
-        h.update(name.encode())
-        h.update(files[name].read_bytes())
-    return h.hexdigest()[:16]
+    return hash_sources(files, h).hexdigest()[:16]
 
 
 def cached(namespace: str, key_parts: Any, make: Callable[[], Any], use_cache: bool = True):

@@ -30,7 +30,7 @@ from typing import Any
 import pandas as pd
 
 import legfg
-from legfg.cache import source_closure
+from legfg.cache import hash_sources, source_closure
 from legfg.errors import StoreError
 
 __all__ = ["ResultStore", "code_version", "content_key", "source_closure"]
@@ -47,7 +47,6 @@ def code_version(suite: str | None = None) -> str:
     Results computed by other code are never reused, even within one release."""
     from legfg.bench import SUITES
 
-    h = hashlib.sha256()
     if suite in SUITES:
         module = SUITES[suite].split(":")[0]
         try:
@@ -55,11 +54,9 @@ def code_version(suite: str | None = None) -> str:
         except Exception:  # noqa: BLE001 -- a module that fails to import: hash everything
             files = {}
         if module in files:
-            for name in sorted(files):
-                h.update(name.encode())
-                h.update(files[name].read_bytes())
-            return h.hexdigest()[:16]
+            return hash_sources(files).hexdigest()[:16]
         # the suite's module has no source file here (a .pyc-only install): all sources
+    h = hashlib.sha256()
     import legfg.factors
     import legfg.problems
 
