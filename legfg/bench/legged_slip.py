@@ -319,13 +319,8 @@ def main(args) -> int:
     from legfg.problems.quadruped import QuadrupedConfig
 
     runs, seed = args.runs, args.seed
-    over = parse_overrides(args.scenario, QuadrupedConfig)
-    for name in ("gait", "ground"):
-        if name in over:
-            from legfg.errors import InvalidParameterError
-
-            raise InvalidParameterError(f"the suite runs {GAITS} on dry ground and over "
-                                        "patches; it cannot be set", field=name)
+    why = f"the suite runs {GAITS} on dry ground and over patches; it cannot be set"
+    over = parse_overrides(args.scenario, QuadrupedConfig, {"gait": why, "ground": why})
     estimators = chosen_estimators(args, ESTIMATORS)
     out = Path(args.out or "bench-out/legged-slip")
     store = ResultStore(out, "legged-slip")

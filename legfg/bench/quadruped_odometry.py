@@ -518,13 +518,8 @@ def main(args) -> int:
     from legfg.problems.quadruped import QuadrupedConfig
 
     runs, seed = args.runs, args.seed
-    over = parse_overrides(args.scenario, QuadrupedConfig)
-    for name in ("ground", "friction"):
-        if name in over:
-            from legfg.errors import InvalidParameterError
-
-            raise InvalidParameterError("the suite runs every ground of seed 001 (set "
-                                        "friction_sd or other fields instead)", field=name)
+    why = "the suite runs every ground of seed 001 (set friction_sd or other fields instead)"
+    over = parse_overrides(args.scenario, QuadrupedConfig, {"ground": why, "friction": why})
     estimators = chosen_estimators(args, ESTIMATORS)
     out = Path(args.out or "bench-out/quadruped-odometry")
     store = ResultStore(out, "quadruped-odometry")

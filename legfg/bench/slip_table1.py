@@ -65,9 +65,12 @@ def scenarios(runs: int, seed: int, overrides: dict | None = None):
     return table1_scenarios(runs, np.random.default_rng([seed, 0]), **(overrides or {}))
 
 
-def parse_overrides(items: list[str] | None, config_cls=None) -> dict:
+def parse_overrides(items: list[str] | None, config_cls=None,
+                    refused: dict[str, str] | None = None) -> dict:
     """``["freq_hz=50:100", "event_timing=sample", "n_steps=5"]`` -> overrides of the fields
-    of ``config_cls`` (default :class:`~legfg.problems.slip_hopper.SlipHopperConfig`)."""
+    of ``config_cls`` (default :class:`~legfg.problems.slip_hopper.SlipHopperConfig`).
+    ``refused`` maps the fields a suite iterates over itself to the reason it refuses
+    them."""
     from dataclasses import fields
 
     from legfg.errors import InvalidParameterError
@@ -92,6 +95,9 @@ def parse_overrides(items: list[str] | None, config_cls=None) -> dict:
                 out[key] = float(val)
         except ValueError as e:
             raise InvalidParameterError(f"bad value in {item!r}: {e}", field=key) from None
+    for key, why in (refused or {}).items():
+        if key in out:
+            raise InvalidParameterError(why, field=key)
     return out
 
 
