@@ -13,6 +13,9 @@ at the body origin) and world-frame velocity (``Vector3``) variables.
   body, instead of at every instant, where it does not.
 - :func:`foot_fixed_factor`: leg odometry from contact packets, a stance foot's world
   position seen from two poses is the same.
+- :func:`preintegrated_foothold_factor`: a foothold seen at a time between two keyframes,
+  from the earlier keyframe's pose and velocity through the IMU preintegrated since it
+  (the packets a smoother with sparse keyframes would otherwise drop).
 - :func:`nhc_factor`: the non-holonomic constraints, zero lateral and vertical velocity in
   the body frame, ``[(R^T v)_y, (R^T v)_z]``.
 
@@ -196,6 +199,63 @@ def foothold_factor(key_pose: int, key_foothold: int, foot: np.ndarray,
         return e
 
     return gtsam.CustomFactor(noise, [key_pose, key_foothold], error)
+
+
+def preintegrated_foothold_residual(T: gtsam.Pose3, v: np.ndarray, F: np.ndarray,
+                                    foot: np.ndarray, dt: float, dR: np.ndarray,
+                                    dp: np.ndarray, gravity: np.ndarray):
+    """``(error (3,), [H_pose (3, 6), H_v (3, 3), H_F (3, 3)])``: a stance foot seen at
+    time ``t_k + dt`` against its foothold variable, the pose then predicted from keyframe
+    ``k``'s pose ``T`` and world velocity ``v`` by gtsam's IMU preintegration since ``t_k``
+    (``dR``, ``dp``: ``deltaRij``, ``deltaPij``, bias-corrected to the bias it was
+    integrated with):
+
+        t + v dt + g dt^2 / 2 + R (dp + dR f) - F
+
+    -- the pose of ``PreintegrationBase::predict``, applied to the foot.  With ``dt = 0``
+    (``dR = I``, ``dp = 0``) it is :func:`foothold_residual`."""
+    R = T.rotation().matrix()
+    q = np.asarray(dp, float) + np.asarray(dR, float) @ foot
+    e = (np.asarray(T.translation()) + np.asarray(v, float) * dt
+         + 0.5 * dt * dt * np.asarray(gravity, float) + R @ q - F)
+    H = np.zeros((3, 6))
+    H[:, :3] = -R @ skew(q)
+    H[:, 3:] = R
+    return e, [H, np.eye(3) * dt, -np.eye(3)]
+
+
+def preintegrated_foothold_noise(sigma: float, R: np.ndarray, dR: np.ndarray,
+                                 foot: np.ndarray, cov_theta_p: np.ndarray) -> np.ndarray:
+    """The 3x3 covariance of :func:`preintegrated_foothold_residual`: the kinematics'
+    ``sigma`` per axis plus the preintegrated rotation and position noise (``cov_theta_p``,
+    the 6x6 ``[theta, p]`` block of ``preintMeasCov``) mapped through ``R (dp + dR f)``,
+    at the keyframe's current attitude ``R``."""
+    J = np.hstack([-R @ dR @ skew(np.asarray(foot, float)), R])
+    return np.eye(3) * sigma ** 2 + J @ cov_theta_p @ J.T
+
+
+def preintegrated_foothold_factor(key_pose: int, key_vel: int, key_foothold: int,
+                                  foot: np.ndarray, dt: float, dR: np.ndarray, dp: np.ndarray,
+                                  gravity: np.ndarray,
+                                  noise: gtsam.noiseModel.Base) -> gtsam.CustomFactor:
+    """:func:`foothold_factor` for a contact packet between keyframes: see
+    :func:`preintegrated_foothold_residual`.  The preintegrated increments are frozen at
+    the bias the keyframe's preintegration used (the bias estimate when it began): over
+    the fraction of a second between keyframes a bias change moves them by far less than
+    the kinematics' error."""
+    f = np.asarray(foot, float).copy()
+    dR, dp, g = (np.asarray(a, float).copy() for a in (dR, dp, gravity))
+    dt = float(dt)
+
+    def error(this, values, H):
+        e, J = preintegrated_foothold_residual(values.atPose3(key_pose),
+                                               values.atVector(key_vel),
+                                               values.atVector(key_foothold), f, dt, dR, dp, g)
+        if H is not None:
+            H[0], H[1], H[2] = J
+        return e
+
+    return gtsam.CustomFactor(noise, [key_pose, key_vel, key_foothold], error)
 
 
 def slip_components(sigma_stick: float, sigma_slip: float):

@@ -52,6 +52,8 @@ from legfg.factors.stride import (
     foothold_factor,
     foothold_residual,
     nhc_factor,
+    preintegrated_foothold_factor,
+    preintegrated_foothold_noise,
     slip_components,
     slip_mode_foothold_factor,
     stride_factor,
@@ -111,7 +113,12 @@ class StrideSmoother:
         ``contact_model="pairwise"``), or -- the default, ``"foothold"`` -- a foothold
         variable per stance episode with a :func:`~legfg.factors.stride.foothold_factor`
         at every packet (sigma ``contact_sigma`` m per axis; a Huber kernel of threshold
-        ``contact_huber`` if given).  ``body_P_imu``: the IMU's pose in the body frame
+        ``contact_huber`` if given).  ``contact_between`` (footholds only): the packets
+        between keyframes are used as well, each stance foot's reading tied to the last
+        keyframe's pose and velocity through the IMU preintegrated since it
+        (:func:`~legfg.factors.stride.preintegrated_foothold_factor`, its noise the
+        kinematics' plus the preintegrated one): every packet's leg odometry at the cost of
+        ``contact_every``-sparse keyframes.  ``body_P_imu``: the IMU's pose in the body frame
         (4x4) when the feet are given in the body frame and the IMU is elsewhere.
         ``terrain_height``: a height prior (sigma ``height_prior_sigma``) on every stance
         foot of a packet within ``height_prior_for`` seconds of the first frame (None:
@@ -139,7 +146,7 @@ class StrideSmoother:
                  relinearize_skip: int = 1, smoothed_cov: str = "strides",
                  contacts: bool = False, contact_sigma: float = 0.02,
                  contact_every: int = 1, contact_huber: float | None = None,
-                 contact_model: str = "foothold",
+                 contact_model: str = "foothold", contact_between: bool = False,
                  body_P_imu: np.ndarray | None = None, terrain_height: float | None = None,
                  height_prior_for: float | None = None, height_prior_sigma: float = 0.02,
                  hold: str = "current", slip_sigma: float | None = None,
@@ -195,14 +202,18 @@ class StrideSmoother:
             raise InvalidParameterError(f"must be 'foothold' or 'pairwise', got "
                                         f"{contact_model!r}", field="contact_model")
         self.contact_model = contact_model
-        noise = gtsam.noiseModel.Isotropic.Sigma(3, float(contact_sigma))
-        if contact_huber is not None:
-            if not (math.isfinite(contact_huber) and contact_huber > 0):
-                raise InvalidParameterError(f"must be > 0 or None, got {contact_huber!r}",
-                                            field="contact_huber")
-            noise = gtsam.noiseModel.Robust.Create(
-                gtsam.noiseModel.mEstimator.Huber.Create(float(contact_huber)), noise)
-        self._contact_noise = noise
+        if contact_between and (contact_model != "foothold" or slip_sigma is not None):
+            raise InvalidParameterError("packets between keyframes need contact_model="
+                                        "'foothold' without slip modes (slip_sigma=None)",
+                                        field="contact_between")
+        self.contact_between = bool(contact_between)
+        if contact_huber is not None and not (math.isfinite(contact_huber)
+                                              and contact_huber > 0):
+            raise InvalidParameterError(f"must be > 0 or None, got {contact_huber!r}",
+                                        field="contact_huber")
+        self._contact_huber = None if contact_huber is None else float(contact_huber)
+        self._contact_noise = self._robust(
+            gtsam.noiseModel.Isotropic.Sigma(3, float(contact_sigma)))
         T = np.eye(4) if body_P_imu is None else np.asarray(body_P_imu, dtype=float)
         if T.shape != (4, 4) or not np.all(np.isfinite(T)):
             raise InvalidParameterError("must be a 4x4 homogeneous matrix", field="body_P_imu")
@@ -261,17 +272,22 @@ class StrideSmoother:
             # a foot that was up or touched down in a skipped packet starts a new stance
             lifted = ~on if packet[2] is None else (~on | packet[2])
             self._lifted = lifted if self._lifted is None else (self._lifted | lifted)
-            if self._p_slip is not None:  # the most slip any skipped packet reported
+            keyed = not (self._n_packets - 1) % self.contact_every
+            if self._p_slip is not None and not self.contact_between:
+                # the most slip any skipped packet reported
                 self._p_slip_acc = (self._p_slip if self._p_slip_acc is None
                                     else np.maximum(self._p_slip_acc, self._p_slip))
-            if (self._n_packets - 1) % self.contact_every:
-                packet = None
-            else:
+            if keyed or self.contact_between:
                 if self._p_slip_acc is not None:
                     self._p_slip, self._p_slip_acc = self._p_slip_acc, None
                 td = self._lifted & on
                 packet = (on, packet[1], td if packet[2] is None else (td | packet[2]))
                 self._lifted = None
+                if not keyed:  # contact_between: tied to the last keyframe
+                    self._between(frame, packet)
+                    packet = None
+            else:
+                packet = None
         if (stride or packet is not None
                 or frame.t - self._t_kf >= 1.0 / self.keyframe_hz - 1e-9):
             try:
@@ -330,6 +346,9 @@ class StrideSmoother:
         self._stride_kfs: set[int] = set()
         self._last_packet = None
         self._mode_feet = []  # a restart forgets the failed update's slip-mode factors
+        # packets between keyframes (contact_between): factors and new footholds for the
+        # next keyframe's update (a restart forgets them)
+        self._pending = (gtsam.NonlinearFactorGraph(), gtsam.Values(), {})
         self._footholds: dict[int, int] = {}  # foot -> its current foothold variable
         self._n_footholds = getattr(self, "_n_footholds", 0)
         self._current = self._estimate(0, t)
@@ -368,8 +387,8 @@ class StrideSmoother:
     def _keyframe(self, frame: Frame, stride: bool, length, packet=None) -> None:
         k0, k = self._k, self._k + 1
         pred = self._pim.predict(self._nav, self._bias)
-        graph = gtsam.NonlinearFactorGraph()
-        values, stamps = gtsam.Values(), {}
+        graph, values, stamps = self._pending
+        self._pending = (gtsam.NonlinearFactorGraph(), gtsam.Values(), {})
         graph.add(gtsam.CombinedImuFactor(X(k0), V(k0), X(k), V(k), B(k0), B(k), self._pim))
         c = self.config
         static = frame.t - self._t0 <= c.align_s and c.align_s > 0
@@ -416,13 +435,8 @@ class StrideSmoother:
                         self.stats["gated"] += 1  # a slipping foot: its contact dropped,
                         self._footholds.pop(int(i), None)  # a new foothold when it sticks
                         continue
-                    key = self._footholds.get(int(i))
-                    if new[i] or not on_last[i] or key is None or not lp.exists(key):
-                        key = F(self._n_footholds)
-                        self._n_footholds += 1
-                        self._footholds[int(i)] = key
-                        values.insert(key, pred.pose().transformFrom(feet[i]))
-                    stamps[key] = frame.t  # kept in the window while in use
+                    key = self._foothold(int(i), new[i] or not on_last[i], lp, values, stamps,
+                                         pred.pose().transformFrom(feet[i]), frame.t)
                     if self.slip_sigma is None:
                         graph.add(foothold_factor(X(k), key, feet[i], self._contact_noise))
                     else:
@@ -458,6 +472,58 @@ class StrideSmoother:
             self._current = dataclasses.replace(self._current,
                                                 modes={"slip": self._slip_posterior(k, est)})
             self._mode_feet = []
+
+    def _robust(self, noise: gtsam.noiseModel.Base) -> gtsam.noiseModel.Base:
+        if self._contact_huber is None:
+            return noise
+        return gtsam.noiseModel.Robust.Create(
+            gtsam.noiseModel.mEstimator.Huber.Create(self._contact_huber), noise)
+
+    def _foothold(self, foot: int, new: bool, lp: gtsam.Values, values: gtsam.Values,
+                  stamps: dict, guess: np.ndarray, t: float) -> int:
+        """The foothold variable of a stance foot at time ``t``: its current one, or a new
+        one (inserted in ``values`` at ``guess``) when the foot touched down anew or its
+        variable has left the window; kept in the window while in use."""
+        key = self._footholds.get(foot)
+        if new or key is None or not (lp.exists(key) or values.exists(key)):
+            key = F(self._n_footholds)
+            self._n_footholds += 1
+            self._footholds[foot] = key
+            values.insert(key, guess)
+        stamps[key] = t
+        return key
+
+    def _between(self, frame: Frame, packet) -> None:
+        """A contact packet between keyframes (``contact_between``): each stance foot's
+        reading against its foothold, from the last keyframe through the IMU preintegrated
+        since; the factors join the next keyframe's update."""
+        on, feet, td = packet
+        k0 = self._k
+        lp = self._smoother.getLinearizationPoint()
+        last = self._last_packet
+        on_last = last[1] if last is not None else np.zeros_like(on)
+        graph, values, stamps = self._pending
+        pim = self._pim
+        dt, dR, dp = pim.deltaTij(), pim.deltaRij().matrix(), np.asarray(pim.deltaPij())
+        cov = np.asarray(pim.preintMeasCov())[:6, :6]
+        pose = pim.predict(self._nav, self._bias).pose()
+        R = self._nav.attitude().matrix()
+        g = np.asarray(self._pim_params.n_gravity, dtype=float)
+        self._n_feet = on.size
+        for i in np.nonzero(on)[0]:
+            if (self.slip_gate is not None and self._p_slip is not None
+                    and self._p_slip[i] > self.slip_gate):
+                self.stats["gated"] += 1
+                self._footholds.pop(int(i), None)
+                continue
+            key = self._foothold(int(i), bool(td[i] or not on_last[i]), lp, values, stamps,
+                                 pose.transformFrom(feet[i]), frame.t)
+            noise = self._robust(gtsam.noiseModel.Gaussian.Covariance(
+                preintegrated_foothold_noise(self._contact_sigma, R, dR, feet[i], cov)))
+            graph.add(preintegrated_foothold_factor(X(k0), V(k0), key, feet[i], dt, dR, dp, g,
+                                                    noise))
+            self.stats["contacts"] += 1
+        self._last_packet = (k0, on, feet)
 
     def _slip_posterior(self, k: int, est: gtsam.Values) -> np.ndarray:
         """Each stance foot's slip probability at the current estimate: the mode

@@ -6,7 +6,11 @@ from legfg.factors.stride import (
     foot_fixed_factor,
     foot_height_factor,
     foothold_factor,
+    foothold_residual,
     nhc_factor,
+    preintegrated_foothold_factor,
+    preintegrated_foothold_noise,
+    preintegrated_foothold_residual,
     slip_mode_foothold_factor,
     stride_factor,
     stride_increment_factor,
@@ -120,6 +124,68 @@ def test_foothold_jacobians_and_zero_error():
         f = foothold_factor(1, 2, rng.normal(size=3), noise)
         for a, b in zip(analytic_jacobians(f, v), linearize_numerically(f, v)):
             np.testing.assert_allclose(a, b, atol=1e-6)
+
+
+def _pim(rng, n=8, dt=0.01):
+    p = gtsam.PreintegrationCombinedParams.MakeSharedU(9.81)
+    p.setAccelerometerCovariance(np.eye(3) * 1e-4)
+    p.setGyroscopeCovariance(np.eye(3) * 1e-6)
+    p.setIntegrationCovariance(np.eye(3) * 1e-8)
+    bias = gtsam.imuBias.ConstantBias(rng.normal(0, 0.1, 3), rng.normal(0, 0.01, 3))
+    pim = gtsam.PreintegratedCombinedMeasurements(p, bias)
+    for _ in range(n):
+        pim.integrateMeasurement(rng.normal(size=3) + [0, 0, 9.81], rng.normal(size=3), dt)
+    return p, bias, pim
+
+
+def test_preintegrated_foothold_is_gtsams_predicted_pose_and_has_its_jacobians():
+    rng = np.random.default_rng(7)
+    noise = gtsam.noiseModel.Isotropic.Sigma(3, 0.01)
+    for n in range(25):
+        params, bias, pim = _pim(rng, n=1 + n % 9)
+        T = _pose(rng, near_vertical=n % 2 == 0)
+        vel = rng.normal(size=3)
+        dt, dR, dp = pim.deltaTij(), pim.deltaRij().matrix(), np.asarray(pim.deltaPij())
+        g = np.asarray(params.n_gravity)
+        foot = rng.normal(0, 0.3, 3)
+        # zero error at the foothold the pose gtsam predicts at t_k + dt sees the foot at
+        F = pim.predict(gtsam.NavState(T, vel), bias).pose().transformFrom(foot)
+        v = gtsam.Values()
+        v.insert(1, T)
+        v.insert(2, vel)
+        v.insert(3, F)
+        f = preintegrated_foothold_factor(1, 2, 3, foot, dt, dR, dp, g, noise)
+        np.testing.assert_allclose(f.unwhitenedError(v), 0, atol=1e-12)
+        v.update(3, F + rng.normal(0, 0.05, 3))
+        for a, b in zip(analytic_jacobians(f, v), linearize_numerically(f, v)):
+            np.testing.assert_allclose(a, b, atol=1e-6)
+    # no time since the keyframe: the plain foothold residual
+    e0, J0 = preintegrated_foothold_residual(T, vel, F, foot, 0.0, np.eye(3), np.zeros(3), g)
+    e1, J1 = foothold_residual(T, F, foot)
+    np.testing.assert_allclose(e0, e1, atol=1e-14)
+    np.testing.assert_allclose(J0[0], J1[0], atol=1e-14)
+    np.testing.assert_allclose(J0[1], 0)
+
+
+def test_preintegrated_foothold_noise_is_the_residuals_covariance():
+    """The noise's preintegration part equals the sample covariance of the residual under
+    perturbations of the preintegrated rotation and position drawn from that block."""
+    rng = np.random.default_rng(8)
+    T, F, vel, foot = _pose(rng), rng.normal(size=3), rng.normal(size=3), rng.normal(0, 0.3, 3)
+    dR, dp, dt = gtsam.Rot3.Expmap(rng.normal(0, 0.3, 3)).matrix(), rng.normal(0, 0.1, 3), 0.05
+    A = rng.normal(size=(6, 6)) * 1e-3
+    cov = A @ A.T
+    S = preintegrated_foothold_noise(0.0, T.rotation().matrix(), dR, foot, cov)
+    g = np.array([0, 0, -9.81])
+    e0, _ = preintegrated_foothold_residual(T, vel, F, foot, dt, dR, dp, g)
+    d = rng.multivariate_normal(np.zeros(6), cov, 20000)
+    es = np.array([preintegrated_foothold_residual(
+        T, vel, F, foot, dt, dR @ gtsam.Rot3.Expmap(x[:3]).matrix(), dp + x[3:], g)[0]
+        for x in d]) - e0
+    np.testing.assert_allclose(np.cov(es.T), S, atol=0.02 * np.abs(S).max())
+    np.testing.assert_allclose(preintegrated_foothold_noise(0.01, T.rotation().matrix(), dR,
+                                                            foot, cov) - S,
+                               np.eye(3) * 1e-4, atol=1e-15)
 
 
 def test_slip_mode_foothold_picks_the_likelier_mode_and_has_its_jacobians():

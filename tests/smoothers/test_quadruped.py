@@ -167,3 +167,43 @@ def test_slip_modes_survive_certain_priors_and_a_restart():
         e = est.step(f)
     assert failed and est.stats["restarts"] == 1
     assert e is not None and np.all(np.isfinite(e.mean))
+
+
+def test_packets_between_keyframes_give_every_packets_contacts_at_sparse_keyframes():
+    """``contact_between``: every contact packet's footholds (as many contact factors as a
+    keyframe at every packet) at every 5th packet's keyframes, about as accurate as the
+    dense graph; a restart forgets the factors waiting for the next keyframe."""
+    ds = simulate(QuadrupedConfig(gait="trot", ground=None, friction=1.0, duration=8.0),
+                  np.random.default_rng(6))
+    cfg = InsConfig.from_dataset(ds)
+    out = {}
+    for name, kw in (("dense", {"contact_every": 1}), ("sparse", {"contact_every": 5}),
+                     ("between", {"contact_every": 5, "contact_between": True})):
+        est = StrideSmoother(cfg, contacts=True, contact_sigma=0.01, **kw)
+        res = legfg.run(est, ds, initial_estimate(ds))
+        err = np.linalg.norm(res.estimates[-1].mean[:2] - ds.truth["pos"][-1, :2])
+        out[name] = (est.stats, err)
+    dense, sparse, between = out["dense"], out["sparse"], out["between"]
+    assert between[0]["contacts"] == dense[0]["contacts"] > 4 * sparse[0]["contacts"]
+    assert between[0]["keyframes"] == sparse[0]["keyframes"] < dense[0]["keyframes"] / 3
+    assert between[1] < 1.5 * dense[1] + 0.01
+
+    est = StrideSmoother(cfg, contacts=True, contact_sigma=0.01, contact_every=5,
+                         contact_between=True)
+    est.reset(initial_estimate(ds))
+    real, failed = est._keyframe, []
+
+    def flaky(frame, *a):
+        if frame.index > 300 and est._pending[0].size() and not failed:
+            failed.append(frame.index)
+            raise RuntimeError("indeterminant system (injected)")
+        return real(frame, *a)
+
+    est._keyframe = flaky
+    for f in ds.frames:
+        e = est.step(f)
+    assert failed and est.stats["restarts"] == 1
+    assert np.all(np.isfinite(e.mean))
+    for kw in ({"contact_model": "pairwise"}, {"slip_sigma": 0.1}):
+        with pytest.raises(InvalidParameterError, match="contact_between"):
+            StrideSmoother(cfg, contacts=True, contact_between=True, **kw)
