@@ -22,6 +22,9 @@ run:
   every :data:`CONTACT_EVERY`-th packet with sigma :data:`CONTACT_SIGMA` -- the settings of
   the ``legged-slip`` suite's ``fls-contact-huber``; leg kinematics observe the body's
   motion within a stride, which the stride odometer's per-period length does not;
+- ``fls-stride-contact-between-online`` / ``-smoothed``: the same, and every packet
+  between those keyframes as well, tied to the last keyframe through the preintegrated IMU
+  (``contact_between``: every packet's leg odometry at the 10 Hz keyframes' cost);
 - ``gtsam-invariant-ekf``, ``gtsam-fixed-lag``, ``gtsam-combined-fixed-lag``: GTSAM's
   ``LeggedInvariantEKF``, ``LeggedFixedLagSmoother`` and ``LeggedCombinedFixedLagSmoother``
   (the only one of them that estimates the IMU bias) fed the same IMU and contact packets
@@ -73,9 +76,10 @@ TRAIN_DURATION = 40.0
 TRAIN_RUNS_PER_CELL = 6  # runs per training ground and frequency (2: the odometers overfit)
 MODALITIES = ("frequency", "hips", "knees", "pressure", "multimodal")
 ESTIMATORS = ("ins", *(f"ekf-{m}" for m in MODALITIES), "fls-stride", "fls-stride-contact",
-              "gtsam-invariant-ekf", "gtsam-fixed-lag", "gtsam-combined-fixed-lag")
+              "fls-stride-contact-between", "gtsam-invariant-ekf", "gtsam-fixed-lag",
+              "gtsam-combined-fixed-lag")
 #: legfg's smoothers (online and smoothed rows)
-SMOOTHERS = ("fls-stride", "fls-stride-contact")
+SMOOTHERS = ("fls-stride", "fls-stride-contact", "fls-stride-contact-between")
 CONTACT_SIGMA = 0.01  # m per axis, the forward kinematics' error at a packet
 CONTACT_EVERY = 5  # legfg's contact smoothers keyframe every 5th packet (10 Hz of 50)
 CONTACT_HUBER = 1.345  # the Huber kernel's threshold (in sigmas) on the footholds
@@ -179,7 +183,8 @@ def make_estimator(name: str, ds, odos: dict):
         lag = max(3.0, 2.5 / ds.meta["config"]["freq"])  # more than two gait periods
         kw = {} if name == "fls-stride" else {
             "contacts": True, "contact_sigma": CONTACT_SIGMA, "contact_every": CONTACT_EVERY,
-            "contact_huber": CONTACT_HUBER}
+            "contact_huber": CONTACT_HUBER,
+            "contact_between": name == "fls-stride-contact-between"}
         return StrideSmoother(cfg, odometer=StrideOdometer(odos["multimodal"]), lag=lag, **kw)
     if name.startswith("gtsam-"):
         from legfg.filters.gtsam_legged import GtsamLeggedEstimator

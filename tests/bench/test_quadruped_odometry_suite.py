@@ -15,7 +15,8 @@ def test_quadruped_suite_writes_tables_and_reuses_the_store(tmp_path, capsys, mo
     monkeypatch.setattr(q, "TRAIN_DURATION", 10.0)
     monkeypatch.setattr(q, "TRAIN_RUNS_PER_CELL", 1)
     monkeypatch.setattr(q, "GROUNDS", ("foil", "linoleum"))
-    est = "ins,ekf-frequency,ekf-multimodal,fls-stride,fls-stride-contact,gtsam-invariant-ekf"
+    est = ("ins,ekf-frequency,ekf-multimodal,fls-stride,fls-stride-contact,"
+           "fls-stride-contact-between,gtsam-invariant-ekf")
     args = ["bench", "quadruped-odometry", "--runs", "1", "--workers", "1", "--quiet",
             "--scenario", "duration=8", "--estimators", est, "--out", str(tmp_path)]
     assert main(args) == 0
