@@ -284,3 +284,29 @@ def slip_mode_foothold_factor(key_pose: int, key_foothold: int, foot: np.ndarray
     return max_mixture_factor([key_pose, key_foothold], residual,
                               slip_components(sigma_stick, sigma_slip), [1 - p, p],
                               kinds=["pose3", "vector"])
+
+
+def slip_mode_preintegrated_foothold_factor(key_pose: int, key_vel: int, key_foothold: int,
+                                            foot: np.ndarray, dt: float, dR: np.ndarray,
+                                            dp: np.ndarray, gravity: np.ndarray,
+                                            preint_cov: np.ndarray, sigma_stick: float,
+                                            sigma_slip: float,
+                                            p_slip: float) -> gtsam.CustomFactor:
+    """:func:`preintegrated_foothold_factor` with a discrete slip mode, as
+    :func:`slip_mode_foothold_factor`: both components' covariances are their sigma's plus
+    the preintegration's ``preint_cov`` (3x3, e.g.
+    ``preintegrated_foothold_noise(0, ...)``)."""
+    from legfg.factors.slip_mode import Component, max_mixture_factor
+
+    f = np.asarray(foot, float).copy()
+    dR, dp, g = (np.asarray(a, float).copy() for a in (dR, dp, gravity))
+    C = np.asarray(preint_cov, float)
+    dt = float(dt)
+    p = float(np.clip(p_slip, 1e-6, 1 - 1e-6))
+    comps = [Component(np.zeros(3), np.eye(3) * s ** 2 + C) for s in (sigma_stick, sigma_slip)]
+
+    def residual(xs):
+        return preintegrated_foothold_residual(xs[0], xs[1], xs[2], f, dt, dR, dp, g)
+
+    return max_mixture_factor([key_pose, key_vel, key_foothold], residual, comps, [1 - p, p],
+                              kinds=["pose3", "vector", "vector"])

@@ -56,6 +56,7 @@ from legfg.factors.stride import (
     preintegrated_foothold_noise,
     slip_components,
     slip_mode_foothold_factor,
+    slip_mode_preintegrated_foothold_factor,
     stride_factor,
     stride_increment_factor,
 )
@@ -118,7 +119,9 @@ class StrideSmoother:
         keyframe's pose and velocity through the IMU preintegrated since it
         (:func:`~legfg.factors.stride.preintegrated_foothold_factor`, its noise the
         kinematics' plus the preintegrated one): every packet's leg odometry at the cost of
-        ``contact_every``-sparse keyframes.  ``body_P_imu``: the IMU's pose in the body frame
+        ``contact_every``-sparse keyframes (with slip modes, each packet's factor a
+        max-mixture with its own ``p_slip``; the mode posterior is reported at the
+        keyframes).  ``body_P_imu``: the IMU's pose in the body frame
         (4x4) when the feet are given in the body frame and the IMU is elsewhere.
         ``terrain_height``: a height prior (sigma ``height_prior_sigma``) on every stance
         foot of a packet within ``height_prior_for`` seconds of the first frame (None:
@@ -202,10 +205,9 @@ class StrideSmoother:
             raise InvalidParameterError(f"must be 'foothold' or 'pairwise', got "
                                         f"{contact_model!r}", field="contact_model")
         self.contact_model = contact_model
-        if contact_between and (contact_model != "foothold" or slip_sigma is not None):
+        if contact_between and contact_model != "foothold":
             raise InvalidParameterError("packets between keyframes need contact_model="
-                                        "'foothold' without slip modes (slip_sigma=None)",
-                                        field="contact_between")
+                                        "'foothold'", field="contact_between")
         self.contact_between = bool(contact_between)
         if contact_huber is not None and not (math.isfinite(contact_huber)
                                               and contact_huber > 0):
@@ -518,10 +520,17 @@ class StrideSmoother:
                 continue
             key = self._foothold(int(i), bool(td[i] or not on_last[i]), lp, values, stamps,
                                  pose.transformFrom(feet[i]), frame.t)
-            noise = self._robust(gtsam.noiseModel.Gaussian.Covariance(
-                preintegrated_foothold_noise(self._contact_sigma, R, dR, feet[i], cov)))
-            graph.add(preintegrated_foothold_factor(X(k0), V(k0), key, feet[i], dt, dR, dp, g,
-                                                    noise))
+            C = preintegrated_foothold_noise(0.0, R, dR, feet[i], cov)
+            if self.slip_sigma is None:
+                noise = self._robust(gtsam.noiseModel.Gaussian.Covariance(
+                    C + np.eye(3) * self._contact_sigma ** 2))
+                graph.add(preintegrated_foothold_factor(X(k0), V(k0), key, feet[i], dt, dR,
+                                                        dp, g, noise))
+            else:  # this packet's own slip probability (none is skipped)
+                p = self.slip_prior if self._p_slip is None else self._p_slip[i]
+                graph.add(slip_mode_preintegrated_foothold_factor(
+                    X(k0), V(k0), key, feet[i], dt, dR, dp, g, C, self._contact_sigma,
+                    self.slip_sigma, p))
             self.stats["contacts"] += 1
         self._last_packet = (k0, on, feet)
 

@@ -12,6 +12,7 @@ from legfg.factors.stride import (
     preintegrated_foothold_noise,
     preintegrated_foothold_residual,
     slip_mode_foothold_factor,
+    slip_mode_preintegrated_foothold_factor,
     stride_factor,
     stride_increment_factor,
 )
@@ -206,5 +207,32 @@ def test_slip_mode_foothold_picks_the_likelier_mode_and_has_its_jacobians():
         else:  # 8 cm off: the slipping mode, its larger sigma and its constant
             np.testing.assert_allclose(e[:3], r / 0.1)
             assert e[3] > 0
+        for a, b in zip(analytic_jacobians(f, v), linearize_numerically(f, v)):
+            np.testing.assert_allclose(a, b, atol=1e-5)
+
+
+def test_slip_mode_preintegrated_foothold_is_the_mixture_of_its_residual():
+    rng = np.random.default_rng(9)
+    for n in range(20):
+        params, bias, pim = _pim(rng, n=1 + n % 7)
+        T, vel, foot = _pose(rng), rng.normal(size=3), rng.normal(0, 0.3, 3)
+        dt, dR, dp = pim.deltaTij(), pim.deltaRij().matrix(), np.asarray(pim.deltaPij())
+        g = np.asarray(params.n_gravity)
+        F = pim.predict(gtsam.NavState(T, vel), bias).pose().transformFrom(foot)
+        F = F + (rng.normal(0, 0.002, 3) if n % 2 else np.array([0.08, 0, 0]))
+        C = preintegrated_foothold_noise(0.0, T.rotation().matrix(), dR, foot,
+                                         np.asarray(pim.preintMeasCov())[:6, :6])
+        v = gtsam.Values()
+        v.insert(1, T)
+        v.insert(2, vel)
+        v.insert(3, F)
+        f = slip_mode_preintegrated_foothold_factor(1, 2, 3, foot, dt, dR, dp, g, C, 0.01,
+                                                    0.1, 0.2)
+        e = np.asarray(f.unwhitenedError(v))
+        r, _ = preintegrated_foothold_residual(T, vel, F, foot, dt, dR, dp, g)
+        sigma = 0.01 if n % 2 else 0.1  # stuck when close, slipping when 8 cm off
+        L = np.linalg.cholesky(np.eye(3) * sigma ** 2 + C)
+        np.testing.assert_allclose(e[:3], np.linalg.solve(L, r), rtol=1e-9, atol=1e-12)
+        assert (e[3] == 0) == bool(n % 2)
         for a, b in zip(analytic_jacobians(f, v), linearize_numerically(f, v)):
             np.testing.assert_allclose(a, b, atol=1e-5)

@@ -111,10 +111,12 @@ def test_a_gtsam_failure_restarts_from_the_prediction_and_keeps_the_record(run):
     assert -1 not in smoothed and k in smoothed
 
 
-def test_slip_modes_flag_a_foot_that_moves_during_stance():
+@pytest.mark.parametrize("kw", [{}, {"contact_every": 2, "contact_between": True}])
+def test_slip_modes_flag_a_foot_that_moves_during_stance(kw):
     """A stance foot's reported position jumps 8 cm mid-stance (as if it slid): with slip
     modes its foothold factor switches to the slipping component (posterior ~1) while the
-    other feet stay stuck; without the jump nothing is flagged."""
+    other feet stay stuck; without the jump nothing is flagged.  The same with the packets
+    between keyframes in the graph (the posterior is reported at the keyframes)."""
     ds = simulate(QuadrupedConfig(gait="trot", ground=None, friction=1.0, duration=7.0),
                   np.random.default_rng(3))
     fr = ds.frames
@@ -125,7 +127,7 @@ def test_slip_modes_flag_a_foot_that_moves_during_stance():
     while fr.channels["contact"][end][0] > 0.5:
         end += 2
     est = StrideSmoother(InsConfig.from_dataset(ds), contacts=True, contact_sigma=0.01,
-                         slip_sigma=0.1)
+                         slip_sigma=0.1, **kw)
     est.reset(initial_estimate(ds))
     p = {}
     for f in fr:
@@ -138,7 +140,7 @@ def test_slip_modes_flag_a_foot_that_moves_during_stance():
             p[f.index] = e.modes["slip"]
     during = np.array([p[i] for i in range(start, end) if i in p])
     before = np.array([p[i] for i in range(first - 100, first) if i in p])
-    assert during.shape[0] >= 5 and np.all(during[:, 0] > 0.9)
+    assert during.shape[0] >= (5 if not kw else 3) and np.all(during[:, 0] > 0.9)
     assert before.max() < 0.1 and np.all(during[:, 1:] < 0.5)
 
 
@@ -204,6 +206,5 @@ def test_packets_between_keyframes_give_every_packets_contacts_at_sparse_keyfram
         e = est.step(f)
     assert failed and est.stats["restarts"] == 1
     assert np.all(np.isfinite(e.mean))
-    for kw in ({"contact_model": "pairwise"}, {"slip_sigma": 0.1}):
-        with pytest.raises(InvalidParameterError, match="contact_between"):
-            StrideSmoother(cfg, contacts=True, contact_between=True, **kw)
+    with pytest.raises(InvalidParameterError, match="contact_between"):
+        StrideSmoother(cfg, contacts=True, contact_between=True, contact_model="pairwise")
