@@ -23,6 +23,10 @@ estimators take all 50 Hz packets with their example's settings -- lag 1 s, cont
   slipping has its contact dropped;
 - ``fls-slip-modes``: the same HMMs' slip probability as the prior of per-foot slip-mode
   (max-mixture) foothold factors, the slip estimated with the trajectory;
+- ``fls-contact-huber-between``, ``fls-slip-modes-between``: those two with every packet
+  between the keyframes as well, tied to the last keyframe through the preintegrated IMU
+  (``contact_between``: all 50 Hz packets at the 10 Hz keyframes' cost; the mode posterior
+  is still reported at the keyframes);
 - ``gtsam-fixed-lag`` / ``gtsam-fixed-lag-robust``, ``gtsam-invariant-ekf`` /
   ``gtsam-invariant-ekf-robust``: GTSAM's legged estimators without and with
   ``useRobustContactNoise`` (the static-phase gyro bias, datasheet noise, as in
@@ -62,7 +66,8 @@ FREQ = 1.0
 DRY = 1.0
 PATCHES = ((0.15, 0.35, 0.1), (0.6, 0.8, 0.1))
 PUSH = (6.0, 0, 0.5, 0.0, 0.3)  # t, foot, fx, fy, duration
-ESTIMATORS = ("fls-contact", "fls-contact-huber", "fls-hmm-gated", "fls-slip-modes",
+ESTIMATORS = ("fls-contact", "fls-contact-huber", "fls-contact-huber-between", "fls-hmm-gated",
+              "fls-slip-modes", "fls-slip-modes-between",
               "gtsam-fixed-lag", "gtsam-fixed-lag-robust", "gtsam-invariant-ekf",
               "gtsam-invariant-ekf-robust")
 ANCHOR = "gtsam-fixed-lag-robust"
@@ -98,6 +103,9 @@ def make_estimator(name: str, ds):
 
         kw = {"contacts": True, "contact_sigma": CONTACT_SIGMA,
               "contact_every": CONTACT_EVERY}
+        if name.endswith("-between"):
+            kw["contact_between"] = True
+            name = name[:-len("-between")]
         if name == "fls-contact-huber":
             kw["contact_huber"] = CONTACT_HUBER
         if name == "fls-hmm-gated":
@@ -173,9 +181,9 @@ def evaluate_run(gait: str, ground: str, i: int, cfg, seed: int, estimators) -> 
                 "drift_pct_distance": float(100 * err[-1] / max(length, 1e-9)),
                 "us_per_update": 1e6 * wall / len(fr)}
         sources = []
-        if name in ("fls-hmm-gated", "fls-slip-modes"):
+        if name in ("fls-hmm-gated", "fls-slip-modes", "fls-slip-modes-between"):
             sources.append("hmm")
-        if name == "fls-slip-modes":
+        if name.startswith("fls-slip-modes"):
             sources.append("smoother")
         if not sources:
             rows.append({**base, "slip_source": "none"})

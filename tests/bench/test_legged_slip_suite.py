@@ -23,7 +23,7 @@ def test_detection_metrics_by_hand():
 
 
 def test_legged_slip_suite_writes_its_tables(tmp_path, capsys):
-    est = "fls-contact,fls-slip-modes,gtsam-invariant-ekf-robust"
+    est = "fls-contact,fls-slip-modes,fls-slip-modes-between,gtsam-invariant-ekf-robust"
     args = ["bench", "legged-slip", "--runs", "1", "--workers", "1", "--quiet",
             "--scenario", "duration=7", "--estimators", est, "--out", str(tmp_path)]
     assert main(args) == 0
@@ -32,7 +32,8 @@ def test_legged_slip_suite_writes_its_tables(tmp_path, capsys):
     for g in ("trot", "bound"):
         for gr in ("dry", "patches"):
             assert {(g, gr, "fls-contact", "none"), (g, gr, "fls-slip-modes", "hmm"),
-                    (g, gr, "fls-slip-modes", "smoother")} <= got
+                    (g, gr, "fls-slip-modes", "smoother"),
+                    (g, gr, "fls-slip-modes-between", "smoother")} <= got
     for r in rows:
         assert {"gait", "ground", "estimator", "false_slip_pct", "slip_f1", "latency_ms",
                 "ape_rmse_m", "drift_pct_distance", "us_per_update"} <= set(r)
