@@ -225,13 +225,15 @@ def preintegrated_foothold_residual(T: gtsam.Pose3, v: np.ndarray, F: np.ndarray
 
 
 def preintegrated_foothold_noise(sigma: float, R: np.ndarray, dR: np.ndarray,
-                                 foot: np.ndarray, cov_theta_p: np.ndarray) -> np.ndarray:
+                                 foot: np.ndarray, preint_cov: np.ndarray) -> np.ndarray:
     """The 3x3 covariance of :func:`preintegrated_foothold_residual`: the kinematics'
-    ``sigma`` per axis plus the preintegrated rotation and position noise (``cov_theta_p``,
-    the 6x6 ``[theta, p]`` block of ``preintMeasCov``) mapped through ``R (dp + dR f)``,
-    at the keyframe's current attitude ``R``."""
+    ``sigma`` per axis plus the preintegrated rotation and position noise mapped through
+    ``R (dp + dR f)``, at the keyframe's current attitude ``R``.  ``preint_cov``: gtsam's
+    ``preintMeasCov()`` (9x9 or 15x15, ``[theta, p, v, ...]``: its leading 6x6 block is
+    used; ``theta`` a right perturbation of ``deltaRij``, ``p`` of ``deltaPij``)."""
+    C = np.asarray(preint_cov, float)[:6, :6]
     J = np.hstack([-R @ dR @ skew(np.asarray(foot, float)), R])
-    return np.eye(3) * sigma ** 2 + J @ cov_theta_p @ J.T
+    return np.eye(3) * sigma ** 2 + J @ C @ J.T
 
 
 def preintegrated_foothold_factor(key_pose: int, key_vel: int, key_foothold: int,

@@ -124,8 +124,8 @@ class StrideSmoother:
         keyframes).  ``body_P_imu``: the IMU's pose in the body frame
         (4x4) when the feet are given in the body frame and the IMU is elsewhere.
         ``terrain_height``: a height prior (sigma ``height_prior_sigma``) on every stance
-        foot of a packet within ``height_prior_for`` seconds of the first frame (None:
-        always) -- GTSAM's legged estimators' option of the same name.
+        foot of a keyframe's packet within ``height_prior_for`` seconds of the first frame
+        (None: always) -- GTSAM's legged estimators' option of the same name.
     slip_sigma : with footholds, a discrete slip mode per stance foot and packet: the
         foothold factor becomes a max-mixture (:mod:`legfg.factors.slip_mode`) of stuck
         (``contact_sigma``) and slipping (``slip_sigma``, m) components, prior weights
@@ -205,9 +205,9 @@ class StrideSmoother:
             raise InvalidParameterError(f"must be 'foothold' or 'pairwise', got "
                                         f"{contact_model!r}", field="contact_model")
         self.contact_model = contact_model
-        if contact_between and contact_model != "foothold":
-            raise InvalidParameterError("packets between keyframes need contact_model="
-                                        "'foothold'", field="contact_between")
+        if contact_between and (contact_model != "foothold" or not contacts):
+            raise InvalidParameterError("packets between keyframes need contacts=True and "
+                                        "contact_model='foothold'", field="contact_between")
         self.contact_between = bool(contact_between)
         if contact_huber is not None and not (math.isfinite(contact_huber)
                                               and contact_huber > 0):
@@ -268,6 +268,7 @@ class StrideSmoother:
             self._held = sample
         self._t_last = frame.t
         stride = frame.kind == "stride"
+        timer = frame.t - self._t_kf >= 1.0 / self.keyframe_hz - 1e-9
         if packet is not None:
             self._n_packets += 1
             on = packet[0]
@@ -275,6 +276,8 @@ class StrideSmoother:
             lifted = ~on if packet[2] is None else (~on | packet[2])
             self._lifted = lifted if self._lifted is None else (self._lifted | lifted)
             keyed = not (self._n_packets - 1) % self.contact_every
+            # contact_between: a packet at a stride or timer keyframe is read there
+            keyed = keyed or (self.contact_between and (stride or timer))
             if self._p_slip is not None and not self.contact_between:
                 # the most slip any skipped packet reported
                 self._p_slip_acc = (self._p_slip if self._p_slip_acc is None
@@ -290,8 +293,7 @@ class StrideSmoother:
                     packet = None
             else:
                 packet = None
-        if (stride or packet is not None
-                or frame.t - self._t_kf >= 1.0 / self.keyframe_hz - 1e-9):
+        if stride or packet is not None or timer:
             try:
                 self._keyframe(frame, stride, length, packet)
             except RuntimeError as e:  # gtsam: an indeterminant system
@@ -301,7 +303,15 @@ class StrideSmoother:
 
     def finish(self) -> dict[int, GaussianEstimate]:
         """Smoothed estimates of every keyframe (frame index -> estimate): those recorded
-        as they left the window, and the final window's."""
+        as they left the window, and the final window's (after the packets read since the
+        last keyframe, ``contact_between``, have joined the graph)."""
+        graph, values, stamps = self._pending
+        if graph.size():
+            self._pending = (gtsam.NonlinearFactorGraph(), gtsam.Values(), {})
+            try:
+                self._smoother.update(graph, values, stamps)
+            except RuntimeError:  # gtsam: the window's estimates stay as they were
+                pass
         for k, (idx, tk) in list(self._kf.items()):
             if idx >= 0 and idx not in self.smoothed:
                 self.smoothed[idx] = self._estimate(k, tk)
@@ -507,7 +517,7 @@ class StrideSmoother:
         graph, values, stamps = self._pending
         pim = self._pim
         dt, dR, dp = pim.deltaTij(), pim.deltaRij().matrix(), np.asarray(pim.deltaPij())
-        cov = np.asarray(pim.preintMeasCov())[:6, :6]
+        cov = np.asarray(pim.preintMeasCov())
         pose = pim.predict(self._nav, self._bias).pose()
         R = self._nav.attitude().matrix()
         g = np.asarray(self._pim_params.n_gravity, dtype=float)

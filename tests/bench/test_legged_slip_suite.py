@@ -3,6 +3,7 @@
 import json
 
 import numpy as np
+import pandas as pd
 
 from legfg.bench.legged_slip import detection
 from legfg.cli import main
@@ -34,6 +35,11 @@ def test_legged_slip_suite_writes_its_tables(tmp_path, capsys):
             assert {(g, gr, "fls-contact", "none"), (g, gr, "fls-slip-modes", "hmm"),
                     (g, gr, "fls-slip-modes", "smoother"),
                     (g, gr, "fls-slip-modes-between", "smoother")} <= got
+    runs = pd.read_parquet(tmp_path / "runs.parquet")
+    for _, d in runs.groupby(["gait", "ground"]):  # between: every packet's contacts
+        c = {e: json.loads(d[d.estimator == e].stats.iloc[0])["contacts"]
+             for e in ("fls-slip-modes", "fls-slip-modes-between")}
+        assert 4 < c["fls-slip-modes-between"] / c["fls-slip-modes"] < 6
     for r in rows:
         assert {"gait", "ground", "estimator", "false_slip_pct", "slip_f1", "latency_ms",
                 "ape_rmse_m", "drift_pct_distance", "us_per_update"} <= set(r)

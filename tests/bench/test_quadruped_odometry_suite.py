@@ -40,6 +40,13 @@ def test_quadruped_suite_writes_tables_and_reuses_the_store(tmp_path, capsys, mo
         assert json.loads(runs.loc[(g, "fls-stride-contact-online"), "stats"])["contacts"] > 0
         assert json.loads(runs.loc[(g, "fls-stride-online"), "stats"])["contacts"] == 0
         assert by[g, "fls-stride-contact-online"]["mae_m"] != by[g, "fls-stride-online"]["mae_m"]
+        # ... and with contact_between every packet's (5x as many at the same keyframes)
+        st = {e: json.loads(runs.loc[(g, f"{e}-online"), "stats"])
+              for e in ("fls-stride-contact", "fls-stride-contact-between")}
+        ratio = st["fls-stride-contact-between"]["contacts"] / st["fls-stride-contact"]["contacts"]
+        assert 4.5 < ratio < 5.5
+        assert st["fls-stride-contact-between"]["keyframes"] == st["fls-stride-contact"][
+            "keyframes"]
     stairs = {r["estimator"]: r for r in out["staircase"]}
     assert set(stairs) == set(q.STAIRCASE)
     for r in stairs.values():  # every estimator climbs the stairs (about 5 m up)

@@ -189,6 +189,40 @@ def test_preintegrated_foothold_noise_is_the_residuals_covariance():
                                np.eye(3) * 1e-4, atol=1e-15)
 
 
+def test_preintegrated_foothold_noise_reads_gtsams_preintegration_covariance():
+    """With gtsam's own preintMeasCov: the residual's spread over noisy re-integrations of
+    the same IMU samples (white noise of the params' densities) is the noise's."""
+    rng = np.random.default_rng(10)
+    p = gtsam.PreintegrationCombinedParams.MakeSharedU(9.81)
+    ca, cg, dt, n = 4e-3, 4e-4, 0.01, 8
+    p.setAccelerometerCovariance(np.eye(3) * ca)
+    p.setGyroscopeCovariance(np.eye(3) * cg)
+    p.setIntegrationCovariance(np.eye(3) * 1e-12)
+    p.setBiasAccCovariance(np.eye(3) * 1e-12)
+    p.setBiasOmegaCovariance(np.eye(3) * 1e-12)
+    bias = gtsam.imuBias.ConstantBias()
+    acc = rng.normal(size=(n, 3)) + [0, 0, 9.81]
+    gyr = rng.normal(size=(n, 3))
+    T, F, vel, foot = _pose(rng), rng.normal(size=3), rng.normal(size=3), rng.normal(0, 0.3, 3)
+    g = np.asarray(p.n_gravity)
+
+    def residual(noise_a, noise_g):
+        pim = gtsam.PreintegratedCombinedMeasurements(p, bias)
+        for a, w, na, ng in zip(acc, gyr, noise_a, noise_g):
+            pim.integrateMeasurement(a + na, w + ng, dt)
+        e, _ = preintegrated_foothold_residual(T, vel, F, foot, pim.deltaTij(),
+                                               pim.deltaRij().matrix(),
+                                               np.asarray(pim.deltaPij()), g)
+        return e, pim
+
+    e0, pim = residual(np.zeros((n, 3)), np.zeros((n, 3)))
+    S = preintegrated_foothold_noise(0.0, T.rotation().matrix(), pim.deltaRij().matrix(), foot,
+                                     pim.preintMeasCov())
+    es = np.array([residual(rng.normal(0, np.sqrt(ca / dt), (n, 3)),
+                            rng.normal(0, np.sqrt(cg / dt), (n, 3)))[0] for _ in range(1500)])
+    np.testing.assert_allclose(np.cov((es - e0).T), S, atol=0.08 * np.abs(S).max())
+
+
 def test_slip_mode_foothold_picks_the_likelier_mode_and_has_its_jacobians():
     rng = np.random.default_rng(6)
     for n in range(20):

@@ -183,12 +183,13 @@ def test_packets_between_keyframes_give_every_packets_contacts_at_sparse_keyfram
                      ("between", {"contact_every": 5, "contact_between": True})):
         est = StrideSmoother(cfg, contacts=True, contact_sigma=0.01, **kw)
         res = legfg.run(est, ds, initial_estimate(ds))
-        err = np.linalg.norm(res.estimates[-1].mean[:2] - ds.truth["pos"][-1, :2])
-        out[name] = (est.stats, err)
+        # the velocity error over the run: what the packets between keyframes observe
+        v = res.means()[:, 3:6] - ds.truth["vel"][res.frame_index]
+        out[name] = (est.stats, float(np.sqrt(np.mean(v ** 2))))
     dense, sparse, between = out["dense"], out["sparse"], out["between"]
     assert between[0]["contacts"] == dense[0]["contacts"] > 4 * sparse[0]["contacts"]
     assert between[0]["keyframes"] == sparse[0]["keyframes"] < dense[0]["keyframes"] / 3
-    assert between[1] < 1.5 * dense[1] + 0.01
+    assert between[1] < 0.9 * sparse[1] and between[1] < 1.2 * dense[1]
 
     est = StrideSmoother(cfg, contacts=True, contact_sigma=0.01, contact_every=5,
                          contact_between=True)
@@ -208,3 +209,31 @@ def test_packets_between_keyframes_give_every_packets_contacts_at_sparse_keyfram
     assert np.all(np.isfinite(e.mean))
     with pytest.raises(InvalidParameterError, match="contact_between"):
         StrideSmoother(cfg, contacts=True, contact_between=True, contact_model="pairwise")
+
+
+def test_a_touchdown_reported_between_keyframes_starts_a_new_foothold():
+    """The ``touchdown`` channel at a packet between keyframes: that foot gets a new
+    foothold variable there (its stance restarts), as at a keyframe's packet."""
+    ds = simulate(QuadrupedConfig(gait="trot", ground=None, friction=1.0, duration=4.0),
+                  np.random.default_rng(7))
+    fr = ds.frames
+    pk = np.nonzero(fr.present["contact"])[0]
+    # a packet between keyframes (not every 5th) with foot 0 in stance at it and before it
+    j = next(j for j in range(10, len(pk)) if j % 5 == 2 and fr.t[pk[j]] > 2.5
+             and fr.channels["contact"][pk[j]][0] > 0.5
+             and fr.channels["contact"][pk[j - 1]][0] > 0.5)
+
+    def footholds(mark):
+        est = StrideSmoother(InsConfig.from_dataset(ds), contacts=True, contact_sigma=0.01,
+                             contact_every=5, contact_between=True)
+        est.reset(initial_estimate(ds))
+        for f in fr:
+            td = np.zeros(4)
+            if mark and f.index == pk[j]:
+                td[0] = 1.0
+            if "contact" in f.data:
+                f = Frame(f.t, f.kind, {**f.data, "touchdown": td}, f.index)
+            est.step(f)
+        return est._n_footholds
+
+    assert footholds(True) == footholds(False) + 1
