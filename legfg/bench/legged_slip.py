@@ -180,10 +180,8 @@ def evaluate_run(gait: str, ground: str, i: int, cfg, seed: int, estimators) -> 
                 "length_m": length, "ape_rmse_m": m["ape_rmse_m"],
                 "drift_pct_distance": float(100 * err[-1] / max(length, 1e-9)),
                 "us_per_update": 1e6 * wall / len(fr),
-                # the run's counts, and a wrapped smoother's own (its contacts)
-                "stats": json.dumps({k: v for k, v in {
-                    **getattr(getattr(est, "inner", None), "stats", {}), **res.stats}.items()
-                    if isinstance(v, (int, float, type(None)))})}
+                "stats": json.dumps({k: v for k, v in res.stats.items()
+                                     if isinstance(v, (int, float, type(None)))})}
         sources = []
         if name in ("fls-hmm-gated", "fls-slip-modes", "fls-slip-modes-between"):
             sources.append("hmm")

@@ -55,7 +55,12 @@ class SlipAwareEstimator:
         self.inner, self.detector = inner, detector
         self.terrain_height, self.foot_radius = float(terrain_height), float(foot_radius)
         self.flag_force = float(flag_force)
-        self.stats: dict = {}
+        self._counts: dict = {}
+
+    @property
+    def stats(self) -> dict:
+        """The wrapped estimator's counts and this wrapper's (``packets``)."""
+        return {**(getattr(self.inner, "stats", None) or {}), **self._counts}
 
     def reset(self, prior: GaussianEstimate) -> None:
         self.inner.reset(prior)
@@ -64,7 +69,7 @@ class SlipAwareEstimator:
         self._prev: tuple[float, np.ndarray] | None = None
         self._gyro = np.zeros(3)
         self._modes = None
-        self.stats = {"packets": 0}
+        self._counts = {"packets": 0}
 
     @property
     def smoothed(self):
@@ -78,7 +83,7 @@ class SlipAwareEstimator:
         saved_gyro = self._gyro
         g, _ = imu_sample(frame)
         gyro = saved_gyro if g is None else g
-        saved = ((copy.deepcopy(self.detector), self._prev, self._modes, dict(self.stats),
+        saved = ((copy.deepcopy(self.detector), self._prev, self._modes, dict(self._counts),
                   self._gyro) if "contact" in d else None)
         self._gyro = gyro
         if "contact" in d:
@@ -87,7 +92,7 @@ class SlipAwareEstimator:
             est = self.inner.step(frame)
         except InvalidDataError:  # the wrapped estimator rejected the frame: so do we
             if saved is not None:
-                self.detector, self._prev, self._modes, self.stats, self._gyro = saved
+                self.detector, self._prev, self._modes, self._counts, self._gyro = saved
             else:
                 self._gyro = saved_gyro
             raise
@@ -133,5 +138,5 @@ class SlipAwareEstimator:
         height = p[2] + feet @ R[2] - self.terrain_height - self.foot_radius
         pc, ps = self.detector.update(dt if dt is not None else 1e-3, force, vel, height)
         self._modes = {"contact_hmm": pc, "slip_hmm": ps}
-        self.stats["packets"] += 1
+        self._counts["packets"] += 1
         return Frame(frame.t, frame.kind, {**d, "p_slip": ps}, frame.index)

@@ -69,6 +69,8 @@ def test_bad_packets_are_rejected_before_anything_changes(trot):
         assert e.value.field == field
     assert est.detector.stats["updates"] == est.stats["packets"]
     assert est.step(f) is not None  # the good frame still goes through
+    # the run's stats carry the wrapped smoother's counts as well as the wrapper's
+    assert est.stats["contacts"] == est.inner.stats["contacts"] > 0
 
 
 def test_a_frame_the_smoother_rejects_leaves_the_detectors_alone(trot):
