@@ -246,19 +246,21 @@ def evaluate_run(ground: str, i: int, cfg, seed: int, odos: dict,
     return rows
 
 
-STAIRCASE = ("fls-contact", "gtsam-invariant-ekf", "gtsam-invariant-iekf", "gtsam-fixed-lag",
-             "gtsam-combined-fixed-lag")
+STAIRCASE = ("fls-contact", "fls-contact-between", "gtsam-invariant-ekf", "gtsam-invariant-iekf",
+             "gtsam-fixed-lag", "gtsam-combined-fixed-lag")
 
 
 def staircase_estimator(name: str, ds):
     """legfg's smoother with leg odometry from the contact packets (no gait periods in
-    this recording), GTSAM's four estimators with GTSAM's example settings; all with the
-    example's IMU noise, its height prior (0 m for 8 s) and a 1 s lag."""
+    this recording; ``fls-contact``: a keyframe at every packet, as GTSAM's estimators;
+    ``fls-contact-between``: at every 5th, the packets between tied to it through the
+    preintegrated IMU), GTSAM's four estimators with GTSAM's example settings; all with
+    the example's IMU noise, its height prior (0 m for 8 s) and a 1 s lag."""
     from legfg.filters.gtsam_legged import GtsamLeggedEstimator, make_params
 
     m = ds.meta
     gp, ge = m["gtsam_params"], m["gtsam_estimator"]
-    if name == "fls-contact":
+    if name in ("fls-contact", "fls-contact-between"):
         from legfg.filters.ins import InsConfig
         from legfg.smoothers.quadruped import StrideSmoother
 
@@ -272,7 +274,9 @@ def staircase_estimator(name: str, ds):
                               body_P_imu=m["body_P_imu"], lag=ge["lag"],
                               terrain_height=ge["terrain_height"],
                               height_prior_for=ge["height_prior_for"],
-                              hold="previous")  # the example's convention for this data
+                              hold="previous",  # the example's convention for this data
+                              **({"contact_every": 5, "contact_between": True}
+                                 if name == "fls-contact-between" else {}))
     return GtsamLeggedEstimator(name[6:], params=make_params(**gp), **ge)
 
 
