@@ -283,7 +283,7 @@ def staircase_estimator(name: str, ds):
 def staircase_rows() -> list[dict]:
     """Every estimator on GTSAM's recorded staircase: the final position, the spread of
     the stance feet's heights on each flat part (:data:`FLAT_SEGMENTS`), the time per
-    frame and per contact packet."""
+    frame and per contact packet (the run's whole time over its packets)."""
     from legfg.problems.legged_staircase import FLAT_SEGMENTS, load_staircase
 
     ds = load_staircase()
@@ -318,7 +318,9 @@ def staircase_rows() -> list[dict]:
                      **{f"height_{seg.replace(' ', '_')}_m": float(np.mean(h)) if h else
                         float("nan") for seg, h in heights.items()},
                      "us_per_frame": 1e6 * float(wall.mean()),
-                     "us_per_packet": 1e6 * float(wall[pk].mean())})
+                     # the run's whole time per contact packet: an estimator that does
+                     # its work at frames without a packet (timer keyframes) pays it here
+                     "us_per_packet": 1e6 * float(wall.sum()) / max(1, pk.size)})
     return rows
 
 
