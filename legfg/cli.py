@@ -70,6 +70,10 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+#: the suites that read ``--estimators``; the others run their own fixed set
+ESTIMATOR_SUITES = ("slip-table1", "sweep-scaling", "quadruped-odometry", "legged-slip")
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from legfg.bench import get_report, get_suite
@@ -81,6 +85,12 @@ def main(argv: list[str] | None = None) -> int:
         if args.runs < 1:
             print("legfg: --runs must be >= 1", file=sys.stderr)
             return 2
+        if args.estimators != "ekf" and args.suite not in ESTIMATOR_SUITES:
+            from legfg.errors import InvalidParameterError
+
+            raise InvalidParameterError(
+                f"suite {args.suite!r} runs its own set of estimators; drop --estimators "
+                f"(it is read by {', '.join(ESTIMATOR_SUITES)})", field="estimators")
         if args.command is None:
             args.command = "legfg " + " ".join(sys.argv[1:] if argv is None else argv)
         return get_suite(args.suite)(args)

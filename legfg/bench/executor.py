@@ -60,13 +60,21 @@ class LocalExecutor(Executor):
                 yield i, fn(task)
             return
         from concurrent.futures import ProcessPoolExecutor, as_completed
+        from concurrent.futures.process import BrokenProcessPool
 
         if self._pool is None:
             self._pool = ProcessPoolExecutor(max_workers=self.workers)
         futs = {self._pool.submit(fn, task): i for i, task in enumerate(tasks)}
         try:
             for f in as_completed(futs):
-                yield futs[f], f.result()
+                try:
+                    result = f.result()
+                except BrokenProcessPool:
+                    raise ExecutorError(
+                        "a worker process died mid-task (killed, or out of memory); the "
+                        "tasks finished before it are stored: run the same command again to "
+                        "resume") from None
+                yield futs[f], result
         finally:
             for f in futs:
                 f.cancel()
@@ -108,6 +116,10 @@ class DaskExecutor(Executor):
         if scheduler:
             try:
                 self._client = Client(scheduler, timeout=timeout)
+            except ValueError as e:  # not an address distributed can parse
+                raise ExecutorError(
+                    f"--scheduler {scheduler!r} is not a Dask scheduler address ({e}); give "
+                    "one as tcp://HOST:PORT") from None
             except (OSError, TimeoutError) as e:
                 raise ExecutorError(
                     f"cannot reach the Dask scheduler at {scheduler} ({type(e).__name__}); "

@@ -13,7 +13,7 @@ import pytest
 from legfg.bench.executor import LocalExecutor, make_executor
 from legfg.bench.store import ResultStore, content_key
 from legfg.cli import main
-from legfg.errors import InvalidParameterError, StoreError
+from legfg.errors import ExecutorError, InvalidParameterError, StoreError
 
 # a small sweep: one pair, short runs at a low rate, one run per task
 SMALL = ["bench", "slip-table1", "--runs", "6", "--seed", "2", "--pairs", "AAM-ESMt",
@@ -63,6 +63,26 @@ def test_executor_arguments():
         make_executor("local", scheduler="tcp://127.0.0.1:1")
     with LocalExecutor(1) as ex:
         assert sorted(ex.map_unordered(lambda x: x * x, [1, 2, 3])) == [(0, 1), (1, 4), (2, 9)]
+    with pytest.raises(ExecutorError, match="tcp://HOST:PORT"):  # not an address at all
+        make_executor("dask", scheduler="garbage")
+
+
+def _die(task):
+    if task == 1:
+        os.kill(os.getpid(), signal.SIGKILL)  # a worker lost mid-task
+    return task
+
+
+def test_a_worker_that_dies_gives_a_typed_error_that_says_how_to_resume():
+    with LocalExecutor(2, in_process=False) as ex:
+        with pytest.raises(ExecutorError, match="run the same command again"):
+            list(ex.map_unordered(_die, [0, 1, 2]))
+
+
+def test_suites_with_their_own_estimators_refuse_estimators(tmp_path, capsys):
+    assert main(["bench", "slip-lag", "--runs", "1", "--estimators", "ukf", "--out",
+                 str(tmp_path)]) == 2
+    assert "drop --estimators" in capsys.readouterr().err
 
 
 def test_rerun_reuses_every_task_and_table_regenerates(tmp_path):
