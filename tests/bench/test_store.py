@@ -148,6 +148,19 @@ def test_dask_local_cluster_gives_the_local_numbers(tmp_path):
                                   pd.read_parquet(tmp_path / "dask" / "runs.parquet"))
 
 
+def test_a_running_cluster_at_scheduler_gives_the_local_numbers(tmp_path):
+    """``--scheduler``: a cluster started outside legfg (here a LocalCluster, as a
+    scheduler and workers started by hand would be) runs the sweep; same numbers."""
+    distributed = pytest.importorskip("distributed")
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster:
+        assert main([*SMALL, "--executor", "dask", "--scheduler", cluster.scheduler_address,
+                     "--out", str(tmp_path / "remote")]) == 0
+    assert main([*SMALL, "--workers", "2", "--out", str(tmp_path / "local")]) == 0
+    assert ((tmp_path / "local" / "summary.json").read_text()
+            == (tmp_path / "remote" / "summary.json").read_text())
+
+
 def test_sweep_scaling_suite(tmp_path):
     pytest.importorskip("distributed")
     assert main(["bench", "sweep-scaling", "--runs", "4", "--chunk", "1", "--pairs",
