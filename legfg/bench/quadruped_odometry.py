@@ -275,7 +275,7 @@ def staircase_estimator(name: str, ds):
                               terrain_height=ge["terrain_height"],
                               height_prior_for=ge["height_prior_for"],
                               hold="previous",  # the example's convention for this data
-                              **({"contact_every": 5, "contact_between": True}
+                              **({"contact_every": CONTACT_EVERY, "contact_between": True}
                                  if name == "fls-contact-between" else {}))
     return GtsamLeggedEstimator(name[6:], params=make_params(**gp), **ge)
 

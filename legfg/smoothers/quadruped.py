@@ -442,10 +442,7 @@ class StrideSmoother:
                     self.stats["contacts"] += 1
             elif self.contact_model == "foothold":
                 for i in np.nonzero(on)[0]:
-                    if (self.slip_gate is not None and self._p_slip is not None
-                            and self._p_slip[i] > self.slip_gate):
-                        self.stats["gated"] += 1  # a slipping foot: its contact dropped,
-                        self._footholds.pop(int(i), None)  # a new foothold when it sticks
+                    if self._gated(int(i)):
                         continue
                     key = self._foothold(int(i), new[i] or not on_last[i], lp, values, stamps,
                                          pred.pose().transformFrom(feet[i]), frame.t)
@@ -491,6 +488,16 @@ class StrideSmoother:
         return gtsam.noiseModel.Robust.Create(
             gtsam.noiseModel.mEstimator.Huber.Create(self._contact_huber), noise)
 
+    def _gated(self, foot: int) -> bool:
+        """``slip_gate``: a foot the detector calls slipping at this packet has its contact
+        dropped (counted) and gets a new foothold when it sticks again."""
+        if (self.slip_gate is None or self._p_slip is None
+                or not self._p_slip[foot] > self.slip_gate):
+            return False
+        self.stats["gated"] += 1
+        self._footholds.pop(foot, None)
+        return True
+
     def _foothold(self, foot: int, new: bool, lp: gtsam.Values, values: gtsam.Values,
                   stamps: dict, guess: np.ndarray, t: float) -> int:
         """The foothold variable of a stance foot at time ``t``: its current one, or a new
@@ -523,10 +530,7 @@ class StrideSmoother:
         g = np.asarray(self._pim_params.n_gravity, dtype=float)
         self._n_feet = on.size
         for i in np.nonzero(on)[0]:
-            if (self.slip_gate is not None and self._p_slip is not None
-                    and self._p_slip[i] > self.slip_gate):
-                self.stats["gated"] += 1
-                self._footholds.pop(int(i), None)
+            if self._gated(int(i)):
                 continue
             key = self._foothold(int(i), bool(td[i] or not on_last[i]), lp, values, stamps,
                                  pose.transformFrom(feet[i]), frame.t)
