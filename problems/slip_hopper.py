@@ -26,7 +26,7 @@ of SNR 40 that SLIP_EQUATIONS.md found consistent with Table I).  Event times ar
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field
 from functools import lru_cache
 
 import numpy as np
@@ -498,24 +498,42 @@ def simulate(cfg: SlipHopperConfig, rng: np.random.Generator) -> Dataset:
     return Dataset(frames, truth, meta)
 
 
-def table1_scenarios(n: int, rng: np.random.Generator, **overrides) -> list[SlipHopperConfig]:
-    """Seed 000's Table I scenario distribution: k ~ U[25, 200], apex height ~ U[1.1, 1.5],
-    apex forward speed ~ U[1.0, 2.5] (illegible in the seed; this is the plausible reading),
-    f ~ U[100, 1000] Hz, initial radial-velocity error ~ U[-20 %, 20 %].
+#: Seed 000's Table I scenario distribution, in the order the fields are drawn.
+TABLE1_RANGES = {
+    "k": (25.0, 200.0),
+    "apex_z": (1.1, 1.5),
+    "apex_ydot": (1.0, 2.5),
+    "freq_hz": (100.0, 1000.0),
+    "rhodot_err": (-0.2, 0.2),
+}
+
+
+def table1_scenario(seed: int, i: int, **overrides) -> SlipHopperConfig:
+    """Run ``i`` of seed 000's Table I scenario distribution: k ~ U[25, 200], apex height
+    ~ U[1.1, 1.5], apex forward speed ~ U[1.0, 2.5] (illegible in the seed; this is the
+    plausible reading), f ~ U[100, 1000] Hz, initial radial-velocity error ~ U[-20 %, 20 %].
+
+    Each run has its own random stream, ``default_rng([seed, 0, i])``, of one uniform
+    variate per field of :data:`TABLE1_RANGES` (always all of them, in that order), then
+    one per extra drawn field (sorted by name).  So run ``i`` is the same scenario in a
+    sweep of any size, and fixing or re-ranging one field leaves the others' draws alone.
 
     ``overrides``: a ``(lo, hi)`` tuple replaces a drawn range (or draws a field that is
-    otherwise fixed); any other value fixes the field for every scenario."""
-    ranges = {
-        "k": (25.0, 200.0),
-        "apex_z": (1.1, 1.5),
-        "apex_ydot": (1.0, 2.5),
-        "freq_hz": (100.0, 1000.0),
-        "rhodot_err": (-0.2, 0.2),
-    }
-    ranges.update({k: v for k, v in overrides.items() if isinstance(v, tuple)})
+    otherwise fixed); any other value fixes the field."""
+    extra = sorted(k for k, v in overrides.items()
+                   if isinstance(v, tuple) and k not in TABLE1_RANGES)
+    u = np.random.default_rng([int(seed), 0, int(i)]).random(len(TABLE1_RANGES) + len(extra))
+    values = {}
+    for j, name in enumerate([*TABLE1_RANGES, *extra]):
+        rng = overrides.get(name, TABLE1_RANGES.get(name))
+        if isinstance(rng, tuple):
+            lo, hi = rng
+            values[name] = float(lo + (hi - lo) * u[j])
     fixed = {k: v for k, v in overrides.items() if not isinstance(v, tuple)}
-    for k in fixed:
-        ranges.pop(k, None)
-    draws = {k: rng.uniform(lo, hi, size=n) for k, (lo, hi) in ranges.items()}
-    base = SlipHopperConfig(**fixed)
-    return [replace(base, **{k: float(v[i]) for k, v in draws.items()}) for i in range(n)]
+    return SlipHopperConfig(**{**values, **fixed})
+
+
+def table1_scenarios(n: int, seed: int, **overrides) -> list[SlipHopperConfig]:
+    """Runs ``0 .. n-1`` of :func:`table1_scenario`: the first ``m`` scenarios of a sweep of
+    ``n >= m`` runs are those of a sweep of ``m``."""
+    return [table1_scenario(seed, i, **overrides) for i in range(n)]

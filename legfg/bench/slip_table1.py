@@ -59,10 +59,12 @@ def simulator_version() -> str:
 # ------------------------------------------------------------------------------------------
 def scenarios(runs: int, seed: int, overrides: dict | None = None):
     """The Table I scenarios of a sweep; ``overrides`` fixes a config field (``k=50``) or
-    replaces a drawn range (``freq_hz=(50, 100)``)."""
+    replaces a drawn range (``freq_hz=(50, 100)``).  Run ``i`` is drawn from its own stream
+    (:func:`~legfg.problems.slip_hopper.table1_scenario`), so it is the same scenario
+    whatever ``--runs`` is, and a larger sweep reuses a smaller one's stored runs."""
     from legfg.problems.slip_hopper import table1_scenarios
 
-    return table1_scenarios(runs, np.random.default_rng([seed, 0]), **(overrides or {}))
+    return table1_scenarios(runs, seed, **(overrides or {}))
 
 
 def parse_overrides(items: list[str] | None, config_cls=None,
@@ -207,15 +209,23 @@ def _smoother_rows(d, ecfg, prior, lag_strides: float, model_error=None):
 
 
 def evaluate_chunk(items, seed: int, pairs, use_cache: bool = True, q_scale: float = 1.0,
-                   estimators=("ekf",), lag_strides: float = 1.0, with_nees: bool = False):
+                   estimators=("ekf",), lag_strides: float = 1.0, with_nees: bool = False,
+                   combos=None):
     """Simulate (or load) the runs ``items = [(i, cfg)]`` and evaluate every pair on them
     with each of ``estimators`` ("ekf"; "fls": the fixed-lag smoother with model-error
     variables, giving rows "fls-online" and "fls-smoothed"; "fls-white": the smoother with
     the EKF's white process noise only, rows "fls-white-online" and "fls-white-smoothed").
     The EKF's NEES costs a second factorisation per sample on the sweep's hot path, so it
-    is computed only ``with_nees`` (always with a smoother).
+    is computed only ``with_nees`` (always with a smoother).  ``combos``, a set of
+    ``(motion, sensor, estimator)``, restricts the work to those (default: every pair with
+    every estimator).
 
     Returns (rows, timing) with one row per run, pair and estimator."""
+    if combos is None:
+        combos = {(m, s_, e) for m, s_ in pairs for e in estimators}
+    combos = {tuple(c) for c in combos}
+    pairs = sorted({(m, s_) for m, s_, _ in combos})
+    estimators = {e for _, _, e in combos}
     t0 = time.perf_counter()
     datasets = [load_dataset(cfg, seed, i, use_cache) for i, cfg in items]
     t_gen = time.perf_counter() - t0
@@ -244,13 +254,13 @@ def evaluate_chunk(items, seed: int, pairs, use_cache: bool = True, q_scale: flo
         priors = [paper_prior(d, Q) for d, Q in zip(datasets, Qs)]
         # per run and motion model, like Q (shared by the sensor suites)
         mes = ([calibrate_model_error(d, motion, **leg) for d, leg in zip(datasets, legs)]
-               if "fls" in estimators else [None] * n)
+               if any(m == motion and e == "fls" for m, _, e in combos) else [None] * n)
         for sensor in [s for m, s in pairs if m == motion]:
             cfgs = [SlipEKFConfig(motion, sensor, T=d.meta["T"], Q=Q, sigma=d.meta["sigma"],
                                   **leg)
                     for d, Q, leg in zip(datasets, Qs, legs)]
             key = {"motion": motion, "sensor": sensor}
-            if "ekf" in estimators:
+            if (motion, sensor, "ekf") in combos:
                 ET = np.full((n, L), np.nan)
                 NLL = np.full((n, L), np.nan)
                 NE = np.full((n, L), np.nan) if with_nees else None
@@ -271,7 +281,7 @@ def evaluate_chunk(items, seed: int, pairs, use_cache: bool = True, q_scale: flo
                     rows.append({"run": i, **key, "estimator": "ekf",
                                  **run_row(d, cfg, ET[r, cols], NLL[r, cols],
                                            NE[r, cols] if with_nees else None)})
-            for name in [e for e in SMOOTHERS if e in estimators]:
+            for name in [e for e in SMOOTHERS if (motion, sensor, e) in combos]:
                 for (i, cfg), d, ecfg, prior, me in zip(items, datasets, cfgs, priors, mes):
                     me = me if name == "fls" else None
                     with np.errstate(all="ignore"):
@@ -541,9 +551,41 @@ def _parse_pairs_estimators(args):
     return pairs, estimators
 
 
-def plan(args, workers: int):
-    """The sweep's tasks (chunks of runs), their store payloads and sizes, and the settings
-    every task shares."""
+def run_digest(seed: int, i: int, cfg) -> str:
+    """Hash of run ``i``'s identity: the seed, its index and its scenario config."""
+    import hashlib
+
+    text = json.dumps([int(seed), int(i), asdict(cfg)], sort_keys=True)
+    return hashlib.sha256(text.encode()).hexdigest()[:32]
+
+
+def unit_payload(settings: dict, run: str, motion: str, sensor: str, estimator: str) -> dict:
+    """What one result (a *unit*: one run, one pair, one estimator) depends on, for its
+    store key: the run (:func:`run_digest`) and only the settings that estimator uses."""
+    p = {"unit": "slip-table1", "run": run, "motion": motion, "sensor": sensor,
+         "estimator": estimator, "q_scale": settings["q_scale"]}
+    if estimator == "ekf":
+        p["with_nees"] = settings["with_nees"]
+    else:
+        p["lag_strides"] = settings["lag_strides"]
+    return p
+
+
+def _row_estimator(name: str) -> str:
+    """The estimator a row's ``estimator`` field comes from ("fls-online" -> "fls")."""
+    for suffix in ("-online", "-smoothed"):
+        if name.endswith(suffix):
+            return name[: -len(suffix)]
+    return name
+
+
+def plan(args, workers: int, store=None):
+    """The sweep's units (one run x pair x estimator each) and the tasks that compute those
+    not yet in ``store`` (all of them without one): chunks of runs, each with the
+    (motion, sensor, estimator) combinations its runs miss.  Returns ``(tasks, payloads,
+    settings, chunk, units)``, ``units`` the keys of every unit of the sweep."""
+    from legfg.bench.store import content_key
+
     runs, seed = args.runs, args.seed
     pairs, estimators = _parse_pairs_estimators(args)
     settings = {
@@ -553,23 +595,45 @@ def plan(args, workers: int):
         or any(e in estimators for e in SMOOTHERS),
     }
     cfgs = scenarios(runs, seed, parse_overrides(args.scenario))
-    # long runs (high sampling rates) together, so lockstep batches waste little work
-    order = sorted(range(runs), key=lambda i: -cfgs[i].freq_hz)
-    chunk = max(1, min(args.chunk, -(-runs // workers)))
-    # about equal chunks (sorted by length) rather than a short remainder chunk
-    chunk = -(-runs // -(-runs // chunk))
-    tasks = [[(i, cfgs[i]) for i in order[a : a + chunk]] for a in range(0, runs, chunk)]
-    # the store's key already hashes legfg's sources, the simulator's included
-    payloads = [{"task": "evaluate_chunk", **settings,
-                 "runs": [i for i, _ in t], "configs": [asdict(c) for _, c in t]}
-                for t in tasks]
-    return tasks, payloads, settings, chunk
+    combos = [(m, s_, e) for m, s_ in pairs for e in estimators]
+    done = store.units() if store is not None else {}
+    units, keys, groups = [], {}, {}
+    for i, cfg in enumerate(cfgs):
+        missing = []
+        run = run_digest(seed, i, cfg)
+        for c in combos:
+            k = content_key("slip-table1", unit_payload(settings, run, *c))
+            units.append(k)
+            keys[(i, *c)] = k
+            if k not in done:
+                missing.append(c)
+        if missing:
+            groups.setdefault(tuple(missing), []).append(i)
+    n_todo = sum(len(g) for g in groups.values())
+    chunk = max(1, min(args.chunk, -(-max(n_todo, 1) // workers)))
+    tasks, payloads = [], []
+    for missing, idx in groups.items():
+        # long runs (high sampling rates) together, so lockstep batches waste little work
+        order = sorted(idx, key=lambda i: -cfgs[i].freq_hz)
+        # about equal chunks (sorted by length) rather than a short remainder chunk
+        c = -(-len(order) // -(-len(order) // chunk))
+        for a in range(0, len(order), c):
+            items = [(i, cfgs[i]) for i in order[a : a + c]]
+            ukeys = {(i, *m): keys[(i, *m)] for i, _ in items for m in missing}
+            tasks.append((items, missing, ukeys))
+            payloads.append({"task": "evaluate_chunk", "units": sorted(ukeys.values())})
+    return tasks, payloads, settings, chunk, units
 
 
-def _chunk_task(items, settings: dict, use_cache: bool):
-    return evaluate_chunk(items, settings["seed"], [tuple(p) for p in settings["pairs"]],
-                          use_cache, settings["q_scale"], tuple(settings["estimators"]),
-                          settings["lag_strides"], settings["with_nees"])
+def _chunk_task(task, settings: dict, use_cache: bool):
+    items, combos, ukeys = task
+    rows, meta = evaluate_chunk(items, settings["seed"], [tuple(p) for p in settings["pairs"]],
+                                use_cache, settings["q_scale"], tuple(settings["estimators"]),
+                                settings["lag_strides"], settings["with_nees"], combos)
+    for r in rows:
+        r["unit"] = ukeys[(r["run"], r["motion"], r["sensor"], _row_estimator(r["estimator"]))]
+    meta["units"] = sorted(set(ukeys.values()))
+    return rows, meta
 
 
 def main(args) -> int:
@@ -589,14 +653,18 @@ def main(args) -> int:
     parse_overrides(args.scenario)
     store = ResultStore(out, "slip-table1")
     with make_executor(executor_name, args.workers, scheduler) as ex:
-        tasks, payloads, settings, chunk = plan(args, ex.workers)
-        keys, stats = run_tasks(store, ex, partial(_chunk_task, settings=settings,
-                                                   use_cache=use_cache),
-                                tasks, payloads, sizes=[len(t) for t in tasks],
-                                desc="slip-table1", progress=False if args.quiet else None)
+        tasks, payloads, settings, chunk, units = plan(args, ex.workers, store)
+        _, stats = run_tasks(store, ex, partial(_chunk_task, settings=settings,
+                                                use_cache=use_cache),
+                             tasks, payloads, sizes=[len(t[0]) for t in tasks],
+                             desc="slip-table1", progress=False if args.quiet else None)
         workers = ex.workers
-    df = store.frame(keys)
+    index = store.units()
+    df = store.frame_units(units, index)
+    # the tasks that hold this command's units (computed now or by an earlier command)
+    keys = sorted({index[u] for u in units})
     timing = [store.get(k)[1] for k in keys]
+    n_new = sum(len(t[2]) for t in tasks)
     wall = time.perf_counter() - t_start
     anchor = {} if args.no_anchor else filterpy_anchor(
         args.anchor_runs, seed, use_cache, args.anchor_batch or args.chunk)
@@ -604,8 +672,9 @@ def main(args) -> int:
         "suite": "slip-table1", "keys": keys,
         "command": args.command or f"legfg bench slip-table1 --runs {runs} --seed {seed}",
         "runs": runs, "chunk": chunk, "workers": workers, "executor": executor_name,
-        "wall_s": wall, "tasks": stats.tasks, "tasks_computed": stats.computed,
-        "tasks_reused": stats.reused, **settings,
+        "wall_s": wall, "tasks": len(keys), "tasks_computed": stats.computed,
+        "tasks_reused": len(keys) - stats.computed, "units": units,
+        "units_computed": n_new, "units_reused": len(units) - n_new, **settings,
         "steps": sum(t["steps"] for t in timing), "t_ekf": sum(t["t_ekf"] for t in timing),
         "t_gen": sum(t["t_gen"] for t in timing), "t_fls": sum(t["t_fls"] for t in timing),
         "anchor": anchor,
@@ -619,7 +688,8 @@ def main(args) -> int:
         print()
         print(cons)
     print(f"\nwrote {out}/summary.json, runs.parquet, table1.md, speed.json and figures; "
-          f"store {out}/store: {stats.computed} task(s) computed, {stats.reused} reused")
+          f"store {out}/store: {n_new} of {len(units)} run x pair x estimator results "
+          f"computed ({stats.computed} task(s)), {len(units) - n_new} reused")
     return 0
 
 
@@ -636,7 +706,9 @@ def write_report(out: Path, df: pd.DataFrame, info: dict, tables: bool = True,
     speed = {
         "wall_s": wall, "workers": workers, "executor": info.get("executor", "local"),
         "tasks": info.get("tasks"), "tasks_computed": info.get("tasks_computed"),
-        "tasks_reused": info.get("tasks_reused"), "run_steps": steps,
+        "tasks_reused": info.get("tasks_reused"), "units": len(info.get("units", [])),
+        "units_computed": info.get("units_computed"),
+        "units_reused": info.get("units_reused"), "run_steps": steps,
         "ekf_core_s": t_ekf, "generation_core_s": t_gen,
         "ekf_steps_per_core_s": steps / t_ekf if t_ekf else float("nan"),
         "ekf_steps_per_wall_s": steps / wall,
@@ -652,8 +724,8 @@ def write_report(out: Path, df: pd.DataFrame, info: dict, tables: bool = True,
     command = info["command"]
     table = markdown_table(summary)
     cons = consistency_table(summary)
-    reused = (f" ({info['tasks_reused']} of {info['tasks']} tasks read back from the store)"
-              if info.get("tasks_reused") else "")
+    reused = (f" ({info['units_reused']} of {len(info['units'])} run x pair x estimator "
+              "results read back from the store)" if info.get("units_reused") else "")
     md = [
         "# slip-table1",
         "",
@@ -705,7 +777,7 @@ def write_report(out: Path, df: pd.DataFrame, info: dict, tables: bool = True,
 def report_from_store(store, tables: bool = True, plots: bool = True) -> int:
     """Rewrite the tables (and/or figures) of the store's newest completed command."""
     info = store.last_run()
-    df = store.frame(info["keys"])
+    df = store.frame_units(info["units"])
     header, table, cons = write_report(store.root, df, info, tables=tables, plots=plots)
     if tables:
         print(table)
@@ -713,5 +785,6 @@ def report_from_store(store, tables: bool = True, plots: bool = True) -> int:
             print()
             print(cons)
     what = "summary.json, speed.json, runs.parquet, table1.md" if tables else "figures"
-    print(f"wrote {what} in {store.root} from {len(info['keys'])} stored task(s)")
+    print(f"wrote {what} in {store.root} from {len(info['units'])} stored results "
+          f"({len(info['keys'])} task(s))")
     return 0

@@ -168,3 +168,48 @@ class ResultStore:
     def frame(self, keys: list[str]) -> pd.DataFrame:
         """The rows of ``keys`` in that order, as one table."""
         return pd.concat([self.get(k)[0] for k in keys], ignore_index=True)
+
+    # -- results finer than a task ----------------------------------------------------------
+    # A suite whose task computes many independent results (slip-table1: runs x pairs x
+    # estimators) keys each result, a *unit*, on its own: its rows carry the unit's key in
+    # a ``unit`` column and the task's metadata lists the keys under ``units``.  A sweep
+    # then plans tasks over the units not yet stored, however it chunks them, so adding a
+    # pair, an estimator or runs computes only those.
+
+    def units(self) -> dict[str, str]:
+        """``{unit key: task key}`` of every unit in a finished task (the newest task where
+        two hold the same unit)."""
+        out: dict[str, str] = {}
+        done = self.finished()
+        metas = sorted(self.tasks.glob("*.json"), key=lambda p: p.stat().st_mtime_ns)
+        for path in metas:
+            if path.stem not in done:
+                continue
+            try:
+                units = json.loads(path.read_text()).get("units", [])
+            except (OSError, ValueError) as e:
+                raise StoreError(f"task {path.stem} in {self.tasks} is unreadable ({e}); "
+                                 "delete its two files and re-run the command to recompute "
+                                 "it") from None
+            out.update(dict.fromkeys(units, path.stem))
+        return out
+
+    def frame_units(self, units: list[str], index: dict[str, str] | None = None
+                    ) -> pd.DataFrame:
+        """The rows of ``units`` (each unit once, from the task :meth:`units` names), as one
+        table without the ``unit`` column; :class:`StoreError` if one is not stored."""
+        index = self.units() if index is None else index
+        missing = [u for u in units if u not in index]
+        if missing:
+            raise StoreError(f"{len(missing)} result(s) of the newest command are not in "
+                             f"{self.tasks} (e.g. {missing[0]}); re-run the command to "
+                             "recompute them")
+        by_task: dict[str, set[str]] = {}
+        for u in units:
+            by_task.setdefault(index[u], set()).add(u)
+        parts = []
+        for key, wanted in by_task.items():
+            df = self.get(key)[0]
+            parts.append(df[df["unit"].isin(wanted)])
+        df = pd.concat(parts, ignore_index=True)
+        return df.drop(columns="unit")

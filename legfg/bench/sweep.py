@@ -12,6 +12,9 @@ from typing import Any
 from legfg.bench.executor import Executor
 from legfg.bench.store import ResultStore
 
+#: A sweep's progress bar appears once it has run this long [s]: short sweeps stay quiet.
+PROGRESS_DELAY_S = 3.0
+
 
 @dataclass
 class SweepStats:
@@ -28,8 +31,10 @@ def run_tasks(store: ResultStore, executor: Executor, fn: Callable[[Any], tuple[
     """Compute every task not yet in ``store``: ``fn(task) -> (rows, meta)``, stored under
     the content key of its payload.  Returns the tasks' keys (in task order) and counts.
 
-    ``sizes`` (runs per task) drive the progress bar, shown only on a terminal unless
-    ``progress`` says otherwise; ``on_stored(i)`` is called after task ``i`` is written.
+    ``sizes`` (runs per task) drive the progress bar (runs done, rate, ETA), shown only on
+    a terminal unless ``progress`` says otherwise, and only once the sweep has run
+    :data:`PROGRESS_DELAY_S` seconds; ``on_stored(i)`` is called after task ``i`` is
+    written.
     """
     from tqdm import tqdm
 
@@ -41,7 +46,7 @@ def run_tasks(store: ResultStore, executor: Executor, fn: Callable[[Any], tuple[
     if progress is None:
         progress = sys.stderr.isatty()
     bar = tqdm(total=sum(sizes), initial=sum(sizes) - sum(sizes[i] for i in todo), desc=desc,
-               unit="run", disable=not progress)
+               unit="run", disable=not progress, delay=PROGRESS_DELAY_S)
     try:
         for j, (rows, meta) in executor.map_unordered(fn, [tasks[i] for i in todo]):
             i = todo[j]

@@ -86,10 +86,10 @@ def main(args) -> int:
     executors = ["local", "dask"] if getattr(args, "executor", "local") in (None, "local") \
         else [args.executor]
     # the same tasks for every configuration: chunked for two workers
-    tasks, _, settings, chunk = plan(args, 2)
+    tasks, _, settings, chunk, _ = plan(args, 2)
     if len(tasks) < 4:
         args.chunk = max(1, -(-args.runs // 8))
-        tasks, _, settings, chunk = plan(args, 2)
+        tasks, _, settings, chunk, _ = plan(args, 2)
     fn = partial(_chunk_task, settings=settings, use_cache=True)
     with make_executor("local", 2) as ex:  # fill the dataset cache, untimed
         list(ex.map_unordered(fn, tasks))

@@ -107,6 +107,60 @@ def test_rerun_reuses_every_task_and_table_regenerates(tmp_path):
     assert rows[0]["runs"] == 6 and rows[0]["es_mean"] != json.loads(summary)[0]["es_mean"]
 
 
+def _runs_arg(args, runs):
+    out = list(args)
+    out[out.index("--runs") + 1] = str(runs)
+    return out
+
+
+def test_more_runs_or_another_pair_computes_only_those(tmp_path):
+    """Results are stored per run x pair x estimator: a larger sweep, an added pair or a
+    different chunking reuses what is stored, and the summary equals a fresh sweep's."""
+    out = tmp_path / "grow"
+    base = [*SMALL_1, "--out", str(out)]
+    assert main(_runs_arg(base, 4)) == 0
+    assert main(base) == 0  # 6 runs: runs 0-3 are the same scenarios, read back
+    speed = json.loads((out / "speed.json").read_text())
+    assert (speed["units"], speed["units_computed"], speed["units_reused"]) == (6, 2, 4)
+    assert speed["tasks_computed"] == 2
+    two = [*base[:base.index("AAM-ESMt")], "AAM-ESMt,CAM-ESMt",
+           *base[base.index("AAM-ESMt") + 1:]]
+    assert main(two) == 0
+    speed = json.loads((out / "speed.json").read_text())
+    assert (speed["units"], speed["units_computed"], speed["units_reused"]) == (12, 6, 6)
+    # other chunks and workers: every result is read back
+    assert main([*two[:two.index("--chunk") + 1], "4", *two[two.index("--chunk") + 2:]]) == 0
+    assert json.loads((out / "speed.json").read_text())["units_computed"] == 0
+    fresh = tmp_path / "fresh"
+    assert main([*two[:two.index("--out") + 1], str(fresh)]) == 0
+    assert (out / "summary.json").read_text() == (fresh / "summary.json").read_text()
+    a, b = (pd.read_parquet(d / "runs.parquet") for d in (out, fresh))
+    pd.testing.assert_frame_equal(a, b)
+    # legfg table rebuilds the newest command's rows from the units alone
+    (out / "summary.json").unlink()
+    assert main(["table", str(out)]) == 0
+    assert (out / "summary.json").read_text() == (fresh / "summary.json").read_text()
+
+
+def _sleep(task):
+    time.sleep(task)
+    return [{"x": task}], {}
+
+
+def test_progress_bar_shows_on_long_sweeps_only(tmp_path, monkeypatch, capsys):
+    import legfg.bench.sweep as sweep
+
+    st = ResultStore(tmp_path, "slip-table1")
+    with LocalExecutor(1) as ex:
+        sweep.run_tasks(st, ex, _sleep, [0.0, 0.0], [{"a": 1}, {"a": 2}], progress=True)
+        assert capsys.readouterr().err == ""  # done before the bar's delay
+        monkeypatch.setattr(sweep, "PROGRESS_DELAY_S", 0.2)
+        sweep.run_tasks(st, ex, _sleep, [0.3, 0.3], [{"a": 3}, {"a": 4}], progress=True,
+                        desc="long")
+        err = capsys.readouterr().err
+        assert "long" in err and "2/2" in err
+
+
 def test_killed_sweep_resumes_without_duplicates_or_recomputation(tmp_path):
     """Kill a sweep (SIGKILL) after some tasks are stored, restart it, and compare with an
     uninterrupted sweep: same rows, none twice, only the unfinished tasks recomputed."""

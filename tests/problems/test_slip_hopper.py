@@ -13,6 +13,7 @@ from legfg.problems.slip_hopper import (
     apex_map,
     simulate,
     simulate_gait,
+    table1_scenario,
     table1_scenarios,
 )
 
@@ -123,12 +124,28 @@ def test_impossible_parameters_are_typed_errors(field, value):
 
 
 def test_table1_distribution_covers_the_documented_ranges():
-    cfgs = table1_scenarios(400, np.random.default_rng(0))
+    cfgs = table1_scenarios(400, 0)
     k = np.array([c.k for c in cfgs])
     f = np.array([c.freq_hz for c in cfgs])
     assert 25 <= k.min() < 40 and 185 < k.max() <= 200
     assert 100 <= f.min() < 150 and 950 < f.max() <= 1000
     assert math.isclose(cfgs[0].T, math.sqrt(9.81) / cfgs[0].freq_hz)
+
+
+def test_table1_run_i_does_not_depend_on_the_sweep_size_or_other_fields():
+    """Run i has its own stream: a sweep's first m scenarios are a smaller sweep's, and
+    fixing or re-ranging one field leaves the other fields' draws unchanged."""
+    assert table1_scenarios(8, 3)[:5] == table1_scenarios(5, 3)
+    assert table1_scenario(3, 6) == table1_scenarios(8, 3)[6]
+    assert table1_scenarios(5, 3) != table1_scenarios(5, 4)
+    base = table1_scenarios(20, 3)
+    fixed = table1_scenarios(20, 3, freq_hz=200.0, apex_z=(1.2, 1.3), c=(0.0, 1.0))
+    for a, b in zip(base, fixed):
+        assert (b.k, b.apex_ydot, b.rhodot_err) == (a.k, a.apex_ydot, a.rhodot_err)
+        assert b.freq_hz == 200.0 and 1.2 <= b.apex_z <= 1.3 and 0.0 <= b.c <= 1.0
+        # a re-ranged field maps the same uniform variate onto the new range
+        assert (b.apex_z - 1.2) / 0.1 == pytest.approx((a.apex_z - 1.1) / 0.4)
+    assert len({c.c for c in fixed}) == 20
 
 
 def test_sample_event_timing_puts_events_on_the_sampling_grid():
