@@ -516,7 +516,9 @@ def table1_scenario(seed: int, i: int, **overrides) -> SlipHopperConfig:
     Each run has its own random stream, ``default_rng([seed, 0, i])``, of one uniform
     variate per field of :data:`TABLE1_RANGES` (always all of them, in that order), then
     one per extra drawn field (sorted by name).  So run ``i`` is the same scenario in a
-    sweep of any size, and fixing or re-ranging one field leaves the others' draws alone.
+    sweep of any size, and fixing or re-ranging a Table I field leaves the other fields'
+    draws alone (an extra drawn field's variate moves if another extra field sorting
+    before it is added).
 
     ``overrides``: a ``(lo, hi)`` tuple replaces a drawn range (or draws a field that is
     otherwise fixed); any other value fixes the field."""

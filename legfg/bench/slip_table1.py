@@ -598,11 +598,17 @@ def plan(args, workers: int, store=None):
     combos = [(m, s_, e) for m, s_ in pairs for e in estimators]
     done = store.units() if store is not None else {}
     units, keys, groups = [], {}, {}
+    with_nees = {**settings, "with_nees": True}
     for i, cfg in enumerate(cfgs):
         missing = []
         run = run_digest(seed, i, cfg)
         for c in combos:
             k = content_key("slip-table1", unit_payload(settings, run, *c))
+            if k not in done and c[2] == "ekf" and not settings["with_nees"]:
+                # an EKF result stored with its NEES (by a sweep with a smoother) serves;
+                # main drops the NEES columns
+                k2 = content_key("slip-table1", unit_payload(with_nees, run, *c))
+                k = k2 if k2 in done else k
             units.append(k)
             keys[(i, *c)] = k
             if k not in done:
@@ -610,7 +616,8 @@ def plan(args, workers: int, store=None):
         if missing:
             groups.setdefault(tuple(missing), []).append(i)
     n_todo = sum(len(g) for g in groups.values())
-    chunk = max(1, min(args.chunk, -(-max(n_todo, 1) // workers)))
+    # the task size for the runs left to do (for all of them when nothing is left)
+    chunk = max(1, min(args.chunk, -(-(n_todo or runs) // workers)))
     tasks, payloads = [], []
     for missing, idx in groups.items():
         # long runs (high sampling rates) together, so lockstep batches waste little work
@@ -623,6 +630,16 @@ def plan(args, workers: int, store=None):
             tasks.append((items, missing, ukeys))
             payloads.append({"task": "evaluate_chunk", "units": sorted(ukeys.values())})
     return tasks, payloads, settings, chunk, units
+
+
+NEES_COLUMNS = ("nees_mean", "nees_in_band_pct")
+
+
+def frame(store, units: list[str], with_nees: bool, index: dict | None = None):
+    """The stored rows of ``units``; without ``with_nees``, without the NEES columns that
+    EKF results reused from a sweep with a smoother carry."""
+    df = store.frame_units(units, index)
+    return df if with_nees else df.drop(columns=list(NEES_COLUMNS), errors="ignore")
 
 
 def _chunk_task(task, settings: dict, use_cache: bool):
@@ -660,10 +677,11 @@ def main(args) -> int:
                              desc="slip-table1", progress=False if args.quiet else None)
         workers = ex.workers
     index = store.units()
-    df = store.frame_units(units, index)
+    df = frame(store, units, settings["with_nees"], index)
     # the tasks that hold this command's units (computed now or by an earlier command)
     keys = sorted({index[u] for u in units})
-    timing = [store.get(k)[1] for k in keys]
+    timing = [store.meta(k) for k in keys]
+    chunk = max(t["runs"] for t in timing)
     n_new = sum(len(t[2]) for t in tasks)
     wall = time.perf_counter() - t_start
     anchor = {} if args.no_anchor else filterpy_anchor(
@@ -776,8 +794,13 @@ def write_report(out: Path, df: pd.DataFrame, info: dict, tables: bool = True,
 
 def report_from_store(store, tables: bool = True, plots: bool = True) -> int:
     """Rewrite the tables (and/or figures) of the store's newest completed command."""
+    from legfg.errors import StoreError
+
     info = store.last_run()
-    df = store.frame_units(info["units"])
+    if "units" not in info:
+        raise StoreError(f"{store.dir} was written by an older legfg (results not stored per "
+                         "run x pair x estimator): re-run the sweep command with a new --out")
+    df = frame(store, info["units"], info["with_nees"])
     header, table, cons = write_report(store.root, df, info, tables=tables, plots=plots)
     if tables:
         print(table)

@@ -9,7 +9,9 @@ Layout under ``OUT/store/``::
     last_run.json        the task keys and report settings of the newest completed command
 
 ``KEY`` is a content hash of (suite, legfg version, a hash of the suite's code, the task's
-payload: scenario configs, estimator settings, seeds, run indices), so re-running a command
+payload: scenario configs, estimator settings, seeds, run indices; for a suite that stores
+results finer than a task, the sorted keys of the units it computes: see
+:meth:`ResultStore.units`), so re-running a command
 skips finished tasks, a changed config recomputes only the tasks it changes, and changed
 code recomputes the suites that use it.  The suite's code is its module and every legfg
 module it imports, directly or through others, found statically (every ``import`` statement
@@ -146,6 +148,14 @@ class ResultStore:
             raise StoreError(f"task {key} in {self.tasks} is unreadable ({e}); delete its "
                              "two files and re-run the command to recompute it") from None
         return df, meta
+
+    def meta(self, key: str) -> dict:
+        """A finished task's metadata alone (not its rows)."""
+        try:
+            return json.loads((self.tasks / f"{key}.json").read_text())
+        except (OSError, ValueError) as e:
+            raise StoreError(f"task {key} in {self.tasks} is unreadable ({e}); delete its "
+                             "two files and re-run the command to recompute it") from None
 
     def finished(self) -> set[str]:
         return {p.stem for p in self.tasks.glob("*.json")} & \

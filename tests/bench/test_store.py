@@ -131,8 +131,12 @@ def test_more_runs_or_another_pair_computes_only_those(tmp_path):
     # other chunks and workers: every result is read back
     assert main([*two[:two.index("--chunk") + 1], "4", *two[two.index("--chunk") + 2:]]) == 0
     assert json.loads((out / "speed.json").read_text())["units_computed"] == 0
+    assert "tasks of up to 1 runs" in (out / "table1.md").read_text()  # as stored
+    # a fresh sweep batching all 6 runs in one EKF task gives the same rows
     fresh = tmp_path / "fresh"
-    assert main([*two[:two.index("--out") + 1], str(fresh)]) == 0
+    six = [*two[:two.index("--chunk") + 1], "6", *two[two.index("--chunk") + 2:]]
+    assert main([*six[:six.index("--out") + 1], str(fresh)]) == 0
+    assert "tasks of up to 6 runs" in (fresh / "table1.md").read_text()
     assert (out / "summary.json").read_text() == (fresh / "summary.json").read_text()
     a, b = (pd.read_parquet(d / "runs.parquet") for d in (out, fresh))
     pd.testing.assert_frame_equal(a, b)
@@ -140,6 +144,23 @@ def test_more_runs_or_another_pair_computes_only_those(tmp_path):
     (out / "summary.json").unlink()
     assert main(["table", str(out)]) == 0
     assert (out / "summary.json").read_text() == (fresh / "summary.json").read_text()
+
+
+def test_ekf_results_of_a_smoother_sweep_serve_an_ekf_sweep(tmp_path):
+    """A sweep with a smoother computes the EKF's NEES too; an EKF-only sweep afterwards
+    reads those EKF results back (without the NEES) and equals a fresh EKF-only sweep."""
+    base = _runs_arg(SMALL_1, 2)
+    assert main([*base, "--estimators", "ekf,fls-white", "--out", str(tmp_path / "a")]) == 0
+    assert main([*base, "--out", str(tmp_path / "a")]) == 0
+    speed = json.loads((tmp_path / "a" / "speed.json").read_text())
+    assert (speed["units"], speed["units_computed"]) == (2, 0)
+    assert main([*base, "--out", str(tmp_path / "b")]) == 0
+    for name in ("summary.json", "table1.md"):
+        a, b = ((tmp_path / d / name).read_text() for d in "ab")
+        if name == "table1.md":  # the command and wall-time lines differ
+            a, b = (t[t.index("| motion"):] for t in (a, b))
+        assert a == b
+    assert "nees_mean" not in pd.read_parquet(tmp_path / "a" / "runs.parquet")
 
 
 def _sleep(task):
