@@ -408,6 +408,8 @@ def band_tables(df: pd.DataFrame) -> str:
     for title, key in (("sampling frequency [Hz]", fb), ("|initial rho_dot error| [%]", eb)):
         tab = ok.groupby([ok.motion, ok.sensor, ok.estimator, key], observed=True).es \
             .median().unstack()
+        if tab.empty:  # every run outside the bands (e.g. --scenario freq_hz=50:100)
+            continue
         cols = [str(c) for c in tab.columns]
         lines += [f"Median Es [%] of converged runs by {title}:", "",
                   "| motion | sensor | estimator | " + " | ".join(cols) + " |",

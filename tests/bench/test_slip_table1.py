@@ -119,3 +119,16 @@ def test_slip_lag_suite(tmp_path):
     (tmp_path / "summary.json").unlink()
     assert main(["table", str(tmp_path)]) == 0
     assert (tmp_path / "summary.json").read_text() == before
+
+
+def test_band_tables_leave_out_a_table_with_no_run_in_its_bands():
+    import pandas as pd
+
+    from legfg.bench.slip_table1 import band_tables
+
+    df = pd.DataFrame({"motion": "AAM", "sensor": "ESMt", "estimator": "ekf",
+                       "finite": True, "converged": True, "es": [1.0, 2.0, 3.0],
+                       "freq_hz": [60.0, 70.0, 80.0], "rhodot_err": [0.01, 0.07, -0.12]})
+    text = band_tables(df)
+    assert "sampling frequency" not in text  # every run below the 100 Hz band
+    assert "| AAM | ESMt | ekf | 1.00 | 2.00 | 3.00 |" in text
