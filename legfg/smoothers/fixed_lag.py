@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 import gtsam
 import numpy as np
 
-from legfg.errors import EstimatorFailure, InvalidParameterError
+from legfg.errors import EstimatorFailure, InvalidDataError, InvalidParameterError
 from legfg.filters.kalman import MAX_RESTART_INFLATION
 from legfg.linalg import is_valid_gaussian
 from legfg.types import Frame, GaussianEstimate
@@ -112,7 +112,11 @@ class FixedLagSmoother:
         times :data:`MAX_RESTART_INFLATION` --; the builder's learned quantities back to
         their priors through its optional ``forget()``; ``stats["cold_restarts"]``); as
         many again after it raise :class:`~legfg.errors.EstimatorFailure`.  Frames that
-        produce no estimate neither end nor extend a run of rejections.
+        produce no estimate neither end nor extend a run of rejections.  During a run of
+        rejections, an event the builder refuses because it contradicts the smoother's
+        phase (``InvalidDataError`` on field ``kind``: a liftoff in flight after the
+        touchdown was rejected) is the smoother's own doing: it is listed with the rejected
+        frames and not applied, instead of raised.
     """
 
     def __init__(self, builder, lag: float, kind: str = "incremental", qr: bool = True,
@@ -256,6 +260,15 @@ class FixedLagSmoother:
     def step(self, frame: Frame) -> GaussianEstimate | None:
         try:
             est = self._attempt(frame)
+        except InvalidDataError as e:
+            if not (self._rejected_run and e.field == "kind"):
+                raise
+            # an event that contradicts the smoother's phase while it is rejecting frames
+            # (a liftoff in flight after the touchdown was rejected): its own doing, not the
+            # data's.  Not applied, listed with the rejected frames; the state is untouched
+            # (as legfg.run(on_invalid="skip") would leave it).
+            self._stats["rejected_frames"].append((frame.index, str(e)[:200]))
+            return None
         except _FAILURES as e:  # gtsam: indeterminant system; a model overflowing on a
             # diverged state (a finite but huge mean); and the like
             if self._last is None:

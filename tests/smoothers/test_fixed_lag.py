@@ -179,6 +179,35 @@ def _kf_from(F, Q, H, R, ds, prior, last: int, cov_of, frame: int):
     return kf.step(ds.frames[frame])
 
 
+class PhaseLost(FailingOnce):
+    """Frame 5 (an event) fails twice and is rejected; frame 6 then contradicts the phase
+    the smoother is left in, as a liftoff in flight does after a rejected touchdown."""
+
+    def add(self, frame, mean_of=None):
+        from legfg.errors import InvalidDataError
+
+        if frame.index in self.bad:
+            raise InvalidDataError("liftoff without a preceding touchdown", index=frame.index,
+                                   field="kind")
+        return super().add(frame, mean_of)
+
+
+def test_an_event_contradicting_the_phase_after_a_rejection_is_rejected_not_raised():
+    F, Q, H, R, ds, prior = toy(n=20)
+    b = PhaseLost(F, Q, H, R, times=2)
+    b.bad = {6}
+    sm = FixedLagSmoother(b, lag=100.0, qr=False)
+    res = legfg.run(sm, ds, prior)
+    assert [i for i, _ in sm.stats["rejected_frames"]] == [5, 6]
+    assert "without a preceding" in sm.stats["rejected_frames"][1][1]
+    assert res.frame_index.size == 18 and np.isfinite(res.means()).all()
+    # the same error with no rejection before it is the data's: it is raised
+    b = PhaseLost(F, Q, H, R, times=0)
+    b.bad = {6}
+    with pytest.raises(legfg.InvalidDataError, match="frame 6"):
+        legfg.run(FixedLagSmoother(b, lag=100.0, qr=False), ds, prior)
+
+
 def test_restart_inflation_is_capped():
     """Seven rejections in a row: the restart before frame 12 inflates frame 4's covariance
     by MAX_RESTART_INFLATION, not by 4**7."""
