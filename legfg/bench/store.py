@@ -143,19 +143,20 @@ class ResultStore:
     def get(self, key: str) -> tuple[pd.DataFrame, dict]:
         try:
             df = pd.read_parquet(self.tasks / f"{key}.parquet")
-            meta = json.loads((self.tasks / f"{key}.json").read_text())
         except (OSError, ValueError) as e:
-            raise StoreError(f"task {key} in {self.tasks} is unreadable ({e}); delete its "
-                             "two files and re-run the command to recompute it") from None
-        return df, meta
+            raise self._unreadable(key, e) from None
+        return df, self.meta(key)
 
     def meta(self, key: str) -> dict:
         """A finished task's metadata alone (not its rows)."""
         try:
             return json.loads((self.tasks / f"{key}.json").read_text())
         except (OSError, ValueError) as e:
-            raise StoreError(f"task {key} in {self.tasks} is unreadable ({e}); delete its "
-                             "two files and re-run the command to recompute it") from None
+            raise self._unreadable(key, e) from None
+
+    def _unreadable(self, key: str, e: Exception) -> StoreError:
+        return StoreError(f"task {key} in {self.tasks} is unreadable ({e}); delete its two "
+                          "files and re-run the command to recompute it")
 
     def finished(self) -> set[str]:
         return {p.stem for p in self.tasks.glob("*.json")} & \
@@ -193,15 +194,8 @@ class ResultStore:
         done = self.finished()
         metas = sorted(self.tasks.glob("*.json"), key=lambda p: p.stat().st_mtime_ns)
         for path in metas:
-            if path.stem not in done:
-                continue
-            try:
-                units = json.loads(path.read_text()).get("units", [])
-            except (OSError, ValueError) as e:
-                raise StoreError(f"task {path.stem} in {self.tasks} is unreadable ({e}); "
-                                 "delete its two files and re-run the command to recompute "
-                                 "it") from None
-            out.update(dict.fromkeys(units, path.stem))
+            if path.stem in done:
+                out.update(dict.fromkeys(self.meta(path.stem).get("units", []), path.stem))
         return out
 
     def frame_units(self, units: list[str], index: dict[str, str] | None = None
