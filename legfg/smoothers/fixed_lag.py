@@ -36,6 +36,7 @@ from legfg.filters.kalman import MAX_RESTART_INFLATION
 from legfg.linalg import is_valid_gaussian
 from legfg.types import Frame, GaussianEstimate
 
+REPAIR_STEPS = 3  # relinearisations after a repair (see FixedLagSmoother._repair)
 HARD_SIGMA = 1e-9  # the sigma of a hard constraint's rows in the batch smoother's marginals
 
 
@@ -73,6 +74,13 @@ class GraphUpdate:
     reanchor: tuple | None = None
     # the sensor-reading factors among ``factors`` (for the sustained-residual check)
     readings: list = field(default_factory=list)
+    # a consistency check of the returned estimate (mean, cov) -> None, or why it is not
+    # one the model allows (a touchdown far from the leg's rest length, say): a divergence
+    check: Callable[[np.ndarray, np.ndarray], str | None] | None = None
+    # factors added (once) when the estimate fails ``check`` or the domain test, before
+    # the frame is given up: a constraint the model implies but the sensors do not give
+    # (the leg's rest length at a touchdown), so the window can fix itself
+    repair: list = field(default_factory=list)
 
 
 class FixedLagSmoother:
@@ -247,6 +255,7 @@ class FixedLagSmoother:
         self._smoother = self._new_smoother()
         self._t_now = -np.inf
         self._window: deque = deque()
+        self._online: dict[int, GaussianEstimate] = {}  # of the frames in the window
         self._stamp: dict[int, float] = {}
         self._cache: dict = {}
         self.smoothed = {}
@@ -254,7 +263,7 @@ class FixedLagSmoother:
         self._rejected_run = 0
         self._cold = False  # a cold restart since the last accepted frame
         self._residuals: deque = deque(maxlen=self._div_window)
-        self._last = self._prior = prior
+        self._last = self._prior = self._restart_point = prior
         self._push(self.builder.reset(prior))
 
     def step(self, frame: Frame) -> GaussianEstimate | None:
@@ -280,8 +289,9 @@ class FixedLagSmoother:
                 self._restart(self._last)  # exactly the last good estimate: a gtsam failure
                 est = self._attempt(frame)  # is often the linearisation's, not the state's
             except _FAILURES as e2:  # the frame itself is the trouble: it is not applied
-                self._reject(frame, e2)
-                return None
+                est = self._reject(frame, e2)
+                if est is None:
+                    return self._hold(frame)
         self._stats["frames"] += 1  # accepted frames
         if est is not None:  # (a frame that adds nothing does not end a run of rejections)
             self._last = est
@@ -300,11 +310,16 @@ class FixedLagSmoother:
         except _Restarted as e:
             raise _Diverged("inconsistent again right after a restart") from e
 
-    def _reject(self, frame: Frame, error: Exception) -> None:
+    def _reject(self, frame: Frame, error: Exception) -> GaussianEstimate | None:
         """A frame that fails again after a restart is not applied: restart from the last
         good estimate, less confident (the covariance times ``recovery_inflation`` to the
         number of consecutive rejections, at most :data:`MAX_RESTART_INFLATION`: a state
-        off by many sigmas is let go of geometrically), and count it.  After
+        off by many sigmas is let go of geometrically), and count it.  If the frame is a
+        phase change (the builder's optional ``event_restart(frame, last)`` gives an
+        estimate in the new phase from the frame's readings and that inflated last good
+        estimate), the restart is from that estimate, which is returned as the frame's
+        (``stats["event_restarts"]``); the frame is still listed as rejected, since its
+        factors were not applied.  After
         ``max_consecutive_rejections`` in a row the smoother is lost: it starts afresh (a
         cold restart, ``stats["cold_restarts"]``) from the last good mean with the run's
         initial prior covariance added, forgetting what it learned (model-error means, the
@@ -321,8 +336,11 @@ class FixedLagSmoother:
         try:
             if self._rejected_run <= self._max_rejected:
                 factor = min(self._inflation ** self._rejected_run, MAX_RESTART_INFLATION)
-                self._restart(self._inflated(self._last, factor))
-                return
+                last = self._inflated(self._last, factor)
+                est = self._event_restart(frame, last)
+                if est is None:
+                    self._restart(last)
+                return est
             self._cold, self._rejected_run = True, 0
             self._stats["cold_restarts"] = self._stats.get("cold_restarts", 0) + 1
             last = self._last
@@ -335,9 +353,48 @@ class FixedLagSmoother:
             # the cold estimate is the restart point from now on (no learned parameters)
             self._last = GaussianEstimate(last.t, last.mean, cov, phase=last.phase)
             self._restart(self._last, cold=True)
+            return None
         except _FAILURES as e:
             raise EstimatorFailure(f"cannot re-initialise from the last good estimate: {e}",
                                    index=frame.index) from e
+
+    def _event_restart(self, frame: Frame, last: GaussianEstimate) -> GaussianEstimate | None:
+        """Restart in the phase a rejected frame starts (see :meth:`_reject`); None if the
+        builder has no ``event_restart``, the frame is no phase change, or the estimate
+        there is not a valid one (then the usual restart from ``last`` follows)."""
+        hook = getattr(self.builder, "event_restart", None)
+        prior = None if hook is None else hook(frame, last)
+        if prior is None or not is_valid_gaussian(prior.mean, prior.cov):
+            return None
+        outside = getattr(self.builder, "outside_domain", None)
+        try:
+            upd = self._restart(prior)
+            mean, cov = self._estimate(upd.key)
+            if not is_valid_gaussian(mean, cov) or (
+                    outside is not None and outside(mean, GraphUpdate(phase=prior.phase))):
+                return None
+            est = GaussianEstimate(frame.t, mean.copy(), cov.copy(), phase=prior.phase,
+                                   params=self._params())
+        except _FAILURES:
+            return None
+        self._stats["event_restarts"] = self._stats.get("event_restarts", 0) + 1
+        if frame.kind == "sample":  # a sample taken as the event: the restart is its estimate
+            self._window.append((upd.key, self._stamp[upd.key], frame.index, None,
+                                 prior.phase, float(frame.t)))
+            self._online[frame.index] = est
+        return est
+
+    def _hold(self, frame: Frame) -> GaussianEstimate:
+        """The estimate of a rejected frame: the point the smoother restarted from (the
+        last good estimate, inflated) at the frame's time -- what the EKFs return for a
+        frame they do not apply.  It is a sample's smoothed estimate too (the frame never
+        entered the graph)."""
+        p = self._restart_point
+        est = GaussianEstimate(frame.t, np.array(p.mean, dtype=float),
+                               np.array(p.cov, dtype=float), phase=p.phase, params=p.params)
+        if frame.kind == "sample":
+            self.smoothed[frame.index] = est
+        return est
 
     def _inflated(self, est: GaussianEstimate, factor: float) -> GaussianEstimate:
         """``est`` with its covariance times ``factor`` (its model parameters', if any, times
@@ -347,18 +404,26 @@ class FixedLagSmoother:
             p = dataclasses.replace(p, cov=min(factor, self._inflation) * p.cov)
         return GaussianEstimate(est.t, est.mean, factor * est.cov, phase=est.phase, params=p)
 
-    def _restart(self, prior: GaussianEstimate, cold: bool = False) -> None:
+    def _restart(self, prior: GaussianEstimate, cold: bool = False) -> GraphUpdate:
         """A fresh gtsam smoother from ``prior`` (the last good estimate).  The pending
-        lagged records are lost (counted in ``stats["lost_smoothed"]``): the old smoother
-        already holds the frame that failed, so what it would give for them is not an
-        estimate from good data."""
+        lagged records lose their smoothing (counted in ``stats["lost_smoothed"]``): their
+        smoothed estimate is their online one.  The old smoother already holds the frame
+        that failed, so what it would give for them is not an estimate from good data (on
+        40 CAM-RSM runs at 50-100 Hz, taking it where it was valid made the smoothed Es
+        worse on average, 28.0 against 15.3 %, with some runs several times worse)."""
         self._stats["lost_smoothed"] = self._stats.get("lost_smoothed", 0) + len(self._window)
-        self._window = deque()
+        for rec in self._window:
+            if rec[2] in self._online:
+                self.smoothed[rec[2]] = self._online[rec[2]]
+        self._window, self._online = deque(), {}
+        self._restart_point = prior
         self._smoother = self._new_smoother()
         self._stamp, self._cache, self._t_now = {}, {}, -np.inf
         if cold and hasattr(self.builder, "forget"):  # learned quantities back to priors
             self.builder.forget()
-        self._push(self.builder.reset(prior, restart=True))
+        upd = self.builder.reset(prior, restart=True)
+        self._push(upd)
+        return upd
 
     def _step(self, frame: Frame) -> GaussianEstimate | None:
         upd = self.builder.add(frame, self._mean)
@@ -376,22 +441,52 @@ class FixedLagSmoother:
         if upd.key is None:
             self._keep_records(upd)
             return None
-        mean, cov = self._estimate(upd.key)
-        if upd.predict is not None:
-            mean, cov = upd.predict(mean, cov)
-        if not (np.isfinite(mean).all() and np.isfinite(cov).all()):
-            raise _Diverged("non-finite estimate")
-        if not is_valid_gaussian(mean, cov):
-            raise _Diverged("marginal covariance not positive definite")
-        outside = getattr(self.builder, "outside_domain", None)
-        if outside is not None and outside(mean, upd):
-            raise _Diverged("state outside the model's domain")
+        mean, cov, why = self._validated(upd)
+        if why is not None and upd.repair:
+            mean, cov, why = self._repair(upd)
+        if why is not None:
+            raise _Diverged(why)
         modes_of = getattr(self.builder, "modes_of", None)  # discrete modes, if it has any
         est = GaussianEstimate(frame.t, mean.copy(), cov.copy(), phase=upd.phase,
                                params=self._params(),
                                modes=None if modes_of is None else modes_of(self._mean))
         self._keep_records(upd)  # only once the frame is accepted
+        if upd.record:
+            self._online[frame.index] = est
         return est
+
+    def _repair(self, upd: GraphUpdate) -> tuple[np.ndarray, np.ndarray, str | None]:
+        """Add ``upd.repair`` and iterate: iSAM2 takes one Gauss-Newton step per
+        relinearisation, which happens every ``relinearize_skip`` updates, so the smoother
+        is updated (without new factors) until the estimate passes or
+        :data:`REPAIR_STEPS` relinearisations have been made (``stats["repairs"]``)."""
+        self._stats["repairs"] = self._stats.get("repairs", 0) + 1
+        self._push(GraphUpdate(factors=list(upd.repair)))
+        mean, cov, why = self._validated(upd)
+        skip = max(1, int(self._skip)) if self.kind == "incremental" else 1
+        for i in range(REPAIR_STEPS * skip):
+            if why is None:
+                break
+            self._push(GraphUpdate())
+            if (i + 1) % skip == 0 or i + 1 == REPAIR_STEPS * skip:
+                mean, cov, why = self._validated(upd)
+        return mean, cov, why
+
+    def _validated(self, upd: GraphUpdate) -> tuple[np.ndarray, np.ndarray, str | None]:
+        """The estimate ``step`` would return for ``upd`` and why it is not acceptable
+        (None if it is): non-finite, not positive definite, outside the model's domain (the
+        builder's ``outside_domain``), or failing the update's ``check``."""
+        mean, cov = self._estimate(upd.key)
+        if upd.predict is not None:
+            mean, cov = upd.predict(mean, cov)
+        if not (np.isfinite(mean).all() and np.isfinite(cov).all()):
+            return mean, cov, "non-finite estimate"
+        if not is_valid_gaussian(mean, cov):
+            return mean, cov, "marginal covariance not positive definite"
+        outside = getattr(self.builder, "outside_domain", None)
+        if outside is not None and outside(mean, upd):
+            return mean, cov, "state outside the model's domain"
+        return mean, cov, None if upd.check is None else upd.check(mean, cov)
 
     def _keep_records(self, upd: GraphUpdate) -> None:
         for key, t, index, predict, phase in upd.record:
@@ -432,11 +527,15 @@ class FixedLagSmoother:
         horizon = t_next - self._gtsam_lag
         while self._window and self._window[0][1] <= horizon + 1e-9 * max(1.0, abs(horizon)):
             key, _, index, predict, phase, t = self._window.popleft()
+            online = self._online.pop(index, None)
             mean, cov = self._estimate(key)
             if predict is not None:
                 mean, cov = predict(mean, cov)
-            if not is_valid_gaussian(mean, cov):  # from a diverged smoother: lost, and counted
+            if not is_valid_gaussian(mean, cov):  # from a diverged smoother: its smoothing
+                # is lost (counted), and the online estimate stands in
                 self._stats["lost_smoothed"] = self._stats.get("lost_smoothed", 0) + 1
+                if online is not None:
+                    self.smoothed[index] = online
                 continue
             self.smoothed[index] = GaussianEstimate(t, mean, cov, phase=phase)
 
@@ -456,6 +555,7 @@ class FixedLagSmoother:
         full lag, and the rest from the final window.  Call after the last frame."""
         while self._window:
             key, _, index, predict, phase, t = self._window.popleft()
+            self._online.pop(index, None)
             mean, cov = self._estimate(key)
             if predict is not None:
                 mean, cov = predict(mean, cov)

@@ -32,11 +32,12 @@ from dataclasses import dataclass
 import gtsam
 import numpy as np
 
-from legfg.errors import InvalidParameterError
+from legfg.errors import InvalidDataError, InvalidParameterError
 from legfg.factors.events import liftoff_factor, touchdown_factor
 from legfg.factors.flight import flight_factor
 from legfg.factors.measurement import state_factor, time_of_flight_factor
 from legfg.factors.stance import PARAM_MODELS, leg_parameters, stance_factor
+from legfg.filters.kalman import kalman_update
 from legfg.filters.slip_ekf import (
     _LO,
     _SAMPLE,
@@ -58,6 +59,14 @@ from legfg.smoothers.fixed_lag import FixedLagSmoother, GraphUpdate
 from legfg.types import Frame, GaussianEstimate, ParameterEstimate
 
 CHART_SIGMA = 1e-7  # the incremental smoother's event constraint: a tight Gaussian
+#: relative sigma of the leg length at touchdown about the configured rest length: the SLIP
+#: leg touches down at its rest length, up to that length's uncertainty.  Used by the
+#: touchdown consistency gate and by a restart at a rejected touchdown (see
+#: :meth:`SlipGraphBuilder.event_restart`) when the suite does not measure the length
+TOUCHDOWN_REST_SIGMA = 0.05
+#: the gate: chi-square (1 dof) of the touchdown leg-length estimate against the rest length
+#: beyond which the touchdown is taken as diverged (probability 1e-4 for a consistent one)
+TOUCHDOWN_GATE_CHI2 = 15.137
 
 
 def _chart(n: int, hard: bool) -> gtsam.noiseModel.Base:
@@ -314,6 +323,90 @@ class SlipGraphBuilder:
             return False
         return bool(slip.outside_domain(mean, upd.phase == "stance", self.cfg.rho_r))
 
+    def event_restart(self, frame: Frame, last: GaussianEstimate) -> GaussianEstimate | None:
+        """The estimate to restart from in the phase the data say, when the smoother has
+        rejected ``frame`` (it failed again after re-initialising from ``last``, the last
+        good estimate, already inflated): None unless ``frame`` is a phase change.
+
+        - A touchdown (or a stance sample in flight, see
+          :func:`~legfg.filters.slip_ekf.interpret_frame`) whose flight estimate cannot
+          reach the measured leg (a body below the ground, say, after a bad liftoff
+          estimate).  Without this, every later stance sample retries the same touchdown
+          from the same flight and the smoother never regains stance.  The stance estimate
+          at the event: ``last`` predicted ballistically to the event time, its height
+          replaced by the one the measured leg angle gives with the leg at touchdown length
+          (the suite's leg-length reading; without one, the rest length ``rho_r`` with a
+          relative sigma :data:`TOUCHDOWN_REST_SIGMA`), mapped to the stance chart and
+          updated with the frame's other touchdown channels (theta_dot, which with the
+          horizontal speed fixes the vertical one; rho_dot for OSM).  The time of flight
+          is not used.
+        - A liftoff in stance: ``last`` predicted by the stance model to the event and
+          mapped to the flight chart (the EKF does the same); its leg readings are not used.
+        """
+        stance = last.phase == "stance"
+        try:
+            kind, z, _ = interpret_frame(frame, stance, self.cfg.sensor, -np.inf,
+                                         self.cfg.recover_events)
+        except InvalidDataError:
+            return None
+        c, dt = self.cfg, float(frame.t) - float(last.t)
+        x, P = np.asarray(last.mean, dtype=float), np.asarray(last.cov, dtype=float)
+        if kind == _TD and not stance:
+            xf, Pf = flight_from_anchor(x, P, dt, c.T)
+            th = z[0]
+            lin = [ch for ch in TOUCHDOWN_SET[c.sensor] if ch < 4]
+            measured = 2 in lin
+            rho = z[2] if measured else c.rho_r
+            s_rho = self.sig[2] if measured else TOUCHDOWN_REST_SIGMA * c.rho_r
+            co = np.cos(th)
+            if not (abs(th) < 0.5 * np.pi and rho > 0):
+                return None
+            xf = xf.copy()
+            xf[2] = rho * co  # the height the measured leg gives: known only through it
+            Pf = Pf.copy()
+            Pf[2, :] = Pf[:, 2] = 0.0
+            Pf[2, 2] = (s_rho * co) ** 2
+            xs, Jx, Jth = slip.flight_to_stance(xf, th)
+            Ps = Jx @ Pf @ Jx.T + self.sig[0] ** 2 * np.outer(Jth, Jth)
+            upd = [ch for ch in lin if ch in (1, 3)]
+            if upd:
+                H = np.eye(4)[upd]
+                xs, Ps, _ = kalman_update(xs[None], Ps[None], (z[upd] - xs[upd])[None],
+                                          H[None], np.diag(self.sig[upd] ** 2)[None])
+                xs, Ps = xs[0], Ps[0]
+            return GaussianEstimate(frame.t, xs, 0.5 * (Ps + Ps.T), phase="stance",
+                                    params=last.params)
+        if kind == _LO and stance:
+            k, cc = c.k, c.c
+            if last.params is not None:
+                k, cc = last.params["k"], last.params["c"]
+            xs, F = self.model(x, dt, k, cc, c.rho_r, self.rho_lo)
+            Ps = F @ P @ F.T + self.Q * abs(dt) / c.T
+            xf, J = slip.stance_to_flight(xs)
+            return GaussianEstimate(frame.t, xf, J @ Ps @ J.T, phase="flight",
+                                    params=last.params)
+        return None
+
+    def touchdown_check(self, mean: np.ndarray, cov: np.ndarray) -> str | None:
+        """A touchdown's consistency gate (``GraphUpdate.check``): the leg touches down at
+        its rest length, so a leg-length estimate with ``(rho - rho_r)^2 / (P_rho +
+        (TOUCHDOWN_REST_SIGMA rho_r)^2) > TOUCHDOWN_GATE_CHI2`` is a flight that met the
+        ground where the leg cannot (a body nearly on the ground, after a wrong liftoff
+        estimate).  The smoother then adds the rest length as a factor
+        (``GraphUpdate.repair``) and iterates, so that the window moves the flight; if the
+        estimate still fails, the frame is rejected and the smoother restarts in stance at
+        it (:meth:`event_restart`).  A confident estimate passes within about 0.2 ``rho_r``
+        of the rest length.
+
+        Why a gate and not the factor at every touchdown: seed 000's EKF does not use the
+        rest length as a reading, and the smoother is compared with it on the same
+        information.  (An estimate that passes, the EKF's case too, is left alone.)"""
+        r = self.cfg.rho_r
+        d2 = (mean[2] - r) ** 2 / (cov[2, 2] + (TOUCHDOWN_REST_SIGMA * r) ** 2)
+        if d2 > TOUCHDOWN_GATE_CHI2:
+            return f"touchdown leg length {mean[2]:.3g} inconsistent with the rest length {r:.3g}"
+        return None
+
     # -- builder protocol -----------------------------------------------------------------
     def forget(self) -> None:
         """Before a cold restart: the model-error means and the leg's parameters back to
@@ -431,8 +524,13 @@ class SlipGraphBuilder:
         reanchor = (self.key_lo, kf, lambda t_frame: self._flight_predict(t_frame, t))
         # a touchdown made from a stance sample is that sample's estimate too
         record = [] if synthetic is None else [(ks, t, frame.index, None, "stance")]
+        # the leg touches down at its rest length: added only if the estimate fails the
+        # gate (or leaves the domain), so that the window can repair the flight
+        r = self.cfg.rho_r
+        rest = state_factor(ks, [2], np.array([r]), _diag([TOUCHDOWN_REST_SIGMA * r]))
         return GraphUpdate(factors, values, stamps, ks, phase="stance", reanchor=reanchor,
-                           record=record, readings=self._readings)
+                           record=record, readings=self._readings, check=self.touchdown_check,
+                           repair=[rest])
 
 
 def slip_smoother(config: SlipEKFConfig, lag: float, kind: str = "incremental",

@@ -153,14 +153,19 @@ def test_a_frame_failing_again_after_the_restart_is_rejected_and_counted():
     sm = FixedLagSmoother(FailingOnce(F, Q, H, R, times=2), lag=100.0, qr=False)
     res = legfg.run(sm, ds, prior)
     assert [i for i, _ in sm.stats["rejected_frames"]] == [5]
-    assert 5 not in res.frame_index and res.frame_index.size == 19
-    assert np.isfinite(res.means()).all()
+    assert res.frame_index.size == 20 and np.isfinite(res.means()).all()
     # the next frame starts from the last good estimate (frame 4), less confident: its
     # estimate equals a Kalman filter's that skips frame 5 from an inflated frame-4 state
     kf = KalmanFilter(F, Q, H, R)
     kf.reset(prior)
     for f in list(ds.frames)[:5]:
         e4 = kf.step(f)
+    # the rejected frame's own estimate is that restart point, at its time (as an EKF's)
+    held = res.estimates[list(res.frame_index).index(5)]
+    assert held.t == ds.frames[5].t
+    np.testing.assert_allclose(held.mean, e4.mean, atol=1e-6)
+    np.testing.assert_allclose(held.cov, sm._inflation * e4.cov, atol=1e-6)
+    assert sm.finish()[5] is held  # it never entered the graph: nothing to smooth
     kf.reset(GaussianEstimate(e4.t, e4.mean, sm._inflation * e4.cov))
     ref = kf.step(ds.frames[6])
     got = res.estimates[list(res.frame_index).index(6)]
@@ -200,7 +205,9 @@ def test_an_event_contradicting_the_phase_after_a_rejection_is_rejected_not_rais
     res = legfg.run(sm, ds, prior)
     assert [i for i, _ in sm.stats["rejected_frames"]] == [5, 6]
     assert "without a preceding" in sm.stats["rejected_frames"][1][1]
-    assert res.frame_index.size == 18 and np.isfinite(res.means()).all()
+    # frame 5 is held at the restart point; frame 6, not applied, gives no estimate
+    assert 6 not in res.frame_index and res.frame_index.size == 19
+    assert np.isfinite(res.means()).all()
     # the same error with no rejection before it is the data's: it is raised
     b = PhaseLost(F, Q, H, R, times=0)
     b.bad = {6}
@@ -233,8 +240,11 @@ def test_a_lost_smoother_restarts_cold_from_the_prior_covariance():
                           lag=100.0, qr=False, max_consecutive_rejections=2)
     res = legfg.run(sm, ds, prior)
     assert [i for i, _ in sm.stats["rejected_frames"]] == [5, 6, 7]
-    assert sm.stats["cold_restarts"] == 1 and res.frame_index.size == 17
+    assert sm.stats["cold_restarts"] == 1 and res.frame_index.size == 20
     ref = _kf_from(F, Q, H, R, ds, prior, 4, lambda e: e.cov + prior.cov, 8)
+    cold = res.estimates[list(res.frame_index).index(7)]  # held at the cold restart point
+    e4 = res.estimates[list(res.frame_index).index(4)]
+    np.testing.assert_allclose(cold.cov, e4.cov + prior.cov, rtol=1e-9)
     got = res.estimates[list(res.frame_index).index(8)]
     np.testing.assert_allclose(got.mean, ref.mean, atol=1e-6)
     np.testing.assert_allclose(got.cov, ref.cov, rtol=1e-5, atol=1e-6)
@@ -312,9 +322,10 @@ def test_non_finite_estimate_restarts_from_the_last_good_one(monkeypatch):
     res = legfg.run(sm, ds, prior)
     assert sm.stats["recoveries"] == 1 and "non-finite" in sm.stats["failures"][0][1]
     assert np.isfinite(res.means()).all() and res.frame_index.size == 20
-    smoothed = sm.finish()  # records the diverged smoother could not give are lost, counted
+    smoothed = sm.finish()  # records the diverged smoother could not smooth: counted, and
+    # their online estimates stand in
     assert all(np.isfinite(e.mean).all() for e in smoothed.values())
-    assert len(smoothed) + sm.stats.get("lost_smoothed", 0) == 20
+    assert len(smoothed) == 20 and sm.stats["lost_smoothed"] >= 1
 
 
 class OverflowingOnce(LinearGaussianBuilder):
@@ -352,15 +363,18 @@ class AlwaysOutside(LinearGaussianBuilder):
 
 def test_a_rejected_frame_leaves_no_smoothed_estimate_from_the_failed_smoother():
     """The failed smoother already holds the rejected frame: its pending lagged records
-    are lost (counted), never read from it, and the rejected frame has none."""
+    lose their smoothing (counted) and take their online estimates, never one read from
+    it; the rejected frame's is its held estimate."""
     F, Q, H, R, ds, prior = toy(n=20)
     sm = FixedLagSmoother(AlwaysOutside(F, Q, H, R), lag=0.35)
     res = legfg.run(sm, ds, prior)
     assert [i for i, _ in sm.stats["rejected_frames"]] == [7]
+    online = dict(zip(res.frame_index.tolist(), res.estimates))
     smoothed = sm.finish()
-    assert 7 not in smoothed and 7 not in res.frame_index
-    assert len(smoothed) + sm.stats["lost_smoothed"] == 19
-    # what is kept equals a smoother that never saw frame 7 (same restarts aside): finite
+    assert sorted(smoothed) == list(range(20)) and smoothed[7] is online[7]
+    lost = [i for i in range(7) if smoothed[i] is online[i]]
+    # the two restarts (the failure, then the rejection) each cut a window short
+    assert len(lost) == sm.stats["lost_smoothed"] > 0
     assert all(np.isfinite(e.mean).all() for e in smoothed.values())
 
 

@@ -219,3 +219,102 @@ def test_an_over_damped_leg_estimate_inside_the_builder_is_a_divergence():
         slip.aam_predict(np.array([0.1, 1.5, 0.9, -0.5]), 0.01, 80.0, 100.0)
     v, _ = slip.aam_predict(np.array([[0.1, 1.5, 0.9, -0.5]]), 0.01, 80.0, 100.0)
     assert np.isnan(v).all()  # the batched path: NaN, caught as a non-finite estimate
+
+
+@pytest.mark.parametrize("sensor", ["RSM", "ESM", "OSM"])
+def test_a_restart_at_a_rejected_touchdown_is_the_stance_state_the_readings_imply(setup,
+                                                                                sensor):
+    """The flight estimate reaching the touchdown is far too low (as after a bad liftoff
+    estimate): the restart's stance estimate takes the measured leg angle, a leg at rest
+    length (or the measured length), the flight's horizontal speed and the theta_dot reading,
+    and is consistent with the true touchdown state."""
+    from scipy.stats import chi2
+
+    from legfg.metrics import nees
+    from legfg.models import slip
+    from legfg.smoothers.slip import SlipGraphBuilder
+
+    ds, cfg, _ = setup
+    b = SlipGraphBuilder(dataclasses.replace(cfg, sensor=sensor))
+    tr, frames = ds.truth, list(ds.frames)
+    td = next(f for f in frames if f.kind == "touchdown")
+    x_lo, _ = slip.stance_to_flight(tr["x_liftoff"][0])  # exact, as a liftoff in the data
+    x_lo[2] -= 1.0  # the body a metre too low: it meets the ground far before the touchdown
+    last = legfg.GaussianEstimate(tr["t_liftoff"][0], x_lo, 1e-4 * np.eye(4), phase="flight")
+    est = b.event_restart(td, last)
+    assert est.phase == "stance" and est.t == td.t
+    assert abs(est.mean[0] - td.data["theta"]) < 3 * cfg.sigma["theta"]
+    x_true = tr["x_touchdown"][0]
+    assert nees(est.mean[None], est.cov[None], x_true[None])[0] < chi2.ppf(0.999, 4)
+    assert abs(est.mean[3] - x_true[3]) < 0.05 * abs(x_true[3])  # the radial speed too
+    # a liftoff rejected in stance: the last stance estimate lifts off where it is
+    lo = next(f for f in frames if f.kind == "liftoff")
+    j = int(np.nonzero(tr["stance"] & (tr["t"] < lo.t))[0][-1])
+    est = b.event_restart(lo, legfg.GaussianEstimate(tr["t"][j], tr["x"][j], 1e-6 * np.eye(4),
+                                                     phase="stance"))
+    x_f, _ = slip.stance_to_flight(tr["x_liftoff"][0])
+    assert est.phase == "flight" and np.abs(est.mean - x_f).max() < 0.02
+    # a frame that changes no phase: no restart point
+    sample = next(f for f in frames if f.kind == "sample" and f.t > td.t)
+    assert b.event_restart(sample, legfg.GaussianEstimate(td.t, x_true, np.eye(4),
+                                                          phase="stance")) is None
+
+
+def test_touchdown_gate():
+    from legfg.smoothers.slip import TOUCHDOWN_REST_SIGMA, SlipGraphBuilder
+
+    cfg = SlipEKFConfig("AAM", "RSM", T=0.05, Q=np.eye(4) * 1e-6,
+                        sigma={"theta": 1e-3, "theta_dot": 1e-2, "rho": 1e-2,
+                               "rho_dot": 1e-2, "t_flight": 1e-2}, k=100.0)
+    b = SlipGraphBuilder(cfg)
+    x, P = np.array([-0.2, 1.3, 1.0, -1.1]), 1e-4 * np.eye(4)
+    assert b.touchdown_check(x, P) is None
+    assert b.touchdown_check(x + [0, 0, -2.5 * TOUCHDOWN_REST_SIGMA, 0], P) is None
+    assert "rest length" in b.touchdown_check(x + [0, 0, -0.5, 0], P)
+    assert b.touchdown_check(x + [0, 0, -0.5, 0], 1.0 * np.eye(4)) is None  # uncertain: passes
+
+
+def _short_cam_rsm_run():
+    """A 50.8 Hz CAM-RSM run whose first liftoff estimate is bad enough that the flight
+    meets the ground at a leg length of about 0.5 (run 0 of the 50-100 Hz Table I sweep,
+    shortened)."""
+    from legfg.filters.slip_ekf import calibrate_model_error
+
+    ds = simulate(SlipHopperConfig(k=136.5, apex_z=1.208, apex_ydot=1.061, freq_hz=50.8,
+                                   n_steps=3, rhodot_err=0.125), np.random.default_rng([0, 1, 0]))
+    leg = plant_leg(ds)
+    Q = calibrate_process_noise(ds, "CAM", **leg)
+    cfg = SlipEKFConfig("CAM", "RSM", T=ds.meta["T"], Q=Q, sigma=ds.meta["sigma"], **leg)
+    return ds, cfg, paper_prior(ds, Q), calibrate_model_error(ds, "CAM", **leg)
+
+
+def test_an_inconsistent_touchdown_is_repaired_by_the_rest_length_and_keeps_the_window(
+        monkeypatch):
+    import legfg.smoothers.slip as S
+
+    ds, cfg, prior, me = _short_cam_rsm_run()
+
+    def run():
+        sm = slip_smoother(cfg, lag=ds.meta["stride_period"], model_error=me)
+        with np.errstate(all="ignore"):
+            res = legfg.run(sm, ds, prior)
+        smoothed = sm.finish()
+        assert res.frame_index.size == len(ds.frames) and len(smoothed) == ds.truth["t"].size
+        return (sm.stats, score(ds, res.estimates, res.frame_index),
+                score(ds, list(smoothed.values()), np.array(list(smoothed))))
+
+    stats, es_on, es_sm = run()
+    assert stats["repairs"] >= 1 and not stats["rejected_frames"]
+    # without the repair the touchdown is rejected and the smoother restarts in stance at
+    # it (every sample still estimated), but the window's smoothing is lost
+    orig = S.SlipGraphBuilder.add
+
+    def no_repair(self, frame, mean_of):
+        upd = orig(self, frame, mean_of)
+        upd.repair = []
+        return upd
+
+    monkeypatch.setattr(S.SlipGraphBuilder, "add", no_repair)
+    stats2, es_on2, es_sm2 = run()
+    assert stats2["event_restarts"] >= 1 and stats2["lost_smoothed"] > 0
+    assert es_sm < 0.7 * es_sm2 and es_on < es_on2
