@@ -77,9 +77,10 @@ class GraphUpdate:
     # a consistency check of the returned estimate (mean, cov) -> None, or why it is not
     # one the model allows (a touchdown far from the leg's rest length, say): a divergence
     check: Callable[[np.ndarray, np.ndarray], str | None] | None = None
-    # factors added (once) when the estimate fails ``check`` or the domain test, before
-    # the frame is given up: a constraint the model implies but the sensors do not give
-    # (the leg's rest length at a touchdown), so the window can fix itself
+    # factors added when the estimate is not acceptable (fails ``check``, the domain test,
+    # or is not finite / positive definite), before the frame is given up: a constraint the
+    # model implies but the sensors do not give (the leg's rest length at a touchdown), so
+    # that the window can fix itself (see FixedLagSmoother._repair)
     repair: list = field(default_factory=list)
 
 
@@ -119,12 +120,20 @@ class FixedLagSmoother:
         with the run's prior covariance added -- in another chart, the last covariance
         times :data:`MAX_RESTART_INFLATION` --; the builder's learned quantities back to
         their priors through its optional ``forget()``; ``stats["cold_restarts"]``); as
-        many again after it raise :class:`~legfg.errors.EstimatorFailure`.  Frames that
-        produce no estimate neither end nor extend a run of rejections.  During a run of
-        rejections, an event the builder refuses because it contradicts the smoother's
-        phase (``InvalidDataError`` on field ``kind``: a liftoff in flight after the
-        touchdown was rejected) is the smoother's own doing: it is listed with the rejected
-        frames and not applied, instead of raised.
+        many again after it raise :class:`~legfg.errors.EstimatorFailure`.  A rejected
+        frame's estimate is the restart point (held, as the EKFs hold theirs; it is a
+        sample's smoothed estimate too).  A rejected frame that changes the phase (the
+        builder's optional ``event_restart``: a touchdown the flight estimate cannot reach)
+        restarts the smoother in the new phase instead (``stats["event_restarts"]``); it
+        stays counted as a rejection, and only a frame that is applied ends a run of
+        rejections.  Frames that add nothing (a flight sample) neither end nor extend one.
+        During a run of rejections, an event the builder refuses because it contradicts the
+        smoother's phase (``InvalidDataError`` on field ``kind``: a liftoff in flight after
+        the touchdown was rejected) is the smoother's own doing: it is listed with the
+        rejected frames, held, and not applied, instead of raised.
+
+    Before a frame is given up, its update's ``repair`` factors (if any) are added and the
+    smoother iterates (``stats["repairs"]``, see :meth:`_repair`).
     """
 
     def __init__(self, builder, lag: float, kind: str = "incremental", qr: bool = True,
@@ -277,7 +286,7 @@ class FixedLagSmoother:
             # data's.  Not applied, listed with the rejected frames; the state is untouched
             # (as legfg.run(on_invalid="skip") would leave it).
             self._stats["rejected_frames"].append((frame.index, str(e)[:200]))
-            return None
+            return self._hold(frame)
         except _FAILURES as e:  # gtsam: indeterminant system; a model overflowing on a
             # diverged state (a finite but huge mean); and the like
             if self._last is None:
@@ -292,6 +301,8 @@ class FixedLagSmoother:
                 est = self._reject(frame, e2)
                 if est is None:
                     return self._hold(frame)
+                self._last = est  # restarted in the new phase: the restart point from now
+                return est  # on, but still a rejection (the run of them goes on)
         self._stats["frames"] += 1  # accepted frames
         if est is not None:  # (a frame that adds nothing does not end a run of rejections)
             self._last = est
@@ -370,6 +381,8 @@ class FixedLagSmoother:
         try:
             upd = self._restart(prior)
             mean, cov = self._estimate(upd.key)
+            if upd.predict is not None:
+                mean, cov = upd.predict(mean, cov)
             if not is_valid_gaussian(mean, cov) or (
                     outside is not None and outside(mean, GraphUpdate(phase=prior.phase))):
                 return None
@@ -386,12 +399,15 @@ class FixedLagSmoother:
 
     def _hold(self, frame: Frame) -> GaussianEstimate:
         """The estimate of a rejected frame: the point the smoother restarted from (the
-        last good estimate, inflated) at the frame's time -- what the EKFs return for a
-        frame they do not apply.  It is a sample's smoothed estimate too (the frame never
-        entered the graph)."""
+        last good estimate, inflated; after a cold restart the cold estimate) at the frame's
+        time -- what the EKFs return for a frame they do not apply -- with the last good
+        estimate's discrete modes, if any.  It is a sample's smoothed estimate too (the
+        frame never entered the graph)."""
         p = self._restart_point
+        modes = p.modes if p.modes is not None else self._last.modes
         est = GaussianEstimate(frame.t, np.array(p.mean, dtype=float),
-                               np.array(p.cov, dtype=float), phase=p.phase, params=p.params)
+                               np.array(p.cov, dtype=float), modes=modes, phase=p.phase,
+                               params=p.params)
         if frame.kind == "sample":
             self.smoothed[frame.index] = est
         return est
@@ -402,10 +418,12 @@ class FixedLagSmoother:
         p = est.params
         if p is not None:
             p = dataclasses.replace(p, cov=min(factor, self._inflation) * p.cov)
-        return GaussianEstimate(est.t, est.mean, factor * est.cov, phase=est.phase, params=p)
+        return GaussianEstimate(est.t, est.mean, factor * est.cov, modes=est.modes,
+                                phase=est.phase, params=p)
 
     def _restart(self, prior: GaussianEstimate, cold: bool = False) -> GraphUpdate:
-        """A fresh gtsam smoother from ``prior`` (the last good estimate).  The pending
+        """A fresh gtsam smoother from ``prior`` (the last good estimate, inflated or
+        not; a cold estimate; or an event restart's estimate in the new phase).  The pending
         lagged records lose their smoothing (counted in ``stats["lost_smoothed"]``): their
         smoothed estimate is their online one.  The old smoother already holds the frame
         that failed, so what it would give for them is not an estimate from good data (on
@@ -459,11 +477,16 @@ class FixedLagSmoother:
         """Add ``upd.repair`` and iterate: iSAM2 takes one Gauss-Newton step per
         relinearisation, which happens every ``relinearize_skip`` updates, so the smoother
         is updated (without new factors) until the estimate passes or
-        :data:`REPAIR_STEPS` relinearisations have been made (``stats["repairs"]``)."""
+        :data:`REPAIR_STEPS` relinearisations have been made.  (The batch smoother's
+        Levenberg-Marquardt converges within the update: no iteration.)
+        ``stats["repairs"]`` counts the repaired updates (a frame retried after a restart
+        counts again)."""
         self._stats["repairs"] = self._stats.get("repairs", 0) + 1
         self._push(GraphUpdate(factors=list(upd.repair)))
         mean, cov, why = self._validated(upd)
-        skip = max(1, int(self._skip)) if self.kind == "incremental" else 1
+        if self.kind == "batch":
+            return mean, cov, why
+        skip = max(1, int(self._skip))
         for i in range(REPAIR_STEPS * skip):
             if why is None:
                 break

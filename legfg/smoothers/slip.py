@@ -22,7 +22,9 @@ Factors per frame, on the same channels as :class:`legfg.filters.slip_ekf.SlipEK
 - touchdown: the ballistic flight factor, the chart change to a stance variable, the
   measured touchdown leg angle, the suite's touchdown channels (theta_dot; + rho for ESM;
   + the time of flight, between the liftoff flight variable and the touchdown stance
-  variable, for ESMt).
+  variable, for ESMt).  A touchdown whose leg-length estimate fails the rest-length gate
+  (:meth:`SlipGraphBuilder.touchdown_check`) also gets the rest length as a factor; one
+  still rejected restarts the smoother in stance (:meth:`SlipGraphBuilder.event_restart`).
 """
 
 from __future__ import annotations
@@ -338,10 +340,14 @@ class SlipGraphBuilder:
           (the suite's leg-length reading; without one, the rest length ``rho_r`` with a
           relative sigma :data:`TOUCHDOWN_REST_SIGMA`), mapped to the stance chart and
           updated with the frame's other touchdown channels (theta_dot, which with the
-          horizontal speed fixes the vertical one; rho_dot for OSM).  The time of flight
-          is not used.
-        - A liftoff in stance: ``last`` predicted by the stance model to the event and
-          mapped to the flight chart (the EKF does the same); its leg readings are not used.
+          horizontal speed fixes the vertical one; rho_dot for OSM).  The leg length is
+          held out of that update (it would otherwise be moved through the flight
+          velocities, which are what went wrong).  The time of flight is not used.
+        - A liftoff in stance: ``last`` predicted by the stance model to the event (in
+          steps of at most one period, with the model-error variables' last means and
+          prior where the smoother has them) and mapped to the flight chart; its leg
+          readings are not used.  (The EKF lifts off from its last good stance state
+          without the prediction.)
         """
         stance = last.phase == "stance"
         try:
@@ -368,6 +374,8 @@ class SlipGraphBuilder:
             Pf[2, 2] = (s_rho * co) ** 2
             xs, Jx, Jth = slip.flight_to_stance(xf, th)
             Ps = Jx @ Pf @ Jx.T + self.sig[0] ** 2 * np.outer(Jth, Jth)
+            Ps[2, :] = Ps[:, 2] = 0.0  # the leg length is the reading or the rest length,
+            Ps[2, 2] = s_rho**2  # whatever the flight said
             upd = [ch for ch in lin if ch in (1, 3)]
             if upd:
                 H = np.eye(4)[upd]
@@ -380,8 +388,17 @@ class SlipGraphBuilder:
             k, cc = c.k, c.c
             if last.params is not None:
                 k, cc = last.params["k"], last.params["c"]
-            xs, F = self.model(x, dt, k, cc, c.rho_r, self.rho_lo)
-            Ps = F @ P @ F.T + self.Q * abs(dt) / c.T
+            me = self.model_error
+            n = max(1, int(np.ceil(abs(dt) / c.T - 1e-9)))
+            for _ in range(n):
+                h, step = int(x[3] >= 0), dt / n
+                x, F = self.model(x, step, k, cc, c.rho_r, self.rho_lo)
+                P = F @ P @ F.T + self.Q * abs(step) / c.T
+                if me is not None:  # x_j = g(x_i) + (dt/T) b_h + w, b_h at its last mean
+                    x = x + (step / c.T) * self.bias_mean[h]
+            if me is not None:  # ...and its prior: one variable over the whole prediction
+                P = P + (dt / c.T) ** 2 * me.prior[int(x[3] >= 0)]
+            xs, Ps = x, P
             xf, J = slip.stance_to_flight(xs)
             return GaussianEstimate(frame.t, xf, J @ Ps @ J.T, phase="flight",
                                     params=last.params)

@@ -205,9 +205,11 @@ def test_an_event_contradicting_the_phase_after_a_rejection_is_rejected_not_rais
     res = legfg.run(sm, ds, prior)
     assert [i for i, _ in sm.stats["rejected_frames"]] == [5, 6]
     assert "without a preceding" in sm.stats["rejected_frames"][1][1]
-    # frame 5 is held at the restart point; frame 6, not applied, gives no estimate
-    assert 6 not in res.frame_index and res.frame_index.size == 19
-    assert np.isfinite(res.means()).all()
+    # frames 5 and 6, not applied, are held at the restart point
+    assert res.frame_index.size == 20 and np.isfinite(res.means()).all()
+    e5, e6 = (res.estimates[list(res.frame_index).index(i)] for i in (5, 6))
+    np.testing.assert_array_equal(e5.mean, e6.mean)
+    np.testing.assert_array_equal(e5.cov, e6.cov)
     # the same error with no rejection before it is the data's: it is raised
     b = PhaseLost(F, Q, H, R, times=0)
     b.bad = {6}
@@ -397,3 +399,62 @@ def test_sustained_inconsistency_right_after_a_restart_never_escapes():
     res = legfg.run(sm, bad, prior)
     assert np.isfinite(res.means()).all()
     assert sm.stats.get("nis_resets", 0) >= 1
+
+
+class EventRestarting(FailingOnce):
+    """Frames in ``fail_at`` always fail; those in ``events`` are phase changes whose
+    ``event_restart`` gives an estimate (the last good one, its mean shifted by 1)."""
+
+    def __init__(self, *a, events=(), **kw):
+        super().__init__(*a, **kw)
+        self.events, self.calls = set(events), []
+
+    def event_restart(self, frame, last):
+        self.calls.append(frame.index)
+        if frame.index not in self.events:
+            return None
+        return GaussianEstimate(frame.t, last.mean + 1.0, last.cov, phase="other")
+
+
+def test_an_event_restart_starts_the_new_phase_but_stays_a_rejection():
+    from legfg import EstimatorFailure
+
+    F, Q, H, R, ds, prior = toy(n=20)
+    b = EventRestarting(F, Q, H, R, fail_at=[5], times=100, events=[5])
+    sm = FixedLagSmoother(b, lag=100.0, qr=False)
+    res = legfg.run(sm, ds, prior)
+    assert b.calls == [5] and sm.stats["event_restarts"] == 1
+    assert [i for i, _ in sm.stats["rejected_frames"]] == [5]
+    assert sm.stats["frames"] == 19  # applied frames only
+    e4, e5 = (res.estimates[list(res.frame_index).index(i)] for i in (4, 5))
+    # the restart point is the hook's estimate (from the inflated last good one) ...
+    assert e5.phase == "other" and e5.t == ds.frames[5].t
+    np.testing.assert_allclose(e5.mean, e4.mean + 1.0, atol=1e-6)
+    np.testing.assert_allclose(e5.cov, sm._inflation * e4.cov, rtol=1e-6)
+    # ... and frame 6 is applied from it, like a Kalman filter restarted there
+    kf = KalmanFilter(F, Q, H, R)
+    kf.reset(GaussianEstimate(e5.t, e5.mean, e5.cov))
+    ref = kf.step(ds.frames[6])
+    got = res.estimates[list(res.frame_index).index(6)]
+    np.testing.assert_allclose(got.mean, ref.mean, atol=1e-6)
+    # event restarts do not end a run of rejections: with every frame failing, the limit
+    # on consecutive rejections still leads to a cold restart and then to the typed error
+    b = EventRestarting(F, Q, H, R, fail_at=range(5, 20), times=1000, events=range(5, 20))
+    sm = FixedLagSmoother(b, lag=100.0, qr=False, max_consecutive_rejections=2)
+    with pytest.raises(EstimatorFailure):
+        legfg.run(sm, ds, prior)
+    assert sm.stats["cold_restarts"] == 1 and sm.stats["event_restarts"] == 4
+
+
+def test_a_held_estimate_keeps_the_discrete_modes():
+    F, Q, H, R, ds, prior = toy(n=20)
+
+    class WithModes(FailingOnce):
+        def modes_of(self, mean_of):
+            return {"slip": np.array([0.25, 0.75])}
+
+    sm = FixedLagSmoother(WithModes(F, Q, H, R, times=2), lag=100.0, qr=False)
+    res = legfg.run(sm, ds, prior)
+    assert [i for i, _ in sm.stats["rejected_frames"]] == [5]
+    held = res.estimates[list(res.frame_index).index(5)]
+    np.testing.assert_array_equal(held.modes["slip"], [0.25, 0.75])

@@ -240,13 +240,20 @@ def test_a_restart_at_a_rejected_touchdown_is_the_stance_state_the_readings_impl
     td = next(f for f in frames if f.kind == "touchdown")
     x_lo, _ = slip.stance_to_flight(tr["x_liftoff"][0])  # exact, as a liftoff in the data
     x_lo[2] -= 1.0  # the body a metre too low: it meets the ground far before the touchdown
-    last = legfg.GaussianEstimate(tr["t_liftoff"][0], x_lo, 1e-4 * np.eye(4), phase="flight")
+    x_lo[3] -= 0.3  # and falling too fast (the vertical speed is off by as much at touchdown)
+    P_lo = np.diag([1e-4, 1e-4, 1e-4, 0.3**2])  # the restart point is an inflated estimate
+    last = legfg.GaussianEstimate(tr["t_liftoff"][0], x_lo, P_lo, phase="flight")
     est = b.event_restart(td, last)
     assert est.phase == "stance" and est.t == td.t
     assert abs(est.mean[0] - td.data["theta"]) < 3 * cfg.sigma["theta"]
     x_true = tr["x_touchdown"][0]
     assert nees(est.mean[None], est.cov[None], x_true[None])[0] < chi2.ppf(0.999, 4)
-    assert abs(est.mean[3] - x_true[3]) < 0.05 * abs(x_true[3])  # the radial speed too
+    assert (np.abs(est.mean - x_true) < 3 * np.sqrt(np.diag(est.cov))).all()
+    if sensor != "RSM":  # with the leg length read, the theta_dot reading and the
+        # horizontal speed fix the vertical one, and so rho_dot (off by 0.29 in the flight)
+        assert abs(est.mean[3] - x_true[3]) < 0.05 * abs(x_true[3])
+    if sensor == "RSM":  # the leg length is the rest length, whatever the flight said
+        assert est.mean[2] == cfg.rho_r and np.sqrt(est.cov[2, 2]) == 0.05 * cfg.rho_r
     # a liftoff rejected in stance: the last stance estimate lifts off where it is
     lo = next(f for f in frames if f.kind == "liftoff")
     j = int(np.nonzero(tr["stance"] & (tr["t"] < lo.t))[0][-1])
@@ -268,9 +275,12 @@ def test_touchdown_gate():
                                "rho_dot": 1e-2, "t_flight": 1e-2}, k=100.0)
     b = SlipGraphBuilder(cfg)
     x, P = np.array([-0.2, 1.3, 1.0, -1.1]), 1e-4 * np.eye(4)
+    P = 1e-12 * np.eye(4)  # a confident estimate: the rest-length sigma alone
     assert b.touchdown_check(x, P) is None
-    assert b.touchdown_check(x + [0, 0, -2.5 * TOUCHDOWN_REST_SIGMA, 0], P) is None
-    assert "rest length" in b.touchdown_check(x + [0, 0, -0.5, 0], P)
+    # the gate is at chi-square 15.137 (1 dof, probability 1e-4): 3.89 sigmas
+    assert b.touchdown_check(x + [0, 0, -3.8 * TOUCHDOWN_REST_SIGMA, 0], P) is None
+    assert "rest length" in b.touchdown_check(x + [0, 0, -4.0 * TOUCHDOWN_REST_SIGMA, 0], P)
+    assert "rest length" in b.touchdown_check(x + [0, 0, 4.0 * TOUCHDOWN_REST_SIGMA, 0], P)
     assert b.touchdown_check(x + [0, 0, -0.5, 0], 1.0 * np.eye(4)) is None  # uncertain: passes
 
 
