@@ -228,14 +228,28 @@ class ModelErrorNoise:
 
 
 def calibrate_model_error(dataset: Dataset, motion: str, k: float, c: float = 0.0,
-                          rho_r: float = 1.0, rho_lo: float | None = None) -> ModelErrorNoise:
+                          rho_r: float = 1.0, rho_lo: float | None = None,
+                          bandwidth: str | int = "segment") -> ModelErrorNoise:
     """Split the one-step prediction errors of the motion model on the dataset's noise-free
     stance samples (the data :func:`calibrate_process_noise` uses) into a mean per stance
     half (the model-error variable ``b_h``, in error per period ``T``) and a white
     remainder; see :class:`ModelErrorNoise`.  The model's error is a smooth function of the
     state, so it is nearly constant over half a stance and repeats from stride to stride of
     a steady gait: a variable shared by the half's transitions captures what white noise
-    cannot."""
+    cannot.
+
+    ``bandwidth``: the lags of the white remainder's long-run (Newey-West, Bartlett-weighted)
+    covariance within each half-stance segment of ``n`` samples.  ``"segment"`` (default):
+    every lag up to ``n - 1``; ``"nw94"``: Newey and West's (1994) rule of thumb,
+    ``floor(4 (n/100)^(2/9))``; an integer ``L >= 0``: lags up to ``L`` (0: the one-step
+    covariance).  The more lags, the larger the remainder and the more conservative the
+    smoother: the benchmarks use the default, which leaves it slightly conservative
+    (``docs/results/slip-smoother.md``); the one-step covariance makes it overconfident."""
+    if not (bandwidth in ("segment", "nw94") or (
+            isinstance(bandwidth, (int, np.integer)) and not isinstance(bandwidth, bool)
+            and bandwidth >= 0)):
+        raise InvalidParameterError(f"must be 'segment', 'nw94' or an integer >= 0, got "
+                                    f"{bandwidth!r}", field="bandwidth")
     tr = dataset.truth
     t, st, x = tr["t"], tr["stance"], tr["x"]
     stance_id = _stance_ids(tr)
@@ -263,10 +277,17 @@ def calibrate_model_error(dataset: Dataset, motion: str, k: float, c: float = 0.
             # long-run (Newey-West, Bartlett-weighted) covariance of the remainder within
             # the segment: what is left is still correlated from sample to sample
             n = r.shape[0]
+            if bandwidth == "segment":
+                L = n - 1
+            elif bandwidth == "nw94":
+                L = int(np.floor(4.0 * (n / 100.0) ** (2.0 / 9.0)))
+            else:
+                L = int(bandwidth)
+            L = min(L, n - 1)
             C = r.T @ r
-            for lag in range(1, n):
+            for lag in range(1, L + 1):
                 G = r[lag:].T @ r[:-lag]
-                C += (1 - lag / n) * (G + G.T)
+                C += (1 - lag / (L + 1)) * (G + G.T)
             S += C
             n_tot += n
         M = np.array(means) if means else np.zeros((1, 4))

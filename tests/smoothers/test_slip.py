@@ -328,3 +328,45 @@ def test_an_inconsistent_touchdown_is_repaired_by_the_rest_length_and_keeps_the_
     stats2, es_on2, es_sm2 = run()
     assert stats2["event_restarts"] >= 1 and stats2["lost_smoothed"] > 0
     assert es_sm < 0.7 * es_sm2 and es_on < es_on2
+
+
+def test_model_error_bandwidth(setup):
+    """The white remainder's lags, against an independent Bartlett long-run covariance of
+    the errors about each half-stance mean: 0 is the one-step covariance, "nw94" Newey and
+    West's rule of thumb floor(4 (n/100)^(2/9)), the default every lag of the segment;
+    anything else is refused."""
+    from legfg.filters.slip_ekf import _stance_ids, calibrate_model_error, motion_model
+
+    ds, _, _ = setup
+    leg = plant_leg(ds)
+    tr = ds.truth
+    sid = _stance_ids(tr)
+    i = np.nonzero((sid[1:] == sid[:-1]) & tr["stance"][:-1])[0]
+    dt = np.diff(tr["t"])[i]
+    pred, _ = motion_model("AAM")(tr["x"][i], dt, leg["k"], leg["c"], leg["rho_r"],
+                                  leg["rho_lo"])
+    e = (tr["x"][i + 1] - pred) * (ds.meta["T"] / dt)[:, None]
+    ext = tr["x"][i, 3] >= 0
+    segments = [e[(sid[i] == u) & (ext == h)] for u in np.unique(sid[i]) for h in (0, 1)]
+    segments = [r - r.mean(axis=0) for r in segments if len(r)]
+
+    def bartlett(lags_of):
+        S, n = np.zeros((4, 4)), 0
+        for r in segments:
+            L = min(lags_of(len(r)), len(r) - 1)
+            C = sum(((1 - j / (L + 1)) * (r[j:].T @ r[:-j] + r[:-j].T @ r[j:])
+                     for j in range(1, L + 1)), r.T @ r)
+            S, n = S + C, n + len(r)
+        return S / n + np.eye(4) * 1e-12
+
+    for bw, lags_of in ((0, lambda n: 0), (3, lambda n: 3),
+                        ("nw94", lambda n: int(4 * (n / 100) ** (2 / 9))),
+                        ("segment", lambda n: n - 1)):
+        got = calibrate_model_error(ds, "AAM", **leg, bandwidth=bw).Q
+        np.testing.assert_allclose(got, bartlett(lags_of), rtol=1e-9, atol=1e-15)
+    np.testing.assert_array_equal(calibrate_model_error(ds, "AAM", **leg).Q,
+                                  calibrate_model_error(ds, "AAM", **leg,
+                                                        bandwidth="segment").Q)
+    for bad in (-1, 1.5, "all", True):
+        with pytest.raises(InvalidParameterError):
+            calibrate_model_error(ds, "AAM", **leg, bandwidth=bad)
