@@ -377,14 +377,10 @@ class FixedLagSmoother:
         prior = None if hook is None else hook(frame, last)
         if prior is None or not is_valid_gaussian(prior.mean, prior.cov):
             return None
-        outside = getattr(self.builder, "outside_domain", None)
         try:
             upd = self._restart(prior)
-            mean, cov = self._estimate(upd.key)
-            if upd.predict is not None:
-                mean, cov = upd.predict(mean, cov)
-            if not is_valid_gaussian(mean, cov) or (
-                    outside is not None and outside(mean, GraphUpdate(phase=prior.phase))):
+            mean, cov, why = self._validated(upd)
+            if why is not None:
                 return None
             est = GaussianEstimate(frame.t, mean.copy(), cov.copy(), phase=prior.phase,
                                    params=self._params())
@@ -491,7 +487,7 @@ class FixedLagSmoother:
             if why is None:
                 break
             self._push(GraphUpdate())
-            if (i + 1) % skip == 0 or i + 1 == REPAIR_STEPS * skip:
+            if (i + 1) % skip == 0:
                 mean, cov, why = self._validated(upd)
         return mean, cov, why
 

@@ -390,8 +390,9 @@ class SlipGraphBuilder:
                 k, cc = last.params["k"], last.params["c"]
             me = self.model_error
             n = max(1, int(np.ceil(abs(dt) / c.T - 1e-9)))
+            step = dt / n
             for _ in range(n):
-                h, step = int(x[3] >= 0), dt / n
+                h = int(x[3] >= 0)
                 x, F = self.model(x, step, k, cc, c.rho_r, self.rho_lo)
                 P = F @ P @ F.T + self.Q * abs(step) / c.T
                 if me is not None:  # x_j = g(x_i) + (dt/T) b_h + w, b_h at its last mean
