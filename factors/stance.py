@@ -22,13 +22,17 @@ def stance_factor(key_i: int, key_j: int, dt: float, k: float,
                   noise: gtsam.noiseModel.Base, model: str = "AAM", c: float = 0.0,
                   rho_r: float = 1.0, rho_lo: float | None = None,
                   key_bias: int | None = None, T: float = 1.0,
-                  key_params: int | None = None) -> gtsam.CustomFactor:
+                  key_params: int | None = None,
+                  bias_affine: bool = False) -> gtsam.CustomFactor:
     """Stance state ``[theta, theta_dot, rho, rho_dot]`` at ``key_i`` to ``key_j``.
 
     With ``key_bias``, a 4-vector variable ``b`` of model error per period ``T`` is added to
     the prediction: ``e = g(x_i, dt) + (dt / T) b - x_j`` (the model's error is a smooth
     function of the state, nearly constant over part of a stance; see
-    :func:`legfg.filters.slip_ekf.calibrate_model_error`).
+    :func:`legfg.filters.slip_ekf.calibrate_model_error`).  With ``bias_affine``, the rate is
+    an affine function of the leg's length and radial velocity at ``x_i``: the variable is
+    the 12-vector ``[b, s_rho, s_rhodot]`` and ``e = g(x_i, dt) + (dt / T) (b + (rho_i -
+    rho_r) s_rho + rho_dot_i s_rhodot) - x_j`` (see :func:`legfg.models.slip.bias_rate`).
 
     With ``key_params`` (AAM or RK4), the leg's spring and damping constants are a variable
     ``[log k, c]`` (see :func:`leg_parameters`); the argument ``c`` is not used and ``k``
@@ -45,7 +49,7 @@ def stance_factor(key_i: int, key_j: int, dt: float, k: float,
             raise InvalidParameterError(f"parameter variables need one of {PARAM_MODELS}",
                                         field="model")
         return _stance_with_params(fn, key_i, key_j, dt, noise, rho_r, rho_lo, key_bias,
-                                   float(T), key_params, float(k))
+                                   float(T), key_params, float(k), bias_affine)
 
     def residual(xs):
         x = xs[0]
@@ -62,6 +66,15 @@ def stance_factor(key_i: int, key_j: int, dt: float, k: float,
         pred, F = fn(x, dt, k, c, rho_r, rho_lo)
         return pred + s * xs[2] - xs[1], [F, _MINUS_I, S]
 
+    def residual_affine(xs):
+        x = xs[0]
+        pred, F = fn(x, dt, k, c, rho_r, rho_lo)
+        r, Jx, Jb = slip.bias_rate(xs[2], x, rho_r, True)
+        return pred + s * r - xs[1], [F + s * Jx, _MINUS_I, s * Jb]
+
+    if bias_affine:
+        return custom_factor(noise, [key_i, key_j, key_bias], residual_affine)
+
     return custom_factor(noise, [key_i, key_j, key_bias], residual_b)
 
 
@@ -73,9 +86,8 @@ def leg_parameters(v: np.ndarray) -> tuple[float, float]:
 
 
 def _stance_with_params(fn, key_i, key_j, dt, noise, rho_r, rho_lo, key_bias, T, key_params,
-                        k_nom):
+                        k_nom, bias_affine=False):
     s = dt / T
-    S = s * np.eye(4)
 
     # RK4: the sub-step count fixed from the nominal k, so that the map is smooth in the
     # estimated k (and equal to the fixed-parameter factor's at the nominal)
@@ -99,6 +111,7 @@ def _stance_with_params(fn, key_i, key_j, dt, noise, rho_r, rho_lo, key_bias, T,
 
     def residual_b(xs):
         pred, F, Jq = predict(xs)
-        return pred + s * xs[2] - xs[1], [F, _MINUS_I, S, Jq]
+        r, Jx, Jb = slip.bias_rate(xs[2], xs[0], rho_r, bias_affine)
+        return pred + s * r - xs[1], [F + s * Jx, _MINUS_I, s * Jb, Jq]
 
     return custom_factor(noise, [key_i, key_j, key_bias, key_params], residual_b)

@@ -45,7 +45,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--estimators", default="ekf",
                    help="slip-table1: ekf, fls (fixed-lag smoother with model-error "
                         "variables: rows fls-online, fls-smoothed), fls-white (the smoother "
-                        "with white process noise only), comma-separated")
+                        "with white process noise only), fls-affine (model-error variables "
+                        "affine in rho and rho_dot), comma-separated")
     b.add_argument("--lag-strides", type=float, default=1.0,
                    help="slip-table1: smoother lag in strides")
     b.add_argument("--lags", default=None,

@@ -173,7 +173,7 @@ def run_row(d, cfg, et: np.ndarray, nll: np.ndarray, ne: np.ndarray | None = Non
     }
 
 
-SMOOTHERS = ("fls", "fls-white")
+SMOOTHERS = ("fls", "fls-white", "fls-affine")
 
 
 def _smoother_rows(d, ecfg, prior, lag_strides: float, model_error=None):
@@ -214,7 +214,10 @@ def evaluate_chunk(items, seed: int, pairs, use_cache: bool = True, q_scale: flo
     """Simulate (or load) the runs ``items = [(i, cfg)]`` and evaluate every pair on them
     with each of ``estimators`` ("ekf"; "fls": the fixed-lag smoother with model-error
     variables, giving rows "fls-online" and "fls-smoothed"; "fls-white": the smoother with
-    the EKF's white process noise only, rows "fls-white-online" and "fls-white-smoothed").
+    the EKF's white process noise only, rows "fls-white-online" and "fls-white-smoothed";
+    "fls-affine": model-error variables affine in the leg's length and radial velocity,
+    ``calibrate_model_error(affine=True)``, rows "fls-affine-online" and
+    "fls-affine-smoothed").
     The EKF's NEES costs a second factorisation per sample on the sweep's hot path, so it
     is computed only ``with_nees`` (always with a smoother).  ``combos``, a set of
     ``(motion, sensor, estimator)``, restricts the work to those (default: every pair with
@@ -253,8 +256,11 @@ def evaluate_chunk(items, seed: int, pairs, use_cache: bool = True, q_scale: flo
               for d, leg in zip(datasets, legs)]
         priors = [paper_prior(d, Q) for d, Q in zip(datasets, Qs)]
         # per run and motion model, like Q (shared by the sensor suites)
-        mes = ([calibrate_model_error(d, motion, **leg) for d, leg in zip(datasets, legs)]
-               if any(m == motion and e == "fls" for m, _, e in combos) else [None] * n)
+        mes = {name: ([calibrate_model_error(d, motion, **leg, affine=name == "fls-affine")
+                       for d, leg in zip(datasets, legs)]
+                      if any(m == motion and e == name for m, _, e in combos) else [None] * n)
+               for name in ("fls", "fls-affine")}
+        mes["fls-white"] = [None] * n
         for sensor in [s for m, s in pairs if m == motion]:
             cfgs = [SlipEKFConfig(motion, sensor, T=d.meta["T"], Q=Q, sigma=d.meta["sigma"],
                                   **leg)
@@ -282,8 +288,8 @@ def evaluate_chunk(items, seed: int, pairs, use_cache: bool = True, q_scale: flo
                                  **run_row(d, cfg, ET[r, cols], NLL[r, cols],
                                            NE[r, cols] if with_nees else None)})
             for name in [e for e in SMOOTHERS if (motion, sensor, e) in combos]:
-                for (i, cfg), d, ecfg, prior, me in zip(items, datasets, cfgs, priors, mes):
-                    me = me if name == "fls" else None
+                for (i, cfg), d, ecfg, prior, me in zip(items, datasets, cfgs, priors,
+                                                        mes[name]):
                     with np.errstate(all="ignore"):
                         on, lag, dt = _smoother_rows(d, ecfg, prior, lag_strides, me)
                     t_fls += dt
@@ -342,8 +348,8 @@ def summarize(df: pd.DataFrame) -> list[dict]:
             "es_rel_diff_pct": 100.0 * (float(fin.es.mean()) - p[0]) / p[0],
         })
     order = {(m, s): i for i, (m, s) in enumerate(PAPER)}
-    est_order = {"ekf": 0, "fls-online": 1, "fls-smoothed": 2, "fls-white-online": 3,
-                 "fls-white-smoothed": 4}
+    est_order = {"ekf": 0, "fls-online": 1, "fls-smoothed": 2, "fls-affine-online": 3,
+                 "fls-affine-smoothed": 4, "fls-white-online": 5, "fls-white-smoothed": 6}
     return sorted(out, key=lambda r: (order[(r["motion"], r["sensor"])],
                                       est_order.get(r["estimator"], 9)))
 
@@ -548,7 +554,8 @@ def _parse_pairs_estimators(args):
     estimators = tuple(e.strip() for e in (args.estimators or "ekf").split(","))
     bad = [e for e in estimators if e not in ("ekf", *SMOOTHERS)]
     if bad or not estimators:
-        raise InvalidParameterError(f"unknown estimators {bad}; use ekf,fls,fls-white",
+        raise InvalidParameterError(f"unknown estimators {bad}; use ekf,fls,fls-white,"
+                                    f"fls-affine",
                                     field="estimators")
     return pairs, estimators
 

@@ -216,20 +216,32 @@ def calibrate_process_noise(dataset: Dataset, motion: str, k: float, c: float = 
 class ModelErrorNoise:
     """Noise of a stance model written as ``x_j = g(x_i, dt) + (dt/T) b_h + w``: ``b_h`` a
     model-error variable per stance half ``h`` (0 compressing, 1 extending), ``w`` white.
+    With ``affine`` the rate is an affine function of the leg's length and radial velocity
+    within the half, ``b_h + (rho - rho_r) s_rho + rho_dot s_rhodot``, and the variable is
+    the 12-vector ``[b_h, s_rho, s_rhodot]`` (:func:`legfg.models.slip.bias_rate`).
 
-    prior : (2, 4, 4) second moment of ``b_h`` (per period ``T``) over the stances;
-    walk : (2, 4, 4) second moment of its change from one stance to the next;
-    Q : 4x4 white remainder per period ``T``.
+    prior : (2, d, d) second moment of the variable (per period ``T``) over the stances,
+        ``d`` = 4, or 12 with ``affine``;
+    walk : (2, d, d) second moment of its change from one stance to the next;
+    Q : 4x4 white remainder per period ``T``;
+    affine : the rate's form (False: a constant per half).
     """
 
     prior: np.ndarray
     walk: np.ndarray
     Q: np.ndarray
+    affine: bool = False
+
+    @property
+    def dim(self) -> int:
+        """Dimension of a model-error variable."""
+        return 12 if self.affine else 4
 
 
 def calibrate_model_error(dataset: Dataset, motion: str, k: float, c: float = 0.0,
                           rho_r: float = 1.0, rho_lo: float | None = None,
-                          bandwidth: str | int = "segment") -> ModelErrorNoise:
+                          bandwidth: str | int = "segment",
+                          affine: bool = False) -> ModelErrorNoise:
     """Split the one-step prediction errors of the motion model on the dataset's noise-free
     stance samples (the data :func:`calibrate_process_noise` uses) into a mean per stance
     half (the model-error variable ``b_h``, in error per period ``T``) and a white
@@ -244,19 +256,28 @@ def calibrate_model_error(dataset: Dataset, motion: str, k: float, c: float = 0.
     ``floor(4 (n/100)^(2/9))``; an integer ``L >= 0``: lags up to ``L`` (0: the one-step
     covariance).  The more lags, the larger the remainder and the more conservative the
     smoother: the benchmarks use the default, which leaves it slightly conservative
-    (``docs/results/slip-smoother.md``); the one-step covariance makes it overconfident."""
+    (``docs/results/slip-smoother.md``); the one-step covariance makes it overconfident.
+
+    ``affine``: the variable is the half's rate as an affine function of ``rho - rho_r``
+    and ``rho_dot`` (least squares per half; see :class:`ModelErrorNoise`), whose remainder
+    is 10-1000 times smaller than the mean rate's (the default, a constant per half)."""
     if not (bandwidth in ("segment", "nw94") or (
             isinstance(bandwidth, (int, np.integer)) and not isinstance(bandwidth, bool)
             and bandwidth >= 0)):
         raise InvalidParameterError(f"must be 'segment', 'nw94' or an integer >= 0, got "
                                     f"{bandwidth!r}", field="bandwidth")
+    if not isinstance(affine, (bool, np.bool_)):
+        raise InvalidParameterError(f"must be a bool, got {affine!r}", field="affine")
+    d = 12 if affine else 4
     tr = dataset.truth
     t, st, x = tr["t"], tr["stance"], tr["x"]
     stance_id = _stance_ids(tr)
     i = np.nonzero((stance_id[1:] == stance_id[:-1]) & st[:-1])[0]
     floor = np.eye(4) * Q_FLOOR
+    floor_d = np.eye(d) * Q_FLOOR
     if i.size < 2:
-        return ModelErrorNoise(np.stack([floor] * 2), np.stack([floor] * 2), floor)
+        return ModelErrorNoise(np.stack([floor_d] * 2), np.stack([floor_d] * 2), floor,
+                               bool(affine))
     dt = t[i + 1] - t[i]
     meta = getattr(dataset, "meta", None) or {}
     T = float(meta.get("T", np.median(dt)))
@@ -271,9 +292,17 @@ def calibrate_model_error(dataset: Dataset, motion: str, k: float, c: float = 0.
         means = []
         for u in np.unique(sid[half == h]):
             sel = (sid == u) & (half == h)
-            m = b[sel].mean(axis=0)
-            r = b[sel] - m
-            means.append(m)
+            if not affine or sel.sum() < 4:
+                m = b[sel].mean(axis=0)
+                r = b[sel] - m
+                coef = m if not affine else np.r_[m, np.zeros(8)]
+            else:  # b + (rho - rho_r) s_rho + rho_dot s_rhodot, at each step's start
+                xi = x[i[sel]]
+                A = np.column_stack([np.ones(xi.shape[0]), xi[:, 2] - rho_r, xi[:, 3]])
+                cf, *_ = np.linalg.lstsq(A, b[sel], rcond=None)
+                r = b[sel] - A @ cf
+                coef = cf.reshape(-1)  # [b, s_rho, s_rhodot] (4 each)
+            means.append(coef)
             # long-run (Newey-West, Bartlett-weighted) covariance of the remainder within
             # the segment: what is left is still correlated from sample to sample
             n = r.shape[0]
@@ -288,15 +317,17 @@ def calibrate_model_error(dataset: Dataset, motion: str, k: float, c: float = 0.
             for lag in range(1, L + 1):
                 G = r[lag:].T @ r[:-lag]
                 C += (1 - lag / (L + 1)) * (G + G.T)
+            if affine and n > 3:  # the residual of three fitted coefficients
+                C *= n / (n - 3)
             S += C
             n_tot += n
-        M = np.array(means) if means else np.zeros((1, 4))
-        prior.append(M.T @ M / len(M) + floor)
+        M = np.array(means) if means else np.zeros((1, d))
+        prior.append(M.T @ M / len(M) + floor_d)
         D = np.diff(M, axis=0)
-        walk.append((D.T @ D / len(D) if len(D) else np.zeros((4, 4))) + floor)
+        walk.append((D.T @ D / len(D) if len(D) else np.zeros((d, d))) + floor_d)
     Q = S / max(n_tot, 1)
     Q = 0.5 * (Q + Q.T) + floor
-    return ModelErrorNoise(np.array(prior), np.array(walk), Q)
+    return ModelErrorNoise(np.array(prior), np.array(walk), Q, bool(affine))
 
 
 # ------------------------------------------------------------------------------------------

@@ -625,3 +625,21 @@ def apex_return_map(apex, u, k: float, c: float = 0.0, method: str = "exact",
     # angular momentum carried from the bottom (SLIP_EQUATIONS.md): theta_dot = p / rho^2
     x_lo[1] = x_b[2] ** 2 * x_b[1] / x_lo[2] ** 2
     return _apex_of_liftoff(x_lo)
+
+
+# ------------------------------------------------------------------------------------------
+# Model-error rate (the smoother's model-error variables)
+# ------------------------------------------------------------------------------------------
+def bias_rate(v: np.ndarray, x: np.ndarray, rho_r: float, affine: bool = False):
+    """The model error per period ``T`` of a model-error variable ``v`` at stance state
+    ``x``, with its Jacobians in ``x`` and ``v``: ``b`` (a 4-vector), or, ``affine``,
+    ``b + (rho - rho_r) s_rho + rho_dot s_rhodot`` (``v = [b, s_rho, s_rhodot]``)."""
+    v = np.asarray(v, dtype=float)
+    Jx = np.zeros((4, 4))
+    if not affine:
+        return v[:4], Jx, np.eye(4)
+    b, s_rho, s_rd = v[:4], v[4:8], v[8:12]
+    d_rho, rd = x[2] - rho_r, x[3]
+    Jx[:, 2], Jx[:, 3] = s_rho, s_rd
+    eye = np.eye(4)
+    return b + d_rho * s_rho + rd * s_rd, Jx, np.hstack([eye, d_rho * eye, rd * eye])

@@ -177,8 +177,9 @@ class SlipGraphBuilder:
         self.model = motion_model(config.motion)
         self.model_error, self.lag = model_error, float(lag)
         self.Q = np.asarray(config.Q if model_error is None else model_error.Q)
+        self.affine = model_error is not None and model_error.affine
         # the model-error variables' last means, kept across a re-initialisation
-        self.bias_mean = [np.zeros(4), np.zeros(4)]
+        self.bias_mean = self._zero_biases()
         if robust is not None:
             kind, k = robust
             if kind not in ("huber", "cauchy") or not (np.isfinite(k) and k > 0):
@@ -190,6 +191,15 @@ class SlipGraphBuilder:
         self.synthetic: dict = {}  # frame index -> event made from it (see interpret_frame)
 
     # -- model-error variables --------------------------------------------------------------
+    def _zero_biases(self) -> list:
+        d = 4 if self.model_error is None else self.model_error.dim
+        return [np.zeros(d), np.zeros(d)]
+
+    def _rate(self, h: int, x: np.ndarray) -> np.ndarray:
+        """The model error per period ``T`` at stance state ``x`` of half ``h``'s variable at
+        its last mean."""
+        return slip.bias_rate(self.bias_mean[h], x, self.cfg.rho_r, self.affine)[0]
+
     def _new_biases(self, t: float, mean_of) -> tuple[list, dict, dict]:
         """The two model-error variables (compressing, extending) of a new stance, tied to
         the previous stance's by a random walk while those are still in the window, else
@@ -205,7 +215,8 @@ class SlipGraphBuilder:
             if alive:
                 mean = mean_of(old)
                 factors.append(gtsam.BetweenFactorVector(
-                    old, kb, np.zeros(4), gtsam.noiseModel.Gaussian.Covariance(me.walk[h])))
+                    old, kb, np.zeros(me.dim),
+                    gtsam.noiseModel.Gaussian.Covariance(me.walk[h])))
             else:
                 mean = self.bias_mean[h]
                 factors.append(gtsam.PriorFactorVector(
@@ -304,9 +315,9 @@ class SlipGraphBuilder:
         kb = self.bias[h]
         # remembered for the next stance in case this variable has left the window by then
         self.bias_mean[h] = mean_of(kb)
-        guess = guess + (dt / c.T) * self.bias_mean[h]
+        guess = guess + (dt / c.T) * self._rate(h, x0)
         f = stance_factor(ki, kj, dt, c.k, self._q(dt), c.motion, c.c, c.rho_r, self.rho_lo,
-                          key_bias=kb, T=c.T, key_params=kp)
+                          key_bias=kb, T=c.T, key_params=kp, bias_affine=self.affine)
         # both halves' variables stay in the window while the stance lasts
         self.bias_t = t
         return kj, [f], guess, {**stamps, **{b: t for b in self.bias}}
@@ -393,12 +404,15 @@ class SlipGraphBuilder:
             step = dt / n
             for _ in range(n):
                 h = int(x[3] >= 0)
+                rate = None if me is None else self._rate(h, x)
                 x, F = self.model(x, step, k, cc, c.rho_r, self.rho_lo)
                 P = F @ P @ F.T + self.Q * abs(step) / c.T
                 if me is not None:  # x_j = g(x_i) + (dt/T) b_h + w, b_h at its last mean
-                    x = x + (step / c.T) * self.bias_mean[h]
+                    x = x + (step / c.T) * rate
             if me is not None:  # ...and its prior: one variable over the whole prediction
-                P = P + (dt / c.T) ** 2 * me.prior[int(x[3] >= 0)]
+                h = int(x[3] >= 0)
+                Jb = slip.bias_rate(self.bias_mean[h], x, c.rho_r, self.affine)[2]
+                P = P + (dt / c.T) ** 2 * Jb @ me.prior[h] @ Jb.T
             xs, Ps = x, P
             xf, J = slip.stance_to_flight(xs)
             return GaussianEstimate(frame.t, xf, J @ Ps @ J.T, phase="flight",
@@ -429,7 +443,7 @@ class SlipGraphBuilder:
     def forget(self) -> None:
         """Before a cold restart: the model-error means and the leg's parameters back to
         their priors (the commanded rest length, a control input, is kept)."""
-        self.bias_mean = [np.zeros(4), np.zeros(4)]
+        self.bias_mean = self._zero_biases()
         if self.leg_params is not None:
             self.param_mean, self.param_cov = self.leg_params.mean, None
 
@@ -450,7 +464,7 @@ class SlipGraphBuilder:
         values, stamps = {self.key: mean}, {self.key: self.t}
         self.nb, self.bias, self.bias_t = -1, None, -np.inf
         if not restart:
-            self.bias_mean = [np.zeros(4), np.zeros(4)]
+            self.bias_mean = self._zero_biases()
             self.synthetic = {}
             c = self.cfg
             self.rho_lo = c.rho_r if c.rho_lo is None else c.rho_lo  # until a command

@@ -44,8 +44,35 @@ def test_jacobians_with_a_model_error_variable(model):
             0.0313 / T * v.atVector(state_key(2)), rtol=1e-12, atol=1e-15)
 
 
+@pytest.mark.parametrize("model", ["AAM", "CAM"])
+def test_jacobians_with_an_affine_model_error_variable(model):
+    """The 12-vector [b, s_rho, s_rhodot]: its rate depends on x_i too, so the Jacobian in
+    x_i gains (dt / T) [0, 0, s_rho, s_rhodot]; both against central differences, and the
+    error is the plain transition's plus (dt / T) (b + (rho - rho_r) s_rho + rho_dot
+    s_rhodot) written out here."""
+    rng = np.random.default_rng(5)
+    T, dt, rho_r = 0.01, 0.0313, 1.02
+    for x in stance_points(rng):
+        f = stance_factor(state_key(0), state_key(1), dt, 90.0, NOISE, model, 0.7,
+                          rho_r=rho_r, key_bias=state_key(2), T=T, bias_affine=True)
+        v12 = rng.normal(size=12) * np.r_[np.full(4, 1e-3), np.full(8, 1e-2)]
+        v = values_of(x, x + rng.normal(size=4) * 0.01, v12)
+        check_jacobians(f, v)
+        plain = stance_factor(state_key(0), state_key(1), dt, 90.0, NOISE, model, 0.7,
+                              rho_r=rho_r)
+        rate = v12[:4] + (x[2] - rho_r) * v12[4:8] + x[3] * v12[8:12]
+        np.testing.assert_allclose(f.unwhitenedError(v) - plain.unwhitenedError(v),
+                                   dt / T * rate, rtol=1e-10, atol=1e-15)
+    # with the slopes at zero it is the constant-rate factor
+    const = stance_factor(state_key(0), state_key(1), dt, 90.0, NOISE, model, 0.7,
+                          rho_r=rho_r, key_bias=state_key(2), T=T)
+    v12[4:] = 0.0
+    np.testing.assert_allclose(f.unwhitenedError(values_of(x, x, v12)),
+                               const.unwhitenedError(values_of(x, x, v12[:4])), atol=1e-15)
+
+
 @pytest.mark.parametrize("model", ["AAM", "RK4"])
-@pytest.mark.parametrize("bias", [False, True])
+@pytest.mark.parametrize("bias", [False, True, "affine"])
 def test_jacobians_with_a_parameter_variable(model, bias):
     """[log k, c] as a variable: Jacobians against central differences (undamped and
     damping ratios up to 0.2), and the same error as the fixed-parameter factor."""
@@ -55,14 +82,16 @@ def test_jacobians_with_a_parameter_variable(model, bias):
         k = rng.uniform(25, 200)
         c = rng.choice([0.0, 0.1, 0.4]) * np.sqrt(k)
         par = np.array([np.log(k), c])
+        aff = bias == "affine"
         f = stance_factor(state_key(0), state_key(1), 0.0313, k, NOISE, model, key_bias=kb,
-                          T=0.01, key_params=param_key(0))
-        xs = [x, x + rng.normal(size=4) * 0.01] + ([rng.normal(size=4) * 1e-3] if bias else [])
+                          T=0.01, key_params=param_key(0), bias_affine=aff)
+        xs = [x, x + rng.normal(size=4) * 0.01] + (
+            [rng.normal(size=12 if aff else 4) * 1e-3] if bias else [])
         v = values_of(*xs)
         v.insert(param_key(0), par)
         check_jacobians(f, v)
         fixed = stance_factor(state_key(0), state_key(1), 0.0313, k, NOISE, model, c=c,
-                              key_bias=kb, T=0.01)
+                              key_bias=kb, T=0.01, bias_affine=aff)
         np.testing.assert_allclose(f.unwhitenedError(v), fixed.unwhitenedError(v), rtol=1e-12,
                                    atol=1e-15)
     assert leg_parameters(par) == pytest.approx((k, c))

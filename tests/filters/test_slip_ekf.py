@@ -329,3 +329,46 @@ def test_model_error_calibration_recovers_a_per_half_bias_and_the_white_rest():
         np.testing.assert_allclose(np.sqrt(np.diag(me.prior[h])), np.abs(bias[h]), rtol=0.05)
         assert np.all(np.sqrt(np.diag(me.walk[h])) < 0.05 * np.abs(bias[h]) + 2e-6)
     np.testing.assert_allclose(np.sqrt(np.diag(me.Q)), sig, rtol=0.3)
+
+
+def test_affine_model_error_calibration_recovers_the_coefficients():
+    """Truth driven by the AAM plus, per stance half, an error rate affine in (rho - rho_r,
+    rho_dot) plus white noise, over three identical stances: ``affine=True`` returns the
+    coefficients as the prior's second moment (each stance the same: no walk) and the white
+    part as Q; the constant-rate calibration leaves the affine part in a larger Q."""
+    from types import SimpleNamespace
+
+    from legfg.filters.slip_ekf import Q_FLOOR, calibrate_model_error
+    from legfg.models import slip
+
+    dt, k, n, rho_r = 0.001, 60.0, 300, 1.0
+    rng = np.random.default_rng(7)
+    coef = {h: rng.normal(size=12) * np.r_[np.full(4, 1e-3), np.full(8, 1e-2)] for h in (0, 1)}
+    sig = np.array([1e-6, 2e-6, 1e-6, 3e-6])
+    xs, ts = [], []
+    for s in range(3):
+        x = np.array([0.25, -1.0, 0.98, -0.3])
+        for m in range(n):
+            xs.append(x)
+            ts.append(s * 1.0 + m * dt)
+            p, _ = slip.aam_predict(x, dt, k, 0.0, rho_r)
+            rate = slip.bias_rate(coef[int(x[3] >= 0)], x, rho_r, True)[0]
+            x = p + rate + rng.normal(size=4) * sig
+    x = np.array(xs)
+    ds = SimpleNamespace(truth={"t": np.array(ts), "stance": np.ones(3 * n, dtype=bool),
+                                "x": x, "t_touchdown": np.array([-0.5, 0.5, 1.5])},
+                         meta={"T": dt})
+    me = calibrate_model_error(ds, "AAM", k, affine=True)
+    assert me.affine and me.dim == 12 and me.prior.shape == (2, 12, 12)
+    for h in (0, 1):
+        np.testing.assert_allclose(np.sqrt(np.diag(me.prior[h])), np.abs(coef[h]), rtol=0.05,
+                                   atol=2e-6)
+        assert np.all(np.sqrt(np.diag(me.walk[h])) < 0.1 * np.abs(coef[h]) + 2e-6)  # (the floor)
+    # the white part: its one-step covariance (the long-run one of a white series is
+    # biased low by the fitted coefficients)
+    one = calibrate_model_error(ds, "AAM", k, affine=True, bandwidth=0)
+    np.testing.assert_allclose(np.diag(one.Q) - Q_FLOOR, sig**2, rtol=0.2)
+    const = calibrate_model_error(ds, "AAM", k, bandwidth=0)
+    assert const.dim == 4 and np.all(np.diag(const.Q) > 4 * np.diag(one.Q))
+    with pytest.raises(InvalidParameterError):
+        calibrate_model_error(ds, "AAM", k, affine="yes")
