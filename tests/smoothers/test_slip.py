@@ -98,6 +98,43 @@ def test_model_error_variables_limit_and_gain(setup):
     assert len(smoothed) == int((ds.frames.kind_code == 0).sum())
 
 
+
+def test_affine_model_error_limit_and_gain():
+    """The affine model-error variable [b, s_rho, s_rhodot] with vanishing slope prior and
+    walk is the constant-rate smoother; calibrated, it is more accurate with the CAM, whose
+    one-step error changes most over a stance half (Table I: Es about halved), and its
+    estimates keep the 4-dim state's covariance positive definite."""
+    from legfg.filters.slip_ekf import ModelErrorNoise, calibrate_model_error
+
+    ds = simulate(SlipHopperConfig(k=100.0, freq_hz=300.0, n_steps=4, rhodot_err=0.1),
+                  np.random.default_rng(3))
+    leg = plant_leg(ds)
+    Q = calibrate_process_noise(ds, "CAM", **leg)
+    cfg = SlipEKFConfig("CAM", "ESMt", T=ds.meta["T"], Q=Q, sigma=ds.meta["sigma"], **leg)
+    prior = paper_prior(ds, Q)
+    lag = ds.meta["stride_period"]
+    const = calibrate_model_error(ds, "CAM", **leg)
+    aff = calibrate_model_error(ds, "CAM", **leg, affine=True)
+
+    def embed(M4):  # the constant variable's blocks, slopes ~fixed at zero
+        M = np.eye(12) * 1e-20
+        M[:4, :4] = M4
+        return M
+
+    limit = ModelErrorNoise(np.array([embed(m) for m in const.prior]),
+                            np.array([embed(m) for m in const.walk]), const.Q, affine=True)
+    a = legfg.run(slip_smoother(cfg, lag=lag, model_error=const), ds, prior)
+    b = legfg.run(slip_smoother(cfg, lag=lag, model_error=limit), ds, prior)
+    for ea, eb in zip(a.estimates, b.estimates):
+        np.testing.assert_allclose(ea.mean, eb.mean, atol=2e-5)
+    sm = slip_smoother(cfg, lag=lag, model_error=aff)
+    c = legfg.run(sm, ds, prior)
+    assert c.frame_index.size == len(ds.frames)
+    assert score(ds, c.estimates, c.frame_index) < 0.8 * score(ds, a.estimates, a.frame_index)
+    assert all(np.linalg.eigvalsh(e.cov).min() > 0 for e in c.estimates)
+    smoothed = sm.finish()
+    assert len(smoothed) == int((ds.frames.kind_code == 0).sum())
+
 def test_model_error_variables_with_a_lag_shorter_than_a_stance():
     """Both halves' variables stay in the window through their stance, and a new stance
     whose predecessors have left the window starts from their last means: no gtsam
