@@ -174,6 +174,7 @@ def run_row(d, cfg, et: np.ndarray, nll: np.ndarray, ne: np.ndarray | None = Non
 
 
 SMOOTHERS = ("fls", "fls-white", "fls-affine")
+VARIANTS = ("fls-white", "fls-affine")  # compared run by run with "fls" too
 
 
 def _smoother_rows(d, ecfg, prior, lag_strides: float, model_error=None):
@@ -319,6 +320,14 @@ def summarize(df: pd.DataFrame) -> list[dict]:
             base1 = ekf1.reindex(keys).to_numpy()
             extra["beats_ekf_first_stride_pct"] = 100.0 * float(
                 np.mean(g.es_first_stride.to_numpy() < base1))
+        variant = next((v for v in VARIANTS if est.startswith(v + "-")), None)
+        if variant is not None:  # paired against the constant-rate smoother's same row
+            ref = df[df.estimator == "fls" + est[len(variant):]].set_index(
+                ["motion", "sensor", "run"]).es
+            if len(ref):
+                keys = list(zip(g.motion, g.sensor, g.run))
+                base = ref.reindex(keys).to_numpy()
+                extra["beats_fls_pct"] = 100.0 * float(np.mean(g.es.to_numpy() < base))
         if "nees_mean" in g and g.nees_mean.notna().any():
             # all runs whose estimates stayed finite (not only converged ones): a filter
             # that diverges is inconsistent, and that belongs in its figure
@@ -400,6 +409,44 @@ def consistency_table(summary: list[dict]) -> str:
             f"| {r['nees_mean']:.3g} [{r['nees_band_lo']:.2f}, {r['nees_band_hi']:.2f}]{ok} "
             f"| {r['nees_median']:.3g} | {r['nees_samples_in_band_pct']:.1f} |")
     return "\n".join(lines)
+
+
+def variant_table(summary: list[dict]) -> str:
+    """The smoother variants against the constant-rate smoother ("fls") on the same runs."""
+    rows = [r for r in summary if "beats_fls_pct" in r]
+    if not rows:
+        return ""
+    ref = {(r["motion"], r["sensor"], r["estimator"]): r for r in summary}
+    lines = ["| motion | sensor | estimator | Es mean | Es mean of fls | beats fls (paired) |",
+             "|---|---|---|---|---|---|"]
+    for r in rows:
+        kind = r["estimator"].rsplit("-", 1)[1]
+        b = ref.get((r["motion"], r["sensor"], f"fls-{kind}"))
+        lines.append(f"| {r['motion']} | {r['sensor']} | {r['estimator']} "
+                     f"| {r['es_mean']:.2f} | {'' if b is None else format(b['es_mean'], '.2f')} "
+                     f"| {r['beats_fls_pct']:.1f} % |")
+    return "\n".join(lines)
+
+
+def nees_band_table(df: pd.DataFrame) -> str:
+    """Mean NEES of the finite runs by sampling-frequency band, per pair and estimator."""
+    if "nees_mean" not in df or not df.nees_mean.notna().any():
+        return ""
+    ok = df[df.finite & df.nees_mean.notna()]
+    flabels = [f"{a:.0f}-{b:.0f}" for a, b in zip(FREQ_BANDS[:-1], FREQ_BANDS[1:])]
+    fb = pd.cut(ok.freq_hz, FREQ_BANDS, right=False, labels=flabels)
+    tab = ok.groupby([ok.motion, ok.sensor, ok.estimator, fb], observed=True).nees_mean \
+        .mean().unstack()
+    if tab.empty:
+        return ""
+    cols = [str(c) for c in tab.columns]
+    lines = ["Mean NEES of finite runs by sampling frequency [Hz]:", "",
+             "| motion | sensor | estimator | " + " | ".join(cols) + " |",
+             "|---|---|---|" + "---|" * len(cols)]
+    for (m, sn, e), row in tab.iterrows():
+        lines.append(f"| {m} | {sn} | {e} | " + " | ".join(f"{v:.3g}" for v in row.values)
+                     + " |")
+    return "\n".join(lines + [""])
 
 
 def band_tables(df: pd.DataFrame) -> str:
@@ -796,6 +843,11 @@ def write_report(out: Path, df: pd.DataFrame, info: dict, tables: bool = True,
             md += ["NEES of the 4-dim chart state over all finite runs (not only converged "
                    "ones); first stride = samples before the first stride period has "
                    "passed.", "", cons, ""]
+        var = variant_table(summary)
+        if var:
+            md += ["Smoother variants against the constant-rate smoother (fls) on the same "
+                   "runs (Es of converged runs; paired: all runs):", "", var, ""]
+        md += [nees_band_table(df)]
         md += [band_tables(df), *[f"![{p.stem}]({p.name})" for p in fig_paths], ""]
         (out / "table1.md").write_text("\n".join(md))
     return header, table, cons
