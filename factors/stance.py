@@ -23,7 +23,8 @@ def stance_factor(key_i: int, key_j: int, dt: float, k: float,
                   rho_r: float = 1.0, rho_lo: float | None = None,
                   key_bias: int | None = None, T: float = 1.0,
                   key_params: int | None = None,
-                  bias_affine: bool = False) -> gtsam.CustomFactor:
+                  bias_affine: bool = False,
+                  bias_power: np.ndarray | None = None) -> gtsam.CustomFactor:
     """Stance state ``[theta, theta_dot, rho, rho_dot]`` at ``key_i`` to ``key_j``.
 
     With ``key_bias``, a 4-vector variable ``b`` of model error per period ``T`` is added to
@@ -33,6 +34,10 @@ def stance_factor(key_i: int, key_j: int, dt: float, k: float,
     an affine function of the leg's length and radial velocity at ``x_i``: the variable is
     the 12-vector ``[b, s_rho, s_rhodot]`` and ``e = g(x_i, dt) + (dt / T) (b + (rho_i -
     rho_r) s_rho + rho_dot_i s_rhodot) - x_j`` (see :func:`legfg.models.slip.bias_rate`).
+    ``bias_power`` (a 4-vector ``p``) scales component ``m`` of the term by ``(dt /
+    T)^p_m`` instead of ``dt / T``: a model's one-step error grows as a power of the step
+    (the CAM's: 3 in positions, 2 in velocities), which matters at the partial steps next to
+    touchdown and liftoff.
 
     With ``key_params`` (AAM or RK4), the leg's spring and damping constants are a variable
     ``[log k, c]`` (see :func:`leg_parameters`); the argument ``c`` is not used and ``k``
@@ -49,7 +54,7 @@ def stance_factor(key_i: int, key_j: int, dt: float, k: float,
             raise InvalidParameterError(f"parameter variables need one of {PARAM_MODELS}",
                                         field="model")
         return _stance_with_params(fn, key_i, key_j, dt, noise, rho_r, rho_lo, key_bias,
-                                   float(T), key_params, float(k), bias_affine)
+                                   float(T), key_params, float(k), bias_affine, bias_power)
 
     def residual(xs):
         x = xs[0]
@@ -58,19 +63,19 @@ def stance_factor(key_i: int, key_j: int, dt: float, k: float,
 
     if key_bias is None:
         return custom_factor(noise, [key_i, key_j], residual)
-    s = dt / float(T)
-    S = s * np.eye(4)
+    s = slip.bias_step_scale(dt, float(T), bias_power)
+    S = s * np.eye(4) if np.ndim(s) == 0 else np.diag(s)
 
     def residual_b(xs):
         x = xs[0]
         pred, F = fn(x, dt, k, c, rho_r, rho_lo)
-        return pred + s * xs[2] - xs[1], [F, _MINUS_I, S]
+        return pred + S @ xs[2] - xs[1], [F, _MINUS_I, S]
 
     def residual_affine(xs):
         x = xs[0]
         pred, F = fn(x, dt, k, c, rho_r, rho_lo)
         r, Jx, Jb = slip.bias_rate(xs[2], x, rho_r, True)
-        return pred + s * r - xs[1], [F + s * Jx, _MINUS_I, s * Jb]
+        return pred + S @ r - xs[1], [F + S @ Jx, _MINUS_I, S @ Jb]
 
     if bias_affine:
         return custom_factor(noise, [key_i, key_j, key_bias], residual_affine)
@@ -86,8 +91,9 @@ def leg_parameters(v: np.ndarray) -> tuple[float, float]:
 
 
 def _stance_with_params(fn, key_i, key_j, dt, noise, rho_r, rho_lo, key_bias, T, key_params,
-                        k_nom, bias_affine=False):
-    s = dt / T
+                        k_nom, bias_affine=False, bias_power=None):
+    s = slip.bias_step_scale(dt, T, bias_power)
+    S = s * np.eye(4) if np.ndim(s) == 0 else np.diag(s)
 
     # RK4: the sub-step count fixed from the nominal k, so that the map is smooth in the
     # estimated k (and equal to the fixed-parameter factor's at the nominal)
@@ -112,6 +118,6 @@ def _stance_with_params(fn, key_i, key_j, dt, noise, rho_r, rho_lo, key_bias, T,
     def residual_b(xs):
         pred, F, Jq = predict(xs)
         r, Jx, Jb = slip.bias_rate(xs[2], xs[0], rho_r, bias_affine)
-        return pred + s * r - xs[1], [F + s * Jx, _MINUS_I, s * Jb, Jq]
+        return pred + S @ r - xs[1], [F + S @ Jx, _MINUS_I, S @ Jb, Jq]
 
     return custom_factor(noise, [key_i, key_j, key_bias, key_params], residual_b)

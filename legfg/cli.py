@@ -46,7 +46,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="slip-table1: ekf, fls (fixed-lag smoother with model-error "
                         "variables: rows fls-online, fls-smoothed), fls-white (the smoother "
                         "with white process noise only), fls-affine (model-error variables "
-                        "affine in rho and rho_dot), comma-separated")
+                        "affine in rho and rho_dot, scaled by the step's error order), "
+                        "comma-separated")
     b.add_argument("--lag-strides", type=float, default=1.0,
                    help="slip-table1: smoother lag in strides")
     b.add_argument("--lags", default=None,

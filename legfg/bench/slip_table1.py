@@ -217,7 +217,8 @@ def evaluate_chunk(items, seed: int, pairs, use_cache: bool = True, q_scale: flo
     variables, giving rows "fls-online" and "fls-smoothed"; "fls-white": the smoother with
     the EKF's white process noise only, rows "fls-white-online" and "fls-white-smoothed";
     "fls-affine": model-error variables affine in the leg's length and radial velocity,
-    ``calibrate_model_error(affine=True)``, rows "fls-affine-online" and
+    with the step's share of the rate by the model's measured error order,
+    ``calibrate_model_error(affine=True, step_power=True)``, rows "fls-affine-online" and
     "fls-affine-smoothed").
     The EKF's NEES costs a second factorisation per sample on the sweep's hot path, so it
     is computed only ``with_nees`` (always with a smoother).  ``combos``, a set of
@@ -257,7 +258,8 @@ def evaluate_chunk(items, seed: int, pairs, use_cache: bool = True, q_scale: flo
               for d, leg in zip(datasets, legs)]
         priors = [paper_prior(d, Q) for d, Q in zip(datasets, Qs)]
         # per run and motion model, like Q (shared by the sensor suites)
-        mes = {name: ([calibrate_model_error(d, motion, **leg, affine=name == "fls-affine")
+        mes = {name: ([calibrate_model_error(d, motion, **leg, affine=name == "fls-affine",
+                                             step_power=name == "fls-affine")
                        for d, leg in zip(datasets, legs)]
                       if any(m == motion and e == name for m, _, e in combos) else [None] * n)
                for name in ("fls", "fls-affine")}

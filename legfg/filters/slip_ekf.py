@@ -224,13 +224,16 @@ class ModelErrorNoise:
         ``d`` = 4, or 12 with ``affine``;
     walk : (2, d, d) second moment of its change from one stance to the next;
     Q : 4x4 white remainder per period ``T``;
-    affine : the rate's form (False: a constant per half).
+    affine : the rate's form (False: a constant per half);
+    dt_power : None (a step of ``dt`` takes ``dt / T`` of the rate) or per component the
+        power ``p`` of ``(dt / T)^p`` (:func:`legfg.models.slip.bias_step_scale`).
     """
 
     prior: np.ndarray
     walk: np.ndarray
     Q: np.ndarray
     affine: bool = False
+    dt_power: np.ndarray | None = None
 
     @property
     def dim(self) -> int:
@@ -241,7 +244,7 @@ class ModelErrorNoise:
 def calibrate_model_error(dataset: Dataset, motion: str, k: float, c: float = 0.0,
                           rho_r: float = 1.0, rho_lo: float | None = None,
                           bandwidth: str | int = "segment",
-                          affine: bool = False) -> ModelErrorNoise:
+                          affine: bool = False, step_power: bool = False) -> ModelErrorNoise:
     """Split the one-step prediction errors of the motion model on the dataset's noise-free
     stance samples (the data :func:`calibrate_process_noise` uses) into a mean per stance
     half (the model-error variable ``b_h``, in error per period ``T``) and a white
@@ -260,14 +263,23 @@ def calibrate_model_error(dataset: Dataset, motion: str, k: float, c: float = 0.
 
     ``affine``: the variable is the half's rate as an affine function of ``rho - rho_r``
     and ``rho_dot`` (least squares per half; see :class:`ModelErrorNoise`), whose remainder
-    is 10-1000 times smaller than the mean rate's (the default, a constant per half)."""
+    is 10-1000 times smaller than the mean rate's (the default, a constant per half).
+
+    ``step_power``: also measure how the model's one-step error grows with the step, per
+    component, so that the partial steps next to touchdown and liftoff get their share of
+    the rate (``ModelErrorNoise.dt_power``): ``log2`` of the RMS error over ``T`` against
+    over ``T / 2``, from up to 64 of the stance samples, with the exact stance dynamics
+    (:func:`legfg.models.slip.rk4_predict`, fine sub-steps) as reference; clipped to
+    ``[1, 4]``.  Without it a step of ``dt`` takes ``dt / T`` of the rate (the CAM's
+    error in fact grows as ``dt^3`` in positions and ``dt^2`` in velocities)."""
     if not (bandwidth in ("segment", "nw94") or (
             isinstance(bandwidth, (int, np.integer)) and not isinstance(bandwidth, bool)
             and bandwidth >= 0)):
         raise InvalidParameterError(f"must be 'segment', 'nw94' or an integer >= 0, got "
                                     f"{bandwidth!r}", field="bandwidth")
-    if not isinstance(affine, (bool, np.bool_)):
-        raise InvalidParameterError(f"must be a bool, got {affine!r}", field="affine")
+    for name, v in (("affine", affine), ("step_power", step_power)):
+        if not isinstance(v, (bool, np.bool_)):
+            raise InvalidParameterError(f"must be a bool, got {v!r}", field=name)
     d = 12 if affine else 4
     tr = dataset.truth
     t, st, x = tr["t"], tr["stance"], tr["x"]
@@ -327,7 +339,25 @@ def calibrate_model_error(dataset: Dataset, motion: str, k: float, c: float = 0.
         walk.append((D.T @ D / len(D) if len(D) else np.zeros((d, d))) + floor_d)
     Q = S / max(n_tot, 1)
     Q = 0.5 * (Q + Q.T) + floor
-    return ModelErrorNoise(np.array(prior), np.array(walk), Q, bool(affine))
+    power = None
+    if step_power:
+        power = _step_power(x[i[:: max(1, i.size // 64)]], T, fn, k, c, rho_r,
+                            rho_r if rho_lo is None else rho_lo)
+    return ModelErrorNoise(np.array(prior), np.array(walk), Q, bool(affine), power)
+
+
+def _step_power(xs: np.ndarray, T: float, fn, k, c, rho_r, rho_lo) -> np.ndarray:
+    """Per component, ``log2`` of the motion model's RMS one-step error over ``T``
+    against over ``T / 2`` from the states ``xs`` (reference: the exact dynamics, RK4 in
+    fine sub-steps), clipped to ``[1, 4]``."""
+    rms = []
+    for dt in (T, 0.5 * T):
+        sub = 8 * slip.rk4_substeps(dt, k)
+        ex = np.array([slip.rk4_predict(x, dt, k, c, rho_r, rho_lo, substeps=sub)[0]
+                       for x in xs])
+        e = ex - fn(xs, dt, k, c, rho_r, rho_lo)[0]
+        rms.append(np.sqrt(np.mean(e**2, axis=0)) + 1e-300)
+    return np.clip(np.log2(rms[0] / rms[1]), 1.0, 4.0)
 
 
 # ------------------------------------------------------------------------------------------

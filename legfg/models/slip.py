@@ -643,3 +643,13 @@ def bias_rate(v: np.ndarray, x: np.ndarray, rho_r: float, affine: bool = False):
     Jx[:, 2], Jx[:, 3] = s_rho, s_rd
     eye = np.eye(4)
     return b + d_rho * s_rho + rd * s_rd, Jx, np.hstack([eye, d_rho * eye, rd * eye])
+
+
+def bias_step_scale(dt, T, power=None):
+    """How a model-error rate (per period ``T``) enters a step of ``dt``: ``dt / T``, or
+    per component ``(dt / T)^power`` (a model whose one-step error grows as a power of the
+    step; see :func:`legfg.filters.slip_ekf.calibrate_model_error`)."""
+    s = float(dt) / float(T)
+    if power is None:
+        return s
+    return np.abs(s) ** np.asarray(power, dtype=float) * np.sign(s)

@@ -315,9 +315,11 @@ class SlipGraphBuilder:
         kb = self.bias[h]
         # remembered for the next stance in case this variable has left the window by then
         self.bias_mean[h] = mean_of(kb)
-        guess = guess + (dt / c.T) * self._rate(h, x0)
+        me = self.model_error
+        guess = guess + slip.bias_step_scale(dt, c.T, me.dt_power) * self._rate(h, x0)
         f = stance_factor(ki, kj, dt, c.k, self._q(dt), c.motion, c.c, c.rho_r, self.rho_lo,
-                          key_bias=kb, T=c.T, key_params=kp, bias_affine=self.affine)
+                          key_bias=kb, T=c.T, key_params=kp, bias_affine=self.affine,
+                          bias_power=me.dt_power)
         # both halves' variables stay in the window while the stance lasts
         self.bias_t = t
         return kj, [f], guess, {**stamps, **{b: t for b in self.bias}}
@@ -408,11 +410,12 @@ class SlipGraphBuilder:
                 x, F = self.model(x, step, k, cc, c.rho_r, self.rho_lo)
                 P = F @ P @ F.T + self.Q * abs(step) / c.T
                 if me is not None:  # x_j = g(x_i) + (dt/T) b_h + w, b_h at its last mean
-                    x = x + (step / c.T) * rate
+                    x = x + slip.bias_step_scale(step, c.T, me.dt_power) * rate
             if me is not None:  # ...and its prior: one variable over the whole prediction
                 h = int(x[3] >= 0)
                 Jb = slip.bias_rate(self.bias_mean[h], x, c.rho_r, self.affine)[2]
-                P = P + (dt / c.T) ** 2 * Jb @ me.prior[h] @ Jb.T
+                Jb = np.multiply(n * slip.bias_step_scale(step, c.T, me.dt_power), Jb.T).T
+                P = P + Jb @ me.prior[h] @ Jb.T
             xs, Ps = x, P
             xf, J = slip.stance_to_flight(xs)
             return GaussianEstimate(frame.t, xf, J @ Ps @ J.T, phase="flight",

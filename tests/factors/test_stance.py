@@ -135,3 +135,31 @@ def test_an_over_damped_leg_estimate_is_an_arithmetic_failure():
     v.insert(param_key(0), np.array([np.log(80.0), 100.0]))
     with pytest.raises(ArithmeticError):
         f.unwhitenedError(v)
+
+
+@pytest.mark.parametrize("affine", [False, True])
+def test_model_error_with_a_step_power(affine):
+    """``bias_power`` p: the model-error term is (dt/T)^p_m per component instead of dt/T
+    (a partial step next to an event takes its share of a rate that grows as a power of
+    the step); Jacobians against central differences, the error written out, and p = 1
+    is the linear factor."""
+    rng = np.random.default_rng(6)
+    T, dt, p = 0.01, 0.004, np.array([3.0, 2.0, 3.0, 2.0])
+    d = 12 if affine else 4
+    for x in stance_points(rng):
+        v = rng.normal(size=d) * 1e-2
+        vals = values_of(x, x + rng.normal(size=4) * 0.01, v)
+        f = stance_factor(state_key(0), state_key(1), dt, 90.0, NOISE, "CAM", key_bias=state_key(2),
+                          T=T, bias_affine=affine, bias_power=p)
+        check_jacobians(f, vals)
+        plain = stance_factor(state_key(0), state_key(1), dt, 90.0, NOISE, "CAM")
+        rate = slip.bias_rate(v, x, 1.0, affine)[0]
+        np.testing.assert_allclose(f.unwhitenedError(vals) - plain.unwhitenedError(vals),
+                                   (dt / T) ** p * rate, rtol=1e-10, atol=1e-16)
+        lin = stance_factor(state_key(0), state_key(1), dt, 90.0, NOISE, "CAM",
+                            key_bias=state_key(2), T=T, bias_affine=affine)
+        ones = stance_factor(state_key(0), state_key(1), dt, 90.0, NOISE, "CAM",
+                             key_bias=state_key(2), T=T, bias_affine=affine,
+                             bias_power=np.ones(4))
+        np.testing.assert_allclose(ones.unwhitenedError(vals), lin.unwhitenedError(vals),
+                                   rtol=1e-12, atol=1e-16)

@@ -372,3 +372,31 @@ def test_affine_model_error_calibration_recovers_the_coefficients():
     assert const.dim == 4 and np.all(np.diag(const.Q) > 4 * np.diag(one.Q))
     with pytest.raises(InvalidParameterError):
         calibrate_model_error(ds, "AAM", k, affine="yes")
+
+
+def test_step_power_is_the_models_local_error_order(ds):
+    """``step_power``: the CAM (constant acceleration over the step) errs as dt^3 in the
+    positions and dt^2 in the velocities, so the measured powers are ~[3, 2, 3, 2]; the
+    partial steps next to touchdown and liftoff then take (dt/T)^p of the rate, not dt/T.
+    Checked against the powers of the error over T/4 vs T/2 on the same states (an
+    independent pair of steps)."""
+    from legfg.filters.slip_ekf import _stance_ids, calibrate_model_error, motion_model
+    from legfg.models import slip
+
+    leg = {"k": ds.meta["config"]["k"]}
+    me = calibrate_model_error(ds, "CAM", **leg, step_power=True)
+    np.testing.assert_allclose(me.dt_power, [3, 2, 3, 2], atol=0.35)
+    assert calibrate_model_error(ds, "CAM", **leg).dt_power is None
+    tr = ds.truth
+    i = np.nonzero((_stance_ids(tr) >= 0) & tr["stance"])[0][::7]
+    T = ds.meta["T"]
+    rms = []
+    for dt in (0.5 * T, 0.25 * T):
+        ex = np.array([slip.rk4_predict(x, dt, leg["k"], substeps=400)[0] for x in tr["x"][i]])
+        rms.append(np.sqrt(np.mean((ex - motion_model("CAM")(tr["x"][i], dt, leg["k"])[0]) ** 2,
+                                   axis=0)))
+    np.testing.assert_allclose(np.log2(rms[0] / rms[1]), me.dt_power, atol=0.35)
+    assert slip.bias_step_scale(0.5, 1.0) == 0.5
+    np.testing.assert_allclose(slip.bias_step_scale(0.5, 1.0, me.dt_power), 0.5**me.dt_power)
+    with pytest.raises(InvalidParameterError):
+        calibrate_model_error(ds, "CAM", **leg, step_power=1)
