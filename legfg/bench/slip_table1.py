@@ -177,7 +177,15 @@ SMOOTHERS = ("fls", "fls-white", "fls-affine")
 VARIANTS = ("fls-white", "fls-affine")  # compared run by run with "fls" too
 
 
-def _smoother_rows(d, ecfg, prior, lag_strides: float, model_error=None):
+# iSAM2 relinearisation every RELIN_SKIP updates (above a 0.01 step); the affine
+# model-error factor is bilinear in the state and its variable, and after a touchdown a
+# stale linearisation left its online estimate overconfident for a few samples (AAM-ESMt
+# run 13: mean NEES 14.0 with 10, 3.4 with 1), so it is relinearised at every update
+RELIN_SKIP = {"fls-affine": 1}
+
+
+def _smoother_rows(d, ecfg, prior, lag_strides: float, model_error=None,
+                   relinearize_skip: int = 10):
     """Online and lagged estimates of the SLIP fixed-lag smoother on one run, as two rows'
     metrics (``None`` where gtsam failed) and the time spent."""
     from legfg.smoothers.slip import slip_smoother
@@ -198,7 +206,7 @@ def _smoother_rows(d, ecfg, prior, lag_strides: float, model_error=None):
 
     sm = slip_smoother(ecfg, lag=lag_strides * d.meta["stride_period"],
                        model_error=model_error, relinearize_threshold=1e-2,
-                       relinearize_skip=10)
+                       relinearize_skip=relinearize_skip)
     t1 = time.perf_counter()
     try:
         res = legfg.run(sm, d, prior)
@@ -294,7 +302,8 @@ def evaluate_chunk(items, seed: int, pairs, use_cache: bool = True, q_scale: flo
                 for (i, cfg), d, ecfg, prior, me in zip(items, datasets, cfgs, priors,
                                                         mes[name]):
                     with np.errstate(all="ignore"):
-                        on, lag, dt = _smoother_rows(d, ecfg, prior, lag_strides, me)
+                        on, lag, dt = _smoother_rows(d, ecfg, prior, lag_strides, me,
+                                                     RELIN_SKIP.get(name, 10))
                     t_fls += dt
                     rows.append({"run": i, **key, "estimator": f"{name}-online",
                                  **run_row(d, cfg, *on)})
