@@ -49,6 +49,9 @@ def stance_factor(key_i: int, key_j: int, dt: float, k: float,
         raise InvalidParameterError(f"must be > 0, got {k!r}", field="k")
     fn = MODELS[model]
     dt, rho_lo = float(dt), rho_r if rho_lo is None else rho_lo
+    if key_bias is None and (bias_affine or bias_power is not None):
+        raise InvalidParameterError("bias_affine / bias_power need a model-error variable",
+                                    field="key_bias")
     if key_params is not None:
         if model not in PARAM_MODELS:
             raise InvalidParameterError(f"parameter variables need one of {PARAM_MODELS}",

@@ -858,7 +858,9 @@ def write_report(out: Path, df: pd.DataFrame, info: dict, tables: bool = True,
         if var:
             md += ["Smoother variants against the constant-rate smoother (fls) on the same "
                    "runs (Es of converged runs; paired: all runs):", "", var, ""]
-        md += [nees_band_table(df)]
+        nb = nees_band_table(df)
+        if nb:
+            md += [nb]
         md += [band_tables(df), *[f"![{p.stem}]({p.name})" for p in fig_paths], ""]
         (out / "table1.md").write_text("\n".join(md))
     return header, table, cons

@@ -268,7 +268,8 @@ def calibrate_model_error(dataset: Dataset, motion: str, k: float, c: float = 0.
     ``step_power``: also measure how the model's one-step error grows with the step, per
     component, so that the partial steps next to touchdown and liftoff get their share of
     the rate (``ModelErrorNoise.dt_power``): ``log2`` of the RMS error over ``T`` against
-    over ``T / 2``, from up to 64 of the stance samples, with the exact stance dynamics
+    over ``T / 2``, from every ``max(1, n // 64)``-th of the ``n`` stance samples (64 to
+    127 of them, or all if fewer), with the exact stance dynamics
     (:func:`legfg.models.slip.rk4_predict`, fine sub-steps) as reference; clipped to
     ``[1, 4]``.  Without it a step of ``dt`` takes ``dt / T`` of the rate (the CAM's
     error in fact grows as ``dt^3`` in positions and ``dt^2`` in velocities)."""

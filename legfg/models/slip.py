@@ -647,9 +647,11 @@ def bias_rate(v: np.ndarray, x: np.ndarray, rho_r: float, affine: bool = False):
 
 def bias_step_scale(dt, T, power=None):
     """How a model-error rate (per period ``T``) enters a step of ``dt``: ``dt / T``, or
-    per component ``(dt / T)^power`` (a model whose one-step error grows as a power of the
-    step; see :func:`legfg.filters.slip_ekf.calibrate_model_error`)."""
+    per component ``(dt / T)^power`` for a forward step (a model whose one-step error grows
+    as a power of the step; see :func:`legfg.filters.slip_ekf.calibrate_model_error`)."""
     s = float(dt) / float(T)
     if power is None:
         return s
-    return np.abs(s) ** np.asarray(power, dtype=float) * np.sign(s)
+    if s < 0:  # C dt^p changes sign backwards only for odd p: not defined for a measured p
+        raise ValueError(f"a powered model-error step needs dt >= 0, got {dt!r}")
+    return s ** np.asarray(power, dtype=float)

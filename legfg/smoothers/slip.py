@@ -404,18 +404,26 @@ class SlipGraphBuilder:
             me = self.model_error
             n = max(1, int(np.ceil(abs(dt) / c.T - 1e-9)))
             step = dt / n
+            # the affine / powered variable's map into the prediction, summed over the steps
+            general = me is not None and (self.affine or me.dt_power is not None)
+            J_sum = np.zeros((4, me.dim)) if general else None
             for _ in range(n):
                 h = int(x[3] >= 0)
-                rate = None if me is None else self._rate(h, x)
+                if me is not None:
+                    rate, _, Jb = slip.bias_rate(self.bias_mean[h], x, c.rho_r, self.affine)
+                    scale = slip.bias_step_scale(step, c.T, me.dt_power)
                 x, F = self.model(x, step, k, cc, c.rho_r, self.rho_lo)
                 P = F @ P @ F.T + self.Q * abs(step) / c.T
                 if me is not None:  # x_j = g(x_i) + (dt/T) b_h + w, b_h at its last mean
-                    x = x + slip.bias_step_scale(step, c.T, me.dt_power) * rate
+                    x = x + scale * rate
+                if general:
+                    J_sum += np.multiply(scale, Jb.T).T
             if me is not None:  # ...and its prior: one variable over the whole prediction
                 h = int(x[3] >= 0)
-                Jb = slip.bias_rate(self.bias_mean[h], x, c.rho_r, self.affine)[2]
-                Jb = np.multiply(n * slip.bias_step_scale(step, c.T, me.dt_power), Jb.T).T
-                P = P + Jb @ me.prior[h] @ Jb.T
+                if general:
+                    P = P + J_sum @ me.prior[h] @ J_sum.T
+                else:
+                    P = P + (dt / c.T) ** 2 * me.prior[h]
             xs, Ps = x, P
             xf, J = slip.stance_to_flight(xs)
             return GaussianEstimate(frame.t, xf, J @ Ps @ J.T, phase="flight",

@@ -153,7 +153,7 @@ def test_model_error_with_a_step_power(affine):
                           T=T, bias_affine=affine, bias_power=p)
         check_jacobians(f, vals)
         plain = stance_factor(state_key(0), state_key(1), dt, 90.0, NOISE, "CAM")
-        rate = slip.bias_rate(v, x, 1.0, affine)[0]
+        rate = v[:4] + ((x[2] - 1.0) * v[4:8] + x[3] * v[8:12] if affine else 0.0)
         np.testing.assert_allclose(f.unwhitenedError(vals) - plain.unwhitenedError(vals),
                                    (dt / T) ** p * rate, rtol=1e-10, atol=1e-16)
         lin = stance_factor(state_key(0), state_key(1), dt, 90.0, NOISE, "CAM",
@@ -163,3 +163,8 @@ def test_model_error_with_a_step_power(affine):
                              bias_power=np.ones(4))
         np.testing.assert_allclose(ones.unwhitenedError(vals), lin.unwhitenedError(vals),
                                    rtol=1e-12, atol=1e-16)
+    # a powered step is defined forwards only, and the options need the variable
+    with pytest.raises(ValueError):
+        slip.bias_step_scale(-0.004, T, p)
+    with pytest.raises(InvalidParameterError):
+        stance_factor(state_key(0), state_key(1), dt, 90.0, NOISE, "CAM", bias_power=p)

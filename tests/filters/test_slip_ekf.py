@@ -396,7 +396,9 @@ def test_step_power_is_the_models_local_error_order(ds):
         rms.append(np.sqrt(np.mean((ex - motion_model("CAM")(tr["x"][i], dt, leg["k"])[0]) ** 2,
                                    axis=0)))
     np.testing.assert_allclose(np.log2(rms[0] / rms[1]), me.dt_power, atol=0.35)
-    assert slip.bias_step_scale(0.5, 1.0) == 0.5
-    np.testing.assert_allclose(slip.bias_step_scale(0.5, 1.0, me.dt_power), 0.5**me.dt_power)
+    # the AAM's error is not one power of the step (it is fitted, not Taylor): any measured
+    # power stays within the clip
+    p_aam = calibrate_model_error(ds, "AAM", **leg, step_power=True).dt_power
+    assert np.all((p_aam >= 1.0) & (p_aam <= 4.0))
     with pytest.raises(InvalidParameterError):
         calibrate_model_error(ds, "CAM", **leg, step_power=1)

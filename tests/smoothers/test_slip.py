@@ -304,6 +304,72 @@ def test_a_restart_at_a_rejected_touchdown_is_the_stance_state_the_readings_impl
                                                           phase="stance")) is None
 
 
+
+def test_a_liftoff_restart_with_model_error_variables(setup):
+    """A rejected liftoff restarts in flight from the last stance estimate predicted by the
+    stance model plus the model-error variable at its last mean, and that variable's prior
+    over the prediction: written out here for the constant rate (the default); the affine
+    variable with zero slopes and no prior on them is that; with a step power the
+    prediction's variable map is the sum of the steps' (dt_k/T)^p."""
+    from legfg.filters.slip_ekf import ModelErrorNoise
+    from legfg.models import slip
+    from legfg.smoothers.slip import SlipGraphBuilder
+
+    ds, cfg, _ = setup
+    tr, frames = ds.truth, list(ds.frames)
+    lo = next(f for f in frames if f.kind == "liftoff")
+    j = int(np.nonzero(tr["stance"] & (tr["t"] < lo.t))[0][-4])  # ~3.x periods before
+    last = legfg.GaussianEstimate(tr["t"][j], tr["x"][j], 1e-6 * np.eye(4), phase="stance")
+    rng = np.random.default_rng(8)
+    A = rng.normal(size=(2, 4, 4)) * 1e-3
+    prior4 = np.einsum("hij,hkj->hik", A, A) + 1e-9 * np.eye(4)
+    b4 = [rng.normal(size=4) * 1e-3, rng.normal(size=4) * 1e-3]
+    const = ModelErrorNoise(prior4, prior4, cfg.Q)
+    T, dt = cfg.T, lo.t - tr["t"][j]
+    n = int(np.ceil(dt / T - 1e-9))
+    x, P = tr["x"][j].copy(), last.cov.copy()
+    for _ in range(n):
+        h = int(x[3] >= 0)
+        x, F = slip.aam_predict(x, dt / n, cfg.k, cfg.c, cfg.rho_r)
+        P = F @ P @ F.T + cfg.Q / n * dt / T
+        x = x + dt / n / T * b4[h]
+    P = P + (dt / T) ** 2 * prior4[int(x[3] >= 0)]
+    xf, J = slip.stance_to_flight(x)
+
+    def restart(me, means):
+        b = SlipGraphBuilder(cfg, me)
+        b.bias_mean = [np.asarray(m, dtype=float) for m in means]
+        return b.event_restart(lo, last)
+
+    e = restart(const, b4)
+    np.testing.assert_allclose(e.mean, xf, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(e.cov, J @ P @ J.T, rtol=1e-10, atol=1e-18)
+
+    def embed(M4):
+        M = np.zeros((12, 12))
+        M[:4, :4] = M4
+        return M
+
+    aff = ModelErrorNoise(np.array([embed(m) for m in prior4]),
+                          np.array([embed(m) for m in prior4]), cfg.Q, affine=True)
+    e2 = restart(aff, [np.r_[m, np.zeros(8)] for m in b4])
+    np.testing.assert_allclose(e2.mean, e.mean, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(e2.cov, e.cov, rtol=1e-9, atol=1e-18)
+    p = np.array([3.0, 2.0, 3.0, 2.0])
+    e3 = restart(ModelErrorNoise(prior4, prior4, cfg.Q, dt_power=p), b4)
+    x, P, Js = tr["x"][j].copy(), last.cov.copy(), np.zeros((4, 4))
+    for _ in range(n):
+        h = int(x[3] >= 0)
+        x, F = slip.aam_predict(x, dt / n, cfg.k, cfg.c, cfg.rho_r)
+        P = F @ P @ F.T + cfg.Q / n * dt / T
+        x = x + (dt / n / T) ** p * b4[h]
+        Js += np.diag((dt / n / T) ** p)
+    P = P + Js @ prior4[int(x[3] >= 0)] @ Js.T
+    xf3, J3 = slip.stance_to_flight(x)
+    np.testing.assert_allclose(e3.mean, xf3, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(e3.cov, J3 @ P @ J3.T, rtol=1e-10, atol=1e-18)
+    assert n > 1 and not np.allclose(e3.cov, e.cov)
+
 def test_touchdown_gate():
     from legfg.smoothers.slip import TOUCHDOWN_REST_SIGMA, SlipGraphBuilder
 
