@@ -263,7 +263,8 @@ def calibrate_model_error(dataset: Dataset, motion: str, k: float, c: float = 0.
 
     ``affine``: the variable is the half's rate as an affine function of ``rho - rho_r``
     and ``rho_dot`` (least squares per half; see :class:`ModelErrorNoise`), whose remainder
-    is 10-1000 times smaller than the mean rate's (the default, a constant per half).
+    is one to three orders of magnitude smaller on Table I runs than the mean rate's
+    (the default, a constant per half).
 
     ``step_power``: also measure how the model's one-step error grows with the step, per
     component, so that the partial steps next to touchdown and liftoff get their share of
