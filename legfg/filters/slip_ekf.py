@@ -262,7 +262,8 @@ def calibrate_model_error(dataset: Dataset, motion: str, k: float, c: float = 0.
     (``docs/results/slip-smoother.md``); the one-step covariance makes it overconfident.
 
     ``affine``: the variable is the half's rate as an affine function of ``rho - rho_r``
-    and ``rho_dot`` (least squares per half; see :class:`ModelErrorNoise`), whose remainder
+    and ``rho_dot`` (least squares per half; see :class:`ModelErrorNoise`; its prior and
+    walk moments shrunk towards their diagonals, :func:`_shrunk_moment`), whose remainder
     is one to three orders of magnitude smaller on Table I runs than the mean rate's
     (the default, a constant per half).
 
@@ -336,9 +337,13 @@ def calibrate_model_error(dataset: Dataset, motion: str, k: float, c: float = 0.
             S += C
             n_tot += n
         M = np.array(means) if means else np.zeros((1, d))
-        prior.append(M.T @ M / len(M) + floor_d)
         D = np.diff(M, axis=0)
-        walk.append((D.T @ D / len(D) if len(D) else np.zeros((d, d))) + floor_d)
+        if affine:  # 12 coefficients from ~10 stances: shrink the rank-deficient moments
+            prior.append(_shrunk_moment(M) + floor_d)
+            walk.append((_shrunk_moment(D) if len(D) else np.zeros((d, d))) + floor_d)
+        else:
+            prior.append(M.T @ M / len(M) + floor_d)
+            walk.append((D.T @ D / len(D) if len(D) else np.zeros((d, d))) + floor_d)
     Q = S / max(n_tot, 1)
     Q = 0.5 * (Q + Q.T) + floor
     power = None
@@ -346,6 +351,26 @@ def calibrate_model_error(dataset: Dataset, motion: str, k: float, c: float = 0.
         power = _step_power(x[i[:: max(1, i.size // 64)]], T, fn, k, c, rho_r,
                             rho_r if rho_lo is None else rho_lo)
     return ModelErrorNoise(np.array(prior), np.array(walk), Q, bool(affine), power)
+
+
+def _shrunk_moment(X: np.ndarray) -> np.ndarray:
+    """Second moment (about zero) of the rows of ``X``, shrunk towards its diagonal by the
+    Ledoit-Wolf estimate (scikit-learn, ``assume_centered``) on the columns scaled to unit
+    RMS: with fewer rows than columns the plain moment is singular, and a variable with a
+    singular prior or walk is pinned in the directions the calibration stances did not
+    span (an affine smoother started 30 % off then was confidently wrong)."""
+    from sklearn.covariance import ledoit_wolf
+
+    S = X.T @ X / len(X)
+    rms = np.sqrt(np.diag(S))
+    ok = rms > 0
+    if len(X) < 2 or ok.sum() < 2:
+        return S
+    Z = X[:, ok] / rms[ok]
+    C, _ = ledoit_wolf(Z, assume_centered=True)
+    out = np.zeros_like(S)
+    out[np.ix_(ok, ok)] = C * np.outer(rms[ok], rms[ok])
+    return out
 
 
 def _step_power(xs: np.ndarray, T: float, fn, k, c, rho_r, rho_lo) -> np.ndarray:

@@ -402,3 +402,22 @@ def test_step_power_is_the_models_local_error_order(ds):
     assert np.all((p_aam >= 1.0) & (p_aam <= 4.0))
     with pytest.raises(InvalidParameterError):
         calibrate_model_error(ds, "CAM", **leg, step_power=1)
+
+
+def test_shrunk_moment_of_the_affine_coefficients():
+    """Fewer stances than coefficients: the plain second moment is singular; the shrunk
+    one keeps its diagonal, is positive definite, and with many rows tends to the plain
+    moment (Ledoit-Wolf's shrinkage vanishes)."""
+    from legfg.filters.slip_ekf import _shrunk_moment
+
+    rng = np.random.default_rng(9)
+    A = rng.normal(size=(12, 12)) * np.r_[np.full(4, 1e-4), np.full(8, 1e-2)][:, None]
+    few = rng.normal(size=(9, 12)) @ A.T
+    plain = few.T @ few / 9
+    assert np.linalg.matrix_rank(plain, tol=1e-14 * np.abs(plain).max()) <= 9
+    S = _shrunk_moment(few)
+    np.testing.assert_allclose(np.diag(S), np.diag(plain), rtol=1e-10)
+    assert np.linalg.eigvalsh(S).min() > 0
+    many = rng.normal(size=(20000, 12)) @ A.T
+    np.testing.assert_allclose(_shrunk_moment(many), many.T @ many / 20000, rtol=0.05,
+                               atol=0.05 * np.abs(A @ A.T).max())
