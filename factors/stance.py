@@ -66,8 +66,7 @@ def stance_factor(key_i: int, key_j: int, dt: float, k: float,
 
     if key_bias is None:
         return custom_factor(noise, [key_i, key_j], residual)
-    s = slip.bias_step_scale(dt, float(T), bias_power)
-    S = s * np.eye(4) if np.ndim(s) == 0 else np.diag(s)
+    S = _bias_map(dt, float(T), bias_power)
 
     def residual_b(xs):
         x = xs[0]
@@ -86,6 +85,13 @@ def stance_factor(key_i: int, key_j: int, dt: float, k: float,
     return custom_factor(noise, [key_i, key_j, key_bias], residual_b)
 
 
+def _bias_map(dt: float, T: float, power) -> np.ndarray:
+    """The diagonal map of a model-error rate into a step of ``dt``
+    (:func:`legfg.models.slip.bias_step_scale` on the diagonal)."""
+    s = slip.bias_step_scale(dt, T, power)
+    return s * np.eye(4) if np.ndim(s) == 0 else np.diag(s)
+
+
 def leg_parameters(v: np.ndarray) -> tuple[float, float]:
     """``(k, c)`` from a parameter variable ``[log k, c]``: the log keeps the spring
     constant positive and makes a Gaussian on it a relative error (a 20 % miscalibration is
@@ -95,8 +101,7 @@ def leg_parameters(v: np.ndarray) -> tuple[float, float]:
 
 def _stance_with_params(fn, key_i, key_j, dt, noise, rho_r, rho_lo, key_bias, T, key_params,
                         k_nom, bias_affine=False, bias_power=None):
-    s = slip.bias_step_scale(dt, T, bias_power)
-    S = s * np.eye(4) if np.ndim(s) == 0 else np.diag(s)
+    S = _bias_map(dt, T, bias_power)
 
     # RK4: the sub-step count fixed from the nominal k, so that the map is smooth in the
     # estimated k (and equal to the fixed-parameter factor's at the nominal)

@@ -198,7 +198,9 @@ class SlipGraphBuilder:
     def _rate(self, h: int, x: np.ndarray) -> np.ndarray:
         """The model error per period ``T`` at stance state ``x`` of half ``h``'s variable at
         its last mean."""
-        return slip.bias_rate(self.bias_mean[h], x, self.cfg.rho_r, self.affine)[0]
+        if not self.affine:  # the constant rate: the mean itself (no Jacobians on the hot path)
+            return self.bias_mean[h]
+        return slip.bias_rate(self.bias_mean[h], x, self.cfg.rho_r, True)[0]
 
     def _new_biases(self, t: float, mean_of) -> tuple[list, dict, dict]:
         """The two model-error variables (compressing, extending) of a new stance, tied to

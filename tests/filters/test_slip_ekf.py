@@ -298,32 +298,40 @@ def test_process_noise_calibration_horizons(horizon):
         calibrate_process_noise(white, "AAM", k, horizon=0)
 
 
-def test_model_error_calibration_recovers_a_per_half_bias_and_the_white_rest():
-    """Truth driven by the AAM plus a constant error per stance half (per period T) plus
-    white noise, over two identical stances: the calibration returns the half's bias as
-    its prior second moment, ~no stride-to-stride walk, and the white part as Q."""
+def _synthetic_stances(n_stances, rate, sig, rng, k=60.0, dt=0.001, n=300, rho_r=1.0):
+    """A dataset of ``n_stances`` identical stances (one per second, ``n`` samples of
+    ``dt``): the AAM plus ``rate(x)`` per step plus white noise of ``sig``."""
     from types import SimpleNamespace
 
-    from legfg.filters.slip_ekf import calibrate_model_error
     from legfg.models import slip
 
-    dt, k, n = 0.001, 60.0, 300
-    bias = {0: np.array([1e-5, -2e-4, 2e-5, 1e-4]), 1: np.array([-1e-5, 3e-4, 1e-5, -2e-4])}
-    sig = np.array([1e-6, 2e-6, 1e-6, 3e-6])
-    rng = np.random.default_rng(4)
     xs, ts = [], []
-    for s in range(2):
+    for s in range(n_stances):
         x = np.array([0.25, -1.0, 0.98, -0.3])
         for m in range(n):
             xs.append(x)
             ts.append(s * 1.0 + m * dt)
-            p, _ = slip.aam_predict(x, dt, k, 0.0, 1.0)
-            x = p + bias[int(x[3] >= 0)] + rng.normal(size=4) * sig
-    x = np.array(xs)
+            p, _ = slip.aam_predict(x, dt, k, 0.0, rho_r)
+            x = p + rate(x) + rng.normal(size=4) * sig
+    return SimpleNamespace(truth={"t": np.array(ts), "stance": np.ones(n_stances * n, dtype=bool),
+                                  "x": np.array(xs),
+                                  "t_touchdown": np.arange(n_stances) - 0.5},
+                           meta={"T": dt})
+
+
+def test_model_error_calibration_recovers_a_per_half_bias_and_the_white_rest():
+    """Truth driven by the AAM plus a constant error per stance half (per period T) plus
+    white noise, over two identical stances: the calibration returns the half's bias as
+    its prior second moment, ~no stride-to-stride walk, and the white part as Q."""
+    from legfg.filters.slip_ekf import calibrate_model_error
+
+    k = 60.0
+    bias = {0: np.array([1e-5, -2e-4, 2e-5, 1e-4]), 1: np.array([-1e-5, 3e-4, 1e-5, -2e-4])}
+    sig = np.array([1e-6, 2e-6, 1e-6, 3e-6])
+    ds = _synthetic_stances(2, lambda x: bias[int(x[3] >= 0)], sig, np.random.default_rng(4),
+                            k)
+    x = ds.truth["x"]
     assert (x[:, 3] < 0).sum() > 50 and (x[:, 3] >= 0).sum() > 50  # both halves present
-    ds = SimpleNamespace(truth={"t": np.array(ts), "stance": np.ones(2 * n, dtype=bool),
-                                "x": x, "t_touchdown": np.array([-0.5, 0.5])},
-                         meta={"T": dt})
     me = calibrate_model_error(ds, "AAM", k)
     for h in (0, 1):
         np.testing.assert_allclose(np.sqrt(np.diag(me.prior[h])), np.abs(bias[h]), rtol=0.05)
@@ -336,28 +344,16 @@ def test_affine_model_error_calibration_recovers_the_coefficients():
     rho_dot) plus white noise, over three identical stances: ``affine=True`` returns the
     coefficients as the prior's second moment (each stance the same: no walk) and the white
     part as Q; the constant-rate calibration leaves the affine part in a larger Q."""
-    from types import SimpleNamespace
-
     from legfg.filters.slip_ekf import Q_FLOOR, calibrate_model_error
     from legfg.models import slip
 
-    dt, k, n, rho_r = 0.001, 60.0, 300, 1.0
+    k, rho_r = 60.0, 1.0
     rng = np.random.default_rng(7)
     coef = {h: rng.normal(size=12) * np.r_[np.full(4, 1e-3), np.full(8, 1e-2)] for h in (0, 1)}
     sig = np.array([1e-6, 2e-6, 1e-6, 3e-6])
-    xs, ts = [], []
-    for s in range(3):
-        x = np.array([0.25, -1.0, 0.98, -0.3])
-        for m in range(n):
-            xs.append(x)
-            ts.append(s * 1.0 + m * dt)
-            p, _ = slip.aam_predict(x, dt, k, 0.0, rho_r)
-            rate = slip.bias_rate(coef[int(x[3] >= 0)], x, rho_r, True)[0]
-            x = p + rate + rng.normal(size=4) * sig
-    x = np.array(xs)
-    ds = SimpleNamespace(truth={"t": np.array(ts), "stance": np.ones(3 * n, dtype=bool),
-                                "x": x, "t_touchdown": np.array([-0.5, 0.5, 1.5])},
-                         meta={"T": dt})
+    ds = _synthetic_stances(
+        3, lambda x: slip.bias_rate(coef[int(x[3] >= 0)], x, rho_r, True)[0], sig, rng, k,
+        rho_r=rho_r)
     me = calibrate_model_error(ds, "AAM", k, affine=True)
     assert me.affine and me.dim == 12 and me.prior.shape == (2, 12, 12)
     for h in (0, 1):
