@@ -24,6 +24,7 @@ import numpy as np
 import pandas as pd
 
 import legfg
+from legfg.errors import InvalidParameterError
 from legfg.filters.slip_ekf import (
     MOTIONS,
     SENSORS,
@@ -124,14 +125,42 @@ def plant_leg(ds) -> dict:
             "rho_lo": float(np.median(ds.meta["controls"][:, 1]))}
 
 
-def paper_prior(ds, Q: np.ndarray) -> GaussianEstimate:
+#: ``--initial-errors``: "paper" (seed 000: theta, theta_dot and rho start exactly at the
+#: truth, their prior variances those of Q) or "prior" (the consistency protocol: those three
+#: errors drawn from the prior they are given, :func:`initial_draws`)
+INITIAL_ERRORS = ("paper", "prior")
+
+
+def paper_prior(ds, Q: np.ndarray, draw: np.ndarray | None = None) -> GaussianEstimate:
     """Eq. (16): process-noise variances for theta, theta_dot, rho; rho_dot's standard
-    deviation matched to its initial error (at least 1 % of |rho_dot0|)."""
+    deviation matched to its initial error (at least 1 % of |rho_dot0|).
+
+    The paper's mean is the truth but for rho_dot, so three of the four initial errors
+    are exactly zero while their variances are not; a NEES test assumes the initial error
+    is a draw from the prior, and in this nearly deterministic system that bias lasts
+    (``docs/results/slip-smoother.md``, consistency).  ``draw``, three standard normal
+    variates (:func:`initial_draws`), shifts the mean of theta, theta_dot and rho by
+    ``draw`` times their prior sigmas: the initial error is then a draw from the prior the
+    estimator is given (rho_dot keeps the scenario's error, exactly one sigma)."""
     prior = ds.meta["prior"]
     x0 = ds.meta["x0"]
     var = np.diag(Q).copy()
     var[3] = max(abs(prior.mean[3] - x0[3]), 0.01 * abs(x0[3])) ** 2
-    return GaussianEstimate(prior.t, prior.mean, np.diag(var), phase="stance")
+    mean = np.array(prior.mean, dtype=float)
+    if draw is not None:
+        draw = np.asarray(draw, dtype=float)
+        if draw.shape != (3,) or not np.isfinite(draw).all():
+            raise InvalidParameterError(f"must be 3 finite numbers, got {draw!r}",
+                                        field="draw")
+        mean[:3] = x0[:3] + draw * np.sqrt(var[:3])
+    return GaussianEstimate(prior.t, mean, np.diag(var), phase="stance")
+
+
+def initial_draws(seed: int, i: int) -> np.ndarray:
+    """Run ``i``'s three standard normal variates for ``paper_prior(draw=)``, from
+    ``default_rng([seed, 2, i])`` (its own stream: the scenario draws ``[seed, 0, i]``
+    and the simulation ``[seed, 1, i]``), the same for every estimator of the run."""
+    return np.random.default_rng([int(seed), 2, int(i)]).standard_normal(3)
 
 
 # per-sample 95 % interval of a chi-square with the state dimension (4) of degrees of freedom
@@ -219,7 +248,7 @@ def _smoother_rows(d, ecfg, prior, lag_strides: float, model_error=None,
 
 def evaluate_chunk(items, seed: int, pairs, use_cache: bool = True, q_scale: float = 1.0,
                    estimators=("ekf",), lag_strides: float = 1.0, with_nees: bool = False,
-                   combos=None):
+                   combos=None, initial_errors: str = "paper"):
     """Simulate (or load) the runs ``items = [(i, cfg)]`` and evaluate every pair on them
     with each of ``estimators`` ("ekf"; "fls": the fixed-lag smoother with model-error
     variables, giving rows "fls-online" and "fls-smoothed"; "fls-white": the smoother with
@@ -231,7 +260,8 @@ def evaluate_chunk(items, seed: int, pairs, use_cache: bool = True, q_scale: flo
     The EKF's NEES costs a second factorisation per sample on the sweep's hot path, so it
     is computed only ``with_nees`` (always with a smoother).  ``combos``, a set of
     ``(motion, sensor, estimator)``, restricts the work to those (default: every pair with
-    every estimator).
+    every estimator).  ``initial_errors`` (``INITIAL_ERRORS``): "prior" starts every
+    estimator of a run from ``paper_prior(draw=initial_draws(seed, i))``.
 
     Returns (rows, timing) with one row per run, pair and estimator."""
     if combos is None:
@@ -264,7 +294,9 @@ def evaluate_chunk(items, seed: int, pairs, use_cache: bool = True, q_scale: flo
     for motion in sorted({m for m, _ in pairs}):
         Qs = [q_scale * calibrate_process_noise(d, motion, **leg)
               for d, leg in zip(datasets, legs)]
-        priors = [paper_prior(d, Q) for d, Q in zip(datasets, Qs)]
+        priors = [paper_prior(d, Q, None if initial_errors == "paper"
+                              else initial_draws(seed, i))
+                  for (i, _), d, Q in zip(items, datasets, Qs)]
         # per run and motion model, like Q (shared by the sensor suites)
         mes = {name: ([calibrate_model_error(d, motion, **leg, affine=name == "fls-affine",
                                              step_power=name == "fls-affine")
@@ -631,6 +663,8 @@ def unit_payload(settings: dict, run: str, motion: str, sensor: str, estimator: 
     store key: the run (:func:`run_digest`) and only the settings that estimator uses."""
     p = {"unit": "slip-table1", "run": run, "motion": motion, "sensor": sensor,
          "estimator": estimator, "q_scale": settings["q_scale"]}
+    if settings.get("initial_errors", "paper") != "paper":
+        p["initial_errors"] = settings["initial_errors"]
     if estimator == "ekf":
         p["with_nees"] = settings["with_nees"]
     else:
@@ -660,6 +694,7 @@ def plan(args, workers: int, store=None):
         "q_scale": float(args.q_scale), "lag_strides": float(args.lag_strides),
         "with_nees": bool(getattr(args, "nees", False))
         or any(e in estimators for e in SMOOTHERS),
+        "initial_errors": getattr(args, "initial_errors", None) or "paper",
     }
     cfgs = scenarios(runs, seed, parse_overrides(args.scenario))
     combos = [(m, s_, e) for m, s_ in pairs for e in estimators]
@@ -713,7 +748,8 @@ def _chunk_task(task, settings: dict, use_cache: bool):
     items, combos, ukeys = task
     rows, meta = evaluate_chunk(items, settings["seed"], [tuple(p) for p in settings["pairs"]],
                                 use_cache, settings["q_scale"], tuple(settings["estimators"]),
-                                settings["lag_strides"], settings["with_nees"], combos)
+                                settings["lag_strides"], settings["with_nees"], combos,
+                                settings.get("initial_errors", "paper"))
     for r in rows:
         r["unit"] = ukeys[(r["run"], r["motion"], r["sensor"], _row_estimator(r["estimator"]))]
     meta["units"] = sorted(set(ukeys.values()))
@@ -819,6 +855,9 @@ def write_report(out: Path, df: pd.DataFrame, info: dict, tables: bool = True,
            if any(e in estimators for e in SMOOTHERS) else "") + ".  ",
         "",
         f"Command: `{command}`  ",
+        *([f"Initial errors: **{info['initial_errors']}** protocol (theta, theta_dot and rho "
+           "start at a draw from the prior the estimators are given; see "
+           "`paper_prior`).  "] if info.get("initial_errors", "paper") != "paper" else []),
         f"Wall time: {wall:.1f} s on {workers} worker(s) ({info.get('executor', 'local')} "
         f"executor){reused}; {runs} runs per pair in tasks of up to {chunk} runs, "
         f"{steps} EKF run-steps in all.  ",
