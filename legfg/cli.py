@@ -54,7 +54,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="slip-lag: lags in strides, comma-separated (default 0.25,0.5,1,2)")
     b.add_argument("--q-scale", type=float, default=1.0,
                    help="slip-table1: multiply the calibrated process noise (sensitivity)")
-    b.add_argument("--initial-errors", choices=("paper", "prior"), default="paper",
+    b.add_argument("--initial-errors", default="paper",
                    help="slip-table1: paper (seed 000: theta, theta_dot, rho start at the "
                         "truth) or prior (the consistency protocol: those errors drawn from "
                         "the prior the estimators are given)")

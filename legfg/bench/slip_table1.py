@@ -641,6 +641,10 @@ def _parse_pairs_estimators(args):
             raise InvalidParameterError(f"unknown pairs {bad}; use e.g. AAM-ESMt,CAM-RSM",
                                         field="pairs")
         pairs = [tuple(p.split("-")) for p in names]
+    proto = getattr(args, "initial_errors", None) or "paper"
+    if proto not in INITIAL_ERRORS:
+        raise InvalidParameterError(f"unknown protocol {proto!r}; use one of "
+                                    f"{', '.join(INITIAL_ERRORS)}", field="initial_errors")
     estimators = tuple(e.strip() for e in (args.estimators or "ekf").split(","))
     bad = [e for e in estimators if e not in ("ekf", *SMOOTHERS)]
     if bad or not estimators:

@@ -140,3 +140,70 @@ def test_band_tables_leave_out_a_table_with_no_run_in_its_bands():
     text = band_tables(df)
     assert "sampling frequency" not in text  # every run below the 100 Hz band
     assert "| AAM | ESMt | ekf | 1.00 | 2.00 | 3.00 |" in text
+
+
+def test_prior_protocol_draws_the_initial_error_from_the_prior():
+    """``paper_prior(draw=)``: theta, theta_dot and rho start at the truth plus the draw
+    times their prior sigmas (rho_dot keeps the scenario's one-sigma error), so the NEES of
+    the prior itself averages 4 over runs; the paper's prior gives exactly 1."""
+    from scipy.stats import chi2
+
+    from legfg.bench.slip_table1 import initial_draws, paper_prior, plant_leg
+    from legfg.errors import InvalidParameterError
+    from legfg.filters.slip_ekf import calibrate_process_noise
+    from legfg.metrics.slip import nees
+
+    cfg = scenarios(1, 4)[0]
+    ds = load_dataset(cfg, 4, 0)
+    Q = calibrate_process_noise(ds, "AAM", **plant_leg(ds))
+    x0 = ds.meta["x0"]
+    paper = paper_prior(ds, Q)
+    assert nees(paper.mean, paper.cov, x0) == pytest.approx(1.0)
+    n = 400
+    draws = np.array([initial_draws(4, i) for i in range(n)])
+    assert np.array_equal(draws[7], initial_draws(4, 7))  # the same for every estimator
+    ne = []
+    for z in draws:
+        p = paper_prior(ds, Q, z)
+        np.testing.assert_array_equal(p.cov, paper.cov)
+        assert p.mean[3] == paper.mean[3]
+        np.testing.assert_allclose((p.mean[:3] - x0[:3]) / np.sqrt(np.diag(Q)[:3]), z,
+                                   atol=1e-8)
+        ne.append(nees(p.mean, p.cov, x0))
+    # sum of 3 squared standard normals + 1: mean 4, sum over runs chi-square(3n) + n
+    lo, hi = chi2.ppf([0.0005, 0.9995], 3 * n)
+    assert lo <= np.sum(ne) - n <= hi
+    # its own stream: not the scenario's (runs with equal scenarios differ in the draw)
+    assert not np.allclose(initial_draws(4, 0), initial_draws(5, 0))
+    for bad in ([1.0, 2.0], [np.nan, 0.0, 0.0]):
+        with pytest.raises(InvalidParameterError):
+            paper_prior(ds, Q, np.array(bad))
+
+
+def test_prior_protocol_in_the_sweep(tmp_path):
+    """``--initial-errors prior`` changes only the priors: other store keys than the
+    paper protocol's (whose keys do not name it), the same datasets, other estimates."""
+    from legfg.bench.slip_table1 import unit_payload
+
+    base = {"q_scale": 1.0, "lag_strides": 1.0, "with_nees": True}
+    assert "initial_errors" not in unit_payload({**base, "initial_errors": "paper"}, "r",
+                                                "AAM", "ESMt", "ekf")
+    assert unit_payload({**base, "initial_errors": "prior"}, "r", "AAM", "ESMt",
+                        "fls")["initial_errors"] == "prior"
+    rows = {}
+    for proto in ("paper", "prior"):
+        d = tmp_path / proto
+        assert main(["bench", "slip-table1", "--runs", "2", "--seed", "6", "--workers", "1",
+                     "--pairs", "AAM-RSM", "--estimators", "ekf", "--nees", "--scenario",
+                     "freq_hz=100:120", "--scenario", "n_steps=3", "--initial-errors", proto,
+                     "--out", str(d), "--quiet", "--no-anchor"]) == 0
+        rows[proto] = pd.read_parquet(d / "runs.parquet").sort_values("run")
+        assert ("Initial errors: **prior**" in (d / "table1.md").read_text()) == (
+            proto == "prior")
+    a, b = rows["paper"], rows["prior"]
+    assert a.finite.all() and b.finite.all()
+    assert not np.allclose(a.nees_mean, b.nees_mean)
+
+def test_unknown_initial_error_protocol(capsys):
+    assert main(["bench", "slip-table1", "--runs", "2", "--initial-errors", "truth"]) == 2
+    assert "unknown protocol 'truth'" in capsys.readouterr().err
