@@ -161,7 +161,6 @@ def test_prior_protocol_draws_the_initial_error_from_the_prior():
     assert nees(paper.mean, paper.cov, x0) == pytest.approx(1.0)
     n = 400
     draws = np.array([initial_draws(4, i) for i in range(n)])
-    assert np.array_equal(draws[7], initial_draws(4, 7))  # the same for every estimator
     ne = []
     for z in draws:
         p = paper_prior(ds, Q, z)
@@ -182,7 +181,8 @@ def test_prior_protocol_draws_the_initial_error_from_the_prior():
 
 def test_prior_protocol_in_the_sweep(tmp_path):
     """``--initial-errors prior`` changes only the priors: other store keys than the
-    paper protocol's (whose keys do not name it), the same datasets, other estimates."""
+    paper protocol's (whose keys do not name it) in one store, the same datasets, other
+    estimates; the EKF and the smoother of a run start from the same drawn prior."""
     from legfg.bench.slip_table1 import unit_payload
 
     base = {"q_scale": 1.0, "lag_strides": 1.0, "with_nees": True}
@@ -190,9 +190,8 @@ def test_prior_protocol_in_the_sweep(tmp_path):
                                                 "AAM", "ESMt", "ekf")
     assert unit_payload({**base, "initial_errors": "prior"}, "r", "AAM", "ESMt",
                         "fls")["initial_errors"] == "prior"
-    rows = {}
+    rows, d = {}, tmp_path / "sweep"  # one store for both protocols
     for proto in ("paper", "prior"):
-        d = tmp_path / proto
         assert main(["bench", "slip-table1", "--runs", "2", "--seed", "6", "--workers", "1",
                      "--pairs", "AAM-RSM", "--estimators", "ekf", "--nees", "--scenario",
                      "freq_hz=100:120", "--scenario", "n_steps=3", "--initial-errors", proto,
@@ -202,7 +201,21 @@ def test_prior_protocol_in_the_sweep(tmp_path):
             proto == "prior")
     a, b = rows["paper"], rows["prior"]
     assert a.finite.all() and b.finite.all()
-    assert not np.allclose(a.nees_mean, b.nees_mean)
+    np.testing.assert_array_equal(a.n_frames, b.n_frames)
+    np.testing.assert_array_equal(a.freq_hz, b.freq_hz)
+    assert not np.allclose(a.nees_mean, b.nees_mean)  # computed, not read back
+    # a run's draw goes by its index, not by its place in a task: run 1 alone = run 1 of two
+    from legfg.bench.slip_table1 import evaluate_chunk
+
+    cfgs = scenarios(2, 6, {"freq_hz": (100.0, 120.0), "n_steps": 3})
+    out = [evaluate_chunk(items, 6, [("AAM", "RSM")], True, estimators=("ekf", "fls"),
+                          with_nees=True, initial_errors="prior")[0]
+           for items in ([(0, cfgs[0]), (1, cfgs[1])], [(1, cfgs[1])])]
+    both = pd.DataFrame(out[0]).query("run == 1").reset_index(drop=True)
+    pd.testing.assert_frame_equal(both, pd.DataFrame(out[1]), rtol=1e-6)
+    prior_rows = pd.DataFrame(out[0]).query("estimator == 'ekf'").sort_values("run")
+    np.testing.assert_allclose(prior_rows.nees_mean, b.nees_mean, rtol=1e-9)
+
 
 def test_unknown_initial_error_protocol(capsys):
     assert main(["bench", "slip-table1", "--runs", "2", "--initial-errors", "truth"]) == 2
