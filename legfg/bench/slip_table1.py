@@ -641,10 +641,7 @@ def _parse_pairs_estimators(args):
             raise InvalidParameterError(f"unknown pairs {bad}; use e.g. AAM-ESMt,CAM-RSM",
                                         field="pairs")
         pairs = [tuple(p.split("-")) for p in names]
-    proto = getattr(args, "initial_errors", None) or "paper"
-    if proto not in INITIAL_ERRORS:
-        raise InvalidParameterError(f"unknown protocol {proto!r}; use one of "
-                                    f"{', '.join(INITIAL_ERRORS)}", field="initial_errors")
+    _initial_errors(args)
     estimators = tuple(e.strip() for e in (args.estimators or "ekf").split(","))
     bad = [e for e in estimators if e not in ("ekf", *SMOOTHERS)]
     if bad or not estimators:
@@ -652,6 +649,15 @@ def _parse_pairs_estimators(args):
                                     f"fls-affine",
                                     field="estimators")
     return pairs, estimators
+
+
+def _initial_errors(args) -> str:
+    """The ``--initial-errors`` protocol, validated (``INITIAL_ERRORS``)."""
+    proto = getattr(args, "initial_errors", None) or "paper"
+    if proto not in INITIAL_ERRORS:
+        raise InvalidParameterError(f"unknown protocol {proto!r}; use one of "
+                                    f"{', '.join(INITIAL_ERRORS)}", field="initial_errors")
+    return proto
 
 
 def run_digest(seed: int, i: int, cfg) -> str:
@@ -667,7 +673,7 @@ def unit_payload(settings: dict, run: str, motion: str, sensor: str, estimator: 
     store key: the run (:func:`run_digest`) and only the settings that estimator uses."""
     p = {"unit": "slip-table1", "run": run, "motion": motion, "sensor": sensor,
          "estimator": estimator, "q_scale": settings["q_scale"]}
-    if settings.get("initial_errors", "paper") != "paper":
+    if settings["initial_errors"] != "paper":
         p["initial_errors"] = settings["initial_errors"]
     if estimator == "ekf":
         p["with_nees"] = settings["with_nees"]
@@ -698,7 +704,7 @@ def plan(args, workers: int, store=None):
         "q_scale": float(args.q_scale), "lag_strides": float(args.lag_strides),
         "with_nees": bool(getattr(args, "nees", False))
         or any(e in estimators for e in SMOOTHERS),
-        "initial_errors": getattr(args, "initial_errors", None) or "paper",
+        "initial_errors": _initial_errors(args),
     }
     cfgs = scenarios(runs, seed, parse_overrides(args.scenario))
     combos = [(m, s_, e) for m, s_ in pairs for e in estimators]
@@ -753,7 +759,7 @@ def _chunk_task(task, settings: dict, use_cache: bool):
     rows, meta = evaluate_chunk(items, settings["seed"], [tuple(p) for p in settings["pairs"]],
                                 use_cache, settings["q_scale"], tuple(settings["estimators"]),
                                 settings["lag_strides"], settings["with_nees"], combos,
-                                settings.get("initial_errors", "paper"))
+                                settings["initial_errors"])
     for r in rows:
         r["unit"] = ukeys[(r["run"], r["motion"], r["sensor"], _row_estimator(r["estimator"]))]
     meta["units"] = sorted(set(ukeys.values()))

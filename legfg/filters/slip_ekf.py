@@ -338,12 +338,10 @@ def calibrate_model_error(dataset: Dataset, motion: str, k: float, c: float = 0.
             n_tot += n
         M = np.array(means) if means else np.zeros((1, d))
         D = np.diff(M, axis=0)
-        if affine:  # 12 coefficients from ~10 stances: shrink the rank-deficient moments
-            prior.append(_shrunk_moment(M) + floor_d)
-            walk.append((_shrunk_moment(D) if len(D) else np.zeros((d, d))) + floor_d)
-        else:
-            prior.append(M.T @ M / len(M) + floor_d)
-            walk.append((D.T @ D / len(D) if len(D) else np.zeros((d, d))) + floor_d)
+        # affine: 12 coefficients from ~10 stances, so shrink the rank-deficient moments
+        moment = _shrunk_moment if affine else (lambda X: X.T @ X / len(X))
+        prior.append(moment(M) + floor_d)
+        walk.append((moment(D) if len(D) else np.zeros((d, d))) + floor_d)
     Q = S / max(n_tot, 1)
     Q = 0.5 * (Q + Q.T) + floor
     power = None
