@@ -23,7 +23,7 @@ SAMPLE_CHANNELS = {"OSM": ("theta", "theta_dot", "rho", "rho_dot"),
 TOUCHDOWN_CHANNELS = {"OSM": ("theta_dot", "rho", "rho_dot"), "RSM": ("theta_dot",),
                       "ESM": ("theta_dot", "rho"), "ESMt": ("theta_dot", "rho", "t_flight")}
 STATE_INDEX = {"theta": 0, "theta_dot": 1, "rho": 2, "rho_dot": 3}
-FLOOR = 1e-12
+FLOOR_RATE = 1e-16  # the documented flight noise floor, a variance per dimensionless time unit
 
 
 def run_filterpy_ekf(dataset: Dataset, config,
@@ -83,7 +83,7 @@ def run_filterpy_ekf(dataset: Dataset, config,
         else:
             _, F = slip.flight_predict(f.x[:, 0], dt)
             f.fx = lambda x, dt=dt: slip.flight_predict(x[:, 0], dt)[0].reshape(4, 1)
-            f.Q = np.eye(4) * FLOOR * dt / config.T
+            f.Q = np.eye(4) * FLOOR_RATE * dt
         f.F = F
         f.predict()
         t_prev = frame.t

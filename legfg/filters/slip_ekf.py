@@ -51,7 +51,29 @@ CHANNELS = slip.STANCE_NAMES + ("t_flight",)
 SAMPLE_SET = {"OSM": slip.OSM, "RSM": slip.RSM, "ESM": slip.RSM, "ESMt": slip.RSM}
 TOUCHDOWN_SET = {"OSM": (1, 2, 3), "RSM": (1,), "ESM": (1, 2), "ESMt": (1, 2, 4)}
 _SAMPLE, _TD, _LO = (FRAME_KINDS.index(k) for k in ("sample", "touchdown", "liftoff"))
-Q_FLOOR = 1e-12
+#: noise floor, a variance per dimensionless time unit (``sqrt(rho0 / g)``).  The flight
+#: model is exact, and stance noise is calibrated from data; the floor only keeps every
+#: covariance and noise model positive definite.  In these units the state is O(1), so a rate
+#: at double precision's epsilon (2.2e-16) informs nothing.  A rate, not a variance per
+#: sample: its total over a flight or a stance is the same at every sampling frequency (a
+#: fixed 1e-12 per sample grew with the frequency and made the smoother's NEES fall with it;
+#: ``docs/results/slip-smoother.md``).
+NOISE_FLOOR_RATE = 1e-16
+
+
+def noise_floor(dt) -> np.ndarray:
+    """The floor's variance over ``dt`` (either sign; batched): ``NOISE_FLOOR_RATE |dt|``."""
+    return NOISE_FLOOR_RATE * np.abs(np.asarray(dt, dtype=float))
+
+
+def _period(dataset: Dataset) -> float:
+    """The sampling period ``T`` of a dataset: ``meta["T"]``, else the median time step of
+    its truth."""
+    meta = getattr(dataset, "meta", None) or {}
+    if "T" in meta:
+        return float(meta["T"])
+    t = np.asarray(dataset.truth["t"], dtype=float)
+    return float(np.median(np.diff(t))) if t.size >= 2 else 1.0
 
 
 @dataclass(frozen=True)
@@ -180,7 +202,8 @@ def calibrate_process_noise(dataset: Dataset, motion: str, k: float, c: float = 
                             rho_r: float = 1.0, rho_lo: float | None = None,
                             horizon: int = 1) -> np.ndarray:
     """Process noise from the motion model's prediction errors on the dataset's noise-free
-    stance samples, plus a floor of 1e-12 on the diagonal.
+    stance samples (per period ``T``), plus the noise floor over ``T`` on the diagonal
+    (:func:`noise_floor`).
 
     ``horizon=1`` is seed 000's calibration: the second moment of one-step errors.  A
     model's errors are a smooth function of the state, so they add up coherently over a
@@ -203,13 +226,13 @@ def calibrate_process_noise(dataset: Dataset, motion: str, k: float, c: float = 
         if i.size >= 2:
             break
     else:
-        return np.eye(4) * Q_FLOOR
+        return np.eye(4) * noise_floor(_period(dataset))
     xp = x[i].copy()
     for m in range(h):
         dt = t[i + m + 1] - t[i + m]
         xp, _ = fn(xp, dt, k, c, rho_r, rl)
     E = x[i + h] - xp
-    return E.T @ E / (E.shape[0] * h) + np.eye(4) * Q_FLOOR
+    return E.T @ E / (E.shape[0] * h) + np.eye(4) * noise_floor(_period(dataset))
 
 
 @dataclass(frozen=True)
@@ -288,14 +311,12 @@ def calibrate_model_error(dataset: Dataset, motion: str, k: float, c: float = 0.
     t, st, x = tr["t"], tr["stance"], tr["x"]
     stance_id = _stance_ids(tr)
     i = np.nonzero((stance_id[1:] == stance_id[:-1]) & st[:-1])[0]
-    floor = np.eye(4) * Q_FLOOR
-    floor_d = np.eye(d) * Q_FLOOR
+    T = _period(dataset)
+    floor, floor_d = np.eye(4) * noise_floor(T), np.eye(d) * noise_floor(T)
     if i.size < 2:
         return ModelErrorNoise(np.stack([floor_d] * 2), np.stack([floor_d] * 2), floor,
                                bool(affine))
     dt = t[i + 1] - t[i]
-    meta = getattr(dataset, "meta", None) or {}
-    T = float(meta.get("T", np.median(dt)))
     fn = motion_model(motion)
     pred, _ = fn(x[i], dt, k, c, rho_r, rho_r if rho_lo is None else rho_lo)
     b = (x[i + 1] - pred) * (T / dt)[:, None]  # error per period T
@@ -338,10 +359,11 @@ def calibrate_model_error(dataset: Dataset, motion: str, k: float, c: float = 0.
             n_tot += n
         M = np.array(means) if means else np.zeros((1, d))
         D = np.diff(M, axis=0)
-        # affine: 12 coefficients from ~10 stances, so shrink the rank-deficient moments
-        moment = _shrunk_moment if affine else (lambda X: X.T @ X / len(X))
-        prior.append(moment(M) + floor_d)
-        walk.append((moment(D) if len(D) else np.zeros((d, d))) + floor_d)
+        # shrunk: the rates of a steady gait's stances are nearly equal, so their plain
+        # moment is close to rank one (and the affine one's 12 coefficients come from ~10
+        # stances): a variable with a singular prior is pinned off its span
+        prior.append(_shrunk_moment(M) + floor_d)
+        walk.append((_shrunk_moment(D) if len(D) else np.zeros((d, d))) + floor_d)
     Q = S / max(n_tot, 1)
     Q = 0.5 * (Q + Q.T) + floor
     power = None
@@ -388,11 +410,11 @@ def _step_power(xs: np.ndarray, T: float, fn, k, c, rho_r, rho_lo) -> np.ndarray
 # ------------------------------------------------------------------------------------------
 # Batched core: the only copy of the filter equations
 # ------------------------------------------------------------------------------------------
-def flight_from_anchor(x: np.ndarray, P: np.ndarray, dt, T):
+def flight_from_anchor(x: np.ndarray, P: np.ndarray, dt):
     """Ballistic prediction over ``dt`` (either sign) from a flight estimate, with the
-    flight noise floor ``Q_FLOOR |dt| / T`` (the model is exact).  Batched or single."""
+    noise floor over ``dt`` (:func:`noise_floor`; the model is exact).  Batched or single."""
     x_new, _ = slip.flight_predict(x, dt)
-    floor = Q_FLOOR * np.abs(np.asarray(dt, dtype=float)) / np.asarray(T, dtype=float)
+    floor = noise_floor(dt)
     return x_new, slip.flight_propagate_cov(P, dt) + np.eye(4) * floor[..., None, None]
 
 
@@ -459,7 +481,7 @@ class _Batch:
     def flight_estimate(self, rows: np.ndarray, t: np.ndarray):
         """Estimate of flight ``rows`` at times ``t``, in closed form from the liftoff state
         (the filter state does not change in flight: no measurement informs it)."""
-        return flight_from_anchor(self.x[rows], self.P[rows], t - self.t[rows], self.T[rows])
+        return flight_from_anchor(self.x[rows], self.P[rows], t - self.t[rows])
 
     def step(self, rows: np.ndarray, t: np.ndarray, kind: np.ndarray, z: np.ndarray) -> None:
         """Process a stance sample, a touchdown or a liftoff for each of ``rows`` at ``t``.
@@ -658,7 +680,7 @@ def run_batch(
     for a in range(0, rows.size, block):
         r, c, tt, sl = rows[a : a + block], cols[a : a + block], ts[a : a + block], \
             slots[a : a + block]
-        x, P = flight_from_anchor(A_x[r, sl], A_P[r, sl], tt - A_t[r, sl], batch.T[r])
+        x, P = flight_from_anchor(A_x[r, sl], A_P[r, sl], tt - A_t[r, sl])
         observer(r, c, x, P, np.zeros(r.size, dtype=bool))
 
 

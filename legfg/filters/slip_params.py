@@ -32,7 +32,6 @@ from legfg.filters.slip_ekf import (
     _LO,
     _TD,
     CONTROL_THETA_TD,
-    Q_FLOOR,
     SAMPLE_SET,
     TOUCHDOWN_SET,
     SlipEKF,
@@ -42,6 +41,7 @@ from legfg.filters.slip_ekf import (
     liftoff_height,
     measurement_model,
     motion_model,
+    noise_floor,
 )
 from legfg.linalg import is_valid_gaussian
 from legfg.models import slip
@@ -133,7 +133,7 @@ class AugmentedSlipEKF:
     def _flight_predict(self, t: float) -> None:
         dt = t - self.t
         x4, F4 = slip.flight_predict(self.x[:4], dt)
-        self._predict(F4, x4, np.eye(4) * Q_FLOOR * abs(dt) / self.config.T)
+        self._predict(F4, x4, np.eye(4) * noise_floor(dt))
 
     def _update(self, z: np.ndarray, channels) -> None:
         channels = np.asarray(list(channels), dtype=int)

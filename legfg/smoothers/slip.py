@@ -45,7 +45,6 @@ from legfg.filters.slip_ekf import (
     _SAMPLE,
     _TD,
     CHANNELS,
-    Q_FLOOR,
     SAMPLE_SET,
     TOUCHDOWN_SET,
     ModelErrorNoise,
@@ -54,6 +53,7 @@ from legfg.filters.slip_ekf import (
     flight_from_anchor,
     interpret_frame,
     motion_model,
+    noise_floor,
 )
 from legfg.keys import model_error_key, param_key, state_key
 from legfg.models import slip
@@ -291,8 +291,8 @@ class SlipGraphBuilder:
     def _flight_predict(self, t: float, t_anchor: float | None = None):
         """Ballistic estimate at ``t`` from a flight variable at ``t_anchor`` (default: the
         liftoff; backwards in time from the touchdown end)."""
-        dt, T = t - (self.t_lo if t_anchor is None else t_anchor), self.cfg.T
-        return lambda mean, cov: flight_from_anchor(mean, cov, dt, T)
+        dt = t - (self.t_lo if t_anchor is None else t_anchor)
+        return lambda mean, cov: flight_from_anchor(mean, cov, dt)
 
     def _stance_step(self, t: float, mean_of) -> tuple[int, list, np.ndarray, dict]:
         """A new stance variable at ``t`` tied to the previous one by the stance model (and
@@ -373,7 +373,7 @@ class SlipGraphBuilder:
         c, dt = self.cfg, float(frame.t) - float(last.t)
         x, P = np.asarray(last.mean, dtype=float), np.asarray(last.cov, dtype=float)
         if kind == _TD and not stance:
-            xf, Pf = flight_from_anchor(x, P, dt, c.T)
+            xf, Pf = flight_from_anchor(x, P, dt)
             th = z[0]
             lin = [ch for ch in TOUCHDOWN_SET[c.sensor] if ch < 4]
             measured = 2 in lin
@@ -542,7 +542,7 @@ class SlipGraphBuilder:
         xf, _ = slip.flight_predict(x_lo, dt)
         kf, ks = self._new_key(), self._new_key()
         xs, _, _ = slip.flight_to_stance(xf, z[0])
-        floor = _diag(np.full(4, np.sqrt(Q_FLOOR * dt / self.cfg.T)))
+        floor = _diag(np.full(4, np.sqrt(noise_floor(dt))))
         factors = [
             flight_factor(self.key_lo, kf, dt, floor),
             touchdown_factor(kf, ks, _chart(3, self.hard_events)),

@@ -322,7 +322,8 @@ def _synthetic_stances(n_stances, rate, sig, rng, k=60.0, dt=0.001, n=300, rho_r
 def test_model_error_calibration_recovers_a_per_half_bias_and_the_white_rest():
     """Truth driven by the AAM plus a constant error per stance half (per period T) plus
     white noise, over two identical stances: the calibration returns the half's bias as
-    its prior second moment, ~no stride-to-stride walk, and the white part as Q."""
+    its prior second moment, ~no stride-to-stride walk, and the white part as the one-step
+    Q (the long-run covariance of a white series about its segment mean is biased low)."""
     from legfg.filters.slip_ekf import calibrate_model_error
 
     k = 60.0
@@ -336,7 +337,9 @@ def test_model_error_calibration_recovers_a_per_half_bias_and_the_white_rest():
     for h in (0, 1):
         np.testing.assert_allclose(np.sqrt(np.diag(me.prior[h])), np.abs(bias[h]), rtol=0.05)
         assert np.all(np.sqrt(np.diag(me.walk[h])) < 0.05 * np.abs(bias[h]) + 2e-6)
-    np.testing.assert_allclose(np.sqrt(np.diag(me.Q)), sig, rtol=0.3)
+    one = calibrate_model_error(ds, "AAM", k, bandwidth=0)
+    np.testing.assert_allclose(np.sqrt(np.diag(one.Q)), sig, rtol=0.1)
+    assert np.all(np.diag(me.Q) < np.diag(one.Q))
 
 
 def test_affine_model_error_calibration_recovers_the_coefficients():
@@ -344,7 +347,7 @@ def test_affine_model_error_calibration_recovers_the_coefficients():
     rho_dot) plus white noise, over three identical stances: ``affine=True`` returns the
     coefficients as the prior's second moment (each stance the same: no walk) and the white
     part as Q; the constant-rate calibration leaves the affine part in a larger Q."""
-    from legfg.filters.slip_ekf import Q_FLOOR, calibrate_model_error
+    from legfg.filters.slip_ekf import _period, calibrate_model_error, noise_floor
     from legfg.models import slip
 
     k, rho_r = 60.0, 1.0
@@ -363,7 +366,7 @@ def test_affine_model_error_calibration_recovers_the_coefficients():
     # the white part: its one-step covariance (the long-run one of a white series is
     # biased low by the fitted coefficients)
     one = calibrate_model_error(ds, "AAM", k, affine=True, bandwidth=0)
-    np.testing.assert_allclose(np.diag(one.Q) - Q_FLOOR, sig**2, rtol=0.2)
+    np.testing.assert_allclose(np.diag(one.Q) - noise_floor(_period(ds)), sig**2, rtol=0.2)
     const = calibrate_model_error(ds, "AAM", k, bandwidth=0)
     assert const.dim == 4 and np.all(np.diag(const.Q) > 4 * np.diag(one.Q))
     with pytest.raises(InvalidParameterError):

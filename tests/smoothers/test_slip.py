@@ -433,6 +433,40 @@ def test_an_inconsistent_touchdown_is_repaired_by_the_rest_length_and_keeps_the_
     assert es_sm < 0.7 * es_sm2 and es_on < es_on2
 
 
+@pytest.mark.parametrize("motion", ["AAM", "CAM"])
+def test_model_error_prior_is_not_pinned_to_the_steady_gait(setup, motion):
+    """The half-stance mean rates of a steady gait are nearly proportional from stance to
+    stance, so their plain second moment is close to rank one (smallest correlation
+    eigenvalue ~1e-11 here): a model-error variable with that prior is pinned to a line,
+    and a run whose early estimate is off that line is confidently wrong (CAM at 142 Hz,
+    NEES in the hundreds).  The calibration shrinks it (Ledoit-Wolf): the variances are
+    kept, the correlation's spectrum is lifted well clear of zero."""
+    from legfg.filters.slip_ekf import _stance_ids, calibrate_model_error, motion_model
+
+    ds, _, _ = setup
+    leg = plant_leg(ds)
+    tr = ds.truth
+    sid = _stance_ids(tr)
+    i = np.nonzero((sid[1:] == sid[:-1]) & tr["stance"][:-1])[0]
+    dt = np.diff(tr["t"])[i]
+    pred, _ = motion_model(motion)(tr["x"][i], dt, leg["k"], leg["c"], leg["rho_r"],
+                                   leg["rho_lo"])
+    e = (tr["x"][i + 1] - pred) * (ds.meta["T"] / dt)[:, None]
+    ext = tr["x"][i, 3] >= 0
+    me = calibrate_model_error(ds, motion, **leg)
+
+    def corr(S):
+        return S / np.sqrt(np.outer(np.diag(S), np.diag(S)))
+
+    for h in (0, 1):
+        sel = [(sid[i] == u) & (ext == h) for u in np.unique(sid[i])]
+        M = np.array([e[s].mean(axis=0) for s in sel if s.any()])
+        plain = M.T @ M / len(M)
+        assert len(M) >= 3 and np.linalg.eigvalsh(corr(plain)).min() < 1e-9
+        np.testing.assert_allclose(np.diag(me.prior[h]), np.diag(plain), rtol=1e-6)
+        assert np.linalg.eigvalsh(corr(me.prior[h])).min() > 1e-3
+
+
 def test_model_error_bandwidth(setup):
     """The white remainder's lags, against an independent Bartlett long-run covariance of
     the errors about each half-stance mean: 0 is the one-step covariance, "nw94" Newey and
@@ -460,7 +494,7 @@ def test_model_error_bandwidth(setup):
             C = sum(((1 - j / (L + 1)) * (r[j:].T @ r[:-j] + r[:-j].T @ r[j:])
                      for j in range(1, L + 1)), r.T @ r)
             S, n = S + C, n + len(r)
-        return S / n + np.eye(4) * 1e-12
+        return S / n + np.eye(4) * 1e-16 * ds.meta["T"]  # the documented noise floor
 
     for bw, lags_of in ((0, lambda n: 0), (3, lambda n: 3),
                         ("nw94", lambda n: int(4 * (n / 100) ** (2 / 9))),
