@@ -378,14 +378,15 @@ def _shrunk_moment(X: np.ndarray) -> np.ndarray:
     Ledoit-Wolf estimate (scikit-learn, ``assume_centered``) on the columns scaled to unit
     RMS: with fewer rows than columns the plain moment is singular, and a variable with a
     singular prior or walk is pinned in the directions the calibration stances did not
-    span (an affine smoother started 30 % off then was confidently wrong)."""
+    span (an affine smoother started 30 % off then was confidently wrong).  From a single
+    row (one stance, or the walk of two) no correlation can be estimated: the diagonal."""
     from sklearn.covariance import ledoit_wolf
 
     S = X.T @ X / len(X)
     rms = np.sqrt(np.diag(S))
     ok = rms > 0
-    if len(X) < 2 or ok.sum() < 2:
-        return S
+    if len(X) < 2 or ok.sum() < 2:  # no correlation can be estimated: the variances alone
+        return np.diag(np.diag(S))
     Z = X[:, ok] / rms[ok]
     C, _ = ledoit_wolf(Z, assume_centered=True)
     out = np.zeros_like(S)

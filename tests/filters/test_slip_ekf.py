@@ -339,7 +339,29 @@ def test_model_error_calibration_recovers_a_per_half_bias_and_the_white_rest():
         assert np.all(np.sqrt(np.diag(me.walk[h])) < 0.05 * np.abs(bias[h]) + 2e-6)
     one = calibrate_model_error(ds, "AAM", k, bandwidth=0)
     np.testing.assert_allclose(np.sqrt(np.diag(one.Q)), sig, rtol=0.1)
-    assert np.all(np.diag(me.Q) < np.diag(one.Q))
+    # the long-run covariance of white noise about each segment's mean: biased low
+    assert np.all(np.diag(me.Q) < np.diag(one.Q)) and np.all(np.diag(me.Q) > 0.1 * np.diag(one.Q))
+
+
+@pytest.mark.parametrize("affine", [False, True])
+def test_model_error_moments_from_one_row_are_diagonal(affine):
+    """One stance gives one mean per half (the prior), two give one change (the walk): from
+    a single row no correlation can be estimated, and its outer product (rank one) would
+    pin the variable to a line, so the moment is its diagonal."""
+    from legfg.filters.slip_ekf import calibrate_model_error
+
+    k = 60.0
+    bias = {0: np.array([1e-5, -2e-4, 2e-5, 1e-4]), 1: np.array([-1e-5, 3e-4, 1e-5, -2e-4])}
+    for n_stances, name in ((1, "prior"), (2, "walk")):
+        ds = _synthetic_stances(n_stances, lambda x: bias[int(x[3] >= 0)] * (1 + x[0]),
+                                np.array([1e-6, 2e-6, 1e-6, 3e-6]),
+                                np.random.default_rng(5), k)
+        M = getattr(calibrate_model_error(ds, "AAM", k, affine=affine), name)
+        for h in (0, 1):
+            off = M[h] - np.diag(np.diag(M[h]))
+            assert np.all(off == 0) and np.all(np.diag(M[h]) > 0)
+        if name == "prior" and not affine:  # the half's mean rate, squared
+            np.testing.assert_allclose(np.sqrt(np.diag(M[0])), np.abs(bias[0]), rtol=0.3)
 
 
 def test_affine_model_error_calibration_recovers_the_coefficients():
@@ -362,7 +384,8 @@ def test_affine_model_error_calibration_recovers_the_coefficients():
     for h in (0, 1):
         np.testing.assert_allclose(np.sqrt(np.diag(me.prior[h])), np.abs(coef[h]), rtol=0.05,
                                    atol=2e-6)
-        assert np.all(np.sqrt(np.diag(me.walk[h])) < 0.1 * np.abs(coef[h]) + 2e-6)  # (the floor)
+        # (+ the size of the white part's estimation noise: one coefficient is ~1e-6)
+        assert np.all(np.sqrt(np.diag(me.walk[h])) < 0.1 * np.abs(coef[h]) + 2e-6)
     # the white part: its one-step covariance (the long-run one of a white series is
     # biased low by the fitted coefficients)
     one = calibrate_model_error(ds, "AAM", k, affine=True, bandwidth=0)
