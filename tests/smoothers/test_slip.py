@@ -433,17 +433,12 @@ def test_an_inconsistent_touchdown_is_repaired_by_the_rest_length_and_keeps_the_
     assert es_sm < 0.7 * es_sm2 and es_on < es_on2
 
 
-@pytest.mark.parametrize("motion", ["AAM", "CAM"])
-def test_model_error_prior_is_not_pinned_to_the_steady_gait(setup, motion):
-    """The half-stance mean rates of a steady gait are nearly proportional from stance to
-    stance, so their plain second moment is close to rank one (smallest correlation
-    eigenvalue ~1e-11 here): a model-error variable with that prior is pinned to a line,
-    and a run whose early estimate is off that line is confidently wrong (CAM at 142 Hz,
-    NEES in the hundreds).  The calibration shrinks it (Ledoit-Wolf): the variances are
-    kept, the correlation's spectrum is lifted well clear of zero."""
-    from legfg.filters.slip_ekf import _stance_ids, calibrate_model_error, motion_model
+def _stance_step_errors(ds, motion):
+    """The motion model's one-step errors per period ``T`` on the truth's stance steps
+    (computed here, independently of the calibration), with each step's stance index and
+    whether it is in the extending half."""
+    from legfg.filters.slip_ekf import _stance_ids, motion_model
 
-    ds, _, _ = setup
     leg = plant_leg(ds)
     tr = ds.truth
     sid = _stance_ids(tr)
@@ -452,14 +447,29 @@ def test_model_error_prior_is_not_pinned_to_the_steady_gait(setup, motion):
     pred, _ = motion_model(motion)(tr["x"][i], dt, leg["k"], leg["c"], leg["rho_r"],
                                    leg["rho_lo"])
     e = (tr["x"][i + 1] - pred) * (ds.meta["T"] / dt)[:, None]
-    ext = tr["x"][i, 3] >= 0
+    return e, sid[i], tr["x"][i, 3] >= 0
+
+
+@pytest.mark.parametrize("motion", ["AAM", "CAM"])
+def test_model_error_prior_is_not_pinned_to_the_steady_gait(setup, motion):
+    """The half-stance mean rates of a steady gait are nearly proportional from stance to
+    stance, so their plain second moment is close to rank one (smallest correlation
+    eigenvalue ~1e-11 here): a model-error variable with that prior is pinned to a line,
+    and a run whose early estimate is off that line is confidently wrong (CAM at 142 Hz,
+    NEES in the hundreds).  The calibration shrinks it (Ledoit-Wolf): the variances are
+    kept, the correlation's spectrum is lifted well clear of zero."""
+    from legfg.filters.slip_ekf import calibrate_model_error
+
+    ds, _, _ = setup
+    leg = plant_leg(ds)
+    e, sid, ext = _stance_step_errors(ds, motion)
     me = calibrate_model_error(ds, motion, **leg)
 
     def corr(S):
         return S / np.sqrt(np.outer(np.diag(S), np.diag(S)))
 
     for h in (0, 1):
-        sel = [(sid[i] == u) & (ext == h) for u in np.unique(sid[i])]
+        sel = [(sid == u) & (ext == h) for u in np.unique(sid)]
         M = np.array([e[s].mean(axis=0) for s in sel if s.any()])
         plain = M.T @ M / len(M)
         assert len(M) >= 3 and np.linalg.eigvalsh(corr(plain)).min() < 1e-9
@@ -472,19 +482,12 @@ def test_model_error_bandwidth(setup):
     the errors about each half-stance mean: 0 is the one-step covariance, "nw94" Newey and
     West's rule of thumb floor(4 (n/100)^(2/9)), the default every lag of the segment;
     anything else is refused."""
-    from legfg.filters.slip_ekf import _stance_ids, calibrate_model_error, motion_model
+    from legfg.filters.slip_ekf import calibrate_model_error
 
     ds, _, _ = setup
     leg = plant_leg(ds)
-    tr = ds.truth
-    sid = _stance_ids(tr)
-    i = np.nonzero((sid[1:] == sid[:-1]) & tr["stance"][:-1])[0]
-    dt = np.diff(tr["t"])[i]
-    pred, _ = motion_model("AAM")(tr["x"][i], dt, leg["k"], leg["c"], leg["rho_r"],
-                                  leg["rho_lo"])
-    e = (tr["x"][i + 1] - pred) * (ds.meta["T"] / dt)[:, None]
-    ext = tr["x"][i, 3] >= 0
-    segments = [e[(sid[i] == u) & (ext == h)] for u in np.unique(sid[i]) for h in (0, 1)]
+    e, sid, ext = _stance_step_errors(ds, "AAM")
+    segments = [e[(sid == u) & (ext == h)] for u in np.unique(sid) for h in (0, 1)]
     segments = [r - r.mean(axis=0) for r in segments if len(r)]
 
     def bartlett(lags_of):
