@@ -7,7 +7,8 @@ The problem-specific part is a *graph builder* with two methods:
   builder may keep what it has learned);
 - ``add(frame, mean_of) -> GraphUpdate``: the variables and factors a frame brings (possibly
   none); ``mean_of(key)`` gives the current estimate of a variable in the window, for
-  initial values.
+  initial values, and raises :class:`NotInWindow` for one that has left it (marginalised):
+  a builder may tie a new variable to an old one only while the old one is there.
 
 A builder with model-parameter variables also has ``param_key()`` (the current one, or None)
 and ``param_estimate(mean, cov) -> ParameterEstimate``: every estimate then carries the
@@ -45,6 +46,13 @@ HARD_SIGMA = 1e-9  # the sigma of a hard constraint's rows in the batch smoother
 _FAILURES = (RuntimeError, IndexError, ArithmeticError)
 # (MAX_RESTART_INFLATION, the EKFs' cap too: beyond it the marginals lose positive
 # definiteness in floating point, and a cold restart is the better answer)
+
+
+class NotInWindow(IndexError):
+    """``mean_of(key)`` of a variable no longer in the window (marginalised, or from before
+    a restart).  A variable is still there in the update that comes after the one that last
+    stamped it, even when that update takes it past the lag: gtsam marginalises after adding
+    the update's factors, so a factor added then carries its information on."""
 
 
 class _Restarted(Exception):
@@ -206,7 +214,10 @@ class FixedLagSmoother:
         self._t_now = max([self._t_now, *stamps.values()])
 
     def _mean(self, key: int) -> np.ndarray:
-        return np.asarray(self._smoother.calculateEstimateVector(key))
+        try:
+            return np.asarray(self._smoother.calculateEstimateVector(key))
+        except IndexError:  # gtsam's: not in the estimate
+            raise NotInWindow(key) from None
 
     def _estimate(self, key: int) -> tuple[np.ndarray, np.ndarray]:
         if key in self._cache:

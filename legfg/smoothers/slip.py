@@ -57,7 +57,7 @@ from legfg.filters.slip_ekf import (
 )
 from legfg.keys import model_error_key, param_key, state_key
 from legfg.models import slip
-from legfg.smoothers.fixed_lag import FixedLagSmoother, GraphUpdate
+from legfg.smoothers.fixed_lag import FixedLagSmoother, GraphUpdate, NotInWindow
 from legfg.types import Frame, GaussianEstimate, ParameterEstimate
 
 CHART_SIGMA = 1e-7  # the incremental smoother's event constraint: a tight Gaussian
@@ -82,6 +82,16 @@ def _chart(n: int, hard: bool) -> gtsam.noiseModel.Base:
     if hard:
         return gtsam.noiseModel.Constrained.All(n)
     return gtsam.noiseModel.Diagonal.Sigmas(np.full(n, CHART_SIGMA))
+
+
+def _window_mean(mean_of, key: int | None) -> np.ndarray | None:
+    """The estimate of ``key`` if it is still in the smoother's window, else None."""
+    if key is None or mean_of is None:
+        return None
+    try:
+        return mean_of(key)
+    except NotInWindow:
+        return None
 
 
 def _diag(sig: np.ndarray) -> gtsam.noiseModel.Base:
@@ -169,7 +179,7 @@ class SlipGraphBuilder:
                                         f"a parameter Jacobian {PARAM_MODELS}",
                                         field="leg_params")
         self.leg_params = leg_params
-        self.param, self.np_, self.param_t = None, -1, -np.inf
+        self.param, self.np_ = None, -1
         self.param_mean = None if leg_params is None else leg_params.mean
         self.param_cov = None  # the last marginal (None: not seen yet)
         self.sig = np.array([config.sigma[ch] for ch in CHANNELS])
@@ -204,8 +214,10 @@ class SlipGraphBuilder:
 
     def _new_biases(self, t: float, mean_of) -> tuple[list, dict, dict]:
         """The two model-error variables (compressing, extending) of a new stance, tied to
-        the previous stance's by a random walk while those are still in the window, else
-        started from their last mean (zero at first) with the prior."""
+        the previous stance's by a random walk while those are still in the window (they
+        are at a touchdown whatever the lag: the flight adds no update, see
+        :class:`~legfg.smoothers.fixed_lag.NotInWindow`), else (after a restart) started
+        from their last mean (zero at first) with the prior."""
         me = self.model_error
         factors, values, stamps = [], {}, {}
         keys = []
@@ -213,9 +225,8 @@ class SlipGraphBuilder:
             self.nb += 1
             kb = model_error_key(self.nb)
             old = self.bias[h] if self.bias is not None else None
-            alive = old is not None and self.bias_t > t - 0.9 * self.lag
-            if alive:
-                mean = mean_of(old)
+            mean = _window_mean(mean_of, old)
+            if mean is not None:
                 factors.append(gtsam.BetweenFactorVector(
                     old, kb, np.zeros(me.dim),
                     gtsam.noiseModel.Gaussian.Covariance(me.walk[h])))
@@ -225,27 +236,27 @@ class SlipGraphBuilder:
                     kb, mean, gtsam.noiseModel.Gaussian.Covariance(me.prior[h])))
             values[kb], stamps[kb] = mean, t
             keys.append(kb)
-        self.bias, self.bias_t = keys, t
+        self.bias = keys
         return factors, values, stamps
 
     # -- leg-parameter variables ----------------------------------------------------------
     def _new_params(self, t: float, mean_of) -> tuple[list, dict, dict]:
         """The next stride's leg-parameter variable: a random walk from the previous one
-        while it is in the window; else (a lag shorter than a flight, a restart) a prior at
-        the last marginal plus one step of the walk, or at first the nominal prior."""
+        while it is in the window (as the model-error variables, :meth:`_new_biases`); else
+        (after a restart) a prior at the last marginal plus one step of the walk, or at
+        first the nominal prior."""
         lp = self.leg_params
         self.np_ += 1
         kp = param_key(self.np_)
-        old = self.param
-        if old is not None and self.param_t > t - 0.9 * self.lag:
-            mean = mean_of(old)
-            f = gtsam.BetweenFactorVector(old, kp, np.zeros(2),
+        mean = _window_mean(mean_of, self.param)
+        if mean is not None:
+            f = gtsam.BetweenFactorVector(self.param, kp, np.zeros(2),
                                           gtsam.noiseModel.Gaussian.Covariance(lp.walk_cov))
         else:
             mean = self.param_mean
             cov = lp.prior_cov if self.param_cov is None else self.param_cov + lp.walk_cov
             f = gtsam.PriorFactorVector(kp, mean, gtsam.noiseModel.Gaussian.Covariance(cov))
-        self.param, self.param_t = kp, t
+        self.param = kp
         return [f], {kp: mean}, {kp: t}
 
     def param_key(self) -> int | None:
@@ -306,7 +317,6 @@ class SlipGraphBuilder:
         if self.leg_params is not None:  # the stride's parameter variable, kept in the window
             kp = self.param
             k, cc = leg_parameters(mean_of(kp))
-            self.param_t = t
             stamps[kp] = t
         guess, _ = self.model(x0, dt, k, cc, c.rho_r, self.rho_lo)
         if self.model_error is None:
@@ -315,7 +325,7 @@ class SlipGraphBuilder:
             return kj, [f], guess, stamps
         h = int(x0[3] >= 0)
         kb = self.bias[h]
-        # remembered for the next stance in case this variable has left the window by then
+        # remembered for a restart (the variables do not outlive the smoother's window)
         self.bias_mean[h] = mean_of(kb)
         me = self.model_error
         guess = guess + slip.bias_step_scale(dt, c.T, me.dt_power) * self._rate(h, x0)
@@ -323,7 +333,6 @@ class SlipGraphBuilder:
                           key_bias=kb, T=c.T, key_params=kp, bias_affine=self.affine,
                           bias_power=me.dt_power)
         # both halves' variables stay in the window while the stance lasts
-        self.bias_t = t
         return kj, [f], guess, {**stamps, **{b: t for b in self.bias}}
 
     def stats(self) -> dict:
@@ -475,7 +484,7 @@ class SlipGraphBuilder:
         noise = gtsam.noiseModel.Gaussian.Covariance(np.asarray(prior.cov, dtype=float))
         factors = [gtsam.PriorFactorVector(self.key, mean, noise)]
         values, stamps = {self.key: mean}, {self.key: self.t}
-        self.nb, self.bias, self.bias_t = -1, None, -np.inf
+        self.nb, self.bias = -1, None
         if not restart:
             self.bias_mean = self._zero_biases()
             self.synthetic = {}
@@ -491,7 +500,7 @@ class SlipGraphBuilder:
                 self.param_mean, self.param_cov = self.leg_params.mean, None
             elif prior.params is not None:  # the last good estimate's leg, not the last one
                 self.param_mean, self.param_cov = LegParamsModel.variable(prior.params)
-            self.param, self.param_t = None, -np.inf
+            self.param = None
             f, v, st = self._new_params(self.t, None)
             factors += f
             values.update(v)

@@ -2,6 +2,7 @@
 
 import dataclasses
 
+import gtsam
 import numpy as np
 import pytest
 
@@ -136,9 +137,9 @@ def test_affine_model_error_limit_and_gain():
     assert len(smoothed) == int((ds.frames.kind_code == 0).sum())
 
 def test_model_error_variables_with_a_lag_shorter_than_a_stance():
-    """Both halves' variables stay in the window through their stance, and a new stance
-    whose predecessors have left the window starts from their last means: no gtsam
-    failure at a tenth of a stride (a soft leg: long stances)."""
+    """Both halves' variables stay in the window through their stance (the stance
+    refreshes their time stamps): no gtsam failure at a tenth of a stride (a soft leg:
+    long stances)."""
     from legfg.filters.slip_ekf import calibrate_model_error
 
     ds = simulate(SlipHopperConfig(k=30.0, freq_hz=200.0, n_steps=4), np.random.default_rng(1))
@@ -149,6 +150,52 @@ def test_model_error_variables_with_a_lag_shorter_than_a_stance():
                        model_error=calibrate_model_error(ds, "AAM", **leg))
     res = legfg.run(sm, ds, paper_prior(ds, Q))
     assert res.frame_index.size == len(ds.frames) and sm.stats["recoveries"] == 0
+
+
+def test_a_lag_shorter_than_a_flight_keeps_the_stride_to_stride_chains():
+    """At a touchdown the previous stance's model-error variables and the stride's leg
+    variable are still in the window whatever the lag (a flight adds no update, and gtsam
+    marginalises after adding an update's factors), so the next stance's are tied to them
+    by the walk.  Before, a lag shorter than the flight re-started them from a prior at
+    their last mean, which let a wrong mean feed on itself stride after stride (CAM-ESMt
+    at half a stride: the model-error mean grew 2-3x per stride, NEES in the thousands)."""
+    from legfg.filters.slip_ekf import calibrate_model_error
+    from legfg.keys import model_error_key, param_key
+    from legfg.smoothers.slip import LegParamsModel
+
+    ds = simulate(SlipHopperConfig(k=100.0, freq_hz=150.0, n_steps=4),
+                  np.random.default_rng(3))
+    leg = plant_leg(ds)
+    Q = calibrate_process_noise(ds, "AAM", **leg)
+    cfg = SlipEKFConfig("AAM", "ESMt", T=ds.meta["T"], Q=Q, sigma=ds.meta["sigma"], **leg)
+    t_td, t_lo = ds.truth["t_touchdown"], ds.truth["t_liftoff"]
+    flight = np.min(t_td[1:] - t_lo[: t_td.size - 1])
+    lag = 0.5 * flight
+    sm = slip_smoother(cfg, lag=lag, model_error=calibrate_model_error(ds, "AAM", **leg),
+                       leg_params=LegParamsModel(leg["k"], leg["c"] + 0.1))
+    touchdowns = []
+    add = sm.builder.add
+
+    def spy(frame, mean_of):
+        upd = add(frame, mean_of)
+        if frame.kind == "touchdown":
+            touchdowns.append(upd)
+        return upd
+
+    sm.builder.add = spy
+    res = legfg.run(sm, ds, paper_prior(ds, Q))
+    assert sm.stats["recoveries"] == 0 and len(touchdowns) >= 3
+    chained = {model_error_key(j) for j in range(2, 2 * len(touchdowns) + 2)}
+    chained |= {param_key(j) for j in range(1, len(touchdowns) + 1)}
+    seen = set()
+    for upd in touchdowns:
+        for f in upd.factors:
+            keys = set(f.keys())
+            if keys & chained:
+                assert isinstance(f, gtsam.BetweenFactorVector), keys
+                seen |= keys & chained
+    assert seen == chained
+    assert np.all(np.isfinite(res.means()))
 
 
 def _batch_and_incremental(model_error: bool):
