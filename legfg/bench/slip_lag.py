@@ -4,8 +4,11 @@ as the run grows (10 vs 100 strides) with the real-time factor.
 
 Runs are drawn from the Table I distribution (``--scenario`` overrides apply); each run is
 smoothed once per lag; "online" is the current-time estimate, "smoothed" the estimate as
-the variable leaves the window.  Outputs in ``--out``: ``summary.json``, ``runs.parquet``,
-``slip-lag.md``.
+the variable leaves the window.  Per lag and frequency band: Es, the fraction of runs
+whose online Es beats the EKF's, the mean NEES of the EKF and of both estimates (each
+run's mean over its samples, averaged over the runs, with the 95 % band of that average:
+a lag that breaks consistency shows even where Es does not), and the time per sample.
+Outputs in ``--out``: ``summary.json``, ``runs.parquet``, ``slip-lag.md``.
 """
 
 from __future__ import annotations
@@ -35,20 +38,25 @@ from legfg.filters.slip_ekf import (
     calibrate_model_error,
     calibrate_process_noise,
 )
-from legfg.metrics.slip import error_series, es
+from legfg.metrics.slip import error_series, es, nees, nees_band
 
 RHO0_TIME_S = 0.319  # one dimensionless time unit in seconds for rho0 = 1 m
 
 
-def _es_of(d, estimates: dict) -> float:
+def _es_nees_of(d, estimates: dict) -> tuple[float, float]:
+    """Es of a run's sample estimates and their mean NEES (of the 4-dim chart state); inf
+    if a sample has no estimate or the error is not finite."""
     idx = np.nonzero(d.frames.kind_code == 0)[0]
     if not all(int(j) in estimates for j in idx):
-        return float("inf")
+        return float("inf"), float("inf")
     e = [estimates[int(j)] for j in idx]
+    X, P = np.array([g.mean for g in e]), np.array([g.cov for g in e])
     ct = d.truth["x_cart"][:, 1:]
-    ET, _ = error_series(np.array([g.mean for g in e]), np.array([g.cov for g in e]),
-                         np.array([g.phase == "stance" for g in e]), ct, np.abs(ct).max(0))
-    return es(ET) if np.isfinite(ET).all() else float("inf")
+    ET, _ = error_series(X, P, np.array([g.phase == "stance" for g in e]), ct,
+                         np.abs(ct).max(0))
+    if not np.isfinite(ET).all():
+        return float("inf"), float("inf")
+    return es(ET), float(np.mean(nees(X, P, d.truth["x"])))
 
 
 def _config(d, motion, sensor):
@@ -67,21 +75,23 @@ def evaluate(items, seed, motion, sensor, lags, use_cache=True):
         d = load_dataset(cfg, seed, i, use_cache)
         ecfg, prior, me = _config(d, motion, sensor)
         ekf = legfg.run(SlipEKF(ecfg), d, prior)
-        base = {"run": i, "freq_hz": cfg.freq_hz, "k": cfg.k,
-                "es_ekf": _es_of(d, dict(zip(ekf.frame_index.tolist(), ekf.estimates)))}
+        es_ekf, nees_ekf = _es_nees_of(d, dict(zip(ekf.frame_index.tolist(), ekf.estimates)))
+        base = {"run": i, "freq_hz": cfg.freq_hz, "k": cfg.k, "es_ekf": es_ekf,
+                "nees_ekf": nees_ekf}
         st = np.array([e.phase == "stance" for e in ekf.estimates])
         for lag in lags:
             sm = slip_smoother(ecfg, lag=lag * d.meta["stride_period"], model_error=me,
                                relinearize_threshold=1e-2, relinearize_skip=10)
             try:
                 res = legfg.run(sm, d, prior)
-                on = _es_of(d, dict(zip(res.frame_index.tolist(), res.estimates)))
-                lagged = _es_of(d, sm.finish())
+                on, nees_on = _es_nees_of(d, dict(zip(res.frame_index.tolist(), res.estimates)))
+                lagged, nees_lag = _es_nees_of(d, sm.finish())
                 w = res.wall_time
             except RuntimeError:
-                on = lagged = float("inf")
+                on = lagged = nees_on = nees_lag = float("inf")
                 w = np.full(len(d.frames), np.nan)
             rows.append({**base, "lag_strides": lag, "es_online": on, "es_smoothed": lagged,
+                         "nees_online": nees_on, "nees_smoothed": nees_lag,
                          "us_median": 1e6 * float(np.median(w)),
                          "us_mean": 1e6 * float(np.mean(w)),
                          "us_stance_median": 1e6 * float(np.median(w[st])),
@@ -162,6 +172,9 @@ def write_report(out: Path, df: pd.DataFrame, info: dict) -> str:
     """summary.json, runs.parquet and slip-lag.md of a finished sweep (no computing)."""
     out.mkdir(parents=True, exist_ok=True)
     df = df.sort_values(["lag_strides", "run"]).reset_index(drop=True)
+    for col in ("nees_ekf", "nees_online", "nees_smoothed"):  # rows stored without them
+        if col not in df:
+            df[col] = np.nan
     df.to_parquet(out / "runs.parquet", index=False)
     labels = [f"{a:.0f}-{b:.0f}" for a, b in zip(FREQ_BANDS[:-1], FREQ_BANDS[1:])]
     df["band"] = pd.cut(df.freq_hz, FREQ_BANDS, right=False, labels=labels)
@@ -173,6 +186,12 @@ def write_report(out: Path, df: pd.DataFrame, info: dict) -> str:
                         "es_online_mean": float(fin.es_online.mean()),
                         "es_smoothed_mean": float(fin.es_smoothed.mean()),
                         "online_beats_ekf_pct": 100 * float((fin.es_online < fin.es_ekf).mean()),
+                        # mean over the finite runs of each run's mean NEES (4-dim state),
+                        # with the 95 % band of that average for as many runs
+                        "nees_ekf_mean": float(fin.nees_ekf.mean()),
+                        "nees_online_mean": float(fin.nees_online.mean()),
+                        "nees_smoothed_mean": float(fin.nees_smoothed.mean()),
+                        "nees_band": list(nees_band(4, len(fin))) if len(fin) else None,
                         "us_per_sample_median": float(g.us_median.median()),
                         "us_per_sample_mean": float(g.us_mean.mean()),
                         "us_per_stance_sample_median": float(g.us_stance_median.median()),
@@ -187,12 +206,17 @@ def write_report(out: Path, df: pd.DataFrame, info: dict) -> str:
           + (f" ({info['tasks_reused']} runs read back from the store)"
              if info.get("tasks_reused") else "") + ".",
           "", "| lag [strides] | f band [Hz] | runs | Es EKF | Es online | Es smoothed "
-          "| online beats EKF | µs/sample median | µs/sample mean | µs/stance sample median |",
-          "|---|---|---|---|---|---|---|---|---|---|"]
+          "| online beats EKF | NEES EKF | NEES online | NEES smoothed | 95 % band "
+          "| µs/sample median | µs/sample mean | µs/stance sample median |",
+          "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in summary:
+        band = ("" if r["nees_band"] is None else
+                f"[{r['nees_band'][0]:.2f}, {r['nees_band'][1]:.2f}]")
         md.append(f"| {r['lag_strides']:g} | {r['freq_band_hz']} | {r['runs']} "
                   f"| {r['es_ekf_mean']:.2f} | {r['es_online_mean']:.2f} "
                   f"| {r['es_smoothed_mean']:.2f} | {r['online_beats_ekf_pct']:.0f} % "
+                  f"| {r['nees_ekf_mean']:.3g} | {r['nees_online_mean']:.3g} "
+                  f"| {r['nees_smoothed_mean']:.3g} | {band} "
                   f"| {r['us_per_sample_median']:.0f} | {r['us_per_sample_mean']:.0f} "
                   f"| {r['us_per_stance_sample_median']:.0f} |")
     if speed:

@@ -122,6 +122,29 @@ def test_slip_lag_suite(tmp_path):
     for r in rows:
         assert r["es_smoothed_mean"] < r["es_online_mean"] and r["us_per_sample_median"] > 0
     assert "slip-lag (AAM + ESMt)" in (tmp_path / "slip-lag.md").read_text()
+    # the NEES columns: each run's mean over its samples, independently recomputed for the
+    # EKF, and their average over the runs with the 95 % band of that average
+    import legfg
+    from legfg.bench.slip_lag import _config
+    from legfg.filters import SlipEKF
+    from legfg.metrics.slip import nees_band
+
+    df = pd.read_parquet(tmp_path / "runs.parquet")
+    cfgs = scenarios(2, 0, {"freq_hz": (100.0, 110.0), "n_steps": 3})
+    d = load_dataset(cfgs[1], 0, 1)
+    ecfg, prior, _ = _config(d, "AAM", "ESMt")
+    res = legfg.run(SlipEKF(ecfg), d, prior)
+    s = d.frames.kind_code[res.frame_index] == 0
+    E = np.array([e.mean for e in res.estimates])[s] - d.truth["x"]
+    P = np.array([e.cov for e in res.estimates])[s]
+    own = np.mean([e @ np.linalg.solve(p, e) for e, p in zip(E, P)])
+    assert df[df.run == 1].nees_ekf.to_numpy() == pytest.approx(own, rel=1e-9)
+    for r in rows:
+        g = df[df.lag_strides == r["lag_strides"]]
+        assert r["nees_online_mean"] == pytest.approx(g.nees_online.mean())
+        assert r["nees_smoothed_mean"] == pytest.approx(g.nees_smoothed.mean())
+        assert r["nees_band"] == pytest.approx(list(nees_band(4, 2)))
+        assert 0 < r["nees_smoothed_mean"] < 20 and r["nees_ekf_mean"] > 0
     # the runs are in the store: legfg table rebuilds the same summary without recomputing
     before = (tmp_path / "summary.json").read_text()
     (tmp_path / "summary.json").unlink()
