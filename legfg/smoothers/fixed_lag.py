@@ -49,10 +49,12 @@ _FAILURES = (RuntimeError, IndexError, ArithmeticError)
 
 
 class NotInWindow(IndexError):
-    """``mean_of(key)`` of a variable no longer in the window (marginalised, or from before
-    a restart).  A variable is still there in the update that comes after the one that last
-    stamped it, even when that update takes it past the lag: gtsam marginalises after adding
-    the update's factors, so a factor added then carries its information on."""
+    """``mean_of(key)`` of a variable that is not in the smoother (marginalised, or never
+    added).  While a builder's ``add`` runs, a variable is still there if no update has
+    been pushed since the one that last stamped it, even if the coming update takes it past
+    the lag: gtsam marginalises after adding an update's factors, so a factor added then
+    carries its information on.  After that push it is gone.  (Keys are the builder's: one
+    that reuses key numbers after a restart must forget the old ones itself.)"""
 
 
 class _Restarted(Exception):
@@ -216,8 +218,9 @@ class FixedLagSmoother:
     def _mean(self, key: int) -> np.ndarray:
         try:
             return np.asarray(self._smoother.calculateEstimateVector(key))
-        except IndexError:  # gtsam's: not in the estimate
-            raise NotInWindow(key) from None
+        except IndexError as e:  # gtsam's: not in the estimate
+            raise NotInWindow(f"{gtsam.DefaultKeyFormatter(key)} is not in the smoother's "
+                              f"window ({e})") from None
 
     def _estimate(self, key: int) -> tuple[np.ndarray, np.ndarray]:
         if key in self._cache:
@@ -536,11 +539,16 @@ class FixedLagSmoother:
         return self.builder.param_estimate(mean, cov)
 
     def _check_residuals(self, readings: list) -> None:
-        """The sustained-inconsistency check (see ``divergence_chi2``)."""
+        """The sustained-inconsistency check (see ``divergence_chi2``).  A reading whose
+        variables the update has just marginalised (the time of flight's liftoff variable,
+        with a lag shorter than the flight) is not checked: it has no current estimate."""
         for f in readings:
             v = gtsam.Values()
-            for k in f.keys():
-                v.insert(k, self._mean(k))
+            try:
+                for k in f.keys():
+                    v.insert(k, self._mean(k))
+            except NotInWindow:
+                continue
             self._residuals.append(2.0 * f.error(v) / f.dim())
         if len(self._residuals) >= self._div_window:
             m = float(np.mean(self._residuals))

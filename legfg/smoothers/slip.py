@@ -171,7 +171,7 @@ class SlipGraphBuilder:
     """
 
     def __init__(self, config: SlipEKFConfig, model_error: ModelErrorNoise | None = None,
-                 lag: float = np.inf, robust: tuple[str, float] | None = None,
+                 robust: tuple[str, float] | None = None,
                  hard_events: bool = False, leg_params: LegParamsModel | None = None):
         self.cfg = config
         if leg_params is not None and config.motion not in PARAM_MODELS:
@@ -185,7 +185,7 @@ class SlipGraphBuilder:
         self.sig = np.array([config.sigma[ch] for ch in CHANNELS])
         self.rho_lo = config.rho_r if config.rho_lo is None else config.rho_lo
         self.model = motion_model(config.motion)
-        self.model_error, self.lag = model_error, float(lag)
+        self.model_error = model_error
         self.Q = np.asarray(config.Q if model_error is None else model_error.Q)
         self.affine = model_error is not None and model_error.affine
         # the model-error variables' last means, kept across a re-initialisation
@@ -325,7 +325,8 @@ class SlipGraphBuilder:
             return kj, [f], guess, stamps
         h = int(x0[3] >= 0)
         kb = self.bias[h]
-        # remembered for a restart (the variables do not outlive the smoother's window)
+        # the variable's current mean: this step's initial guess (below), a liftoff
+        # restart's prediction and the next prior after a restart use it
         self.bias_mean[h] = mean_of(kb)
         me = self.model_error
         guess = guess + slip.bias_step_scale(dt, c.T, me.dt_power) * self._rate(h, x0)
@@ -612,6 +613,6 @@ def slip_smoother(config: SlipEKFConfig, lag: float, kind: str = "incremental",
                                     "1e-7-sigma) need QR factorisation: Cholesky fails on "
                                     "them", field="qr")
     kwargs.setdefault("marginalize_every", lag / 4)
-    builder = SlipGraphBuilder(config, model_error, lag, robust, hard_events=kind == "batch",
+    builder = SlipGraphBuilder(config, model_error, robust, hard_events=kind == "batch",
                                leg_params=leg_params)
     return FixedLagSmoother(builder, lag, kind, **kwargs)

@@ -152,15 +152,20 @@ def test_model_error_variables_with_a_lag_shorter_than_a_stance():
     assert res.frame_index.size == len(ds.frames) and sm.stats["recoveries"] == 0
 
 
-def test_a_lag_shorter_than_a_flight_keeps_the_stride_to_stride_chains():
+@pytest.mark.parametrize("kind", ["incremental", "batch"])
+def test_a_lag_shorter_than_a_flight_keeps_the_stride_to_stride_chains(kind):
     """At a touchdown the previous stance's model-error variables and the stride's leg
     variable are still in the window whatever the lag (a flight adds no update, and gtsam
     marginalises after adding an update's factors), so the next stance's are tied to them
-    by the walk.  Before, a lag shorter than the flight re-started them from a prior at
-    their last mean, which let a wrong mean feed on itself stride after stride (CAM-ESMt
-    at half a stride: the model-error mean grew 2-3x per stride, NEES in the thousands)."""
+    by the walk, and the touchdown's update then marginalises them.  Before, a lag shorter
+    than the flight re-started them from a prior at their last mean, which let a wrong mean
+    feed on itself stride after stride (CAM-ESMt at half a stride: the model-error mean grew
+    2-3x per stride, NEES in the thousands).  With the sustained-inconsistency check on,
+    the time of flight's reading, whose liftoff variable that update marginalises, is not
+    taken for a failure."""
     from legfg.filters.slip_ekf import calibrate_model_error
     from legfg.keys import model_error_key, param_key
+    from legfg.smoothers.fixed_lag import NotInWindow
     from legfg.smoothers.slip import LegParamsModel
 
     ds = simulate(SlipHopperConfig(k=100.0, freq_hz=150.0, n_steps=4),
@@ -169,22 +174,34 @@ def test_a_lag_shorter_than_a_flight_keeps_the_stride_to_stride_chains():
     Q = calibrate_process_noise(ds, "AAM", **leg)
     cfg = SlipEKFConfig("AAM", "ESMt", T=ds.meta["T"], Q=Q, sigma=ds.meta["sigma"], **leg)
     t_td, t_lo = ds.truth["t_touchdown"], ds.truth["t_liftoff"]
-    flight = np.min(t_td[1:] - t_lo[: t_td.size - 1])
-    lag = 0.5 * flight
-    sm = slip_smoother(cfg, lag=lag, model_error=calibrate_model_error(ds, "AAM", **leg),
-                       leg_params=LegParamsModel(leg["k"], leg["c"] + 0.1))
-    touchdowns = []
+    nxt = np.searchsorted(t_td, t_lo)  # each liftoff's next touchdown
+    flight = np.min(t_td[nxt[nxt < t_td.size]] - t_lo[nxt < t_td.size])
+    stance = np.min(t_lo[1:] - t_td[: t_lo.size - 1])
+    assert flight > 2 * stance  # the lag below is shorter than the flight, not the stance
+    sm = slip_smoother(cfg, lag=0.5 * flight, kind=kind,
+                       model_error=calibrate_model_error(ds, "AAM", **leg),
+                       leg_params=LegParamsModel(leg["k"], leg["c"] + 0.1),
+                       divergence_chi2=1e6)
+    touchdowns, gone = [], []
     add = sm.builder.add
 
     def spy(frame, mean_of):
+        for key in gone:  # the last touchdown's update has marginalised them
+            with pytest.raises(NotInWindow, match=gtsam.DefaultKeyFormatter(key)):
+                mean_of(key)
+        gone.clear()
+        b = sm.builder
+        old = [] if frame.kind != "touchdown" or b.bias is None else [*b.bias, b.param]
         upd = add(frame, mean_of)
         if frame.kind == "touchdown":
             touchdowns.append(upd)
+            gone.extend(old)
         return upd
 
     sm.builder.add = spy
     res = legfg.run(sm, ds, paper_prior(ds, Q))
-    assert sm.stats["recoveries"] == 0 and len(touchdowns) >= 3
+    assert sm.stats["recoveries"] == 0 and not sm.stats.get("nis_resets")
+    assert len(touchdowns) >= 3 and not gone  # (the last touchdown's checked too)
     chained = {model_error_key(j) for j in range(2, 2 * len(touchdowns) + 2)}
     chained |= {param_key(j) for j in range(1, len(touchdowns) + 1)}
     seen = set()
