@@ -133,10 +133,14 @@ def main(args) -> int:
     from legfg.bench.sweep import run_suite_tasks
 
     runs, seed = args.runs, args.seed
-    pair = (args.pairs or "AAM-ESMt").split(",")[0].split("-")
-    if tuple(pair) not in PAPER:
-        from legfg.errors import InvalidParameterError
+    from legfg.errors import InvalidParameterError
 
+    pairs = (args.pairs or "AAM-ESMt").split(",")
+    if len(pairs) != 1:  # (one pair per sweep: its report and store are per pair)
+        raise InvalidParameterError(f"slip-lag sweeps one pair, got {args.pairs!r}; run it "
+                                    f"once per pair with its own --out", field="pairs")
+    pair = pairs[0].split("-")
+    if tuple(pair) not in PAPER:
         raise InvalidParameterError(f"unknown pair {'-'.join(pair)!r}; use e.g. AAM-ESMt",
                                     field="pairs")
     motion, sensor = pair[0], pair[1]

@@ -112,6 +112,18 @@ def test_smoother_rows_and_paired_comparison(tmp_path):
     assert "beats fls (paired)" in (tmp_path / "table1.md").read_text()
 
 
+def test_slip_lag_takes_one_known_pair(tmp_path, capsys):
+    """slip-lag sweeps one pair: a list of them, or an unknown one, is a typed error naming
+    the field, reported by the command line with exit status 2 (a second pair used to be
+    dropped without a word)."""
+    for pairs, why in (("CAM-ESMt,AAM-ESMt", "sweeps one pair"), ("XYZ-ESMt", "unknown")):
+        assert main(["bench", "slip-lag", "--runs", "1", "--pairs", pairs, "--out",
+                     str(tmp_path), "--quiet", "--no-anchor"]) == 2
+        err = capsys.readouterr().err
+        assert "InvalidParameterError" in err and "'pairs'" in err and why in err
+    assert not (tmp_path / "summary.json").exists()
+
+
 def test_slip_lag_suite(tmp_path):
     assert main(["bench", "slip-lag", "--runs", "2", "--workers", "1", "--lags", "0.5,1",
                  "--scenario", "freq_hz=100:110", "--scenario", "n_steps=3",
