@@ -25,38 +25,35 @@ import pandas as pd
 import legfg
 from legfg.bench.slip_table1 import (
     FREQ_BANDS,
-    PAPER,
     load_dataset,
     paper_prior,
     parse_overrides,
+    parse_pairs,
     plant_leg,
+    sample_metrics,
     scenarios,
 )
+from legfg.errors import InvalidParameterError
 from legfg.filters.slip_ekf import (
     SlipEKF,
     SlipEKFConfig,
     calibrate_model_error,
     calibrate_process_noise,
 )
-from legfg.metrics.slip import error_series, es, nees, nees_band
+from legfg.metrics.slip import es, nees_band
 
 RHO0_TIME_S = 0.319  # one dimensionless time unit in seconds for rho0 = 1 m
 
 
 def _es_nees_of(d, estimates: dict) -> tuple[float, float]:
-    """Es of a run's sample estimates and their mean NEES (of the 4-dim chart state); inf
-    if a sample has no estimate or the error is not finite."""
-    idx = np.nonzero(d.frames.kind_code == 0)[0]
-    if not all(int(j) in estimates for j in idx):
+    """Es of a run's sample estimates and their mean NEES (of the 4-dim chart state, over
+    the samples in the true chart); inf if a sample has no estimate or the error is not
+    finite."""
+    et, _, ne = sample_metrics(d, estimates)
+    if not np.isfinite(et).all():
         return float("inf"), float("inf")
-    e = [estimates[int(j)] for j in idx]
-    X, P = np.array([g.mean for g in e]), np.array([g.cov for g in e])
-    ct = d.truth["x_cart"][:, 1:]
-    ET, _ = error_series(X, P, np.array([g.phase == "stance" for g in e]), ct,
-                         np.abs(ct).max(0))
-    if not np.isfinite(ET).all():
-        return float("inf"), float("inf")
-    return es(ET), float(np.mean(nees(X, P, d.truth["x"])))
+    ok = ~np.isnan(ne)
+    return es(et), float(np.mean(ne[ok])) if ok.any() else float("inf")
 
 
 def _config(d, motion, sensor):
@@ -133,17 +130,11 @@ def main(args) -> int:
     from legfg.bench.sweep import run_suite_tasks
 
     runs, seed = args.runs, args.seed
-    from legfg.errors import InvalidParameterError
-
-    pairs = (args.pairs or "AAM-ESMt").split(",")
+    pairs = parse_pairs(args.pairs or "AAM-ESMt")
     if len(pairs) != 1:  # (one pair per sweep: its report and store are per pair)
         raise InvalidParameterError(f"slip-lag sweeps one pair, got {args.pairs!r}; run it "
                                     f"once per pair with its own --out", field="pairs")
-    pair = pairs[0].split("-")
-    if tuple(pair) not in PAPER:
-        raise InvalidParameterError(f"unknown pair {'-'.join(pair)!r}; use e.g. AAM-ESMt",
-                                    field="pairs")
-    motion, sensor = pair[0], pair[1]
+    (motion, sensor), = pairs
     lags = [float(v) for v in (args.lags or "0.25,0.5,1,2").split(",")]
     out = Path(args.out or "bench-out/slip-lag")
     cfgs = scenarios(runs, seed, parse_overrides(args.scenario))

@@ -213,25 +213,26 @@ VARIANTS = ("fls-white", "fls-affine")  # compared run by run with "fls" too
 RELIN_SKIP = {"fls-affine": 1}
 
 
+def sample_metrics(d, estimates: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per-sample E_T, NLL and NEES of a run's estimates by frame index (NaN everywhere if
+    a sample has none; the NEES NaN where the estimate's chart is not the true one)."""
+    idx = np.nonzero(d.frames.kind_code == 0)[0]
+    if not all(int(j) in estimates for j in idx):
+        return (np.full(idx.size, np.nan),) * 3
+    e = [estimates[int(j)] for j in idx]
+    X, P = np.array([g.mean for g in e]), np.array([g.cov for g in e])
+    st = np.array([g.phase == "stance" for g in e])
+    ct = d.truth["x_cart"][:, 1:]
+    et, nll = error_series(X, P, st, ct, np.abs(ct).max(axis=0))
+    ne = np.where(st == d.truth["stance"], nees(X, P, d.truth["x"]), np.nan)
+    return et, nll, ne
+
+
 def _smoother_rows(d, ecfg, prior, lag_strides: float, model_error=None,
                    relinearize_skip: int = 10):
     """Online and lagged estimates of the SLIP fixed-lag smoother on one run, as two rows'
     metrics (``None`` where gtsam failed) and the time spent."""
     from legfg.smoothers.slip import slip_smoother
-
-    ct = d.truth["x_cart"][:, 1:]
-    scale = np.abs(ct).max(axis=0)
-
-    def metrics(estimates: dict):
-        idx = np.nonzero(d.frames.kind_code == 0)[0]
-        if not all(int(j) in estimates for j in idx):
-            return (np.full(idx.size, np.nan),) * 3
-        e = [estimates[int(j)] for j in idx]
-        X, P = np.array([g.mean for g in e]), np.array([g.cov for g in e])
-        st = np.array([g.phase == "stance" for g in e])
-        et, nll = error_series(X, P, st, ct, scale)
-        ne = np.where(st == d.truth["stance"], nees(X, P, d.truth["x"]), np.nan)
-        return et, nll, ne
 
     sm = slip_smoother(ecfg, lag=lag_strides * d.meta["stride_period"],
                        model_error=model_error, relinearize_threshold=1e-2,
@@ -243,7 +244,7 @@ def _smoother_rows(d, ecfg, prior, lag_strides: float, model_error=None,
         lagged = sm.finish()
     except RuntimeError:  # a gtsam linear-system failure: the run counts as not finite
         online = lagged = {}
-    return metrics(online), metrics(lagged), time.perf_counter() - t1
+    return sample_metrics(d, online), sample_metrics(d, lagged), time.perf_counter() - t1
 
 
 def evaluate_chunk(items, seed: int, pairs, use_cache: bool = True, q_scale: float = 1.0,
@@ -630,17 +631,25 @@ def filterpy_anchor(runs: int, seed: int, use_cache: bool, batch_runs: int = 500
             "legfg_batch_steps_per_s": b_steps / t_batch}
 
 
+def parse_pairs(text: str | None) -> list[tuple[str, str]]:
+    """``--pairs`` (``"AAM-ESMt,CAM-RSM"``) as (motion, sensor) tuples, each one of Table
+    I's; None or empty: all eight."""
+    from legfg.errors import InvalidParameterError
+
+    if not text:
+        return [(m, s) for m in MOTIONS for s in SENSORS]
+    names = text.split(",")
+    bad = [p for p in names if tuple(p.split("-")) not in PAPER]
+    if bad:
+        raise InvalidParameterError(f"unknown pairs {bad}; use e.g. AAM-ESMt,CAM-RSM",
+                                    field="pairs")
+    return [tuple(p.split("-")) for p in names]
+
+
 def _parse_pairs_estimators(args):
     from legfg.errors import InvalidParameterError
 
-    pairs = [(m, s) for m in MOTIONS for s in SENSORS]
-    if args.pairs:
-        names = args.pairs.split(",")
-        bad = [p for p in names if tuple(p.split("-")) not in PAPER]
-        if bad:
-            raise InvalidParameterError(f"unknown pairs {bad}; use e.g. AAM-ESMt,CAM-RSM",
-                                        field="pairs")
-        pairs = [tuple(p.split("-")) for p in names]
+    pairs = parse_pairs(args.pairs)
     _initial_errors(args)
     estimators = tuple(e.strip() for e in (args.estimators or "ekf").split(","))
     bad = [e for e in estimators if e not in ("ekf", *SMOOTHERS)]
