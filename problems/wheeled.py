@@ -300,23 +300,27 @@ def _sensors(cfg: WheeledConfig, sim: dict, rng: np.random.Generator) -> Dataset
     enc = np.column_stack(enc)
     # IMU: true body yaw rate and accelerations at the IMU instants, biased, noisy
     t_imu = np.arange(1, int(duration * cfg.imu_hz) + 1) / cfg.imu_hz
-    v_dot = np.gradient(sim["v"], dt)
-    # average each IMU quantity over its sample period (an IMU's anti-alias filter)
-    win = max(1, int(round(cfg.sim_hz / cfg.imu_hz)))
-    kern = np.ones(win) / win
+    # each IMU sample is its quantity's mean over the sample period before it (an
+    # integrating IMU's delta-angle and delta-velocity over the period): the increment of
+    # the quantity's integral, exact for the simulation's piecewise-constant rates, so
+    # that an impulse (a wheel meeting a doorsill) is counted once, in one sample
+    h = 1.0 / cfg.imu_hz
 
-    def at_imu(q):
-        smooth = np.convolve(q, kern, mode="full")[: q.size]  # causal moving average
-        return np.interp(t_imu, t, smooth)
+    def at_imu(integral):  # the integral at t_grid -> its mean rate over each period
+        return (np.interp(t_imu, t_grid, integral)
+                - np.interp(t_imu - h, t_grid, integral)) / h
+
+    def cumulative(q):
+        return np.concatenate([[0.0], np.cumsum(q * dt)])
 
     n = t_imu.size
-    h = 1.0 / cfg.imu_hz
     bg = cfg.gyro_bias * rng.uniform(-1, 1) + np.cumsum(
         cfg.gyro_bias_walk * math.sqrt(h) * rng.standard_normal(n))
     ba = cfg.acc_bias * rng.uniform(-1, 1, 2) + np.cumsum(
         cfg.acc_bias_walk * math.sqrt(h) * rng.standard_normal((n, 2)), axis=0)
-    gyro = at_imu(sim["omega"]) + bg + cfg.gyro_noise * rng.standard_normal(n)
-    acc = np.column_stack([at_imu(v_dot), at_imu(sim["v"] * sim["omega"])]) + ba \
+    gyro = at_imu(cumulative(sim["omega"])) + bg + cfg.gyro_noise * rng.standard_normal(n)
+    v_grid = np.append(sim["v"], sim["v"][-1])  # the speed's integral of acceleration
+    acc = np.column_stack([at_imu(v_grid), at_imu(cumulative(sim["v"] * sim["omega"]))]) + ba \
         + cfg.acc_noise * rng.standard_normal((n, 2))
     # one stream: every sensor instant (an encoder and an IMU sample at the same time are
     # one frame)

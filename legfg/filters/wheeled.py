@@ -14,8 +14,9 @@ zero-lateral-velocity reading is implicit).
 :class:`WheeledEstimator` runs one mode alone (the mode-1 EKF of seed 004's Table 4, or
 mode 2), the IMM of both with seed 004's transition matrix, or FLAIMM (a fuzzy slip
 degree instead of the likelihoods in the mode update).  A cycle runs at every encoder
-sample, with the latest IMU sample held (zero-order hold); IMU-only frames update the
-held sample and return no estimate.  :class:`WheelOdometry` integrates the encoders alone.
+sample; mode 1 integrates the IMU samples of the cycle, each held from its own time
+stamp (:class:`HeldImu`), mode 2 reads the latest; IMU-only frames return no estimate.
+:class:`WheelOdometry` integrates the encoders alone.
 """
 
 from __future__ import annotations
@@ -84,6 +85,41 @@ class WheeledFilterConfig:
         return np.diag([0.5 * (r * s) ** 2, 2.0 * (r * s / self.track) ** 2])
 
 
+class HeldImu:
+    """The IMU samples between two encoder cycles, each held from its own time stamp to
+    the next sample's (zero-order hold with the samples' own switching times).
+
+    An integrating IMU's sample is its quantity's mean over the period before it, so each
+    sample must act for exactly one IMU period.  Holding the latest sample over a whole
+    encoder cycle instead counts each sample for one or two cycles (0.6 or 1.2 of its
+    period at 60 Hz against 100 Hz encoders): an impulse -- a wheel meeting a doorsill --
+    is then integrated 40 % short or 20 % long.  A sample in the same frame as an encoder
+    reading holds from that cycle on (it ends its period at the cycle's time)."""
+
+    def __init__(self):
+        self.latest = None  # (gyro, acc_x) of the newest sample
+        self.held = None  # the sample holding at the start of the next cycle
+        self.pending: list = []  # (time, sample) of samples within the cycle
+
+    def add(self, t: float, sample: tuple, with_encoder: bool) -> None:
+        if self.latest is None:  # the first sample holds from the start
+            self.held = sample
+        elif not with_encoder:
+            self.pending.append((float(t), sample))
+        self.latest = sample
+
+    def pieces(self, t0: float, t1: float) -> list:
+        """``[(sample, dt), ...]`` over the cycle ``[t0, t1]``; starts the next cycle."""
+        out, held = [], self.held
+        for ts, sample in self.pending:
+            ts = max(ts, t0)  # (a sample before the cycle, after a restart: from its start)
+            out.append((held, ts - t0))
+            t0, held = ts, sample
+        out.append((held, t1 - t0))
+        self.pending, self.held = [], self.latest
+        return [(u, h) for u, h in out if h > 0]
+
+
 def move_midpoint(x: np.ndarray, v_m: float, psi_m: float, dt: float, F: np.ndarray,
           dv: np.ndarray, dpsi: np.ndarray) -> None:
     """Position over ``dt`` at the midpoint speed and heading; ``dv``/``dpsi`` are the
@@ -102,8 +138,15 @@ class NoSlipMode:
         self.cfg = cfg
 
     def predict(self, x, P, dt, ctx):
+        """Over the cycle's IMU pieces (``ctx["imu_pieces"]``, see :class:`HeldImu`; the
+        held sample ``ctx["imu"]`` over ``dt`` without them)."""
+        for imu, h in ctx.get("imu_pieces") or [(ctx["imu"], dt)]:
+            x, P = self._predict(x, P, h, imu)
+        return x, P
+
+    def _predict(self, x, P, dt, imu):
         cfg = self.cfg
-        g, ax = ctx["imu"]
+        g, ax = imu
         xn = x.copy()
         F = np.zeros((8, 8))
         F[X, X] = F[Y, Y] = F[PSI, PSI] = F[V, V] = F[BG, BG] = F[BA, BA] = 1.0
@@ -226,6 +269,7 @@ class WheeledEstimator:
                                    f"{P.shape}", field="prior")
         self.t = float(prior.t)
         self.imu = None
+        self.held_imu = HeldImu()
         if hasattr(self.slip_degree, "reset"):
             self.slip_degree.reset()
         if self.kind in ("imm", "flaimm"):
@@ -244,6 +288,7 @@ class WheeledEstimator:
         if "gyro" in d and "acc" in d:
             self.imu = (float(np.asarray(d["gyro"]).reshape(-1)[0]),
                         float(np.asarray(d["acc"]).reshape(-1)[0]))
+            self.held_imu.add(frame.t, self.imu, "enc" in d)
         if "enc" not in d:
             return None
         if self.imu is None:  # no IMU sample yet: nothing to predict with
@@ -252,7 +297,8 @@ class WheeledEstimator:
             return None
         enc = np.asarray(d["enc"], float)
         return {"imu": self.imu, "enc": self.config.encoder_body_rates(enc), "t": frame.t,
-                "dt": float(frame.t) - self.t, "wheel_rates": enc}
+                "dt": float(frame.t) - self.t, "wheel_rates": enc,
+                "imu_pieces": self.held_imu.pieces(self.t, float(frame.t))}
 
     def step(self, frame: Frame) -> GaussianEstimate | None:
         self.stats["frames"] += 1

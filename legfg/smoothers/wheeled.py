@@ -29,7 +29,7 @@ import numpy as np
 from legfg.errors import InvalidDataError, InvalidParameterError
 from legfg.factors.base import custom_factor
 from legfg.factors.slip_mode import Component, ModeFilter, max_mixture_factor
-from legfg.filters.wheeled import SEED_TRANSITION, WheeledFilterConfig, move_midpoint
+from legfg.filters.wheeled import SEED_TRANSITION, HeldImu, WheeledFilterConfig, move_midpoint
 from legfg.keys import state_key
 from legfg.smoothers.fixed_lag import FixedLagSmoother, GraphUpdate
 from legfg.types import Frame, GaussianEstimate
@@ -43,13 +43,22 @@ class SlipModeModel:
     """The slip component of the encoder residual: ``slip_v`` (m/s) and ``slip_omega``
     (rad/s) standard deviations of what slipping wheels add to the encoders' speed and
     yaw rate; ``transition``: the mode chain (no slip, slip); ``q_v`` (m/s per sqrt(s)):
-    the speed's process noise beyond the accelerometer's (a held IMU sample, motor
-    transients, bumps)."""
+    the speed's process noise beyond the accelerometer's (what the hold of each IMU sample
+    over its period leaves: motor transients, bumps).
 
-    slip_v: float = 0.15
+    ``slip_v`` is of the order of the wheel speed (a slip ratio ``s`` adds ``s`` times it):
+    a zero-mean component much narrower than the over-report pulls the speed towards the
+    encoders through every slipping cycle, until the no-slip mode fits again and a long
+    slip (a rug) is missed.  ``q_v`` is of the order of the accelerometer's own noise
+    density (0.05 m/s^2 per 60 Hz sample: 0.0065 m/s per sqrt(s)): a larger one lets the
+    speed follow the encoders' over-report as a slow drift instead of a slip.  Both
+    defaults were chosen on layout-A runs of the default course (``docs/results/
+    wheeled-slip.md`` has the sensitivity)."""
+
+    slip_v: float = 0.5
     slip_omega: float = 0.3
     transition: tuple = SEED_TRANSITION
-    q_v: float = 0.05
+    q_v: float = 0.005
 
     def __post_init__(self) -> None:
         check_fields(self, [("slip_v", lambda v: v > 0, "must be > 0"),
@@ -74,6 +83,16 @@ def motion(x: np.ndarray, imu, dt: float):
     F[PSI, BG] = -dt
     F[V, BA] = -dt
     return xn, F
+
+
+def motion_pieces(x: np.ndarray, pieces) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`motion` over consecutive pieces ``[(imu, dt), ...]`` (each IMU sample held
+    from its own time stamp to the next one's): ``(x', dx'/dx)``."""
+    F = np.eye(6)
+    for imu, dt in pieces:
+        x, Fi = motion(x, imu, dt)
+        F = Fi @ F
+    return x, F
 
 
 class WheeledSlipBuilder:
@@ -104,6 +123,7 @@ class WheeledSlipBuilder:
         self.guess = mean.copy()
         if not restart:  # (a restart keeps the held IMU sample and the mode chain)
             self.imu = None
+            self.held_imu = HeldImu()
             self.modes = ModeFilter(self.slip.transition, [0.999, 0.001])
         self.last = None  # (key, residual function) of the newest encoder factor
         noise = gtsam.noiseModel.Gaussian.Covariance(cov)
@@ -119,6 +139,7 @@ class WheeledSlipBuilder:
             if not (math.isfinite(g) and math.isfinite(a)):
                 raise InvalidDataError("non-finite IMU sample", index=frame.index,
                                        field="gyro")
+            self.held_imu.add(frame.t, (g, a), "enc" in d)
             self.imu = (g, a)
         if "enc" not in d or self.imu is None:  # nothing to add until an encoder cycle
             return GraphUpdate()  # (with an IMU sample to move with; time stays put)
@@ -129,6 +150,7 @@ class WheeledSlipBuilder:
             raise InvalidDataError(f"time step {dt!r} <= 0", index=frame.index, field="t")
         ki, kj = self.key, state_key(self.k + 1)
         imu = self.imu
+        pieces = self.held_imu.pieces(self.t, float(frame.t))  # each sample its own period
         q = np.array([cfg.q_pos ** 2 * dt, cfg.q_pos ** 2 * dt, 1e-12,
                       max(self.slip.q_v ** 2 * dt, 1e-12),
                       max(cfg.gyro_bias_walk ** 2 * dt, 1e-14),
@@ -138,8 +160,8 @@ class WheeledSlipBuilder:
         G[[BG, BA]] = 0.0
         Q = G @ np.diag([cfg.sigma_gyro ** 2, cfg.sigma_acc ** 2]) @ G.T + np.diag(q)
 
-        def motion_residual(xs, imu=imu, dt=dt):
-            xn, Fm = motion(xs[0], imu, dt)
+        def motion_residual(xs, pieces=pieces):
+            xn, Fm = motion_pieces(xs[0], pieces)
             return xs[1] - xn, [-Fm, np.eye(6)]
 
         g = imu[0]
@@ -156,10 +178,10 @@ class WheeledSlipBuilder:
         factors = [custom_factor(gtsam.noiseModel.Gaussian.Covariance(Q), [ki, kj],
                                  motion_residual),
                    max_mixture_factor([kj], enc_residual, self.components, weights)]
-        self.guess, _ = motion(self.guess, imu, dt)
+        self.guess, _ = motion_pieces(self.guess, pieces)
         if mean_of is not None:  # predict from the current estimate, not the old guess
             try:
-                self.guess, _ = motion(np.asarray(mean_of(ki), float), imu, dt)
+                self.guess, _ = motion_pieces(np.asarray(mean_of(ki), float), pieces)
             except RuntimeError:
                 pass
         self.k += 1

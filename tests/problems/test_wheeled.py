@@ -78,6 +78,27 @@ def test_gyro_integrates_to_the_true_heading():
     assert np.abs(psi - true).max() < 0.05  # rad, over a lap with four 90-degree turns
 
 
+def test_accelerometer_samples_integrate_to_the_true_speed_change_through_impulses():
+    """Each IMU sample is the mean over its own period, so the samples sum to the speed's
+    change exactly even where it jumps (a wheel meeting a doorsill: the old causal average
+    of 17 simulation steps per 16.7-step period counted such a jump 15 % twice)."""
+    cfg = WheeledConfig(**QUIET)
+    ds = simulate(cfg, np.random.default_rng(3))
+    tr, f = ds.truth, ds.frames
+    acc = f.channels["acc"][f.present["acc"], 0]
+    h = 1.0 / cfg.imu_hz
+    v = np.interp(tr["t_imu"], tr["t"], tr["v"])
+    jumps = np.abs(np.diff(tr["v"])) > 0.05  # slip-region edges within one encoder period
+    assert jumps.sum() >= 4
+    for t0 in tr["t"][1:][jumps]:
+        # over the IMU periods around the jump, from a sample time to a sample time
+        j0, j1 = np.searchsorted(tr["t_imu"], [t0 - 0.1, t0 + 0.1])
+        dv_imu = acc[j0 + 1:j1 + 1].sum() * h
+        # (the truth is at the encoder times: its interpolation is exact where v is
+        # constant and within 1e-4 m/s in a motor transient)
+        np.testing.assert_allclose(dv_imu, v[j1] - v[j0], atol=2e-4)
+
+
 def test_sensor_rates_reproducibility_and_reference_points():
     cfg = WheeledConfig(laps=1)
     a = simulate(cfg, np.random.default_rng(3))

@@ -7,9 +7,9 @@ import pytest
 
 import legfg
 from legfg import InvalidParameterError
-from legfg.filters.wheeled import WheeledEstimator, WheeledFilterConfig, initial_estimate
+from legfg.filters.wheeled import HeldImu, WheeledEstimator, WheeledFilterConfig, initial_estimate
 from legfg.problems.wheeled import WheeledConfig, simulate
-from legfg.smoothers.wheeled import SlipModeModel, motion, wheeled_smoother
+from legfg.smoothers.wheeled import SlipModeModel, motion, motion_pieces, wheeled_smoother
 
 
 def test_motion_jacobian_matches_central_differences():
@@ -21,6 +21,47 @@ def test_motion_jacobian_matches_central_differences():
         num = np.column_stack([(motion(x + h, imu, dt)[0] - motion(x - h, imu, dt)[0]) / 2e-6
                                for h in np.eye(6) * 1e-6])
         np.testing.assert_allclose(F, num, atol=1e-8)
+
+
+def test_pieced_motion_jacobian_and_composition():
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        x = rng.normal(size=6) * [1, 1, 3, 0.5, 0.02, 0.1]
+        pieces = [((rng.normal(), rng.normal()), rng.uniform(0.001, 0.01)) for _ in range(3)]
+        xn, F = motion_pieces(x, pieces)
+        step = x
+        for imu, dt in pieces:
+            step, _ = motion(step, imu, dt)
+        np.testing.assert_allclose(xn, step, atol=1e-12)
+        num = np.column_stack([(motion_pieces(x + h, pieces)[0]
+                                - motion_pieces(x - h, pieces)[0]) / 2e-6
+                               for h in np.eye(6) * 1e-6])
+        np.testing.assert_allclose(F, num, atol=1e-8)
+
+
+def test_each_imu_sample_holds_for_exactly_its_own_period():
+    """60 Hz IMU, 100 Hz encoder cycles (one frame when both fall together): over the
+    cycles, every sample acts from its time stamp to the next one's."""
+    held = HeldImu()
+    t_imu = np.arange(1, 61) / 60.0
+    t_enc = np.arange(1, 101) / 100.0
+    times = np.union1d(np.round(t_imu, 9), np.round(t_enc, 9))
+    use: dict = {}
+    t_prev = 0.0
+    for t in times:
+        is_imu, is_enc = np.isclose(t, t_imu).any(), np.isclose(t, t_enc).any()
+        if is_imu:
+            held.add(t, (float(t), 0.0), is_enc)  # a sample named by its time stamp
+        if is_enc and held.latest is None:  # (the filters skip a cycle before any sample)
+            t_prev = t
+        elif is_enc:
+            for (name, _), dt in held.pieces(t_prev, t):
+                use[name] = use.get(name, 0.0) + dt
+            t_prev = t
+    durations = np.array([use[k] for k in sorted(use)])
+    # the first sample also holds from the cycle before it; the last one's period is cut
+    np.testing.assert_allclose(durations[1:-1], 1 / 60.0, atol=1e-9)
+    assert sum(durations) == pytest.approx(1.0 - 0.01)
 
 
 def _errors(res, tr):
@@ -49,10 +90,13 @@ def test_on_slip_it_detects_slip_and_beats_the_no_slip_ekf():
     err, k = _errors(res, ds.truth)
     err_ekf, _ = _errors(ekf, ds.truth)
     assert np.isfinite(res.means()).all() and np.isfinite(res.covs()).all()
-    assert err[-1] < 0.5 * err_ekf[-1]
+    assert err[-1] < 0.1 * err_ekf[-1]  # (0.0034 m against 0.72 m)
     p = np.array([e.modes["slip"][0] for e in res.estimates]) > 0.5
     lab = ds.truth["slip"][k]
-    assert (p & lab).sum() / p.sum() > 0.5 and (p & lab).sum() / lab.sum() > 0.3
+    # precision 0.93, recall 0.99 here: a rug is slip over its whole crossing (with a slip
+    # component narrower than the over-report, or a speed walk larger than the
+    # accelerometer's noise, its middle passed for no slip: recall 0.3-0.6)
+    assert (p & lab).sum() / p.sum() > 0.8 and (p & lab).sum() / lab.sum() > 0.95
 
 
 def test_bad_settings():
