@@ -120,6 +120,45 @@ class HeldImu:
         return [(u, h) for u, h in out if h > 0]
 
 
+class CoveringImu:
+    """IMU samples by time stamp, each covering the period since the sample before it (an
+    integrating IMU's sample is its quantity's mean over that period): a cycle's pieces
+    are exact once the first sample at or after the cycle's end has arrived.  A smoother
+    can wait for it (at most one IMU period); a filter holding the latest sample
+    (:class:`HeldImu`) applies each sample one period late."""
+
+    def __init__(self):
+        self.samples: list = []  # (time, sample), in time order, not yet used up
+
+    def add(self, t: float, sample: tuple) -> None:
+        self.samples.append((float(t), sample))
+
+    def covers(self, t: float) -> bool:
+        """Whether every sample over a cycle ending at ``t`` has arrived."""
+        return bool(self.samples) and self.samples[-1][0] >= t - 1e-9
+
+    def pieces(self, t0: float, t1: float) -> list:
+        """``[(sample, dt), ...]`` over the cycle ``(t0, t1]``: each part covered by the
+        first sample at or after its end (the newest sample, if none has come yet, as
+        at the end of a stream).  Samples before ``t1`` are then used up."""
+        if not self.samples:
+            raise ValueError("no IMU sample yet")
+        out, a = [], t0
+        for ts, sample in self.samples:
+            if ts <= a + 1e-9:
+                continue
+            b = min(ts, t1)
+            out.append((sample, b - a))
+            a = b
+            if a >= t1 - 1e-9:
+                break
+        if a < t1 - 1e-9:  # nothing covers the rest yet: the newest sample holds
+            out.append((self.samples[-1][1], t1 - a))
+        self.samples = [(ts, u) for ts, u in self.samples if ts > t1 + 1e-9] or \
+            self.samples[-1:]
+        return out
+
+
 def move_midpoint(x: np.ndarray, v_m: float, psi_m: float, dt: float, F: np.ndarray,
           dv: np.ndarray, dpsi: np.ndarray) -> None:
     """Position over ``dt`` at the midpoint speed and heading; ``dv``/``dpsi`` are the

@@ -590,7 +590,17 @@ class FixedLagSmoother:
 
     def finish(self) -> dict[int, GaussianEstimate]:
         """Smoothed estimates of every recorded frame: those that left the window with the
-        full lag, and the rest from the final window.  Call after the last frame."""
+        full lag, and the rest from the final window.  Call after the last frame.  A
+        builder with readings still waiting for others (its optional ``flush()``) adds them
+        first."""
+        flush = getattr(self.builder, "flush", None)
+        if flush is not None:
+            upd = flush(self._mean)
+            if upd.factors or upd.values:
+                self._record_leaving(max([self._t_now,
+                                          *self._stamps(upd.timestamps).values()]))
+                self._push(upd)
+                self._keep_records(upd)
         while self._window:
             key, _, index, predict, phase, t = self._window.popleft()
             self._online.pop(index, None)

@@ -1,10 +1,13 @@
 """The slip-mode fixed-lag smoother for a differential-drive robot (seed 004's problem).
 
 One state variable per encoder cycle, ``[x, y, psi, v, b_g, b_a]`` (pose, forward speed,
-gyro and forward-accelerometer biases).  Between cycles an IMU motion factor (the held
-IMU sample as input, as in seed 004's mode-1 EKF: ``psi' = psi + (gyro - b_g) dt``,
-``v' = v + (acc_x - b_a) dt``, midpoint position, random-walking biases); at each cycle
-a slip-mode switch factor on the encoders' speed and yaw-rate residuals
+gyro and forward-accelerometer biases).  Between cycles an IMU motion factor (the IMU as
+input, as in seed 004's mode-1 EKF: ``psi' = psi + (gyro - b_g) dt``, ``v' = v + (acc_x -
+b_a) dt``, midpoint position, random-walking biases) over the cycle's IMU samples, each
+over exactly the period it is the mean of (:class:`~legfg.filters.wheeled.CoveringImu`:
+a reading waits for the first IMU sample at or after its time, at most one IMU period;
+the filters, which hold each sample from its time stamp, apply it one period late); at
+each cycle a slip-mode switch factor on the encoders' speed and yaw-rate residuals
 ``[v_enc - v, omega_enc - (gyro - b_g)]`` (:mod:`legfg.factors.slip_mode`): without slip
 they are the encoders' noise, with slip the encoders over-report by an unknown amount
 (a broad component).  The mode prior of each new factor is the Markov chain's prediction
@@ -13,9 +16,11 @@ seed 004's transition matrix by default).  Within the lag every factor re-picks 
 as the estimate moves, so a slip is recognised from what the IMU says over the whole
 window, not from one reading.
 
-The estimate at each cycle is returned in the baselines' layout ``[x, y, psi, v, omega,
-a, b_g, b_a]`` (``omega = gyro - b_g``, ``a = acc_x - b_a`` from the held IMU sample) with
-``modes={"slip": P(slip)}`` (the forward mode posterior at the current estimate).
+The estimate at each encoder frame is returned in the baselines' layout ``[x, y, psi, v,
+omega, a, b_g, b_a]`` (``omega = gyro - b_g``, ``a = acc_x - b_a`` from the newest IMU
+sample; while the frame's reading waits for its IMU sample, the newest state moved to the
+frame's time) with ``modes={"slip": P(slip)}`` (the forward mode posterior of the frame's
+reading at that estimate).
 """
 
 from __future__ import annotations
@@ -29,7 +34,12 @@ import numpy as np
 from legfg.errors import InvalidDataError, InvalidParameterError
 from legfg.factors.base import custom_factor
 from legfg.factors.slip_mode import Component, ModeFilter, max_mixture_factor
-from legfg.filters.wheeled import SEED_TRANSITION, HeldImu, WheeledFilterConfig, move_midpoint
+from legfg.filters.wheeled import (
+    SEED_TRANSITION,
+    CoveringImu,
+    WheeledFilterConfig,
+    move_midpoint,
+)
 from legfg.keys import state_key
 from legfg.smoothers.fixed_lag import FixedLagSmoother, GraphUpdate
 from legfg.types import Frame, GaussianEstimate
@@ -121,17 +131,23 @@ class WheeledSlipBuilder:
         self.key = state_key(0)
         self.t = float(prior.t)
         self.guess = mean.copy()
-        if not restart:  # (a restart keeps the held IMU sample and the mode chain)
-            self.imu = None
-            self.held_imu = HeldImu()
+        if not restart:  # (a restart keeps the IMU samples and the mode chain)
+            self.imu = None  # the newest IMU sample
+            self.periods = CoveringImu()
             self.modes = ModeFilter(self.slip.transition, [0.999, 0.001])
-        self.last = None  # (key, residual function) of the newest encoder factor
+        self.waiting: list = []  # encoder readings waiting for their IMU samples
+        self.last = None  # (time, reading) of the newest encoder reading
         noise = gtsam.noiseModel.Gaussian.Covariance(cov)
         return GraphUpdate([gtsam.PriorFactorVector(self.key, mean, noise)],
                            {self.key: mean}, {self.key: self.t}, self.key,
                            predict=self._layout(self.imu if restart else None))
 
     def add(self, frame: Frame, mean_of=None) -> GraphUpdate:
+        """An IMU sample is kept; an encoder reading waits until the IMU samples over its
+        cycle have all arrived (the first one at or after its time: at most one IMU
+        period), then becomes a state variable with its motion and slip-mode factors.  A
+        frame with an encoder reading returns the newest state's estimate moved to the
+        frame's time with the newest sample (a prediction while its reading waits)."""
         d = frame.data
         if "gyro" in d and "acc" in d:
             g = float(np.asarray(d["gyro"]).reshape(-1)[0])
@@ -139,18 +155,44 @@ class WheeledSlipBuilder:
             if not (math.isfinite(g) and math.isfinite(a)):
                 raise InvalidDataError("non-finite IMU sample", index=frame.index,
                                        field="gyro")
-            self.held_imu.add(frame.t, (g, a), "enc" in d)
             self.imu = (g, a)
-        if "enc" not in d or self.imu is None:  # nothing to add until an encoder cycle
-            return GraphUpdate()  # (with an IMU sample to move with; time stays put)
+            self.periods.add(frame.t, self.imu)
+        if "enc" in d:
+            t_prev = self.waiting[-1][0] if self.waiting else self.t
+            if not float(frame.t) - t_prev > 0:
+                raise InvalidDataError(f"time step {float(frame.t) - t_prev!r} <= 0",
+                                       index=frame.index, field="t")
+            z = self.cfg.encoder_body_rates(np.asarray(d["enc"], float))
+            # the mode prior now, before this reading's own update (modes_of)
+            self.waiting.append((float(frame.t), frame.index, z,
+                                 np.maximum(self.modes.prior(), 1e-9)))
+            self.last = (float(frame.t), z)
+        upd = GraphUpdate()
+        if self.imu is not None:
+            while self.waiting and self.periods.covers(self.waiting[0][0]):
+                self._cycle(self.waiting.pop(0), upd, mean_of)
+        if "enc" in d:
+            upd.key = self.key
+            upd.predict = self._ahead(float(frame.t) - self.t)
+        return upd
+
+    def flush(self, mean_of=None) -> GraphUpdate:
+        """The readings still waiting at the end of a stream (the newest IMU sample
+        holding over what no sample covers)."""
+        upd = GraphUpdate()
+        while self.waiting and self.imu is not None:
+            self._cycle(self.waiting.pop(0), upd, mean_of)
+        return upd
+
+    def _cycle(self, reading, upd: GraphUpdate, mean_of) -> None:
+        """One encoder cycle: a new state, its IMU motion factor from the previous state,
+        its slip-mode factor on the encoder residual; appended to ``upd``."""
+        t, index, z, weights = reading
         cfg = self.cfg
-        v_enc, w_enc = cfg.encoder_body_rates(np.asarray(d["enc"], float))
-        dt = float(frame.t) - self.t
-        if not dt > 0:
-            raise InvalidDataError(f"time step {dt!r} <= 0", index=frame.index, field="t")
+        dt = t - self.t
         ki, kj = self.key, state_key(self.k + 1)
-        imu = self.imu
-        pieces = self.held_imu.pieces(self.t, float(frame.t))  # each sample its own period
+        pieces = self.periods.pieces(self.t, t)
+        imu = pieces[-1][0]
         q = np.array([cfg.q_pos ** 2 * dt, cfg.q_pos ** 2 * dt, 1e-12,
                       max(self.slip.q_v ** 2 * dt, 1e-12),
                       max(cfg.gyro_bias_walk ** 2 * dt, 1e-14),
@@ -164,8 +206,8 @@ class WheeledSlipBuilder:
             xn, Fm = motion_pieces(xs[0], pieces)
             return xs[1] - xn, [-Fm, np.eye(6)]
 
-        g = imu[0]
-        z = np.array([v_enc, w_enc])
+        # the gyro over the cycle, as the encoders' yaw rate is: the pieces' mean
+        g = sum(u[0] * h for u, h in pieces) / dt
 
         def enc_residual(xs, z=z, g=g):
             x = xs[0]
@@ -174,29 +216,50 @@ class WheeledSlipBuilder:
             J[0, V], J[1, BG] = -1.0, 1.0
             return r, [J]
 
-        weights = np.maximum(self.modes.prior(), 1e-9)
-        factors = [custom_factor(gtsam.noiseModel.Gaussian.Covariance(Q), [ki, kj],
-                                 motion_residual),
-                   max_mixture_factor([kj], enc_residual, self.components, weights)]
-        self.guess, _ = motion_pieces(self.guess, pieces)
+        upd.factors += [custom_factor(gtsam.noiseModel.Gaussian.Covariance(Q), [ki, kj],
+                                      motion_residual),
+                        max_mixture_factor([kj], enc_residual, self.components, weights)]
+        guess = self.guess
         if mean_of is not None:  # predict from the current estimate, not the old guess
             try:
-                self.guess, _ = motion_pieces(np.asarray(mean_of(ki), float), pieces)
-            except RuntimeError:
+                guess = np.asarray(mean_of(ki), float)
+            except (RuntimeError, IndexError):  # (added in this same update)
                 pass
+        self.guess, _ = motion_pieces(guess, pieces)
         self.k += 1
-        self.key, self.t = kj, float(frame.t)
-        self.last = (kj, enc_residual)
-        return GraphUpdate(factors, {kj: self.guess.copy()}, {kj: self.t}, kj,
-                           predict=self._layout(imu),
-                           record=[(kj, frame.t, frame.index, self._layout(imu), None)])
+        self.key, self.t = kj, t
+        upd.values[kj] = self.guess.copy()
+        upd.timestamps[kj] = t
+        upd.record.append((kj, t, index, self._layout(imu), None))
+
+    def _ahead(self, dt: float):
+        """The newest state's estimate ``dt`` later (the newest IMU sample held), in the
+        baselines' layout."""
+        imu, layout = self.imu, self._layout(self.imu)
+        if dt <= 0 or imu is None:
+            return layout
+
+        def predict(mean, cov):
+            m, F = motion(mean, imu, dt)
+            G = -F[:, [BG, BA]]
+            G[[BG, BA]] = 0.0
+            cfg = self.cfg
+            Q = G @ np.diag([cfg.sigma_gyro ** 2, cfg.sigma_acc ** 2]) @ G.T + np.diag(
+                [cfg.q_pos ** 2 * dt, cfg.q_pos ** 2 * dt, 0.0, self.slip.q_v ** 2 * dt,
+                 cfg.gyro_bias_walk ** 2 * dt, cfg.acc_bias_walk ** 2 * dt])
+            return layout(m, F @ cov @ F.T + Q)
+        return predict
 
     def modes_of(self, mean_of) -> dict | None:
-        """The mode posterior after the newest encoder reading, at the current estimate."""
-        if self.last is None:
+        """The mode posterior after the newest encoder reading, at the current estimate
+        (moved to the reading's time if it waits for its IMU samples)."""
+        if self.last is None or self.imu is None:
             return {"slip": np.array([0.0])}
-        key, residual = self.last
-        r, _ = residual([np.asarray(mean_of(key), float)])
+        t, z = self.last
+        x = np.asarray(mean_of(self.key), float)
+        if t > self.t:
+            x, _ = motion(x, self.imu, t - self.t)
+        r = z - np.array([x[V], self.imu[0] - x[BG]])
         p = self.modes.update(r, self.components)
         return {"slip": np.array([p[1]])}
 

@@ -7,7 +7,13 @@ import pytest
 
 import legfg
 from legfg import InvalidParameterError
-from legfg.filters.wheeled import HeldImu, WheeledEstimator, WheeledFilterConfig, initial_estimate
+from legfg.filters.wheeled import (
+    CoveringImu,
+    HeldImu,
+    WheeledEstimator,
+    WheeledFilterConfig,
+    initial_estimate,
+)
 from legfg.problems.wheeled import WheeledConfig, simulate
 from legfg.smoothers.wheeled import SlipModeModel, motion, motion_pieces, wheeled_smoother
 
@@ -64,6 +70,37 @@ def test_each_imu_sample_holds_for_exactly_its_own_period():
     assert sum(durations) == pytest.approx(1.0 - 0.01)
 
 
+def test_covering_pieces_give_each_sample_its_own_period_once_it_has_come():
+    """A cycle waits for the first IMU sample at or after its end; then each part of it
+    is covered by the sample whose period it lies in."""
+    imu = CoveringImu()
+    t_imu = np.arange(1, 61) / 60.0
+    t_enc = np.arange(1, 101) / 100.0
+    times = np.union1d(np.round(t_imu, 9), np.round(t_enc, 9))
+    use: dict = {}
+    waiting, t_prev = [], 0.0
+    for t in times:
+        if np.isclose(t, t_imu).any():
+            imu.add(t, (float(t), 0.0))
+        if np.isclose(t, t_enc).any():
+            waiting.append(t)
+        assert not imu.covers(t + 1e-6)
+        while waiting and imu.covers(waiting[0]):
+            t1 = waiting.pop(0)
+            a = t_prev
+            for (name, _), dt in imu.pieces(t_prev, t1):
+                # the part (a, a + dt] lies in the covering sample's period
+                assert name - 1 / 60.0 - 1e-9 <= a and a + dt <= name + 1e-9
+                use[name] = use.get(name, 0.0) + dt
+                a += dt
+            assert a == pytest.approx(t1)
+            t_prev = t1
+    assert not waiting
+    np.testing.assert_allclose([use[k] for k in sorted(use)], 1 / 60.0, atol=1e-9)
+    # nothing covers the end of a stream: the newest sample holds
+    assert imu.pieces(1.0, 1.005) == [((1.0, 0.0), pytest.approx(0.005))]
+
+
 def _errors(res, tr):
     m = res.means()
     k = np.searchsorted(tr["t"], res.times() - 1e-9)
@@ -79,7 +116,9 @@ def test_without_slip_the_smoother_tracks_the_truth_and_calls_no_slip():
     assert err.max() < 0.05
     p = np.array([e.modes["slip"][0] for e in res.estimates])
     assert (p > 0.5).mean() < 0.02
-    assert len(sm.finish()) > 0.9 * res.frame_index.size  # the smoothed estimates too
+    # the smoothed estimates too, of every frame (the last readings, still waiting for
+    # their IMU samples when the stream ends, are flushed by finish())
+    assert sorted(sm.finish()) == res.frame_index.tolist()
 
 
 def test_on_slip_it_detects_slip_and_beats_the_no_slip_ekf():
