@@ -69,11 +69,11 @@ def scenarios(runs: int, seed: int, overrides: dict | None = None):
 
 
 def parse_overrides(items: list[str] | None, config_cls=None,
-                    refused: dict[str, str] | None = None) -> dict:
+                    refused: dict[str, str] | None = None, option: str = "scenario") -> dict:
     """``["freq_hz=50:100", "event_timing=sample", "n_steps=5"]`` -> overrides of the fields
     of ``config_cls`` (default :class:`~legfg.problems.slip_hopper.SlipHopperConfig`).
     ``refused`` maps the fields a suite iterates over itself to the reason it refuses
-    them."""
+    them; ``option`` names the command-line option in errors."""
     from dataclasses import fields
 
     from legfg.errors import InvalidParameterError
@@ -85,7 +85,7 @@ def parse_overrides(items: list[str] | None, config_cls=None,
         key, sep, val = item.partition("=")
         if not sep or key not in types:
             raise InvalidParameterError(f"expected FIELD=VALUE with FIELD one of "
-                                        f"{sorted(types)}, got {item!r}", field="scenario")
+                                        f"{sorted(types)}, got {item!r}", field=option)
         try:
             if ":" in val:
                 lo, hi = (float(v) for v in val.split(":"))

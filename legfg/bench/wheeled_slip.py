@@ -20,7 +20,9 @@ with the defaults): mean and median position error; slip precision and recall of
 Outputs in ``--out``: ``summary.json`` (rows with layout, estimator, mean_err_m,
 median_err_m, slip_precision, slip_recall, us_per_step), ``runs.parquet``,
 ``wheeled-slip.md`` and ``mode_probabilities.png`` (seed 004's Fig. 16 analogue).
-``--scenario FIELD=VALUE`` sets fields of :class:`legfg.problems.wheeled.WheeledConfig`.
+``--scenario FIELD=VALUE`` sets fields of :class:`legfg.problems.wheeled.WheeledConfig`,
+``--slip-model FIELD=VALUE`` fields of the smoother's
+:class:`legfg.smoothers.wheeled.SlipModeModel`.
 """
 
 from __future__ import annotations
@@ -83,7 +85,14 @@ def _stored_fis(store, seed: int, over: dict):
     return fis, info
 
 
-def evaluate_run(layout: str, i: int, cfg, seed: int, fis) -> list[dict]:
+def _slip_model(slip: dict | None):
+    from legfg.smoothers.wheeled import SlipModeModel
+
+    return SlipModeModel(**(slip or {}))
+
+
+def evaluate_run(layout: str, i: int, cfg, seed: int, fis, slip: dict | None = None
+                 ) -> list[dict]:
     from legfg.filters.wheeled import (
         FuzzySlipDetector,
         SlipFeatures,
@@ -102,7 +111,7 @@ def evaluate_run(layout: str, i: int, cfg, seed: int, fis) -> list[dict]:
         if name == "fls-slip":
             from legfg.smoothers.wheeled import wheeled_smoother
 
-            est = wheeled_smoother(fc, lag=LAG_S)
+            est = wheeled_smoother(fc, lag=LAG_S, slip=_slip_model(slip))
         elif name == "odometry":
             est = WheelOdometry(fc)
         elif name == "flaimm":
@@ -144,7 +153,7 @@ def evaluate_run(layout: str, i: int, cfg, seed: int, fis) -> list[dict]:
 LONG_LAPS = 18  # about 10.2 minutes of driving with the default course
 
 
-def long_run(cfg, seed: int) -> list[dict]:
+def long_run(cfg, seed: int, slip: dict | None = None) -> list[dict]:
     """Time per step of the slip-mode smoother over one long run (``LONG_LAPS`` laps):
     the median over the first minute, and over a minute around 5 and 10 minutes."""
     from legfg.filters.wheeled import WheeledFilterConfig, initial_estimate
@@ -152,8 +161,8 @@ def long_run(cfg, seed: int) -> list[dict]:
     from legfg.smoothers.wheeled import wheeled_smoother
 
     ds = simulate(cfg, np.random.default_rng([seed, 4, 0]))
-    res = legfg.run(wheeled_smoother(WheeledFilterConfig.from_dataset(ds), lag=LAG_S), ds,
-                    initial_estimate(ds))
+    res = legfg.run(wheeled_smoother(WheeledFilterConfig.from_dataset(ds), lag=LAG_S,
+                                     slip=_slip_model(slip)), ds, initial_estimate(ds))
     enc = ds.frames.present["enc"]  # the updates (IMU-only frames only hold a sample)
     t, wall = ds.frames.t[enc], res.wall_time[enc]
     row = {"layout": "long", "run": 0, "estimator": "fls-slip-online",
@@ -168,11 +177,12 @@ def long_run(cfg, seed: int) -> list[dict]:
     return [row]
 
 
-def _task(items, seed, fis_blob):
+def _task(items, seed, fis_blob, slip=None):
     fis = pickle.loads(fis_blob)
     t0 = time.perf_counter()
     rows = [r for layout, i, cfg in items for r in (
-        long_run(cfg, seed) if layout == "long" else evaluate_run(layout, i, cfg, seed, fis))]
+        long_run(cfg, seed, slip) if layout == "long"
+        else evaluate_run(layout, i, cfg, seed, fis, slip))]
     return rows, {"core_s": time.perf_counter() - t0}
 
 
@@ -218,7 +228,9 @@ def markdown(summary: list[dict], info: dict) -> str:
           f"{info['fis_train_s']:.1f} s: {TRAIN_RUNS} training and {CHECK_RUNS} checking "
           f"runs of layout A, best checking RMSE {info['fis_check_rmse']:.3f} after "
           f"{info['fis_epochs']} epochs); {info['runs']} test runs per layout, scenario "
-          f"{info['scenario']}.", "",
+          f"{info['scenario']}"
+          + (f", slip model {info['slip_model']}" if info.get("slip_model") else "")
+          + ".", "",
           "Position error at the reference points (m); slip calls P(slip) > 0.5 against "
           "the true labels at every encoder sample; time per frame (median over runs).  "
           "Layout B was not seen in training.", "",
@@ -276,7 +288,12 @@ def main(args) -> int:
     from legfg.problems.wheeled import WheeledConfig
 
     runs, seed = args.runs, args.seed
+    from legfg.smoothers.wheeled import SlipModeModel
+
     over = parse_overrides(args.scenario, WheeledConfig)
+    slip = parse_overrides(getattr(args, "slip_model", None), SlipModeModel,
+                           option="slip_model")
+    _slip_model(slip)  # (its checks, before any work)
     out = Path(args.out or "bench-out/wheeled-slip")
     store = ResultStore(out, "wheeled-slip")
     t0 = time.perf_counter()
@@ -290,17 +307,19 @@ def main(args) -> int:
             tasks.append([(layout, i, c)])
             payloads.append({"task": "wheeled-slip", "seed": seed, "layout": layout, "run": i,
                              "config": asdict(c), "fis": fis_hash,
-                             "estimators": list(ESTIMATORS)})
+                             "estimators": list(ESTIMATORS),
+                             **({"slip_model": slip} if slip else {})})
     if not args.no_long:
         c = _configs(1, "A", {**over, "laps": LONG_LAPS})[0]
         tasks.insert(0, [("long", 0, c)])  # the longest task first
         payloads.insert(0, {"task": "wheeled-slip-long", "seed": seed, "config": asdict(c),
-                            "lag": LAG_S})
+                            "lag": LAG_S, **({"slip_model": slip} if slip else {})})
     keys, stats, workers = run_suite_tasks(args, store, partial(_task, seed=seed,
-                                                                fis_blob=blob),
+                                                                fis_blob=blob, slip=slip),
                                            tasks, payloads, "wheeled-slip")
     info = {"suite": "wheeled-slip", "keys": keys, "runs": runs, "seed": seed,
-            "scenario": over, "wall_s": time.perf_counter() - t0, "workers": workers,
+            "scenario": over, "slip_model": slip, "wall_s": time.perf_counter() - t0,
+            "workers": workers,
             "fis_train_s": t_fis, "fis_check_rmse": fis_info["best_check_rmse"],
             "fis_epochs": fis_info["epochs"], "tasks_computed": stats.computed,
             "tasks_reused": stats.reused,

@@ -36,3 +36,17 @@ def test_wheeled_slip_suite_writes_table4_and_reuses_the_store(tmp_path, capsys,
     md = (tmp_path / "wheeled-slip.md").read_text()
     assert "long run" in md and "| us/update |" in md
     assert main(["table", str(tmp_path)]) == 0
+    # another slip model is another task (the FIS is reused), and the report says so
+    capsys.readouterr()
+    assert main(args + ["--slip-model", "q_v=0.01", "--no-long"]) == 0
+    assert "2 task(s) computed, 0 reused" in capsys.readouterr().err
+    assert "slip model {'q_v': 0.01}" in (tmp_path / "wheeled-slip.md").read_text()
+    assert len(list((tmp_path / "store" / "artifacts").glob("fis-*.pkl"))) == 1
+
+
+def test_wheeled_slip_suite_refuses_a_bad_slip_model(tmp_path, capsys):
+    for bad, field in (("q_vv=0.01", "slip_model"), ("q_v=-1", "q_v")):
+        assert main(["bench", "wheeled-slip", "--runs", "1", "--slip-model", bad,
+                     "--out", str(tmp_path)]) != 0
+        assert f"InvalidParameterError: [parameter '{field}']" in capsys.readouterr().err
+    assert not (tmp_path / "store").exists()  # refused before any work
