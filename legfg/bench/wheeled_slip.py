@@ -154,8 +154,12 @@ LONG_LAPS = 18  # about 10.2 minutes of driving with the default course
 
 
 def long_run(cfg, seed: int, slip: dict | None = None) -> list[dict]:
-    """Time per step of the slip-mode smoother over one long run (``LONG_LAPS`` laps):
-    the median over the first minute, and over a minute around 5 and 10 minutes."""
+    """Time per update of the slip-mode smoother over one long run (``LONG_LAPS`` laps),
+    over the first minute and a minute around 5 and 10 minutes: the median over the
+    frames that update it (those with an IMU sample: an encoder reading waits for the
+    sample that covers its cycle, and that sample's frame adds the one or two cycles it
+    completes) and the mean cost per encoder cycle (every step() of the minute, encoder
+    frames' predictions included, over its encoder readings)."""
     from legfg.filters.wheeled import WheeledFilterConfig, initial_estimate
     from legfg.problems.wheeled import simulate
     from legfg.smoothers.wheeled import wheeled_smoother
@@ -163,17 +167,18 @@ def long_run(cfg, seed: int, slip: dict | None = None) -> list[dict]:
     ds = simulate(cfg, np.random.default_rng([seed, 4, 0]))
     res = legfg.run(wheeled_smoother(WheeledFilterConfig.from_dataset(ds), lag=LAG_S,
                                      slip=_slip_model(slip)), ds, initial_estimate(ds))
-    enc = ds.frames.present["enc"]  # the updates (IMU-only frames only hold a sample)
-    t, wall = ds.frames.t[enc], res.wall_time[enc]
+    enc, imu = ds.frames.present["enc"], ds.frames.present["gyro"]
+    t, wall = ds.frames.t, res.wall_time
     row = {"layout": "long", "run": 0, "estimator": "fls-slip-online",
            "duration_s": ds.meta["duration"], "frames": int(enc.sum())}
     for minute in (1, 5, 10):
         a, b = (0.0, 60.0) if minute == 1 else (60.0 * minute - 30, 60.0 * minute + 30)
         sel = (t >= a) & (t < b)
-        row[f"us_per_step_{minute}min"] = (float(1e6 * np.median(wall[sel]))
-                                           if sel.any() else float("nan"))
-        row[f"us_per_step_mean_{minute}min"] = (float(1e6 * np.mean(wall[sel]))
-                                                if sel.any() else float("nan"))
+        upd = sel & imu
+        row[f"us_per_step_{minute}min"] = (float(1e6 * np.median(wall[upd]))
+                                           if upd.any() else float("nan"))
+        row[f"us_per_step_mean_{minute}min"] = (float(1e6 * wall[sel].sum() / enc[sel].sum())
+                                                if enc[sel].any() else float("nan"))
     return [row]
 
 
@@ -213,8 +218,9 @@ def long_table(df: pd.DataFrame) -> list[str]:
         return []
     r = g.iloc[0]
     return ["", f"Slip-mode smoother over one long run ({r.duration_s / 60:.1f} min, "
-            f"{int(r.frames)} encoder updates): time per update (a step() with an encoder "
-            "reading), median (mean) over a minute", "",
+            f"{int(r.frames)} encoder cycles): time per update, the median over a minute's "
+            "frames with an IMU sample (each adds the encoder cycles it completes), and in "
+            "brackets all step() time per encoder cycle", "",
             "| at | 1 min | 5 min | 10 min |", "|---|---|---|---|",
             "| us/update | " + " | ".join(f"{r[f'us_per_step_{m}min']:.0f} "
                                         f"({r[f'us_per_step_mean_{m}min']:.0f})"
