@@ -137,6 +137,7 @@ class WheeledSlipBuilder:
             self.modes = ModeFilter(self.slip.transition, [0.999, 0.001])
         self.waiting: list = []  # encoder readings waiting for their IMU samples
         self.last = None  # (time, reading) of the newest encoder reading
+        self.gyro_of = None
         noise = gtsam.noiseModel.Gaussian.Covariance(cov)
         return GraphUpdate([gtsam.PriorFactorVector(self.key, mean, noise)],
                            {self.key: mean}, {self.key: self.t}, self.key,
@@ -231,6 +232,7 @@ class WheeledSlipBuilder:
         upd.values[kj] = self.guess.copy()
         upd.timestamps[kj] = t
         upd.record.append((kj, t, index, self._layout(imu), None))
+        self.gyro_of = (t, g)  # the newest cycle's gyro mean (for modes_of)
 
     def _ahead(self, dt: float):
         """The newest state's estimate ``dt`` later (the newest IMU sample held), in the
@@ -257,9 +259,12 @@ class WheeledSlipBuilder:
             return {"slip": np.array([0.0])}
         t, z = self.last
         x = np.asarray(mean_of(self.key), float)
-        if t > self.t:
+        g = self.imu[0]
+        if t > self.t:  # still waiting: the newest state, moved on
             x, _ = motion(x, self.imu, t - self.t)
-        r = z - np.array([x[V], self.imu[0] - x[BG]])
+        elif self.gyro_of is not None and self.gyro_of[0] == t:  # as its factor has it
+            g = self.gyro_of[1]
+        r = z - np.array([x[V], g - x[BG]])
         p = self.modes.update(r, self.components)
         return {"slip": np.array([p[1]])}
 
