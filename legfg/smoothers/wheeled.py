@@ -10,7 +10,8 @@ the filters, which hold each sample from its time stamp, apply it one period lat
 each cycle a slip-mode switch factor on the encoders' speed and yaw-rate residuals
 ``[v_enc - v, omega_enc - (gyro - b_g)]`` (:mod:`legfg.factors.slip_mode`): without slip
 they are the encoders' noise, with slip the encoders over-report by an unknown amount
-(a broad component).  The mode prior of each new factor is the Markov chain's prediction
+(broad components: the speed alone, or the speed and the yaw rate; see
+:class:`SlipModeModel`).  The mode prior of each new factor is the Markov chain's prediction
 from the previous cycle's mode posterior (:class:`~legfg.factors.slip_mode.ModeFilter`,
 seed 004's transition matrix by default).  Within the lag every factor re-picks its mode
 as the estimate moves, so a slip is recognised from what the IMU says over the whole
@@ -20,7 +21,7 @@ The estimate at each encoder frame is returned in the baselines' layout ``[x, y,
 omega, a, b_g, b_a]`` (``omega = gyro - b_g``, ``a = acc_x - b_a`` from the newest IMU
 sample; while the frame's reading waits for its IMU sample, the newest state moved to the
 frame's time) with ``modes={"slip": P(slip)}`` (the forward mode posterior of the frame's
-reading at that estimate).
+reading at that estimate, both slip modes together).
 """
 
 from __future__ import annotations
@@ -50,9 +51,15 @@ X, Y, PSI, V, BG, BA = range(6)
 
 @dataclass(frozen=True)
 class SlipModeModel:
-    """The slip component of the encoder residual: ``slip_v`` (m/s) and ``slip_omega``
+    """The slip components of the encoder residual: ``slip_v`` (m/s) and ``slip_omega``
     (rad/s) standard deviations of what slipping wheels add to the encoders' speed and
-    yaw rate; ``transition``: the mode chain (no slip, slip); ``q_v`` (m/s per sqrt(s)):
+    yaw rate.  Two slip modes: under both wheels alike (a rug, a doorsill) the encoders
+    over-report the speed only, under one wheel (a mat) the speed and the yaw rate; one
+    component with both spreads would charge a rug for a yaw-rate spread it does not
+    have (2.3 nats per cycle with the defaults), and over a long rug that made a slow
+    drift of the speed to the encoders cheaper.  ``transition``: seed 004's two-mode chain
+    (no slip, slip), split between the slip modes so that it lumps back to it
+    (:func:`split_transition`); ``q_v`` (m/s per sqrt(s)):
     the speed's process noise beyond the accelerometer's (what the hold of each IMU sample
     over its period leaves: motor transients, bumps).
 
@@ -74,6 +81,23 @@ class SlipModeModel:
         check_fields(self, [("slip_v", lambda v: v > 0, "must be > 0"),
                             ("slip_omega", lambda v: v > 0, "must be > 0"),
                             ("q_v", lambda v: v >= 0, "must be >= 0")])
+        split_transition(self.transition)  # (its checks)
+
+
+def split_transition(transition) -> np.ndarray:
+    """The two-mode chain ``[[p_nn, p_ns], [p_sn, p_ss]]`` (no slip, slip) split into
+    three modes (no slip, speed slip, turning slip) that lump back to it exactly: entering
+    slip goes to either slip mode with half of ``p_ns``; a slip mode leaves to no slip, and
+    to the other slip mode, with ``p_sn`` each.  Needs ``p_ss >= p_sn``."""
+    M = np.asarray(transition, dtype=float)
+    if M.shape != (2, 2) or not np.isfinite(M).all() or (M < 0).any() or \
+            not np.allclose(M.sum(axis=1), 1.0) or M[1, 1] < M[1, 0]:
+        raise InvalidParameterError("must be a 2 x 2 row-stochastic matrix with p_ss >= "
+                                    f"p_sn, got {transition!r}", field="transition")
+    p_ns, p_sn = M[0, 1], M[1, 0]
+    return np.array([[M[0, 0], p_ns / 2, p_ns / 2],
+                     [p_sn, M[1, 1] - p_sn, p_sn],
+                     [p_sn, p_sn, M[1, 1] - p_sn]])
 
 
 def motion(x: np.ndarray, imu, dt: float):
@@ -113,9 +137,14 @@ class WheeledSlipBuilder:
         self.slip = SlipModeModel() if slip is None else slip
         r_enc = config.encoder_cov()
         self.no_slip = Component(np.zeros(2), r_enc + np.diag([0.0, config.sigma_gyro ** 2]))
-        self.slipping = Component(np.zeros(2), r_enc + np.diag([
+        # slip under both wheels alike (a rug, a doorsill): the encoders over-report the
+        # speed, not the yaw rate; under one wheel (a mat): both
+        self.slip_speed = Component(np.zeros(2), r_enc + np.diag([
+            self.slip.slip_v ** 2, config.sigma_gyro ** 2]))
+        self.slip_turn = Component(np.zeros(2), r_enc + np.diag([
             self.slip.slip_v ** 2, config.sigma_gyro ** 2 + self.slip.slip_omega ** 2]))
-        self.components = (self.no_slip, self.slipping)
+        self.components = (self.no_slip, self.slip_speed, self.slip_turn)
+        self.transition = split_transition(self.slip.transition)
 
     # -- builder protocol -------------------------------------------------------------
     def reset(self, prior: GaussianEstimate, restart: bool = False) -> GraphUpdate:
@@ -134,7 +163,7 @@ class WheeledSlipBuilder:
         if not restart:  # (a restart keeps the IMU samples and the mode chain)
             self.imu = None  # the newest IMU sample
             self.periods = CoveringImu()
-            self.modes = ModeFilter(self.slip.transition, [0.999, 0.001])
+            self.modes = ModeFilter(self.transition, [0.999, 0.0005, 0.0005])
         self.waiting: list = []  # encoder readings waiting for their IMU samples
         self.last = None  # (time, reading) of the newest encoder reading
         self.gyro_of = None
@@ -266,7 +295,7 @@ class WheeledSlipBuilder:
             g = self.gyro_of[1]
         r = z - np.array([x[V], g - x[BG]])
         p = self.modes.update(r, self.components)
-        return {"slip": np.array([p[1]])}
+        return {"slip": np.array([1.0 - p[0]])}
 
     def _layout(self, imu):
         """The 6-state estimate in the baselines' 8-component layout (``omega`` and ``a``

@@ -15,7 +15,13 @@ from legfg.filters.wheeled import (
     initial_estimate,
 )
 from legfg.problems.wheeled import WheeledConfig, simulate
-from legfg.smoothers.wheeled import SlipModeModel, motion, motion_pieces, wheeled_smoother
+from legfg.smoothers.wheeled import (
+    SlipModeModel,
+    motion,
+    motion_pieces,
+    split_transition,
+    wheeled_smoother,
+)
 
 
 def test_motion_jacobian_matches_central_differences():
@@ -138,9 +144,30 @@ def test_on_slip_it_detects_slip_and_beats_the_no_slip_ekf():
     assert (p & lab).sum() / p.sum() > 0.8 and (p & lab).sum() / lab.sum() > 0.95
 
 
+def test_the_split_mode_chain_lumps_back_to_the_seeds():
+    """Lumping the two slip modes gives seed 004's chain from every state, so any
+    distribution over the three modes evolves, lumped, as the two-mode chain does."""
+    from legfg.filters.wheeled import SEED_TRANSITION
+
+    for M in (np.asarray(SEED_TRANSITION), np.array([[0.7, 0.3], [0.2, 0.8]])):
+        T = split_transition(M)
+        np.testing.assert_allclose(T.sum(axis=1), 1.0)
+        lump = np.array([[1, 0], [0, 1], [0, 1]])
+        np.testing.assert_allclose(T @ lump, lump @ M, atol=1e-15)
+        p = np.array([0.6, 0.3, 0.1])
+        for _ in range(5):
+            q = p @ lump
+            p = p @ T
+            np.testing.assert_allclose(p @ lump, q @ M, atol=1e-12)
+
+
 def test_bad_settings():
     with pytest.raises(InvalidParameterError) as e:
         SlipModeModel(slip_v=0.0)
     assert e.value.field == "slip_v"
     with pytest.raises(InvalidParameterError):
         wheeled_smoother(WheeledFilterConfig(), lag=0.0)
+    for bad in (((0.9, 0.2), (0.1, 0.9)), ((0.99, 0.01), (0.6, 0.4)), ((1.0,), (0.0,))):
+        with pytest.raises(InvalidParameterError) as e:
+            SlipModeModel(transition=bad)
+        assert e.value.field == "transition"
