@@ -100,6 +100,14 @@ def split_transition(transition) -> np.ndarray:
                      [p_sn, p_sn, M[1, 1] - p_sn]])
 
 
+# the 6-state -> the baselines' 8-component layout, without and with an IMU sample
+# (``omega = gyro - b_g``, ``a = acc_x - b_a``)
+_LAYOUT = np.zeros((8, 6))
+_LAYOUT[[0, 1, 2, 3, 6, 7], [0, 1, 2, 3, 4, 5]] = 1.0
+_LAYOUT_IMU = _LAYOUT.copy()
+_LAYOUT_IMU[4, BG] = _LAYOUT_IMU[5, BA] = -1.0
+
+
 def motion(x: np.ndarray, imu, dt: float):
     """The IMU motion model: ``(x', dx'/dx)`` over ``dt`` with input ``imu = (gyro, acc_x)``."""
     g, ax = imu
@@ -145,6 +153,8 @@ class WheeledSlipBuilder:
             self.slip.slip_v ** 2, config.sigma_gyro ** 2 + self.slip.slip_omega ** 2]))
         self.components = (self.no_slip, self.slip_speed, self.slip_turn)
         self.transition = split_transition(self.slip.transition)
+        self._layout_noise = np.diag([0, 0, 0, 0, config.sigma_gyro ** 2,
+                                      config.sigma_acc ** 2, 0, 0])
 
     # -- builder protocol -------------------------------------------------------------
     def reset(self, prior: GaussianEstimate, restart: bool = False) -> GraphUpdate:
@@ -300,16 +310,14 @@ class WheeledSlipBuilder:
     def _layout(self, imu):
         """The 6-state estimate in the baselines' 8-component layout (``omega`` and ``a``
         with the IMU sample's noise)."""
-        sg2, sa2 = self.cfg.sigma_gyro ** 2, self.cfg.sigma_acc ** 2
+        T = _LAYOUT_IMU if imu is not None else _LAYOUT
+        b = np.zeros(8)
+        if imu is not None:
+            b[4], b[5] = imu
+        D = self._layout_noise
 
         def convert(mean, cov):
-            T = np.zeros((8, 6))
-            T[[0, 1, 2, 3, 6, 7], [0, 1, 2, 3, 4, 5]] = 1.0
-            b = np.zeros(8)
-            if imu is not None:
-                T[4, BG], T[5, BA] = -1.0, -1.0
-                b[4], b[5] = imu
-            return T @ mean + b, T @ cov @ T.T + np.diag([0, 0, 0, 0, sg2, sa2, 0, 0])
+            return T @ mean + b, T @ cov @ T.T + D
         return convert
 
 
