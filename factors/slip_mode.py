@@ -54,10 +54,51 @@ class Component:
     def whiten(self, r: np.ndarray) -> np.ndarray:
         return self._Linv @ (r - self.mean)
 
+    def whiten_jacobian(self, r: np.ndarray, J: np.ndarray) -> np.ndarray:
+        """The whitened error's Jacobian, from the residual's ``J`` at ``r``."""
+        return self._Linv @ J
+
     def nll(self, r: np.ndarray) -> float:
         """``-log N(r; mean, cov)`` without the ``(d/2) log 2 pi``."""
         e = self.whiten(r)
         return 0.5 * float(e @ e) + self._half_logdet
+
+
+class OneSidedComponent(Component):
+    """A component whose coordinate ``axis`` is a split normal: spread ``sqrt(cov[axis,
+    axis])`` above ``mean[axis]`` and ``sigma_below`` below it (a reading that can only
+    err one way, as slipping wheels' encoders over-report: with a narrow ``sigma_below``
+    the component cannot explain an error the other way).  ``cov`` must be diagonal.
+    The density stays normalised: that coordinate's ``log sigma`` becomes ``log((sigma +
+    sigma_below) / 2)``."""
+
+    def __init__(self, mean, cov, axis: int, sigma_below: float):
+        super().__init__(mean, cov)
+        c = self.cov
+        if not np.allclose(c, np.diag(np.diag(c))):
+            raise InvalidParameterError("a one-sided component needs a diagonal covariance",
+                                        field="cov")
+        if not (0 <= axis < self.mean.size) or not (np.isfinite(sigma_below)
+                                                     and sigma_below > 0):
+            raise InvalidParameterError(f"need 0 <= axis < {self.mean.size} and "
+                                        f"sigma_below > 0", field="sigma_below")
+        above = float(np.sqrt(c[axis, axis]))
+        for name, v in (("axis", int(axis)), ("sigma_below", float(sigma_below)),
+                        ("_half_logdet", self._half_logdet + np.log(
+                            0.5 * (above + float(sigma_below))) - np.log(above))):
+            object.__setattr__(self, name, v)  # (a frozen dataclass)
+
+    def _scale(self, r: np.ndarray) -> np.ndarray:
+        inv = np.diag(self._Linv).copy()
+        if r[self.axis] < self.mean[self.axis]:
+            inv[self.axis] = 1.0 / self.sigma_below
+        return inv
+
+    def whiten(self, r: np.ndarray) -> np.ndarray:
+        return self._scale(r) * (r - self.mean)
+
+    def whiten_jacobian(self, r: np.ndarray, J: np.ndarray) -> np.ndarray:
+        return self._scale(r)[:, None] * J
 
 
 def _check_weights(weights, n: int) -> np.ndarray:
@@ -104,7 +145,8 @@ def max_mixture_factor(keys: Sequence[int],
         j = int(np.argmin(nll))
         c = comps[j]
         e = np.append(c.whiten(r), np.sqrt(2.0 * (kappa[j] - kmin)))
-        return e, [np.vstack([c._Linv @ Ji, np.zeros((1, Ji.shape[1]))]) for Ji in J]
+        return e, [np.vstack([c.whiten_jacobian(r, Ji), np.zeros((1, Ji.shape[1]))])
+                   for Ji in J]
 
     return custom_factor(gtsam.noiseModel.Unit.Create(d + 1), keys, error, kinds)
 

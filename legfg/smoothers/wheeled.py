@@ -7,14 +7,15 @@ b_a) dt``, midpoint position, random-walking biases) over the cycle's IMU sample
 over exactly the period it is the mean of (:class:`~legfg.filters.wheeled.CoveringImu`:
 a reading waits for the first IMU sample at or after its time, at most one IMU period;
 the filters, which hold each sample from its time stamp, apply it one period late); at
-each cycle a slip-mode switch factor on the encoders' speed and yaw-rate residuals
-``[v_enc - v, omega_enc - (gyro - b_g)]`` (:mod:`legfg.factors.slip_mode`): without slip
-they are the encoders' noise, with slip the encoders over-report by an unknown amount
-(broad components: the speed alone, or the speed and the yaw rate; see
-:class:`SlipModeModel`).  The mode prior of each new factor is the Markov chain's prediction
-from the previous cycle's mode posterior (:class:`~legfg.factors.slip_mode.ModeFilter`,
-seed 004's transition matrix by default).  Within the lag every factor re-picks its mode
-as the estimate moves, so a slip is recognised from what the IMU says over the whole
+each cycle a slip-mode switch factor (:mod:`legfg.factors.slip_mode`) on the encoders'
+speed and yaw-rate residuals over the cycle (:func:`encoder_residual`): without slip they
+are the encoders' noise, with slip the encoders over-report by an unknown amount (broad
+components, one-sided in the speed: the speed alone, or the speed and the yaw rate; see
+:class:`SlipModeModel`).  The mode prior of each new factor is the Markov chain's
+prediction from the previous cycle's mode posterior
+(:class:`~legfg.factors.slip_mode.ModeFilter`, seed 004's transition matrix by
+default).  Within the lag every factor re-picks its mode as the estimate moves, so a
+slip is recognised from what the IMU says over the whole
 window, not from one reading.
 
 The estimate at each encoder frame is returned in the baselines' layout ``[x, y, psi, v,
@@ -34,7 +35,12 @@ import numpy as np
 
 from legfg.errors import InvalidDataError, InvalidParameterError
 from legfg.factors.base import custom_factor
-from legfg.factors.slip_mode import Component, ModeFilter, max_mixture_factor
+from legfg.factors.slip_mode import (
+    Component,
+    ModeFilter,
+    OneSidedComponent,
+    max_mixture_factor,
+)
 from legfg.filters.wheeled import (
     SEED_TRANSITION,
     CoveringImu,
@@ -59,7 +65,12 @@ class SlipModeModel:
     have (2.3 nats per cycle with the defaults), and over a long rug that made a slow
     drift of the speed to the encoders cheaper.  ``transition``: seed 004's two-mode chain
     (no slip, slip), split between the slip modes so that it lumps back to it
-    (:func:`split_transition`); ``q_v`` (m/s per sqrt(s)):
+    (:func:`split_transition`).  Both slip components are one-sided in the speed
+    (:class:`~legfg.factors.slip_mode.OneSidedComponent`, the no-slip spread below): a
+    slipping wheel's encoder over-reports, so a speed above the encoders' cannot be
+    slip; two-sided, a speed that had drifted above the encoders during a slip was
+    explained as slip after it too, and never pulled back (at 0.5 m/s the no-slip
+    mode's precision fell to 0.45).  ``q_v`` (m/s per sqrt(s)):
     the speed's process noise beyond the accelerometer's (what the hold of each IMU sample
     over its period leaves: motor transients, bumps).
 
@@ -82,6 +93,24 @@ class SlipModeModel:
                             ("slip_omega", lambda v: v > 0, "must be > 0"),
                             ("q_v", lambda v: v >= 0, "must be >= 0")])
         split_transition(self.transition)  # (its checks)
+
+
+def encoder_residual(z: np.ndarray, g: float, xi: np.ndarray, xj: np.ndarray):
+    """The encoders' ``z = [v, omega]`` over a cycle against the states at its ends
+    ``xi``, ``xj`` and the gyro's mean ``g`` over it: ``(r, [dr/dxi, dr/dxj])``.
+
+    The encoders count ticks over the cycle, so their rates are the cycle's means: of the
+    speed, the ends' average (exact at constant acceleration; against the end's speed a
+    motor transient of a few m/s^2 leaves a dt/2, three encoder sigmas at 100 Hz and six
+    at 50 Hz, which only a slip could explain), and of the yaw rate, the gyro's mean less
+    the bias's.  The speed's residual is taken along the encoders' direction of motion
+    (``sign(v_enc) (v_enc - mean v)``), so that an over-report is positive, driving
+    forwards or backing off (the slip components are one-sided in it)."""
+    d = 1.0 if z[0] >= 0 else -1.0
+    r = np.array([d * (z[0] - 0.5 * (xi[V] + xj[V])), z[1] - (g - 0.5 * (xi[BG] + xj[BG]))])
+    J = np.zeros((2, 6))
+    J[0, V], J[1, BG] = -0.5 * d, 0.5
+    return r, [J, J.copy()]
 
 
 def split_transition(transition) -> np.ndarray:
@@ -147,10 +176,14 @@ class WheeledSlipBuilder:
         self.no_slip = Component(np.zeros(2), r_enc + np.diag([0.0, config.sigma_gyro ** 2]))
         # slip under both wheels alike (a rug, a doorsill): the encoders over-report the
         # speed, not the yaw rate; under one wheel (a mat): both
-        self.slip_speed = Component(np.zeros(2), r_enc + np.diag([
-            self.slip.slip_v ** 2, config.sigma_gyro ** 2]))
-        self.slip_turn = Component(np.zeros(2), r_enc + np.diag([
-            self.slip.slip_v ** 2, config.sigma_gyro ** 2 + self.slip.slip_omega ** 2]))
+        # (one-sided in the speed: slipping wheels' encoders over-report the motion, so
+        # the residual taken along the encoders' direction, encoder_residual, is >= 0)
+        sv_below = float(np.sqrt(self.no_slip.cov[0, 0]))
+        self.slip_speed = OneSidedComponent(np.zeros(2), r_enc + np.diag([
+            self.slip.slip_v ** 2, config.sigma_gyro ** 2]), 0, sv_below)
+        self.slip_turn = OneSidedComponent(np.zeros(2), r_enc + np.diag([
+            self.slip.slip_v ** 2, config.sigma_gyro ** 2 + self.slip.slip_omega ** 2]),
+            0, sv_below)
         self.components = (self.no_slip, self.slip_speed, self.slip_turn)
         self.transition = split_transition(self.slip.transition)
         self._layout_noise = np.diag([0, 0, 0, 0, config.sigma_gyro ** 2,
@@ -177,6 +210,7 @@ class WheeledSlipBuilder:
         self.waiting: list = []  # encoder readings waiting for their IMU samples
         self.last = None  # (time, reading) of the newest encoder reading
         self.gyro_of = None
+        self.prev_key = None
         noise = gtsam.noiseModel.Gaussian.Covariance(cov)
         return GraphUpdate([gtsam.PriorFactorVector(self.key, mean, noise)],
                            {self.key: mean}, {self.key: self.t}, self.key,
@@ -250,15 +284,11 @@ class WheeledSlipBuilder:
         g = sum(u[0] * h for u, h in pieces) / dt
 
         def enc_residual(xs, z=z, g=g):
-            x = xs[0]
-            r = z - np.array([x[V], g - x[BG]])
-            J = np.zeros((2, 6))
-            J[0, V], J[1, BG] = -1.0, 1.0
-            return r, [J]
+            return encoder_residual(z, g, xs[0], xs[1])
 
         upd.factors += [custom_factor(gtsam.noiseModel.Gaussian.Covariance(Q), [ki, kj],
                                       motion_residual),
-                        max_mixture_factor([kj], enc_residual, self.components, weights)]
+                        max_mixture_factor([ki, kj], enc_residual, self.components, weights)]
         guess = self.guess
         if mean_of is not None:  # predict from the current estimate, not the old guess
             try:
@@ -267,7 +297,7 @@ class WheeledSlipBuilder:
                 pass
         self.guess, _ = motion_pieces(guess, pieces)
         self.k += 1
-        self.key, self.t = kj, t
+        self.prev_key, self.key, self.t = ki, kj, t
         upd.values[kj] = self.guess.copy()
         upd.timestamps[kj] = t
         upd.record.append((kj, t, index, self._layout(imu), None))
@@ -300,10 +330,17 @@ class WheeledSlipBuilder:
         x = np.asarray(mean_of(self.key), float)
         g = self.imu[0]
         if t > self.t:  # still waiting: the newest state, moved on
-            x, _ = motion(x, self.imu, t - self.t)
-        elif self.gyro_of is not None and self.gyro_of[0] == t:  # as its factor has it
-            g = self.gyro_of[1]
-        r = z - np.array([x[V], g - x[BG]])
+            x0, (x, _) = x, motion(x, self.imu, t - self.t)
+        else:
+            x0 = x
+            if self.prev_key is not None:
+                try:
+                    x0 = np.asarray(mean_of(self.prev_key), float)
+                except IndexError:  # (already marginalised: a very short lag)
+                    pass
+            if self.gyro_of is not None and self.gyro_of[0] == t:  # as its factor has it
+                g = self.gyro_of[1]
+        r, _ = encoder_residual(z, g, x0, x)
         p = self.modes.update(r, self.components)
         return {"slip": np.array([1.0 - p[0]])}
 

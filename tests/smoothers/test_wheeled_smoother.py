@@ -17,6 +17,7 @@ from legfg.filters.wheeled import (
 from legfg.problems.wheeled import WheeledConfig, simulate
 from legfg.smoothers.wheeled import (
     SlipModeModel,
+    encoder_residual,
     motion,
     motion_pieces,
     split_transition,
@@ -142,6 +143,28 @@ def test_on_slip_it_detects_slip_and_beats_the_no_slip_ekf():
     # component narrower than the over-report, or a speed walk larger than the
     # accelerometer's noise, its middle passed for no slip: recall 0.3-0.6)
     assert (p & lab).sum() / p.sum() > 0.8 and (p & lab).sum() / lab.sum() > 0.95
+
+
+def test_encoder_residual_is_the_cycle_mean_along_the_motion():
+    rng = np.random.default_rng(4)
+    for _ in range(20):
+        xi, xj = (rng.normal(size=6) * [1, 1, 3, 0.5, 0.02, 0.1] for _ in range(2))
+        z, g = rng.normal(size=2) * [0.3, 0.5], rng.normal() * 0.5
+        r, (Ji, Jj) = encoder_residual(z, g, xi, xj)
+        d = np.sign(z[0]) or 1.0
+        np.testing.assert_allclose(r, [d * (z[0] - 0.5 * (xi[3] + xj[3])),
+                                       z[1] - g + 0.5 * (xi[4] + xj[4])])
+        for x, J, which in ((xi, Ji, 0), (xj, Jj, 1)):
+            def f(y, which=which):
+                return encoder_residual(z, g, *((y, xj) if which == 0 else (xi, y)))[0]
+            num = np.column_stack([(f(x + h) - f(x - h)) / 2e-6 for h in np.eye(6) * 1e-6])
+            np.testing.assert_allclose(J, num, atol=1e-8)
+    # an over-report is positive whichever way the robot drives
+    x = np.zeros(6)
+    x[3] = -0.2
+    assert encoder_residual(np.array([-0.3, 0.0]), 0.0, x, x)[0][0] == pytest.approx(0.1)
+    x[3] = 0.2
+    assert encoder_residual(np.array([0.3, 0.0]), 0.0, x, x)[0][0] == pytest.approx(0.1)
 
 
 def test_the_split_mode_chain_lumps_back_to_the_seeds():
