@@ -140,9 +140,13 @@ class CoveringImu:
     def pieces(self, t0: float, t1: float) -> list:
         """``[(sample, dt), ...]`` over the cycle ``(t0, t1]``: each part covered by the
         first sample at or after its end (the newest sample, if none has come yet, as
-        at the end of a stream).  Samples before ``t1`` are then used up."""
+        at the end of a stream)."""
         if not self.samples:
             raise ValueError("no IMU sample yet")
+        # (samples before the cycle are used up; those within it stay until a later
+        # cycle's start passes them, so that a cycle can be made again after a restart)
+        self.samples = [(ts, u) for ts, u in self.samples if ts > t0 + 1e-9] or \
+            self.samples[-1:]
         out, a = [], t0
         for ts, sample in self.samples:
             if ts <= a + 1e-9:
@@ -154,8 +158,6 @@ class CoveringImu:
                 break
         if a < t1 - 1e-9:  # nothing covers the rest yet: the newest sample holds
             out.append((self.samples[-1][1], t1 - a))
-        self.samples = [(ts, u) for ts, u in self.samples if ts > t1 + 1e-9] or \
-            self.samples[-1:]
         return out
 
 

@@ -451,6 +451,7 @@ class FixedLagSmoother:
             self.builder.forget()
         upd = self.builder.reset(prior, restart=True)
         self._push(upd)
+        self._keep_records(upd)  # (a builder's readings it can only place at the restart)
         return upd
 
     def _step(self, frame: Frame) -> GaussianEstimate | None:
@@ -479,7 +480,9 @@ class FixedLagSmoother:
                                params=self._params(),
                                modes=None if modes_of is None else modes_of(self._mean))
         self._keep_records(upd)  # only once the frame is accepted
-        if upd.record:
+        # (the stand-in for its smoothed estimate if a restart loses the window; a builder
+        # whose readings are recorded by later updates says so with ``defers_records``)
+        if upd.record or getattr(self.builder, "defers_records", False):
             self._online[frame.index] = est
         return est
 

@@ -169,6 +169,8 @@ def motion_pieces(x: np.ndarray, pieces) -> tuple[np.ndarray, np.ndarray]:
 class WheeledSlipBuilder:
     """The graph builder of :func:`wheeled_smoother` (see the module docstring)."""
 
+    defers_records = True  # an encoder frame's record comes with a later IMU sample's update
+
     def __init__(self, config: WheeledFilterConfig, slip: SlipModeModel | None = None):
         self.cfg = config
         self.slip = SlipModeModel() if slip is None else slip
@@ -207,14 +209,23 @@ class WheeledSlipBuilder:
             self.imu = None  # the newest IMU sample
             self.periods = CoveringImu()
             self.modes = ModeFilter(self.transition, [0.999, 0.0005, 0.0005])
-        self.waiting: list = []  # encoder readings waiting for their IMU samples
+        # encoder readings waiting for their IMU samples; after a restart (from the last
+        # good estimate, at ``prior.t``), those of the failed update and those still
+        # waiting that come after it wait again, and the earlier ones (at most one IMU
+        # period's) are recorded at the restart point
+        pending = sorted(getattr(self, "inflight", []) + getattr(self, "waiting", []),
+                         key=lambda r: r[0]) if restart else []
+        self.waiting = [r for r in pending if r[0] > self.t]
+        self.inflight: list = []
+        dropped = [r for r in pending if r[0] <= self.t]
         self.last = None  # (time, reading) of the newest encoder reading
         self.gyro_of = None
         self.prev_key = None
         noise = gtsam.noiseModel.Gaussian.Covariance(cov)
+        layout = self._layout(self.imu if restart else None)
         return GraphUpdate([gtsam.PriorFactorVector(self.key, mean, noise)],
-                           {self.key: mean}, {self.key: self.t}, self.key,
-                           predict=self._layout(self.imu if restart else None))
+                           {self.key: mean}, {self.key: self.t}, self.key, predict=layout,
+                           record=[(self.key, r[0], r[1], layout, None) for r in dropped])
 
     def add(self, frame: Frame, mean_of=None) -> GraphUpdate:
         """An IMU sample is kept; an encoder reading waits until the IMU samples over its
@@ -223,31 +234,51 @@ class WheeledSlipBuilder:
         frame with an encoder reading returns the newest state's estimate moved to the
         frame's time with the newest sample (a prediction while its reading waits)."""
         d = frame.data
+        t = float(frame.t)
+        self.inflight = []  # (the last update was applied: its readings are in)
+        queued = {r[1] for r in self.waiting}
+        retry = frame.index in queued  # (the same frame again, after a restart)
+        # every check before any change
+        imu = None
         if "gyro" in d and "acc" in d:
             g = float(np.asarray(d["gyro"]).reshape(-1)[0])
             a = float(np.asarray(d["acc"]).reshape(-1)[0])
             if not (math.isfinite(g) and math.isfinite(a)):
                 raise InvalidDataError("non-finite IMU sample", index=frame.index,
                                        field="gyro")
-            self.imu = (g, a)
-            self.periods.add(frame.t, self.imu)
-        if "enc" in d:
+            imu = (g, a)
+            t_last = self.periods.samples[-1][0] if self.periods.samples else -math.inf
+            if not math.isfinite(t) or t < t_last:
+                raise InvalidDataError(f"IMU time {t!r} not finite or before the last "
+                                       f"sample's ({t_last!r})", index=frame.index,
+                                       field="t")
+        z = None
+        if "enc" in d and not retry:
             t_prev = self.waiting[-1][0] if self.waiting else self.t
-            if not float(frame.t) - t_prev > 0:
-                raise InvalidDataError(f"time step {float(frame.t) - t_prev!r} <= 0",
+            if not t - t_prev > 0:
+                raise InvalidDataError(f"time step {t - t_prev!r} <= 0",
                                        index=frame.index, field="t")
             z = self.cfg.encoder_body_rates(np.asarray(d["enc"], float))
+            if not np.isfinite(z).all():
+                raise InvalidDataError("non-finite encoder reading", index=frame.index,
+                                       field="enc")
+        if imu is not None:
+            self.imu = imu
+            if not (self.periods.samples and self.periods.samples[-1][0] == t):
+                self.periods.add(t, imu)  # (a retried frame's sample is in already)
+        if z is not None:
             # the mode prior now, before this reading's own update (modes_of)
-            self.waiting.append((float(frame.t), frame.index, z,
-                                 np.maximum(self.modes.prior(), 1e-9)))
-            self.last = (float(frame.t), z)
+            self.waiting.append((t, frame.index, z, np.maximum(self.modes.prior(), 1e-9)))
+            self.last = (t, z)
         upd = GraphUpdate()
         if self.imu is not None:
             while self.waiting and self.periods.covers(self.waiting[0][0]):
-                self._cycle(self.waiting.pop(0), upd, mean_of)
+                reading = self.waiting.pop(0)
+                self.inflight.append(reading)
+                self._cycle(reading, upd, mean_of)
         if "enc" in d:
             upd.key = self.key
-            upd.predict = self._ahead(float(frame.t) - self.t)
+            upd.predict = self._ahead(t - self.t)
         return upd
 
     def flush(self, mean_of=None) -> GraphUpdate:

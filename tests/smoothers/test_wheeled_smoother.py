@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import legfg
-from legfg import InvalidParameterError
+from legfg import InvalidDataError, InvalidParameterError
 from legfg.filters.wheeled import (
     CoveringImu,
     HeldImu,
@@ -182,6 +182,65 @@ def test_the_split_mode_chain_lumps_back_to_the_seeds():
             q = p @ lump
             p = p @ T
             np.testing.assert_allclose(p @ lump, q @ M, atol=1e-12)
+
+
+def test_a_restart_keeps_every_reading_and_record(monkeypatch):
+    """A gtsam failure in an update that adds waiting readings: the smoother restarts from
+    its last good estimate, the readings wait again (none is lost, none is added twice:
+    the frame is retried) and every frame still has a smoothed estimate."""
+    from legfg.smoothers import fixed_lag
+
+    ds = simulate(dataclasses.replace(WheeledConfig(laps=1, side=1.5), regions=()),
+                  np.random.default_rng(6))
+    f = ds.frames
+    imu_only = np.flatnonzero(f.present["gyro"] & ~f.present["enc"])
+    target = int(imu_only[100])
+    sm = wheeled_smoother(WheeledFilterConfig.from_dataset(ds), lag=0.5)
+    push, state = fixed_lag.FixedLagSmoother._push, {"fired": False}
+
+    def failing_push(self, upd):
+        if getattr(self, "_frame", None) == target and not state["fired"] and len(upd.factors) >= 2:
+            state["fired"] = True
+            raise RuntimeError("injected: indeterminant linear system")
+        return push(self, upd)
+
+    step = fixed_lag.FixedLagSmoother.step
+
+    def step_noting_the_frame(self, frame):
+        self._frame = frame.index
+        return step(self, frame)
+
+    monkeypatch.setattr(fixed_lag.FixedLagSmoother, "_push", failing_push)
+    monkeypatch.setattr(fixed_lag.FixedLagSmoother, "step", step_noting_the_frame)
+    res = legfg.run(sm, ds, initial_estimate(ds))
+    assert state["fired"] and sm.stats["recoveries"] == 1 and not sm.stats["rejected_frames"]
+    assert sorted(sm.finish()) == res.frame_index.tolist()
+    err, _ = _errors(res, ds.truth)
+    assert err.max() < 0.05
+
+
+def test_invalid_imu_frames_raise_before_changing_anything():
+    from legfg.types import Frame
+
+    ds = simulate(dataclasses.replace(WheeledConfig(laps=1, side=1.5), regions=()),
+                  np.random.default_rng(6))
+    sm = wheeled_smoother(WheeledFilterConfig.from_dataset(ds), lag=0.5)
+    sm.reset(initial_estimate(ds))
+    frames = list(ds.frames)[:40]
+    for fr in frames:
+        sm.step(fr)
+    b = sm.builder
+    n_samples, n_waiting = len(b.periods.samples), len(b.waiting)
+    last = frames[-1]
+    for t, data, field in ((float("nan"), {"gyro": 0.0, "acc": [0.0, 0.0]}, "t"),
+                           (last.t - 0.05, {"gyro": 0.0, "acc": [0.0, 0.0]}, "t"),
+                           (last.t + 0.01, {"gyro": 0.0, "acc": [0.0, 0.0],
+                                            "enc": [np.nan, 1.0]}, "enc"),
+                           (last.t + 0.01, {"gyro": np.nan, "acc": [0.0, 0.0]}, "gyro")):
+        with pytest.raises(InvalidDataError) as e:
+            b.add(Frame(t, "sample", data, 999))
+        assert e.value.field == field and e.value.index == 999
+        assert len(b.periods.samples) == n_samples and len(b.waiting) == n_waiting
 
 
 def test_bad_settings():
