@@ -83,16 +83,17 @@ class OneSidedComponent(Component):
             raise InvalidParameterError(f"need 0 <= axis < {self.mean.size} and "
                                         f"sigma_below > 0", field="sigma_below")
         above = float(np.sqrt(c[axis, axis]))
+        inv_above = 1.0 / np.sqrt(np.diag(c))  # the whitening scales above and below
+        inv_below = inv_above.copy()
+        inv_below[axis] = 1.0 / sigma_below
         for name, v in (("axis", int(axis)), ("sigma_below", float(sigma_below)),
+                        ("_inv_above", inv_above), ("_inv_below", inv_below),
                         ("_half_logdet", self._half_logdet + np.log(
                             0.5 * (above + float(sigma_below))) - np.log(above))):
             object.__setattr__(self, name, v)  # (a frozen dataclass)
 
     def _scale(self, r: np.ndarray) -> np.ndarray:
-        inv = np.diag(self._Linv).copy()
-        if r[self.axis] < self.mean[self.axis]:
-            inv[self.axis] = 1.0 / self.sigma_below
-        return inv
+        return self._inv_below if r[self.axis] < self.mean[self.axis] else self._inv_above
 
     def whiten(self, r: np.ndarray) -> np.ndarray:
         return self._scale(r) * (r - self.mean)

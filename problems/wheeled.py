@@ -289,7 +289,11 @@ def _sensors(cfg: WheeledConfig, sim: dict, rng: np.random.Generator) -> Dataset
     duration = t[-1]
     # encoders: ticks accumulated over each period -> wheel rates
     t_enc = np.arange(1, int(duration * cfg.enc_hz) + 1) / cfg.enc_hz
-    ang = {s: np.concatenate([[0.0], np.cumsum(sim[s] * dt)]) for s in ("wl", "wr")}
+
+    def cumulative(q):  # the integral of a piecewise-constant rate at t_grid
+        return np.concatenate([[0.0], np.cumsum(q * dt)])
+
+    ang = {s: cumulative(sim[s]) for s in ("wl", "wr")}
     tick = 2 * math.pi / cfg.ticks_per_rev
     t_grid = np.concatenate([t, [t[-1] + dt]])
     enc = []
@@ -309,9 +313,6 @@ def _sensors(cfg: WheeledConfig, sim: dict, rng: np.random.Generator) -> Dataset
     def at_imu(integral):  # the integral at t_grid -> its mean rate over each period
         return (np.interp(t_imu, t_grid, integral)
                 - np.interp(t_imu - h, t_grid, integral)) / h
-
-    def cumulative(q):
-        return np.concatenate([[0.0], np.cumsum(q * dt)])
 
     n = t_imu.size
     bg = cfg.gyro_bias * rng.uniform(-1, 1) + np.cumsum(

@@ -462,9 +462,7 @@ class FixedLagSmoother:
             self._window = deque(
                 (new, stamp, i, factory(t), ph, t) if k == old else (k, st, i, pr, ph, t)
                 for k, st, i, pr, ph, t in self._window)
-        if upd.factors or upd.values:
-            self._record_leaving(max([self._t_now, *self._stamps(upd.timestamps).values()]))
-            self._push(upd)
+        if self._push_new(upd):
             if self._div_chi2 is not None and upd.readings:
                 self._check_residuals(upd.readings)
         if upd.key is None:
@@ -485,6 +483,15 @@ class FixedLagSmoother:
         if upd.record or getattr(self.builder, "defers_records", False):
             self._online[frame.index] = est
         return est
+
+    def _push_new(self, upd: GraphUpdate) -> bool:
+        """Add an update's factors and values, if it has any, after keeping the records
+        it will marginalise; whether it had any."""
+        if not (upd.factors or upd.values):
+            return False
+        self._record_leaving(max([self._t_now, *self._stamps(upd.timestamps).values()]))
+        self._push(upd)
+        return True
 
     def _repair(self, upd: GraphUpdate) -> tuple[np.ndarray, np.ndarray, str | None]:
         """Add ``upd.repair`` and iterate: iSAM2 takes one Gauss-Newton step per
@@ -599,11 +606,8 @@ class FixedLagSmoother:
         flush = getattr(self.builder, "flush", None)
         if flush is not None:
             upd = flush(self._mean)
-            if upd.factors or upd.values:
-                self._record_leaving(max([self._t_now,
-                                          *self._stamps(upd.timestamps).values()]))
-                self._push(upd)
-                self._keep_records(upd)
+            self._push_new(upd)
+            self._keep_records(upd)
         while self._window:
             key, _, index, predict, phase, t = self._window.popleft()
             self._online.pop(index, None)

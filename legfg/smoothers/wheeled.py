@@ -191,6 +191,11 @@ class WheeledSlipBuilder:
         self._layout_noise = np.diag([0, 0, 0, 0, config.sigma_gyro ** 2,
                                       config.sigma_acc ** 2, 0, 0])
 
+    @property
+    def imu(self) -> tuple | None:
+        """The newest IMU sample (None before the first)."""
+        return self.periods.samples[-1][1] if self.periods.samples else None
+
     # -- builder protocol -------------------------------------------------------------
     def reset(self, prior: GaussianEstimate, restart: bool = False) -> GraphUpdate:
         mean = np.asarray(prior.mean, dtype=float)
@@ -206,7 +211,6 @@ class WheeledSlipBuilder:
         self.t = float(prior.t)
         self.guess = mean.copy()
         if not restart:  # (a restart keeps the IMU samples and the mode chain)
-            self.imu = None  # the newest IMU sample
             self.periods = CoveringImu()
             self.modes = ModeFilter(self.transition, [0.999, 0.0005, 0.0005])
         # encoder readings waiting for their IMU samples; after a restart (from the last
@@ -262,10 +266,8 @@ class WheeledSlipBuilder:
             if not np.isfinite(z).all():
                 raise InvalidDataError("non-finite encoder reading", index=frame.index,
                                        field="enc")
-        if imu is not None:
-            self.imu = imu
-            if not (self.periods.samples and self.periods.samples[-1][0] == t):
-                self.periods.add(t, imu)  # (a retried frame's sample is in already)
+        if imu is not None and not (self.periods.samples and self.periods.samples[-1][0] == t):
+            self.periods.add(t, imu)  # (a retried frame's sample is in already)
         if z is not None:
             # the mode prior now, before this reading's own update (modes_of)
             self.waiting.append((t, frame.index, z, np.maximum(self.modes.prior(), 1e-9)))
@@ -293,19 +295,11 @@ class WheeledSlipBuilder:
         """One encoder cycle: a new state, its IMU motion factor from the previous state,
         its slip-mode factor on the encoder residual; appended to ``upd``."""
         t, index, z, weights = reading
-        cfg = self.cfg
         dt = t - self.t
         ki, kj = self.key, state_key(self.k + 1)
         pieces = self.periods.pieces(self.t, t)
         imu = pieces[-1][0]
-        q = np.array([cfg.q_pos ** 2 * dt, cfg.q_pos ** 2 * dt, 1e-12,
-                      max(self.slip.q_v ** 2 * dt, 1e-12),
-                      max(cfg.gyro_bias_walk ** 2 * dt, 1e-14),
-                      max(cfg.acc_bias_walk ** 2 * dt, 1e-14)])
-        _, F = motion(self.guess, imu, dt)
-        G = -F[:, [BG, BA]]
-        G[[BG, BA]] = 0.0
-        Q = G @ np.diag([cfg.sigma_gyro ** 2, cfg.sigma_acc ** 2]) @ G.T + np.diag(q)
+        Q = self._process_noise(motion(self.guess, imu, dt)[1], dt)
 
         def motion_residual(xs, pieces=pieces):
             xn, Fm = motion_pieces(xs[0], pieces)
@@ -343,14 +337,20 @@ class WheeledSlipBuilder:
 
         def predict(mean, cov):
             m, F = motion(mean, imu, dt)
-            G = -F[:, [BG, BA]]
-            G[[BG, BA]] = 0.0
-            cfg = self.cfg
-            Q = G @ np.diag([cfg.sigma_gyro ** 2, cfg.sigma_acc ** 2]) @ G.T + np.diag(
-                [cfg.q_pos ** 2 * dt, cfg.q_pos ** 2 * dt, 0.0, self.slip.q_v ** 2 * dt,
-                 cfg.gyro_bias_walk ** 2 * dt, cfg.acc_bias_walk ** 2 * dt])
-            return layout(m, F @ cov @ F.T + Q)
+            return layout(m, F @ cov @ F.T + self._process_noise(F, dt))
         return predict
+
+    def _process_noise(self, F: np.ndarray, dt: float) -> np.ndarray:
+        """The motion's noise over ``dt`` with Jacobian ``F``: the IMU's (entering as the
+        biases do) and the walks (with floors that keep it positive definite)."""
+        cfg = self.cfg
+        G = -F[:, [BG, BA]]
+        G[[BG, BA]] = 0.0
+        q = np.array([cfg.q_pos ** 2 * dt, cfg.q_pos ** 2 * dt, 1e-12,
+                      max(self.slip.q_v ** 2 * dt, 1e-12),
+                      max(cfg.gyro_bias_walk ** 2 * dt, 1e-14),
+                      max(cfg.acc_bias_walk ** 2 * dt, 1e-14)])
+        return G @ np.diag([cfg.sigma_gyro ** 2, cfg.sigma_acc ** 2]) @ G.T + np.diag(q)
 
     def modes_of(self, mean_of) -> dict | None:
         """The mode posterior after the newest encoder reading, at the current estimate
