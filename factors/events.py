@@ -6,6 +6,14 @@ foot point, so the error has three components,
 angle itself is measured by a :func:`legfg.factors.measurement.state_factor`.
 Liftoff (stance ``x_s`` -> flight ``x_f``, ``y`` relative to the foot):
 ``e = stance_to_flight(x_s) - x_f``.
+
+The event *conditions* at the event's time (see :func:`event_condition_sigma`): at touchdown
+the leg is at its rest length (``rho = rho_r``, a
+:func:`legfg.factors.measurement.state_factor` on the stance state), and at liftoff the leg's
+axial force vanishes, :func:`liftoff_force_factor`.  Both hold exactly in the SLIP model
+(the simulator's event functions), so with a known event time they are information about
+the state, and at liftoff about the leg's spring and damping constants, that no sensor
+reading carries.
 """
 
 from __future__ import annotations
@@ -13,7 +21,9 @@ from __future__ import annotations
 import gtsam
 import numpy as np
 
+from legfg.errors import InvalidParameterError
 from legfg.factors.base import custom_factor
+from legfg.factors.stance import leg_parameters
 from legfg.models import slip
 
 _SEL = np.eye(4)[1:]
@@ -42,3 +52,46 @@ def liftoff_factor(key_stance: int, key_flight: int,
         return out - xs[1], [J, -np.eye(4)]
 
     return custom_factor(noise, [key_stance, key_flight], residual)
+
+
+def liftoff_force_factor(key_stance: int, noise: gtsam.noiseModel.Base, rho_lo: float,
+                         k: float | None = None, c: float = 0.0,
+                         key_params: int | None = None) -> gtsam.CustomFactor:
+    """The leg's axial force at the liftoff stance state is zero:
+    ``e = leg_force(x_s, k, c, rho_lo) = k (rho_lo - rho) - c rho_dot`` (1-dim), the
+    condition at which the SLIP stance ends (per unit weight; ``rho_lo`` the extending
+    half's rest length).  With ``key_params`` the leg is the variable ``[log k, c]`` (see
+    :func:`legfg.factors.stance.leg_parameters`) and ``k``, ``c`` are not used; otherwise
+    ``k`` and ``c`` are fixed."""
+    rho_lo = float(rho_lo)
+    if key_params is None:
+        if k is None or not k > 0:
+            raise InvalidParameterError(f"must be > 0 without key_params, got {k!r}",
+                                        field="k")
+        k0, c0 = float(k), float(c)
+
+        def residual(xs):
+            x = xs[0]
+            e = slip.leg_force(x, k0, c0, rho_lo)
+            return np.array([e]), [np.array([[0.0, 0.0, -k0, -c0]])]
+
+        return custom_factor(noise, [key_stance], residual)
+
+    def residual_params(xs):
+        x, p = xs
+        kk, cc = leg_parameters(p)
+        e = slip.leg_force(x, kk, cc, rho_lo)
+        Jx = np.array([[0.0, 0.0, -kk, -cc]])
+        Jp = np.array([[kk * (rho_lo - x[2]), -x[3]]])  # d/d log k, d/d c
+        return np.array([e]), [Jx, Jp]
+
+    return custom_factor(noise, [key_stance, key_params], residual_params)
+
+
+def event_condition_sigma(rate: float, time_sigma: float, floor: float) -> float:
+    """Sigma of an event condition ``h(x(t_event)) = 0`` whose event time is known to
+    ``time_sigma``: a time error ``dt`` moves ``h`` by ``rate * dt`` (``rate = dh/dt`` at
+    the event), so the sigma is ``|rate| time_sigma``, at least ``floor`` (an exact time)."""
+    if not (np.isfinite(time_sigma) and time_sigma >= 0):
+        raise InvalidParameterError(f"must be >= 0, got {time_sigma!r}", field="time_sigma")
+    return max(abs(float(rate)) * float(time_sigma), float(floor))

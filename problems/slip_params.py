@@ -66,6 +66,10 @@ class SlipParamsConfig:
     n_strides : strides per run.  freq_hz, rho0_m : sampling frequency and leg length in
         metres (for the sample period only).  snr_db : sensor SNR in dB.
     prior_err : relative standard deviation of the prior's error at the initial apex.
+    event_time_sigma : standard deviation of the error of the touchdown and liftoff
+        frames' time stamps (dimensionless time; 0: exact, as the event detection of seed
+        000's set-up).  A stamp stays strictly between its neighbouring frames' (the error
+        is clipped there), so the stream stays ordered.
     sample_phase : first sample at ``sample_phase * T`` (None: drawn uniformly).
     """
 
@@ -89,6 +93,7 @@ class SlipParamsConfig:
     snr_db: float = 40.0
     prior_err: float = 0.02
     sample_phase: float | None = None
+    event_time_sigma: float = 0.0
     rtol: float = 1e-10
     atol: float = 1e-12
 
@@ -103,6 +108,7 @@ class SlipParamsConfig:
                                                       "goal_amp_ydot", "snr_db")),
             ("apex_z", lambda v: v > 1, "must be > 1 (above the rest length)"),
             ("prior_err", lambda v: v >= 0, "must be >= 0"),
+            ("event_time_sigma", lambda v: v >= 0, "must be >= 0"),
             ("n_strides", lambda v: v >= 1, "must be >= 1"),
         ], integers=("n_strides",))
         if self.step_stride is not None and not (
@@ -206,6 +212,7 @@ class ClosedLoopHopper:
         self._anchor = _Anchor(0.0, 0.0, cfg.apex_ydot, cfg.apex_z, 0.0)
         self._t_lo: float | None = None  # no liftoff before the first touchdown
         self._index = 0
+        self._t_last = 0.0  # the last frame's stamp (the prior's time, before any)
         phase = self.rng.uniform() if cfg.sample_phase is None else cfg.sample_phase
         self._next_sample = max(phase, 1e-6) * cfg.T
         self.sigma = self._reference_sigma()
@@ -310,12 +317,30 @@ class ClosedLoopHopper:
             self.truth["stance"].append(True)
             self.truth["x"].append(np.asarray(x, dtype=float))
         frames.append(self._frame(t_lo, "liftoff", self._noisy(x_lo)))
+        if cfg.event_time_sigma > 0:
+            frames = self._stamp_errors(frames)
+        self._t_last = frames[-1].t
         y_foot = a.y + a.yd * tau - s
         self._anchor = _Anchor(t_lo, y_foot + yl, ydl, zl, zdl)
         self._t_lo = t_lo
         self.strides.append(StrideTruth(k, c, np.array([th_td, rho_lo]), t_td, t_lo,
                                         np.array([zl + 0.5 * zdl**2, ydl]), cfg.goal(n)))
         return frames
+
+    def _stamp_errors(self, frames: list[Frame]) -> list[Frame]:
+        """The event frames' stamps with an error of ``event_time_sigma``, clipped to stay
+        strictly between the neighbouring frames' (the next stride's first sample, after a
+        liftoff).  Only the stamps change: readings stay those of the true event."""
+        out = []
+        for j, f in enumerate(frames):
+            if f.kind != "sample":
+                lo = out[-1].t if out else self._t_last
+                hi = frames[j + 1].t if j + 1 < len(frames) else self._next_sample
+                gap = 1e-6 * (hi - lo)
+                t = f.t + float(self.rng.standard_normal()) * self.cfg.event_time_sigma
+                f = Frame(float(np.clip(t, lo + gap, hi - gap)), f.kind, f.data, f.index)
+            out.append(f)
+        return out
 
     def _log_flight(self, t: float, a: _Anchor) -> None:
         """Truth of a flight sample: ``[y, y_dot, z, z_dot]`` (y absolute)."""

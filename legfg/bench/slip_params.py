@@ -18,8 +18,11 @@ Estimators (each drives the same deadbeat controller,
 - ``law-exact`` / ``law-aam``: seed 002's once-per-step adaptive law with the exact or the
   approximate analytic return map (gain 0.5);
 - ``ekf-aug``: the EKF with the state augmented by [log k, c];
-- ``fls``: the fixed-lag smoother with leg-parameter variables (lag one stride);
-- ``fls-AAM``: the same with the AAM stance model instead of RK4 (what the AAM's
+- ``fls``: the fixed-lag smoother with leg-parameter variables (lag 1.5 strides) and the
+  events' conditions as factors (the leg at rest length at touchdown, zero leg force at
+  liftoff, with the scenario's ``event_time_sigma`` as the stamps' accuracy);
+- ``fls-no-events``: the same without the event conditions (what they add);
+- ``fls-AAM``: ``fls`` with the AAM stance model instead of RK4 (what the AAM's
   approximations cost an identification).
 
 All but ``fls-AAM`` use the RK4 stance model; ``Q`` is calibrated on a design gait of the
@@ -55,7 +58,8 @@ SETTINGS = {
     "sinusoid-OSM": ("OSM", lambda n: {"goal_amp_z": 0.05, "goal_amp_ydot": 0.15,
                                        "goal_period": 6.0}),
 }
-ESTIMATORS = ("ekf-nominal", "law-exact", "law-aam", "ekf-aug", "fls", "fls-AAM")
+ESTIMATORS = ("ekf-nominal", "law-exact", "law-aam", "ekf-aug", "fls", "fls-no-events",
+              "fls-AAM")
 DEFAULT_STRIDES = 12
 
 
@@ -91,7 +95,8 @@ def make_estimator(name: str, cfg, sensor: str, sigma: dict, Q: dict):
     # about one stride (flight from an apex at the goal to a touchdown at z ~ 0.95, plus a
     # stance of half a spring period), with a margin: the lag need not be exact
     stride = 2 * np.sqrt(2 * (cfg.apex_z - 0.95)) + np.pi / np.sqrt(kn)
-    return slip_smoother(ecfg, lag=1.5 * stride, leg_params=lp)
+    events = None if name == "fls-no-events" else cfg.event_time_sigma
+    return slip_smoother(ecfg, lag=1.5 * stride, leg_params=lp, event_time_sigma=events)
 
 
 def evaluate_run(i: int, cfg, seed: int, estimators=ESTIMATORS, settings=tuple(SETTINGS)):

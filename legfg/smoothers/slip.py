@@ -25,6 +25,13 @@ Factors per frame, on the same channels as :class:`legfg.filters.slip_ekf.SlipEK
   variable, for ESMt).  A touchdown whose leg-length estimate fails the rest-length gate
   (:meth:`SlipGraphBuilder.touchdown_check`) also gets the rest length as a factor; one
   still rejected restarts the smoother in stance (:meth:`SlipGraphBuilder.event_restart`).
+
+With ``event_time_sigma`` (the accuracy of the event frames' time stamps; 0: exact) the
+events' own conditions are factors too: the leg at its rest length at touchdown and a zero
+leg force at liftoff (:func:`legfg.factors.events.liftoff_force_factor`; on the
+leg-parameter variable when there is one), each with the sigma a time error of
+``event_time_sigma`` gives it (:func:`legfg.factors.events.event_condition_sigma`).  Off by
+default: seed 000's EKF, the Table I baseline, uses neither.
 """
 
 from __future__ import annotations
@@ -35,7 +42,12 @@ import gtsam
 import numpy as np
 
 from legfg.errors import InvalidDataError, InvalidParameterError
-from legfg.factors.events import liftoff_factor, touchdown_factor
+from legfg.factors.events import (
+    event_condition_sigma,
+    liftoff_factor,
+    liftoff_force_factor,
+    touchdown_factor,
+)
 from legfg.factors.flight import flight_factor
 from legfg.factors.measurement import state_factor, time_of_flight_factor
 from legfg.factors.stance import PARAM_MODELS, leg_parameters, stance_factor
@@ -109,8 +121,11 @@ class LegParamsModel:
     sigma_log_k : prior sigma of log k (0.25: a 20 % miscalibration is 0.8 sigma).
     sigma_c : prior sigma of c; default ``max(0.25 c, 0.1 sqrt(k))`` (a quarter of the
         nominal, at least 5 % of critical damping, so an undamped nominal can learn some).
-    walk_log_k, walk_c : random-walk sigma per stride (default 0.5 % of k, and 0.5 % of
-        critical damping ``2 sqrt(k)``): the drift the smoother can follow.
+    walk_log_k, walk_c : random-walk sigma per stride: the drift the smoother can follow.
+        Default 0.5 % of k, and 0.5 % of c with c's floor above (``0.005 max(c, 0.1
+        sqrt(k))``): the same relative drift for both.  (Until 2026-12-18 ``walk_c`` was
+        0.5 % of critical damping ``2 sqrt(k)``, 2.5-10 % of c per stride for damping ratios
+        0.2-0.05, which kept c's estimate from settling below ~1.5 %.)
     """
 
     k: float
@@ -143,7 +158,8 @@ class LegParamsModel:
 
     @property
     def walk_cov(self) -> np.ndarray:
-        wc = self.walk_c if self.walk_c is not None else 0.005 * 2 * np.sqrt(self.k)
+        wc = (self.walk_c if self.walk_c is not None
+              else 0.005 * max(self.c, 0.1 * np.sqrt(self.k)))
         return np.diag([self.walk_log_k**2, wc**2])
 
     @staticmethod
@@ -172,8 +188,14 @@ class SlipGraphBuilder:
 
     def __init__(self, config: SlipEKFConfig, model_error: ModelErrorNoise | None = None,
                  robust: tuple[str, float] | None = None,
-                 hard_events: bool = False, leg_params: LegParamsModel | None = None):
+                 hard_events: bool = False, leg_params: LegParamsModel | None = None,
+                 event_time_sigma: float | None = None):
         self.cfg = config
+        if event_time_sigma is not None and not (np.isfinite(event_time_sigma)
+                                                 and event_time_sigma >= 0):
+            raise InvalidParameterError(f"must be >= 0 or None, got {event_time_sigma!r}",
+                                        field="event_time_sigma")
+        self.event_time_sigma = event_time_sigma
         if leg_params is not None and config.motion not in PARAM_MODELS:
             raise InvalidParameterError(f"leg-parameter variables need a stance model with "
                                         f"a parameter Jacobian {PARAM_MODELS}",
@@ -274,6 +296,26 @@ class SlipGraphBuilder:
         self.param_mean = np.asarray(mean, dtype=float).copy()
         self.param_cov = np.asarray(cov, dtype=float).copy()
         return LegParamsModel.estimate(mean, cov)
+
+    # -- event conditions -----------------------------------------------------------------
+    def _condition_noise(self, sigma: float) -> gtsam.noiseModel.Base:
+        if self.hard_events and self.event_time_sigma == 0:
+            return gtsam.noiseModel.Constrained.All(1)
+        return _diag([sigma])
+
+    def _liftoff_condition(self, ks: int, x: np.ndarray) -> gtsam.CustomFactor:
+        """Zero leg force at the liftoff state ``ks`` (``x``: its initial guess, which sets
+        the sigma through the force's rate ``-k rho_dot - c rho_ddot``, with ``rho_ddot =
+        rho theta_dot^2 - cos theta`` where the force vanishes)."""
+        c = self.cfg
+        k, cc = (c.k, c.c) if self.leg_params is None else leg_parameters(self.param_mean)
+        th, thd, rho, rd = (float(v) for v in x)
+        rate = -k * rd - cc * (rho * thd * thd - np.cos(th))
+        sig = event_condition_sigma(rate, self.event_time_sigma, CHART_SIGMA * k)
+        noise = self._condition_noise(sig)
+        if self.leg_params is None:
+            return liftoff_force_factor(ks, noise, self.rho_lo, k=c.k, c=c.c)
+        return liftoff_force_factor(ks, noise, self.rho_lo, key_params=self.param)
 
     # -- helpers --------------------------------------------------------------------------
     def _robust(self, noise: gtsam.noiseModel.Base) -> gtsam.noiseModel.Base:
@@ -538,6 +580,8 @@ class SlipGraphBuilder:
             kf = self._new_key()
             xf, _ = slip.stance_to_flight(guess)
             factors.append(liftoff_factor(ks, kf, _chart(4, self.hard_events)))
+            if self.event_time_sigma is not None and synthetic is None:
+                factors.append(self._liftoff_condition(ks, guess))
             self.key, self.t, self.stance = kf, t, False
             self.key_lo, self.t_lo, self.liftoff_read = kf, t, synthetic is None
             # a liftoff made from a sample is that sample's estimate too
@@ -579,9 +623,14 @@ class SlipGraphBuilder:
         reanchor = (self.key_lo, kf, lambda t_frame: self._flight_predict(t_frame, t))
         # a touchdown made from a stance sample is that sample's estimate too
         record = [] if synthetic is None else [(ks, t, frame.index, None, "stance")]
-        # the leg touches down at its rest length: added only if the estimate fails the
-        # gate (or leaves the domain), so that the window can repair the flight
         r = self.cfg.rho_r
+        if self.event_time_sigma is not None and synthetic is None:
+            # the event's condition, the leg at its rest length (rho moves by rho_dot per
+            # unit time of error in the stamp)
+            sig = event_condition_sigma(xs[3], self.event_time_sigma, CHART_SIGMA)
+            factors.append(state_factor(ks, [2], np.array([r]), self._condition_noise(sig)))
+        # the same as a repair: added only if the estimate fails the gate (or leaves the
+        # domain), so that the window can fix the flight
         rest = state_factor(ks, [2], np.array([r]), _diag([TOUCHDOWN_REST_SIGMA * r]))
         return GraphUpdate(factors, values, stamps, ks, phase="stance", reanchor=reanchor,
                            record=record, readings=self._readings, check=self.touchdown_check,
@@ -591,7 +640,8 @@ class SlipGraphBuilder:
 def slip_smoother(config: SlipEKFConfig, lag: float, kind: str = "incremental",
                   model_error: ModelErrorNoise | None = None,
                   robust: tuple[str, float] | None = None,
-                  leg_params: LegParamsModel | None = None, **kwargs) -> FixedLagSmoother:
+                  leg_params: LegParamsModel | None = None,
+                  event_time_sigma: float | None = None, **kwargs) -> FixedLagSmoother:
     """The SLIP fixed-lag smoother: :class:`SlipGraphBuilder` in a
     :class:`~legfg.smoothers.fixed_lag.FixedLagSmoother` with lag ``lag`` (dimensionless
     time; e.g. one stride period).  With ``model_error`` (see
@@ -602,6 +652,8 @@ def slip_smoother(config: SlipEKFConfig, lag: float, kind: str = "incremental",
     ``leg_params`` (a :class:`LegParamsModel`): the leg's spring and damping constants are
     variables estimated with the state (seed 002); every estimate then carries ``params``
     (their marginal), and ``config.k``/``config.c`` are not used by the stance model.
+    ``event_time_sigma`` (dimensionless time; 0: the event frames' stamps are exact): adds
+    the touchdown and liftoff conditions as factors (see the module docstring); None: not.
 
     Variables leave the window in blocks of a quarter lag by default
     (``marginalize_every``, see :class:`~legfg.smoothers.fixed_lag.FixedLagSmoother`): at
@@ -614,5 +666,5 @@ def slip_smoother(config: SlipEKFConfig, lag: float, kind: str = "incremental",
                                     "them", field="qr")
     kwargs.setdefault("marginalize_every", lag / 4)
     builder = SlipGraphBuilder(config, model_error, robust, hard_events=kind == "batch",
-                               leg_params=leg_params)
+                               leg_params=leg_params, event_time_sigma=event_time_sigma)
     return FixedLagSmoother(builder, lag, kind, **kwargs)

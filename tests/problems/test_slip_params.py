@@ -76,6 +76,34 @@ def test_frames_are_ordered_valid_and_carry_the_control():
     np.testing.assert_allclose(np.diff(ts), cfg.T, rtol=1e-9)
 
 
+def test_event_stamp_errors_keep_the_stream_ordered():
+    """With ``event_time_sigma`` the touchdown and liftoff stamps differ from the true event
+    times by errors of about that size, and the stream stays strictly ordered; without it
+    they are exact."""
+    base = SlipParamsConfig(k=120.0, zeta=0.1, n_strides=12, freq_hz=150.0)
+    for sigma in (0.0, 0.004, 1.0):  # 1.0: far beyond the sample gap, so always clipped
+        cfg = dataclasses.replace(base, event_time_sigma=sigma)
+        plant = ClosedLoopHopper(cfg, np.random.default_rng(5))
+        ctl = oracle(plant)
+        frames = []
+        for n in range(cfg.n_strides):
+            frames += plant.stride(ctl(None, n))
+        t = np.array([f.t for f in frames])
+        assert (np.diff(t) > 0).all()
+        err = np.array([[f.t for f in frames if f.kind == kind][n] - getattr(s, attr)
+                        for n, s in enumerate(plant.strides)
+                        for kind, attr in (("touchdown", "t_touchdown"),
+                                           ("liftoff", "t_liftoff"))])
+        if sigma == 0:
+            assert not err.any()
+        elif sigma < cfg.T:
+            assert 0.5 * sigma < np.sqrt(np.mean(err**2)) < 1.6 * sigma
+        else:
+            assert 0 < np.abs(err).max() < cfg.T
+    with pytest.raises(InvalidParameterError):
+        SlipParamsConfig(event_time_sigma=-1e-3)
+
+
 def test_true_parameters_drift_and_step():
     cfg = SlipParamsConfig(k=100.0, zeta=0.1, drift_k=0.01, step_stride=5, step_k=-0.2,
                            step_c=0.5)

@@ -574,3 +574,35 @@ def test_model_error_bandwidth(setup):
     for bad in (-1, 1.5, "all", True):
         with pytest.raises(InvalidParameterError):
             calibrate_model_error(ds, "AAM", **leg, bandwidth=bad)
+
+
+def test_event_conditions_sharpen_the_leg_identification():
+    """The touchdown and liftoff conditions as factors (exact stamps): from a 20 %
+    miscalibration the leg is identified within the smoother's own 3 sigma with and without
+    them, and with them k's sigma is 40 % smaller at least and the estimate within 1 %."""
+    import legfg
+    from legfg.bench.slip_table1 import plant_leg
+    from legfg.filters import SlipEKFConfig, calibrate_process_noise
+    from legfg.problems.slip_hopper import SlipHopperConfig, simulate
+    from legfg.smoothers.slip import LegParamsModel, slip_smoother
+
+    ds = simulate(SlipHopperConfig(k=90.0, c=2.0, freq_hz=120.0, n_steps=3),
+                  np.random.default_rng(21))
+    leg = plant_leg(ds)
+    Q = calibrate_process_noise(ds, "RK4", **leg)
+    cfg = SlipEKFConfig("RK4", "OSM", T=ds.meta["T"], Q=Q, sigma=ds.meta["sigma"],
+                        **{**leg, "k": leg["k"] * 1.2, "c": leg["c"] * 0.8})
+    lag = ds.meta["stride_period"]
+    out = {}
+    for ev in (None, 0.0):  # off, exact stamps
+        res = legfg.run(slip_smoother(cfg, lag=lag, event_time_sigma=ev,
+                                      leg_params=LegParamsModel(cfg.k, cfg.c)), ds)
+        out[ev] = res
+        p = res.estimates[-1].params
+        for name, true in (("k", leg["k"]), ("c", leg["c"])):
+            assert abs(p[name] - true) < 3 * p.std(name), (ev, name)
+    p, q = out[0.0].estimates[-1].params, out[None].estimates[-1].params
+    assert p.std("k") < 0.6 * q.std("k")
+    assert abs(p["k"] / leg["k"] - 1) < 0.01
+    with pytest.raises(InvalidParameterError):
+        slip_smoother(cfg, lag=lag, event_time_sigma=-1.0)
