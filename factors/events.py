@@ -27,6 +27,9 @@ from legfg.factors.stance import leg_parameters
 from legfg.models import slip
 
 _SEL = np.eye(4)[1:]
+#: the sigma of an event condition with an exact stamp (in the condition's units per unit
+#: state; the chart changes' 1e-7 of :mod:`legfg.smoothers.slip`): keeps it a Gaussian
+EVENT_SIGMA_FLOOR = 1e-7
 
 
 def touchdown_factor(key_flight: int, key_stance: int,
@@ -58,9 +61,10 @@ def liftoff_force_factor(key_stance: int, noise: gtsam.noiseModel.Base, rho_lo: 
                          k: float | None = None, c: float = 0.0,
                          key_params: int | None = None) -> gtsam.CustomFactor:
     """The leg's axial force at the liftoff stance state is zero:
-    ``e = leg_force(x_s, k, c, rho_lo) = k (rho_lo - rho) - c rho_dot`` (1-dim), the
-    condition at which the SLIP stance ends (per unit weight; ``rho_lo`` the extending
-    half's rest length).  With ``key_params`` the leg is the variable ``[log k, c]`` (see
+    ``e = leg_force(x_s, k, c, rho_lo) = k (rho_lo - rho) - c rho_dot`` (1-dim,
+    :func:`legfg.models.slip.liftoff_condition`), the condition at which the SLIP stance
+    ends (per unit weight; ``rho_lo`` the extending half's rest length).  With
+    ``key_params`` the leg is the variable ``[log k, c]`` (see
     :func:`legfg.factors.stance.leg_parameters`) and ``k``, ``c`` are not used; otherwise
     ``k`` and ``c`` are fixed."""
     rho_lo = float(rho_lo)
@@ -71,19 +75,16 @@ def liftoff_force_factor(key_stance: int, noise: gtsam.noiseModel.Base, rho_lo: 
         k0, c0 = float(k), float(c)
 
         def residual(xs):
-            x = xs[0]
-            e = slip.leg_force(x, k0, c0, rho_lo)
-            return np.array([e]), [np.array([[0.0, 0.0, -k0, -c0]])]
+            e, Jx, _, _ = slip.liftoff_condition(xs[0], k0, c0, rho_lo)
+            return np.array([e]), [Jx[None, :]]
 
         return custom_factor(noise, [key_stance], residual)
 
     def residual_params(xs):
         x, p = xs
         kk, cc = leg_parameters(p)
-        e = slip.leg_force(x, kk, cc, rho_lo)
-        Jx = np.array([[0.0, 0.0, -kk, -cc]])
-        Jp = np.array([[kk * (rho_lo - x[2]), -x[3]]])  # d/d log k, d/d c
-        return np.array([e]), [Jx, Jp]
+        e, Jx, Jp, _ = slip.liftoff_condition(x, kk, cc, rho_lo, log_k=True)
+        return np.array([e]), [Jx[None, :], Jp[None, :]]
 
     return custom_factor(noise, [key_stance, key_params], residual_params)
 

@@ -18,6 +18,8 @@ Estimators (each drives the same deadbeat controller,
 - ``law-exact`` / ``law-aam``: seed 002's once-per-step adaptive law with the exact or the
   approximate analytic return map (gain 0.5);
 - ``ekf-aug``: the EKF with the state augmented by [log k, c];
+- ``ekf-aug-events``: the same with the events' conditions as updates (the knowledge
+  ``fls`` has: what is left between them is smoothing and relinearisation);
 - ``fls``: the fixed-lag smoother with leg-parameter variables (lag 1.5 strides) and the
   events' conditions as factors (the leg at rest length at touchdown, zero leg force at
   liftoff, with the scenario's ``event_time_sigma`` as the stamps' accuracy);
@@ -58,8 +60,8 @@ SETTINGS = {
     "sinusoid-OSM": ("OSM", lambda n: {"goal_amp_z": 0.05, "goal_amp_ydot": 0.15,
                                        "goal_period": 6.0}),
 }
-ESTIMATORS = ("ekf-nominal", "law-exact", "law-aam", "ekf-aug", "fls", "fls-no-events",
-              "fls-AAM")
+ESTIMATORS = ("ekf-nominal", "law-exact", "law-aam", "ekf-aug", "ekf-aug-events", "fls",
+              "fls-no-events", "fls-AAM")
 DEFAULT_STRIDES = 12
 
 
@@ -92,6 +94,8 @@ def make_estimator(name: str, cfg, sensor: str, sigma: dict, Q: dict):
         return AdaptiveLawEKF(ecfg, name.split("-", 1)[1], gain=0.5)
     if name == "ekf-aug":
         return AugmentedSlipEKF(ecfg, lp)
+    if name == "ekf-aug-events":
+        return AugmentedSlipEKF(ecfg, lp, event_time_sigma=cfg.event_time_sigma)
     # about one stride (flight from an apex at the goal to a touchdown at z ~ 0.95, plus a
     # stance of half a spring period), with a margin: the lag need not be exact
     stride = 2 * np.sqrt(2 * (cfg.apex_z - 0.95)) + np.pi / np.sqrt(kn)

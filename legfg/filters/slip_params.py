@@ -27,7 +27,8 @@ from __future__ import annotations
 import numpy as np
 
 from legfg.errors import InvalidDataError, InvalidParameterError
-from legfg.filters.kalman import gated_update, kalman_predict, restart_factor
+from legfg.factors.events import EVENT_SIGMA_FLOOR, event_condition_sigma
+from legfg.filters.kalman import gated_update, kalman_predict, kalman_update, restart_factor
 from legfg.filters.slip_ekf import (
     _LO,
     _TD,
@@ -78,16 +79,27 @@ class AugmentedSlipEKF:
     ``config.recovery_inflation`` (``stats["recoveries"]``).  ``config.gate`` and
     ``config.gate_patience`` gate the readings as in the SLIP EKF
     (:func:`~legfg.filters.kalman.gated_update`; ``stats["gated"]``,
-    ``stats["gate_inflations"]``)."""
+    ``stats["gate_inflations"]``).  ``event_time_sigma`` (None: off) adds the events'
+    conditions as updates, as the smoother's factors
+    (:class:`~legfg.smoothers.slip.SlipGraphBuilder`): the leg at its rest length after a
+    touchdown's chart change, and a zero leg force before a liftoff's, with the sigma of
+    :func:`~legfg.factors.events.event_condition_sigma` (once linearised, as every EKF
+    update)."""
 
-    def __init__(self, config: SlipEKFConfig, leg_params):
+    def __init__(self, config: SlipEKFConfig, leg_params,
+                 event_time_sigma: float | None = None):
         if config.motion not in ("AAM", "RK4"):
             raise InvalidParameterError("the augmented EKF needs a stance model with a "
                                         "parameter Jacobian (AAM or RK4)", field="motion")
         if config.divergence_nis is not None:  # SlipEKF's, not (yet) this filter's
             raise InvalidParameterError("not supported by the augmented EKF",
                                         field="divergence_nis")
+        if event_time_sigma is not None and not (np.isfinite(event_time_sigma)
+                                                 and event_time_sigma >= 0):
+            raise InvalidParameterError(f"must be >= 0 or None, got {event_time_sigma!r}",
+                                        field="event_time_sigma")
         self.config, self.leg_params = config, leg_params
+        self.event_time_sigma = event_time_sigma
         self.model = motion_model(config.motion)
         self.sig = np.array([config.sigma[ch] for ch in ("theta", "theta_dot", "rho",
                                                          "rho_dot", "t_flight")])
@@ -152,6 +164,13 @@ class AugmentedSlipEKF:
         self.stats["gated"] += int(rejected[0])
         self.stats["gate_inflations"] += int(inflated[0])
 
+    def _condition(self, e: float, H: np.ndarray, rate: float, floor: float) -> None:
+        """An event condition ``e(x) = 0`` (``H``: its Jacobian in the 6-dim state)."""
+        sig = event_condition_sigma(rate, self.event_time_sigma, floor)
+        x, P, _ = kalman_update(self.x[None], self.P[None], np.array([[-e]]), H[None, None],
+                                np.array([[[sig * sig]]]))
+        self.x, self.P = x[0], P[0]
+
     def _apply(self, kind: int, z: np.ndarray, t: float, synthetic) -> None:
         cfg = self.config
         if kind == _TD:
@@ -161,12 +180,20 @@ class AugmentedSlipEKF:
             self._predict(Jx, x4, Q4)
             self.P[4:, 4:] += self.leg_params.walk_cov  # the stride's random walk
             self.stance = True
+            if self.event_time_sigma is not None and synthetic is None:  # rho = rho_r
+                self._condition(self.x[2] - cfg.rho_r, np.eye(6)[2], self.x[3],
+                                EVENT_SIGMA_FLOOR)
             tds = list(TOUCHDOWN_SET[cfg.sensor])
             if not np.isfinite(self.z_lo) or synthetic is not None:
                 tds = [ch for ch in tds if ch != 4]
             self._update(z, tds)  # theta entered the chart change (as in the SLIP EKF)
         elif kind == _LO:
             self._stance_predict(t)
+            if self.event_time_sigma is not None and synthetic is None:  # zero leg force
+                k, c = float(np.exp(self.x[4])), float(self.x[5])
+                e, Jx, Jp, rate = slip.liftoff_condition(self.x[:4], k, c, self.rho_lo,
+                                                         log_k=True)
+                self._condition(e, np.r_[Jx, Jp], rate, EVENT_SIGMA_FLOOR * k)
             x4, J = slip.stance_to_flight(self.x[:4])
             self._predict(J, x4, np.zeros((4, 4)))
             self.stance = False

@@ -75,6 +75,21 @@ def leg_force(x: np.ndarray, k, c=0.0, rho_r=1.0) -> np.ndarray:
     return k * (rho_r - x[..., 2]) - c * x[..., 3]
 
 
+def liftoff_condition(x: np.ndarray, k: float, c: float, rho_lo: float,
+                      log_k: bool = False) -> tuple[float, np.ndarray, np.ndarray, float]:
+    """The liftoff condition, a zero leg force (:func:`leg_force`), at stance state ``x``:
+    ``(force, J_x (4,), J_p (2,), rate)`` with ``J_p`` its derivative in ``(k, c)``, or in
+    ``(log k, c)`` with ``log_k``, and ``rate`` its time derivative along the stance's motion
+    where it vanishes (``-k rho_dot - c rho_ddot``, ``rho_ddot = rho theta_dot^2 - cos
+    theta``): what a time error of the event moves it by."""
+    th, thd, rho, rd = (float(v) for v in x)
+    force = float(leg_force(x, k, c, rho_lo))
+    Jx = np.array([0.0, 0.0, -k, -c])
+    Jp = np.array([(rho_lo - rho) * (k if log_k else 1.0), -rd])
+    rate = -k * rd - c * (rho * thd * thd - np.cos(th))
+    return force, Jx, Jp, rate
+
+
 def rest_length(x: np.ndarray, rho_r, rho_lo) -> np.ndarray:
     """The leg's rest length at stance state ``x``: ``rho_r`` while compressing
     (``rho_dot < 0``), ``rho_lo`` while extending."""

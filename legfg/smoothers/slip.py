@@ -43,6 +43,7 @@ import numpy as np
 
 from legfg.errors import InvalidDataError, InvalidParameterError
 from legfg.factors.events import (
+    EVENT_SIGMA_FLOOR,
     event_condition_sigma,
     liftoff_factor,
     liftoff_force_factor,
@@ -305,13 +306,11 @@ class SlipGraphBuilder:
 
     def _liftoff_condition(self, ks: int, x: np.ndarray) -> gtsam.CustomFactor:
         """Zero leg force at the liftoff state ``ks`` (``x``: its initial guess, which sets
-        the sigma through the force's rate ``-k rho_dot - c rho_ddot``, with ``rho_ddot =
-        rho theta_dot^2 - cos theta`` where the force vanishes)."""
+        the sigma through the force's rate, :func:`legfg.models.slip.liftoff_condition`)."""
         c = self.cfg
         k, cc = (c.k, c.c) if self.leg_params is None else leg_parameters(self.param_mean)
-        th, thd, rho, rd = (float(v) for v in x)
-        rate = -k * rd - cc * (rho * thd * thd - np.cos(th))
-        sig = event_condition_sigma(rate, self.event_time_sigma, CHART_SIGMA * k)
+        rate = slip.liftoff_condition(x, k, cc, self.rho_lo)[3]
+        sig = event_condition_sigma(rate, self.event_time_sigma, EVENT_SIGMA_FLOOR * k)
         noise = self._condition_noise(sig)
         if self.leg_params is None:
             return liftoff_force_factor(ks, noise, self.rho_lo, k=c.k, c=c.c)
@@ -627,7 +626,7 @@ class SlipGraphBuilder:
         if self.event_time_sigma is not None and synthetic is None:
             # the event's condition, the leg at its rest length (rho moves by rho_dot per
             # unit time of error in the stamp)
-            sig = event_condition_sigma(xs[3], self.event_time_sigma, CHART_SIGMA)
+            sig = event_condition_sigma(xs[3], self.event_time_sigma, EVENT_SIGMA_FLOOR)
             factors.append(state_factor(ks, [2], np.array([r]), self._condition_noise(sig)))
         # the same as a repair: added only if the estimate fails the gate (or leaves the
         # domain), so that the window can fix the flight

@@ -173,3 +173,26 @@ def test_restarts_over_consecutive_bad_frames_are_capped(damped, which):
     before = np.trace(covs[list(res.frame_index).index(bad[0] - 1)])
     worst = max(np.trace(covs[list(res.frame_index).index(j)]) for j in bad)
     assert worst <= 1.0001 * MAX_RESTART_INFLATION * before * 2  # (plus one prediction)
+
+
+def test_augmented_ekf_event_conditions(damped):
+    """With the events' conditions (exact stamps) every touchdown estimate has the leg at
+    its rest length (a linear update: to the floor's sigma), the leg is identified within
+    3 sigma, and k's sigma is smaller than without them; a negative stamp sigma is a typed
+    error."""
+    ds, leg = damped
+    cfg = _cfg(ds, leg, "RK4", "OSM", k=leg["k"] * 1.2, c=leg["c"] * 0.8)
+    lp = LegParamsModel(leg["k"] * 1.2, leg["c"] * 0.8)
+    a = legfg.run(AugmentedSlipEKF(cfg, lp, event_time_sigma=0.0), ds)
+    b = legfg.run(AugmentedSlipEKF(cfg, lp), ds)
+    td = [j for j, i in enumerate(a.frame_index) if ds.frames[int(i)].kind == "touchdown"]
+    assert td
+    for j in td:
+        e = a.estimates[j]
+        assert abs(e.mean[2] - leg["rho_r"]) < 1e-6 and np.sqrt(e.cov[2, 2]) < 1e-6
+    p, q = a.estimates[-1].params, b.estimates[-1].params
+    for name, true in (("k", leg["k"]), ("c", leg["c"])):
+        assert abs(p[name] - true) < 3 * p.std(name), name
+    assert p.std("k") < 0.6 * q.std("k")
+    with pytest.raises(InvalidParameterError):
+        AugmentedSlipEKF(cfg, lp, event_time_sigma=-1.0)
