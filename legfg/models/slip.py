@@ -199,10 +199,14 @@ def rk4_predict(x: np.ndarray, dt, k, c=0.0, rho_r=1.0, rho_lo=None, params: boo
     (relative error ~1e-7 per sub-step): a stance model without the AAM's approximations
     (constant angular momentum, ``cos(theta) ~ 1``, linearised ``p^2 / rho^3``), for
     identifying the leg's parameters without the model's bias.  With ``rho_lo`` the rest
-    length switches from ``rho_r`` to ``rho_lo`` stage by stage where ``rho_dot`` turns
-    non-negative (the bottom of the stance inside a step then costs O(h^2), in the stage
-    that crosses it); the parameter Jacobian's third column is then the derivative with
-    respect to ``rho_r``.
+    length switches from ``rho_r`` to ``rho_lo`` where ``rho_dot`` turns non-negative: a
+    step that starts compressing and ends extending is split at that time (found by
+    Newton's method on the compressing flow's ``rho_dot``), each piece in ``substeps``
+    sub-steps, and its Jacobians follow the split time (the implicit function theorem: in
+    the limit, the switch's saltation matrix).  (Until 2026-12-18 the switch was made stage by stage
+    inside the crossing step: errors up to 2.5e-2 in rho_dot at 200 Hz, k ~ 100, a 6 %
+    longer leg, larger than the sensors' noise and different at every stride.)  The
+    parameter Jacobian's third column is then the derivative with respect to ``rho_r``.
 
     Returns ``(X(dt), dX(dt)/dX0)``, and with ``params=True`` also ``dX(dt)/d(k, c,
     rho_r)``: the exact derivatives of the discrete map (chain rule through the stages).
@@ -215,8 +219,8 @@ def rk4_predict(x: np.ndarray, dt, k, c=0.0, rho_r=1.0, rho_lo=None, params: boo
     if n < 1:
         raise ValueError(f"substeps must be >= 1, got {substeps!r}")
     if x.ndim == 1 and all(np.ndim(v) == 0 for v in (dt, k, c, rho_r, rho_lo)):
-        return _rk4_one(x, float(dt) / n, n, float(k), float(c), float(rho_r),
-                        None if rho_lo is None else float(rho_lo), params)
+        return _rk4_scalar(x, float(dt), n, float(k), float(c), float(rho_r),
+                           None if rho_lo is None else float(rho_lo), params)
     h = (dt_arr / n)[..., None, None]
     shape = np.broadcast_shapes(x.shape[:-1], np.shape(dt), np.shape(k), np.shape(c),
                                 np.shape(rho_r))
@@ -235,15 +239,66 @@ def rk4_predict(x: np.ndarray, dt, k, c=0.0, rho_r=1.0, rho_lo=None, params: boo
             out[..., 3, 2] *= y[..., 3] < 0
         return out
 
-    return _rk4_chain(x, n, h, h[..., 0], f, B, eye, params)
+    out = _rk4_chain(x, n, h, h[..., 0], f, B, eye, params)
+    if rho_lo is None:
+        return out
+    # the steps that cross the bottom: split there, one state at a time (few: one per stance)
+    dts, ks, cs, rrs, rls = (np.broadcast_to(np.asarray(v, dtype=float), shape)
+                             for v in (dt, k, c, rho_r, rho_lo))
+    for idx in zip(*np.nonzero((x[..., 3] < 0) & (out[0][..., 3] >= 0) & (rrs != rls))):
+        one = _rk4_scalar(x[idx], float(dts[idx]), n, float(ks[idx]), float(cs[idx]),
+                          float(rrs[idx]), float(rls[idx]), params)
+        for a, b in zip(out, one):
+            a[idx] = b
+    return out
 
 
-def _rk4_chain(x, n, h, hv, f, B, eye, params):
+def _rk4_scalar(x, dt, n, k, c, rho_r, rho_lo, params):
+    """One state over ``dt`` in ``n`` sub-steps, split at the bottom of the stance when the
+    step crosses it (see :func:`rk4_predict`).  The split time ``tau`` solves
+    ``rho_dot(Psi_c(x, tau)) = 0`` for the compressing piece's discrete map ``Psi_c``; the
+    result ``Psi_e(Psi_c(x, tau), dt - tau)`` is differentiated exactly, ``tau`` by the
+    implicit function theorem (the discrete maps' own duration derivatives, so that the
+    Jacobians equal the map's central differences)."""
+    if rho_lo is None or rho_lo == rho_r or not x[3] < 0:
+        return _rk4_one(x, dt / n, n, k, c, rho_r, rho_lo, params)
+    whole = _rk4_one(x, dt / n, n, k, c, rho_r, None, params)  # compressing throughout
+    if whole[0][3] < 0 or not dt > 0:
+        return whole
+    # Newton on the compressing map's rho_dot(tau) = 0, from the secant's guess
+    tau = dt * (-x[3]) / (whole[0][3] - x[3])
+    for _ in range(30):
+        y, _, Dh = _rk4_one(x, tau / n, n, k, c, rho_r, None, False, duration=True)
+        step = -y[3] / (Dh[3] / n)
+        tau = min(max(tau + step, 0.0), dt)
+        if abs(step) <= 1e-15 * dt:
+            break
+    first = _rk4_one(x, tau / n, n, k, c, rho_r, None, params, duration=True)
+    y, J1, D1 = first[0], first[1], first[-1] / n  # D1: d y / d tau
+    second = _rk4_one(y, (dt - tau) / n, n, k, c, rho_lo, None, params, duration=True)
+    X, J2, D2 = second[0], second[1], second[-1] / n  # D2: d X / d (dt - tau)
+    g = D1[3]  # d rho_dot / d tau at the split
+    dtau_dx = -J1[3] / g
+    J = J2 @ (J1 + np.outer(D1, dtau_dx)) - np.outer(D2, dtau_dx)
+    if not params:
+        return X, J
+    Jp1, Jp2 = first[2], second[2].copy()
+    Jp2[:, 2] = 0.0  # rho_r does not act on the extending piece (its rest length is rho_lo)
+    dtau_dp = -Jp1[3] / g
+    Jp = J2 @ (Jp1 + np.outer(D1, dtau_dp)) + Jp2 - np.outer(D2, dtau_dp)
+    return X, J, Jp
+
+
+def _rk4_chain(x, n, h, hv, f, B, eye, params, duration=False):
     """``n`` RK4 sub-steps of ``x_dot = f(x)`` with the Jacobians by the chain rule through
     the stages: ``f(y) -> (x_dot, d x_dot / d y)``, ``B(y)``: ``d x_dot / d params``.  ``h``
-    multiplies matrices, ``hv`` vectors (the same sub-step, shaped for each)."""
+    multiplies matrices, ``hv`` vectors (the same sub-step, shaped for each).  With
+    ``duration``, the derivative of the result with respect to the sub-step ``h`` is
+    appended (the discrete map's own, so that a map split at a time found from it stays
+    exactly differentiable)."""
     J = eye.copy()
     Jp = np.zeros(eye.shape[:-1] + (3,))
+    D = np.zeros(np.shape(x))
     for _ in range(n):
         k1, A1 = f(x)
         x2 = x + 0.5 * hv * k1
@@ -262,12 +317,23 @@ def _rk4_chain(x, n, h, hv, f, B, eye, params):
             P3 = B(x3) + A3 @ (0.5 * h * P2)
             P4 = B(x4) + A4 @ (h * P3)
             Jp = step @ Jp + (h / 6.0) * (P1 + 2 * P2 + 2 * P3 + P4)
+        if duration:  # d(this sub-step)/dh at its start, then carried by the step
+            d2 = _mv(A2, 0.5 * k1)
+            d3 = _mv(A3, 0.5 * k2 + 0.5 * hv * d2)
+            d4 = _mv(A4, k3 + hv * d3)
+            D = _mv(step, D) + (k1 + 2 * k2 + 2 * k3 + k4) / 6.0 \
+                + (hv / 6.0) * (2 * d2 + 2 * d3 + d4)
         J = step @ J
         x = x + (hv / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
-    return (x, J, Jp) if params else (x, J)
+    out = (x, J, Jp) if params else (x, J)
+    return (*out, D) if duration else out
 
 
-def _rk4_one(x, h, n, k, c, rho_r, rho_lo, params):
+def _mv(A, v):
+    return np.einsum("...ij,...j->...i", A, v)
+
+
+def _rk4_one(x, h, n, k, c, rho_r, rho_lo, params, duration=False):
     """:func:`rk4_predict` for one state (plain floats for the vector field, 4x4 numpy
     products for the Jacobians; about 15x faster than the batched path on one state)."""
     sin, cos = math.sin, math.cos
@@ -290,7 +356,7 @@ def _rk4_one(x, h, n, k, c, rho_r, rho_lo, params):
         out[3] = ((rho_r if compressing else rho_lo) - y[2], -y[3], k if compressing else 0.0)
         return out
 
-    return _rk4_chain(np.array(x, dtype=float), n, h, h, f, B, np.eye(4), params)
+    return _rk4_chain(np.array(x, dtype=float), n, h, h, f, B, np.eye(4), params, duration)
 
 
 def aam_predict(x: np.ndarray, dt, k, c=0.0, rho_r=1.0, rho_lo=None, params: bool = False):

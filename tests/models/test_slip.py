@@ -107,8 +107,9 @@ def test_rk4_jacobians_and_exactness(zeta):
 def test_rk4_switches_the_rest_length_at_the_bottom_of_the_stance():
     """A damped stance with rho_lo > rho_r (the deadbeat controller injecting energy):
     chained RK4 steps at 100 Hz from touchdown follow the exact solution (rest length
-    switched at the event rho_dot = 0) far closer than steps that keep the starting rest
-    length; the Jacobians still match central differences away from the switch."""
+    switched at the event rho_dot = 0) to the integrator's own accuracy, the step that
+    crosses the bottom included (it is split there); the Jacobians match central
+    differences away from the switch and across it."""
     from legfg.problems.slip_hopper import integrate_stance
 
     k, c, rlo = 80.0, 2.0, 1.05
@@ -122,7 +123,23 @@ def test_rk4_switches_the_rest_length_at_the_bottom_of_the_stance():
     t_end = int(tlo / dt) * dt
     ref = sols[1](t_end) if t_end > tb else sols[0](t_end)
     e_sw, e_fix = np.abs(x_sw - ref).max(), np.abs(x_fix - ref).max()
-    assert e_sw < 2e-3 and e_sw < 0.1 * e_fix  # O(h^2) at the switch instead of O(h)
+    assert e_sw < 2e-5 and e_sw < 1e-3 * e_fix  # (2e-3 with the old stage-wise switch)
+    # one step across the bottom, from just before it (the split near either end of the
+    # step too), against the exact solution and its Jacobians against central differences
+    n = slip.rk4_substeps(dt, k)
+    for frac in (0.01, 0.3, 0.5, 0.97):
+        x = sols[0](tb - frac * dt)
+        out, J, Jp = slip.rk4_predict(x, dt, k, c, 1.0, rlo, params=True)
+        np.testing.assert_allclose(out, sols[1](tb + (1 - frac) * dt), atol=1e-5)
+        np.testing.assert_allclose(J, numeric_jacobian(
+            lambda v: slip.rk4_predict(v, dt, k, c, 1.0, rlo)[0], x), atol=1e-8, rtol=1e-6)
+        np.testing.assert_allclose(Jp, numeric_jacobian(
+            lambda v: slip.rk4_predict(x, dt, v[0], v[1], v[2], rlo, substeps=n)[0],
+            np.array([k, c, 1.0])), atol=1e-8, rtol=1e-6)
+        ob, Jb, Jpb = slip.rk4_predict(np.array([x, x]), dt, np.array([k, k]), c, 1.0, rlo,
+                                       params=True)  # the batched path splits it as well
+        np.testing.assert_allclose(ob[1], out, atol=1e-14)
+        np.testing.assert_allclose(Jpb[0], Jp, atol=1e-12)
     rng = np.random.default_rng(7)
     for x in stance_points(rng):
         if abs(x[3]) < 0.3:  # the switch would fall inside the difference stencil
