@@ -96,3 +96,13 @@ def event_condition_sigma(rate: float, time_sigma: float, floor: float) -> float
     if not (np.isfinite(time_sigma) and time_sigma >= 0):
         raise InvalidParameterError(f"must be >= 0, got {time_sigma!r}", field="time_sigma")
     return max(abs(float(rate)) * float(time_sigma), float(floor))
+
+
+def touchdown_rate(x_stance: np.ndarray, x_flight: np.ndarray) -> float:
+    """The rate at which a stamp error moves the touchdown condition ``rho = rho_r``: after
+    the event the leg shortens at ``rho_dot``, before it the stance chart's leg length of
+    the flight state (``z / cos theta``) moves at ``z_dot / cos theta``; the RMS of the two
+    (an error is as likely early as late)."""
+    after = float(x_stance[3])
+    before = float(x_flight[3]) / np.cos(float(x_stance[0]))
+    return float(np.sqrt(0.5 * (after * after + before * before)))

@@ -213,6 +213,10 @@ class ClosedLoopHopper:
         self._t_lo: float | None = None  # no liftoff before the first touchdown
         self._index = 0
         self._t_last = 0.0  # the last frame's stamp (the prior's time, before any)
+        # the stamps' errors from their own stream (spawned: the readings' stream is the
+        # same as without them, so runs with and without stamp errors are paired)
+        self._stamp_rng = (np.random.default_rng(self.rng.bit_generator.seed_seq.spawn(1)[0])
+                           if cfg.event_time_sigma > 0 else None)
         phase = self.rng.uniform() if cfg.sample_phase is None else cfg.sample_phase
         self._next_sample = max(phase, 1e-6) * cfg.T
         self.sigma = self._reference_sigma()
@@ -329,15 +333,17 @@ class ClosedLoopHopper:
 
     def _stamp_errors(self, frames: list[Frame]) -> list[Frame]:
         """The event frames' stamps with an error of ``event_time_sigma``, clipped to stay
-        strictly between the neighbouring frames' (the next stride's first sample, after a
-        liftoff).  Only the stamps change: readings stay those of the true event."""
+        strictly between the neighbouring frames' (after a liftoff: the next sample; a
+        touchdown before it, after a flight shorter than a sample period, is clipped to stay
+        after the liftoff's stamp in turn).  Only the stamps change: readings stay those of
+        the true event, drawn from the same stream as without stamp errors."""
         out = []
         for j, f in enumerate(frames):
             if f.kind != "sample":
                 lo = out[-1].t if out else self._t_last
                 hi = frames[j + 1].t if j + 1 < len(frames) else self._next_sample
                 gap = 1e-6 * (hi - lo)
-                t = f.t + float(self.rng.standard_normal()) * self.cfg.event_time_sigma
+                t = f.t + float(self._stamp_rng.standard_normal()) * self.cfg.event_time_sigma
                 f = Frame(float(np.clip(t, lo + gap, hi - gap)), f.kind, f.data, f.index)
             out.append(f)
         return out

@@ -27,7 +27,7 @@ from __future__ import annotations
 import numpy as np
 
 from legfg.errors import InvalidDataError, InvalidParameterError
-from legfg.factors.events import EVENT_SIGMA_FLOOR, event_condition_sigma
+from legfg.factors.events import EVENT_SIGMA_FLOOR, event_condition_sigma, touchdown_rate
 from legfg.filters.kalman import gated_update, kalman_predict, kalman_update, restart_factor
 from legfg.filters.slip_ekf import (
     _LO,
@@ -175,14 +175,15 @@ class AugmentedSlipEKF:
         cfg = self.config
         if kind == _TD:
             self._flight_predict(t)
+            x_flight = self.x[:4].copy()
             x4, Jx, Jth = slip.flight_to_stance(self.x[:4], z[0])
             Q4 = self.sig[0] ** 2 * np.outer(Jth, Jth)
             self._predict(Jx, x4, Q4)
             self.P[4:, 4:] += self.leg_params.walk_cov  # the stride's random walk
             self.stance = True
             if self.event_time_sigma is not None and synthetic is None:  # rho = rho_r
-                self._condition(self.x[2] - cfg.rho_r, np.eye(6)[2], self.x[3],
-                                EVENT_SIGMA_FLOOR)
+                self._condition(self.x[2] - cfg.rho_r, np.eye(6)[2],
+                                touchdown_rate(self.x[:4], x_flight), EVENT_SIGMA_FLOOR)
             tds = list(TOUCHDOWN_SET[cfg.sensor])
             if not np.isfinite(self.z_lo) or synthetic is not None:
                 tds = [ch for ch in tds if ch != 4]

@@ -242,10 +242,12 @@ def rk4_predict(x: np.ndarray, dt, k, c=0.0, rho_r=1.0, rho_lo=None, params: boo
     out = _rk4_chain(x, n, h, h[..., 0], f, B, eye, params)
     if rho_lo is None:
         return out
-    # the steps that cross the bottom: split there, one state at a time (few: one per stance)
+    # every step that starts compressing goes through the scalar path, which splits it at
+    # the bottom if it crosses it (the stage-wise result above cannot tell: with rho_lo <
+    # rho_r it can end compressing where the compressing flow does not)
     dts, ks, cs, rrs, rls = (np.broadcast_to(np.asarray(v, dtype=float), shape)
                              for v in (dt, k, c, rho_r, rho_lo))
-    for idx in zip(*np.nonzero((x[..., 3] < 0) & (out[0][..., 3] >= 0) & (rrs != rls))):
+    for idx in zip(*np.nonzero((x[..., 3] < 0) & (rrs != rls))):
         one = _rk4_scalar(x[idx], float(dts[idx]), n, float(ks[idx]), float(cs[idx]),
                           float(rrs[idx]), float(rls[idx]), params)
         for a, b in zip(out, one):
@@ -265,14 +267,24 @@ def _rk4_scalar(x, dt, n, k, c, rho_r, rho_lo, params):
     whole = _rk4_one(x, dt / n, n, k, c, rho_r, None, params)  # compressing throughout
     if whole[0][3] < 0 or not dt > 0:
         return whole
-    # Newton on the compressing map's rho_dot(tau) = 0, from the secant's guess
+    # Newton on the compressing map's rho_dot(tau) = 0 from the secant's guess, kept inside
+    # the bracket [lo, hi] (rho_dot < 0 at lo, >= 0 at hi) and bisecting when it leaves it
+    lo, hi = 0.0, dt
     tau = dt * (-x[3]) / (whole[0][3] - x[3])
-    for _ in range(30):
+    for _ in range(100):
         y, _, Dh = _rk4_one(x, tau / n, n, k, c, rho_r, None, False, duration=True)
-        step = -y[3] / (Dh[3] / n)
-        tau = min(max(tau + step, 0.0), dt)
-        if abs(step) <= 1e-15 * dt:
+        if y[3] < 0:
+            lo = tau
+        else:
+            hi = tau
+        slope = Dh[3] / n
+        new = tau - y[3] / slope if slope > 0 else np.nan
+        if not lo < new < hi:
+            new = 0.5 * (lo + hi)
+        if abs(new - tau) <= 1e-13 * dt or hi - lo <= 1e-13 * dt:
+            tau = new
             break
+        tau = new
     first = _rk4_one(x, tau / n, n, k, c, rho_r, None, params, duration=True)
     y, J1, D1 = first[0], first[1], first[-1] / n  # D1: d y / d tau
     second = _rk4_one(y, (dt - tau) / n, n, k, c, rho_lo, None, params, duration=True)

@@ -31,7 +31,10 @@ events' own conditions are factors too: the leg at its rest length at touchdown 
 leg force at liftoff (:func:`legfg.factors.events.liftoff_force_factor`; on the
 leg-parameter variable when there is one), each with the sigma a time error of
 ``event_time_sigma`` gives it (:func:`legfg.factors.events.event_condition_sigma`).  Off by
-default: seed 000's EKF, the Table I baseline, uses neither.
+default: seed 000's EKF, the Table I baseline, uses neither.  With them on, every touchdown
+has the rest length as a factor, so the rest-length gate above has nothing left to repair;
+the batch smoother does not take them (Levenberg-Marquardt holds neither a hard condition
+nor a 1e-7-sigma one, see ``_chart``).
 """
 
 from __future__ import annotations
@@ -48,6 +51,7 @@ from legfg.factors.events import (
     liftoff_factor,
     liftoff_force_factor,
     touchdown_factor,
+    touchdown_rate,
 )
 from legfg.factors.flight import flight_factor
 from legfg.factors.measurement import state_factor, time_of_flight_factor
@@ -299,11 +303,6 @@ class SlipGraphBuilder:
         return LegParamsModel.estimate(mean, cov)
 
     # -- event conditions -----------------------------------------------------------------
-    def _condition_noise(self, sigma: float) -> gtsam.noiseModel.Base:
-        if self.hard_events and self.event_time_sigma == 0:
-            return gtsam.noiseModel.Constrained.All(1)
-        return _diag([sigma])
-
     def _liftoff_condition(self, ks: int, x: np.ndarray) -> gtsam.CustomFactor:
         """Zero leg force at the liftoff state ``ks`` (``x``: its initial guess, which sets
         the sigma through the force's rate, :func:`legfg.models.slip.liftoff_condition`)."""
@@ -311,7 +310,7 @@ class SlipGraphBuilder:
         k, cc = (c.k, c.c) if self.leg_params is None else leg_parameters(self.param_mean)
         rate = slip.liftoff_condition(x, k, cc, self.rho_lo)[3]
         sig = event_condition_sigma(rate, self.event_time_sigma, EVENT_SIGMA_FLOOR * k)
-        noise = self._condition_noise(sig)
+        noise = _diag([sig])
         if self.leg_params is None:
             return liftoff_force_factor(ks, noise, self.rho_lo, k=c.k, c=c.c)
         return liftoff_force_factor(ks, noise, self.rho_lo, key_params=self.param)
@@ -624,10 +623,11 @@ class SlipGraphBuilder:
         record = [] if synthetic is None else [(ks, t, frame.index, None, "stance")]
         r = self.cfg.rho_r
         if self.event_time_sigma is not None and synthetic is None:
-            # the event's condition, the leg at its rest length (rho moves by rho_dot per
-            # unit time of error in the stamp)
-            sig = event_condition_sigma(xs[3], self.event_time_sigma, EVENT_SIGMA_FLOOR)
-            factors.append(state_factor(ks, [2], np.array([r]), self._condition_noise(sig)))
+            # the event's condition, the leg at its rest length; a stamp error moves rho by
+            # rho_dot per unit time after the event and by z_dot / cos(theta) before it
+            sig = event_condition_sigma(touchdown_rate(xs, xf), self.event_time_sigma,
+                                        EVENT_SIGMA_FLOOR)
+            factors.append(state_factor(ks, [2], np.array([r]), _diag([sig])))
         # the same as a repair: added only if the estimate fails the gate (or leaves the
         # domain), so that the window can fix the flight
         rest = state_factor(ks, [2], np.array([r]), _diag([TOUCHDOWN_REST_SIGMA * r]))
@@ -659,6 +659,11 @@ def slip_smoother(config: SlipEKFConfig, lag: float, kind: str = "incremental",
     1000 Hz this makes a run about 8x faster than marginalising at every sample, with the
     same online estimate, and every lagged estimate still has at least ``lag`` behind it.
     Pass ``marginalize_every=None`` for an exact window."""
+    if kind == "batch" and event_time_sigma is not None:
+        raise InvalidParameterError("the event conditions are not supported by the batch "
+                                    "smoother (Levenberg-Marquardt does not hold a hard "
+                                    "condition, and a 1e-7 sigma stalls it, see _chart): "
+                                    "use kind='incremental'", field="event_time_sigma")
     if not kwargs.get("qr", True):
         raise InvalidParameterError("the SLIP smoother's event constraints (hard, or "
                                     "1e-7-sigma) need QR factorisation: Cholesky fails on "

@@ -10,6 +10,7 @@ from legfg.factors.events import (
     liftoff_factor,
     liftoff_force_factor,
     touchdown_factor,
+    touchdown_rate,
 )
 from legfg.keys import param_key, state_key
 from legfg.models import slip
@@ -84,3 +85,25 @@ def test_event_condition_sigma():
         event_condition_sigma(1.0, -1e-3, 1e-7)
     with pytest.raises(InvalidParameterError):
         liftoff_force_factor(state_key(0), N1, 1.0)  # no leg at all
+
+
+def test_event_condition_rates_are_the_time_derivatives_along_the_motion():
+    """The rates that turn a stamp error into a condition's sigma: the leg force's time
+    derivative at the simulator's liftoff, and rho's on both sides of its touchdown (the
+    stance chart of the ballistic flight before it), by central differences in time."""
+    k, c, rho_lo = 120.0, 2.5, 1.04
+    x_td = np.array([-0.25, 1.6, 1.0, -1.1])
+    tb, _, tlo, x_lo, sols = integrate_stance(x_td, k, c, 1.0, rho_lo, 1e-12, 1e-13,
+                                              dense=True)
+    h = 1e-6
+    force = [slip.leg_force(sols[1](t), k, c, rho_lo) for t in (tlo - h, tlo + h)]
+    rate = slip.liftoff_condition(x_lo, k, c, rho_lo)[3]
+    np.testing.assert_allclose(rate, (force[1] - force[0]) / (2 * h), rtol=1e-5)
+    after = (sols[0](h)[2] - sols[0](-h)[2]) / (2 * h)  # (dense output extrapolates back)
+    xf = slip.stance_to_flight(x_td)[0]  # the flight state at the touchdown
+    before = [slip.flight_to_stance(slip.flight_predict(xf, d)[0], x_td[0])[0][2]
+              for d in (-2 * h, 0.0)]
+    rate_before = (before[1] - before[0]) / (2 * h)
+    np.testing.assert_allclose(after, x_td[3], rtol=1e-5)
+    np.testing.assert_allclose(touchdown_rate(x_td, xf),
+                               np.sqrt(0.5 * (after**2 + rate_before**2)), rtol=1e-4)

@@ -79,15 +79,17 @@ def test_frames_are_ordered_valid_and_carry_the_control():
 def test_event_stamp_errors_keep_the_stream_ordered():
     """With ``event_time_sigma`` the touchdown and liftoff stamps differ from the true event
     times by errors of about that size, and the stream stays strictly ordered; without it
-    they are exact."""
+    they are exact.  The readings are those of the run without stamp errors (paired)."""
     base = SlipParamsConfig(k=120.0, zeta=0.1, n_strides=12, freq_hz=150.0)
+    data = {}
     for sigma in (0.0, 0.004, 1.0):  # 1.0: far beyond the sample gap, so always clipped
         cfg = dataclasses.replace(base, event_time_sigma=sigma)
-        plant = ClosedLoopHopper(cfg, np.random.default_rng(5))
+        plant = ClosedLoopHopper(cfg, np.random.default_rng([5, 1]))
         ctl = oracle(plant)
         frames = []
         for n in range(cfg.n_strides):
             frames += plant.stride(ctl(None, n))
+        data[sigma] = [f.data for f in frames]
         t = np.array([f.t for f in frames])
         assert (np.diff(t) > 0).all()
         err = np.array([[f.t for f in frames if f.kind == kind][n] - getattr(s, attr)
@@ -100,6 +102,7 @@ def test_event_stamp_errors_keep_the_stream_ordered():
             assert 0.5 * sigma < np.sqrt(np.mean(err**2)) < 1.6 * sigma
         else:
             assert 0 < np.abs(err).max() < cfg.T
+    assert data[0.004] == data[0.0] == data[1.0]
     with pytest.raises(InvalidParameterError):
         SlipParamsConfig(event_time_sigma=-1e-3)
 

@@ -594,7 +594,7 @@ def test_event_conditions_sharpen_the_leg_identification():
                         **{**leg, "k": leg["k"] * 1.2, "c": leg["c"] * 0.8})
     lag = ds.meta["stride_period"]
     out = {}
-    for ev in (None, 0.0):  # off, exact stamps
+    for ev in (None, 0.0, 0.002):  # off, exact stamps, stamps to 0.002 (~T / 4)
         res = legfg.run(slip_smoother(cfg, lag=lag, event_time_sigma=ev,
                                       leg_params=LegParamsModel(cfg.k, cfg.c)), ds)
         out[ev] = res
@@ -604,5 +604,11 @@ def test_event_conditions_sharpen_the_leg_identification():
     p, q = out[0.0].estimates[-1].params, out[None].estimates[-1].params
     assert p.std("k") < 0.6 * q.std("k")
     assert abs(p["k"] / leg["k"] - 1) < 0.01
+    # stamps known less well: the conditions' sigmas grow with the rates, so k's sigma
+    # lies between the two
+    r = out[0.002].estimates[-1].params
+    assert p.std("k") < r.std("k") < q.std("k")
     with pytest.raises(InvalidParameterError):
         slip_smoother(cfg, lag=lag, event_time_sigma=-1.0)
+    with pytest.raises(InvalidParameterError):  # not held by Levenberg-Marquardt
+        slip_smoother(cfg, lag=lag, kind="batch", event_time_sigma=0.0)
