@@ -247,9 +247,14 @@ def rk4_predict(x: np.ndarray, dt, k, c=0.0, rho_r=1.0, rho_lo=None, params: boo
     # rho_r it can end compressing where the compressing flow does not)
     dts, ks, cs, rrs, rls = (np.broadcast_to(np.asarray(v, dtype=float), shape)
                              for v in (dt, k, c, rho_r, rho_lo))
-    for idx in zip(*np.nonzero((x[..., 3] < 0) & (rrs != rls))):
-        one = _rk4_scalar(x[idx], float(dts[idx]), n, float(ks[idx]), float(cs[idx]),
-                          float(rrs[idx]), float(rls[idx]), params)
+    # (finite rows only: a diverged state propagates NaN here, as the rest of this path)
+    finite = np.isfinite(x).all(-1) & np.isfinite(dts) & np.isfinite(ks) & np.isfinite(cs)
+    for idx in zip(*np.nonzero((x[..., 3] < 0) & (rrs != rls) & finite)):
+        try:
+            one = _rk4_scalar(x[idx], float(dts[idx]), n, float(ks[idx]), float(cs[idx]),
+                              float(rrs[idx]), float(rls[idx]), params)
+        except (ValueError, ArithmeticError):  # diverged inside (math: inf): NaN, as numpy
+            one = [np.full_like(a[idx], np.nan) for a in out]
         for a, b in zip(out, one):
             a[idx] = b
     return out

@@ -140,6 +140,11 @@ def test_rk4_switches_the_rest_length_at_the_bottom_of_the_stance():
                                        params=True)  # the batched path splits it as well
         np.testing.assert_allclose(ob[1], out, atol=1e-14)
         np.testing.assert_allclose(Jpb[0], Jp, atol=1e-12)
+    # a diverged state in a batch propagates NaN (as the batched path does), no exception
+    bad = np.array([sols[0](tb - 0.5 * dt), [np.nan, 1.0, 0.9, -0.5], [0.1, 1e200, 0.9, -0.5]])
+    with np.errstate(all="ignore"):
+        ob = slip.rk4_predict(bad, dt, k, c, 1.0, rlo)[0]
+    assert np.isfinite(ob[0]).all() and np.isnan(ob[1:]).any(axis=-1).all()
     rng = np.random.default_rng(7)
     for x in stance_points(rng):
         if abs(x[3]) < 0.3:  # the switch would fall inside the difference stencil
