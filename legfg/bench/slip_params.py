@@ -216,6 +216,9 @@ def summarize(df: pd.DataFrame) -> list[dict]:
             "k_err_at_5_pct": float(np.mean(k5)),
             "d_err_at_5_pct": float(np.mean(d5)),
             "k_within_1pct_at_5_pct": 100 * float((np.array(k5) <= 1).mean()),
+            "kd_within_1pct_at_5_pct": 100 * float(((np.array(k5) <= 1)
+                                                     & (np.array(d5) <= 1)).mean()),
+            "steps_within_5_pct": 100 * float((np.array(steps) <= 5).mean()),
             "k_rel_std_pct": float((100 * s.k_std / s.k_hat)[late.index].mean())
             if np.isfinite(s.k_std).any() else np.nan,
             "k_within_2sd_pct": 100 * float((kz[np.isfinite(kz)] <= 2).mean())
@@ -249,21 +252,26 @@ def markdown(summary: list[dict], info: dict) -> str:
           "`fell`: runs in which the hopper fell or no control could be found; `failed`: "
           "the estimator gave up (EstimatorFailure); such runs count as never reaching 1 %.  "
           "Errors over the second half of the strides (steady state); `k at 5`: mean |k "
-          "error| of the estimate used for stride 5; `steps to 1 %`: median over runs of the "
+          "error| of the estimate used for stride 5 (`d at 5` likewise; `k, d <= 1 % at 5`: "
+          "runs with both within 1 % there); `steps to 1 %`: median over runs of the "
           "first stride from which both k and d stay within 1 % (`reached`: runs where they "
-          "do by the end); `k sd`: the estimator's own relative sigma of k; `k in 2 sd`: "
-          "strides where the k error is within two of its sigmas.", "",
+          "do by the end; `by 5`: runs where they do from stride 5 or earlier); `k sd`: the "
+          "estimator's own relative sigma of k; `k in 2 sd`: strides where the k error is "
+          "within two of its sigmas.", "",
           "| setting | estimator | runs | fell | failed | k err % | d err % | apex err % "
-          "| k at 5 % | k <= 1 % at 5 | steps to 1 % | reached | k sd % | k in 2 sd "
-          "| clipped |",
-          "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+          "| k at 5 % | d at 5 % | k <= 1 % at 5 | k, d <= 1 % at 5 | steps to 1 % | by 5 "
+          "| reached | k sd % | k in 2 sd | clipped |",
+          "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in summary:
         md.append(
             f"| {r['setting']} | {r['estimator']} | {r['runs']} | {r['fell_pct']:.0f} % "
             f"| {r['failed_pct']:.0f} % "
             f"| {_fmt(r['k_err_pct'])} | {_fmt(r['d_err_pct'])} | {_fmt(r['apex_err_pct'])} "
-            f"| {_fmt(r.get('k_err_at_5_pct'))} | {_fmt(r.get('k_within_1pct_at_5_pct'), 0)} % "
-            f"| {_fmt(r['steps_to_1pct'], 1)} | {_fmt(r.get('reached_1pct_pct'), 0)} % "
+            f"| {_fmt(r.get('k_err_at_5_pct'))} | {_fmt(r.get('d_err_at_5_pct'))} "
+            f"| {_fmt(r.get('k_within_1pct_at_5_pct'), 0)} % "
+            f"| {_fmt(r.get('kd_within_1pct_at_5_pct'), 0)} % "
+            f"| {_fmt(r['steps_to_1pct'], 1)} | {_fmt(r.get('steps_within_5_pct'), 0)} % "
+            f"| {_fmt(r.get('reached_1pct_pct'), 0)} % "
             f"| {_fmt(r.get('k_rel_std_pct'))} | {_fmt(r.get('k_within_2sd_pct'), 0)} % "
             f"| {_fmt(r.get('clipped_mean'), 1)} |")
     steps = [r for r in summary if "k_err_after_step_pct" in r]
@@ -294,14 +302,15 @@ def band_table(df: pd.DataFrame, setting: str = "constant-OSM") -> list[str]:
     bands = [(f"k {a:.0f}-{b:.0f}", "k", a, b) for a, b in K_BANDS]
     bands += [(f"zeta {a:.1f}-{b:.1f}", "zeta", a, b) for a, b in ZETA_BANDS]
     md = ["", f"By band ({setting}, the estimate used for stride 5): mean |k error| % / mean "
-          "|d error| % (runs in the band).", "",
+          "|d error| %, then the largest of each (runs in the band).", "",
           "| estimator | " + " | ".join(name for name, *_ in bands) + " |",
           "|---|" + "---|" * len(bands)]
     for est, g in at.groupby("estimator", sort=False):
         cells = []
         for _, col, lo, hi in bands:
             x = g[(g[col] >= lo) & (g[col] <= hi)]
-            cells.append(f"{x.k_err_pct.abs().mean():.2f} / {x.d_err_pct.abs().mean():.2f} "
+            k, d = x.k_err_pct.abs(), x.d_err_pct.abs()
+            cells.append(f"{k.mean():.2f} / {d.mean():.2f}, max {k.max():.2f} / {d.max():.2f} "
                          f"({len(x)})" if len(x) else "-")
         md.append(f"| {est} | " + " | ".join(cells) + " |")
     return md
@@ -342,7 +351,8 @@ def write_report(out: Path, df: pd.DataFrame, info: dict, plots: bool = True) ->
     (out / "summary.json").write_text(json.dumps(
         {"rows": summary, "info": {k: v for k, v in info.items() if k != "keys"}},
         indent=2, default=str))
-    text = "\n".join([markdown(summary, info), *band_table(df)])
+    text = "\n".join([markdown(summary, info), *band_table(df),
+                      *band_table(df, "constant-ESMt")])
     (out / "slip-params.md").write_text(text + "\n")
     if plots and "k_err_pct" in df:
         plot(out, df)
