@@ -28,7 +28,9 @@ Estimators (each drives the same deadbeat controller,
   approximations cost an identification).
 
 All but ``fls-AAM`` use the RK4 stance model; ``Q`` is calibrated on a design gait of the
-*nominal* leg (what the estimator's designer can simulate).  Metrics per stride ``n``: the
+*nominal* leg (what the estimator's designer can simulate), and for the estimators that
+keep the nominal leg in their model (``ekf-nominal``, the laws' EKF) on gaits of legs 20 %
+off as well (:func:`design_noise`, :data:`FIXED_LEG_SPREAD`).  Metrics per stride ``n``: the
 parameter estimate the controller used for stride ``n`` against the true leg during it
 (``k_err_pct``; ``d_err_pct`` relative to the true c, floored at 5 % of critical damping so
 an undamped leg has a finite figure), and the apex reached after it against its goal
@@ -65,18 +67,46 @@ ESTIMATORS = ("ekf-nominal", "law-exact", "law-aam", "ekf-aug", "ekf-aug-events"
 DEFAULT_STRIDES = 12
 
 
-def design_noise(cfg, motion: str, seed: int):
+#: the calibration uncertainty a fixed-leg estimator's designer allows for (seed 002's
+#: 20 %): its Q covers the nominal model's errors on gaits of legs this far off
+FIXED_LEG_SPREAD = 0.2
+#: the estimators that keep the nominal leg in their stance model between corrections
+FIXED_LEG = ("ekf-nominal", "law-exact", "law-aam")
+
+
+def design_noise(cfg, motion: str, seed: int, spread: float = 0.0):
     """Q of a stance model, calibrated on a noise-free gait of the *nominal* leg at the
-    nominal apex goal (the design the estimator's author can simulate)."""
+    nominal apex goal (the design the estimator's author can simulate).
+
+    ``spread > 0``: for an estimator whose stance model keeps the nominal leg (no leg
+    variables), the second moment of the nominal model's one-step errors over gaits of
+    the legs ``k (1 +- spread)``, ``c (1 +- spread)`` too (the four corners; a corner
+    without a gait is left out): what a leg that far off does to its predictions.  (With
+    the RK4 model's errors near 1e-7 since the bottom of the stance is integrated exactly,
+    the nominal gait alone leaves such a filter trusting a wrong leg.)"""
     from legfg.bench.slip_table1 import plant_leg
     from legfg.filters.slip_ekf import calibrate_process_noise
     from legfg.problems.slip_hopper import SlipHopperConfig, simulate
 
     kn, cn = cfg.nominal
-    design = simulate(SlipHopperConfig(k=kn, c=cn, apex_z=cfg.apex_z, apex_ydot=cfg.apex_ydot,
-                                       freq_hz=cfg.freq_hz, rho0_m=cfg.rho0_m, n_steps=3),
-                      np.random.default_rng([seed, 7]))
-    return calibrate_process_noise(design, motion, **plant_leg(design))
+    legs = [(kn, cn)]
+    if spread > 0:
+        legs += [(kn * (1 + a), cn * (1 + b)) for a in (-spread, spread)
+                 for b in (-spread, spread)]
+    Qs = []
+    for j, (k, c) in enumerate(legs):
+        try:
+            design = simulate(SlipHopperConfig(k=k, c=c, apex_z=cfg.apex_z,
+                                               apex_ydot=cfg.apex_ydot, freq_hz=cfg.freq_hz,
+                                               rho0_m=cfg.rho0_m, n_steps=3),
+                              np.random.default_rng([seed, 7] if j == 0 else [seed, 7, j]))
+        except SimulationError:
+            if j == 0:
+                raise
+            continue
+        leg = {**plant_leg(design), "k": kn, "c": cn}  # the nominal model on this gait
+        Qs.append(calibrate_process_noise(design, motion, **leg))
+    return np.mean(Qs, axis=0)
 
 
 def make_estimator(name: str, cfg, sensor: str, sigma: dict, Q: dict):
@@ -86,7 +116,8 @@ def make_estimator(name: str, cfg, sensor: str, sigma: dict, Q: dict):
 
     kn, cn = cfg.nominal
     motion = "AAM" if name == "fls-AAM" else "RK4"
-    ecfg = SlipEKFConfig(motion, sensor, k=kn, c=cn, T=cfg.T, Q=Q[motion], sigma=sigma)
+    q = Q["fixed"] if name in FIXED_LEG else Q[motion]
+    ecfg = SlipEKFConfig(motion, sensor, k=kn, c=cn, T=cfg.T, Q=q, sigma=sigma)
     lp = LegParamsModel(kn, cn)
     if name == "ekf-nominal":
         return SlipEKF(ecfg)
@@ -111,6 +142,8 @@ def evaluate_run(i: int, cfg, seed: int, estimators=ESTIMATORS, settings=tuple(S
     rows = []
     try:
         Q = {m: design_noise(cfg, m, seed * 100003 + i) for m in ("RK4", "AAM")}
+        if any(name in FIXED_LEG for name in estimators):
+            Q["fixed"] = design_noise(cfg, "RK4", seed * 100003 + i, FIXED_LEG_SPREAD)
     except SimulationError as e:  # no gait for the nominal leg: the scenario is reported
         return [{"run": i, "setting": s, "estimator": name, "stride": -1, "fell": False,
                  "failed": True, "error": f"design gait: {e}"[:200]}

@@ -38,3 +38,20 @@ def test_steps_to_tolerance():
     assert _steps_to([0.5, 2.0, 0.5, 0.2], 1.0) == 2
     assert _steps_to([0.5, 0.5], 1.0) == 0
     assert _steps_to([0.5, 3.0], 1.0) == float("inf")
+
+
+def test_fixed_leg_design_noise_covers_a_leg_off_by_the_spread():
+    """The fixed-leg estimators' Q: the nominal model's errors on gaits of legs 20 % off
+    are far larger than on the nominal gait alone (the exact-bottom RK4's ~1e-7), so a
+    filter that cannot move its leg does not trust it blindly; the spread 0 is the
+    nominal calibration itself."""
+    import numpy as np
+
+    from legfg.bench.slip_params import FIXED_LEG_SPREAD, design_noise
+    from legfg.problems.slip_params import SlipParamsConfig
+
+    cfg = SlipParamsConfig(k=90.0, zeta=0.1, freq_hz=150.0)
+    q0 = design_noise(cfg, "RK4", 3)
+    np.testing.assert_array_equal(q0, design_noise(cfg, "RK4", 3, 0.0))
+    q1 = design_noise(cfg, "RK4", 3, FIXED_LEG_SPREAD)
+    assert (np.diag(q1) > 100 * np.diag(q0)).all()
