@@ -256,6 +256,9 @@ def summarize(df: pd.DataFrame) -> list[dict]:
             if np.isfinite(s.k_std).any() else np.nan,
             "k_within_2sd_pct": 100 * float((kz[np.isfinite(kz)] <= 2).mean())
             if np.isfinite(kz).any() else np.nan,
+            # d's own sigma on the error's scale (relative to c, floored as d_err_pct)
+            "d_rel_std_pct": float((100 * s.c_std / np.maximum(s.c_true, 0.1 * np.sqrt(
+                s.k_true)))[late.index].mean()) if np.isfinite(s.c_std).any() else np.nan,
             "clipped_mean": float(s.groupby("run").clipped.first().mean()),
         }
         if setting.startswith("step"):
@@ -288,13 +291,13 @@ def markdown(summary: list[dict], info: dict) -> str:
           "error| of the estimate used for stride 5 (`d at 5` likewise; `k, d <= 1 % at 5`: "
           "runs with both within 1 % there); `steps to 1 %`: median over runs of the "
           "first stride from which both k and d stay within 1 % (`reached`: runs where they "
-          "do by the end; `by 5`: runs where they do from stride 5 or earlier); `k sd`: the "
-          "estimator's own relative sigma of k; `k in 2 sd`: strides where the k error is "
-          "within two of its sigmas.", "",
+          "do by the end; `by 5`: runs where they do from stride 5 or earlier); `k sd`, `d "
+          "sd`: the estimator's own sigmas of k and c on the errors' scales (steady state); "
+          "`k in 2 sd`: strides where the k error is within two of its sigmas.", "",
           "| setting | estimator | runs | fell | failed | k err % | d err % | apex err % "
           "| k at 5 % | d at 5 % | k <= 1 % at 5 | k, d <= 1 % at 5 | steps to 1 % | by 5 "
-          "| reached | k sd % | k in 2 sd | clipped |",
-          "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+          "| reached | k sd % | d sd % | k in 2 sd | clipped |",
+          "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in summary:
         md.append(
             f"| {r['setting']} | {r['estimator']} | {r['runs']} | {r['fell_pct']:.0f} % "
@@ -305,7 +308,8 @@ def markdown(summary: list[dict], info: dict) -> str:
             f"| {_fmt(r.get('kd_within_1pct_at_5_pct'), 0)} % "
             f"| {_fmt(r['steps_to_1pct'], 1)} | {_fmt(r.get('steps_within_5_pct'), 0)} % "
             f"| {_fmt(r.get('reached_1pct_pct'), 0)} % "
-            f"| {_fmt(r.get('k_rel_std_pct'))} | {_fmt(r.get('k_within_2sd_pct'), 0)} % "
+            f"| {_fmt(r.get('k_rel_std_pct'))} | {_fmt(r.get('d_rel_std_pct'))} "
+            f"| {_fmt(r.get('k_within_2sd_pct'), 0)} % "
             f"| {_fmt(r.get('clipped_mean'), 1)} |")
     steps = [r for r in summary if "k_err_after_step_pct" in r]
     if steps:
