@@ -131,6 +131,13 @@ class LegParamsModel:
         sqrt(k))``): the same relative drift for both.  (Until 2026-12-18 ``walk_c`` was
         0.5 % of critical damping ``2 sqrt(k)``, 2.5-10 % of c per stride for damping ratios
         0.2-0.05, which kept c's estimate from settling below ~1.5 %.)
+    walk_huber : the smoother's walk factor is Huber-robust with this threshold (in walk
+        sigmas; None: Gaussian): a slow drift stays inside it and is followed as by a
+        Gaussian walk, a step change of the leg costs linearly instead of quadratically, so
+        the data move the estimate within a stride or two instead of a 0.5 % walk's many.
+        The weight is frozen when the older variable leaves the window, so this needs a
+        lag of more than a stride (the slip-params suite's 1.5 strides).  (The augmented
+        EKF has no such walk: its process noise is Gaussian.)
     """
 
     k: float
@@ -139,6 +146,7 @@ class LegParamsModel:
     sigma_c: float | None = None
     walk_log_k: float = 0.005
     walk_c: float | None = None
+    walk_huber: float | None = 1.345
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.k) and self.k > 0):
@@ -146,7 +154,7 @@ class LegParamsModel:
         if not (np.isfinite(self.c) and 0 <= self.c < 2 * np.sqrt(self.k)):
             raise InvalidParameterError(f"must be in [0, 2 sqrt(k)), got {self.c!r}",
                                         field="c")
-        for name in ("sigma_log_k", "sigma_c", "walk_log_k", "walk_c"):
+        for name in ("sigma_log_k", "sigma_c", "walk_log_k", "walk_c", "walk_huber"):
             v = getattr(self, name)
             if v is not None and not (np.isfinite(v) and v > 0):
                 raise InvalidParameterError(f"must be > 0, got {v!r}", field=name)
@@ -277,8 +285,11 @@ class SlipGraphBuilder:
         kp = param_key(self.np_)
         mean = _window_mean(mean_of, self.param)
         if mean is not None:
-            f = gtsam.BetweenFactorVector(self.param, kp, np.zeros(2),
-                                          gtsam.noiseModel.Gaussian.Covariance(lp.walk_cov))
+            noise = gtsam.noiseModel.Gaussian.Covariance(lp.walk_cov)
+            if lp.walk_huber is not None:
+                noise = gtsam.noiseModel.Robust.Create(
+                    gtsam.noiseModel.mEstimator.Huber.Create(lp.walk_huber), noise)
+            f = gtsam.BetweenFactorVector(self.param, kp, np.zeros(2), noise)
         else:
             mean = self.param_mean
             cov = lp.prior_cov if self.param_cov is None else self.param_cov + lp.walk_cov

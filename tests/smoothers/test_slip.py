@@ -612,3 +612,36 @@ def test_event_conditions_sharpen_the_leg_identification():
         slip_smoother(cfg, lag=lag, event_time_sigma=-1.0)
     with pytest.raises(InvalidParameterError):  # not held by Levenberg-Marquardt
         slip_smoother(cfg, lag=lag, kind="batch", event_time_sigma=0.0)
+
+
+def test_a_huber_walk_follows_a_step_of_the_leg_faster_and_a_constant_leg_alike():
+    """The leg variables' Huber walk (the default) against the Gaussian one, in closed loop
+    with the event conditions: after a step of the true leg (+15 % k, +30 % c) the estimates
+    one and two strides later are several times closer; on a constant leg the two agree."""
+    from legfg.bench.slip_params import design_noise
+    from legfg.filters import SlipEKFConfig
+    from legfg.problems.slip_params import ClosedLoopHopper, DeadbeatController, SlipParamsConfig
+    from legfg.runner import run_closed_loop
+    from legfg.smoothers.slip import LegParamsModel, slip_smoother
+
+    def k_errors(cfg, huber):
+        kn, cn = cfg.nominal
+        plant = ClosedLoopHopper(cfg, np.random.default_rng(4))
+        ecfg = SlipEKFConfig("RK4", "OSM", k=kn, c=cn, T=cfg.T, sigma=plant.sigma,
+                             Q=design_noise(cfg, "RK4", 4))
+        # the suite's lag, 1.5 strides: the walk factor's weight is frozen once the older
+        # variable leaves the window, so the robust walk acts while both are in it
+        lag = 1.5 * (2 * np.sqrt(2 * (cfg.apex_z - 0.95)) + np.pi / np.sqrt(kn))
+        sm = slip_smoother(ecfg, lag=lag, event_time_sigma=0.0,
+                           leg_params=LegParamsModel(kn, cn, walk_huber=huber))
+        res = run_closed_loop(sm, plant, DeadbeatController(cfg), plant.prior(), cfg.n_strides)
+        return np.array([abs(d.params["k"] / s.k - 1) if d.params is not None else np.nan
+                         for d, s in zip(res.decisions, plant.strides)])
+
+    step = SlipParamsConfig(k=100.0, zeta=0.1, n_strides=7, freq_hz=150.0, step_stride=4,
+                            step_k=0.15, step_c=0.3)
+    rob, gau = k_errors(step, 1.345), k_errors(step, None)
+    assert rob[5] < 0.5 * gau[5] and rob[6] < 0.25 * gau[6] and rob[6] < 0.002
+    const = dataclasses.replace(step, step_stride=None)
+    rob, gau = k_errors(const, 1.345), k_errors(const, None)
+    np.testing.assert_allclose(rob[2:], gau[2:], atol=1e-3)
