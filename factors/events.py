@@ -7,7 +7,8 @@ angle itself is measured by a :func:`legfg.factors.measurement.state_factor`.
 Liftoff (stance ``x_s`` -> flight ``x_f``, ``y`` relative to the foot):
 ``e = stance_to_flight(x_s) - x_f``.
 
-The event *conditions* at the event's time (see :func:`event_condition_sigma`): at touchdown
+The event *conditions* at the event's time (their sigmas:
+:func:`legfg.models.slip.event_condition_sigma`): at touchdown
 the leg is at its rest length (``rho = rho_r``, a
 :func:`legfg.factors.measurement.state_factor` on the stance state), and at liftoff the leg's
 axial force vanishes, :func:`liftoff_force_factor`.  Both hold exactly in the SLIP model
@@ -27,9 +28,6 @@ from legfg.factors.stance import leg_parameters
 from legfg.models import slip
 
 _SEL = np.eye(4)[1:]
-#: the sigma of an event condition with an exact stamp (in the condition's units per unit
-#: state; the chart changes' 1e-7 of :mod:`legfg.smoothers.slip`): keeps it a Gaussian
-EVENT_SIGMA_FLOOR = 1e-7
 
 
 def touchdown_factor(key_flight: int, key_stance: int,
@@ -87,22 +85,3 @@ def liftoff_force_factor(key_stance: int, noise: gtsam.noiseModel.Base, rho_lo: 
         return np.array([e]), [Jx[None, :], Jp[None, :]]
 
     return custom_factor(noise, [key_stance, key_params], residual_params)
-
-
-def event_condition_sigma(rate: float, time_sigma: float, floor: float) -> float:
-    """Sigma of an event condition ``h(x(t_event)) = 0`` whose event time is known to
-    ``time_sigma``: a time error ``dt`` moves ``h`` by ``rate * dt`` (``rate = dh/dt`` at
-    the event), so the sigma is ``|rate| time_sigma``, at least ``floor`` (an exact time)."""
-    if not (np.isfinite(time_sigma) and time_sigma >= 0):
-        raise InvalidParameterError(f"must be >= 0, got {time_sigma!r}", field="time_sigma")
-    return max(abs(float(rate)) * float(time_sigma), float(floor))
-
-
-def touchdown_rate(x_stance: np.ndarray, x_flight: np.ndarray) -> float:
-    """The rate at which a stamp error moves the touchdown condition ``rho = rho_r``: after
-    the event the leg shortens at ``rho_dot``, before it the stance chart's leg length of
-    the flight state (``z / cos theta``) moves at ``z_dot / cos theta``; the RMS of the two
-    (an error is as likely early as late)."""
-    after = float(x_stance[3])
-    before = float(x_flight[3]) / np.cos(float(x_stance[0]))
-    return float(np.sqrt(0.5 * (after * after + before * before)))

@@ -27,7 +27,6 @@ from __future__ import annotations
 import numpy as np
 
 from legfg.errors import InvalidDataError, InvalidParameterError
-from legfg.factors.events import EVENT_SIGMA_FLOOR, event_condition_sigma, touchdown_rate
 from legfg.filters.kalman import gated_update, kalman_predict, kalman_update, restart_factor
 from legfg.filters.slip_ekf import (
     _LO,
@@ -83,7 +82,7 @@ class AugmentedSlipEKF:
     conditions as updates, as the smoother's factors
     (:class:`~legfg.smoothers.slip.SlipGraphBuilder`): the leg at its rest length after a
     touchdown's chart change, and a zero leg force before a liftoff's, with the sigma of
-    :func:`~legfg.factors.events.event_condition_sigma` (once linearised, as every EKF
+    :func:`~legfg.models.slip.event_condition_sigma` (once linearised, as every EKF
     update)."""
 
     def __init__(self, config: SlipEKFConfig, leg_params,
@@ -94,10 +93,7 @@ class AugmentedSlipEKF:
         if config.divergence_nis is not None:  # SlipEKF's, not (yet) this filter's
             raise InvalidParameterError("not supported by the augmented EKF",
                                         field="divergence_nis")
-        if event_time_sigma is not None and not (np.isfinite(event_time_sigma)
-                                                 and event_time_sigma >= 0):
-            raise InvalidParameterError(f"must be >= 0 or None, got {event_time_sigma!r}",
-                                        field="event_time_sigma")
+        slip.check_event_time_sigma(event_time_sigma)
         self.config, self.leg_params = config, leg_params
         self.event_time_sigma = event_time_sigma
         self.model = motion_model(config.motion)
@@ -166,7 +162,7 @@ class AugmentedSlipEKF:
 
     def _condition(self, e: float, H: np.ndarray, rate: float, floor: float) -> None:
         """An event condition ``e(x) = 0`` (``H``: its Jacobian in the 6-dim state)."""
-        sig = event_condition_sigma(rate, self.event_time_sigma, floor)
+        sig = slip.event_condition_sigma(rate, self.event_time_sigma, floor)
         x, P, _ = kalman_update(self.x[None], self.P[None], np.array([[-e]]), H[None, None],
                                 np.array([[[sig * sig]]]))
         self.x, self.P = x[0], P[0]
@@ -183,7 +179,7 @@ class AugmentedSlipEKF:
             self.stance = True
             if self.event_time_sigma is not None and synthetic is None:  # rho = rho_r
                 self._condition(self.x[2] - cfg.rho_r, np.eye(6)[2],
-                                touchdown_rate(self.x[:4], x_flight), EVENT_SIGMA_FLOOR)
+                                slip.touchdown_rate(self.x[:4], x_flight), slip.EVENT_SIGMA_FLOOR)
             tds = list(TOUCHDOWN_SET[cfg.sensor])
             if not np.isfinite(self.z_lo) or synthetic is not None:
                 tds = [ch for ch in tds if ch != 4]
@@ -194,7 +190,7 @@ class AugmentedSlipEKF:
                 k, c = float(np.exp(self.x[4])), float(self.x[5])
                 e, Jx, Jp, rate = slip.liftoff_condition(self.x[:4], k, c, self.rho_lo,
                                                          log_k=True)
-                self._condition(e, np.r_[Jx, Jp], rate, EVENT_SIGMA_FLOOR * k)
+                self._condition(e, np.r_[Jx, Jp], rate, slip.EVENT_SIGMA_FLOOR * k)
             x4, J = slip.stance_to_flight(self.x[:4])
             self._predict(J, x4, np.zeros((4, 4)))
             self.stance = False

@@ -27,6 +27,8 @@ import math
 
 import numpy as np
 
+from legfg.errors import InvalidParameterError
+
 STANCE_NAMES = ("theta", "theta_dot", "rho", "rho_dot")
 
 
@@ -88,6 +90,35 @@ def liftoff_condition(x: np.ndarray, k: float, c: float, rho_lo: float,
     Jp = np.array([(rho_lo - rho) * (k if log_k else 1.0), -rd])
     rate = -k * rd - c * (rho * thd * thd - np.cos(th))
     return force, Jx, Jp, rate
+
+
+#: the sigma of an event condition with an exact stamp (in the condition's units per unit
+#: state; the chart changes' 1e-7 of :mod:`legfg.smoothers.slip`): keeps it a Gaussian
+EVENT_SIGMA_FLOOR = 1e-7
+
+
+def check_event_time_sigma(value, field: str = "event_time_sigma") -> None:
+    """A stamp accuracy is finite and >= 0 (``None``, the event conditions off, passes)."""
+    if value is not None and not (np.isfinite(value) and value >= 0):
+        raise InvalidParameterError(f"must be >= 0 or None, got {value!r}", field=field)
+
+
+def event_condition_sigma(rate: float, time_sigma: float, floor: float) -> float:
+    """Sigma of an event condition ``h(x(t_event)) = 0`` whose event time is known to
+    ``time_sigma``: a time error ``dt`` moves ``h`` by ``rate * dt`` (``rate = dh/dt`` at
+    the event), so the sigma is ``|rate| time_sigma``, at least ``floor`` (an exact time)."""
+    check_event_time_sigma(time_sigma, "time_sigma")
+    return max(abs(float(rate)) * float(time_sigma), float(floor))
+
+
+def touchdown_rate(x_stance: np.ndarray, x_flight: np.ndarray) -> float:
+    """The rate at which a stamp error moves the touchdown condition ``rho = rho_r``: after
+    the event the leg shortens at ``rho_dot``, before it the stance chart's leg length of
+    the flight state (``z / cos theta``) moves at ``z_dot / cos theta``; the RMS of the two
+    (an error is as likely early as late)."""
+    after = float(x_stance[3])
+    before = float(x_flight[3]) / np.cos(float(x_stance[0]))
+    return float(np.sqrt(0.5 * (after * after + before * before)))
 
 
 def rest_length(x: np.ndarray, rho_r, rho_lo) -> np.ndarray:

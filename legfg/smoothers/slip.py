@@ -30,7 +30,7 @@ With ``event_time_sigma`` (the accuracy of the event frames' time stamps; 0: exa
 events' own conditions are factors too: the leg at its rest length at touchdown and a zero
 leg force at liftoff (:func:`legfg.factors.events.liftoff_force_factor`; on the
 leg-parameter variable when there is one), each with the sigma a time error of
-``event_time_sigma`` gives it (:func:`legfg.factors.events.event_condition_sigma`).  Off by
+``event_time_sigma`` gives it (:func:`legfg.models.slip.event_condition_sigma`).  Off by
 default: seed 000's EKF, the Table I baseline, uses neither.  With them on, every touchdown
 has the rest length as a factor, so the rest-length gate above has nothing left to repair;
 the batch smoother does not take them (Levenberg-Marquardt holds neither a hard condition
@@ -45,14 +45,7 @@ import gtsam
 import numpy as np
 
 from legfg.errors import InvalidDataError, InvalidParameterError
-from legfg.factors.events import (
-    EVENT_SIGMA_FLOOR,
-    event_condition_sigma,
-    liftoff_factor,
-    liftoff_force_factor,
-    touchdown_factor,
-    touchdown_rate,
-)
+from legfg.factors.events import liftoff_factor, liftoff_force_factor, touchdown_factor
 from legfg.factors.flight import flight_factor
 from legfg.factors.measurement import state_factor, time_of_flight_factor
 from legfg.factors.stance import PARAM_MODELS, leg_parameters, stance_factor
@@ -204,10 +197,7 @@ class SlipGraphBuilder:
                  hard_events: bool = False, leg_params: LegParamsModel | None = None,
                  event_time_sigma: float | None = None):
         self.cfg = config
-        if event_time_sigma is not None and not (np.isfinite(event_time_sigma)
-                                                 and event_time_sigma >= 0):
-            raise InvalidParameterError(f"must be >= 0 or None, got {event_time_sigma!r}",
-                                        field="event_time_sigma")
+        slip.check_event_time_sigma(event_time_sigma)
         self.event_time_sigma = event_time_sigma
         if leg_params is not None and config.motion not in PARAM_MODELS:
             raise InvalidParameterError(f"leg-parameter variables need a stance model with "
@@ -320,7 +310,8 @@ class SlipGraphBuilder:
         c = self.cfg
         k, cc = (c.k, c.c) if self.leg_params is None else leg_parameters(self.param_mean)
         rate = slip.liftoff_condition(x, k, cc, self.rho_lo)[3]
-        sig = event_condition_sigma(rate, self.event_time_sigma, EVENT_SIGMA_FLOOR * k)
+        sig = slip.event_condition_sigma(rate, self.event_time_sigma,
+                                         slip.EVENT_SIGMA_FLOOR * k)
         noise = _diag([sig])
         if self.leg_params is None:
             return liftoff_force_factor(ks, noise, self.rho_lo, k=c.k, c=c.c)
@@ -636,8 +627,8 @@ class SlipGraphBuilder:
         if self.event_time_sigma is not None and synthetic is None:
             # the event's condition, the leg at its rest length; a stamp error moves rho by
             # rho_dot per unit time after the event and by z_dot / cos(theta) before it
-            sig = event_condition_sigma(touchdown_rate(xs, xf), self.event_time_sigma,
-                                        EVENT_SIGMA_FLOOR)
+            sig = slip.event_condition_sigma(slip.touchdown_rate(xs, xf),
+                                             self.event_time_sigma, slip.EVENT_SIGMA_FLOOR)
             factors.append(state_factor(ks, [2], np.array([r]), _diag([sig])))
         # the same as a repair: added only if the estimate fails the gate (or leaves the
         # domain), so that the window can fix the flight

@@ -5,15 +5,10 @@ import numpy as np
 import pytest
 
 from legfg.errors import InvalidParameterError
-from legfg.factors.events import (
-    event_condition_sigma,
-    liftoff_factor,
-    liftoff_force_factor,
-    touchdown_factor,
-    touchdown_rate,
-)
+from legfg.factors.events import liftoff_factor, liftoff_force_factor, touchdown_factor
 from legfg.keys import param_key, state_key
 from legfg.models import slip
+from legfg.models.slip import event_condition_sigma, touchdown_rate
 from legfg.problems.slip_hopper import integrate_stance
 from tests.factors.conftest import check_jacobians, flight_points, stance_points, values_of
 
