@@ -24,7 +24,8 @@ def stance_factor(key_i: int, key_j: int, dt: float, k: float,
                   key_bias: int | None = None, T: float = 1.0,
                   key_params: int | None = None,
                   bias_affine: bool = False,
-                  bias_power: np.ndarray | None = None) -> gtsam.CustomFactor:
+                  bias_power: np.ndarray | None = None,
+                  bias_tau: float | None = None) -> gtsam.CustomFactor:
     """Stance state ``[theta, theta_dot, rho, rho_dot]`` at ``key_i`` to ``key_j``.
 
     With ``key_bias``, a 4-vector variable ``b`` of model error per period ``T`` is added to
@@ -34,6 +35,9 @@ def stance_factor(key_i: int, key_j: int, dt: float, k: float,
     an affine function of the leg's length and radial velocity at ``x_i``: the variable is
     the 12-vector ``[b, s_rho, s_rhodot]`` and ``e = g(x_i, dt) + (dt / T) (b + (rho_i -
     rho_r) s_rho + rho_dot_i s_rhodot) - x_j`` (see :func:`legfg.models.slip.bias_rate`).
+    With ``bias_tau`` (the time from the stance's touchdown to ``x_i``), the rate is a trend
+    in time, the variable the 8-vector ``[b, s]`` and ``e = g(x_i, dt) + (dt / T) (b +
+    bias_tau s) - x_j``: linear in the variable, so no Jacobian in ``x_i``.
     ``bias_power`` (a 4-vector ``p``) scales component ``m`` of the term by ``(dt /
     T)^p_m`` instead of ``dt / T``: a model's one-step error grows as a power of the step
     (the CAM's: 3 in positions, 2 in velocities), which matters at the partial steps next to
@@ -49,15 +53,19 @@ def stance_factor(key_i: int, key_j: int, dt: float, k: float,
         raise InvalidParameterError(f"must be > 0, got {k!r}", field="k")
     fn = MODELS[model]
     dt, rho_lo = float(dt), rho_r if rho_lo is None else rho_lo
-    if key_bias is None and (bias_affine or bias_power is not None):
-        raise InvalidParameterError("bias_affine / bias_power need a model-error variable",
-                                    field="key_bias")
+    if key_bias is None and (bias_affine or bias_power is not None or bias_tau is not None):
+        raise InvalidParameterError("bias_affine / bias_power / bias_tau need a model-error "
+                                    "variable", field="key_bias")
+    if bias_tau is not None and (bias_affine or not np.isfinite(bias_tau)):
+        raise InvalidParameterError(f"a finite time, and not with bias_affine, got "
+                                    f"{bias_tau!r}", field="bias_tau")
     if key_params is not None:
         if model not in PARAM_MODELS:
             raise InvalidParameterError(f"parameter variables need one of {PARAM_MODELS}",
                                         field="model")
         return _stance_with_params(fn, key_i, key_j, dt, noise, rho_r, rho_lo, key_bias,
-                                   float(T), key_params, float(k), bias_affine, bias_power)
+                                   float(T), key_params, float(k), bias_affine, bias_power,
+                                   bias_tau)
 
     def residual(xs):
         x = xs[0]
@@ -81,6 +89,14 @@ def stance_factor(key_i: int, key_j: int, dt: float, k: float,
 
     if bias_affine:
         return custom_factor(noise, [key_i, key_j, key_bias], residual_affine)
+    if bias_tau is not None:
+        ST = np.hstack([S, float(bias_tau) * S])
+
+        def residual_trend(xs):
+            pred, F = fn(xs[0], dt, k, c, rho_r, rho_lo)
+            return pred + ST @ xs[2] - xs[1], [F, _MINUS_I, ST]
+
+        return custom_factor(noise, [key_i, key_j, key_bias], residual_trend)
 
     return custom_factor(noise, [key_i, key_j, key_bias], residual_b)
 
@@ -100,7 +116,7 @@ def leg_parameters(v: np.ndarray) -> tuple[float, float]:
 
 
 def _stance_with_params(fn, key_i, key_j, dt, noise, rho_r, rho_lo, key_bias, T, key_params,
-                        k_nom, bias_affine=False, bias_power=None):
+                        k_nom, bias_affine=False, bias_power=None, bias_tau=None):
     S = _bias_map(dt, T, bias_power)
 
     # RK4: the sub-step count fixed from the nominal k, so that the map is smooth in the
@@ -125,7 +141,7 @@ def _stance_with_params(fn, key_i, key_j, dt, noise, rho_r, rho_lo, key_bias, T,
 
     def residual_b(xs):
         pred, F, Jq = predict(xs)
-        r, Jx, Jb = slip.bias_rate(xs[2], xs[0], rho_r, bias_affine)
+        r, Jx, Jb = slip.bias_rate(xs[2], xs[0], rho_r, bias_affine, bias_tau)
         return pred + S @ r - xs[1], [F + S @ Jx, _MINUS_I, S @ Jb, Jq]
 
     return custom_factor(noise, [key_i, key_j, key_bias, key_params], residual_b)

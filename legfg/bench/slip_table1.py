@@ -202,15 +202,15 @@ def run_row(d, cfg, et: np.ndarray, nll: np.ndarray, ne: np.ndarray | None = Non
     }
 
 
-SMOOTHERS = ("fls", "fls-white", "fls-affine")
-VARIANTS = ("fls-white", "fls-affine")  # compared run by run with "fls" too
+SMOOTHERS = ("fls", "fls-white", "fls-affine", "fls-trend")
+VARIANTS = ("fls-white", "fls-affine", "fls-trend")  # compared run by run with "fls" too
 
 
 # iSAM2 relinearisation every RELIN_SKIP updates (above a 0.01 step); the affine
 # model-error factor is bilinear in the state and its variable, and after a touchdown a
 # stale linearisation left its online estimate overconfident for a few samples (AAM-ESMt
 # run 13: mean NEES 14.0 with 10, 3.4 with 1), so it is relinearised at every update
-RELIN_SKIP = {"fls-affine": 1}
+RELIN_SKIP = {"fls-affine": 1, "fls-trend": 1}
 
 
 def sample_metrics(d, estimates: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -300,10 +300,11 @@ def evaluate_chunk(items, seed: int, pairs, use_cache: bool = True, q_scale: flo
                   for (i, _), d, Q in zip(items, datasets, Qs)]
         # per run and motion model, like Q (shared by the sensor suites)
         mes = {name: ([calibrate_model_error(d, motion, **leg, affine=name == "fls-affine",
-                                             step_power=name == "fls-affine")
+                                             step_power=name == "fls-affine",
+                                             trend=name == "fls-trend")
                        for d, leg in zip(datasets, legs)]
                       if any(m == motion and e == name for m, _, e in combos) else [None] * n)
-               for name in ("fls", "fls-affine")}
+               for name in ("fls", "fls-affine", "fls-trend")}
         mes["fls-white"] = [None] * n
         for sensor in [s for m, s in pairs if m == motion]:
             cfgs = [SlipEKFConfig(motion, sensor, T=d.meta["T"], Q=Q, sigma=d.meta["sigma"],
@@ -402,7 +403,8 @@ def summarize(df: pd.DataFrame) -> list[dict]:
         })
     order = {(m, s): i for i, (m, s) in enumerate(PAPER)}
     est_order = {"ekf": 0, "fls-online": 1, "fls-smoothed": 2, "fls-affine-online": 3,
-                 "fls-affine-smoothed": 4, "fls-white-online": 5, "fls-white-smoothed": 6}
+                 "fls-affine-smoothed": 4, "fls-trend-online": 5, "fls-trend-smoothed": 6,
+                 "fls-white-online": 7, "fls-white-smoothed": 8}
     return sorted(out, key=lambda r: (order[(r["motion"], r["sensor"])],
                                       est_order.get(r["estimator"], 9)))
 
@@ -655,7 +657,7 @@ def _parse_pairs_estimators(args):
     bad = [e for e in estimators if e not in ("ekf", *SMOOTHERS)]
     if bad or not estimators:
         raise InvalidParameterError(f"unknown estimators {bad}; use ekf,fls,fls-white,"
-                                    f"fls-affine",
+                                    f"fls-affine,fls-trend",
                                     field="estimators")
     return pairs, estimators
 

@@ -241,15 +241,20 @@ class ModelErrorNoise:
     model-error variable per stance half ``h`` (0 compressing, 1 extending), ``w`` white.
     With ``affine`` the rate is an affine function of the leg's length and radial velocity
     within the half, ``b_h + (rho - rho_r) s_rho + rho_dot s_rhodot``, and the variable is
-    the 12-vector ``[b_h, s_rho, s_rhodot]`` (:func:`legfg.models.slip.bias_rate`).
+    the 12-vector ``[b_h, s_rho, s_rhodot]`` (:func:`legfg.models.slip.bias_rate`).  With
+    ``trend`` the rate is a trend in the time ``tau`` since the stance's touchdown,
+    ``b_h + tau s_h``, and the variable the 8-vector ``[b_h, s_h]``.
 
     prior : (2, d, d) second moment of the variable (per period ``T``) over the stances,
-        ``d`` = 4, or 12 with ``affine``;
+        ``d`` = 4, 12 with ``affine`` or 8 with ``trend``;
     walk : (2, d, d) second moment of its change from one stance to the next;
     Q : 4x4 white remainder per period ``T``;
     affine : the rate's form (False: a constant per half);
     dt_power : None (a step of ``dt`` takes ``dt / T`` of the rate) or per component the
-        power ``p`` of ``(dt / T)^p`` (:func:`legfg.models.slip.bias_step_scale`).
+        power ``p`` of ``(dt / T)^p`` (:func:`legfg.models.slip.bias_step_scale`);
+    trend : the rate's form is ``b_h + tau s_h`` (not with ``affine``);
+    tau_center : with ``trend``, per half the mean time since touchdown of the
+        calibration's samples: ``tau`` is the time since touchdown less it (None: 0).
     """
 
     prior: np.ndarray
@@ -257,17 +262,25 @@ class ModelErrorNoise:
     Q: np.ndarray
     affine: bool = False
     dt_power: np.ndarray | None = None
+    trend: bool = False
+    tau_center: np.ndarray | None = None
+
+    def __post_init__(self):
+        if self.affine and self.trend:
+            raise InvalidParameterError("a model-error rate is affine in the state or a "
+                                        "trend in time, not both", field="trend")
 
     @property
     def dim(self) -> int:
         """Dimension of a model-error variable."""
-        return 12 if self.affine else 4
+        return 12 if self.affine else 8 if self.trend else 4
 
 
 def calibrate_model_error(dataset: Dataset, motion: str, k: float, c: float = 0.0,
                           rho_r: float = 1.0, rho_lo: float | None = None,
                           bandwidth: str | int = "segment",
-                          affine: bool = False, step_power: bool = False) -> ModelErrorNoise:
+                          affine: bool = False, step_power: bool = False,
+                          trend: bool = False) -> ModelErrorNoise:
     """Split the one-step prediction errors of the motion model on the dataset's noise-free
     stance samples (the data :func:`calibrate_process_noise` uses) into a mean per stance
     half (the model-error variable ``b_h``, in error per period ``T``) and a white
@@ -290,6 +303,13 @@ def calibrate_model_error(dataset: Dataset, motion: str, k: float, c: float = 0.
     is one to three orders of magnitude smaller on Table I runs than the mean rate's
     (the default, a constant per half).
 
+    ``trend``: the variable is the half's rate as a straight line in the time since the
+    stance's touchdown, less the half's mean such time (``ModelErrorNoise.tau_center``, so
+    that the intercept is the rate mid-half; least squares per half): a stance
+    model's error changes smoothly over a half (the CAM's, nearly linearly in time), and a
+    white remainder cannot stand for such a trend both forwards and backwards in time,
+    as a smoother needs (``docs/results/slip-smoother.md``).
+
     ``step_power``: also measure how the model's one-step error grows with the step, per
     component, so that the partial steps next to touchdown and liftoff get their share of
     the rate (``ModelErrorNoise.dt_power``): ``log2`` of the RMS error over ``T`` against
@@ -303,10 +323,14 @@ def calibrate_model_error(dataset: Dataset, motion: str, k: float, c: float = 0.
             and bandwidth >= 0)):
         raise InvalidParameterError(f"must be 'segment', 'nw94' or an integer >= 0, got "
                                     f"{bandwidth!r}", field="bandwidth")
-    for name, v in (("affine", affine), ("step_power", step_power)):
+    for name, v in (("affine", affine), ("step_power", step_power), ("trend", trend)):
         if not isinstance(v, (bool, np.bool_)):
             raise InvalidParameterError(f"must be a bool, got {v!r}", field=name)
-    d = 12 if affine else 4
+    if affine and trend:
+        raise InvalidParameterError("a model-error rate is affine in the state or a trend "
+                                    "in time, not both", field="trend")
+    d = 12 if affine else 8 if trend else 4
+    n_coef = d // 4
     tr = dataset.truth
     t, st, x = tr["t"], tr["stance"], tr["x"]
     stance_id = _stance_ids(tr)
@@ -315,26 +339,40 @@ def calibrate_model_error(dataset: Dataset, motion: str, k: float, c: float = 0.
     floor, floor_d = np.eye(4) * noise_floor(T), np.eye(d) * noise_floor(T)
     if i.size < 2:
         return ModelErrorNoise(np.stack([floor_d] * 2), np.stack([floor_d] * 2), floor,
-                               bool(affine))
+                               bool(affine), trend=bool(trend))
     dt = t[i + 1] - t[i]
     fn = motion_model(motion)
     pred, _ = fn(x[i], dt, k, c, rho_r, rho_r if rho_lo is None else rho_lo)
     b = (x[i + 1] - pred) * (T / dt)[:, None]  # error per period T
     half = (x[i, 3] >= 0).astype(int)
     sid = stance_id[i]
+    tau = np.zeros(i.size)
+    if trend:  # the time since the stance's touchdown (its first sample's without one)
+        t_td = np.asarray(tr.get("t_touchdown", []), dtype=float)
+        for u in np.unique(sid):
+            sel = sid == u
+            tau[sel] = t[i[sel]] - (t_td[u - 1] if u >= 1 else t[i[sel]].min())
+        # per half, time measured from the half's mean time: the intercept is then the
+        # rate in the middle of the half, nearly uncorrelated with the slope (from the
+        # touchdown, the extending half's intercept is an extrapolation that the slope
+        # cancels, and shrinking that correlation would inflate the rate)
+        center = np.array([tau[half == h].mean() if (half == h).any() else 0.0
+                           for h in (0, 1)])
+        tau = tau - center[half]
     prior, walk = [], []
     S, n_tot = np.zeros((4, 4)), 0
     for h in (0, 1):
         means = []
         for u in np.unique(sid[half == h]):
             sel = (sid == u) & (half == h)
-            if not affine or sel.sum() < 4:
+            if n_coef == 1 or sel.sum() < n_coef + 1:
                 m = b[sel].mean(axis=0)
                 r = b[sel] - m
-                coef = m if not affine else np.r_[m, np.zeros(8)]
-            else:  # b + (rho - rho_r) s_rho + rho_dot s_rhodot, at each step's start
-                xi = x[i[sel]]
-                A = np.column_stack([np.ones(xi.shape[0]), xi[:, 2] - rho_r, xi[:, 3]])
+                coef = np.r_[m, np.zeros(d - 4)]
+            else:  # b + (rho - rho_r) s_rho + rho_dot s_rhodot, or b + tau s, at each
+                xi = x[i[sel]]  # step's start
+                A = (np.column_stack([np.ones(xi.shape[0]), tau[sel]]) if trend else
+                     np.column_stack([np.ones(xi.shape[0]), xi[:, 2] - rho_r, xi[:, 3]]))
                 cf, *_ = np.linalg.lstsq(A, b[sel], rcond=None)
                 r = b[sel] - A @ cf
                 coef = cf.reshape(-1)  # [b, s_rho, s_rhodot] (4 each)
@@ -353,8 +391,8 @@ def calibrate_model_error(dataset: Dataset, motion: str, k: float, c: float = 0.
             for lag in range(1, L + 1):
                 G = r[lag:].T @ r[:-lag]
                 C += (1 - lag / (L + 1)) * (G + G.T)
-            if affine and n > 3:  # the residual of three fitted coefficients
-                C *= n / (n - 3)
+            if n_coef > 1 and n > n_coef:  # the residual of n_coef fitted coefficients
+                C *= n / (n - n_coef)
             S += C
             n_tot += n
         M = np.array(means) if means else np.zeros((1, d))
@@ -370,7 +408,8 @@ def calibrate_model_error(dataset: Dataset, motion: str, k: float, c: float = 0.
     if step_power:
         power = _step_power(x[i[:: max(1, i.size // 64)]], T, fn, k, c, rho_r,
                             rho_r if rho_lo is None else rho_lo)
-    return ModelErrorNoise(np.array(prior), np.array(walk), Q, bool(affine), power)
+    return ModelErrorNoise(np.array(prior), np.array(walk), Q, bool(affine), power,
+                           bool(trend), center if trend else None)
 
 
 def _shrunk_moment(X: np.ndarray) -> np.ndarray:

@@ -759,18 +759,26 @@ def apex_return_map(apex, u, k: float, c: float = 0.0, method: str = "exact",
 # ------------------------------------------------------------------------------------------
 # Model-error rate (the smoother's model-error variables)
 # ------------------------------------------------------------------------------------------
-def bias_rate(v: np.ndarray, x: np.ndarray, rho_r: float, affine: bool = False):
+def bias_rate(v: np.ndarray, x: np.ndarray, rho_r: float, affine: bool = False,
+              tau: float | None = None):
     """The model error per period ``T`` of a model-error variable ``v`` at stance state
-    ``x``, with its Jacobians in ``x`` and ``v``: ``b`` (a 4-vector), or, ``affine``,
-    ``b + (rho - rho_r) s_rho + rho_dot s_rhodot`` (``v = [b, s_rho, s_rhodot]``)."""
+    ``x``, with its Jacobians in ``x`` and ``v``: ``b`` (a 4-vector); or, ``affine``,
+    ``b + (rho - rho_r) s_rho + rho_dot s_rhodot`` (``v = [b, s_rho, s_rhodot]``); or, with
+    ``tau`` (the time since the stance's touchdown, dimensionless), the trend
+    ``b + tau s`` (``v = [b, s]``)."""
     v = np.asarray(v, dtype=float)
     Jx = np.zeros((4, 4))
+    eye = np.eye(4)
+    if tau is not None:
+        if affine:
+            raise InvalidParameterError("a model-error rate is affine in the state or a "
+                                        "trend in time, not both", field="tau")
+        return v[:4] + tau * v[4:8], Jx, np.hstack([eye, tau * eye])
     if not affine:
-        return v[:4], Jx, np.eye(4)
+        return v[:4], Jx, eye
     b, s_rho, s_rd = v[:4], v[4:8], v[8:12]
     d_rho, rd = x[2] - rho_r, x[3]
     Jx[:, 2], Jx[:, 3] = s_rho, s_rd
-    eye = np.eye(4)
     return b + d_rho * s_rho + rd * s_rd, Jx, np.hstack([eye, d_rho * eye, rd * eye])
 
 

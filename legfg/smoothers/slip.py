@@ -213,6 +213,8 @@ class SlipGraphBuilder:
         self.model_error = model_error
         self.Q = np.asarray(config.Q if model_error is None else model_error.Q)
         self.affine = model_error is not None and model_error.affine
+        self.trend = model_error is not None and model_error.trend
+        self.t_td = None  # the current stance's touchdown (the trend's origin)
         # the model-error variables' last means, kept across a re-initialisation
         self.bias_mean = self._zero_biases()
         if robust is not None:
@@ -230,12 +232,21 @@ class SlipGraphBuilder:
         d = 4 if self.model_error is None else self.model_error.dim
         return [np.zeros(d), np.zeros(d)]
 
-    def _rate(self, h: int, x: np.ndarray) -> np.ndarray:
-        """The model error per period ``T`` at stance state ``x`` of half ``h``'s variable at
-        its last mean."""
-        if not self.affine:  # the constant rate: the mean itself (no Jacobians on the hot path)
+    def _tau(self, t: float, h: int) -> float | None:
+        """The trend's time at ``t`` in half ``h`` (since the stance's touchdown, less the
+        half's calibrated centre; None without a trend)."""
+        if not self.trend:
+            return None
+        c = self.model_error.tau_center
+        return t - self.t_td - (0.0 if c is None else float(c[h]))
+
+    def _rate(self, h: int, x: np.ndarray, t: float) -> np.ndarray:
+        """The model error per period ``T`` at stance state ``x`` and time ``t`` of half
+        ``h``'s variable at its last mean."""
+        if not (self.affine or self.trend):  # the constant rate: the mean itself
             return self.bias_mean[h]
-        return slip.bias_rate(self.bias_mean[h], x, self.cfg.rho_r, True)[0]
+        return slip.bias_rate(self.bias_mean[h], x, self.cfg.rho_r, self.affine,
+                              self._tau(t, h))[0]
 
     def _new_biases(self, t: float, mean_of) -> tuple[list, dict, dict]:
         """The two model-error variables (compressing, extending) of a new stance, tied to
@@ -371,10 +382,10 @@ class SlipGraphBuilder:
         # restart's prediction and the next prior after a restart use it
         self.bias_mean[h] = mean_of(kb)
         me = self.model_error
-        guess = guess + slip.bias_step_scale(dt, c.T, me.dt_power) * self._rate(h, x0)
+        guess = guess + slip.bias_step_scale(dt, c.T, me.dt_power) * self._rate(h, x0, self.t)
         f = stance_factor(ki, kj, dt, c.k, self._q(dt), c.motion, c.c, c.rho_r, self.rho_lo,
                           key_bias=kb, T=c.T, key_params=kp, bias_affine=self.affine,
-                          bias_power=me.dt_power)
+                          bias_power=me.dt_power, bias_tau=self._tau(self.t, h))
         # both halves' variables stay in the window while the stance lasts
         return kj, [f], guess, {**stamps, **{b: t for b in self.bias}}
 
@@ -459,12 +470,14 @@ class SlipGraphBuilder:
             n = max(1, int(np.ceil(abs(dt) / c.T - 1e-9)))
             step = dt / n
             # the affine / powered variable's map into the prediction, summed over the steps
-            general = me is not None and (self.affine or me.dt_power is not None)
+            general = me is not None and (self.affine or self.trend or
+                                          me.dt_power is not None)
             J_sum = np.zeros((4, me.dim)) if general else None
-            for _ in range(n):
+            for m in range(n):
                 h = int(x[3] >= 0)
                 if me is not None:
-                    rate, _, Jb = slip.bias_rate(self.bias_mean[h], x, c.rho_r, self.affine)
+                    rate, _, Jb = slip.bias_rate(self.bias_mean[h], x, c.rho_r, self.affine,
+                                                 self._tau(float(last.t) + m * step, h))
                     scale = slip.bias_step_scale(step, c.T, me.dt_power)
                 x, F = self.model(x, step, k, cc, c.rho_r, self.rho_lo)
                 P = F @ P @ F.T + self.Q * abs(step) / c.T
@@ -520,6 +533,10 @@ class SlipGraphBuilder:
         self.key = state_key(0)
         self.t = float(prior.t)
         self.stance = prior.phase == "stance"
+        if not self.stance:
+            self.t_td = None
+        elif not restart or self.t_td is None:  # a first stance prior: its own time
+            self.t_td = self.t
         self.key_lo, self.t_lo = (None, None) if self.stance else (self.key, self.t)
         # a time of flight needs a liftoff frame's leg readings (not a flight prior)
         self.liftoff_read = False
@@ -619,7 +636,7 @@ class SlipGraphBuilder:
             factors += f
             values.update(v)
             stamps.update(st)
-        self.key, self.t, self.stance = ks, t, True
+        self.key, self.t, self.stance, self.t_td = ks, t, True, t
         reanchor = (self.key_lo, kf, lambda t_frame: self._flight_predict(t_frame, t))
         # a touchdown made from a stance sample is that sample's estimate too
         record = [] if synthetic is None else [(ks, t, frame.index, None, "stance")]
