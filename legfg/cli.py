@@ -47,7 +47,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "variables: rows fls-online, fls-smoothed), fls-white (the smoother "
                         "with white process noise only), fls-affine (model-error variables "
                         "affine in rho and rho_dot, scaled by the step's error order), "
-                        "comma-separated")
+                        "fls-trend (model-error variables a straight line in time over "
+                        "each stance half), comma-separated")
     b.add_argument("--lag-strides", type=float, default=1.0,
                    help="slip-table1: smoother lag in strides")
     b.add_argument("--lags", default=None,

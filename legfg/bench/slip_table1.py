@@ -257,7 +257,9 @@ def evaluate_chunk(items, seed: int, pairs, use_cache: bool = True, q_scale: flo
     "fls-affine": model-error variables affine in the leg's length and radial velocity,
     with the step's share of the rate by the model's measured error order,
     ``calibrate_model_error(affine=True, step_power=True)``, rows "fls-affine-online" and
-    "fls-affine-smoothed").
+    "fls-affine-smoothed"; "fls-trend": model-error variables whose rate is a straight line
+    in time over each stance half, ``calibrate_model_error(trend=True)``, rows
+    "fls-trend-online" and "fls-trend-smoothed").
     The EKF's NEES costs a second factorisation per sample on the sweep's hot path, so it
     is computed only ``with_nees`` (always with a smoother).  ``combos``, a set of
     ``(motion, sensor, estimator)``, restricts the work to those (default: every pair with

@@ -234,9 +234,12 @@ class SlipGraphBuilder:
 
     def _tau(self, t: float, h: int) -> float | None:
         """The trend's time at ``t`` in half ``h`` (since the stance's touchdown, less the
-        half's calibrated centre; None without a trend)."""
+        half's calibrated centre; 0, the half's middle, with no touchdown known; None
+        without a trend)."""
         if not self.trend:
             return None
+        if self.t_td is None:
+            return 0.0
         c = self.model_error.tau_center
         return t - self.t_td - (0.0 if c is None else float(c[h]))
 

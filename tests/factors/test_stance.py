@@ -71,8 +71,39 @@ def test_jacobians_with_an_affine_model_error_variable(model):
                                const.unwhitenedError(values_of(x, x, v12[:4])), atol=1e-15)
 
 
+@pytest.mark.parametrize("model", ["AAM", "CAM"])
+def test_jacobians_with_a_trend_model_error_variable(model):
+    """The 8-vector [b, s] with the time tau: its rate b + tau s does not depend on x_i;
+    Jacobians against central differences (tau of either sign: measured from the half's
+    centre), the error written out, and tau = 0 is the constant-rate factor."""
+    rng = np.random.default_rng(8)
+    T, dt = 0.01, 0.0313
+    for x in stance_points(rng):
+        tau = rng.uniform(-0.3, 0.3)
+        f = stance_factor(state_key(0), state_key(1), dt, 90.0, NOISE, model, 0.7,
+                          key_bias=state_key(2), T=T, bias_tau=tau)
+        v8 = rng.normal(size=8) * np.r_[np.full(4, 1e-3), np.full(4, 1e-2)]
+        v = values_of(x, x + rng.normal(size=4) * 0.01, v8)
+        check_jacobians(f, v)
+        plain = stance_factor(state_key(0), state_key(1), dt, 90.0, NOISE, model, 0.7)
+        np.testing.assert_allclose(f.unwhitenedError(v) - plain.unwhitenedError(v),
+                                   dt / T * (v8[:4] + tau * v8[4:]), rtol=1e-10, atol=1e-15)
+    zero = stance_factor(state_key(0), state_key(1), dt, 90.0, NOISE, model, 0.7,
+                         key_bias=state_key(2), T=T, bias_tau=0.0)
+    const = stance_factor(state_key(0), state_key(1), dt, 90.0, NOISE, model, 0.7,
+                          key_bias=state_key(2), T=T)
+    np.testing.assert_allclose(zero.unwhitenedError(values_of(x, x, v8)),
+                               const.unwhitenedError(values_of(x, x, v8[:4])), atol=1e-15)
+    for kw in ({"bias_tau": np.nan}, {"bias_tau": 0.1, "bias_affine": True}):
+        with pytest.raises(InvalidParameterError):
+            stance_factor(state_key(0), state_key(1), dt, 90.0, NOISE, model,
+                          key_bias=state_key(2), T=T, **kw)
+    with pytest.raises(InvalidParameterError):  # the trend needs the variable
+        stance_factor(state_key(0), state_key(1), dt, 90.0, NOISE, model, bias_tau=0.1)
+
+
 @pytest.mark.parametrize("model", ["AAM", "RK4"])
-@pytest.mark.parametrize("bias", [False, True, "affine"])
+@pytest.mark.parametrize("bias", [False, True, "affine", "trend"])
 def test_jacobians_with_a_parameter_variable(model, bias):
     """[log k, c] as a variable: Jacobians against central differences (undamped and
     damping ratios up to 0.2), and the same error as the fixed-parameter factor."""
@@ -83,15 +114,16 @@ def test_jacobians_with_a_parameter_variable(model, bias):
         c = rng.choice([0.0, 0.1, 0.4]) * np.sqrt(k)
         par = np.array([np.log(k), c])
         aff = bias == "affine"
+        tau = 0.17 if bias == "trend" else None
         f = stance_factor(state_key(0), state_key(1), 0.0313, k, NOISE, model, key_bias=kb,
-                          T=0.01, key_params=param_key(0), bias_affine=aff)
+                          T=0.01, key_params=param_key(0), bias_affine=aff, bias_tau=tau)
         xs = [x, x + rng.normal(size=4) * 0.01] + (
-            [rng.normal(size=12 if aff else 4) * 1e-3] if bias else [])
+            [rng.normal(size={"affine": 12, "trend": 8}.get(bias, 4)) * 1e-3] if bias else [])
         v = values_of(*xs)
         v.insert(param_key(0), par)
         check_jacobians(f, v)
         fixed = stance_factor(state_key(0), state_key(1), 0.0313, k, NOISE, model, c=c,
-                              key_bias=kb, T=0.01, bias_affine=aff)
+                              key_bias=kb, T=0.01, bias_affine=aff, bias_tau=tau)
         np.testing.assert_allclose(f.unwhitenedError(v), fixed.unwhitenedError(v), rtol=1e-12,
                                    atol=1e-15)
     assert leg_parameters(par) == pytest.approx((k, c))

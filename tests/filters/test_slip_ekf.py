@@ -298,9 +298,11 @@ def test_process_noise_calibration_horizons(horizon):
         calibrate_process_noise(white, "AAM", k, horizon=0)
 
 
-def _synthetic_stances(n_stances, rate, sig, rng, k=60.0, dt=0.001, n=300, rho_r=1.0):
+def _synthetic_stances(n_stances, rate, sig, rng, k=60.0, dt=0.001, n=300, rho_r=1.0,
+                       timed=False):
     """A dataset of ``n_stances`` identical stances (one per second, ``n`` samples of
-    ``dt``): the AAM plus ``rate(x)`` per step plus white noise of ``sig``."""
+    ``dt``, touchdown 0.5 before the first): the AAM plus ``rate(x)`` (``timed``:
+    ``rate(x, time since touchdown)``) per step plus white noise of ``sig``."""
     from types import SimpleNamespace
 
     from legfg.models import slip
@@ -312,7 +314,7 @@ def _synthetic_stances(n_stances, rate, sig, rng, k=60.0, dt=0.001, n=300, rho_r
             xs.append(x)
             ts.append(s * 1.0 + m * dt)
             p, _ = slip.aam_predict(x, dt, k, 0.0, rho_r)
-            x = p + rate(x) + rng.normal(size=4) * sig
+            x = p + (rate(x, 0.5 + m * dt) if timed else rate(x)) + rng.normal(size=4) * sig
     return SimpleNamespace(truth={"t": np.array(ts), "stance": np.ones(n_stances * n, dtype=bool),
                                   "x": np.array(xs),
                                   "t_touchdown": np.arange(n_stances) - 0.5},
@@ -394,6 +396,45 @@ def test_affine_model_error_calibration_recovers_the_coefficients():
     assert const.dim == 4 and np.all(np.diag(const.Q) > 4 * np.diag(one.Q))
     with pytest.raises(InvalidParameterError):
         calibrate_model_error(ds, "AAM", k, affine="yes")
+
+
+def test_trend_model_error_calibration_recovers_the_line():
+    """Truth driven by the AAM plus, per stance half, an error rate that is a straight line
+    in the time since touchdown, plus white noise, over three identical stances:
+    ``trend=True`` returns the half's mean time since touchdown as ``tau_center`` and the
+    line's intercept there and slope as the prior's second moment (no walk), the white
+    part as the one-step Q; the constant-rate calibration leaves the line in a larger Q."""
+    from legfg.filters.slip_ekf import _period, calibrate_model_error, noise_floor
+
+    k, dt = 60.0, 0.001
+    rng = np.random.default_rng(9)
+    coef = {h: rng.normal(size=8) * np.r_[np.full(4, 1e-5), np.full(4, 5e-4)] for h in (0, 1)}
+    sig = np.array([1e-6, 2e-6, 1e-6, 3e-6])
+    ds = _synthetic_stances(
+        3, lambda x, tau: coef[int(x[3] >= 0)][:4] + tau * coef[int(x[3] >= 0)][4:], sig, rng,
+        k, dt=dt, timed=True)
+    me = calibrate_model_error(ds, "AAM", k, trend=True)
+    assert me.trend and me.dim == 8 and me.prior.shape == (2, 8, 8)
+    x = ds.truth["x"]
+    tau = 0.5 + np.tile(np.arange(300) * dt, 3)
+    half = (x[:, 3] >= 0).astype(int)
+    for h in (0, 1):  # the steps' start times (the calibration's steps), per half
+        sel = (half == h) & (np.tile(np.arange(300), 3) < 299)
+        center = tau[sel].mean()
+        assert me.tau_center[h] == pytest.approx(center, rel=1e-9)
+        line = np.r_[coef[h][:4] + center * coef[h][4:], coef[h][4:]]
+        # (+ the white part's slope estimation noise, ~sig / (sqrt(n) sd(tau)) ~ 4e-6)
+        err = np.abs(np.sqrt(np.diag(me.prior[h])) - np.abs(line))
+        assert np.all(err <= 0.05 * np.abs(line) + np.r_[np.full(4, 2e-6), np.full(4, 1e-5)])
+        assert np.all(np.sqrt(np.diag(me.walk[h])) < 0.1 * np.abs(line) + 1e-5)
+    one = calibrate_model_error(ds, "AAM", k, trend=True, bandwidth=0)
+    np.testing.assert_allclose(np.diag(one.Q) - noise_floor(_period(ds)), sig**2, rtol=0.2)
+    const = calibrate_model_error(ds, "AAM", k, bandwidth=0)
+    assert const.dim == 4 and const.tau_center is None
+    assert np.all(np.diag(const.Q) > 4 * np.diag(one.Q))
+    for kw in ({"trend": "yes"}, {"trend": True, "affine": True}):
+        with pytest.raises(InvalidParameterError):
+            calibrate_model_error(ds, "AAM", k, **kw)
 
 
 def test_step_power_is_the_models_local_error_order(ds):

@@ -136,6 +136,46 @@ def test_affine_model_error_limit_and_gain():
     smoothed = sm.finish()
     assert len(smoothed) == int((ds.frames.kind_code == 0).sum())
 
+def test_trend_model_error_limit_and_gain():
+    """The trend variable [b, s] with vanishing slope prior and walk is the constant-rate
+    smoother; calibrated, it is more accurate with the CAM, whose one-step error changes
+    nearly linearly in time over a stance half, and its covariances stay positive
+    definite."""
+    from legfg.filters.slip_ekf import ModelErrorNoise, calibrate_model_error
+
+    ds = simulate(SlipHopperConfig(k=100.0, freq_hz=300.0, n_steps=4, rhodot_err=0.1),
+                  np.random.default_rng(3))
+    leg = plant_leg(ds)
+    Q = calibrate_process_noise(ds, "CAM", **leg)
+    cfg = SlipEKFConfig("CAM", "ESMt", T=ds.meta["T"], Q=Q, sigma=ds.meta["sigma"], **leg)
+    prior = paper_prior(ds, Q)
+    lag = ds.meta["stride_period"]
+    const = calibrate_model_error(ds, "CAM", **leg)
+    tr = calibrate_model_error(ds, "CAM", **leg, trend=True)
+    assert tr.trend and np.all(tr.tau_center > 0)
+
+    def embed(M4):  # the constant variable's block, slopes ~fixed at zero
+        M = np.eye(8) * 1e-20
+        M[:4, :4] = M4
+        return M
+
+    limit = ModelErrorNoise(np.array([embed(m) for m in const.prior]),
+                            np.array([embed(m) for m in const.walk]), const.Q, trend=True,
+                            tau_center=tr.tau_center)
+    a = legfg.run(slip_smoother(cfg, lag=lag, model_error=const), ds, prior)
+    b = legfg.run(slip_smoother(cfg, lag=lag, model_error=limit), ds, prior)
+    for ea, eb in zip(a.estimates, b.estimates):
+        np.testing.assert_allclose(ea.mean, eb.mean, atol=2e-5)
+    sm = slip_smoother(cfg, lag=lag, model_error=tr, relinearize_skip=1)
+    c = legfg.run(sm, ds, prior)
+    assert c.frame_index.size == len(ds.frames)
+    assert score(ds, c.estimates, c.frame_index) < 0.8 * score(ds, a.estimates, a.frame_index)
+    assert all(np.linalg.eigvalsh(e.cov).min() > 0 for e in c.estimates)
+    assert len(sm.finish()) == int((ds.frames.kind_code == 0).sum())
+    with pytest.raises(InvalidParameterError):
+        ModelErrorNoise(tr.prior, tr.walk, tr.Q, affine=True, trend=True)
+
+
 def test_model_error_variables_with_a_lag_shorter_than_a_stance():
     """Both halves' variables stay in the window through their stance (the stance
     refreshes their time stamps): no gtsam failure at a tenth of a stride (a soft leg:
@@ -433,6 +473,28 @@ def test_a_liftoff_restart_with_model_error_variables(setup):
     np.testing.assert_allclose(e3.mean, xf3, rtol=0, atol=1e-12)
     np.testing.assert_allclose(e3.cov, J3 @ P @ J3.T, rtol=1e-10, atol=1e-18)
     assert n > 1 and not np.allclose(e3.cov, e.cov)
+    # the trend: per step the rate b + tau s at the step's start, tau from the touchdown
+    # less the half's centre; its prior through the summed map [I, tau I] (dt / n / T)
+    s4 = [rng.normal(size=4) * 1e-2, rng.normal(size=4) * 1e-2]
+    prior8 = np.stack([np.kron(np.diag([1.0, 4.0]), m) for m in prior4])
+    center, t_td = np.array([0.05, 0.15]), tr["t"][j] - 0.1
+    b = SlipGraphBuilder(cfg, ModelErrorNoise(prior8, prior8, cfg.Q, trend=True,
+                                              tau_center=center))
+    b.bias_mean = [np.r_[b4[h], s4[h]] for h in (0, 1)]
+    b.t_td = t_td
+    e4 = b.event_restart(lo, last)
+    x, P, Js = tr["x"][j].copy(), last.cov.copy(), np.zeros((4, 8))
+    for m in range(n):
+        h = int(x[3] >= 0)
+        tau = tr["t"][j] + m * dt / n - t_td - center[h]
+        x, F = slip.aam_predict(x, dt / n, cfg.k, cfg.c, cfg.rho_r)
+        P = F @ P @ F.T + cfg.Q / n * dt / T
+        x = x + dt / n / T * (b4[h] + tau * s4[h])
+        Js += dt / n / T * np.hstack([np.eye(4), tau * np.eye(4)])
+    P = P + Js @ prior8[int(x[3] >= 0)] @ Js.T
+    xf4, J4 = slip.stance_to_flight(x)
+    np.testing.assert_allclose(e4.mean, xf4, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(e4.cov, J4 @ P @ J4.T, rtol=1e-10, atol=1e-18)
 
 def test_touchdown_gate():
     from legfg.smoothers.slip import TOUCHDOWN_REST_SIGMA, SlipGraphBuilder
