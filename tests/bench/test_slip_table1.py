@@ -85,12 +85,14 @@ def test_scenario_overrides():
 
 def test_smoother_rows_and_paired_comparison(tmp_path):
     assert main(["bench", "slip-table1", "--runs", "2", "--seed", "5", "--workers", "1",
-                 "--pairs", "AAM-ESMt", "--estimators", "ekf,fls,fls-affine", "--scenario",
+                 "--pairs", "AAM-ESMt", "--estimators", "ekf,fls,fls-affine,fls-trend",
+                 "--scenario",
                  "freq_hz=100:120", "--scenario", "n_steps=3", "--out", str(tmp_path),
                  "--quiet", "--no-anchor"]) == 0
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert [r["estimator"] for r in summary] == ["ekf", "fls-online", "fls-smoothed",
-                                                 "fls-affine-online", "fls-affine-smoothed"]
+                                                 "fls-affine-online", "fls-affine-smoothed",
+                                                 "fls-trend-online", "fls-trend-smoothed"]
     for r in summary:
         assert FIELDS <= set(r) and r["runs"] == 2
         # NEES comes with the smoother, for the EKF too, with the 95 % band of 2 runs
@@ -103,7 +105,8 @@ def test_smoother_rows_and_paired_comparison(tmp_path):
     sm = runs[runs.estimator == "fls-smoothed"].es.to_numpy()
     ekf = runs[runs.estimator == "ekf"].es.to_numpy()
     assert (sm < ekf).all()  # the lagged estimate is better on these runs
-    # the affine variant is also compared run by run with the constant-rate smoother
+    # the affine and trend variants are also compared run by run with the constant-rate
+    # smoother
     for r in summary[3:]:
         kind = r["estimator"].rsplit("-", 1)[1]
         a = runs[runs.estimator == r["estimator"]].sort_values("run").es.to_numpy()
