@@ -347,11 +347,21 @@ def calibrate_model_error(dataset: Dataset, motion: str, k: float, c: float = 0.
     half = (x[i, 3] >= 0).astype(int)
     sid = stance_id[i]
     tau = np.zeros(i.size)
-    if trend:  # the time since the stance's touchdown (its first sample's without one)
-        t_td = np.asarray(tr.get("t_touchdown", []), dtype=float)
+    if trend:  # the time since the stance's touchdown
+        if "t_touchdown" not in tr:
+            raise InvalidDataError("a trend model error needs the truth's touchdown times "
+                                   "('t_touchdown')", field="truth")
+        t_td = np.asarray(tr["t_touchdown"], dtype=float)
+        meta = getattr(dataset, "meta", {}) or {}
+        # a run that starts in stance: its first stance from the run's start, where the
+        # smoother's stance prior puts it (else from its first sample)
+        t_first = (float(meta["t0"]) if meta.get("initial_phase") == "stance" and "t0" in meta
+                   else None)
         for u in np.unique(sid):
             sel = sid == u
-            tau[sel] = t[i[sel]] - (t_td[u - 1] if u >= 1 else t[i[sel]].min())
+            origin = t_td[u - 1] if u >= 1 else (t[i[sel]].min() if t_first is None
+                                                 else t_first)
+            tau[sel] = t[i[sel]] - origin
         # per half, time measured from the half's mean time: the intercept is then the
         # rate in the middle of the half, nearly uncorrelated with the slope (from the
         # touchdown, the extending half's intercept is an extrapolation that the slope

@@ -432,9 +432,22 @@ def test_trend_model_error_calibration_recovers_the_line():
     const = calibrate_model_error(ds, "AAM", k, bandwidth=0)
     assert const.dim == 4 and const.tau_center is None
     assert np.all(np.diag(const.Q) > 4 * np.diag(one.Q))
+    # a run that starts in stance (the problem's truth lists the touchdowns after its
+    # start): the first stance is timed from the run's start, as the smoother's prior is
+    from types import SimpleNamespace
+    tr = {**ds.truth, "t_touchdown": ds.truth["t_touchdown"][1:]}
+    started = calibrate_model_error(
+        SimpleNamespace(truth=tr, meta={**ds.meta, "t0": -0.5, "initial_phase": "stance"}),
+        "AAM", k, trend=True)
+    np.testing.assert_allclose(started.tau_center, me.tau_center, rtol=1e-12)
+    np.testing.assert_allclose(started.prior, me.prior, rtol=1e-9, atol=1e-30)
     for kw in ({"trend": "yes"}, {"trend": True, "affine": True}):
         with pytest.raises(InvalidParameterError):
             calibrate_model_error(ds, "AAM", k, **kw)
+    with pytest.raises(InvalidDataError):  # no touchdown times: no origin for the trend
+        calibrate_model_error(SimpleNamespace(truth={kk: v for kk, v in ds.truth.items()
+                                                     if kk != "t_touchdown"}, meta=ds.meta),
+                              "AAM", k, trend=True)
 
 
 def test_step_power_is_the_models_local_error_order(ds):

@@ -176,6 +176,31 @@ def test_trend_model_error_limit_and_gain():
         ModelErrorNoise(tr.prior, tr.walk, tr.Q, affine=True, trend=True)
 
 
+def test_trend_origin_is_the_touchdown_and_survives_a_restart():
+    """The trend's time origin: a first stance prior's time, kept by a re-initialisation
+    in stance (a gtsam-failure restart is not a new stance), cleared by a flight prior."""
+    from legfg.filters.slip_ekf import ModelErrorNoise
+    from legfg.smoothers.slip import SlipGraphBuilder
+
+    cfg = SlipEKFConfig("AAM", "RSM", T=0.01, Q=np.eye(4) * 1e-6,
+                        sigma={"theta": 1e-2, "theta_dot": 1e-2, "rho": 1e-2,
+                               "rho_dot": 1e-2, "t_flight": 1e-2}, k=100.0)
+    M = np.stack([np.eye(8) * 1e-6] * 2)
+    b = SlipGraphBuilder(cfg, ModelErrorNoise(M, M, cfg.Q, trend=True,
+                                              tau_center=np.array([0.05, 0.15])))
+    x = np.array([0.1, -1.0, 0.98, -0.3])
+    stance = legfg.GaussianEstimate(1.0, x, np.eye(4) * 1e-4, phase="stance")
+    b.reset(stance)
+    assert b.t_td == 1.0 and b._tau(1.2, 1) == pytest.approx(0.2 - 0.15)
+    b.reset(dataclasses.replace(stance, t=1.1), restart=True)
+    assert b.t_td == 1.0 and b._tau(1.2, 0) == pytest.approx(0.2 - 0.05)
+    b.reset(dataclasses.replace(stance, t=1.1))  # a new run
+    assert b.t_td == 1.1
+    b.reset(legfg.GaussianEstimate(2.0, np.array([0.0, 1.0, 1.2, 0.0]), np.eye(4) * 1e-4,
+                                   phase="flight"))
+    assert b.t_td is None and b._tau(2.1, 0) == 0.0
+
+
 def test_model_error_variables_with_a_lag_shorter_than_a_stance():
     """Both halves' variables stay in the window through their stance (the stance
     refreshes their time stamps): no gtsam failure at a tenth of a stride (a soft leg:
