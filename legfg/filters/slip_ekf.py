@@ -235,6 +235,13 @@ def calibrate_process_noise(dataset: Dataset, motion: str, k: float, c: float = 
     return E.T @ E / (E.shape[0] * h) + np.eye(4) * noise_floor(_period(dataset))
 
 
+def _check_rate_form(affine: bool, trend: bool) -> None:
+    """A model-error rate is a constant, affine in the state, or a trend in time."""
+    if affine and trend:
+        raise InvalidParameterError("a model-error rate is affine in the state or a trend "
+                                    "in time, not both", field="trend")
+
+
 @dataclass(frozen=True)
 class ModelErrorNoise:
     """Noise of a stance model written as ``x_j = g(x_i, dt) + (dt/T) b_h + w``: ``b_h`` a
@@ -266,9 +273,7 @@ class ModelErrorNoise:
     tau_center: np.ndarray | None = None
 
     def __post_init__(self):
-        if self.affine and self.trend:
-            raise InvalidParameterError("a model-error rate is affine in the state or a "
-                                        "trend in time, not both", field="trend")
+        _check_rate_form(self.affine, self.trend)
 
     @property
     def dim(self) -> int:
@@ -326,9 +331,7 @@ def calibrate_model_error(dataset: Dataset, motion: str, k: float, c: float = 0.
     for name, v in (("affine", affine), ("step_power", step_power), ("trend", trend)):
         if not isinstance(v, (bool, np.bool_)):
             raise InvalidParameterError(f"must be a bool, got {v!r}", field=name)
-    if affine and trend:
-        raise InvalidParameterError("a model-error rate is affine in the state or a trend "
-                                    "in time, not both", field="trend")
+    _check_rate_form(affine, trend)
     d = 12 if affine else 8 if trend else 4
     n_coef = d // 4
     tr = dataset.truth

@@ -15,14 +15,21 @@ from legfg.problems.slip_hopper import SlipHopperConfig, simulate
 from legfg.smoothers.slip import slip_smoother
 
 
+def _slip_run(motion: str, freq_hz: float, rhodot_err: float, seed: int):
+    """A 4-stride ESMt set-up (k 100): dataset, leg, EKF config with the calibrated Q,
+    the paper's prior."""
+    ds = simulate(SlipHopperConfig(k=100.0, freq_hz=freq_hz, n_steps=4, rhodot_err=rhodot_err),
+                  np.random.default_rng(seed))
+    leg = plant_leg(ds)
+    Q = calibrate_process_noise(ds, motion, **leg)
+    cfg = SlipEKFConfig(motion, "ESMt", T=ds.meta["T"], Q=Q, sigma=ds.meta["sigma"], **leg)
+    return ds, leg, cfg, paper_prior(ds, Q)
+
+
 @pytest.fixture(scope="module")
 def setup():
-    ds = simulate(SlipHopperConfig(k=100.0, freq_hz=100.0, n_steps=4, rhodot_err=0.2),
-                  np.random.default_rng(0))
-    leg = plant_leg(ds)
-    Q = calibrate_process_noise(ds, "AAM", **leg)
-    cfg = SlipEKFConfig("AAM", "ESMt", T=ds.meta["T"], Q=Q, sigma=ds.meta["sigma"], **leg)
-    return ds, cfg, paper_prior(ds, Q)
+    ds, _, cfg, prior = _slip_run("AAM", 100.0, 0.2, 0)
+    return ds, cfg, prior
 
 
 def score(ds, estimates, index):
@@ -100,6 +107,20 @@ def test_model_error_variables_limit_and_gain(setup):
 
 
 
+def _cam_esmt_run():
+    """The CAM-ESMt set-up of the model-error form tests (300 Hz), with its lag."""
+    ds, leg, cfg, prior = _slip_run("CAM", 300.0, 0.1, 3)
+    return ds, leg, cfg, prior, ds.meta["stride_period"]
+
+
+def _slopes_pinned(M4s, d):
+    """Per half, the constant variable's 4x4 block in a d-vector variable whose other
+    components (the slopes) are ~fixed at zero."""
+    out = np.stack([np.eye(d) * 1e-20] * len(M4s))
+    out[:, :4, :4] = M4s
+    return out
+
+
 def test_affine_model_error_limit_and_gain():
     """The affine model-error variable [b, s_rho, s_rhodot] with vanishing slope prior and
     walk is the constant-rate smoother; calibrated, it is more accurate with the CAM, whose
@@ -107,23 +128,12 @@ def test_affine_model_error_limit_and_gain():
     estimates keep the 4-dim state's covariance positive definite."""
     from legfg.filters.slip_ekf import ModelErrorNoise, calibrate_model_error
 
-    ds = simulate(SlipHopperConfig(k=100.0, freq_hz=300.0, n_steps=4, rhodot_err=0.1),
-                  np.random.default_rng(3))
-    leg = plant_leg(ds)
-    Q = calibrate_process_noise(ds, "CAM", **leg)
-    cfg = SlipEKFConfig("CAM", "ESMt", T=ds.meta["T"], Q=Q, sigma=ds.meta["sigma"], **leg)
-    prior = paper_prior(ds, Q)
-    lag = ds.meta["stride_period"]
+    ds, leg, cfg, prior, lag = _cam_esmt_run()
     const = calibrate_model_error(ds, "CAM", **leg)
     aff = calibrate_model_error(ds, "CAM", **leg, affine=True)
 
-    def embed(M4):  # the constant variable's blocks, slopes ~fixed at zero
-        M = np.eye(12) * 1e-20
-        M[:4, :4] = M4
-        return M
-
-    limit = ModelErrorNoise(np.array([embed(m) for m in const.prior]),
-                            np.array([embed(m) for m in const.walk]), const.Q, affine=True)
+    limit = ModelErrorNoise(_slopes_pinned(const.prior, 12), _slopes_pinned(const.walk, 12),
+                            const.Q, affine=True)
     a = legfg.run(slip_smoother(cfg, lag=lag, model_error=const), ds, prior)
     b = legfg.run(slip_smoother(cfg, lag=lag, model_error=limit), ds, prior)
     for ea, eb in zip(a.estimates, b.estimates):
@@ -143,25 +153,13 @@ def test_trend_model_error_limit_and_gain():
     definite."""
     from legfg.filters.slip_ekf import ModelErrorNoise, calibrate_model_error
 
-    ds = simulate(SlipHopperConfig(k=100.0, freq_hz=300.0, n_steps=4, rhodot_err=0.1),
-                  np.random.default_rng(3))
-    leg = plant_leg(ds)
-    Q = calibrate_process_noise(ds, "CAM", **leg)
-    cfg = SlipEKFConfig("CAM", "ESMt", T=ds.meta["T"], Q=Q, sigma=ds.meta["sigma"], **leg)
-    prior = paper_prior(ds, Q)
-    lag = ds.meta["stride_period"]
+    ds, leg, cfg, prior, lag = _cam_esmt_run()
     const = calibrate_model_error(ds, "CAM", **leg)
     tr = calibrate_model_error(ds, "CAM", **leg, trend=True)
     assert tr.trend and np.all(tr.tau_center > 0)
 
-    def embed(M4):  # the constant variable's block, slopes ~fixed at zero
-        M = np.eye(8) * 1e-20
-        M[:4, :4] = M4
-        return M
-
-    limit = ModelErrorNoise(np.array([embed(m) for m in const.prior]),
-                            np.array([embed(m) for m in const.walk]), const.Q, trend=True,
-                            tau_center=tr.tau_center)
+    limit = ModelErrorNoise(_slopes_pinned(const.prior, 8), _slopes_pinned(const.walk, 8),
+                            const.Q, trend=True, tau_center=tr.tau_center)
     a = legfg.run(slip_smoother(cfg, lag=lag, model_error=const), ds, prior)
     b = legfg.run(slip_smoother(cfg, lag=lag, model_error=limit), ds, prior)
     for ea, eb in zip(a.estimates, b.estimates):
