@@ -32,13 +32,17 @@ at 100 Hz would alias the foot impacts) with white noise and biases drawn per ru
 joint angles (hips then knees, order :data:`FEET`) and foot pressures (touch force, N) at
 ``joint_hz``, with white noise; a contact flag per foot (noisy pressure above
 ``contact_threshold``) and the body-frame foot positions from forward kinematics of the
-*noisy* joint angles (:func:`foot_positions`), so contact-based estimators can run.
+*noisy* joint angles (:func:`foot_positions`), so contact-based estimators can run; joint
+velocities (MuJoCo's joint-velocity sensors, as on a robot with joint encoders and
+differentiating drives, white noise ``joint_vel_noise``) and the body-frame foot velocities
+relative to the body from differential kinematics of the noisy angles and velocities
+(:func:`foot_velocities`).
 
 Frames (times in s): a ``"sample"`` frame per IMU sample (channels ``gyro``, ``acc``; at
-every joint sample also ``joints`` (8), ``pressure`` (4), ``contact`` (4, 0/1) and
-``foot_pos`` (12, x y z per foot)); the sample at each gait-period boundary (the first
-sample at or after ``t_gait + k / f``) is a ``"stride"`` frame carrying ``freq`` (the
-commanded motor frequency) as well.
+every joint sample also ``joints`` (8), ``joint_vel`` (8), ``pressure`` (4), ``contact``
+(4, 0/1), ``foot_pos`` (12, x y z per foot) and ``foot_vel`` (12)); the sample at each
+gait-period boundary (the first sample at or after ``t_gait + k / f``) is a ``"stride"``
+frame carrying ``freq`` (the commanded motor frequency) as well.
 
 Truth at every IMU sample: ``t``, ``pos`` (world, z up), ``quat`` (w x y z, body to
 world), ``vel`` (world), ``omega`` (body), ``contact`` (4, true touch force > 0),
@@ -138,6 +142,7 @@ class QuadrupedConfig:
     acc_bias: float = 0.05
     acc_bias_walk: float = 1e-3
     joint_noise: float = 0.005
+    joint_vel_noise: float = 0.05
     pressure_noise: float = 0.05
     contact_threshold: float = 0.2
 
@@ -153,7 +158,8 @@ class QuadrupedConfig:
             *[(f, *nonneg) for f in ("hip_kv", "knee_damping", "static_s", "friction_sd",
                                      "servo_noise", "gyro_noise",
                                      "gyro_bias", "gyro_bias_walk", "acc_noise", "acc_bias",
-                                     "acc_bias_walk", "joint_noise", "pressure_noise")],
+                                     "acc_bias_walk", "joint_noise", "joint_vel_noise",
+                                     "pressure_noise")],
             ("amplitude", lambda v: 0 <= v < 1.5, "must be in [0, 1.5)"),
             ("offset_front", lambda v: abs(v) < 1.5, "must be in (-1.5, 1.5)"),
             ("offset_hind", lambda v: abs(v) < 1.5, "must be in (-1.5, 1.5)"),
@@ -289,6 +295,8 @@ def mjcf(cfg: QuadrupedConfig, friction: float | None = None) -> str:
                      for n in FEET)
     joints = "".join(f'\n    <jointpos name="{n}_{j}_q" joint="{n}_{j}"/>'
                      for j in ("hip", "knee") for n in FEET)
+    joints += "".join(f'\n    <jointvel name="{n}_{j}_dq" joint="{n}_{j}"/>'
+                      for j in ("hip", "knee") for n in FEET)
     touch = "".join(f'\n    <touch name="{n}_p" site="{n}_touch"/>' for n in FEET)
     z0 = stand_height(cfg) + 0.01
     return f"""<mujoco model="legfg_quadruped">
@@ -344,6 +352,28 @@ def foot_positions(cfg: QuadrupedConfig, joints: np.ndarray) -> np.ndarray:
     return out + _hips(cfg)
 
 
+def foot_velocities(cfg: QuadrupedConfig, joints: np.ndarray,
+                    joint_vel: np.ndarray) -> np.ndarray:
+    """Body-frame foot (sphere centre) velocities relative to the body, differential
+    kinematics: the Jacobian of :func:`foot_positions` at ``joints`` times ``joint_vel``.
+
+    joints, joint_vel : (..., 8) hips then knees, order :data:`FEET` (rad, rad/s).
+    Returns (..., 4, 3)."""
+    q = np.asarray(joints, dtype=float)
+    dq = np.asarray(joint_vel, dtype=float)
+    if q.shape != dq.shape or q.shape[-1:] != (8,):
+        raise InvalidParameterError(f"joints {q.shape} and joint_vel {dq.shape} must both "
+                                    "be (..., 8)", field="joint_vel")
+    hip, knee = q[..., :4], q[..., :4] + q[..., 4:]
+    d_hip, d_knee = dq[..., :4], dq[..., :4] + dq[..., 4:]
+    out = np.zeros(q.shape[:-1] + (4, 3))
+    out[..., 0] = (-cfg.thigh_length * np.cos(hip) * d_hip
+                   - cfg.shin_length * np.cos(knee) * d_knee)
+    out[..., 2] = (cfg.thigh_length * np.sin(hip) * d_hip
+                   + cfg.shin_length * np.sin(knee) * d_knee)
+    return out
+
+
 def hip_targets(cfg: QuadrupedConfig, t: np.ndarray | float) -> np.ndarray:
     """(..., 4) commanded hip angles at time(s) ``t`` (0 = start of the recording)."""
     t = np.asarray(t, dtype=float)
@@ -384,11 +414,13 @@ def simulate(cfg: QuadrupedConfig, rng: np.random.Generator) -> Dataset:
     foot_geoms = [model.geom(f"{n}_foot").id for n in FEET]
     adr = {s: model.sensor(s).adr[0] for s in ("gyro", "acc")}
     q_adr = [model.sensor(f"{n}_{j}_q").adr[0] for j in ("hip", "knee") for n in FEET]
+    dq_adr = [model.sensor(f"{n}_{j}_dq").adr[0] for j in ("hip", "knee") for n in FEET]
     p_adr = [model.sensor(f"{n}_p").adr[0] for n in FEET]
     t0 = data.time
     out = {k: np.zeros((n_samples, d)) for k, d in (("pos", 3), ("quat", 4), ("vel", 3),
                                                     ("omega", 3), ("gyro", 3), ("acc", 3),
-                                                    ("joints", 8), ("pressure", 4),
+                                                    ("joints", 8), ("joint_vel", 8),
+                                                    ("pressure", 4),
                                                     ("foot_slip", 4))}
     vel6 = np.zeros(6)
     for i in range(n_samples):
@@ -417,6 +449,7 @@ def simulate(cfg: QuadrupedConfig, rng: np.random.Generator) -> Dataset:
             out["gyro"][i] = data.sensordata[adr["gyro"]:adr["gyro"] + 3]
             out["acc"][i] = data.sensordata[adr["acc"]:adr["acc"] + 3]
         out["joints"][i] = data.sensordata[q_adr]
+        out["joint_vel"][i] = data.sensordata[dq_adr]
         out["pressure"][i] = data.sensordata[p_adr]
         for j, g in enumerate(foot_geoms):
             if out["pressure"][i, j] > 0:
@@ -463,6 +496,11 @@ def _sensors(cfg: QuadrupedConfig, t: np.ndarray, sim: dict, rng, friction: floa
                 "contact": contact, "foot_pos": feet, "freq": np.full(n, cfg.freq)}
     present = {"joints": js, "pressure": js, "contact": js, "foot_pos": js,
                "freq": is_stride}
+    # drawn last, so adding the joint-velocity channel left every other stream as it was
+    joint_vel = sim["joint_vel"] + rng.normal(0.0, cfg.joint_vel_noise, (n, 8))
+    channels["joint_vel"] = joint_vel
+    channels["foot_vel"] = foot_velocities(cfg, joints, joint_vel).reshape(n, 12)
+    present["joint_vel"] = present["foot_vel"] = js
     frames = FrameTable(t, kind.astype(str), channels, present)
     truth = {"t": t, "pos": sim["pos"], "quat": sim["quat"], "vel": sim["vel"],
              "omega": sim["omega"], "contact": sim["pressure"] > 0,
@@ -473,9 +511,10 @@ def _sensors(cfg: QuadrupedConfig, t: np.ndarray, sim: dict, rng, friction: floa
             "imu_sample": "period-mean",  # a sample covers the period ending at its time
             "ground": cfg.ground, "friction": friction, "feet": FEET,
             "units": {"t": "s", "pos": "m", "vel": "m/s", "gyro": "rad/s", "acc": "m/s^2",
-                      "joints": "rad", "pressure": "N"},
+                      "joints": "rad", "joint_vel": "rad/s", "pressure": "N"},
             "noise": {"gyro": cfg.gyro_noise, "acc": cfg.acc_noise,
-                      "joints": cfg.joint_noise, "pressure": cfg.pressure_noise}}
+                      "joints": cfg.joint_noise, "joint_vel": cfg.joint_vel_noise,
+                      "pressure": cfg.pressure_noise}}
     return Dataset(frames, truth, meta)
 
 

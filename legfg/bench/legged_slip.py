@@ -23,6 +23,9 @@ estimators take all 50 Hz packets with their example's settings -- lag 1 s, cont
   slipping has its contact dropped;
 - ``fls-slip-modes``: the same HMMs' slip probability as the prior of per-foot slip-mode
   (max-mixture) foothold factors, the slip estimated with the trajectory;
+- ``fls-slip-modes-eq16``: ``fls-slip-modes`` with the slip HMM's transition indication
+  (16) as the paper writes it (``contact_weighted_transitions=False``, see
+  :mod:`legfg.filters.contact_hmm`, choice 6): the ablation of that choice;
 - ``fls-contact-huber-between``, ``fls-slip-modes-between``: those two with every packet
   between the keyframes as well, tied to the last keyframe through the preintegrated IMU
   (``contact_between``: all 50 Hz packets at the 10 Hz keyframes' cost; the mode posterior
@@ -67,7 +70,7 @@ DRY = 1.0
 PATCHES = ((0.15, 0.35, 0.1), (0.6, 0.8, 0.1))
 PUSH = (6.0, 0, 0.5, 0.0, 0.3)  # t, foot, fx, fy, duration
 ESTIMATORS = ("fls-contact", "fls-contact-huber", "fls-contact-huber-between", "fls-hmm-gated",
-              "fls-slip-modes", "fls-slip-modes-between",
+              "fls-slip-modes", "fls-slip-modes-between", "fls-slip-modes-eq16",
               "gtsam-fixed-lag", "gtsam-fixed-lag-robust", "gtsam-invariant-ekf",
               "gtsam-invariant-ekf-robust")
 ANCHOR = "gtsam-fixed-lag-robust"
@@ -83,13 +86,13 @@ def run_config(gait: str, ground: str, over: dict):
     return QuadrupedConfig(**fields)
 
 
-def _detector(cfg_dict):
+def _detector(cfg_dict, weighted: bool = True):
     from legfg.filters.contact_hmm import ContactHMMConfig, FootStateEstimator, SlipHMMConfig
 
     weight = (cfg_dict["body_mass"] + 4 * cfg_dict["leg_mass"]) * 9.81
     return FootStateEstimator(
         4, ContactHMMConfig(sigma_force=weight / 4, sigma_vz=0.1, sigma_height=0.01),
-        SlipHMMConfig(sigma_v=cfg_dict["slip_speed"]))
+        SlipHMMConfig(sigma_v=cfg_dict["slip_speed"], contact_weighted_transitions=weighted))
 
 
 def make_estimator(name: str, ds):
@@ -103,6 +106,8 @@ def make_estimator(name: str, ds):
 
         kw = {"contacts": True, "contact_sigma": CONTACT_SIGMA,
               "contact_every": CONTACT_EVERY}
+        weighted = not name.endswith("-eq16")
+        name = name.removesuffix("-eq16")
         if name.endswith("-between"):
             kw["contact_between"] = True
             name = name[:-len("-between")]
@@ -114,7 +119,7 @@ def make_estimator(name: str, ds):
             kw["slip_sigma"] = SLIP_SIGMA
         sm = StrideSmoother(cfg, **kw)
         if name in ("fls-hmm-gated", "fls-slip-modes"):
-            return SlipAwareEstimator(sm, _detector(c), foot_radius=c["foot_radius"])
+            return SlipAwareEstimator(sm, _detector(c, weighted), foot_radius=c["foot_radius"])
         return sm
     from legfg.bench.quadruped_odometry import gtsam_params
     from legfg.filters.gtsam_legged import GtsamLeggedEstimator
@@ -183,7 +188,7 @@ def evaluate_run(gait: str, ground: str, i: int, cfg, seed: int, estimators) -> 
                 "stats": json.dumps({k: v for k, v in res.stats.items()
                                      if isinstance(v, (int, float, type(None)))})}
         sources = []
-        if name in ("fls-hmm-gated", "fls-slip-modes", "fls-slip-modes-between"):
+        if name == "fls-hmm-gated" or name.startswith("fls-slip-modes"):
             sources.append("hmm")
         if name.startswith("fls-slip-modes"):
             sources.append("smoother")

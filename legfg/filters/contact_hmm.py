@@ -51,6 +51,19 @@ Choices where the paper (or its OCR) is silent or ambiguous, each repeated where
    recursion never divides by zero.
 5. The slip threshold is not given; we use 0.5 as for (5).  The initial contact
    probability is 0.5 (no prior guess), the initial slip probability 0.
+6. The slip transition indication (16) differences ``Cexp[v_t^2]`` of consecutive samples
+   of the foot's velocity, whatever its contact state.  A foot that touches down while
+   sliding (on ice, the common case) arrives from a fast swing: its speed drops at the
+   touchdown, (16) indicates slip-to-stick, and the stick-to-slip probability stays at
+   its floor -- the HMM enters slip only once the measurement likelihoods have overcome
+   that floor, several samples later (5 for a slide at 1.5 ``sigma_v`` in the tests; a
+   whole short stance at a 50 Hz packet rate).  We weight each ``Cexp`` by its sample's
+   contact probability, ``P_dY = P(X_t = N) Cexp[v_t^2] - P(X_{t-1} = N)
+   Cexp[v_{t-1}^2]`` (the indication of a change of the *ground* speed; a foot off the
+   ground has none), so landing on a slide indicates stick-to-slip.  With the foot in
+   contact at both samples it is the paper's (16);
+   ``SlipHMMConfig(contact_weighted_transitions=False)`` restores (16) as written
+   (``docs/results/legged-slip.md`` measures both).
 
 The public ANYmal research code (package ``probabilistic_contact_estimation``, its 2019
 revision by the seed's first author) makes the same choices for the differential-kinematics
@@ -178,6 +191,9 @@ class SlipHMMConfig:
     - ``threshold``: slipping iff ``P(Y_t = S) > threshold`` (the paper thresholds (13)
       without a value; 0.5).
     - ``p_slip0``: ``P(Y_0 = S)`` after a reset (0).
+    - ``contact_weighted_transitions``: weight each ``Cexp`` of the transition indication
+      (16) by its sample's contact probability (module docstring, item 6; default True).
+      False is the paper's (16) as written.
     - ``likelihood_floor``, ``p_transition_min``: numerical safeguards as in
       :class:`ContactHMMConfig` (not in the paper).
     """
@@ -185,6 +201,7 @@ class SlipHMMConfig:
     sigma_v: float = 0.1
     threshold: float = 0.5
     p_slip0: float = 0.0
+    contact_weighted_transitions: bool = True
     likelihood_floor: float = 1e-3
     p_transition_min: float = 1e-4
 
@@ -193,6 +210,10 @@ class SlipHMMConfig:
                             ("threshold", (lambda v: 0.0 < v < 1.0), "must be in (0, 1)"),
                             ("p_slip0", (lambda v: 0.0 <= v <= 1.0), "must be in [0, 1]")]
                      + _probability_checks(("likelihood_floor", "p_transition_min")))
+        if not isinstance(self.contact_weighted_transitions, (bool, np.bool_)):
+            raise InvalidParameterError(f"must be a bool, got "
+                                        f"{self.contact_weighted_transitions!r}",
+                                        field="contact_weighted_transitions")
 
     @property
     def lam(self) -> float:
@@ -345,6 +366,7 @@ class SlipHMM:
         p = self.config.p_slip0 if p_slip is None else _probability("p_slip", p_slip)
         self.beta = (float(p), 1.0 - float(p))  # normalised (S, D), (13)
         self.v2_prev: float | None = None
+        self.pc_prev = 1.0
         self.likelihoods = (1.0, 1.0)  # the last (P(u | S, X), P(u | D, X)), (10)-(11)
         self.transition = (0.0, 0.0)  # the last (P(S | D), P(D | S)), (17)-(18) after (12)
 
@@ -364,20 +386,29 @@ class SlipHMM:
         c = _clip(_cexp(v_t2, self.config.lam), self.config.likelihood_floor)
         return c * p_contact, (1.0 - c) * p_contact + (1.0 - p_contact)
 
-    def transition_probabilities(self, v_t2: float, v_t2_prev: float) -> tuple[float, float]:
+    def transition_probabilities(self, v_t2: float, v_t2_prev: float, p_contact: float = 1.0,
+                                 p_contact_prev: float = 1.0) -> tuple[float, float]:
         """``(P(Y_t = S | Y_{t-1} = D), P(Y_t = D | Y_{t-1} = S))`` from (16)
         ``P_dY = Cexp[v_t2,t] - Cexp[v_t2,t-1]``: stick-to-slip (17) ``max{P_dY, 0}``,
         slip-to-stick (18) ``-min{P_dY, 0}``; through (12) with the complementary
         non-switching likelihoods (module docstring, item 2) these are the transition
-        probabilities; clipped to ``[p_transition_min, 1 - p_transition_min]``."""
+        probabilities; clipped to ``[p_transition_min, 1 - p_transition_min]``.  With
+        ``contact_weighted_transitions`` each ``Cexp`` is weighted by its sample's
+        contact probability (module docstring, item 6); at ``p_contact = p_contact_prev
+        = 1`` (the defaults) this is the paper's (16)."""
         lam = self.config.lam
-        d = _cexp(v_t2, lam) - _cexp(v_t2_prev, lam)
+        c, c_prev = _cexp(v_t2, lam), _cexp(v_t2_prev, lam)
+        if self.config.contact_weighted_transitions:
+            c, c_prev = c * p_contact, c_prev * p_contact_prev
+        d = c - c_prev
         pm = self.config.p_transition_min
         return _clip(max(d, 0.0), pm), _clip(-min(d, 0.0), pm)
 
-    def transition_matrix(self, v_t2: float, v_t2_prev: float) -> np.ndarray:
+    def transition_matrix(self, v_t2: float, v_t2_prev: float, p_contact: float = 1.0,
+                          p_contact_prev: float = 1.0) -> np.ndarray:
         """(12) as ``A[i, j] = P(Y_t = j | Y_{t-1} = i)``, states ``(S, D)``."""
-        p_ds, p_sd = self.transition_probabilities(v_t2, v_t2_prev)
+        p_ds, p_sd = self.transition_probabilities(v_t2, v_t2_prev, p_contact,
+                                                   p_contact_prev)
         return np.array([[1.0 - p_sd, p_sd], [p_ds, 1.0 - p_ds]])
 
     def update(self, v_t2: float, p_contact: float) -> float:
@@ -391,11 +422,12 @@ class SlipHMM:
         return self._step(v_t2, _probability("p_contact", p_contact))
 
     def _step(self, v_t2: float, p_contact: float) -> float:
-        prev = v_t2 if self.v2_prev is None else self.v2_prev
-        p_ds, p_sd = self.transition_probabilities(v_t2, prev)
+        prev, pc_prev = ((v_t2, p_contact) if self.v2_prev is None
+                         else (self.v2_prev, self.pc_prev))
+        p_ds, p_sd = self.transition_probabilities(v_t2, prev, p_contact, pc_prev)
         l_s, l_d = self.measurement_likelihoods(v_t2, p_contact)
         self.beta = forward_step(self.beta, p_sd, p_ds, l_s, l_d)
-        self.v2_prev = v_t2
+        self.v2_prev, self.pc_prev = v_t2, p_contact
         self.likelihoods, self.transition = (l_s, l_d), (p_ds, p_sd)
         return self.beta[0]
 
@@ -420,9 +452,11 @@ class FootStateEstimator:
     Reported slip probability: ``P(slip) = P(Y_t = S) P(X_t = N)``, the slip HMM's (13)
     scaled by the contact probability, so a foot never reports a slip more likely than its
     contact.  (10)-(11) already pull (13) towards "ground-fixed" while a foot is off the
-    ground, but not at once: a foot lifting off while sliding keeps a high (13) for a few
-    samples.  Where the scaling turns a slip decision off (``P(Y_t = S) > threshold >=
-    P(slip)``) the event is counted in ``stats["slip_off_ground_corrected"]``; the
+    ground, but not at once: with (16) as written (``contact_weighted_transitions=False``)
+    a foot lifting off while sliding keeps a high (13) for a few samples (the weighted
+    indication sees the ground speed vanish and (13) follows the contact).  Where the
+    scaling turns a slip decision off (``P(Y_t = S) > threshold >= P(slip)``) the event
+    is counted in ``stats["slip_off_ground_corrected"]``; the
     uncorrected (13) is in :attr:`p_slip_raw`.  The HMMs' own recursions are unchanged.
 
     ``stats`` also counts ``updates`` (calls), ``foot_updates``, and the thresholded

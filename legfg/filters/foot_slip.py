@@ -9,8 +9,11 @@ contact packet (``contact``, ``foot_pos`` in the body frame, optionally ``pressu
 1. the feet's inputs from the latest estimate (the previous frame's: position ``p``,
    velocity ``v``, attitude ``R``, gyro bias ``b_g``) and this frame's kinematics: the
    foot velocity in the world ``v + R (omega x f + df/dt)`` (``omega`` the bias-corrected
-   gyro, ``df/dt`` the body-frame foot velocity by finite differences of the
-   forward-kinematics positions between packets), its height above the flat terrain
+   gyro, ``df/dt`` the body-frame foot velocity relative to the body: the packet's
+   ``foot_vel`` -- differential kinematics of measured joint velocities -- where it has
+   one, else finite differences of the forward-kinematics positions between packets,
+   which at 50 Hz with noisy angles is of the size of a slow slide), its height above
+   the flat terrain
    ``p_z + (R f)_z - terrain_height - foot_radius``, and the pressure as the force
    reading (a frame without ``pressure``: the packet's contact flag times
    ``flag_force``);
@@ -36,9 +39,12 @@ import numpy as np
 
 from legfg.errors import InvalidDataError, InvalidParameterError
 from legfg.filters.contact_hmm import FootStateEstimator
-from legfg.filters.ins import imu_sample
+from legfg.filters.ins import imu_sample, strapdown_step
 from legfg.models.rigid import quat_to_rot
 from legfg.types import Frame, GaussianEstimate
+
+#: the longest gap (s) over which the last estimate is propagated to a packet's time
+MAX_PROPAGATE_S = 0.05
 
 
 class SlipAwareEstimator:
@@ -47,11 +53,14 @@ class SlipAwareEstimator:
     contact flag when a frame has no ``pressure``)."""
 
     def __init__(self, inner, detector: FootStateEstimator, terrain_height: float = 0.0,
-                 foot_radius: float = 0.0, flag_force: float = 5.0):
+                 foot_radius: float = 0.0, flag_force: float = 5.0,
+                 propagate: bool = True, g: float | None = None):
+        g = float(getattr(getattr(inner, "config", None), "g", 9.81)) if g is None else g
         for name, v in (("terrain_height", terrain_height), ("foot_radius", foot_radius),
-                        ("flag_force", flag_force)):
+                        ("flag_force", flag_force), ("g", g)):
             if not np.isfinite(v):
                 raise InvalidParameterError(f"must be finite, got {v!r}", field=name)
+        self.propagate, self.g = bool(propagate), float(g)
         self.inner, self.detector = inner, detector
         self.terrain_height, self.foot_radius = float(terrain_height), float(foot_radius)
         self.flag_force = float(flag_force)
@@ -68,6 +77,7 @@ class SlipAwareEstimator:
         self._last = prior
         self._prev: tuple[float, np.ndarray] | None = None
         self._gyro = np.zeros(3)
+        self._acc = None
         self._modes = None
         self._counts = {"packets": 0}
 
@@ -81,11 +91,11 @@ class SlipAwareEstimator:
     def step(self, frame: Frame) -> GaussianEstimate | None:
         d = frame.data
         saved_gyro = self._gyro
-        g, _ = imu_sample(frame)
+        g, a = imu_sample(frame)
         gyro = saved_gyro if g is None else g
         saved = ((copy.deepcopy(self.detector), self._prev, self._modes, dict(self._counts),
                   self._gyro) if "contact" in d else None)
-        self._gyro = gyro
+        self._gyro, self._acc = gyro, a
         if "contact" in d:
             frame = self._with_slip(frame)
         try:
@@ -125,13 +135,26 @@ class SlipAwareEstimator:
             force = (c > 0.5) * self.flag_force
         m = self._last.mean
         p, v, R = m[:3], m[3:6], quat_to_rot(m[6:10])
-        b_g = (self._last.params.mean[3:6] if self._last.params is not None
-               and self._last.params.mean.size >= 6 else np.zeros(3))
-        omega = self._gyro - b_g
-        if self._prev is None or frame.t <= self._prev[0]:
-            fdot, dt = np.zeros_like(feet), None
+        bias = (self._last.params.mean[:6] if self._last.params is not None
+                and self._last.params.mean.size >= 6 else np.zeros(6))
+        omega = self._gyro - bias[3:]
+        step = frame.t - self._last.t
+        if self.propagate and self._acc is not None and 0.0 < step <= MAX_PROPAGATE_S:
+            # the last estimate is one IMU period old: bring it to this packet's time with
+            # this frame's sample (under impacts the body's velocity changes by ~0.1 m/s
+            # in 10 ms, twice a slow slide)
+            p, v, R, _ = strapdown_step(p, v, R, omega, self._acc - bias[:3], step, self.g)
+        dt = (frame.t - self._prev[0] if self._prev is not None and frame.t > self._prev[0]
+              else None)
+        if "foot_vel" in d:  # differential kinematics of measured joint velocities
+            fdot = np.asarray(d["foot_vel"], dtype=float)
+            if fdot.size != 3 * n or not np.all(np.isfinite(fdot)):
+                raise InvalidDataError(f"must be {3 * n} finite numbers", index=frame.index,
+                                       field="foot_vel")
+            fdot = fdot.reshape(n, 3)
+        elif dt is None:
+            fdot = np.zeros_like(feet)
         else:
-            dt = frame.t - self._prev[0]
             fdot = (feet - self._prev[1]) / dt
         self._prev = (frame.t, feet.copy())
         vel = v + (np.cross(omega, feet) + fdot) @ R.T

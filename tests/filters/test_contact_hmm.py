@@ -238,6 +238,35 @@ def test_stance_slip_flagged_with_bounded_latency_and_unflagged_after(onset, ang
     assert est.stats["slip_onsets"] == 1 and est.stats["slip_ends"] == 1
 
 
+def test_a_foot_landing_on_a_slide():
+    """A foot swings forward at 1 m/s and touches down still sliding at 0.15 m/s (1.5
+    sigma_v) for 60 samples, then sticks.  With the contact-weighted transitions (choice
+    6) the slide is flagged at the touchdown sample; with (16) as written the drop from
+    the swing speed indicates slip-to-stick and the flag waits for the likelihoods to
+    overcome the transition floor (here 5 samples, 100 ms at a 50 Hz packet rate).  Both
+    unflag once the foot sticks, and in contact at both samples the two forms agree."""
+    delay = {}
+    for weighted in (True, False):
+        rng = np.random.default_rng(6)
+        f, v, h, on = gait(n_cycles=2, rng=rng)
+        td = [k for k in range(1, on.size) if on[k] and not on[k - 1]][0]
+        v[td:td + 60, 0] = 0.15 + rng.normal(0.0, 0.01, 60)  # the slide after the touchdown
+        est = FootStateEstimator(1, slip_cfg=SlipHMMConfig(
+            contact_weighted_transitions=weighted))
+        pc, ps, _ = run(est, f, v, h)
+        assert pc[td:td + 60].min() > 0.5
+        delay[weighted] = first_true((ps > 0.5) & (np.arange(on.size) >= td)) - td
+        assert ps[delay[weighted] + td + 2:td + 60].min() > 0.75  # flagged throughout
+        assert ps[td + 65:td + 80].max() < 0.01
+    assert delay[True] <= 1 and delay[False] >= delay[True] + 3
+    a, b = SlipHMM(SlipHMMConfig()), SlipHMM(SlipHMMConfig(contact_weighted_transitions=False))
+    assert a.transition_probabilities(0.04, 0.01) == b.transition_probabilities(0.04, 0.01)
+    assert a.transition_probabilities(0.04, 0.01, 0.5, 0.0)[0] == pytest.approx(
+        cexp(0.04, a.config.lam) * 0.5)
+    with pytest.raises(InvalidParameterError, match="bool"):
+        SlipHMMConfig(contact_weighted_transitions=1)
+
+
 def test_off_ground_foot_never_reports_slip_above_contact_probability():
     """Random feet (forces switching on and off, velocities up to 2 m/s, heights up to
     0.1 m): the reported P(slip) never exceeds P(contact); a foot lifting off while
@@ -255,17 +284,22 @@ def test_off_ground_foot_never_reports_slip_above_contact_probability():
         assert np.all(ps <= est.p_slip_raw)
 
     # lift-off while sliding: force fading over 5 samples, the foot rising and still sliding
-    est = FootStateEstimator(1)
     f = np.r_[np.full(100, F_STANCE), np.maximum(F_STANCE - 30.0 * np.arange(1, 101), 0)]
     v = np.zeros((200, 3))
     v[50:, 0] = 0.5
     v[100:, 2] = np.minimum(np.arange(1, 101) * DT * 12.5, 0.5)
     h = np.r_[np.zeros(100), np.cumsum(v[100:, 2]) * DT]
-    pc, ps, raw = run(est, f, v, h)
-    assert ps[60:100].min() > 0.9  # sliding on the ground
-    assert np.all(ps <= pc) and ps[110:].max() < 1e-6
-    corrected = (raw > 0.5) & (ps <= 0.5)
-    assert corrected.any() and est.stats["slip_off_ground_corrected"] == corrected.sum()
+    for weighted in (False, True):
+        est = FootStateEstimator(1, slip_cfg=SlipHMMConfig(
+            contact_weighted_transitions=weighted))
+        pc, ps, raw = run(est, f, v, h)
+        assert ps[60:100].min() > 0.9  # sliding on the ground
+        assert np.all(ps <= pc) and ps[110:].max() < 1e-6
+        corrected = (raw > 0.5) & (ps <= 0.5)
+        assert est.stats["slip_off_ground_corrected"] == corrected.sum()
+        # (16) as written keeps (13) high after the lift-off and the correction acts; the
+        # weighted indication sees the ground speed vanish and (13) follows the contact
+        assert corrected.any() != weighted
 
 
 # -- the forward recursion against an independent computation -----------------------------
@@ -298,7 +332,7 @@ def _ref_slip_terms(cfg, v, pc):
     v2 = v[:, 0] ** 2 + v[:, 1] ** 2
     c = np.clip(1 - np.exp(-lam * v2), lo, 1 - lo)
     L = np.stack([c * pc, (1 - c) * pc + 1 - pc], axis=1)
-    C = 1 - np.exp(-lam * v2)
+    C = (1 - np.exp(-lam * v2)) * (pc if cfg.contact_weighted_transitions else 1.0)
     d = C - np.r_[C[:1], C[:-1]]
     p_ds, p_sd = np.clip(np.maximum(d, 0), pm, 1 - pm), np.clip(-np.minimum(d, 0), pm, 1 - pm)
     A = np.array([[[1 - a, a], [b, 1 - b]] for a, b in zip(p_sd, p_ds)])  # (S, D) rows

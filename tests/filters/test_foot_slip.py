@@ -9,9 +9,10 @@ from legfg.errors import InvalidDataError
 from legfg.filters.contact_hmm import ContactHMMConfig, FootStateEstimator, SlipHMMConfig
 from legfg.filters.foot_slip import SlipAwareEstimator
 from legfg.filters.ins import InsConfig, initial_estimate
+from legfg.models.rigid import quat_to_rot, so3_exp
 from legfg.problems.quadruped import QuadrupedConfig, simulate
 from legfg.smoothers.quadruped import StrideSmoother
-from legfg.types import Frame
+from legfg.types import Dataset, Frame, FrameTable
 
 
 def _estimator(ds, cfg):
@@ -63,7 +64,8 @@ def test_bad_packets_are_rejected_before_anything_changes(trot):
     cfg, ds = trot
     est, f = _up_to_fourth_packet(ds, cfg)
     for field, bad in (("foot_pos", np.full(12, np.nan)), ("contact", np.ones(3)),
-                       ("pressure", np.array([1.0, np.inf, 0, 0]))):
+                       ("pressure", np.array([1.0, np.inf, 0, 0])),
+                       ("foot_vel", np.r_[np.zeros(11), np.nan])):
         with pytest.raises(InvalidDataError) as e:
             est.step(Frame(f.t, f.kind, {**f.data, field: bad}, f.index))
         assert e.value.field == field
@@ -82,3 +84,54 @@ def test_a_frame_the_smoother_rejects_leaves_the_detectors_alone(trot):
     assert e.value.field == "acc"
     np.testing.assert_array_equal(est.detector.p_slip, before[0])
     assert (est.detector.stats["updates"], est.stats["packets"]) == before[1:]
+
+
+def _without(ds, channel):
+    fr = ds.frames
+    return Dataset(FrameTable(fr.t, fr.kinds(), {k: v for k, v in fr.channels.items()
+                                                 if k != channel},
+                              {k: v for k, v in fr.present.items() if k != channel}),
+                   ds.truth, ds.meta)
+
+
+def _hmm_f1(res, ds):
+    idx = res.frame_index
+    pk = [j for j, i in enumerate(idx) if ds.frames.present["contact"][i]]
+    lab = ds.truth["slip"][idx[pk]]
+    call = np.array([res.estimates[j].modes["slip_hmm"] for j in pk]) > 0.5
+    tp, fp, fn = (call & lab).sum(), (call & ~lab).sum(), (~call & lab).sum()
+    return 2 * tp / (2 * tp + fp + fn)
+
+
+def test_measured_foot_velocities_sharpen_the_detector(trot):
+    """The packets' ``foot_vel`` (differential kinematics of the joint-velocity sensors)
+    replaces finite differences of 50 Hz noisy foot positions: the HMMs' F1 against the
+    labels rises on the same run."""
+    cfg, ds = trot
+    f1 = [_hmm_f1(legfg.run(_estimator(d, cfg), d, initial_estimate(d)), d)
+          for d in (_without(ds, "foot_vel"), ds)]
+    assert f1[1] > f1[0] + 0.02 and f1[1] > 0.8
+
+
+def test_the_detector_sees_the_estimate_propagated_to_the_packet(trot):
+    """The feet's velocities are computed from the last estimate brought to the packet's
+    time by one strapdown step with the packet frame's IMU sample (bias-corrected),
+    written out here by hand."""
+    cfg, ds = trot
+    est, f = _up_to_fourth_packet(ds, cfg)
+    seen = []
+    update = est.detector.update
+    est.detector.update = lambda dt, force, vel, height: (seen.append(np.array(vel)),
+                                                          update(dt, force, vel, height))[1]
+    last = est._last
+    est.step(f)
+    b = last.params.mean
+    R = quat_to_rot(last.mean[6:10])
+    w = np.asarray(f.data["gyro"]) - b[3:6]
+    dt = f.t - last.t
+    assert 0 < dt < 0.02
+    v = last.mean[3:6] + (R @ (np.asarray(f.data["acc"]) - b[:3]) - [0, 0, 9.81]) * dt
+    R1 = R @ so3_exp(w * dt)
+    feet = np.asarray(f.data["foot_pos"]).reshape(4, 3)
+    want = v + (np.cross(w, feet) + np.asarray(f.data["foot_vel"]).reshape(4, 3)) @ R1.T
+    np.testing.assert_allclose(seen[0], want, atol=1e-12)

@@ -9,6 +9,7 @@ from legfg.problems.quadruped import (
     GROUNDS,
     QuadrupedConfig,
     foot_positions,
+    foot_velocities,
     hip_targets,
     load,
     mjcf,
@@ -41,6 +42,59 @@ def test_forward_kinematics_matches_mujoco():
         p = data.xpos[model.body("torso").id]
         want = np.array([R.T @ (data.geom_xpos[model.geom(f"{n}_foot").id] - p) for n in FEET])
         np.testing.assert_allclose(foot_positions(cfg, q), want, atol=1e-12)
+
+
+def test_differential_kinematics_matches_mujoco():
+    cfg = QuadrupedConfig()
+    model = mujoco.MjModel.from_xml_string(mjcf(cfg))
+    data = mujoco.MjData(model)
+    rng = np.random.default_rng(1)
+    names = [f"{n}_{j}" for j in ("hip", "knee") for n in FEET]
+    vel6 = np.zeros(6)
+    for _ in range(20):
+        q, dq = rng.uniform(-1.0, 1.0, 8), rng.normal(0.0, 3.0, 8)
+        data.qvel[:] = 0.0  # the body at rest: the feet's velocity is the legs' own
+        for name, v, w in zip(names, q, dq):
+            j = model.joint(name).id
+            data.qpos[model.jnt_qposadr[j]] = v
+            data.qvel[model.jnt_dofadr[j]] = w
+        data.qpos[3:7] = rng.normal(size=4)
+        data.qpos[3:7] /= np.linalg.norm(data.qpos[3:7])
+        mujoco.mj_forward(model, data)
+        R = data.xmat[model.body("torso").id].reshape(3, 3)
+        want = []
+        for n in FEET:
+            mujoco.mj_objectVelocity(model, data, mujoco.mjtObj.mjOBJ_GEOM,
+                                     model.geom(f"{n}_foot").id, vel6, 0)
+            want.append(R.T @ vel6[3:])
+        np.testing.assert_allclose(foot_velocities(cfg, q, dq), want, atol=1e-12)
+    with pytest.raises(InvalidParameterError, match="joint_vel"):
+        foot_velocities(cfg, np.zeros(8), np.zeros(4))
+
+
+def test_joint_velocity_stream(run):
+    js = run.frames.present["joint_vel"]
+    ch = run.frames.channels
+    assert np.array_equal(js, run.frames.present["joints"])
+    np.testing.assert_allclose(ch["foot_vel"][js], foot_velocities(
+        SHORT, ch["joints"][js], ch["joint_vel"][js]).reshape(-1, 12))
+    # its noise is drawn last: another joint-velocity noise changes no other stream
+    other = simulate(QuadrupedConfig(**{**SHORT.__dict__, "joint_vel_noise": 0.0}),
+                     np.random.default_rng(3))
+    for k in ch:
+        if k not in ("joint_vel", "foot_vel"):
+            np.testing.assert_array_equal(ch[k], other.frames.channels[k])
+    # noise-free, the sensor agrees with central differences of the (noise-free) angles
+    # (every IMU sample carries them in the simulation's output, not only the packets')
+    quiet = simulate(QuadrupedConfig(**{**SHORT.__dict__, "joint_vel_noise": 0.0,
+                                        "joint_noise": 0.0}), np.random.default_rng(3))
+    q, dq = quiet.frames.channels["joints"], quiet.frames.channels["joint_vel"]
+    gait = quiet.frames.t[1:-1] > SHORT.static_s
+    central = ((q[2:] - q[:-2]) * SHORT.imu_hz / 2)[gait]
+    rms = np.sqrt(np.mean((central - dq[1:-1][gait]) ** 2))
+    assert rms < 0.2 * np.sqrt(np.mean(dq[1:-1][gait] ** 2))
+    resid = ch["joint_vel"][js] - other.frames.channels["joint_vel"][js]
+    assert np.std(resid) == pytest.approx(SHORT.joint_vel_noise, rel=0.1)
 
 
 def test_streams_rates_and_static_start(run):
