@@ -260,6 +260,38 @@ def preintegrated_foothold_factor(key_pose: int, key_vel: int, key_foothold: int
     return gtsam.CustomFactor(noise, [key_pose, key_vel, key_foothold], error)
 
 
+def foot_velocity_residual(T: gtsam.Pose3, v: np.ndarray, foot: np.ndarray,
+                           foot_vel: np.ndarray, omega: np.ndarray):
+    """``(error (3,), [H_pose (3, 6), H_v (3, 3)])``: the world velocity of a stance foot,
+    ``v + R (omega x f + df/dt)``, zero for a foot that stays put (leg odometry's velocity
+    measurement).  ``foot`` and ``foot_vel`` (``df/dt``, relative to the body, from
+    differential kinematics of measured joint velocities) and ``omega`` (the body's
+    angular velocity, bias-corrected gyro) in the body (IMU) frame; ``v`` world."""
+    R = T.rotation().matrix()
+    u = np.cross(omega, foot) + foot_vel
+    H = np.zeros((3, 6))
+    H[:, :3] = -R @ skew(u)
+    return np.asarray(v, float) + R @ u, [H, np.eye(3)]
+
+
+def foot_velocity_factor(key_pose: int, key_vel: int, foot: np.ndarray, foot_vel: np.ndarray,
+                         omega: np.ndarray, noise: gtsam.noiseModel.Base) -> gtsam.CustomFactor:
+    """A stance foot does not move: :func:`foot_velocity_residual` is zero (``noise``:
+    the kinematic velocity's error, m/s).  ``omega`` is frozen at the reading (its bias
+    correction at the estimate of the time; a gyro bias error of 0.01 rad/s moves a
+    0.1 m leg's foot by 1 mm/s)."""
+    f, fv, w = (np.asarray(a, float).copy() for a in (foot, foot_vel, omega))
+
+    def error(this, values, H):
+        e, J = foot_velocity_residual(values.atPose3(key_pose), values.atVector(key_vel), f,
+                                      fv, w)
+        if H is not None:
+            H[0], H[1] = J
+        return e
+
+    return gtsam.CustomFactor(noise, [key_pose, key_vel], error)
+
+
 def slip_components(sigma_stick: float, sigma_slip: float):
     """The two modes of a stance foot's foothold residual: stuck (``sigma_stick`` per axis,
     the kinematics' error) and slipping (``sigma_slip``: the foot moved over the floor)."""
@@ -286,6 +318,53 @@ def slip_mode_foothold_factor(key_pose: int, key_foothold: int, foot: np.ndarray
     return max_mixture_factor([key_pose, key_foothold], residual,
                               slip_components(sigma_stick, sigma_slip), [1 - p, p],
                               kinds=["pose3", "vector"])
+
+
+def slip_velocity_components(sigma_stick: float, sigma_slip: float, sigma_vel: float,
+                             sigma_slip_vel: float):
+    """The two modes of a stance foot's joint foothold and velocity residual ``[foothold
+    (3), foot velocity (3)]`` (:func:`slip_mode_foothold_velocity_factor`): stuck
+    (``sigma_stick`` m, ``sigma_vel`` m/s per axis) and slipping (``sigma_slip`` m,
+    ``sigma_slip_vel`` m/s)."""
+    from legfg.factors.slip_mode import Component
+
+    return tuple(Component(np.zeros(6), np.diag([a ** 2] * 3 + [b ** 2] * 3))
+                 for a, b in ((sigma_stick, sigma_vel), (sigma_slip, sigma_slip_vel)))
+
+
+def foothold_velocity_residual(T: gtsam.Pose3, F: np.ndarray, v: np.ndarray,
+                               foot: np.ndarray, foot_vel: np.ndarray, omega: np.ndarray):
+    """``(error (6,), [H_pose (6, 6), H_F (6, 3), H_v (6, 3)])``: :func:`foothold_residual`
+    stacked on :func:`foot_velocity_residual` (one reading of a stance foot: where it is,
+    and how fast it moves)."""
+    e1, (Hp1, HF) = foothold_residual(T, F, foot)
+    e2, (Hp2, Hv) = foot_velocity_residual(T, v, foot, foot_vel, omega)
+    z = np.zeros((3, 3))
+    return np.r_[e1, e2], [np.vstack([Hp1, Hp2]), np.vstack([HF, z]), np.vstack([z, Hv])]
+
+
+def slip_mode_foothold_velocity_factor(key_pose: int, key_foothold: int, key_vel: int,
+                                       foot: np.ndarray, foot_vel: np.ndarray,
+                                       omega: np.ndarray, sigma_stick: float,
+                                       sigma_slip: float, sigma_vel: float,
+                                       sigma_slip_vel: float,
+                                       p_slip: float) -> gtsam.CustomFactor:
+    """:func:`slip_mode_foothold_factor` with the foot's velocity as well: one discrete
+    slip mode for both (:func:`slip_velocity_components`): a slide shows in the velocity
+    at once, in the foothold only once it has moved the foot by more than the kinematics'
+    error."""
+    from legfg.factors.slip_mode import max_mixture_factor
+
+    f, fv, w = (np.asarray(a, float).copy() for a in (foot, foot_vel, omega))
+    p = float(np.clip(p_slip, 1e-6, 1 - 1e-6))
+
+    def residual(xs):
+        return foothold_velocity_residual(xs[0], xs[1], xs[2], f, fv, w)
+
+    return max_mixture_factor([key_pose, key_foothold, key_vel], residual,
+                              slip_velocity_components(sigma_stick, sigma_slip, sigma_vel,
+                                                       sigma_slip_vel), [1 - p, p],
+                              kinds=["pose3", "vector", "vector"])
 
 
 def slip_mode_preintegrated_foothold_factor(key_pose: int, key_vel: int, key_foothold: int,

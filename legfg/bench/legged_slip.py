@@ -26,6 +26,12 @@ estimators take all 50 Hz packets with their example's settings -- lag 1 s, cont
 - ``fls-slip-modes-eq16``: ``fls-slip-modes`` with the slip HMM's transition indication
   (16) as the paper writes it (``contact_weighted_transitions=False``, see
   :mod:`legfg.filters.contact_hmm`, choice 6): the ablation of that choice;
+- ``fls-contact-huber-vel``, ``fls-slip-modes-vel``: ``fls-contact-huber`` and
+  ``fls-slip-modes`` with leg odometry's velocity at the keyframes' packets
+  (``velocity_sigma`` :data:`VELOCITY_SIGMA`: each stance foot's world velocity from the
+  packet's ``foot_vel``, differential kinematics of the joint-velocity sensors, is zero;
+  with slip modes one mode for its foothold and velocity, slipping velocity sigma
+  :data:`SLIP_VELOCITY_SIGMA`);
 - ``fls-contact-huber-between``, ``fls-slip-modes-between``: those two with every packet
   between the keyframes as well, tied to the last keyframe through the preintegrated IMU
   (``contact_between``: all 50 Hz packets at the 10 Hz keyframes' cost; the mode posterior
@@ -71,10 +77,16 @@ PATCHES = ((0.15, 0.35, 0.1), (0.6, 0.8, 0.1))
 PUSH = (6.0, 0, 0.5, 0.0, 0.3)  # t, foot, fx, fy, duration
 ESTIMATORS = ("fls-contact", "fls-contact-huber", "fls-contact-huber-between", "fls-hmm-gated",
               "fls-slip-modes", "fls-slip-modes-between", "fls-slip-modes-eq16",
+              "fls-contact-huber-vel", "fls-slip-modes-vel",
               "gtsam-fixed-lag", "gtsam-fixed-lag-robust", "gtsam-invariant-ekf",
               "gtsam-invariant-ekf-robust")
 ANCHOR = "gtsam-fixed-lag-robust"
 SLIP_SIGMA = 0.1  # m, the slipping component's spread
+#: m/s per axis, a stance foot's kinematic velocity error (the ``-vel`` rows): the joint
+#: velocities' noise through a 0.1 m leg is ~0.007 m/s; twice that for what the model
+#: leaves out (the rolling sphere foot, the period-mean gyro under impacts)
+VELOCITY_SIGMA = 0.02
+SLIP_VELOCITY_SIGMA = 0.5  # m/s, the slipping component's velocity spread
 
 
 def run_config(gait: str, ground: str, over: dict):
@@ -108,6 +120,10 @@ def make_estimator(name: str, ds):
               "contact_every": CONTACT_EVERY}
         weighted = not name.endswith("-eq16")
         name = name.removesuffix("-eq16")
+        if name.endswith("-vel"):
+            kw["velocity_sigma"] = VELOCITY_SIGMA
+            kw["slip_velocity_sigma"] = SLIP_VELOCITY_SIGMA
+            name = name.removesuffix("-vel")
         if name.endswith("-between"):
             kw["contact_between"] = True
             name = name[:-len("-between")]

@@ -49,14 +49,18 @@ from legfg.errors import EstimatorFailure, InvalidDataError, InvalidParameterErr
 from legfg.factors.stride import (
     foot_fixed_factor,
     foot_height_factor,
+    foot_velocity_factor,
     foothold_factor,
     foothold_residual,
+    foothold_velocity_residual,
     nhc_factor,
     preintegrated_foothold_factor,
     preintegrated_foothold_noise,
     slip_components,
     slip_mode_foothold_factor,
+    slip_mode_foothold_velocity_factor,
     slip_mode_preintegrated_foothold_factor,
+    slip_velocity_components,
     stride_factor,
     stride_increment_factor,
 )
@@ -133,6 +137,16 @@ class StrideSmoother:
         slip HMM; with ``contact_every > 1`` the largest since the last packet used) or
         ``slip_prior``; estimates then carry ``modes={"slip": (k,)}``, each
         stance foot's mode posterior at the estimate.
+    velocity_sigma : leg odometry's velocity as well (m/s per axis; None: not used): at a
+        keyframe's packet with ``foot_vel`` (12, body-frame foot velocities relative to
+        the body, differential kinematics of measured joint velocities), every foothold
+        factor's foot also has a :func:`~legfg.factors.stride.foot_velocity_factor` (its
+        world velocity ``v + R (omega x f + df/dt)`` is zero; ``omega`` the frame's gyro
+        less the bias estimate); with slip modes the two are one reading with one mode
+        (:func:`~legfg.factors.stride.slip_mode_foothold_velocity_factor`; slipping
+        velocity sigma ``slip_velocity_sigma``), so a slide shows at once, before the
+        foot has moved by ``contact_sigma``.  Packets without ``foot_vel`` are counted in
+        ``stats["no_foot_vel"]``.
     slip_gate : drop a stance foot's foothold factor at a packet whose ``p_slip`` for it
         exceeds this (seed 003's use of its detector: a slipping foot is not a contact);
         counted in ``stats["gated"]``.
@@ -153,7 +167,8 @@ class StrideSmoother:
                  body_P_imu: np.ndarray | None = None, terrain_height: float | None = None,
                  height_prior_for: float | None = None, height_prior_sigma: float = 0.02,
                  hold: str = "current", slip_sigma: float | None = None,
-                 slip_prior: float = 0.1, slip_gate: float | None = None):
+                 slip_prior: float = 0.1, slip_gate: float | None = None,
+                 velocity_sigma: float | None = None, slip_velocity_sigma: float = 0.5):
         self.config = config or InsConfig()
         for name, v in (("lag", lag), ("keyframe_hz", keyframe_hz)):
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
@@ -192,6 +207,19 @@ class StrideSmoother:
             raise InvalidParameterError(f"must be in (0, 1) or None, got {slip_gate!r}",
                                         field="slip_gate")
         self.slip_gate = slip_gate
+        for name, v in (("velocity_sigma", velocity_sigma),
+                        ("slip_velocity_sigma", slip_velocity_sigma)):
+            if v is not None and not (isinstance(v, (int, float)) and math.isfinite(v)
+                                      and v > 0):
+                raise InvalidParameterError(f"must be > 0, got {v!r}", field=name)
+        if velocity_sigma is not None and not (contacts and contact_model == "foothold"):
+            raise InvalidParameterError("foot velocities need contacts=True and "
+                                        "contact_model='foothold'", field="velocity_sigma")
+        if velocity_sigma is not None and not slip_velocity_sigma > velocity_sigma:
+            raise InvalidParameterError(f"must exceed velocity_sigma, got "
+                                        f"{slip_velocity_sigma!r}", field="slip_velocity_sigma")
+        self.velocity_sigma = None if velocity_sigma is None else float(velocity_sigma)
+        self.slip_velocity_sigma = float(slip_velocity_sigma)
         self._contact_sigma = float(contact_sigma)
         self.contacts = bool(contacts)
         if not (math.isfinite(contact_sigma) and contact_sigma > 0):
@@ -216,6 +244,8 @@ class StrideSmoother:
         self._contact_huber = None if contact_huber is None else float(contact_huber)
         self._contact_noise = self._robust(
             gtsam.noiseModel.Isotropic.Sigma(3, float(contact_sigma)))
+        self._velocity_noise = None if self.velocity_sigma is None else self._robust(
+            gtsam.noiseModel.Isotropic.Sigma(3, self.velocity_sigma))
         T = np.eye(4) if body_P_imu is None else np.asarray(body_P_imu, dtype=float)
         if T.shape != (4, 4) or not np.all(np.isfinite(T)):
             raise InvalidParameterError("must be a 4x4 homogeneous matrix", field="body_P_imu")
@@ -235,7 +265,10 @@ class StrideSmoother:
                                    "covariance", field="prior")
         self._prior = prior
         self.stats = {"keyframes": 0, "strides": 0, "strides_skipped": 0, "restarts": 0,
-                      "contacts": 0, "no_imu": 0, "gated": 0}
+                      "contacts": 0, "no_imu": 0, "gated": 0, "velocities": 0,
+                      "no_foot_vel": 0}
+        self._foot_vel = None
+        self._gyro = None
         self._n_packets = 0
         self._lifted = None
         self._p_slip = None
@@ -259,6 +292,8 @@ class StrideSmoother:
         if gyro is None:  # a missing IMU sample: the last one is held over the gap
             self.stats["no_imu"] += 1
         sample = None if gyro is None else (np.asarray(acc, float), np.asarray(gyro, float))
+        if sample is not None:
+            self._gyro = sample[1]
         if sample is not None and self.hold == "current":
             self._held = sample
         dt = frame.t - self._t_last
@@ -394,6 +429,17 @@ class StrideSmoother:
                 raise InvalidDataError("must be one probability per foot", index=frame.index,
                                        field="p_slip")
         self._p_slip = ps
+        self._foot_vel = None
+        if self.velocity_sigma is not None:
+            fv = frame.data.get("foot_vel")
+            if fv is None:
+                self.stats["no_foot_vel"] += 1
+            else:
+                fv = np.asarray(fv, dtype=float)
+                if fv.size != 3 * c.size or not np.all(np.isfinite(fv)):
+                    raise InvalidDataError(f"must be {3 * c.size} finite numbers",
+                                           index=frame.index, field="foot_vel")
+                self._foot_vel = fv.reshape(-1, 3) @ self._imu_R_body.T
         return c > 0.5, feet, td
 
     def _keyframe(self, frame: Frame, stride: bool, length, packet=None) -> None:
@@ -441,20 +487,33 @@ class StrideSmoother:
                                                 self._contact_noise))
                     self.stats["contacts"] += 1
             elif self.contact_model == "foothold":
+                fv = self._foot_vel if self._gyro is not None else None
+                omega = None if fv is None else self._gyro - self._bias.gyroscope()
                 for i in np.nonzero(on)[0]:
                     if self._gated(int(i)):
                         continue
                     key = self._foothold(int(i), new[i] or not on_last[i], lp, values, stamps,
                                          pred.pose().transformFrom(feet[i]), frame.t)
+                    vel = None if fv is None else (fv[i].copy(), omega)
                     if self.slip_sigma is None:
                         graph.add(foothold_factor(X(k), key, feet[i], self._contact_noise))
-                    else:
+                        if vel is not None:
+                            graph.add(foot_velocity_factor(X(k), V(k), feet[i], *vel,
+                                                           self._velocity_noise))
+                    elif vel is None:
                         p = self.slip_prior if self._p_slip is None else self._p_slip[i]
                         graph.add(slip_mode_foothold_factor(X(k), key, feet[i],
                                                             self._contact_sigma,
                                                             self.slip_sigma, p))
-                        self._mode_feet.append((int(i), key, feet[i].copy(), float(p)))
+                        self._mode_feet.append((int(i), key, feet[i].copy(), float(p), None))
+                    else:
+                        p = self.slip_prior if self._p_slip is None else self._p_slip[i]
+                        graph.add(slip_mode_foothold_velocity_factor(
+                            X(k), key, V(k), feet[i], *vel, self._contact_sigma,
+                            self.slip_sigma, self.velocity_sigma, self.slip_velocity_sigma, p))
+                        self._mode_feet.append((int(i), key, feet[i].copy(), float(p), vel))
                     self.stats["contacts"] += 1
+                    self.stats["velocities"] += int(vel is not None)
             self._last_packet = (k, on, feet)
             if self.terrain_height is not None and (
                     self.height_prior_for is None
@@ -556,10 +615,17 @@ class StrideSmoother:
         comps = slip_components(self._contact_sigma, self.slip_sigma)
         out = np.zeros(self._n_feet)
         pose = est.atPose3(X(k))
-        for i, key, foot, p in self._mode_feet:
-            r, _ = foothold_residual(pose, est.atVector(key), foot)
+        for i, key, foot, p, vel in self._mode_feet:
             q = min(max(p, 1e-6), 1 - 1e-6)  # as the factor's weights
-            out[i] = responsibilities(r, comps, [1 - q, q])[1]
+            if vel is None:
+                r, _ = foothold_residual(pose, est.atVector(key), foot)
+                out[i] = responsibilities(r, comps, [1 - q, q])[1]
+            else:
+                r, _ = foothold_velocity_residual(pose, est.atVector(key), est.atVector(V(k)),
+                                                  foot, *vel)
+                out[i] = responsibilities(r, slip_velocity_components(
+                    self._contact_sigma, self.slip_sigma, self.velocity_sigma,
+                    self.slip_velocity_sigma), [1 - q, q])[1]
         return out
 
     def _estimate(self, k: int, t: float, est: gtsam.Values | None = None,

@@ -5,6 +5,8 @@ from legfg.factors.base import analytic_jacobians, linearize_numerically
 from legfg.factors.stride import (
     foot_fixed_factor,
     foot_height_factor,
+    foot_velocity_factor,
+    foot_velocity_residual,
     foothold_factor,
     foothold_residual,
     nhc_factor,
@@ -12,6 +14,7 @@ from legfg.factors.stride import (
     preintegrated_foothold_noise,
     preintegrated_foothold_residual,
     slip_mode_foothold_factor,
+    slip_mode_foothold_velocity_factor,
     slip_mode_preintegrated_foothold_factor,
     stride_factor,
     stride_increment_factor,
@@ -268,5 +271,65 @@ def test_slip_mode_preintegrated_foothold_is_the_mixture_of_its_residual():
         L = np.linalg.cholesky(np.eye(3) * sigma ** 2 + C)
         np.testing.assert_allclose(e[:3], np.linalg.solve(L, r), rtol=1e-9, atol=1e-12)
         assert (e[3] == 0) == bool(n % 2)
+        for a, b in zip(analytic_jacobians(f, v), linearize_numerically(f, v)):
+            np.testing.assert_allclose(a, b, atol=1e-5)
+
+
+def _still_foot(rng, T, v, omega):
+    """A foot fixed in the world seen from a body moving at ``v`` (world) and ``omega``
+    (body): its body-frame position and velocity, ``df/dt = -omega x f - R^T v``."""
+    f = rng.normal(0, 0.2, 3)
+    return f, -np.cross(omega, f) - T.rotation().matrix().T @ v
+
+
+def test_foot_velocity_is_zero_for_a_still_foot_and_has_its_jacobians():
+    rng = np.random.default_rng(11)
+    noise = gtsam.noiseModel.Isotropic.Sigma(3, 0.01)
+    for _ in range(25):
+        T, vel, w = _pose(rng), rng.normal(size=3), rng.normal(size=3)
+        foot, fdot = _still_foot(rng, T, vel, w)
+        # the residual is the world velocity of the foot: a finite difference of its
+        # world position under the body's motion over a short dt
+        e, _ = foot_velocity_residual(T, vel, foot, fdot + [0.1, 0.0, 0.0], w)
+        np.testing.assert_allclose(e, T.rotation().matrix() @ [0.1, 0.0, 0.0], atol=1e-12)
+        dt = 1e-6
+        T2 = gtsam.Pose3(gtsam.Rot3(T.rotation().matrix() @ gtsam.Rot3.Expmap(w * dt).matrix()),
+                         T.translation() + vel * dt)
+        slide = rng.normal(size=3)
+        moved = (T2.transformFrom(foot + (fdot + slide) * dt) - T.transformFrom(foot)) / dt
+        e, _ = foot_velocity_residual(T, vel, foot, fdot + slide, w)
+        np.testing.assert_allclose(e, moved, atol=1e-4)
+        v = gtsam.Values()
+        v.insert(1, T)
+        v.insert(2, vel)
+        f = foot_velocity_factor(1, 2, foot, fdot, w, noise)
+        np.testing.assert_allclose(f.unwhitenedError(v), 0, atol=1e-12)
+        f = foot_velocity_factor(1, 2, foot, rng.normal(size=3), w, noise)
+        for a, b in zip(analytic_jacobians(f, v), linearize_numerically(f, v)):
+            np.testing.assert_allclose(a, b, atol=1e-6)
+
+
+def test_slip_mode_foothold_velocity_picks_one_mode_for_both_readings():
+    """A stuck foot (both residuals small) is in the stuck mode; a foot that slides at
+    0.3 m/s is in the slipping mode from its velocity alone, before its foothold has
+    moved; the whitened error is each block over its mode's sigma."""
+    rng = np.random.default_rng(12)
+    for n in range(20):
+        T, vel, w = _pose(rng), rng.normal(size=3), rng.normal(size=3)
+        foot, fdot = _still_foot(rng, T, vel, w)
+        F = T.transformFrom(foot) + rng.normal(0, 0.002, 3)
+        sliding = n % 2 == 0
+        fv = fdot + (T.rotation().matrix().T @ [0.3, 0, 0] if sliding
+                     else rng.normal(0, 0.005, 3))
+        v = gtsam.Values()
+        v.insert(1, T)
+        v.insert(2, F)
+        v.insert(3, vel)
+        f = slip_mode_foothold_velocity_factor(1, 2, 3, foot, fv, w, 0.01, 0.1, 0.02, 0.5, 0.2)
+        e = np.asarray(f.unwhitenedError(v))
+        r = np.r_[T.transformFrom(foot) - F, foot_velocity_residual(T, vel, foot, fv, w)[0]]
+        sig = np.r_[[0.1] * 3, [0.5] * 3] if sliding else np.r_[[0.01] * 3, [0.02] * 3]
+        np.testing.assert_allclose(e[:6], r / sig, rtol=1e-9, atol=1e-12)
+        assert (e[6] > 0) == sliding
         for a, b in zip(analytic_jacobians(f, v), linearize_numerically(f, v)):
             np.testing.assert_allclose(a, b, atol=1e-5)

@@ -157,7 +157,7 @@ def test_slip_modes_survive_certain_priors_and_a_restart():
         if frame.index > 300 and "contact" in frame.data and not failed:
             failed.append(frame.index)
             # gtsam fails inside the update, after the packet's slip-mode factors were built
-            est._mode_feet.append((0, F(10 ** 6), np.zeros(3), 0.5))
+            est._mode_feet.append((0, F(10 ** 6), np.zeros(3), 0.5, None))
             raise RuntimeError("indeterminant system (injected)")
         return real(frame, *a)
 
@@ -237,3 +237,84 @@ def test_a_touchdown_reported_between_keyframes_starts_a_new_foothold():
         return est._n_footholds
 
     assert footholds(True) == footholds(False) + 1
+
+
+@pytest.fixture(scope="module")
+def trot():
+    return simulate(QuadrupedConfig(gait="trot", ground=None, friction=1.0, duration=8.0),
+                    np.random.default_rng(6))
+
+
+def _vel_rms(ds, **kw):
+    est = StrideSmoother(InsConfig.from_dataset(ds), contacts=True, contact_sigma=0.01,
+                         contact_every=5, **kw)
+    res = legfg.run(est, ds, initial_estimate(ds))
+    v = res.means()[:, 3:6] - ds.truth["vel"][res.frame_index]
+    return float(np.sqrt(np.mean(v ** 2))), res, est.stats
+
+
+def test_foot_velocities_sharpen_the_velocity_estimate(trot):
+    """Leg odometry's velocity (``velocity_sigma``) at the keyframes' packets, one slip
+    mode with the foothold (this robot's feet slide on part of every stance, even dry):
+    the body-velocity error over the run falls.  Without slip modes, a velocity sigma of
+    1 km/s carries no information: the estimates are those without the factors."""
+    base, _, _ = _vel_rms(trot, slip_sigma=0.1)
+    with_vel, _, stats = _vel_rms(trot, slip_sigma=0.1, velocity_sigma=0.02)
+    assert stats["velocities"] > 0 and stats["velocities"] == stats["contacts"]
+    assert with_vel < 0.8 * base
+    _, res0, _ = _vel_rms(trot)
+    _, res1, stats = _vel_rms(trot, velocity_sigma=1e3, slip_velocity_sigma=2e3)
+    assert stats["velocities"] == stats["contacts"] > 0
+    np.testing.assert_allclose(res1.means()[:, :6], res0.means()[:, :6], atol=2e-4)
+
+
+def test_slip_modes_see_a_slide_in_the_velocity_before_the_foothold_moves(trot):
+    """A stance foot's kinematic velocity reads 0.3 m/s forward mid-stance while its
+    position does not move: with the velocity in the slip-mode factor the foot is flagged
+    (the other feet are not); with footholds alone nothing shows."""
+    ds = trot
+    fr = ds.frames
+    pk = np.nonzero(fr.present["contact"])[0]
+    first = next(i for i in pk if fr.t[i] > 5 and fr.channels["contact"][i][0] > 0.5)
+    start, end = first + 6, first + 6
+    while fr.channels["contact"][end][0] > 0.5:
+        end += 2
+    out = {}
+    for vel in (None, 0.02):
+        est = StrideSmoother(InsConfig.from_dataset(ds), contacts=True, contact_sigma=0.01,
+                             slip_sigma=0.1, velocity_sigma=vel)
+        est.reset(initial_estimate(ds))
+        p = {}
+        for f in fr:
+            if start <= f.index < end and "foot_vel" in f.data:
+                d = dict(f.data)
+                d["foot_vel"] = np.array(d["foot_vel"]) + np.r_[0.3, np.zeros(11)]
+                f = Frame(f.t, f.kind, d, f.index)
+            e = est.step(f)
+            if e.modes is not None:
+                p[f.index] = e.modes["slip"]
+        out[vel] = np.array([p[i] for i in range(start, end) if i in p])
+    assert out[0.02].shape[0] >= 3 and np.all(out[0.02][:, 0] > 0.9)
+    assert np.all(out[None][:, 0] < 0.5)
+    # the other feet: flagged no more often than this robot's own slides make them
+    assert (out[0.02][:, 1:] > 0.5).mean() <= (out[None][:, 1:] > 0.5).mean() + 0.1
+
+
+def test_foot_velocity_input_checks(trot):
+    cfg = InsConfig.from_dataset(trot)
+    est = StrideSmoother(cfg, contacts=True, velocity_sigma=0.02)
+    est.reset(initial_estimate(trot))
+    f = next(f for f in trot.frames if "foot_vel" in f.data)
+    with pytest.raises(InvalidDataError) as e:
+        est.step(Frame(f.t, f.kind, {**f.data, "foot_vel": np.full(12, np.nan)}, f.index))
+    assert e.value.field == "foot_vel"
+    est.step(Frame(f.t, f.kind, {k: v for k, v in f.data.items() if k != "foot_vel"},
+                   f.index))
+    assert est.stats["no_foot_vel"] == 1
+    for kw, field in (({"velocity_sigma": -1.0}, "velocity_sigma"),
+                      ({"velocity_sigma": 0.1, "slip_velocity_sigma": 0.05},
+                       "slip_velocity_sigma"),
+                      ({"velocity_sigma": 0.1, "contacts": False}, "velocity_sigma")):
+        with pytest.raises(InvalidParameterError) as e:
+            StrideSmoother(cfg, **{"contacts": True, **kw})
+        assert e.value.field == field
