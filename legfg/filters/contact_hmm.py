@@ -63,7 +63,11 @@ Choices where the paper (or its OCR) is silent or ambiguous, each repeated where
    ground has none), so landing on a slide indicates stick-to-slip.  With the foot in
    contact at both samples it is the paper's (16);
    ``SlipHMMConfig(contact_weighted_transitions=False)`` restores (16) as written
-   (``docs/results/legged-slip.md`` measures both).
+   (``docs/results/legged-slip.md`` measures both).  The trade-off: a foot that touches
+   down still moving -- braking from its swing -- is called slipping for its first fast
+   contact samples (in contact and sliding: what the simulator's labels say too, and a
+   test), where (16) as written calls nothing; on a robot whose touchdown transients
+   should not count as slips, (16) as written is the choice.
 
 The public ANYmal research code (package ``probabilistic_contact_estimation``, its 2019
 revision by the seed's first author) makes the same choices for the differential-kinematics

@@ -7,7 +7,9 @@ set) and a :class:`legfg.filters.contact_hmm.FootStateEstimator`.  At every fram
 contact packet (``contact``, ``foot_pos`` in the body frame, optionally ``pressure``):
 
 1. the feet's inputs from the latest estimate (the previous frame's: position ``p``,
-   velocity ``v``, attitude ``R``, gyro bias ``b_g``) and this frame's kinematics: the
+   velocity ``v``, attitude ``R``, biases ``b_a``, ``b_g``, brought to this frame's time
+   by one strapdown step with its IMU sample when ``propagate`` and the gap is at most
+   :data:`MAX_PROPAGATE_S`) and this frame's kinematics: the
    foot velocity in the world ``v + R (omega x f + df/dt)`` (``omega`` the bias-corrected
    gyro, ``df/dt`` the body-frame foot velocity relative to the body: the packet's
    ``foot_vel`` -- differential kinematics of measured joint velocities -- where it has
@@ -45,12 +47,26 @@ from legfg.types import Frame, GaussianEstimate
 
 #: the longest gap (s) over which the last estimate is propagated to a packet's time
 MAX_PROPAGATE_S = 0.05
+_BIAS_NAMES = ("b_ax", "b_ay", "b_az", "b_gx", "b_gy", "b_gz")
+
+
+def _biases(params) -> np.ndarray:
+    """``[b_a, b_g]`` from an estimate's parameters, by name (the INS and the smoothers'
+    ``b_ax`` ... ``b_gz``), else its first six entries, else zero."""
+    if params is None:
+        return np.zeros(6)
+    names = list(getattr(params, "names", ()) or ())
+    if all(n in names for n in _BIAS_NAMES):
+        return np.array([params.mean[names.index(n)] for n in _BIAS_NAMES])
+    return params.mean[:6] if params.mean.size >= 6 else np.zeros(6)
 
 
 class SlipAwareEstimator:
     """See the module docstring.  ``terrain_height`` (m), ``foot_radius`` (m: the foot
     positions are sphere centres), ``flag_force`` (the force reading standing for a
-    contact flag when a frame has no ``pressure``)."""
+    contact flag when a frame has no ``pressure``), ``propagate`` (bring the last
+    estimate to a packet's time, see the module docstring), ``g`` (m/s^2, > 0; default
+    the wrapped estimator's ``config.g``, else 9.81)."""
 
     def __init__(self, inner, detector: FootStateEstimator, terrain_height: float = 0.0,
                  foot_radius: float = 0.0, flag_force: float = 5.0,
@@ -60,6 +76,8 @@ class SlipAwareEstimator:
                         ("flag_force", flag_force), ("g", g)):
             if not np.isfinite(v):
                 raise InvalidParameterError(f"must be finite, got {v!r}", field=name)
+        if not g > 0:
+            raise InvalidParameterError(f"must be > 0, got {g!r}", field="g")
         self.propagate, self.g = bool(propagate), float(g)
         self.inner, self.detector = inner, detector
         self.terrain_height, self.foot_radius = float(terrain_height), float(foot_radius)
@@ -135,8 +153,7 @@ class SlipAwareEstimator:
             force = (c > 0.5) * self.flag_force
         m = self._last.mean
         p, v, R = m[:3], m[3:6], quat_to_rot(m[6:10])
-        bias = (self._last.params.mean[:6] if self._last.params is not None
-                and self._last.params.mean.size >= 6 else np.zeros(6))
+        bias = _biases(self._last.params)
         omega = self._gyro - bias[3:]
         step = frame.t - self._last.t
         if self.propagate and self._acc is not None and 0.0 < step <= MAX_PROPAGATE_S:

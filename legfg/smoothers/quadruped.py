@@ -145,8 +145,11 @@ class StrideSmoother:
         less the bias estimate); with slip modes the two are one reading with one mode
         (:func:`~legfg.factors.stride.slip_mode_foothold_velocity_factor`; slipping
         velocity sigma ``slip_velocity_sigma``), so a slide shows at once, before the
-        foot has moved by ``contact_sigma``.  Packets without ``foot_vel`` are counted in
-        ``stats["no_foot_vel"]``.
+        foot has moved by ``contact_sigma``.  Without slip modes a foot's first packet of
+        a stance has no velocity factor (it is still braking; a Huber kernel,
+        ``contact_huber``, applies to the velocity factors too).  Keyframe packets whose
+        velocities cannot be used (no ``foot_vel``, or no gyro sample yet) are counted in
+        ``stats["velocity_skipped"]``.
     slip_gate : drop a stance foot's foothold factor at a packet whose ``p_slip`` for it
         exceeds this (seed 003's use of its detector: a slipping foot is not a contact);
         counted in ``stats["gated"]``.
@@ -266,7 +269,7 @@ class StrideSmoother:
         self._prior = prior
         self.stats = {"keyframes": 0, "strides": 0, "strides_skipped": 0, "restarts": 0,
                       "contacts": 0, "no_imu": 0, "gated": 0, "velocities": 0,
-                      "no_foot_vel": 0}
+                      "velocity_skipped": 0}
         self._foot_vel = None
         self._gyro = None
         self._n_packets = 0
@@ -428,18 +431,15 @@ class StrideSmoother:
             if ps.shape != c.shape or not np.all((ps >= 0) & (ps <= 1)):
                 raise InvalidDataError("must be one probability per foot", index=frame.index,
                                        field="p_slip")
-        self._p_slip = ps
-        self._foot_vel = None
-        if self.velocity_sigma is not None:
-            fv = frame.data.get("foot_vel")
-            if fv is None:
-                self.stats["no_foot_vel"] += 1
-            else:
-                fv = np.asarray(fv, dtype=float)
-                if fv.size != 3 * c.size or not np.all(np.isfinite(fv)):
-                    raise InvalidDataError(f"must be {3 * c.size} finite numbers",
-                                           index=frame.index, field="foot_vel")
-                self._foot_vel = fv.reshape(-1, 3) @ self._imu_R_body.T
+        fv = frame.data.get("foot_vel") if self.velocity_sigma is not None else None
+        if fv is not None:
+            fv = np.asarray(fv, dtype=float)
+            if fv.size != 3 * c.size or not np.all(np.isfinite(fv)):
+                raise InvalidDataError(f"must be {3 * c.size} finite numbers",
+                                       index=frame.index, field="foot_vel")
+            # a fixed lever arm has no velocity relative to the body: a rotation only
+            fv = fv.reshape(-1, 3) @ self._imu_R_body.T
+        self._p_slip, self._foot_vel = ps, fv  # the packet is checked: now keep it
         return c > 0.5, feet, td
 
     def _keyframe(self, frame: Frame, stride: bool, length, packet=None) -> None:
@@ -488,15 +488,21 @@ class StrideSmoother:
                     self.stats["contacts"] += 1
             elif self.contact_model == "foothold":
                 fv = self._foot_vel if self._gyro is not None else None
+                if self.velocity_sigma is not None and fv is None:
+                    self.stats["velocity_skipped"] += 1  # no foot_vel, or no gyro yet
                 omega = None if fv is None else self._gyro - self._bias.gyroscope()
                 for i in np.nonzero(on)[0]:
                     if self._gated(int(i)):
                         continue
-                    key = self._foothold(int(i), new[i] or not on_last[i], lp, values, stamps,
+                    landed = bool(new[i] or not on_last[i])
+                    key = self._foothold(int(i), landed, lp, values, stamps,
                                          pred.pose().transformFrom(feet[i]), frame.t)
                     vel = None if fv is None else (fv[i].copy(), omega)
                     if self.slip_sigma is None:
                         graph.add(foothold_factor(X(k), key, feet[i], self._contact_noise))
+                        # a foot that has just landed is still braking (tenths of a m/s
+                        # in its first samples): only a slip mode may read its velocity
+                        vel = None if landed else vel
                         if vel is not None:
                             graph.add(foot_velocity_factor(X(k), V(k), feet[i], *vel,
                                                            self._velocity_noise))

@@ -267,6 +267,27 @@ def test_a_foot_landing_on_a_slide():
         SlipHMMConfig(contact_weighted_transitions=1)
 
 
+def test_a_braking_touchdown_is_a_slip_only_while_fast():
+    """The trade-off of choice 6: a foot touches down still moving at 0.3 m/s (3 sigma_v)
+    and brakes to 0.1, 0.03, 0 m/s over three samples while its force ramps up.  The
+    weighted indication calls the first, fast contact sample a slip (in contact and
+    sliding, as the simulator's labels would) and lets go as the foot slows: below 0.05
+    two samples later; (16) as written calls none of it."""
+    out = {}
+    for weighted in (True, False):
+        f, v, h, on = gait(n_cycles=2)
+        td = [k for k in range(1, on.size) if on[k] and not on[k - 1]][0]
+        f[td:td + 3] = F_STANCE * np.array([0.1, 0.3, 0.7])
+        v[td:td + 4, 0], v[td:td + 4, 2] = [0.3, 0.1, 0.03, 0.0], 0.0
+        est = FootStateEstimator(1, slip_cfg=SlipHMMConfig(
+            contact_weighted_transitions=weighted))
+        pc, ps, _ = run(est, f, v, h)
+        assert pc[td] > 0.5
+        out[weighted] = ps[td:td + 80]
+    assert out[True][0] > 0.9 and out[True][2:].max() < 0.05
+    assert out[False].max() < 0.05
+
+
 def test_off_ground_foot_never_reports_slip_above_contact_probability():
     """Random feet (forces switching on and off, velocities up to 2 m/s, heights up to
     0.1 m): the reported P(slip) never exceeds P(contact); a foot lifting off while
@@ -373,14 +394,16 @@ def _random_inputs(rng, T):
     return f, v, h
 
 
+@pytest.mark.parametrize("weighted", [True, False])
 @pytest.mark.parametrize("T, method", [(7, _by_enumeration), (200, _by_matrices)])
-def test_forward_recursion_matches_direct_computation(T, method):
+def test_forward_recursion_matches_direct_computation(T, method, weighted):
     """Both HMMs' posteriors equal the 2-state forward algorithm computed independently
     (numpy, from the documented models): by summing over every state path on a short
     sequence, in matrix form on a long one."""
     rng = np.random.default_rng(5)
     f, v, h = _random_inputs(rng, T)
-    ccfg, scfg = ContactHMMConfig(sigma_force=20.0, p_contact0=0.3), SlipHMMConfig(p_slip0=0.2)
+    ccfg = ContactHMMConfig(sigma_force=20.0, p_contact0=0.3)
+    scfg = SlipHMMConfig(p_slip0=0.2, contact_weighted_transitions=weighted)
     est = FootStateEstimator(1, ccfg, scfg)
     pc, _, raw = run(est, f, v, h)
     L, A = _ref_contact_terms(ccfg, f, v, h)

@@ -7,7 +7,7 @@ import pytest
 import legfg
 from legfg.errors import InvalidDataError
 from legfg.filters.contact_hmm import ContactHMMConfig, FootStateEstimator, SlipHMMConfig
-from legfg.filters.foot_slip import SlipAwareEstimator
+from legfg.filters.foot_slip import MAX_PROPAGATE_S, SlipAwareEstimator
 from legfg.filters.ins import InsConfig, initial_estimate
 from legfg.models.rigid import quat_to_rot, so3_exp
 from legfg.problems.quadruped import QuadrupedConfig, simulate
@@ -114,24 +114,32 @@ def test_measured_foot_velocities_sharpen_the_detector(trot):
 
 
 def test_the_detector_sees_the_estimate_propagated_to_the_packet(trot):
-    """The feet's velocities are computed from the last estimate brought to the packet's
-    time by one strapdown step with the packet frame's IMU sample (bias-corrected),
-    written out here by hand."""
+    """The feet's velocities and heights are computed from the last estimate brought to
+    the packet's time by one strapdown step with the packet frame's IMU sample
+    (bias-corrected), written out here by hand; over a gap longer than
+    ``MAX_PROPAGATE_S`` the last estimate is used as it is."""
     cfg, ds = trot
-    est, f = _up_to_fourth_packet(ds, cfg)
-    seen = []
-    update = est.detector.update
-    est.detector.update = lambda dt, force, vel, height: (seen.append(np.array(vel)),
-                                                          update(dt, force, vel, height))[1]
-    last = est._last
-    est.step(f)
-    b = last.params.mean
-    R = quat_to_rot(last.mean[6:10])
-    w = np.asarray(f.data["gyro"]) - b[3:6]
-    dt = f.t - last.t
-    assert 0 < dt < 0.02
-    v = last.mean[3:6] + (R @ (np.asarray(f.data["acc"]) - b[:3]) - [0, 0, 9.81]) * dt
-    R1 = R @ so3_exp(w * dt)
-    feet = np.asarray(f.data["foot_pos"]).reshape(4, 3)
-    want = v + (np.cross(w, feet) + np.asarray(f.data["foot_vel"]).reshape(4, 3)) @ R1.T
-    np.testing.assert_allclose(seen[0], want, atol=1e-12)
+    for gap in (None, 2 * MAX_PROPAGATE_S):
+        est, f = _up_to_fourth_packet(ds, cfg)
+        last = est._last
+        if gap is not None:  # the packet arrives late
+            f = Frame(last.t + gap, f.kind, f.data, f.index)
+        seen = []
+        update = est.detector.update
+        est.detector.update = lambda dt, force, vel, height: (
+            seen.append((np.array(vel), np.array(height))), update(dt, force, vel, height))[1]
+        est.step(f)
+        b = last.params.mean
+        R = quat_to_rot(last.mean[6:10])
+        w = np.asarray(f.data["gyro"]) - b[3:6]
+        dt = f.t - last.t
+        p, v, R1 = last.mean[:3], last.mean[3:6], R
+        if gap is None:
+            assert 0 < dt < 0.02
+            a = R @ (np.asarray(f.data["acc"]) - b[:3]) - [0, 0, 9.81]
+            p, v, R1 = p + v * dt + 0.5 * a * dt * dt, v + a * dt, R @ so3_exp(w * dt)
+        feet = np.asarray(f.data["foot_pos"]).reshape(4, 3)
+        want = v + (np.cross(w, feet) + np.asarray(f.data["foot_vel"]).reshape(4, 3)) @ R1.T
+        np.testing.assert_allclose(seen[0][0], want, atol=1e-12)
+        np.testing.assert_allclose(seen[0][1], p[2] + feet @ R1[2] - cfg.foot_radius,
+                                   atol=1e-12)

@@ -78,7 +78,22 @@ def test_joint_velocity_stream(run):
     assert np.array_equal(js, run.frames.present["joints"])
     np.testing.assert_allclose(ch["foot_vel"][js], foot_velocities(
         SHORT, ch["joints"][js], ch["joint_vel"][js]).reshape(-1, 12))
-    # its noise is drawn last: another joint-velocity noise changes no other stream
+    # its noise is the simulation's last draw (so adding the channel left every other
+    # stream of a seeded run as it was), and another joint-velocity noise changes no
+    # other stream
+    calls = []
+
+    class Recorder:
+        def __init__(self, rng):
+            self._rng = rng
+
+        def __getattr__(self, name):
+            f = getattr(self._rng, name)
+            return lambda *a, **k: (calls.append((name, a)), f(*a, **k))[1]
+
+    rec = simulate(SHORT, Recorder(np.random.default_rng(3)))
+    np.testing.assert_array_equal(rec.frames.channels["joint_vel"], ch["joint_vel"])
+    assert calls[-1] == ("normal", (0.0, SHORT.joint_vel_noise, (len(run.frames), 8)))
     other = simulate(QuadrupedConfig(**{**SHORT.__dict__, "joint_vel_noise": 0.0}),
                      np.random.default_rng(3))
     for k in ch:
@@ -92,7 +107,7 @@ def test_joint_velocity_stream(run):
     gait = quiet.frames.t[1:-1] > SHORT.static_s
     central = ((q[2:] - q[:-2]) * SHORT.imu_hz / 2)[gait]
     rms = np.sqrt(np.mean((central - dq[1:-1][gait]) ** 2))
-    assert rms < 0.2 * np.sqrt(np.mean(dq[1:-1][gait] ** 2))
+    assert rms < 0.15 * np.sqrt(np.mean(dq[1:-1][gait] ** 2))  # a sample's lag: 0.25
     resid = ch["joint_vel"][js] - other.frames.channels["joint_vel"][js]
     assert np.std(resid) == pytest.approx(SHORT.joint_vel_noise, rel=0.1)
 

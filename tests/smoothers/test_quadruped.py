@@ -254,17 +254,22 @@ def _vel_rms(ds, **kw):
 
 
 def test_foot_velocities_sharpen_the_velocity_estimate(trot):
-    """Leg odometry's velocity (``velocity_sigma``) at the keyframes' packets, one slip
-    mode with the foothold (this robot's feet slide on part of every stance, even dry):
-    the body-velocity error over the run falls.  Without slip modes, a velocity sigma of
-    1 km/s carries no information: the estimates are those without the factors."""
+    """Leg odometry's velocity (``velocity_sigma``) at the keyframes' packets: the
+    body-velocity error over the run falls (0.0118 m/s without) -- with slip modes (one
+    mode with the foothold, every packet), plain (not at a stance's first packet) and
+    plain with a Huber kernel.  Without slip modes, a velocity sigma of 1 km/s carries no
+    information: the estimates are those without the factors."""
     base, _, _ = _vel_rms(trot, slip_sigma=0.1)
     with_vel, _, stats = _vel_rms(trot, slip_sigma=0.1, velocity_sigma=0.02)
     assert stats["velocities"] > 0 and stats["velocities"] == stats["contacts"]
     assert with_vel < 0.8 * base
+    plain, _, stats = _vel_rms(trot, velocity_sigma=0.02)
+    assert 0 < stats["velocities"] < stats["contacts"]  # not at the touchdowns
+    huber, _, _ = _vel_rms(trot, velocity_sigma=0.02, contact_huber=1.345)
+    assert plain < 0.8 * base and huber < 0.6 * base
     _, res0, _ = _vel_rms(trot)
     _, res1, stats = _vel_rms(trot, velocity_sigma=1e3, slip_velocity_sigma=2e3)
-    assert stats["velocities"] == stats["contacts"] > 0
+    assert stats["velocities"] > 0
     np.testing.assert_allclose(res1.means()[:, :6], res0.means()[:, :6], atol=2e-4)
 
 
@@ -310,7 +315,7 @@ def test_foot_velocity_input_checks(trot):
     assert e.value.field == "foot_vel"
     est.step(Frame(f.t, f.kind, {k: v for k, v in f.data.items() if k != "foot_vel"},
                    f.index))
-    assert est.stats["no_foot_vel"] == 1
+    assert est.stats["velocity_skipped"] == 1
     for kw, field in (({"velocity_sigma": -1.0}, "velocity_sigma"),
                       ({"velocity_sigma": 0.1, "slip_velocity_sigma": 0.05},
                        "slip_velocity_sigma"),
