@@ -146,7 +146,8 @@ def make_estimator(name: str, ds):
 
 
 def detection(p: np.ndarray, label: np.ndarray, stance: np.ndarray, t: np.ndarray) -> dict:
-    """Slip calls ``p > 0.5`` against the labels (per foot-sample, all feet pooled): false
+    """Slip calls ``p > 0.5`` against the labels (per foot-sample, all feet pooled; the
+    counts per foot in ``per_foot``, JSON): false
     slip time (% of the unlabelled stance samples flagged), precision, recall, F1, and the
     mean latency (ms) from each labelled episode's onset to its first call (episodes never
     called are left out of the latency, counted in ``episodes`` but not in
@@ -168,7 +169,11 @@ def detection(p: np.ndarray, label: np.ndarray, stance: np.ndarray, t: np.ndarra
                 lat.append(1e3 * (t[o + hit[0]] - t[o]))
     prec = tp / (tp + fp) if tp + fp else float("nan")
     rec = tp / (tp + fn) if tp + fn else float("nan")
-    return {"false_slip_pct": float(100 * (call & quiet).sum() / max(1, quiet.sum())),
+    per_foot = {"tp": (call & label).sum(axis=0), "fp": (call & ~label).sum(axis=0),
+                "fn": (~call & label).sum(axis=0), "false_calls": (call & quiet).sum(axis=0),
+                "quiet_samples": quiet.sum(axis=0)}
+    return {"per_foot": json.dumps({k: v.astype(int).tolist() for k, v in per_foot.items()}),
+            "false_slip_pct": float(100 * (call & quiet).sum() / max(1, quiet.sum())),
             "false_calls": int((call & quiet).sum()), "quiet_samples": int(quiet.sum()),
             "episodes": episodes, "episodes_detected": len(lat),
             "slip_precision": prec, "slip_recall": rec,
@@ -259,8 +264,23 @@ def summarize(df: pd.DataFrame) -> list[dict]:
                     "latency_ms": float(np.nanmean(g.latency_ms)) if det else None,
                     "ape_rmse_m": float(g.ape_rmse_m.mean()),
                     "drift_pct_distance": float(g.drift_pct_distance.mean()),
-                    "us_per_update": us, "time_ratio_to_gtsam_robust": us / a if a else None})
+                    "us_per_update": us, "time_ratio_to_gtsam_robust": us / a if a else None,
+                    **(_per_foot(g) if det else {})})
     return out
+
+
+def _per_foot(g: pd.DataFrame) -> dict:
+    """Per foot (order :data:`legfg.problems.quadruped.FEET`), summed over the runs: false
+    slip time (%) and F1 -- the seed's Tables I (per leg) and II."""
+    if "per_foot" not in g or g.per_foot.isna().any():
+        return {}
+    c = {k: np.sum([json.loads(x)[k] for x in g.per_foot], axis=0)
+         for k in ("tp", "fp", "fn", "false_calls", "quiet_samples")}
+    f1 = [2 * tp / (2 * tp + fp + fn) if tp + fp + fn else None
+          for tp, fp, fn in zip(c["tp"], c["fp"], c["fn"])]
+    return {"false_slip_pct_per_foot": [float(100 * a / max(1, b)) for a, b in
+                                        zip(c["false_calls"], c["quiet_samples"])],
+            "slip_f1_per_foot": [None if v is None else float(v) for v in f1]}
 
 
 def _fmt(v, spec):
@@ -279,6 +299,24 @@ def markdown(summary: list[dict], info: dict) -> str:
           "| F1 | latency [ms] | episodes found | APE [m] | drift [% dist] | us/frame "
           "| x gtsam robust |",
           "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    rows = [r for r in summary if r.get("slip_f1_per_foot")]
+    if rows:
+        from legfg.problems.quadruped import FEET
+
+        feet = " | ".join(f"F1 {f}" for f in FEET)
+        fs = " | ".join(f"false {f} [%]" for f in FEET)
+        per = ["", "Per foot (the seed's Tables I and II are per leg): false slip time on the "
+               "unlabelled stance samples and F1, summed over the runs.", "",
+               f"| gait | ground | estimator | slip source | {fs} | {feet} |",
+               "|---|---|---|---|" + "---|" * (2 * len(FEET))]
+        for r in rows:
+            per.append(f"| {r['gait']} | {r['ground']} | {r['estimator']} | "
+                       f"{r['slip_source']} | "
+                       + " | ".join(_fmt(v, ".2f") for v in r["false_slip_pct_per_foot"])
+                       + " | " + " | ".join(_fmt(v, ".2f") for v in r["slip_f1_per_foot"])
+                       + " |")
+    else:
+        per = []
     for r in summary:
         md.append(f"| {r['gait']} | {r['ground']} | {r['estimator']} | {r['slip_source']} "
                   f"| {_fmt(r['false_slip_pct'], '.2f')} | {_fmt(r['slip_precision'], '.2f')} "
@@ -287,7 +325,7 @@ def markdown(summary: list[dict], info: dict) -> str:
                   f"| {r['ape_rmse_m']:.3f} "
                   f"| {r['drift_pct_distance']:.1f} | {r['us_per_update']:.0f} "
                   f"| {_fmt(r['time_ratio_to_gtsam_robust'], '.2f')} |")
-    return "\n".join(md)
+    return "\n".join(md + per)
 
 
 def plot(out: Path, df: pd.DataFrame) -> None:

@@ -21,6 +21,9 @@ def test_detection_metrics_by_hand():
     assert (d["tp"], d["fp"], d["fn"]) == (2, 2, 2)
     assert np.isclose(d["latency_ms"], 20.0) and np.isclose(d["slip_f1"], 0.5)
     assert np.isclose(d["false_slip_pct"], 100 * 2 / 16)
+    per = json.loads(d["per_foot"])  # foot 0: 2 hits, 1 false, 2 misses; foot 1: 1 false
+    assert per == {"tp": [2, 0], "fp": [1, 1], "fn": [2, 0], "false_calls": [1, 1],
+                   "quiet_samples": [6, 10]}
 
 
 def test_legged_slip_suite_writes_its_tables(tmp_path, capsys):
@@ -45,6 +48,10 @@ def test_legged_slip_suite_writes_its_tables(tmp_path, capsys):
                 "ape_rmse_m", "drift_pct_distance", "us_per_update"} <= set(r)
         if r["slip_source"] != "none":
             assert 0 <= r["slip_f1"] <= 1 and 0 <= r["false_slip_pct"] <= 100
+            # per foot: the pooled false slip time is their quiet-sample-weighted mean
+            assert len(r["slip_f1_per_foot"]) == len(r["false_slip_pct_per_foot"]) == 4
+            assert min(r["false_slip_pct_per_foot"]) <= r["false_slip_pct"] + 1e-9
+            assert r["false_slip_pct"] <= max(r["false_slip_pct_per_foot"]) + 1e-9
     assert (tmp_path / "slip_probabilities.png").exists()
     capsys.readouterr()
     assert main(args) == 0
