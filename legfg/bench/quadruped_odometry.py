@@ -25,6 +25,11 @@ run:
 - ``fls-stride-contact-between-online`` / ``-smoothed``: the same, and every packet
   between those keyframes as well, tied to the last keyframe through the preintegrated IMU
   (``contact_between``: every packet's leg odometry at the 10 Hz keyframes' cost);
+- ``fls-stride-contact-vel-online`` / ``-smoothed``: ``fls-stride-contact`` with slip-mode
+  footholds in place of the Huber kernel and each stance foot's kinematic velocity (the
+  packet's ``foot_vel``) in the same mode (:data:`SLIP_SIGMA`, :data:`VELOCITY_SIGMA`,
+  :data:`SLIP_VELOCITY_SIGMA`; ``legged-slip``'s ``fls-slip-modes-vel`` without its
+  HMMs);
 - ``gtsam-invariant-ekf``, ``gtsam-fixed-lag``, ``gtsam-combined-fixed-lag``: GTSAM's
   ``LeggedInvariantEKF``, ``LeggedFixedLagSmoother`` and ``LeggedCombinedFixedLagSmoother``
   (the only one of them that estimates the IMU bias) fed the same IMU and contact packets
@@ -76,10 +81,15 @@ TRAIN_DURATION = 40.0
 TRAIN_RUNS_PER_CELL = 6  # runs per training ground and frequency (2: the odometers overfit)
 MODALITIES = ("frequency", "hips", "knees", "pressure", "multimodal")
 ESTIMATORS = ("ins", *(f"ekf-{m}" for m in MODALITIES), "fls-stride", "fls-stride-contact",
-              "fls-stride-contact-between", "gtsam-invariant-ekf", "gtsam-fixed-lag",
-              "gtsam-combined-fixed-lag")
+              "fls-stride-contact-between", "fls-stride-contact-vel", "gtsam-invariant-ekf",
+              "gtsam-fixed-lag", "gtsam-combined-fixed-lag")
 #: legfg's smoothers (online and smoothed rows)
-SMOOTHERS = ("fls-stride", "fls-stride-contact", "fls-stride-contact-between")
+SMOOTHERS = ("fls-stride", "fls-stride-contact", "fls-stride-contact-between",
+             "fls-stride-contact-vel")
+#: ``fls-stride-contact-vel``: slip-mode footholds with the feet's kinematic velocities
+#: (the ``legged-slip`` suite's ``fls-slip-modes-vel`` settings, without its HMMs: the
+#: StrideSmoother's constant slip prior)
+SLIP_SIGMA, VELOCITY_SIGMA, SLIP_VELOCITY_SIGMA = 0.1, 0.02, 0.5
 CONTACT_SIGMA = 0.01  # m per axis, the forward kinematics' error at a packet
 CONTACT_EVERY = 5  # legfg's contact smoothers keyframe every 5th packet (10 Hz of 50)
 CONTACT_HUBER = 1.345  # the Huber kernel's threshold (in sigmas) on the footholds
@@ -185,6 +195,9 @@ def make_estimator(name: str, ds, odos: dict):
             "contacts": True, "contact_sigma": CONTACT_SIGMA, "contact_every": CONTACT_EVERY,
             "contact_huber": CONTACT_HUBER,
             "contact_between": name == "fls-stride-contact-between"}
+        if name == "fls-stride-contact-vel":  # slip modes in place of the Huber kernel
+            kw.update(contact_huber=None, slip_sigma=SLIP_SIGMA, velocity_sigma=VELOCITY_SIGMA,
+                      slip_velocity_sigma=SLIP_VELOCITY_SIGMA)
         return StrideSmoother(cfg, odometer=StrideOdometer(odos["multimodal"]), lag=lag, **kw)
     if name.startswith("gtsam-"):
         from legfg.filters.gtsam_legged import GtsamLeggedEstimator
