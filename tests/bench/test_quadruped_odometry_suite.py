@@ -16,7 +16,7 @@ def test_quadruped_suite_writes_tables_and_reuses_the_store(tmp_path, capsys, mo
     monkeypatch.setattr(q, "TRAIN_RUNS_PER_CELL", 1)
     monkeypatch.setattr(q, "GROUNDS", ("foil", "linoleum"))
     est = ("ins,ekf-frequency,ekf-multimodal,fls-stride,fls-stride-contact,"
-           "fls-stride-contact-between,gtsam-invariant-ekf")
+           "fls-stride-contact-between,fls-stride-contact-vel,gtsam-invariant-ekf")
     args = ["bench", "quadruped-odometry", "--runs", "1", "--workers", "1", "--quiet",
             "--scenario", "duration=8", "--estimators", est, "--out", str(tmp_path)]
     assert main(args) == 0
@@ -39,6 +39,9 @@ def test_quadruped_suite_writes_tables_and_reuses_the_store(tmp_path, capsys, mo
     for g in ("foil", "linoleum"):
         assert json.loads(runs.loc[(g, "fls-stride-contact-online"), "stats"])["contacts"] > 0
         assert json.loads(runs.loc[(g, "fls-stride-online"), "stats"])["contacts"] == 0
+        # the -vel row reads the packets' foot velocities with its slip-mode footholds
+        vel = json.loads(runs.loc[(g, "fls-stride-contact-vel-online"), "stats"])
+        assert vel["velocities"] == vel["contacts"] > 0
         assert by[g, "fls-stride-contact-online"]["mae_m"] != by[g, "fls-stride-online"]["mae_m"]
         # ... and with contact_between every packet's (5x as many at the same keyframes)
         st = {e: json.loads(runs.loc[(g, f"{e}-online"), "stats"])
