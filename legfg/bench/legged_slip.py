@@ -67,7 +67,14 @@ import numpy as np
 import pandas as pd
 
 import legfg
-from legfg.bench.quadruped_odometry import CONTACT_EVERY, CONTACT_HUBER, CONTACT_SIGMA
+from legfg.bench.quadruped_odometry import (
+    CONTACT_EVERY,
+    CONTACT_HUBER,
+    CONTACT_SIGMA,
+    SLIP_SIGMA,
+    SLIP_VELOCITY_SIGMA,
+    VELOCITY_SIGMA,
+)
 
 GAITS = ("trot", "bound")
 GROUNDS = ("dry", "patches")
@@ -81,12 +88,6 @@ ESTIMATORS = ("fls-contact", "fls-contact-huber", "fls-contact-huber-between", "
               "gtsam-fixed-lag", "gtsam-fixed-lag-robust", "gtsam-invariant-ekf",
               "gtsam-invariant-ekf-robust")
 ANCHOR = "gtsam-fixed-lag-robust"
-SLIP_SIGMA = 0.1  # m, the slipping component's spread
-#: m/s per axis, a stance foot's kinematic velocity error (the ``-vel`` rows): the joint
-#: velocities' noise through a 0.1 m leg is ~0.007 m/s; twice that for what the model
-#: leaves out (the rolling sphere foot, the period-mean gyro under impacts)
-VELOCITY_SIGMA = 0.02
-SLIP_VELOCITY_SIGMA = 0.5  # m/s, the slipping component's velocity spread
 
 
 def run_config(gait: str, ground: str, over: dict):

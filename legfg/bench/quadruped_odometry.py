@@ -86,10 +86,14 @@ ESTIMATORS = ("ins", *(f"ekf-{m}" for m in MODALITIES), "fls-stride", "fls-strid
 #: legfg's smoothers (online and smoothed rows)
 SMOOTHERS = ("fls-stride", "fls-stride-contact", "fls-stride-contact-between",
              "fls-stride-contact-vel")
-#: ``fls-stride-contact-vel``: slip-mode footholds with the feet's kinematic velocities
-#: (the ``legged-slip`` suite's ``fls-slip-modes-vel`` settings, without its HMMs: the
-#: StrideSmoother's constant slip prior)
-SLIP_SIGMA, VELOCITY_SIGMA, SLIP_VELOCITY_SIGMA = 0.1, 0.02, 0.5
+#: slip-mode footholds (``fls-stride-contact-vel`` here, the ``legged-slip`` suite's slip
+#: modes; shared): the slipping component's spread, m
+SLIP_SIGMA = 0.1
+#: m/s per axis, a stance foot's kinematic velocity error (the ``-vel`` rows of both
+#: suites): the joint velocities' noise through a 0.1 m leg is ~0.007 m/s; twice that for
+#: what the model leaves out (the rolling sphere foot, the period-mean gyro under impacts)
+VELOCITY_SIGMA = 0.02
+SLIP_VELOCITY_SIGMA = 0.5  # m/s, the slipping component's velocity spread
 CONTACT_SIGMA = 0.01  # m per axis, the forward kinematics' error at a packet
 CONTACT_EVERY = 5  # legfg's contact smoothers keyframe every 5th packet (10 Hz of 50)
 CONTACT_HUBER = 1.345  # the Huber kernel's threshold (in sigmas) on the footholds

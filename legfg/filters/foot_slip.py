@@ -41,23 +41,22 @@ import numpy as np
 
 from legfg.errors import InvalidDataError, InvalidParameterError
 from legfg.filters.contact_hmm import FootStateEstimator
-from legfg.filters.ins import imu_sample, strapdown_step
+from legfg.filters.ins import BIAS_NAMES, imu_sample, strapdown_step
 from legfg.models.rigid import quat_to_rot
 from legfg.types import Frame, GaussianEstimate
 
 #: the longest gap (s) over which the last estimate is propagated to a packet's time
 MAX_PROPAGATE_S = 0.05
-_BIAS_NAMES = ("b_ax", "b_ay", "b_az", "b_gx", "b_gy", "b_gz")
 
 
 def _biases(params) -> np.ndarray:
-    """``[b_a, b_g]`` from an estimate's parameters, by name (the INS and the smoothers'
-    ``b_ax`` ... ``b_gz``), else its first six entries, else zero."""
+    """``[b_a, b_g]`` from an estimate's parameters, by name
+    (:data:`~legfg.filters.ins.BIAS_NAMES`), else its first six entries, else zero."""
     if params is None:
         return np.zeros(6)
     names = list(getattr(params, "names", ()) or ())
-    if all(n in names for n in _BIAS_NAMES):
-        return np.array([params.mean[names.index(n)] for n in _BIAS_NAMES])
+    if all(n in names for n in BIAS_NAMES):
+        return np.array([params.mean[names.index(n)] for n in BIAS_NAMES])
     return params.mean[:6] if params.mean.size >= 6 else np.zeros(6)
 
 

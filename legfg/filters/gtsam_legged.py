@@ -98,6 +98,7 @@ import gtsam
 import numpy as np
 
 from legfg.errors import EstimatorFailure, InvalidDataError, InvalidParameterError, LegfgError
+from legfg.filters.ins import BIAS_NAMES
 from legfg.models.rigid import quat_to_rot
 from legfg.types import Frame, GaussianEstimate, ParameterEstimate
 
@@ -112,7 +113,6 @@ _CLASSES = {
 #: Which kinds' bindings expose a covariance.
 HAS_COVARIANCE = {"invariant-ekf": True, "invariant-iekf": True, "fixed-lag": False,
                   "combined-fixed-lag": False}
-BIAS_NAMES = ("b_ax", "b_ay", "b_az", "b_gx", "b_gy", "b_gz")
 _PARAM_FIELDS = ("preintegrationParams", "body_P_imu", "footholdProcessSigma",
                  "footholdInitSigma", "contactCovariance", "heightPriorSigma",
                  "useRobustContactNoise", "robustContactHuberK", "imuBias",

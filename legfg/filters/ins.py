@@ -51,6 +51,10 @@ from legfg.models.rigid import rot_to_quat, skew, so3_exp, tilt_from_gravity, ya
 from legfg.types import Frame, GaussianEstimate
 from legfg.validation import check_fields
 
+#: the names of the IMU biases in an estimate's ``params`` (accelerometer, then gyro), as
+#: the INS, legfg's legged smoothers and the GTSAM wrappers report them
+BIAS_NAMES = ("b_ax", "b_ay", "b_az", "b_gx", "b_gy", "b_gz")
+
 POS, VEL, ATT, BA, BG, CLONE = (slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12),
                                slice(12, 15), slice(15, 18))
 N_ERR = 15
@@ -223,8 +227,7 @@ class InsEkf:
         from legfg.types import ParameterEstimate
 
         mean = np.concatenate([self.p, self.v, rot_to_quat(self.R)])
-        params = ParameterEstimate(("b_ax", "b_ay", "b_az", "b_gx", "b_gy", "b_gz"),
-                                   np.concatenate([self.b_a, self.b_g]),
+        params = ParameterEstimate(BIAS_NAMES, np.concatenate([self.b_a, self.b_g]),
                                    self.P[9:15, 9:15].copy())
         return GaussianEstimate(self.t, mean, self.P[:9, :9].copy(), params=params)
 

@@ -64,7 +64,7 @@ from legfg.factors.stride import (
     stride_factor,
     stride_increment_factor,
 )
-from legfg.filters.ins import InsConfig, imu_sample
+from legfg.filters.ins import BIAS_NAMES, InsConfig, imu_sample
 from legfg.models.rigid import quat_to_rot, rot_to_quat
 from legfg.types import Frame, GaussianEstimate, ParameterEstimate
 
@@ -72,7 +72,6 @@ X = gtsam.symbol_shorthand.X
 V = gtsam.symbol_shorthand.V
 B = gtsam.symbol_shorthand.B
 F = gtsam.symbol_shorthand.F  # footholds
-BIAS_NAMES = ("b_ax", "b_ay", "b_az", "b_gx", "b_gy", "b_gz")
 
 
 def preintegration_params(c: InsConfig) -> gtsam.PreintegrationCombinedParams:
@@ -498,6 +497,7 @@ class StrideSmoother:
                     key = self._foothold(int(i), landed, lp, values, stamps,
                                          pred.pose().transformFrom(feet[i]), frame.t)
                     vel = None if fv is None else (fv[i].copy(), omega)
+                    p = self.slip_prior if self._p_slip is None else self._p_slip[i]
                     if self.slip_sigma is None:
                         graph.add(foothold_factor(X(k), key, feet[i], self._contact_noise))
                         # a foot that has just landed is still braking (tenths of a m/s
@@ -507,13 +507,11 @@ class StrideSmoother:
                             graph.add(foot_velocity_factor(X(k), V(k), feet[i], *vel,
                                                            self._velocity_noise))
                     elif vel is None:
-                        p = self.slip_prior if self._p_slip is None else self._p_slip[i]
                         graph.add(slip_mode_foothold_factor(X(k), key, feet[i],
                                                             self._contact_sigma,
                                                             self.slip_sigma, p))
                         self._mode_feet.append((int(i), key, feet[i].copy(), float(p), None))
                     else:
-                        p = self.slip_prior if self._p_slip is None else self._p_slip[i]
                         graph.add(slip_mode_foothold_velocity_factor(
                             X(k), key, V(k), feet[i], *vel, self._contact_sigma,
                             self.slip_sigma, self.velocity_sigma, self.slip_velocity_sigma, p))
@@ -619,6 +617,9 @@ class StrideSmoother:
         from legfg.factors.slip_mode import responsibilities
 
         comps = slip_components(self._contact_sigma, self.slip_sigma)
+        vel_comps = (None if self.velocity_sigma is None else slip_velocity_components(
+            self._contact_sigma, self.slip_sigma, self.velocity_sigma,
+            self.slip_velocity_sigma))
         out = np.zeros(self._n_feet)
         pose = est.atPose3(X(k))
         for i, key, foot, p, vel in self._mode_feet:
@@ -629,9 +630,7 @@ class StrideSmoother:
             else:
                 r, _ = foothold_velocity_residual(pose, est.atVector(key), est.atVector(V(k)),
                                                   foot, *vel)
-                out[i] = responsibilities(r, slip_velocity_components(
-                    self._contact_sigma, self.slip_sigma, self.velocity_sigma,
-                    self.slip_velocity_sigma), [1 - q, q])[1]
+                out[i] = responsibilities(r, vel_comps, [1 - q, q])[1]
         return out
 
     def _estimate(self, k: int, t: float, est: gtsam.Values | None = None,

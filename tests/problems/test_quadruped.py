@@ -25,19 +25,29 @@ def run():
     return simulate(SHORT, np.random.default_rng(3))
 
 
+def _random_legs(model, data, rng, dq=None):
+    """Random joint angles (and velocities ``dq``, if given) and a random body attitude,
+    then ``mj_forward``; returns the angles."""
+    names = [f"{n}_{j}" for j in ("hip", "knee") for n in FEET]
+    q = rng.uniform(-1.0, 1.0, 8)
+    for i, name in enumerate(names):
+        j = model.joint(name).id
+        data.qpos[model.jnt_qposadr[j]] = q[i]
+        if dq is not None:
+            data.qvel[model.jnt_dofadr[j]] = dq[i]
+    data.qpos[3:7] = rng.normal(size=4)
+    data.qpos[3:7] /= np.linalg.norm(data.qpos[3:7])
+    mujoco.mj_forward(model, data)
+    return q
+
+
 def test_forward_kinematics_matches_mujoco():
     cfg = QuadrupedConfig()
     model = mujoco.MjModel.from_xml_string(mjcf(cfg))
     data = mujoco.MjData(model)
     rng = np.random.default_rng(0)
-    names = [f"{n}_{j}" for j in ("hip", "knee") for n in FEET]
     for _ in range(20):
-        q = rng.uniform(-1.0, 1.0, 8)
-        for name, v in zip(names, q):
-            data.qpos[model.jnt_qposadr[model.joint(name).id]] = v
-        data.qpos[3:7] = rng.normal(size=4)
-        data.qpos[3:7] /= np.linalg.norm(data.qpos[3:7])
-        mujoco.mj_forward(model, data)
+        q = _random_legs(model, data, rng)
         R = data.xmat[model.body("torso").id].reshape(3, 3)
         p = data.xpos[model.body("torso").id]
         want = np.array([R.T @ (data.geom_xpos[model.geom(f"{n}_foot").id] - p) for n in FEET])
@@ -49,18 +59,11 @@ def test_differential_kinematics_matches_mujoco():
     model = mujoco.MjModel.from_xml_string(mjcf(cfg))
     data = mujoco.MjData(model)
     rng = np.random.default_rng(1)
-    names = [f"{n}_{j}" for j in ("hip", "knee") for n in FEET]
     vel6 = np.zeros(6)
     for _ in range(20):
-        q, dq = rng.uniform(-1.0, 1.0, 8), rng.normal(0.0, 3.0, 8)
+        dq = rng.normal(0.0, 3.0, 8)
         data.qvel[:] = 0.0  # the body at rest: the feet's velocity is the legs' own
-        for name, v, w in zip(names, q, dq):
-            j = model.joint(name).id
-            data.qpos[model.jnt_qposadr[j]] = v
-            data.qvel[model.jnt_dofadr[j]] = w
-        data.qpos[3:7] = rng.normal(size=4)
-        data.qpos[3:7] /= np.linalg.norm(data.qpos[3:7])
-        mujoco.mj_forward(model, data)
+        q = _random_legs(model, data, rng, dq)
         R = data.xmat[model.body("torso").id].reshape(3, 3)
         want = []
         for n in FEET:

@@ -111,6 +111,35 @@ def test_a_gtsam_failure_restarts_from_the_prediction_and_keeps_the_record(run):
     assert -1 not in smoothed and k in smoothed
 
 
+def _mid_stance(fr):
+    """The first stance of the front-left foot after 5 s: its first packet, the packet
+    three packets into it, and the first sample after it."""
+    pk = np.nonzero(fr.present["contact"])[0]
+    first = next(i for i in pk if fr.t[i] > 5 and fr.channels["contact"][i][0] > 0.5)
+    start = end = first + 6
+    while fr.channels["contact"][end][0] > 0.5:
+        end += 2
+    return first, start, end
+
+
+def _slip_posteriors(ds, start, end, channel, offset, **kw):
+    """The slip-mode smoother's mode posterior (frame index -> per foot) on ``ds`` with
+    the front-left foot's ``channel`` (x) shifted by ``offset`` on frames [start, end)."""
+    est = StrideSmoother(InsConfig.from_dataset(ds), contacts=True, contact_sigma=0.01,
+                         slip_sigma=0.1, **kw)
+    est.reset(initial_estimate(ds))
+    p = {}
+    for f in ds.frames:
+        if start <= f.index < end and channel in f.data:
+            d = dict(f.data)
+            d[channel] = np.array(d[channel]) + np.r_[offset, np.zeros(11)]
+            f = Frame(f.t, f.kind, d, f.index)
+        e = est.step(f)
+        if e.modes is not None:
+            p[f.index] = e.modes["slip"]
+    return p
+
+
 @pytest.mark.parametrize("kw", [{}, {"contact_every": 2, "contact_between": True}])
 def test_slip_modes_flag_a_foot_that_moves_during_stance(kw):
     """A stance foot's reported position jumps 8 cm mid-stance (as if it slid): with slip
@@ -119,25 +148,8 @@ def test_slip_modes_flag_a_foot_that_moves_during_stance(kw):
     between keyframes in the graph (the posterior is reported at the keyframes)."""
     ds = simulate(QuadrupedConfig(gait="trot", ground=None, friction=1.0, duration=7.0),
                   np.random.default_rng(3))
-    fr = ds.frames
-    pk = np.nonzero(fr.present["contact"])[0]
-    first = next(i for i in pk if fr.t[i] > 5 and fr.channels["contact"][i][0] > 0.5)
-    start = first + 6  # three packets into the stance
-    end = start
-    while fr.channels["contact"][end][0] > 0.5:
-        end += 2
-    est = StrideSmoother(InsConfig.from_dataset(ds), contacts=True, contact_sigma=0.01,
-                         slip_sigma=0.1, **kw)
-    est.reset(initial_estimate(ds))
-    p = {}
-    for f in fr:
-        if start <= f.index < end and "foot_pos" in f.data:
-            d = dict(f.data)
-            d["foot_pos"] = np.array(d["foot_pos"]) + np.r_[0.08, np.zeros(11)]
-            f = Frame(f.t, f.kind, d, f.index)
-        e = est.step(f)
-        if e.modes is not None:
-            p[f.index] = e.modes["slip"]
+    first, start, end = _mid_stance(ds.frames)
+    p = _slip_posteriors(ds, start, end, "foot_pos", 0.08, **kw)
     during = np.array([p[i] for i in range(start, end) if i in p])
     before = np.array([p[i] for i in range(first - 100, first) if i in p])
     assert during.shape[0] >= (5 if not kw else 3) and np.all(during[:, 0] > 0.9)
@@ -277,27 +289,10 @@ def test_slip_modes_see_a_slide_in_the_velocity_before_the_foothold_moves(trot):
     """A stance foot's kinematic velocity reads 0.3 m/s forward mid-stance while its
     position does not move: with the velocity in the slip-mode factor the foot is flagged
     (the other feet are not); with footholds alone nothing shows."""
-    ds = trot
-    fr = ds.frames
-    pk = np.nonzero(fr.present["contact"])[0]
-    first = next(i for i in pk if fr.t[i] > 5 and fr.channels["contact"][i][0] > 0.5)
-    start, end = first + 6, first + 6
-    while fr.channels["contact"][end][0] > 0.5:
-        end += 2
+    _, start, end = _mid_stance(trot.frames)
     out = {}
     for vel in (None, 0.02):
-        est = StrideSmoother(InsConfig.from_dataset(ds), contacts=True, contact_sigma=0.01,
-                             slip_sigma=0.1, velocity_sigma=vel)
-        est.reset(initial_estimate(ds))
-        p = {}
-        for f in fr:
-            if start <= f.index < end and "foot_vel" in f.data:
-                d = dict(f.data)
-                d["foot_vel"] = np.array(d["foot_vel"]) + np.r_[0.3, np.zeros(11)]
-                f = Frame(f.t, f.kind, d, f.index)
-            e = est.step(f)
-            if e.modes is not None:
-                p[f.index] = e.modes["slip"]
+        p = _slip_posteriors(trot, start, end, "foot_vel", 0.3, velocity_sigma=vel)
         out[vel] = np.array([p[i] for i in range(start, end) if i in p])
     assert out[0.02].shape[0] >= 3 and np.all(out[0.02][:, 0] > 0.9)
     assert np.all(out[None][:, 0] < 0.5)
