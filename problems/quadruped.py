@@ -89,7 +89,12 @@ class QuadrupedConfig:
     ``(+-hip_x, +-hip_y, 0)`` in the body frame.  Legs: ``thigh_length``, ``shin_length``,
     ``leg_mass`` (per segment pair), ``foot_radius``; hip servo ``hip_kp`` (N m/rad),
     ``hip_kv``, ``hip_torque``; knee ``knee_stiffness`` (N m/rad), ``knee_damping``,
-    ``knee_rest`` (rest bend, rad).  Gait: see the module docstring (``amplitude`` A,
+    ``knee_rest`` (rest bend, rad; the knee may bend up to 1 rad beyond it and extend 0.3 rad
+    past straight.  The default is a slight bend: bent further the robot crawls at the faster
+    motor frequencies -- the turning bound at 1.75 Hz covers 0.04-0.71 m in 20 s on seed
+    001's grounds with a 0.4 rad bend; on linoleum, cardboard and rubber 0.29-1.75 m with
+    0.25 rad, 1.0-2.1 m with 0.05 rad).
+    Gait: see the module docstring (``amplitude`` A,
     ``offset_front`` / ``offset_hind`` B, ``freq`` f in Hz).  Ground: ``friction`` or, if
     ``ground`` names one of :data:`GROUNDS`, its sliding coefficient; each run draws its
     floor's friction from a normal of that mean and ``friction_sd`` (seed 001's Table I
@@ -115,7 +120,7 @@ class QuadrupedConfig:
     hip_torque: float = 0.6
     knee_stiffness: float = 1.0
     knee_damping: float = 0.02
-    knee_rest: float = 0.4
+    knee_rest: float = 0.05
     gait: str = "bound"
     freq: float = 1.0
     amplitude: float = 0.35
@@ -299,7 +304,10 @@ def mjcf(cfg: QuadrupedConfig, friction: float | None = None) -> str:
                       for j in ("hip", "knee") for n in FEET)
     touch = "".join(f'\n    <touch name="{n}_p" site="{n}_touch"/>' for n in FEET)
     z0 = stand_height(cfg) + 0.01
+    # angles in radians: MJCF's default unit is the degree, which would read the knee's
+    # range and spring reference (``knee_rest``) as degrees and lock the knee nearly straight
     return f"""<mujoco model="legfg_quadruped">
+  <compiler angle="radian"/>
   <option timestep="{cfg.timestep}" integrator="implicitfast" gravity="0 0 {-G}"/>
   <worldbody>
     {_floor(cfg, friction)}

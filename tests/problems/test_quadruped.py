@@ -75,6 +75,23 @@ def test_differential_kinematics_matches_mujoco():
         foot_velocities(cfg, np.zeros(8), np.zeros(4))
 
 
+def test_knee_range_and_spring_are_radians(run):
+    """MJCF reads angles in degrees by default: the knee's range and spring reference must
+    be the config's radians, and the compliant knee must flex about its rest bend."""
+    cfg = QuadrupedConfig()
+    model = mujoco.MjModel.from_xml_string(mjcf(cfg))
+    for n, s in zip(FEET, (-1.0, -1.0, 1.0, 1.0)):  # front knees bend backwards
+        j = model.joint(f"{n}_knee").id
+        assert model.qpos_spring[model.jnt_qposadr[j]] == pytest.approx(s * cfg.knee_rest)
+        np.testing.assert_allclose(model.jnt_range[j],
+                                   sorted((s * (cfg.knee_rest + 1.0), -0.3 * s)))
+    knees = run.frames.channels["joints"][:, 4:] * np.array([-1.0, -1.0, 1.0, 1.0])
+    gait = run.frames.t > SHORT.static_s + 1.0 / SHORT.freq
+    bend = knees[gait]
+    assert np.all(np.abs(np.median(bend, axis=0) - SHORT.knee_rest) < 0.2)
+    assert np.all(np.ptp(bend, axis=0) > 0.1)  # it flexes under the stance loads
+
+
 def test_joint_velocity_stream(run):
     js = run.frames.present["joint_vel"]
     ch = run.frames.channels
@@ -179,7 +196,7 @@ def test_gait_and_config_checks():
 
 
 def test_slippery_patch_pushes_and_slip_labels():
-    cfg = QuadrupedConfig(gait="trot", ground=None, friction=1.0, patches=((0.3, 0.6, 0.1),),
+    cfg = QuadrupedConfig(gait="trot", ground=None, friction=1.0, patches=((0.1, 0.4, 0.1),),
                           pushes=((6.0, 0, 0.5, 0.0, 0.3),), duration=14.0)
     model = mujoco.MjModel.from_xml_string(mjcf(cfg))
     frictions = sorted({round(float(model.geom_friction[g, 0]), 3)
@@ -188,7 +205,7 @@ def test_slippery_patch_pushes_and_slip_labels():
     ds = simulate(cfg, np.random.default_rng(0))
     tr = ds.truth
     x = tr["pos"][:, 0]
-    on = (x > 0.3) & (x < 0.6)
+    on = (x > 0.1) & (x < 0.4)
     c, s = tr["contact"], tr["slip"]
     assert on.any() and np.all(s <= c)  # a slip label only in contact
     np.testing.assert_array_equal(s, c & (tr["foot_slip"] > cfg.slip_speed))
