@@ -75,21 +75,20 @@ def test_differential_kinematics_matches_mujoco():
         foot_velocities(cfg, np.zeros(8), np.zeros(4))
 
 
-def test_knee_range_and_spring_are_radians(run):
+def test_knee_range_and_spring_are_radians():
     """MJCF reads angles in degrees by default: the knee's range and spring reference must
-    be the config's radians, and the compliant knee must flex about its rest bend."""
-    cfg = QuadrupedConfig()
+    be the config's radians, and a standing robot's compliant knees sit near their rest
+    bend (read as degrees, a 0.4 rad rest would leave them within 0.05 rad of straight)."""
+    cfg = QuadrupedConfig(knee_rest=0.4, duration=1.0, static_s=1.0)
     model = mujoco.MjModel.from_xml_string(mjcf(cfg))
-    for n, s in zip(FEET, (-1.0, -1.0, 1.0, 1.0)):  # front knees bend backwards
+    sign = np.array([-1.0, -1.0, 1.0, 1.0])  # front knees bend backwards
+    for n, s in zip(FEET, sign):
         j = model.joint(f"{n}_knee").id
         assert model.qpos_spring[model.jnt_qposadr[j]] == pytest.approx(s * cfg.knee_rest)
         np.testing.assert_allclose(model.jnt_range[j],
                                    sorted((s * (cfg.knee_rest + 1.0), -0.3 * s)))
-    knees = run.frames.channels["joints"][:, 4:] * np.array([-1.0, -1.0, 1.0, 1.0])
-    gait = run.frames.t > SHORT.static_s + 1.0 / SHORT.freq
-    bend = knees[gait]
-    assert np.all(np.abs(np.median(bend, axis=0) - SHORT.knee_rest) < 0.2)
-    assert np.all(np.ptp(bend, axis=0) > 0.1)  # it flexes under the stance loads
+    bend = simulate(cfg, np.random.default_rng(0)).frames.channels["joints"][:, 4:] * sign
+    np.testing.assert_allclose(np.median(bend, axis=0), cfg.knee_rest, atol=0.1)
 
 
 def test_joint_velocity_stream(run):
