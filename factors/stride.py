@@ -261,30 +261,49 @@ def preintegrated_foothold_factor(key_pose: int, key_vel: int, key_foothold: int
 
 
 def foot_velocity_residual(T: gtsam.Pose3, v: np.ndarray, foot: np.ndarray,
-                           foot_vel: np.ndarray, omega: np.ndarray):
+                           foot_vel: np.ndarray, omega: np.ndarray,
+                           foot_rate: np.ndarray | None = None, radius: float = 0.0):
     """``(error (3,), [H_pose (3, 6), H_v (3, 3)])``: the world velocity of a stance foot,
     ``v + R (omega x f + df/dt)``, zero for a foot that stays put (leg odometry's velocity
     measurement).  ``foot`` and ``foot_vel`` (``df/dt``, relative to the body, from
     differential kinematics of measured joint velocities) and ``omega`` (the body's
-    angular velocity, bias-corrected gyro) in the body (IMU) frame; ``v`` world."""
+    angular velocity, bias-corrected gyro) in the body (IMU) frame; ``v`` world.
+
+    A round foot of ``radius`` > 0 (``foot`` its centre) rolls: what stays put is the
+    material point touching the ground, ``radius`` below the centre on flat, level ground,
+    whose velocity adds ``radius e_z x R (omega + foot_rate)`` (``foot_rate``: the foot's
+    angular velocity relative to the body, body frame, from the joint velocities; zero if
+    None).  A rolling sphere's centre moves at ``radius`` times its rate (~0.02 m/s for a
+    8 mm foot turning at 2 rad/s), as fast as the kinematics' own error."""
     R = T.rotation().matrix()
     u = np.cross(omega, foot) + foot_vel
     H = np.zeros((3, 6))
     H[:, :3] = -R @ skew(u)
-    return np.asarray(v, float) + R @ u, [H, np.eye(3)]
+    e = np.asarray(v, float) + R @ u
+    if radius:
+        a = np.asarray(omega, float) + (0.0 if foot_rate is None else np.asarray(foot_rate))
+        ez = skew(np.array([0.0, 0.0, float(radius)]))
+        e = e + ez @ (R @ a)
+        H[:, :3] -= ez @ R @ skew(a)
+    return e, [H, np.eye(3)]
 
 
 def foot_velocity_factor(key_pose: int, key_vel: int, foot: np.ndarray, foot_vel: np.ndarray,
-                         omega: np.ndarray, noise: gtsam.noiseModel.Base) -> gtsam.CustomFactor:
+                         omega: np.ndarray, noise: gtsam.noiseModel.Base,
+                         foot_rate: np.ndarray | None = None,
+                         radius: float = 0.0) -> gtsam.CustomFactor:
     """A stance foot does not move: :func:`foot_velocity_residual` is zero (``noise``:
-    the kinematic velocity's error, m/s).  ``omega`` is frozen at the reading (its bias
+    the kinematic velocity's error, m/s; ``foot_rate`` and ``radius``: a rolling round
+    foot's contact point, see there).  ``omega`` is frozen at the reading (its bias
     correction at the estimate of the time; a gyro bias error of 0.01 rad/s moves a
     0.1 m leg's foot by 1 mm/s)."""
     f, fv, w = (np.asarray(a, float).copy() for a in (foot, foot_vel, omega))
+    fr = None if foot_rate is None else np.asarray(foot_rate, float).copy()
+    r = float(radius)
 
     def error(this, values, H):
         e, J = foot_velocity_residual(values.atPose3(key_pose), values.atVector(key_vel), f,
-                                      fv, w)
+                                      fv, w, fr, r)
         if H is not None:
             H[0], H[1] = J
         return e
@@ -333,12 +352,13 @@ def slip_velocity_components(sigma_stick: float, sigma_slip: float, sigma_vel: f
 
 
 def foothold_velocity_residual(T: gtsam.Pose3, F: np.ndarray, v: np.ndarray,
-                               foot: np.ndarray, foot_vel: np.ndarray, omega: np.ndarray):
+                               foot: np.ndarray, foot_vel: np.ndarray, omega: np.ndarray,
+                               foot_rate: np.ndarray | None = None, radius: float = 0.0):
     """``(error (6,), [H_pose (6, 6), H_F (6, 3), H_v (6, 3)])``: :func:`foothold_residual`
     stacked on :func:`foot_velocity_residual` (one reading of a stance foot: where it is,
     and how fast it moves)."""
     e1, (Hp1, HF) = foothold_residual(T, F, foot)
-    e2, (Hp2, Hv) = foot_velocity_residual(T, v, foot, foot_vel, omega)
+    e2, (Hp2, Hv) = foot_velocity_residual(T, v, foot, foot_vel, omega, foot_rate, radius)
     z = np.zeros((3, 3))
     return np.r_[e1, e2], [np.vstack([Hp1, Hp2]), np.vstack([HF, z]), np.vstack([z, Hv])]
 
@@ -347,19 +367,22 @@ def slip_mode_foothold_velocity_factor(key_pose: int, key_foothold: int, key_vel
                                        foot: np.ndarray, foot_vel: np.ndarray,
                                        omega: np.ndarray, sigma_stick: float,
                                        sigma_slip: float, sigma_vel: float,
-                                       sigma_slip_vel: float,
-                                       p_slip: float) -> gtsam.CustomFactor:
+                                       sigma_slip_vel: float, p_slip: float,
+                                       foot_rate: np.ndarray | None = None,
+                                       radius: float = 0.0) -> gtsam.CustomFactor:
     """:func:`slip_mode_foothold_factor` with the foot's velocity as well: one discrete
     slip mode for both (:func:`slip_velocity_components`): a slide shows in the velocity
     at once, in the foothold only once it has moved the foot by more than the kinematics'
-    error."""
+    error.  ``foot_rate`` and ``radius``: a rolling round foot (:func:`foot_velocity_residual`)."""
     from legfg.factors.slip_mode import max_mixture_factor
 
     f, fv, w = (np.asarray(a, float).copy() for a in (foot, foot_vel, omega))
+    fr = None if foot_rate is None else np.asarray(foot_rate, float).copy()
     p = float(np.clip(p_slip, 1e-6, 1 - 1e-6))
+    r = float(radius)
 
     def residual(xs):
-        return foothold_velocity_residual(xs[0], xs[1], xs[2], f, fv, w)
+        return foothold_velocity_residual(xs[0], xs[1], xs[2], f, fv, w, fr, r)
 
     return max_mixture_factor([key_pose, key_foothold, key_vel], residual,
                               slip_velocity_components(sigma_stick, sigma_slip, sigma_vel,

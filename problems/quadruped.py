@@ -36,11 +36,14 @@ joint angles (hips then knees, order :data:`FEET`) and foot pressures (touch for
 velocities (MuJoCo's joint-velocity sensors, as on a robot with joint encoders and
 differentiating drives, white noise ``joint_vel_noise``) and the body-frame foot velocities
 relative to the body from differential kinematics of the noisy angles and velocities
-(:func:`foot_velocities`).
+(:func:`foot_velocities`), and the feet's angular velocities relative to the body
+(:func:`foot_rates`: a sphere foot rolls, so the point touching the ground moves at its
+centre's velocity plus ``foot_radius e_z x`` its world angular velocity).
 
 Frames (times in s): a ``"sample"`` frame per IMU sample (channels ``gyro``, ``acc``; at
 every joint sample also ``joints`` (8), ``joint_vel`` (8), ``pressure`` (4), ``contact``
-(4, 0/1), ``foot_pos`` (12, x y z per foot) and ``foot_vel`` (12)); the sample at each
+(4, 0/1), ``foot_pos`` (12, x y z per foot), ``foot_vel`` (12) and ``foot_rate`` (12));
+the sample at each
 gait-period boundary (the first sample at or after ``t_gait + k / f``) is a ``"stride"``
 frame carrying ``freq`` (the commanded motor frequency) as well.
 
@@ -382,6 +385,20 @@ def foot_velocities(cfg: QuadrupedConfig, joints: np.ndarray,
     return out
 
 
+def foot_rates(joint_vel: np.ndarray) -> np.ndarray:
+    """Body-frame angular velocities of the feet (their shins) relative to the body, from
+    joint velocities: hip and knee turn about the body's y axis, so ``(0, dhip + dknee, 0)``.
+
+    joint_vel : (..., 8) hips then knees, order :data:`FEET`.  Returns (..., 4, 3)."""
+    dq = np.asarray(joint_vel, dtype=float)
+    if dq.shape[-1:] != (8,):
+        raise InvalidParameterError(f"joint_vel must be (..., 8), got {dq.shape}",
+                                    field="joint_vel")
+    out = np.zeros(dq.shape[:-1] + (4, 3))
+    out[..., 1] = dq[..., :4] + dq[..., 4:]
+    return out
+
+
 def hip_targets(cfg: QuadrupedConfig, t: np.ndarray | float) -> np.ndarray:
     """(..., 4) commanded hip angles at time(s) ``t`` (0 = start of the recording)."""
     t = np.asarray(t, dtype=float)
@@ -508,7 +525,8 @@ def _sensors(cfg: QuadrupedConfig, t: np.ndarray, sim: dict, rng, friction: floa
     joint_vel = sim["joint_vel"] + rng.normal(0.0, cfg.joint_vel_noise, (n, 8))
     channels["joint_vel"] = joint_vel
     channels["foot_vel"] = foot_velocities(cfg, joints, joint_vel).reshape(n, 12)
-    present["joint_vel"] = present["foot_vel"] = js
+    channels["foot_rate"] = foot_rates(joint_vel).reshape(n, 12)
+    present["joint_vel"] = present["foot_vel"] = present["foot_rate"] = js
     frames = FrameTable(t, kind.astype(str), channels, present)
     truth = {"t": t, "pos": sim["pos"], "quat": sim["quat"], "vel": sim["vel"],
              "omega": sim["omega"], "contact": sim["pressure"] > 0,

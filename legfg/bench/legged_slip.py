@@ -32,6 +32,10 @@ estimators take all 50 Hz packets with their example's settings -- lag 1 s, cont
   packet's ``foot_vel``, differential kinematics of the joint-velocity sensors, is zero;
   with slip modes one mode for its foothold and velocity, slipping velocity sigma
   :data:`SLIP_VELOCITY_SIGMA`);
+- ``fls-slip-modes-vel-cp``: ``fls-slip-modes-vel`` with the velocities of the sphere feet's
+  contact points instead of their centres, in the HMMs' input and the smoother's factors
+  (``contact_point``, ``foot_radius``: a rolling foot's centre moves at the radius times
+  its rate);
 - ``fls-contact-huber-between``, ``fls-slip-modes-between``: those two with every packet
   between the keyframes as well, tied to the last keyframe through the preintegrated IMU
   (``contact_between``: all 50 Hz packets at the 10 Hz keyframes' cost; the mode posterior
@@ -84,7 +88,7 @@ PATCHES = ((0.15, 0.35, 0.1), (0.6, 0.8, 0.1))
 PUSH = (6.0, 0, 0.5, 0.0, 0.3)  # t, foot, fx, fy, duration
 ESTIMATORS = ("fls-contact", "fls-contact-huber", "fls-contact-huber-between", "fls-hmm-gated",
               "fls-slip-modes", "fls-slip-modes-between", "fls-slip-modes-eq16",
-              "fls-contact-huber-vel", "fls-slip-modes-vel",
+              "fls-contact-huber-vel", "fls-slip-modes-vel", "fls-slip-modes-vel-cp",
               "gtsam-fixed-lag", "gtsam-fixed-lag-robust", "gtsam-invariant-ekf",
               "gtsam-invariant-ekf-robust")
 ANCHOR = "gtsam-fixed-lag-robust"
@@ -121,6 +125,10 @@ def make_estimator(name: str, ds):
               "contact_every": CONTACT_EVERY}
         weighted = not name.endswith("-eq16")
         name = name.removesuffix("-eq16")
+        contact_point = name.endswith("-cp")
+        if contact_point:  # the rolling sphere feet's contact points, loop and smoother
+            kw["foot_radius"] = c["foot_radius"]
+            name = name.removesuffix("-cp")
         if name.endswith("-vel"):
             kw["velocity_sigma"] = VELOCITY_SIGMA
             kw["slip_velocity_sigma"] = SLIP_VELOCITY_SIGMA
@@ -136,7 +144,8 @@ def make_estimator(name: str, ds):
             kw["slip_sigma"] = SLIP_SIGMA
         sm = StrideSmoother(cfg, **kw)
         if name in ("fls-hmm-gated", "fls-slip-modes"):
-            return SlipAwareEstimator(sm, _detector(c, weighted), foot_radius=c["foot_radius"])
+            return SlipAwareEstimator(sm, _detector(c, weighted), foot_radius=c["foot_radius"],
+                                      contact_point=contact_point)
         return sm
     from legfg.bench.quadruped_odometry import gtsam_params
     from legfg.filters.gtsam_legged import GtsamLeggedEstimator

@@ -14,7 +14,12 @@ contact packet (``contact``, ``foot_pos`` in the body frame, optionally ``pressu
    gyro, ``df/dt`` the body-frame foot velocity relative to the body: the packet's
    ``foot_vel`` -- differential kinematics of measured joint velocities -- where it has
    one, else finite differences of the forward-kinematics positions between packets,
-   which at 50 Hz with noisy angles is of the size of a slow slide), its height above
+   which at 50 Hz with noisy angles is of the size of a slow slide) -- with
+   ``contact_point`` and a round foot (``foot_radius`` > 0), the velocity of the point
+   touching the ground instead, ``+ foot_radius e_z x R (omega + foot_rate)`` (the
+   packet's ``foot_rate``: the feet's angular velocities relative to the body): a rolling
+   foot's centre moves, that point does not
+   (:func:`legfg.factors.stride.foot_velocity_residual`) --, its height above
    the flat terrain
    ``p_z + (R f)_z - terrain_height - foot_radius``, and the pressure as the force
    reading (a frame without ``pressure``: the packet's contact flag times
@@ -65,11 +70,14 @@ class SlipAwareEstimator:
     positions are sphere centres), ``flag_force`` (the force reading standing for a
     contact flag when a frame has no ``pressure``), ``propagate`` (bring the last
     estimate to a packet's time, see the module docstring), ``g`` (m/s^2, > 0; default
-    the wrapped estimator's ``config.g``, else 9.81)."""
+    the wrapped estimator's ``config.g``, else 9.81), ``contact_point`` (the feet's
+    velocities at their contact points, from the packets' ``foot_rate``; off by default:
+    on the ``legged-slip`` runs it did not help, see ``docs/results/legged-slip.md``)."""
 
     def __init__(self, inner, detector: FootStateEstimator, terrain_height: float = 0.0,
                  foot_radius: float = 0.0, flag_force: float = 5.0,
-                 propagate: bool = True, g: float | None = None):
+                 propagate: bool = True, g: float | None = None,
+                 contact_point: bool = False):
         g = float(getattr(getattr(inner, "config", None), "g", 9.81)) if g is None else g
         for name, v in (("terrain_height", terrain_height), ("foot_radius", foot_radius),
                         ("flag_force", flag_force), ("g", g)):
@@ -78,6 +86,7 @@ class SlipAwareEstimator:
         if not g > 0:
             raise InvalidParameterError(f"must be > 0, got {g!r}", field="g")
         self.propagate, self.g = bool(propagate), float(g)
+        self.contact_point = bool(contact_point)
         self.inner, self.detector = inner, detector
         self.terrain_height, self.foot_radius = float(terrain_height), float(foot_radius)
         self.flag_force = float(flag_force)
@@ -174,6 +183,16 @@ class SlipAwareEstimator:
             fdot = (feet - self._prev[1]) / dt
         self._prev = (frame.t, feet.copy())
         vel = v + (np.cross(omega, feet) + fdot) @ R.T
+        if self.contact_point and self.foot_radius:  # a rolling foot's contact point
+            if "foot_rate" not in d:
+                raise InvalidDataError("contact_point needs each packet's foot_rate",
+                                       index=frame.index, field="foot_rate")
+            rate = np.asarray(d["foot_rate"], dtype=float)
+            if rate.size != 3 * n or not np.all(np.isfinite(rate)):
+                raise InvalidDataError(f"must be {3 * n} finite numbers", index=frame.index,
+                                       field="foot_rate")
+            vel = vel + self.foot_radius * np.cross([0.0, 0.0, 1.0],
+                                                    (omega + rate.reshape(n, 3)) @ R.T)
         height = p[2] + feet @ R[2] - self.terrain_height - self.foot_radius
         pc, ps = self.detector.update(dt if dt is not None else 1e-3, force, vel, height)
         self._modes = {"contact_hmm": pc, "slip_hmm": ps}

@@ -149,6 +149,11 @@ class StrideSmoother:
         ``contact_huber``, applies to the velocity factors too).  Keyframe packets whose
         velocities cannot be used (no ``foot_vel``, or no gyro sample yet) are counted in
         ``stats["velocity_skipped"]``.
+    foot_radius : with ``velocity_sigma``, the feet are spheres of this radius (m; 0: point
+        feet) centred at ``foot_pos``, and what stays put is the point touching the (flat,
+        level) ground, not the rolling sphere's centre: the packets must then carry
+        ``foot_rate`` (12, each foot's angular velocity relative to the body, body frame)
+        -- see :func:`~legfg.factors.stride.foot_velocity_residual`.
     slip_gate : drop a stance foot's foothold factor at a packet whose ``p_slip`` for it
         exceeds this (seed 003's use of its detector: a slipping foot is not a contact);
         counted in ``stats["gated"]``.
@@ -170,7 +175,8 @@ class StrideSmoother:
                  height_prior_for: float | None = None, height_prior_sigma: float = 0.02,
                  hold: str = "current", slip_sigma: float | None = None,
                  slip_prior: float = 0.1, slip_gate: float | None = None,
-                 velocity_sigma: float | None = None, slip_velocity_sigma: float = 0.5):
+                 velocity_sigma: float | None = None, slip_velocity_sigma: float = 0.5,
+                 foot_radius: float = 0.0):
         self.config = config or InsConfig()
         for name, v in (("lag", lag), ("keyframe_hz", keyframe_hz)):
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
@@ -221,6 +227,11 @@ class StrideSmoother:
             raise InvalidParameterError(f"must exceed velocity_sigma, got "
                                         f"{slip_velocity_sigma!r}", field="slip_velocity_sigma")
         self.velocity_sigma = None if velocity_sigma is None else float(velocity_sigma)
+        if not (isinstance(foot_radius, (int, float)) and math.isfinite(foot_radius)
+                and foot_radius >= 0):
+            raise InvalidParameterError(f"must be >= 0, got {foot_radius!r}",
+                                        field="foot_radius")
+        self.foot_radius = float(foot_radius)
         self.slip_velocity_sigma = float(slip_velocity_sigma)
         self._contact_sigma = float(contact_sigma)
         self.contacts = bool(contacts)
@@ -269,7 +280,7 @@ class StrideSmoother:
         self.stats = {"keyframes": 0, "strides": 0, "strides_skipped": 0, "restarts": 0,
                       "contacts": 0, "no_imu": 0, "gated": 0, "velocities": 0,
                       "velocity_skipped": 0}
-        self._foot_vel = None
+        self._foot_vel = self._foot_rate = None
         self._gyro = None
         self._n_packets = 0
         self._lifted = None
@@ -438,7 +449,19 @@ class StrideSmoother:
                                        index=frame.index, field="foot_vel")
             # a fixed lever arm has no velocity relative to the body: a rotation only
             fv = fv.reshape(-1, 3) @ self._imu_R_body.T
-        self._p_slip, self._foot_vel = ps, fv  # the packet is checked: now keep it
+        rate = None
+        if fv is not None and self.foot_radius:
+            rate = frame.data.get("foot_rate")
+            if rate is None:
+                raise InvalidDataError("foot_radius > 0 needs each packet's foot_rate",
+                                       index=frame.index, field="foot_rate")
+            rate = np.asarray(rate, dtype=float)
+            if rate.size != 3 * c.size or not np.all(np.isfinite(rate)):
+                raise InvalidDataError(f"must be {3 * c.size} finite numbers",
+                                       index=frame.index, field="foot_rate")
+            rate = rate.reshape(-1, 3) @ self._imu_R_body.T
+        # the packet is checked: now keep it
+        self._p_slip, self._foot_vel, self._foot_rate = ps, fv, rate
         return c > 0.5, feet, td
 
     def _keyframe(self, frame: Frame, stride: bool, length, packet=None) -> None:
@@ -496,7 +519,10 @@ class StrideSmoother:
                     landed = bool(new[i] or not on_last[i])
                     key = self._foothold(int(i), landed, lp, values, stamps,
                                          pred.pose().transformFrom(feet[i]), frame.t)
-                    vel = None if fv is None else (fv[i].copy(), omega)
+                    vel = None if fv is None else (
+                        fv[i].copy(), omega,
+                        None if self._foot_rate is None else self._foot_rate[i].copy(),
+                        self.foot_radius)
                     p = self.slip_prior if self._p_slip is None else self._p_slip[i]
                     if self.slip_sigma is None:
                         graph.add(foothold_factor(X(k), key, feet[i], self._contact_noise))
@@ -504,8 +530,8 @@ class StrideSmoother:
                         # in its first samples): only a slip mode may read its velocity
                         vel = None if landed else vel
                         if vel is not None:
-                            graph.add(foot_velocity_factor(X(k), V(k), feet[i], *vel,
-                                                           self._velocity_noise))
+                            graph.add(foot_velocity_factor(X(k), V(k), feet[i], *vel[:2],
+                                                           self._velocity_noise, *vel[2:]))
                     elif vel is None:
                         graph.add(slip_mode_foothold_factor(X(k), key, feet[i],
                                                             self._contact_sigma,
@@ -513,8 +539,9 @@ class StrideSmoother:
                         self._mode_feet.append((int(i), key, feet[i].copy(), float(p), None))
                     else:
                         graph.add(slip_mode_foothold_velocity_factor(
-                            X(k), key, V(k), feet[i], *vel, self._contact_sigma,
-                            self.slip_sigma, self.velocity_sigma, self.slip_velocity_sigma, p))
+                            X(k), key, V(k), feet[i], *vel[:2], self._contact_sigma,
+                            self.slip_sigma, self.velocity_sigma, self.slip_velocity_sigma, p,
+                            *vel[2:]))
                         self._mode_feet.append((int(i), key, feet[i].copy(), float(p), vel))
                     self.stats["contacts"] += 1
                     self.stats["velocities"] += int(vel is not None)

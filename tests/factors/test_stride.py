@@ -309,6 +309,46 @@ def test_foot_velocity_is_zero_for_a_still_foot_and_has_its_jacobians():
             np.testing.assert_allclose(a, b, atol=1e-6)
 
 
+def test_rolling_foot_contact_point_velocity_and_jacobians():
+    """A round foot: the residual with ``radius`` and ``foot_rate`` is the world velocity
+    of the material point touching the ground (a finite difference of that point under
+    the body's and the foot's rotation), zero for a foot that rolls without sliding --
+    whose centre moves, which the centre's residual (radius 0) reads as a slide."""
+    rng = np.random.default_rng(13)
+    noise = gtsam.noiseModel.Isotropic.Sigma(3, 0.01)
+    r, ez = 0.008, np.array([0.0, 0.0, 1.0])
+    for _ in range(25):
+        T, vel, w, wf = _pose(rng), rng.normal(size=3), rng.normal(size=3), rng.normal(size=3)
+        R = T.rotation().matrix()
+        foot, fdot = rng.normal(0, 0.2, 3), rng.normal(size=3)
+        dt = 1e-6
+        R2 = R @ gtsam.Rot3.Expmap(w * dt).matrix()
+        p2 = T.translation() + vel * dt
+        turn = R2 @ gtsam.Rot3.Expmap(wf * dt).matrix() @ R.T  # the foot's world rotation
+        start = T.transformFrom(foot) - r * ez  # the material point: centre + its offset
+        end = p2 + R2 @ (foot + fdot * dt) + turn @ (-r * ez)
+        e, _ = foot_velocity_residual(T, vel, foot, fdot, w, wf, r)
+        np.testing.assert_allclose(e, (end - start) / dt, atol=1e-4)
+        # rolling without sliding: the contact point is still, the centre is not
+        roll = -np.cross(w, foot) - R.T @ vel - R.T @ (r * np.cross(ez, R @ (w + wf)))
+        np.testing.assert_allclose(foot_velocity_residual(T, vel, foot, roll, w, wf, r)[0], 0,
+                                   atol=1e-12)
+        centre, _ = foot_velocity_residual(T, vel, foot, roll, w)
+        np.testing.assert_allclose(centre, -r * np.cross(ez, R @ (w + wf)), atol=1e-12)
+        v = gtsam.Values()
+        v.insert(1, T)
+        v.insert(2, vel)
+        f = foot_velocity_factor(1, 2, foot, fdot, w, noise, foot_rate=wf, radius=r)
+        for a, b in zip(analytic_jacobians(f, v), linearize_numerically(f, v)):
+            np.testing.assert_allclose(a, b, atol=1e-6)
+        F = T.transformFrom(foot) + rng.normal(0, 0.002, 3)
+        v.insert(3, F)
+        f = slip_mode_foothold_velocity_factor(1, 3, 2, foot, fdot, w, 0.01, 0.1, 0.02, 0.5, 0.2,
+                                               foot_rate=wf, radius=r)
+        for a, b in zip(analytic_jacobians(f, v), linearize_numerically(f, v)):
+            np.testing.assert_allclose(a, b, atol=1e-5)
+
+
 def test_slip_mode_foothold_velocity_picks_one_mode_for_both_readings():
     """A stuck foot (both residuals small) is in the stuck mode; a foot that slides at
     0.3 m/s is in the slipping mode from its velocity alone, before its foothold has

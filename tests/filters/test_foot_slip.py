@@ -15,18 +15,18 @@ from legfg.smoothers.quadruped import StrideSmoother
 from legfg.types import Dataset, Frame, FrameTable
 
 
-def _estimator(ds, cfg):
+def _estimator(ds, cfg, **kw):
     det = FootStateEstimator(4, ContactHMMConfig(sigma_force=1.0, sigma_vz=0.1,
                                                  sigma_height=0.01),
                              SlipHMMConfig(sigma_v=0.05))
     inner = StrideSmoother(InsConfig.from_dataset(ds), contacts=True, contact_sigma=0.01,
                            slip_sigma=0.1)
-    return SlipAwareEstimator(inner, det, foot_radius=cfg.foot_radius)
+    return SlipAwareEstimator(inner, det, foot_radius=cfg.foot_radius, **kw)
 
 
-def _up_to_fourth_packet(ds, cfg):
+def _up_to_fourth_packet(ds, cfg, **kw):
     """The estimator after every frame before the fourth contact packet, and that frame."""
-    est = _estimator(ds, cfg)
+    est = _estimator(ds, cfg, **kw)
     est.reset(initial_estimate(ds))
     k = int(np.nonzero(ds.frames.present["contact"])[0][3])
     for f in ds.frames[:k]:
@@ -62,12 +62,14 @@ def test_the_loop_detects_slip_against_the_simulator_labels(trot):
 
 def test_bad_packets_are_rejected_before_anything_changes(trot):
     cfg, ds = trot
-    est, f = _up_to_fourth_packet(ds, cfg)
+    est, f = _up_to_fourth_packet(ds, cfg, contact_point=True)
     for field, bad in (("foot_pos", np.full(12, np.nan)), ("contact", np.ones(3)),
                        ("pressure", np.array([1.0, np.inf, 0, 0])),
-                       ("foot_vel", np.r_[np.zeros(11), np.nan])):
+                       ("foot_vel", np.r_[np.zeros(11), np.nan]),
+                       ("foot_rate", np.zeros(4)), ("foot_rate", None)):
         with pytest.raises(InvalidDataError) as e:
-            est.step(Frame(f.t, f.kind, {**f.data, field: bad}, f.index))
+            data = {k: v for k, v in {**f.data, field: bad}.items() if v is not None}
+            est.step(Frame(f.t, f.kind, data, f.index))
         assert e.value.field == field
     assert est.detector.stats["updates"] == est.stats["packets"]
     assert est.step(f) is not None  # the good frame still goes through
@@ -117,10 +119,11 @@ def test_the_detector_sees_the_estimate_propagated_to_the_packet(trot):
     """The feet's velocities and heights are computed from the last estimate brought to
     the packet's time by one strapdown step with the packet frame's IMU sample
     (bias-corrected), written out here by hand; over a gap longer than
-    ``MAX_PROPAGATE_S`` the last estimate is used as it is."""
+    ``MAX_PROPAGATE_S`` the last estimate is used as it is.  With ``contact_point`` the
+    velocities are the rolling feet's contact points'."""
     cfg, ds = trot
-    for gap in (None, 2 * MAX_PROPAGATE_S):
-        est, f = _up_to_fourth_packet(ds, cfg)
+    for gap, cp in ((None, False), (2 * MAX_PROPAGATE_S, False), (None, True)):
+        est, f = _up_to_fourth_packet(ds, cfg, contact_point=cp)
         last = est._last
         if gap is not None:  # the packet arrives late
             f = Frame(last.t + gap, f.kind, f.data, f.index)
@@ -140,6 +143,9 @@ def test_the_detector_sees_the_estimate_propagated_to_the_packet(trot):
             p, v, R1 = p + v * dt + 0.5 * a * dt * dt, v + a * dt, R @ so3_exp(w * dt)
         feet = np.asarray(f.data["foot_pos"]).reshape(4, 3)
         want = v + (np.cross(w, feet) + np.asarray(f.data["foot_vel"]).reshape(4, 3)) @ R1.T
+        if cp:  # the rolling foot's contact point
+            rate = np.asarray(f.data["foot_rate"]).reshape(4, 3)
+            want += cfg.foot_radius * np.cross([0, 0, 1], (w + rate) @ R1.T)
         np.testing.assert_allclose(seen[0][0], want, atol=1e-12)
         np.testing.assert_allclose(seen[0][1], p[2] + feet @ R1[2] - cfg.foot_radius,
                                    atol=1e-12)

@@ -9,6 +9,7 @@ from legfg.problems.quadruped import (
     GROUNDS,
     QuadrupedConfig,
     foot_positions,
+    foot_rates,
     foot_velocities,
     hip_targets,
     load,
@@ -71,8 +72,16 @@ def test_differential_kinematics_matches_mujoco():
                                      model.geom(f"{n}_foot").id, vel6, 0)
             want.append(R.T @ vel6[3:])
         np.testing.assert_allclose(foot_velocities(cfg, q, dq), want, atol=1e-12)
+        rates = []
+        for n in FEET:  # the shin (it carries the foot) turns with its hip and knee
+            mujoco.mj_objectVelocity(model, data, mujoco.mjtObj.mjOBJ_BODY,
+                                     model.body(f"{n}_shin").id, vel6, 0)
+            rates.append(R.T @ vel6[:3])
+        np.testing.assert_allclose(foot_rates(dq), rates, atol=1e-12)
     with pytest.raises(InvalidParameterError, match="joint_vel"):
         foot_velocities(cfg, np.zeros(8), np.zeros(4))
+    with pytest.raises(InvalidParameterError, match="joint_vel"):
+        foot_rates(np.zeros(4))
 
 
 def test_knee_range_and_spring_are_radians():
@@ -97,6 +106,9 @@ def test_joint_velocity_stream(run):
     assert np.array_equal(js, run.frames.present["joints"])
     np.testing.assert_allclose(ch["foot_vel"][js], foot_velocities(
         SHORT, ch["joints"][js], ch["joint_vel"][js]).reshape(-1, 12))
+    assert np.array_equal(run.frames.present["foot_rate"], js)
+    np.testing.assert_allclose(ch["foot_rate"][js],
+                               foot_rates(ch["joint_vel"][js]).reshape(-1, 12))
     # its noise is the simulation's last draw (so adding the channel left every other
     # stream of a seeded run as it was), and another joint-velocity noise changes no
     # other stream
@@ -116,7 +128,7 @@ def test_joint_velocity_stream(run):
     other = simulate(QuadrupedConfig(**{**SHORT.__dict__, "joint_vel_noise": 0.0}),
                      np.random.default_rng(3))
     for k in ch:
-        if k not in ("joint_vel", "foot_vel"):
+        if k not in ("joint_vel", "foot_vel", "foot_rate"):
             np.testing.assert_array_equal(ch[k], other.frames.channels[k])
     # noise-free, the sensor agrees with central differences of the (noise-free) angles
     # (every IMU sample carries them in the simulation's output, not only the packets')
@@ -129,6 +141,33 @@ def test_joint_velocity_stream(run):
     assert rms < 0.15 * np.sqrt(np.mean(dq[1:-1][gait] ** 2))  # a sample's lag: 0.25
     resid = ch["joint_vel"][js] - other.frames.channels["joint_vel"][js]
     assert np.std(resid) == pytest.approx(SHORT.joint_vel_noise, rel=0.1)
+
+
+def test_contact_point_velocity_from_the_true_state_reads_the_labels_speed(run):
+    """The packets' kinematics with the true body state: the horizontal speed of the point
+    touching the ground (``foot_rate`` and the sphere's radius,
+    :func:`legfg.factors.stride.foot_velocity_residual`) is the simulator's slip speed to
+    the kinematics' noise; the rolling sphere's centre is off by its rolling speed."""
+    import gtsam
+
+    from legfg.factors.stride import foot_velocity_residual
+    from legfg.models.rigid import quat_to_rot
+
+    fr, tr = run.frames, run.truth
+    err = {0.0: [], SHORT.foot_radius: []}
+    for i in np.nonzero(fr.present["foot_vel"] & (fr.t > SHORT.static_s))[0]:
+        R = quat_to_rot(tr["quat"][i])
+        T = gtsam.Pose3(gtsam.Rot3(R), tr["pos"][i])
+        f, fv, rate = (fr.channels[k][i].reshape(4, 3) for k in ("foot_pos", "foot_vel",
+                                                                 "foot_rate"))
+        for j in np.nonzero(tr["contact"][i])[0]:
+            for r in err:
+                e, _ = foot_velocity_residual(T, tr["vel"][i], f[j], fv[j], tr["omega"][i],
+                                              rate[j], r)
+                err[r].append(np.hypot(*e[:2]) - tr["foot_slip"][i, j])
+    rms = {r: float(np.sqrt(np.mean(np.square(e)))) for r, e in err.items()}
+    assert len(err[0.0]) > 100
+    assert rms[SHORT.foot_radius] < 0.6 * rms[0.0] and rms[SHORT.foot_radius] < 0.01
 
 
 def test_streams_rates_and_static_start(run):

@@ -10,7 +10,7 @@ from legfg.errors import InvalidDataError, InvalidParameterError
 from legfg.filters.ins import InsConfig, InsEkf, initial_estimate
 from legfg.problems.quadruped import QuadrupedConfig, simulate
 from legfg.smoothers.quadruped import F, StrideSmoother
-from legfg.types import Frame
+from legfg.types import Dataset, Frame, FrameTable
 from tests.quadruped_helpers import TrueStride
 
 
@@ -285,6 +285,48 @@ def test_foot_velocities_sharpen_the_velocity_estimate(trot):
     _, res1, stats = _vel_rms(trot, velocity_sigma=1e3, slip_velocity_sigma=2e3)
     assert stats["velocities"] > 0
     np.testing.assert_allclose(res1.means()[:, :6], res0.means()[:, :6], atol=2e-4)
+
+
+def _rolling_without_sliding(ds):
+    """``ds`` with every packet's ``foot_vel`` replaced by what the true body motion and
+    the feet's rates give for sphere feet whose contact points stay put (so the centres
+    roll): ``-omega x f - R^T v - R^T (r e_z x R (omega + foot_rate))``."""
+    from legfg.models.rigid import quat_to_rot
+
+    fr, tr, r = ds.frames, ds.truth, ds.meta["config"]["foot_radius"]
+    fv = fr.channels["foot_vel"].copy()
+    for i in np.nonzero(fr.present["foot_vel"])[0]:
+        R, w = quat_to_rot(tr["quat"][i]), tr["omega"][i]
+        f, rate = fr.channels["foot_pos"][i].reshape(4, 3), fr.channels["foot_rate"][i]
+        roll = r * np.cross([0.0, 0.0, 1.0], (w + rate.reshape(4, 3)) @ R.T)
+        fv[i] = (-np.cross(w, f) - (tr["vel"][i] + roll) @ R).ravel()
+    return Dataset(FrameTable(fr.t, fr.kinds(), {**fr.channels, "foot_vel": fv}, fr.present),
+                   tr, ds.meta)
+
+
+def test_rolling_feet_contact_points_in_the_velocity_factors(trot):
+    """Sphere feet that roll without sliding (their kinematic velocities made so from the
+    true motion): with ``foot_radius`` the velocity factors hold the contact point still
+    and the body-velocity error falls below that of the same smoother holding the rolling
+    centre still, with and without slip modes (by 8-11 % on seeds 1 and 6: the other
+    errors, the footholds' and the IMU's, dominate); a packet without ``foot_rate`` is
+    refused when the radius needs it."""
+    ds, r = _rolling_without_sliding(trot), trot.meta["config"]["foot_radius"]
+    for kw in ({"slip_sigma": 0.1}, {}):
+        centre, _, _ = _vel_rms(ds, velocity_sigma=0.02, **kw)
+        contact, _, stats = _vel_rms(ds, velocity_sigma=0.02, foot_radius=r, **kw)
+        assert stats["velocities"] > 0 and contact < 0.95 * centre
+    est = StrideSmoother(InsConfig.from_dataset(trot), contacts=True, velocity_sigma=0.02,
+                         foot_radius=r)
+    est.reset(initial_estimate(trot))
+    f = next(f for f in trot.frames if "foot_vel" in f.data)
+    with pytest.raises(InvalidDataError) as e:
+        est.step(Frame(f.t, f.kind, {k: v for k, v in f.data.items() if k != "foot_rate"},
+                       f.index))
+    assert e.value.field == "foot_rate"
+    with pytest.raises(InvalidParameterError) as e:
+        StrideSmoother(InsConfig.from_dataset(trot), foot_radius=-0.01)
+    assert e.value.field == "foot_radius"
 
 
 def test_slip_modes_see_a_slide_in_the_velocity_before_the_foothold_moves(trot):
