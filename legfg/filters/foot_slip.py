@@ -72,7 +72,8 @@ class SlipAwareEstimator:
     estimate to a packet's time, see the module docstring), ``g`` (m/s^2, > 0; default
     the wrapped estimator's ``config.g``, else 9.81), ``contact_point`` (the feet's
     velocities at their contact points, from the packets' ``foot_rate``; off by default:
-    on the ``legged-slip`` runs it did not help, see ``docs/results/legged-slip.md``)."""
+    on the ``legged-slip`` runs it helped in three cells of four and raised the false
+    slip time of dry bounding, see ``docs/results/legged-slip.md``)."""
 
     def __init__(self, inner, detector: FootStateEstimator, terrain_height: float = 0.0,
                  foot_radius: float = 0.0, flag_force: float = 5.0,
