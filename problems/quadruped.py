@@ -19,7 +19,10 @@ or with ``patches`` (``(x0, x1, friction)`` strips across the x axis, e.g. a wet
 whiteboard at 0.1) a floor of box strips.  ``pushes`` (``(t, foot, fx, fy, duration)``)
 push one foot horizontally (N, on its shin) like seed 003's manual displacement.  Gaits
 ``"trot"`` and ``"walk"`` use the same hip oscillation with the phases of
-:data:`GAIT_PHASES`.
+:data:`GAIT_PHASES`.  ``drive="foot-path"`` (:data:`DRIVES`) gives the knees position
+servos too and moves every foot on a stance-and-swing path under its hip by inverse
+kinematics (:func:`foot_path`, :func:`leg_ik`): a robot whose stance feet slide less,
+closer to seed 003's ANYmal than seed 001's Puppy.
 MuJoCo takes the larger friction of two touching geoms, so the feet have a tiny friction
 and the floor's value rules.  MuJoCo's friction is isotropic: seed 001's asymmetric
 (forward/backward) skin cannot be reproduced; :data:`GROUNDS` uses the low-friction
@@ -77,6 +80,9 @@ GROUNDS = {
     "rubber": (0.76, 0.91),
 }
 GAITS = ("bound", "turn", "trot", "walk")
+#: how the legs are driven: seed 001's open-loop hip oscillation with passive knees, or
+#: knee servos too and each foot on a path in the body frame (inverse kinematics)
+DRIVES = ("hip-sine", "foot-path")
 #: hip phases (rad, order :data:`FEET`) of the symmetric gaits; "bound" and "turn" use
 #: ``hind_phase``
 GAIT_PHASES = {"trot": (0.0, math.pi, math.pi, 0.0),  # diagonal pairs
@@ -97,7 +103,14 @@ class QuadrupedConfig:
     motor frequencies -- the turning bound at 1.75 Hz covers 0.04-0.71 m in 20 s on seed
     001's grounds with a 0.4 rad bend; on linoleum, cardboard and rubber 0.29-1.75 m with
     0.25 rad, 1.0-2.1 m with 0.05 rad).
-    Gait: see the module docstring (``amplitude`` A,
+    Drive ``drive`` (:data:`DRIVES`): ``"hip-sine"`` (seed 001: the hips' open-loop
+    oscillation, passive knees) or ``"foot-path"`` (the knees get position servos of gain
+    ``knee_kp`` instead of springs, and every foot follows a path under its hip in the body
+    frame by inverse kinematics, :func:`foot_path`: stance a straight stroke of
+    ``step_length`` backwards at ``foot_depth`` below the hip for the fraction ``duty`` of
+    the period, swing a half-sine lift of ``step_height`` forwards; phases as the gait's,
+    the turn's right legs' stroke scaled by ``turn_ratio``; ``amplitude`` and the offsets
+    are unused).  Gait: see the module docstring (``amplitude`` A,
     ``offset_front`` / ``offset_hind`` B, ``freq`` f in Hz).  Ground: ``friction`` or, if
     ``ground`` names one of :data:`GROUNDS`, its sliding coefficient; each run draws its
     floor's friction from a normal of that mean and ``friction_sd`` (seed 001's Table I
@@ -124,6 +137,12 @@ class QuadrupedConfig:
     knee_stiffness: float = 1.0
     knee_damping: float = 0.02
     knee_rest: float = 0.05
+    drive: str = "hip-sine"
+    step_length: float = 0.04
+    step_height: float = 0.02
+    foot_depth: float = 0.085
+    duty: float = 0.6
+    knee_kp: float = 3.0
     gait: str = "bound"
     freq: float = 1.0
     amplitude: float = 0.35
@@ -175,7 +194,21 @@ class QuadrupedConfig:
             ("turn_ratio", lambda v: 0 <= v <= 1, "must be in [0, 1]"),
             ("knee_rest", lambda v: abs(v) < 1.2, "must be in (-1.2, 1.2)"),
             ("slip_speed", lambda v: v > 0, "must be > 0"),
+            ("step_length", lambda v: v >= 0, "must be >= 0"),
+            ("step_height", lambda v: v >= 0, "must be >= 0"),
+            ("foot_depth", lambda v: v > 0, "must be > 0"),
+            ("duty", lambda v: 0 < v < 1, "must be in (0, 1)"),
+            ("knee_kp", lambda v: v > 0, "must be > 0"),
         ])
+        if self.drive not in DRIVES:
+            raise InvalidParameterError(f"must be one of {DRIVES}, got {self.drive!r}",
+                                        field="drive")
+        reach = math.hypot(self.step_length / 2, self.foot_depth)
+        if not (abs(self.thigh_length - self.shin_length) < self.foot_depth - self.step_height
+                and reach < 0.98 * self.leg_length):
+            raise InvalidParameterError(
+                f"the foot path (depth {self.foot_depth}, length {self.step_length}, lift "
+                f"{self.step_height}) must stay within the leg's reach", field="foot_depth")
         object.__setattr__(self, "patches", _check_patches(self.patches))
         object.__setattr__(self, "pushes", _check_pushes(self.pushes))
         if self.gait not in GAITS:
@@ -264,7 +297,10 @@ def _knee_sign() -> np.ndarray:
 
 
 def stand_height(cfg: QuadrupedConfig) -> float:
-    """Body height with the legs at their offsets and the knees at rest (approximate)."""
+    """Body height with the legs at their offsets and the knees at rest (approximate; the
+    path's depth with ``drive="foot-path"``)."""
+    if cfg.drive == "foot-path":
+        return cfg.foot_depth + cfg.foot_radius
     z = []
     for b, s in ((cfg.offset_front, -1.0), (cfg.offset_hind, 1.0)):
         z.append(cfg.thigh_length * math.cos(b)
@@ -281,14 +317,16 @@ def mjcf(cfg: QuadrupedConfig, friction: float | None = None) -> str:
     legs = []
     for name, hip, ks in zip(FEET, _hips(cfg), _knee_sign()):
         rest = ks * cfg.knee_rest
-        lo, hi = sorted((rest + 1.0 * ks, -0.3 * ks))
+        bend = 2.5 if cfg.drive == "foot-path" else cfg.knee_rest + 1.0
+        lo, hi = sorted((bend * ks, -0.3 * ks))
+        stiffness = 0.0 if cfg.drive == "foot-path" else cfg.knee_stiffness
         legs.append(f"""
     <body name="{name}_thigh" pos="{hip[0]} {hip[1]} {hip[2]}">
       <joint name="{name}_hip" type="hinge" axis="0 1 0" damping="0.01" armature="0.0005"/>
       <geom type="capsule" fromto="0 0 0 0 0 {-cfg.thigh_length}" size="0.005" mass="{seg}"
             contype="0" conaffinity="0"/>
       <body name="{name}_shin" pos="0 0 {-cfg.thigh_length}">
-        <joint name="{name}_knee" type="hinge" axis="0 1 0" stiffness="{cfg.knee_stiffness}"
+        <joint name="{name}_knee" type="hinge" axis="0 1 0" stiffness="{stiffness}"
                damping="{cfg.knee_damping}" springref="{rest}" limited="true"
                range="{lo} {hi}" armature="0.0002"/>
         <geom type="capsule" fromto="0 0 0 0 0 {-cfg.shin_length}" size="0.004"
@@ -301,6 +339,10 @@ def mjcf(cfg: QuadrupedConfig, friction: float | None = None) -> str:
     servos = "".join(f'\n    <position name="{n}_servo" joint="{n}_hip" kp="{cfg.hip_kp}" '
                      f'kv="{cfg.hip_kv}" forcerange="{-cfg.hip_torque} {cfg.hip_torque}"/>'
                      for n in FEET)
+    if cfg.drive == "foot-path":
+        servos += "".join(f'\n    <position name="{n}_knee_servo" joint="{n}_knee" '
+                          f'kp="{cfg.knee_kp}" kv="{cfg.hip_kv}" '
+                          f'forcerange="{-cfg.hip_torque} {cfg.hip_torque}"/>' for n in FEET)
     joints = "".join(f'\n    <jointpos name="{n}_{j}_q" joint="{n}_{j}"/>'
                      for j in ("hip", "knee") for n in FEET)
     joints += "".join(f'\n    <jointvel name="{n}_{j}_dq" joint="{n}_{j}"/>'
@@ -399,6 +441,51 @@ def foot_rates(joint_vel: np.ndarray) -> np.ndarray:
     return out
 
 
+def _phases(cfg: QuadrupedConfig) -> np.ndarray:
+    return np.array(GAIT_PHASES.get(cfg.gait, (0.0, 0.0, cfg.hind_phase, cfg.hind_phase)))
+
+
+def foot_path(cfg: QuadrupedConfig, t: np.ndarray | float) -> np.ndarray:
+    """(..., 4, 3) commanded body-frame foot (sphere centre) positions of
+    ``drive="foot-path"`` at time(s) ``t`` (see :class:`QuadrupedConfig`); the stroke and
+    lift ramp up over the first period after the static phase."""
+    t = np.asarray(t, dtype=float)
+    tg = np.maximum(t - cfg.static_s, 0.0)[..., None]
+    ramp = np.clip(tg * cfg.freq, 0.0, 1.0)
+    u = np.mod(cfg.freq * tg + _phases(cfg) / (2 * np.pi), 1.0)
+    stroke = np.full(4, cfg.step_length)
+    if cfg.gait == "turn":
+        stroke[[1, 3]] *= cfg.turn_ratio  # the right legs
+    stance = u < cfg.duty
+    s = np.where(stance, u / cfg.duty, (u - cfg.duty) / (1 - cfg.duty))
+    x = np.where(stance, 0.5 - s, s - 0.5) * stroke * ramp
+    z = -cfg.foot_depth + np.where(stance, 0.0, cfg.step_height * np.sin(np.pi * s)) * ramp
+    out = np.zeros(np.shape(x) + (3,))
+    out[..., 0], out[..., 2] = x, z
+    return out + _hips(cfg)
+
+
+def leg_ik(cfg: QuadrupedConfig, feet: np.ndarray) -> np.ndarray:
+    """(..., 8) joint angles (hips then knees, order :data:`FEET`) that put the feet at
+    ``feet`` (..., 4, 3, body frame; only x and z: the legs swing in the sagittal plane),
+    each knee bending its own way: the inverse of :func:`foot_positions`."""
+    rel = np.asarray(feet, dtype=float) - _hips(cfg)
+    x, z = rel[..., 0], rel[..., 2]
+    l1, l2 = cfg.thigh_length, cfg.shin_length
+    c = np.clip((x * x + z * z - l1 * l1 - l2 * l2) / (2 * l1 * l2), -1.0, 1.0)
+    knee = _knee_sign() * np.arccos(c)
+    hip = np.arctan2(-x, -z) - np.arctan2(l2 * np.sin(knee), l1 + l2 * np.cos(knee))
+    return np.concatenate([hip, knee], axis=-1)
+
+
+def joint_targets(cfg: QuadrupedConfig, t: np.ndarray | float) -> np.ndarray:
+    """The servos' commands at time(s) ``t``: the hips' (..., 4) with ``"hip-sine"``, hips
+    then knees (..., 8) with ``"foot-path"``."""
+    if cfg.drive == "foot-path":
+        return leg_ik(cfg, foot_path(cfg, t))
+    return hip_targets(cfg, t)
+
+
 def hip_targets(cfg: QuadrupedConfig, t: np.ndarray | float) -> np.ndarray:
     """(..., 4) commanded hip angles at time(s) ``t`` (0 = start of the recording)."""
     t = np.asarray(t, dtype=float)
@@ -407,7 +494,7 @@ def hip_targets(cfg: QuadrupedConfig, t: np.ndarray | float) -> np.ndarray:
     amp = np.full(4, cfg.amplitude)
     if cfg.gait == "turn":
         amp[[1, 3]] *= cfg.turn_ratio  # the right legs
-    phase = np.array(GAIT_PHASES.get(cfg.gait, (0.0, 0.0, cfg.hind_phase, cfg.hind_phase)))
+    phase = _phases(cfg)
     base = np.array([cfg.offset_front, cfg.offset_front, cfg.offset_hind, cfg.offset_hind])
     s = np.sin(2 * np.pi * cfg.freq * np.maximum(tg, 0.0)[..., None] + phase)
     return base + (ramp[..., None] * amp) * s
@@ -431,7 +518,7 @@ def simulate(cfg: QuadrupedConfig, rng: np.random.Generator) -> Dataset:
     per_imu = int(round(1.0 / (cfg.imu_hz * cfg.timestep)))
     n_settle = int(round(SETTLE_S / cfg.timestep))
     n_samples = int(round((cfg.static_s + cfg.duration) * cfg.imu_hz)) + 1
-    data.ctrl[:] = hip_targets(cfg, 0.0)
+    data.ctrl[:] = joint_targets(cfg, 0.0)
     for _ in range(n_settle):
         mujoco.mj_step(model, data)
     torso = model.body("torso").id
@@ -452,7 +539,9 @@ def simulate(cfg: QuadrupedConfig, rng: np.random.Generator) -> Dataset:
         imu = np.zeros(6)
         if i:
             tc = data.time - t0 + cfg.timestep
-            data.ctrl[:] = hip_targets(cfg, tc) + (servo[i] if tc > cfg.static_s else 0.0)
+            data.ctrl[:] = joint_targets(cfg, tc)
+            if tc > cfg.static_s:  # servo jitter on the hips
+                data.ctrl[:4] += servo[i]
             data.xfrc_applied[:] = 0.0
             for t_p, foot, fx, fy, dur in cfg.pushes:  # a hand pushing one foot
                 if t_p <= tc < t_p + dur:

@@ -8,10 +8,13 @@ from legfg.problems.quadruped import (
     FEET,
     GROUNDS,
     QuadrupedConfig,
+    foot_path,
     foot_positions,
     foot_rates,
     foot_velocities,
     hip_targets,
+    joint_targets,
+    leg_ik,
     load,
     mjcf,
     simulate,
@@ -231,6 +234,39 @@ def test_gait_and_config_checks():
                 {"duration": float("nan")}, {"foot_radius": 0.2}):
         with pytest.raises(InvalidParameterError):
             QuadrupedConfig(**bad)
+
+
+def test_foot_path_drive_inverse_kinematics_and_walk():
+    """``drive="foot-path"``: the servo commands are the inverse kinematics of the path
+    (forward kinematics gives the path back), a stance foot moves backwards along a straight
+    line at constant speed, and the simulated robot follows the path and walks forwards with
+    knee servos instead of springs."""
+    cfg = QuadrupedConfig(drive="foot-path", gait="trot", ground=None, friction=1.0,
+                          duration=6.0, static_s=1.0)
+    t = np.random.default_rng(0).uniform(0.0, 7.0, 200)
+    path = foot_path(cfg, t)
+    np.testing.assert_allclose(foot_positions(cfg, leg_ik(cfg, path)), path, atol=1e-12)
+    np.testing.assert_array_equal(joint_targets(cfg, t), leg_ik(cfg, path))
+    full = cfg.static_s + 1.0 / cfg.freq  # after the ramp
+    ts = full + (np.arange(20) + 0.5) / 20 * cfg.duty / cfg.freq  # one stance of FL
+    x = foot_path(cfg, ts)[:, 0, 0] - cfg.hip_x
+    np.testing.assert_allclose(np.diff(x), -cfg.step_length / 20, atol=1e-12)
+    np.testing.assert_allclose(foot_path(cfg, ts)[:, 0, 2], -cfg.foot_depth, atol=1e-12)
+    model = mujoco.MjModel.from_xml_string(mjcf(cfg))
+    assert model.nu == 8 and np.all(model.jnt_stiffness == 0)
+    ds = simulate(cfg, np.random.default_rng(0))
+    fr = ds.frames
+    js = fr.present["joints"] & (fr.t > full)
+    got = fr.channels["foot_pos"][js].reshape(-1, 4, 3)
+    err = np.linalg.norm(got - foot_path(cfg, fr.t[js]), axis=-1)
+    assert np.median(err) < 0.01  # the servos follow the path (the stance legs carry load)
+    assert ds.truth["pos"][-1, 0] > 0.1  # it trots forwards
+    with pytest.raises(InvalidParameterError) as e:
+        QuadrupedConfig(drive="crawl")
+    assert e.value.field == "drive"
+    with pytest.raises(InvalidParameterError) as e:
+        QuadrupedConfig(drive="foot-path", foot_depth=0.2)
+    assert e.value.field == "foot_depth"
 
 
 def test_slippery_patch_pushes_and_slip_labels():
