@@ -87,6 +87,9 @@ class SlipAwareEstimator:
         if not g > 0:
             raise InvalidParameterError(f"must be > 0, got {g!r}", field="g")
         self.propagate, self.g = bool(propagate), float(g)
+        if contact_point and not foot_radius > 0:
+            raise InvalidParameterError("contact points need round feet (foot_radius > 0)",
+                                        field="contact_point")
         self.contact_point = bool(contact_point)
         self.inner, self.detector = inner, detector
         self.terrain_height, self.foot_radius = float(terrain_height), float(foot_radius)
@@ -182,9 +185,8 @@ class SlipAwareEstimator:
             fdot = np.zeros_like(feet)
         else:
             fdot = (feet - self._prev[1]) / dt
-        self._prev = (frame.t, feet.copy())
-        vel = v + (np.cross(omega, feet) + fdot) @ R.T
-        if self.contact_point and self.foot_radius:  # a rolling foot's contact point
+        rate = None
+        if self.contact_point:  # a rolling foot's contact point
             if "foot_rate" not in d:
                 raise InvalidDataError("contact_point needs each packet's foot_rate",
                                        index=frame.index, field="foot_rate")
@@ -192,6 +194,9 @@ class SlipAwareEstimator:
             if rate.size != 3 * n or not np.all(np.isfinite(rate)):
                 raise InvalidDataError(f"must be {3 * n} finite numbers", index=frame.index,
                                        field="foot_rate")
+        self._prev = (frame.t, feet.copy())  # the packet is checked: now keep it
+        vel = v + (np.cross(omega, feet) + fdot) @ R.T
+        if rate is not None:
             vel = vel + self.foot_radius * np.cross([0.0, 0.0, 1.0],
                                                     (omega + rate.reshape(n, 3)) @ R.T)
         height = p[2] + feet @ R[2] - self.terrain_height - self.foot_radius

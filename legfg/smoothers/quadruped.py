@@ -231,6 +231,9 @@ class StrideSmoother:
                 and foot_radius >= 0):
             raise InvalidParameterError(f"must be >= 0, got {foot_radius!r}",
                                         field="foot_radius")
+        if foot_radius and velocity_sigma is None:
+            raise InvalidParameterError("the contact point's velocity needs velocity_sigma",
+                                        field="foot_radius")
         self.foot_radius = float(foot_radius)
         self.slip_velocity_sigma = float(slip_velocity_sigma)
         self._contact_sigma = float(contact_sigma)

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 import legfg
-from legfg.errors import InvalidDataError
+from legfg.errors import InvalidDataError, InvalidParameterError
 from legfg.filters.contact_hmm import ContactHMMConfig, FootStateEstimator, SlipHMMConfig
 from legfg.filters.foot_slip import MAX_PROPAGATE_S, SlipAwareEstimator
 from legfg.filters.ins import InsConfig, initial_estimate
@@ -66,15 +66,21 @@ def test_bad_packets_are_rejected_before_anything_changes(trot):
     for field, bad in (("foot_pos", np.full(12, np.nan)), ("contact", np.ones(3)),
                        ("pressure", np.array([1.0, np.inf, 0, 0])),
                        ("foot_vel", np.r_[np.zeros(11), np.nan]),
-                       ("foot_rate", np.zeros(4)), ("foot_rate", None)):
+                       ("foot_rate", np.zeros(4)), ("foot_rate", np.full(12, np.inf)),
+                       ("foot_rate", None)):
+        prev = est._prev
         with pytest.raises(InvalidDataError) as e:
             data = {k: v for k, v in {**f.data, field: bad}.items() if v is not None}
             est.step(Frame(f.t, f.kind, data, f.index))
         assert e.value.field == field
+        assert est._prev is prev  # the next packet's dt still runs from the last good one
     assert est.detector.stats["updates"] == est.stats["packets"]
     assert est.step(f) is not None  # the good frame still goes through
     # the run's stats carry the wrapped smoother's counts as well as the wrapper's
     assert est.stats["contacts"] == est.inner.stats["contacts"] > 0
+    with pytest.raises(InvalidParameterError) as e:  # contact points of point feet
+        SlipAwareEstimator(est.inner, est.detector, contact_point=True)
+    assert e.value.field == "contact_point"
 
 
 def test_a_frame_the_smoother_rejects_leaves_the_detectors_alone(trot):

@@ -59,9 +59,10 @@ def test_stride_aiding_on_the_same_run_as_the_ekf(run):
             err["smoothed"] = es
     length = np.sum(np.linalg.norm(np.diff(tr["pos"][si, :2], axis=0), axis=1))
     assert err["fls"] < 0.02 * length and err["smoothed"] < 0.02 * length
-    # with exact strides both are at millimetres; per run either may be the better (fls /
-    # ekf 0.6-2.6 over seeds 0-4 of this config)
-    assert err["fls"] < 3 * err["ekf"]
+    # with exact strides both are at millimetres, and per run either may be the better
+    # (fls / ekf 0.6-1.3 over seeds 0-3 and 5-7 of this config, 2.6 on this seed 4: 9.9 mm
+    # against 3.8 mm)
+    assert err["fls"] < 0.01 * length and err["fls"] < 3 * err["ekf"]
     assert err["ins"] > 5 * err["fls"]
 
 
@@ -269,7 +270,7 @@ def _vel_rms(ds, **kw):
 
 def test_foot_velocities_sharpen_the_velocity_estimate(trot):
     """Leg odometry's velocity (``velocity_sigma``) at the keyframes' packets: the
-    body-velocity error over the run falls (0.0118 m/s without) -- with slip modes (one
+    body-velocity error over the run falls (0.0147 m/s without) -- with slip modes (one
     mode with the foothold, every packet), plain (not at a stance's first packet) and
     plain with a Huber kernel.  Without slip modes, a velocity sigma of 1 km/s carries no
     information: the estimates are those without the factors."""
@@ -324,9 +325,13 @@ def test_rolling_feet_contact_points_in_the_velocity_factors(trot):
         est.step(Frame(f.t, f.kind, {k: v for k, v in f.data.items() if k != "foot_rate"},
                        f.index))
     assert e.value.field == "foot_rate"
-    with pytest.raises(InvalidParameterError) as e:
-        StrideSmoother(InsConfig.from_dataset(trot), foot_radius=-0.01)
-    assert e.value.field == "foot_radius"
+    with pytest.raises(InvalidDataError) as e:
+        est.step(Frame(f.t, f.kind, {**f.data, "foot_rate": np.full(12, np.nan)}, f.index))
+    assert e.value.field == "foot_rate"
+    for kw in ({"foot_radius": -0.01, "velocity_sigma": 0.02}, {"foot_radius": r}):
+        with pytest.raises(InvalidParameterError) as e:  # negative; no velocity factors
+            StrideSmoother(InsConfig.from_dataset(trot), contacts=True, **kw)
+        assert e.value.field == "foot_radius"
 
 
 def test_slip_modes_see_a_slide_in_the_velocity_before_the_foothold_moves(trot):
