@@ -98,9 +98,10 @@ class QuadrupedConfig:
     ``(+-hip_x, +-hip_y, 0)`` in the body frame.  Legs: ``thigh_length``, ``shin_length``,
     ``leg_mass`` (per segment pair), ``foot_radius``; hip servo ``hip_kp`` (N m/rad),
     ``hip_kv``, ``hip_torque``; knee ``knee_stiffness`` (N m/rad), ``knee_damping``,
-    ``knee_rest`` (rest bend, rad; the knee may bend up to 1 rad beyond it and extend 0.3 rad
-    past straight.  The default is a slight bend: bent further the robot crawls at the faster
-    motor frequencies -- the turning bound at 1.75 Hz covers 0.04-0.71 m in 20 s on seed
+    ``knee_rest`` (rest bend, rad; the knee may bend up to 1 rad beyond it -- to 2.5 rad with
+    ``drive="foot-path"`` -- and extend 0.3 rad past straight.  The default is a slight
+    bend: bent further the robot crawls at the faster motor frequencies -- exploratory
+    runs at commit 502ee13: the turning bound at 1.75 Hz covers 0.04-0.71 m in 20 s on seed
     001's grounds with a 0.4 rad bend; on linoleum, cardboard and rubber 0.29-1.75 m with
     0.25 rad, 1.0-2.1 m with 0.05 rad).
     Drive ``drive`` (:data:`DRIVES`): ``"hip-sine"`` (seed 001: the hips' open-loop
