@@ -192,6 +192,21 @@ def detection(p: np.ndarray, label: np.ndarray, stance: np.ndarray, t: np.ndarra
             "tp": tp, "fp": fp, "fn": fn}
 
 
+def on_strips(ds, k: np.ndarray) -> np.ndarray:
+    """(len(k), n_feet): whether each foot is over a slippery strip at packets ``k``: its
+    world x (true body pose and the packet's kinematics) within a patch's ``[x0, x1]``."""
+    from legfg.models.rigid import quat_to_rot
+
+    tr, fr = ds.truth, ds.frames
+    patches = ds.meta["config"]["patches"]
+    out = np.zeros((len(k), len(ds.meta["feet"])), dtype=bool)
+    for row, i in enumerate(k):
+        x = tr["pos"][i, 0] + fr.channels["foot_pos"][i].reshape(-1, 3) @ quat_to_rot(
+            tr["quat"][i])[0]
+        out[row] = np.any([(x >= a) & (x <= b) for a, b, _ in patches], axis=0)
+    return out
+
+
 def evaluate_run(gait: str, ground: str, i: int, cfg, seed: int, estimators) -> list[dict]:
     from legfg.filters.ins import initial_estimate
     from legfg.metrics.trajectory import ape_rpe
@@ -234,6 +249,11 @@ def evaluate_run(gait: str, ground: str, i: int, cfg, seed: int, estimators) -> 
             k = idx[pk]
             row = {**base, "slip_source": src,
                    **detection(P, tr["slip"][k], tr["contact"][k], fr.t[k])}
+            if ground == "patches":  # the same, over the strips only
+                on = on_strips(ds, k)
+                strip = detection(np.where(on, P, 0.0), tr["slip"][k] & on,
+                                  tr["contact"][k] & on, fr.t[k])
+                row.update({f"strip_{c}": strip[c] for c in STRIP_FIELDS})
             if i == 0 and gait == GAITS[0]:
                 C = np.array([(res.estimates[j].modes or {}).get("contact_hmm", np.zeros(4))
                               for j in pk])
@@ -243,6 +263,11 @@ def evaluate_run(gait: str, ground: str, i: int, cfg, seed: int, estimators) -> 
                             "label": tr["slip"][k][::2].tolist()})
             rows.append(row)
     return rows
+
+
+#: the detection counts kept for the samples over the strips (``strip_`` columns)
+STRIP_FIELDS = ("tp", "fp", "fn", "false_calls", "quiet_samples", "latency_ms", "episodes",
+                "episodes_detected")
 
 
 def _task(items, seed, estimators):
@@ -275,8 +300,23 @@ def summarize(df: pd.DataFrame) -> list[dict]:
                     "ape_rmse_m": float(g.ape_rmse_m.mean()),
                     "drift_pct_distance": float(g.drift_pct_distance.mean()),
                     "us_per_update": us, "time_ratio_to_gtsam_robust": us / a if a else None,
-                    **(_per_foot(g) if det else {})})
+                    **(_per_foot(g) if det else {}), **(_on_strips(g) if det else {})})
     return out
+
+
+def _on_strips(g: pd.DataFrame) -> dict:
+    """Detection over the slippery strips only (``patches`` rows): false slip time, F1
+    and latency of the samples whose foot is over a strip."""
+    if "strip_tp" not in g or g.strip_tp.isna().any():
+        return {}
+    tp, fp, fn = (int(g[f"strip_{c}"].sum()) for c in ("tp", "fp", "fn"))
+    return {"strip_false_slip_pct": float(100 * g.strip_false_calls.sum()
+                                          / max(1, g.strip_quiet_samples.sum())),
+            "strip_slip_f1": 2 * tp / (2 * tp + fp + fn) if tp + fp + fn else None,
+            "strip_slip_precision": tp / (tp + fp) if tp + fp else None,
+            "strip_slip_recall": tp / (tp + fn) if tp + fn else None,
+            "strip_latency_ms": float(np.nanmean(g.strip_latency_ms)),
+            "strip_samples": int(tp + fn + g.strip_quiet_samples.sum())}
 
 
 def _per_foot(g: pd.DataFrame) -> dict:
@@ -327,6 +367,19 @@ def markdown(summary: list[dict], info: dict) -> str:
                        + " |")
     else:
         per = []
+    strips = [r for r in summary if r.get("strip_samples")]
+    if strips:
+        per += ["", "Over the slippery strips only (the `patches` runs' stance samples whose "
+                "foot is over a strip, by the true body pose and the packet's kinematics):", "",
+                "| gait | estimator | slip source | samples | false slip [%] | precision | "
+                "recall | F1 | latency [ms] |", "|---|---|---|---|---|---|---|---|---|"]
+        for r in strips:
+            per.append(f"| {r['gait']} | {r['estimator']} | {r['slip_source']} | "
+                       f"{r['strip_samples']} | {_fmt(r['strip_false_slip_pct'], '.2f')} | "
+                       f"{_fmt(r['strip_slip_precision'], '.2f')} | "
+                       f"{_fmt(r['strip_slip_recall'], '.2f')} | "
+                       f"{_fmt(r['strip_slip_f1'], '.2f')} | "
+                       f"{_fmt(r['strip_latency_ms'], '.0f')} |")
     for r in summary:
         md.append(f"| {r['gait']} | {r['ground']} | {r['estimator']} | {r['slip_source']} "
                   f"| {_fmt(r['false_slip_pct'], '.2f')} | {_fmt(r['slip_precision'], '.2f')} "

@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pandas as pd
 
-from legfg.bench.legged_slip import detection
+from legfg.bench.legged_slip import detection, on_strips
 from legfg.cli import main
 
 
@@ -24,6 +24,24 @@ def test_detection_metrics_by_hand():
     per = json.loads(d["per_foot"])  # foot 0: 2 hits, 1 false, 2 misses; foot 1: 1 false
     assert per == {"tp": [2, 0], "fp": [1, 1], "fn": [2, 0], "false_calls": [1, 1],
                    "quiet_samples": [6, 10]}
+
+
+def test_feet_over_the_strips_by_hand():
+    """A foot is over a strip when its world x (body position plus the rotated body-frame
+    foot) lies in a patch's [x0, x1]; a yaw of 180 degrees puts a front foot behind."""
+    from types import SimpleNamespace
+
+    feet = np.array([[0.1, 0.05, -0.1], [-0.1, 0.05, -0.1]]).ravel()
+    ds = SimpleNamespace(
+        truth={"pos": np.array([[0.2, 0.0, 0.1], [0.2, 0.0, 0.1]]),
+               "quat": np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]])},
+        frames=SimpleNamespace(channels={"foot_pos": np.array([feet, feet])}),
+        meta={"config": {"patches": [(0.25, 0.35, 0.1)]}, "feet": ("F", "H")})
+    np.testing.assert_array_equal(on_strips(ds, np.array([0, 1])),
+                                  [[True, False], [False, True]])
+    ds.meta["config"]["patches"] = [(0.05, 0.15, 0.1)]
+    np.testing.assert_array_equal(on_strips(ds, np.array([1, 0])),
+                                  [[True, False], [False, True]])
 
 
 def test_legged_slip_suite_writes_its_tables(tmp_path, capsys):
@@ -52,6 +70,10 @@ def test_legged_slip_suite_writes_its_tables(tmp_path, capsys):
             assert len(r["slip_f1_per_foot"]) == len(r["false_slip_pct_per_foot"]) == 4
             assert min(r["false_slip_pct_per_foot"]) <= r["false_slip_pct"] + 1e-9
             assert r["false_slip_pct"] <= max(r["false_slip_pct_per_foot"]) + 1e-9
+        if r["ground"] == "patches" and r["slip_source"] != "none":
+            # over the strips: a subset of the run's stance samples, scored the same way
+            assert 0 < r["strip_samples"]
+            assert r["strip_slip_f1"] is None or 0 <= r["strip_slip_f1"] <= 1
     assert (tmp_path / "slip_probabilities.png").exists()
     capsys.readouterr()
     assert main(args) == 0
