@@ -9,7 +9,9 @@ raised:
 - :func:`event_order_problems`: touchdowns and liftoffs must alternate;
 - :func:`frame_problem`: one frame against the last accepted time, for estimators fed a
   stream that was not validated as a whole (``legfg.run(..., on_invalid="skip")``);
-- :func:`check_fields`: a configuration's numeric fields (the problems' configs).
+- :func:`check_fields`: a configuration's numeric fields (the problems' configs);
+- :func:`feet_vectors`: a contact packet's per-foot 3-vectors (``foot_pos``, ``foot_vel``,
+  ``foot_rate``).
 
 :class:`~legfg.types.FrameTable` and :class:`~legfg.types.Dataset` run the first two on
 construction (``strict=True``, the default) and raise the first problem; with
@@ -133,3 +135,20 @@ def check_fields(config, checks, integers=()) -> None:
             raise InvalidParameterError(f"must be {what}, got {v!r}", field=name)
         if not ok(v):
             raise InvalidParameterError(f"{msg}, got {v!r}", field=name)
+
+
+def feet_vectors(frame, field: str, n_feet: int, missing: str | None = None):
+    """A contact packet's ``field`` as ``(n_feet, 3)`` (one 3-vector per foot), checked:
+    :class:`~legfg.errors.InvalidDataError` naming the frame and field unless it holds
+    ``3 n_feet`` finite numbers.  An absent field gives None, or that error with the
+    message ``missing`` if one is given."""
+    value = frame.data.get(field)
+    if value is None:
+        if missing is None:
+            return None
+        raise InvalidDataError(missing, index=frame.index, field=field)
+    a = np.asarray(value, dtype=float)
+    if a.size != 3 * n_feet or not np.all(np.isfinite(a)):
+        raise InvalidDataError(f"must be {3 * n_feet} finite numbers", index=frame.index,
+                               field=field)
+    return a.reshape(n_feet, 3)

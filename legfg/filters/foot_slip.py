@@ -49,6 +49,7 @@ from legfg.filters.contact_hmm import FootStateEstimator
 from legfg.filters.ins import BIAS_NAMES, imu_sample, strapdown_step
 from legfg.models.rigid import quat_to_rot
 from legfg.types import Frame, GaussianEstimate
+from legfg.validation import feet_vectors
 
 #: the longest gap (s) over which the last estimate is propagated to a packet's time
 MAX_PROPAGATE_S = 0.05
@@ -148,14 +149,10 @@ class SlipAwareEstimator:
         d = frame.data
         n = self.detector.n_feet
         c = np.asarray(d["contact"], dtype=float)
-        f = np.asarray(d.get("foot_pos", np.full(3 * n, np.nan)), dtype=float)
         if c.shape != (n,) or not np.all(np.isfinite(c)):
             raise InvalidDataError(f"must be {n} finite flags", index=frame.index,
                                    field="contact")
-        if f.size != 3 * n or not np.all(np.isfinite(f)):
-            raise InvalidDataError(f"must be {3 * n} finite numbers", index=frame.index,
-                                   field="foot_pos")
-        feet = f.reshape(n, 3)
+        feet = feet_vectors(frame, "foot_pos", n, f"must be {3 * n} finite numbers")
         if "pressure" in d:
             force = np.asarray(d["pressure"], dtype=float)
             if force.shape != (n,) or not np.all(np.isfinite(force)):
@@ -175,30 +172,15 @@ class SlipAwareEstimator:
             p, v, R, _ = strapdown_step(p, v, R, omega, self._acc - bias[:3], step, self.g)
         dt = (frame.t - self._prev[0] if self._prev is not None and frame.t > self._prev[0]
               else None)
-        if "foot_vel" in d:  # differential kinematics of measured joint velocities
-            fdot = np.asarray(d["foot_vel"], dtype=float)
-            if fdot.size != 3 * n or not np.all(np.isfinite(fdot)):
-                raise InvalidDataError(f"must be {3 * n} finite numbers", index=frame.index,
-                                       field="foot_vel")
-            fdot = fdot.reshape(n, 3)
-        elif dt is None:
-            fdot = np.zeros_like(feet)
-        else:
-            fdot = (feet - self._prev[1]) / dt
-        rate = None
-        if self.contact_point:  # a rolling foot's contact point
-            if "foot_rate" not in d:
-                raise InvalidDataError("contact_point needs each packet's foot_rate",
-                                       index=frame.index, field="foot_rate")
-            rate = np.asarray(d["foot_rate"], dtype=float)
-            if rate.size != 3 * n or not np.all(np.isfinite(rate)):
-                raise InvalidDataError(f"must be {3 * n} finite numbers", index=frame.index,
-                                       field="foot_rate")
+        fdot = feet_vectors(frame, "foot_vel", n)  # differential kinematics of joint rates
+        if fdot is None:
+            fdot = np.zeros_like(feet) if dt is None else (feet - self._prev[1]) / dt
+        rate = (feet_vectors(frame, "foot_rate", n, "contact_point needs each packet's "
+                             "foot_rate") if self.contact_point else None)  # rolling feet
         self._prev = (frame.t, feet.copy())  # the packet is checked: now keep it
         vel = v + (np.cross(omega, feet) + fdot) @ R.T
         if rate is not None:
-            vel = vel + self.foot_radius * np.cross([0.0, 0.0, 1.0],
-                                                    (omega + rate.reshape(n, 3)) @ R.T)
+            vel = vel + self.foot_radius * np.cross([0.0, 0.0, 1.0], (omega + rate) @ R.T)
         height = p[2] + feet @ R[2] - self.terrain_height - self.foot_radius
         pc, ps = self.detector.update(dt if dt is not None else 1e-3, force, vel, height)
         self._modes = {"contact_hmm": pc, "slip_hmm": ps}

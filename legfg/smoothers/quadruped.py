@@ -67,6 +67,7 @@ from legfg.factors.stride import (
 from legfg.filters.ins import BIAS_NAMES, InsConfig, imu_sample
 from legfg.models.rigid import quat_to_rot, rot_to_quat
 from legfg.types import Frame, GaussianEstimate, ParameterEstimate
+from legfg.validation import feet_vectors
 
 X = gtsam.symbol_shorthand.X
 V = gtsam.symbol_shorthand.V
@@ -423,13 +424,10 @@ class StrideSmoother:
         if c is None:
             return None
         c = np.asarray(c, dtype=float)
-        f = np.asarray(frame.data.get("foot_pos", np.full(3 * c.size, np.nan)), dtype=float)
         if c.ndim != 1 or not np.all(np.isfinite(c)):
             raise InvalidDataError("must be a finite vector", index=frame.index,
                                    field="contact")
-        if f.size != 3 * c.size or not np.all(np.isfinite(f)):
-            raise InvalidDataError(f"must be {3 * c.size} finite numbers", index=frame.index,
-                                   field="foot_pos")
+        f = feet_vectors(frame, "foot_pos", c.size, f"must be {3 * c.size} finite numbers")
         td = frame.data.get("touchdown")
         if td is not None:
             td = np.asarray(td, dtype=float)
@@ -437,32 +435,22 @@ class StrideSmoother:
                 raise InvalidDataError("must match contact", index=frame.index,
                                        field="touchdown")
             td = td > 0.5
-        feet = f.reshape(-1, 3) @ self._imu_R_body.T + self._imu_t_body
+        feet = f @ self._imu_R_body.T + self._imu_t_body
         ps = frame.data.get("p_slip")
         if ps is not None:
             ps = np.asarray(ps, dtype=float)
             if ps.shape != c.shape or not np.all((ps >= 0) & (ps <= 1)):
                 raise InvalidDataError("must be one probability per foot", index=frame.index,
                                        field="p_slip")
-        fv = frame.data.get("foot_vel") if self.velocity_sigma is not None else None
-        if fv is not None:
-            fv = np.asarray(fv, dtype=float)
-            if fv.size != 3 * c.size or not np.all(np.isfinite(fv)):
-                raise InvalidDataError(f"must be {3 * c.size} finite numbers",
-                                       index=frame.index, field="foot_vel")
-            # a fixed lever arm has no velocity relative to the body: a rotation only
-            fv = fv.reshape(-1, 3) @ self._imu_R_body.T
+        fv = (feet_vectors(frame, "foot_vel", c.size) if self.velocity_sigma is not None
+              else None)
+        if fv is not None:  # a fixed lever arm has no velocity relative to the body
+            fv = fv @ self._imu_R_body.T
         rate = None
         if fv is not None and self.foot_radius:
-            rate = frame.data.get("foot_rate")
-            if rate is None:
-                raise InvalidDataError("foot_radius > 0 needs each packet's foot_rate",
-                                       index=frame.index, field="foot_rate")
-            rate = np.asarray(rate, dtype=float)
-            if rate.size != 3 * c.size or not np.all(np.isfinite(rate)):
-                raise InvalidDataError(f"must be {3 * c.size} finite numbers",
-                                       index=frame.index, field="foot_rate")
-            rate = rate.reshape(-1, 3) @ self._imu_R_body.T
+            rate = feet_vectors(frame, "foot_rate", c.size,
+                                "foot_radius > 0 needs each packet's foot_rate")
+            rate = rate @ self._imu_R_body.T
         # the packet is checked: now keep it
         self._p_slip, self._foot_vel, self._foot_rate = ps, fv, rate
         return c > 0.5, feet, td
