@@ -155,6 +155,14 @@ def make_estimator(name: str, ds):
                                 lag=1.0, robust=name.endswith("-robust"))
 
 
+def scores(tp: int, fp: int, fn: int) -> dict:
+    """Slip precision, recall and F1 from the counts of hits, false calls and misses
+    (None where a ratio is undefined)."""
+    return {"slip_precision": tp / (tp + fp) if tp + fp else None,
+            "slip_recall": tp / (tp + fn) if tp + fn else None,
+            "slip_f1": 2 * tp / (2 * tp + fp + fn) if tp + fp + fn else None}
+
+
 def detection(p: np.ndarray, label: np.ndarray, stance: np.ndarray, t: np.ndarray) -> dict:
     """Slip calls ``p > 0.5`` against the labels (per foot-sample, all feet pooled; the
     counts per foot in ``per_foot``, JSON): false
@@ -177,8 +185,6 @@ def detection(p: np.ndarray, label: np.ndarray, stance: np.ndarray, t: np.ndarra
             hit = np.nonzero(call[o:end, j])[0]
             if hit.size:
                 lat.append(1e3 * (t[o + hit[0]] - t[o]))
-    prec = tp / (tp + fp) if tp + fp else float("nan")
-    rec = tp / (tp + fn) if tp + fn else float("nan")
     per_foot = {"tp": (call & label).sum(axis=0), "fp": (call & ~label).sum(axis=0),
                 "fn": (~call & label).sum(axis=0), "false_calls": (call & quiet).sum(axis=0),
                 "quiet_samples": quiet.sum(axis=0)}
@@ -186,8 +192,7 @@ def detection(p: np.ndarray, label: np.ndarray, stance: np.ndarray, t: np.ndarra
             "false_slip_pct": float(100 * (call & quiet).sum() / max(1, quiet.sum())),
             "false_calls": int((call & quiet).sum()), "quiet_samples": int(quiet.sum()),
             "episodes": episodes, "episodes_detected": len(lat),
-            "slip_precision": prec, "slip_recall": rec,
-            "slip_f1": (2 * tp / (2 * tp + fp + fn)) if tp + fp + fn else float("nan"),
+            **{k: float("nan") if v is None else v for k, v in scores(tp, fp, fn).items()},
             "latency_ms": float(np.mean(lat)) if lat else float("nan"),
             "tp": tp, "fp": fp, "fn": fn}
 
@@ -293,9 +298,7 @@ def summarize(df: pd.DataFrame) -> list[dict]:
                                              / max(1, g.quiet_samples.sum())) if det else None),
                     "episode_recall": (float(g.episodes_detected.sum()
                                              / max(1, g.episodes.sum())) if det else None),
-                    "slip_f1": (2 * tp / (2 * tp + fp + fn)) if det and tp + fp + fn else None,
-                    "slip_precision": tp / (tp + fp) if det and tp + fp else None,
-                    "slip_recall": tp / (tp + fn) if det and tp + fn else None,
+                    **scores(tp, fp, fn),  # all None without detection (no counts)
                     "latency_ms": float(np.nanmean(g.latency_ms)) if det else None,
                     "ape_rmse_m": float(g.ape_rmse_m.mean()),
                     "drift_pct_distance": float(g.drift_pct_distance.mean()),
@@ -312,9 +315,7 @@ def _on_strips(g: pd.DataFrame) -> dict:
     tp, fp, fn = (int(g[f"strip_{c}"].sum()) for c in ("tp", "fp", "fn"))
     return {"strip_false_slip_pct": float(100 * g.strip_false_calls.sum()
                                           / max(1, g.strip_quiet_samples.sum())),
-            "strip_slip_f1": 2 * tp / (2 * tp + fp + fn) if tp + fp + fn else None,
-            "strip_slip_precision": tp / (tp + fp) if tp + fp else None,
-            "strip_slip_recall": tp / (tp + fn) if tp + fn else None,
+            **{f"strip_{k}": v for k, v in scores(tp, fp, fn).items()},
             "strip_latency_ms": float(np.nanmean(g.strip_latency_ms)),
             "strip_samples": int(tp + fn + g.strip_quiet_samples.sum())}
 
@@ -326,8 +327,7 @@ def _per_foot(g: pd.DataFrame) -> dict:
         return {}
     c = {k: np.sum([json.loads(x)[k] for x in g.per_foot], axis=0)
          for k in ("tp", "fp", "fn", "false_calls", "quiet_samples")}
-    f1 = [2 * tp / (2 * tp + fp + fn) if tp + fp + fn else None
-          for tp, fp, fn in zip(c["tp"], c["fp"], c["fn"])]
+    f1 = [scores(tp, fp, fn)["slip_f1"] for tp, fp, fn in zip(c["tp"], c["fp"], c["fn"])]
     return {"false_slip_pct_per_foot": [float(100 * a / max(1, b)) for a, b in
                                         zip(c["false_calls"], c["quiet_samples"])],
             "slip_f1_per_foot": [None if v is None else float(v) for v in f1]}
