@@ -36,6 +36,10 @@ estimators take all 50 Hz packets with their example's settings -- lag 1 s, cont
   contact points instead of their centres, in the HMMs' input and the smoother's factors
   (``contact_point``, ``foot_radius``: a rolling foot's centre moves at the radius times
   its rate);
+- ``fls-slip-modes-vel-every``: ``fls-slip-modes-vel`` with a keyframe at every contact
+  packet and GTSAM's lag (:data:`GTSAM_LAG`), the settings of GTSAM's estimators here:
+  its mode posterior at every packet (the 10 Hz keyframes' posterior can call a slide only
+  at the next keyframe), at five times the keyframes;
 - ``fls-contact-huber-between``, ``fls-slip-modes-between``: those two with every packet
   between the keyframes as well, tied to the last keyframe through the preintegrated IMU
   (``contact_between``: all 50 Hz packets at the 10 Hz keyframes' cost; the mode posterior
@@ -89,9 +93,12 @@ PUSH = (6.0, 0, 0.5, 0.0, 0.3)  # t, foot, fx, fy, duration
 ESTIMATORS = ("fls-contact", "fls-contact-huber", "fls-contact-huber-between", "fls-hmm-gated",
               "fls-slip-modes", "fls-slip-modes-between", "fls-slip-modes-eq16",
               "fls-contact-huber-vel", "fls-slip-modes-vel", "fls-slip-modes-vel-cp",
+              "fls-slip-modes-vel-every",
               "gtsam-fixed-lag", "gtsam-fixed-lag-robust", "gtsam-invariant-ekf",
               "gtsam-invariant-ekf-robust")
 ANCHOR = "gtsam-fixed-lag-robust"
+#: GTSAM's estimators' lag (s, their example's), also ``fls-slip-modes-vel-every``'s
+GTSAM_LAG = 1.0
 
 
 def run_config(gait: str, ground: str, over: dict):
@@ -125,6 +132,9 @@ def make_estimator(name: str, ds):
               "contact_every": CONTACT_EVERY}
         weighted = not name.endswith("-eq16")
         name = name.removesuffix("-eq16")
+        if name.endswith("-every"):  # every packet a keyframe, GTSAM's lag
+            kw.update(contact_every=1, lag=GTSAM_LAG)
+            name = name.removesuffix("-every")
         contact_point = name.endswith("-cp")
         if contact_point:  # the rolling sphere feet's contact points, loop and smoother
             kw["foot_radius"] = c["foot_radius"]
@@ -152,7 +162,7 @@ def make_estimator(name: str, ds):
 
     kind = name[6:].replace("-robust", "")
     return GtsamLeggedEstimator(kind, params=gtsam_params(ds, cfg.align_s), hold="current",
-                                lag=1.0, robust=name.endswith("-robust"))
+                                lag=GTSAM_LAG, robust=name.endswith("-robust"))
 
 
 def scores(tp: int, fp: int, fn: int) -> dict:

@@ -80,6 +80,31 @@ def test_legged_slip_suite_writes_its_tables(tmp_path, capsys):
     assert "0 task(s) computed, 4 reused" in capsys.readouterr().err
 
 
+def test_every_packet_row_has_a_posterior_at_every_packet():
+    """``fls-slip-modes-vel-every``: a keyframe, and so a mode posterior, at every contact
+    packet after the alignment, against one in ``CONTACT_EVERY`` for ``fls-slip-modes-vel``,
+    with GTSAM's lag."""
+    import legfg
+    from legfg.bench.legged_slip import CONTACT_EVERY, GTSAM_LAG, make_estimator, run_config
+    from legfg.filters.ins import initial_estimate
+    from legfg.problems.quadruped import load
+
+    ds = load(run_config("trot", "dry", {"duration": 2.0}), 0, 0)
+    packets = {}
+    for name in ("fls-slip-modes-vel", "fls-slip-modes-vel-every"):
+        est = make_estimator(name, ds)
+        res = legfg.run(est, ds, initial_estimate(ds))
+        k = [i for e, i in zip(res.estimates, res.frame_index)
+             if "slip" in (e.modes or {}) and ds.frames.present["contact"][i]]
+        packets[name] = len(k)
+        assert res.stats["keyframes"] == len(k)  # a posterior at each keyframe, only there
+    assert est.inner.lag == GTSAM_LAG and est.inner.contact_every == 1
+    assert packets["fls-slip-modes-vel-every"] == est.stats["packets"]  # every packet
+    n = packets["fls-slip-modes-vel"]
+    assert CONTACT_EVERY * n - CONTACT_EVERY <= packets["fls-slip-modes-vel-every"] \
+        <= CONTACT_EVERY * n + CONTACT_EVERY
+
+
 def test_fields_the_suites_iterate_over_are_refused(tmp_path, capsys):
     for suite, field in (("legged-slip", "gait=walk"), ("quadruped-odometry", "ground=foil")):
         assert main(["bench", suite, "--runs", "1", "--scenario", field, "--out",
