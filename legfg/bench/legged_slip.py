@@ -51,7 +51,10 @@ estimators take all 50 Hz packets with their example's settings -- lag 1 s, cont
 
 Scored: slip detection against the labels at every contact packet, for the HMMs alone
 (``slip_source = "hmm"``, at every contact packet) and for the smoother's mode posterior
-(``"smoother"``, at the packets of its keyframes, 10 Hz: its latency has that resolution):
+(``"smoother"``, at the packets of its keyframes, 10 Hz: its latency has that resolution),
+and, as a reference for both, the loop's tangential foot speed thresholded at the labels'
+own ``slip_speed`` (``"threshold"``, at every packet, the same velocities the HMMs see;
+:class:`legfg.filters.foot_slip.SlipAwareEstimator`'s ``speed_threshold``):
 false slip time (% of the unlabelled stance samples flagged, all legs pooled), precision,
 recall, F1, the detection latency (ms from a label's onset to the first call within it)
 and the share of slip episodes detected at all; estimation: evo APE of the horizontal
@@ -97,6 +100,9 @@ ESTIMATORS = ("fls-contact", "fls-contact-huber", "fls-contact-huber-between", "
               "gtsam-fixed-lag", "gtsam-fixed-lag-robust", "gtsam-invariant-ekf",
               "gtsam-invariant-ekf-robust")
 ANCHOR = "gtsam-fixed-lag-robust"
+#: the estimates' ``modes`` entry each slip source is scored from
+SOURCE_KEYS = {"hmm": "slip_hmm", "threshold": "slip_threshold", "smoother": "slip"}
+
 #: GTSAM's estimators' lag (s, their example's), also ``fls-slip-modes-vel-every``'s
 GTSAM_LAG = 1.0
 
@@ -155,7 +161,8 @@ def make_estimator(name: str, ds):
         sm = StrideSmoother(cfg, **kw)
         if name in ("fls-hmm-gated", "fls-slip-modes"):
             return SlipAwareEstimator(sm, _detector(c, weighted), foot_radius=c["foot_radius"],
-                                      contact_point=contact_point)
+                                      contact_point=contact_point,
+                                      speed_threshold=c["slip_speed"])
         return sm
     from legfg.bench.quadruped_odometry import gtsam_params
     from legfg.filters.gtsam_legged import GtsamLeggedEstimator
@@ -250,13 +257,13 @@ def evaluate_run(gait: str, ground: str, i: int, cfg, seed: int, estimators) -> 
                                      if isinstance(v, (int, float, type(None)))})}
         sources = []
         if name == "fls-hmm-gated" or name.startswith("fls-slip-modes"):
-            sources.append("hmm")
+            sources += ["hmm", "threshold"]
         if name.startswith("fls-slip-modes"):
             sources.append("smoother")
         if not sources:
             rows.append({**base, "slip_source": "none"})
         for src in sources:
-            key = "slip_hmm" if src == "hmm" else "slip"
+            key = SOURCE_KEYS[src]
             # the HMMs call at every packet; the smoother at its keyframes' packets only
             pk = [j for j, k in enumerate(idx) if fr.present["contact"][k]
                   and key in (res.estimates[j].modes or {})]

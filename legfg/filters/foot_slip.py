@@ -28,12 +28,19 @@ contact packet (``contact``, ``foot_pos`` in the body frame, optionally ``pressu
 3. the frame, with ``p_slip`` (the HMMs' slip probability per foot) added, goes to the
    wrapped estimator, whose slip-mode factors take it as their prior.
 
+With ``speed_threshold`` (m/s) the loop also reports the plainest detector of the same
+inputs, ``modes["slip_threshold"]``: 1 for a foot whose packet flags contact and whose
+tangential velocity (its world x-y, the flat terrain's plane) exceeds the threshold, else
+0 -- a reference for the HMMs (no memory, no tuning beyond the threshold; given the
+labels' own threshold it is what the labels would say of the loop's velocities).
+
 A frame the wrapped estimator rejects (:class:`~legfg.errors.InvalidDataError`) leaves the
 detectors as they were.  The terrain frame is the world frame (flat ground); the feet are
 taken in the estimate's frame (the IMU at the body origin, as in
 :mod:`legfg.problems.quadruped`), and the height uses the estimate's absolute z, which
 only the smoother's vertical constraint and priors anchor.  Estimates are the wrapped
-estimator's, with ``modes`` holding ``"contact_hmm"`` and ``"slip_hmm"`` (per foot) and the
+estimator's, with ``modes`` holding ``"contact_hmm"`` and ``"slip_hmm"`` (per foot; and
+``"slip_threshold"`` with ``speed_threshold``) and the
 wrapped estimator's own modes (the smoother's ``"slip"`` posterior).
 """
 
@@ -74,12 +81,13 @@ class SlipAwareEstimator:
     the wrapped estimator's ``config.g``, else 9.81), ``contact_point`` (the feet's
     velocities at their contact points, from the packets' ``foot_rate``; off by default:
     on the ``legged-slip`` runs it helped in three cells of four and raised the false
-    slip time of dry bounding, see ``docs/results/legged-slip.md``)."""
+    slip time of dry bounding, see ``docs/results/legged-slip.md``), ``speed_threshold``
+    (m/s, > 0, or None: the threshold detector of the module docstring)."""
 
     def __init__(self, inner, detector: FootStateEstimator, terrain_height: float = 0.0,
                  foot_radius: float = 0.0, flag_force: float = 5.0,
                  propagate: bool = True, g: float | None = None,
-                 contact_point: bool = False):
+                 contact_point: bool = False, speed_threshold: float | None = None):
         g = float(getattr(getattr(inner, "config", None), "g", 9.81)) if g is None else g
         for name, v in (("terrain_height", terrain_height), ("foot_radius", foot_radius),
                         ("flag_force", flag_force), ("g", g)):
@@ -92,6 +100,11 @@ class SlipAwareEstimator:
             raise InvalidParameterError("contact points need round feet (foot_radius > 0)",
                                         field="contact_point")
         self.contact_point = bool(contact_point)
+        if speed_threshold is not None and not (np.isfinite(speed_threshold)
+                                                and speed_threshold > 0):
+            raise InvalidParameterError(f"must be finite and > 0, got {speed_threshold!r}",
+                                        field="speed_threshold")
+        self.speed_threshold = None if speed_threshold is None else float(speed_threshold)
         self.inner, self.detector = inner, detector
         self.terrain_height, self.foot_radius = float(terrain_height), float(foot_radius)
         self.flag_force = float(flag_force)
@@ -184,5 +197,8 @@ class SlipAwareEstimator:
         height = p[2] + feet @ R[2] - self.terrain_height - self.foot_radius
         pc, ps = self.detector.update(dt if dt is not None else 1e-3, force, vel, height)
         self._modes = {"contact_hmm": pc, "slip_hmm": ps}
+        if self.speed_threshold is not None:
+            fast = np.hypot(vel[:, 0], vel[:, 1]) > self.speed_threshold
+            self._modes["slip_threshold"] = (fast & (c > 0.5)).astype(float)
         self._counts["packets"] += 1
         return Frame(frame.t, frame.kind, {**d, "p_slip": ps}, frame.index)

@@ -55,6 +55,7 @@ def test_legged_slip_suite_writes_its_tables(tmp_path, capsys):
         for gr in ("dry", "patches"):
             assert {(g, gr, "fls-contact", "none"), (g, gr, "fls-slip-modes", "hmm"),
                     (g, gr, "fls-slip-modes", "smoother"),
+                    (g, gr, "fls-slip-modes", "threshold"),
                     (g, gr, "fls-slip-modes-between", "smoother")} <= got
     runs = pd.read_parquet(tmp_path / "runs.parquet")
     for _, d in runs.groupby(["gait", "ground"]):  # between: every packet's contacts

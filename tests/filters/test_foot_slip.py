@@ -155,3 +155,27 @@ def test_the_detector_sees_the_estimate_propagated_to_the_packet(trot):
         np.testing.assert_allclose(seen[0][0], want, atol=1e-12)
         np.testing.assert_allclose(seen[0][1], p[2] + feet @ R1[2] - cfg.foot_radius,
                                    atol=1e-12)
+
+
+def test_the_threshold_detector_reads_the_detectors_velocities(trot):
+    """``speed_threshold``: ``modes["slip_threshold"]`` is 1 exactly for the feet whose
+    packet flags contact and whose tangential velocity, the one the HMMs are given,
+    exceeds the threshold; bad thresholds are refused."""
+    cfg, ds = trot
+    est = _estimator(ds, cfg, speed_threshold=0.05)
+    seen = []
+    update = est.detector.update
+    est.detector.update = lambda dt, force, vel, height: (
+        seen.append(np.array(vel)), update(dt, force, vel, height))[1]
+    res = legfg.run(est, ds, initial_estimate(ds))
+    pk = [j for j, i in enumerate(res.frame_index) if ds.frames.present["contact"][i]]
+    assert len(pk) == len(seen)  # one detector update per packet, in order
+    got = np.array([res.estimates[j].modes["slip_threshold"] for j in pk])
+    on = ds.frames.channels["contact"][res.frame_index[pk]] > 0.5
+    speed = np.hypot(np.array(seen)[..., 0], np.array(seen)[..., 1])
+    np.testing.assert_array_equal(got, ((speed > 0.05) & on).astype(float))
+    assert 0.05 < got[on].mean() < 0.95  # both calls and quiet feet
+    for bad in (0.0, -0.1, float("nan")):
+        with pytest.raises(InvalidParameterError) as e:
+            SlipAwareEstimator(est.inner, est.detector, speed_threshold=bad)
+        assert e.value.field == "speed_threshold"
