@@ -35,12 +35,14 @@ tangential velocity (its world x-y, the flat terrain's plane) exceeds the thresh
 labels' own threshold it is what the labels would say of the loop's velocities).
 
 A frame the wrapped estimator rejects (:class:`~legfg.errors.InvalidDataError`) leaves the
-detectors as they were.  The terrain frame is the world frame (flat ground); the feet are
-taken in the estimate's frame (the IMU at the body origin, as in
-:mod:`legfg.problems.quadruped`), and the height uses the estimate's absolute z, which
-only the smoother's vertical constraint and priors anchor.  Estimates are the wrapped
-estimator's, with ``modes`` holding ``"contact_hmm"`` and ``"slip_hmm"`` (per foot; and
-``"slip_threshold"`` with ``speed_threshold``) and the
+detectors as they were.  The terrain frame is the world frame (flat ground).  The estimate
+is the IMU's; the packets' feet (positions, velocities and rates, in the body frame) are
+brought into its frame by the wrapped estimator's ``body_P_imu`` where it has one (the
+IMU's pose in the body frame, as :class:`~legfg.smoothers.quadruped.StrideSmoother`
+takes it; identity in :mod:`legfg.problems.quadruped`), and the height uses the
+estimate's absolute z, which only the smoother's vertical constraint and priors anchor.
+Estimates are the wrapped estimator's, with ``modes`` holding ``"contact_hmm"`` and
+``"slip_hmm"`` (per foot; and ``"slip_threshold"`` with ``speed_threshold``) and the
 wrapped estimator's own modes (the smoother's ``"slip"`` posterior).
 """
 
@@ -108,6 +110,10 @@ class SlipAwareEstimator:
         self.inner, self.detector = inner, detector
         self.terrain_height, self.foot_radius = float(terrain_height), float(foot_radius)
         self.flag_force = float(flag_force)
+        # the body frame's feet in the IMU's (the estimate's) frame: the wrapped smoother's
+        T = getattr(inner, "body_P_imu", None)
+        T = np.eye(4) if T is None else np.asarray(T, dtype=float)
+        self._R_ib, self._t_ib = T[:3, :3].T, -T[:3, :3].T @ T[:3, 3]
         self._counts: dict = {}
 
     @property
@@ -166,6 +172,7 @@ class SlipAwareEstimator:
             raise InvalidDataError(f"must be {n} finite flags", index=frame.index,
                                    field="contact")
         feet = feet_vectors(frame, "foot_pos", n, f"must be {3 * n} finite numbers")
+        feet = feet @ self._R_ib.T + self._t_ib
         if "pressure" in d:
             force = np.asarray(d["pressure"], dtype=float)
             if force.shape != (n,) or not np.all(np.isfinite(force)):
@@ -186,10 +193,14 @@ class SlipAwareEstimator:
         dt = (frame.t - self._prev[0] if self._prev is not None and frame.t > self._prev[0]
               else None)
         fdot = feet_vectors(frame, "foot_vel", n)  # differential kinematics of joint rates
-        if fdot is None:
+        if fdot is not None:
+            fdot = fdot @ self._R_ib.T
+        else:
             fdot = np.zeros_like(feet) if dt is None else (feet - self._prev[1]) / dt
         rate = (feet_vectors(frame, "foot_rate", n, "contact_point needs each packet's "
                              "foot_rate") if self.contact_point else None)  # rolling feet
+        if rate is not None:
+            rate = rate @ self._R_ib.T
         self._prev = (frame.t, feet.copy())  # the packet is checked: now keep it
         vel = v + (np.cross(omega, feet) + fdot) @ R.T
         if rate is not None:

@@ -15,12 +15,12 @@ from legfg.smoothers.quadruped import StrideSmoother
 from legfg.types import Dataset, Frame, FrameTable
 
 
-def _estimator(ds, cfg, **kw):
+def _estimator(ds, cfg, body_P_imu=None, **kw):
     det = FootStateEstimator(4, ContactHMMConfig(sigma_force=1.0, sigma_vz=0.1,
                                                  sigma_height=0.01),
                              SlipHMMConfig(sigma_v=0.05))
     inner = StrideSmoother(InsConfig.from_dataset(ds), contacts=True, contact_sigma=0.01,
-                           slip_sigma=0.1)
+                           slip_sigma=0.1, body_P_imu=body_P_imu)
     return SlipAwareEstimator(inner, det, foot_radius=cfg.foot_radius, **kw)
 
 
@@ -126,10 +126,14 @@ def test_the_detector_sees_the_estimate_propagated_to_the_packet(trot):
     the packet's time by one strapdown step with the packet frame's IMU sample
     (bias-corrected), written out here by hand; over a gap longer than
     ``MAX_PROPAGATE_S`` the last estimate is used as it is.  With ``contact_point`` the
-    velocities are the rolling feet's contact points'."""
+    velocities are the rolling feet's contact points'.  With the smoother's ``body_P_imu``
+    the packets' body-frame feet are taken into the IMU's (the estimate's) frame."""
     cfg, ds = trot
-    for gap, cp in ((None, False), (2 * MAX_PROPAGATE_S, False), (None, True)):
-        est, f = _up_to_fourth_packet(ds, cfg, contact_point=cp)
+    T = np.eye(4)  # an IMU turned 30 degrees about z and 2 cm forward of the body origin
+    T[:3, :3], T[:3, 3] = so3_exp(np.array([0.0, 0.0, np.pi / 6])), [0.02, 0.0, 0.01]
+    for gap, cp, pose in ((None, False, None), (2 * MAX_PROPAGATE_S, False, None),
+                          (None, True, None), (None, True, T)):
+        est, f = _up_to_fourth_packet(ds, cfg, contact_point=cp, body_P_imu=pose)
         last = est._last
         if gap is not None:  # the packet arrives late
             f = Frame(last.t + gap, f.kind, f.data, f.index)
@@ -147,10 +151,14 @@ def test_the_detector_sees_the_estimate_propagated_to_the_packet(trot):
             assert 0 < dt < 0.02
             a = R @ (np.asarray(f.data["acc"]) - b[:3]) - [0, 0, 9.81]
             p, v, R1 = p + v * dt + 0.5 * a * dt * dt, v + a * dt, R @ so3_exp(w * dt)
-        feet = np.asarray(f.data["foot_pos"]).reshape(4, 3)
-        want = v + (np.cross(w, feet) + np.asarray(f.data["foot_vel"]).reshape(4, 3)) @ R1.T
+        Ri, ti = np.eye(3), np.zeros(3)  # the body frame in the IMU's
+        if pose is not None:
+            Ri, ti = pose[:3, :3].T, -pose[:3, :3].T @ pose[:3, 3]
+        feet = np.asarray(f.data["foot_pos"]).reshape(4, 3) @ Ri.T + ti
+        fdot = np.asarray(f.data["foot_vel"]).reshape(4, 3) @ Ri.T
+        want = v + (np.cross(w, feet) + fdot) @ R1.T
         if cp:  # the rolling foot's contact point
-            rate = np.asarray(f.data["foot_rate"]).reshape(4, 3)
+            rate = np.asarray(f.data["foot_rate"]).reshape(4, 3) @ Ri.T
             want += cfg.foot_radius * np.cross([0, 0, 1], (w + rate) @ R1.T)
         np.testing.assert_allclose(seen[0][0], want, atol=1e-12)
         np.testing.assert_allclose(seen[0][1], p[2] + feet @ R1[2] - cfg.foot_radius,
