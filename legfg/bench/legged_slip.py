@@ -37,9 +37,10 @@ estimators take all 50 Hz packets with their example's settings -- lag 1 s, cont
   (``contact_point``, ``foot_radius``: a rolling foot's centre moves at the radius times
   its rate);
 - ``fls-slip-modes-vel-every``: ``fls-slip-modes-vel`` with a keyframe at every contact
-  packet and GTSAM's lag (:data:`GTSAM_LAG`), the settings of GTSAM's estimators here:
-  its mode posterior at every packet (the 10 Hz keyframes' posterior can call a slide only
-  at the next keyframe), at five times the keyframes;
+  packet and GTSAM's lag (:data:`GTSAM_LAG`), the packet rate and lag of GTSAM's
+  estimators here (the contact sigma stays legfg's; the lag is one gait period at
+  :data:`FREQ`): its mode posterior at every packet (the 10 Hz keyframes' posterior can
+  call a slide only at the next keyframe), at five times the keyframes;
 - ``fls-contact-huber-between``, ``fls-slip-modes-between``: those two with every packet
   between the keyframes as well, tied to the last keyframe through the preintegrated IMU
   (``contact_between``: all 50 Hz packets at the 10 Hz keyframes' cost; the mode posterior
@@ -51,7 +52,8 @@ estimators take all 50 Hz packets with their example's settings -- lag 1 s, cont
 
 Scored: slip detection against the labels at every contact packet, for the HMMs alone
 (``slip_source = "hmm"``, at every contact packet) and for the smoother's mode posterior
-(``"smoother"``, at the packets of its keyframes, 10 Hz: its latency has that resolution),
+(``"smoother"``, at the packets of its keyframes, 10 Hz -- every packet for ``-every`` --:
+its latency has that resolution),
 and, as a reference for both, the loop's tangential foot speed thresholded at the labels'
 own ``slip_speed`` (``"threshold"``, at every packet, the same velocities the HMMs see;
 :class:`legfg.filters.foot_slip.SlipAwareEstimator`'s ``speed_threshold``):
@@ -276,7 +278,7 @@ def evaluate_run(gait: str, ground: str, i: int, cfg, seed: int, estimators) -> 
                 strip = detection(np.where(on, P, 0.0), tr["slip"][k] & on,
                                   tr["contact"][k] & on, fr.t[k])
                 row.update({f"strip_{c}": strip[c] for c in STRIP_FIELDS})
-            if i == 0 and gait == GAITS[0]:
+            if i == 0 and gait == GAITS[0] and src != "threshold":  # the figures' runs
                 C = np.array([(res.estimates[j].modes or {}).get("contact_hmm", np.zeros(4))
                               for j in pk])
                 row.update({"t_p": fr.t[k][::2].round(3).tolist(),
@@ -360,7 +362,9 @@ def markdown(summary: list[dict], info: dict) -> str:
           f"Wall time: {info['wall_s']:.1f} s on {info['workers']} worker(s); {info['runs']} "
           f"run(s) per gait and ground, scenario {info['scenario']}.", "",
           "Detection at every contact packet against the simulator's labels (slip source: "
-          "the HMMs, or the smoother's mode posterior); estimation: horizontal APE and final "
+          "the HMMs, the smoother's mode posterior, or the threshold reference: the loop's "
+          "tangential foot speed above the labels' slip_speed); estimation: horizontal APE "
+          "and final "
           f"drift; time per frame and its ratio to {ANCHOR}.", "",
           "| gait | ground | estimator | slip source | false slip [%] | precision | recall "
           "| F1 | latency [ms] | episodes found | APE [m] | drift [% dist] | us/frame "

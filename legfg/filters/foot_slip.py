@@ -11,7 +11,7 @@ contact packet (``contact``, ``foot_pos`` in the body frame, optionally ``pressu
    by one strapdown step with its IMU sample when ``propagate`` and the gap is at most
    :data:`MAX_PROPAGATE_S`) and this frame's kinematics: the
    foot velocity in the world ``v + R (omega x f + df/dt)`` (``omega`` the bias-corrected
-   gyro, ``df/dt`` the body-frame foot velocity relative to the body: the packet's
+   gyro, ``df/dt`` the foot velocity relative to the body: the packet's
    ``foot_vel`` -- differential kinematics of measured joint velocities -- where it has
    one, else finite differences of the forward-kinematics positions between packets,
    which at 50 Hz with noisy angles is of the size of a slow slide) -- with
@@ -31,8 +31,10 @@ contact packet (``contact``, ``foot_pos`` in the body frame, optionally ``pressu
 With ``speed_threshold`` (m/s) the loop also reports the plainest detector of the same
 inputs, ``modes["slip_threshold"]``: 1 for a foot whose packet flags contact and whose
 tangential velocity (its world x-y, the flat terrain's plane) exceeds the threshold, else
-0 -- a reference for the HMMs (no memory, no tuning beyond the threshold; given the
-labels' own threshold it is what the labels would say of the loop's velocities).
+0 -- a reference for the HMMs (no memory, no tuning beyond the threshold).  Given the
+labels' own threshold and ``contact_point`` (the labels measure the contact point) it asks
+of the loop's velocities what the labels ask of the true ones; without ``contact_point`` it
+reads the foot centre's velocity, which a rolling foot's differs from.
 
 A frame the wrapped estimator rejects (:class:`~legfg.errors.InvalidDataError`) leaves the
 detectors as they were.  The terrain frame is the world frame (flat ground).  The estimate
@@ -50,6 +52,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import math
 
 import numpy as np
 
@@ -102,10 +105,12 @@ class SlipAwareEstimator:
             raise InvalidParameterError("contact points need round feet (foot_radius > 0)",
                                         field="contact_point")
         self.contact_point = bool(contact_point)
-        if speed_threshold is not None and not (np.isfinite(speed_threshold)
-                                                and speed_threshold > 0):
-            raise InvalidParameterError(f"must be finite and > 0, got {speed_threshold!r}",
-                                        field="speed_threshold")
+        if speed_threshold is not None and (
+                isinstance(speed_threshold, bool)
+                or not isinstance(speed_threshold, (int, float, np.integer, np.floating))
+                or not (math.isfinite(speed_threshold) and speed_threshold > 0)):
+            raise InvalidParameterError(f"must be a finite number > 0, got "
+                                        f"{speed_threshold!r}", field="speed_threshold")
         self.speed_threshold = None if speed_threshold is None else float(speed_threshold)
         self.inner, self.detector = inner, detector
         self.terrain_height, self.foot_radius = float(terrain_height), float(foot_radius)
@@ -113,6 +118,9 @@ class SlipAwareEstimator:
         # the body frame's feet in the IMU's (the estimate's) frame: the wrapped smoother's
         T = getattr(inner, "body_P_imu", None)
         T = np.eye(4) if T is None else np.asarray(T, dtype=float)
+        if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+            raise InvalidParameterError("the wrapped estimator's body_P_imu must be a finite "
+                                        "4x4 homogeneous matrix", field="body_P_imu")
         self._R_ib, self._t_ib = T[:3, :3].T, -T[:3, :3].T @ T[:3, 3]
         self._counts: dict = {}
 
@@ -143,18 +151,18 @@ class SlipAwareEstimator:
         saved_gyro = self._gyro
         g, a = imu_sample(frame)
         gyro = saved_gyro if g is None else g
-        saved = ((copy.deepcopy(self.detector), self._prev, self._modes, dict(self._counts),
-                  self._gyro) if "contact" in d else None)
+        saved = ((copy.deepcopy(self.detector), self._prev, self._modes, dict(self._counts))
+                 if "contact" in d else None)
+        saved_acc = self._acc
         self._gyro, self._acc = gyro, a
-        if "contact" in d:
-            frame = self._with_slip(frame)
         try:
+            if "contact" in d:
+                frame = self._with_slip(frame)
             est = self.inner.step(frame)
-        except InvalidDataError:  # the wrapped estimator rejected the frame: so do we
+        except InvalidDataError:  # a frame we or the wrapped estimator reject: as if unseen
             if saved is not None:
-                self.detector, self._prev, self._modes, self._counts, self._gyro = saved
-            else:
-                self._gyro = saved_gyro
+                self.detector, self._prev, self._modes, self._counts = saved
+            self._gyro, self._acc = saved_gyro, saved_acc
             raise
         if est is None:
             return None

@@ -266,7 +266,7 @@ class StrideSmoother:
         T = np.eye(4) if body_P_imu is None else np.asarray(body_P_imu, dtype=float)
         if T.shape != (4, 4) or not np.all(np.isfinite(T)):
             raise InvalidParameterError("must be a 4x4 homogeneous matrix", field="body_P_imu")
-        self.body_P_imu = T
+        self.body_P_imu = T.copy()
         self._imu_R_body, self._imu_t_body = T[:3, :3].T, -T[:3, :3].T @ T[:3, 3]
         self.terrain_height = None if terrain_height is None else float(terrain_height)
         self.height_prior_for = None if height_prior_for is None else float(height_prior_for)

@@ -1,6 +1,7 @@
 """legfg.filters.foot_slip: seed 003's HMMs fed by legfg's estimate, their slip
 probability fed to the slip-mode smoother, on a simulated trot over a slippery patch."""
 
+import gtsam
 import numpy as np
 import pytest
 
@@ -68,12 +69,13 @@ def test_bad_packets_are_rejected_before_anything_changes(trot):
                        ("foot_vel", np.r_[np.zeros(11), np.nan]),
                        ("foot_rate", np.zeros(4)), ("foot_rate", np.full(12, np.inf)),
                        ("foot_rate", None)):
-        prev = est._prev
+        prev, imu = est._prev, (est._gyro, est._acc)
         with pytest.raises(InvalidDataError) as e:
             data = {k: v for k, v in {**f.data, field: bad}.items() if v is not None}
             est.step(Frame(f.t, f.kind, data, f.index))
         assert e.value.field == field
         assert est._prev is prev  # the next packet's dt still runs from the last good one
+        assert est._gyro is imu[0] and est._acc is imu[1]  # nor the refused frame's IMU
     assert est.detector.stats["updates"] == est.stats["packets"]
     assert est.step(f) is not None  # the good frame still goes through
     # the run's stats carry the wrapped smoother's counts as well as the wrapper's
@@ -81,6 +83,13 @@ def test_bad_packets_are_rejected_before_anything_changes(trot):
     with pytest.raises(InvalidParameterError) as e:  # contact points of point feet
         SlipAwareEstimator(est.inner, est.detector, contact_point=True)
     assert e.value.field == "contact_point"
+
+    class Inner:  # a wrapped estimator whose IMU pose is not a 4x4 transform
+        body_P_imu = np.eye(3)
+
+    with pytest.raises(InvalidParameterError) as e:
+        SlipAwareEstimator(Inner(), est.detector)
+    assert e.value.field == "body_P_imu"
 
 
 def test_a_frame_the_smoother_rejects_leaves_the_detectors_alone(trot):
@@ -153,7 +162,8 @@ def test_the_detector_sees_the_estimate_propagated_to_the_packet(trot):
             p, v, R1 = p + v * dt + 0.5 * a * dt * dt, v + a * dt, R @ so3_exp(w * dt)
         Ri, ti = np.eye(3), np.zeros(3)  # the body frame in the IMU's
         if pose is not None:
-            Ri, ti = pose[:3, :3].T, -pose[:3, :3].T @ pose[:3, 3]
+            inv = gtsam.Pose3(pose).inverse()
+            Ri, ti = inv.rotation().matrix(), inv.translation()
         feet = np.asarray(f.data["foot_pos"]).reshape(4, 3) @ Ri.T + ti
         fdot = np.asarray(f.data["foot_vel"]).reshape(4, 3) @ Ri.T
         want = v + (np.cross(w, feet) + fdot) @ R1.T
@@ -183,7 +193,7 @@ def test_the_threshold_detector_reads_the_detectors_velocities(trot):
     speed = np.hypot(np.array(seen)[..., 0], np.array(seen)[..., 1])
     np.testing.assert_array_equal(got, ((speed > 0.05) & on).astype(float))
     assert 0.05 < got[on].mean() < 0.95  # both calls and quiet feet
-    for bad in (0.0, -0.1, float("nan")):
+    for bad in (0.0, -0.1, float("nan"), True, "0.1", [0.1]):
         with pytest.raises(InvalidParameterError) as e:
             SlipAwareEstimator(est.inner, est.detector, speed_threshold=bad)
         assert e.value.field == "speed_threshold"
