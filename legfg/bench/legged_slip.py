@@ -41,6 +41,7 @@ estimators take all 50 Hz packets with their example's settings -- lag 1 s, cont
   estimators here (the contact sigma stays legfg's; the lag is one gait period at
   :data:`FREQ`): its mode posterior at every packet (the 10 Hz keyframes' posterior can
   call a slide only at the next keyframe), at five times the keyframes;
+  ``fls-slip-modes-vel-cp-every`` the same with ``-cp``'s contact points;
 - ``fls-contact-huber-between``, ``fls-slip-modes-between``: those two with every packet
   between the keyframes as well, tied to the last keyframe through the preintegrated IMU
   (``contact_between``: all 50 Hz packets at the 10 Hz keyframes' cost; the mode posterior
@@ -98,7 +99,7 @@ PUSH = (6.0, 0, 0.5, 0.0, 0.3)  # t, foot, fx, fy, duration
 ESTIMATORS = ("fls-contact", "fls-contact-huber", "fls-contact-huber-between", "fls-hmm-gated",
               "fls-slip-modes", "fls-slip-modes-between", "fls-slip-modes-eq16",
               "fls-contact-huber-vel", "fls-slip-modes-vel", "fls-slip-modes-vel-cp",
-              "fls-slip-modes-vel-every",
+              "fls-slip-modes-vel-every", "fls-slip-modes-vel-cp-every",
               "gtsam-fixed-lag", "gtsam-fixed-lag-robust", "gtsam-invariant-ekf",
               "gtsam-invariant-ekf-robust")
 ANCHOR = "gtsam-fixed-lag-robust"

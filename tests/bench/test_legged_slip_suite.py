@@ -100,6 +100,8 @@ def test_every_packet_row_has_a_posterior_at_every_packet():
         packets[name] = len(k)
         assert res.stats["keyframes"] == len(k)  # a posterior at each keyframe, only there
     assert est.inner.lag == GTSAM_LAG and est.inner.contact_every == 1
+    cp = make_estimator("fls-slip-modes-vel-cp-every", ds)  # the suffixes combine
+    assert cp.contact_point and cp.inner.foot_radius > 0 and cp.inner.contact_every == 1
     assert packets["fls-slip-modes-vel-every"] == est.stats["packets"]  # every packet
     n = packets["fls-slip-modes-vel"]
     assert CONTACT_EVERY * n - CONTACT_EVERY <= packets["fls-slip-modes-vel-every"] \
