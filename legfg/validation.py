@@ -152,3 +152,14 @@ def feet_vectors(frame, field: str, n_feet: int, missing: str | None = None):
         raise InvalidDataError(f"must be {3 * n_feet} finite numbers", index=frame.index,
                                field=field)
     return a.reshape(n_feet, 3)
+
+
+def body_in_imu(body_P_imu, message: str = "must be a 4x4 homogeneous matrix"):
+    """``(T, R, t)``: the IMU's pose in the body frame ``body_P_imu`` (4x4; None: identity),
+    checked finite and 4x4 (else :class:`~legfg.errors.InvalidParameterError` with
+    ``message``, field ``body_P_imu``), as a copy, and the body frame in the IMU's -- a
+    body-frame point ``f`` is ``R @ f + t`` in the IMU frame."""
+    T = np.eye(4) if body_P_imu is None else np.array(body_P_imu, dtype=float)
+    if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+        raise InvalidParameterError(message, field="body_P_imu")
+    return T, T[:3, :3].T, -T[:3, :3].T @ T[:3, 3]

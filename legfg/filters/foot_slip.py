@@ -61,7 +61,7 @@ from legfg.filters.contact_hmm import FootStateEstimator
 from legfg.filters.ins import BIAS_NAMES, imu_sample, strapdown_step
 from legfg.models.rigid import quat_to_rot
 from legfg.types import Frame, GaussianEstimate
-from legfg.validation import feet_vectors
+from legfg.validation import body_in_imu, feet_vectors
 
 #: the longest gap (s) over which the last estimate is propagated to a packet's time
 MAX_PROPAGATE_S = 0.05
@@ -116,12 +116,9 @@ class SlipAwareEstimator:
         self.terrain_height, self.foot_radius = float(terrain_height), float(foot_radius)
         self.flag_force = float(flag_force)
         # the body frame's feet in the IMU's (the estimate's) frame: the wrapped smoother's
-        T = getattr(inner, "body_P_imu", None)
-        T = np.eye(4) if T is None else np.asarray(T, dtype=float)
-        if T.shape != (4, 4) or not np.all(np.isfinite(T)):
-            raise InvalidParameterError("the wrapped estimator's body_P_imu must be a finite "
-                                        "4x4 homogeneous matrix", field="body_P_imu")
-        self._R_ib, self._t_ib = T[:3, :3].T, -T[:3, :3].T @ T[:3, 3]
+        _, self._R_ib, self._t_ib = body_in_imu(
+            getattr(inner, "body_P_imu", None),
+            "the wrapped estimator's body_P_imu must be a finite 4x4 homogeneous matrix")
         self._counts: dict = {}
 
     @property

@@ -67,7 +67,7 @@ from legfg.factors.stride import (
 from legfg.filters.ins import BIAS_NAMES, InsConfig, imu_sample
 from legfg.models.rigid import quat_to_rot, rot_to_quat
 from legfg.types import Frame, GaussianEstimate, ParameterEstimate
-from legfg.validation import feet_vectors
+from legfg.validation import body_in_imu, feet_vectors
 
 X = gtsam.symbol_shorthand.X
 V = gtsam.symbol_shorthand.V
@@ -263,11 +263,7 @@ class StrideSmoother:
             gtsam.noiseModel.Isotropic.Sigma(3, float(contact_sigma)))
         self._velocity_noise = None if self.velocity_sigma is None else self._robust(
             gtsam.noiseModel.Isotropic.Sigma(3, self.velocity_sigma))
-        T = np.eye(4) if body_P_imu is None else np.asarray(body_P_imu, dtype=float)
-        if T.shape != (4, 4) or not np.all(np.isfinite(T)):
-            raise InvalidParameterError("must be a 4x4 homogeneous matrix", field="body_P_imu")
-        self.body_P_imu = T.copy()
-        self._imu_R_body, self._imu_t_body = T[:3, :3].T, -T[:3, :3].T @ T[:3, 3]
+        self.body_P_imu, self._imu_R_body, self._imu_t_body = body_in_imu(body_P_imu)
         self.terrain_height = None if terrain_height is None else float(terrain_height)
         self.height_prior_for = None if height_prior_for is None else float(height_prior_for)
         self.height_prior_sigma = float(height_prior_sigma)
