@@ -83,6 +83,8 @@ GAITS = ("bound", "turn", "trot", "walk")
 #: how the legs are driven: seed 001's open-loop hip oscillation with passive knees, or
 #: knee servos too and each foot on a path in the body frame (inverse kinematics)
 DRIVES = ("hip-sine", "foot-path")
+#: MuJoCo's friction cones (``QuadrupedConfig.cone``; MuJoCo's default is pyramidal).
+CONES = ("pyramidal", "elliptic")
 #: hip phases (rad, order :data:`FEET`) of the symmetric gaits; "bound" and "turn" use
 #: ``hind_phase``
 GAIT_PHASES = {"trot": (0.0, math.pi, math.pi, 0.0),  # diagonal pairs
@@ -117,7 +119,16 @@ class QuadrupedConfig:
     floor's friction from a normal of that mean and ``friction_sd`` (seed 001's Table I
     spread, +-0.00-0.07) and adds white noise of ``servo_noise`` (rad) to the hip commands
     at every IMU period once the gait runs (servo jitter): two runs of one config differ
-    in their motion, not only in their sensor noise.  Sensors:
+    in their motion, not only in their sensor noise.  Contact: MuJoCo's friction cone
+    ``cone`` (:data:`CONES`) and ``impratio``, the ratio of the frictional to the normal
+    constraints' impedance.  The defaults are MuJoCo's (pyramidal, 1), under which a
+    soft frictional constraint lets a loaded foot creep well inside its friction cone
+    (the default trot's stance feet at a median 0.01 m/s on friction 1.0);
+    ``cone="elliptic", impratio=10`` (MuJoCo's advice against slip) stiffens friction
+    without changing the friction coefficient: the stance feet then creep about ten times
+    slower, and feet still slide where the friction limit is reached
+    (``docs/results/quadruped-odometry.md``).  MuJoCo does not recommend a large
+    ``impratio`` with pyramidal cones.  Sensors:
     ``*_noise`` white noise (per sample), ``*_bias`` the standard deviation of the
     per-run bias, ``*_bias_walk`` its random walk per sqrt(s).
     """
@@ -173,6 +184,8 @@ class QuadrupedConfig:
     joint_vel_noise: float = 0.05
     pressure_noise: float = 0.05
     contact_threshold: float = 0.2
+    cone: str = "pyramidal"
+    impratio: float = 1.0
 
     def __post_init__(self) -> None:
         pos = (lambda v: v > 0, "must be > 0")
@@ -182,7 +195,8 @@ class QuadrupedConfig:
                                   "hip_x", "hip_y", "thigh_length", "shin_length",
                                   "leg_mass", "foot_radius", "hip_kp", "hip_torque",
                                   "knee_stiffness", "freq", "friction", "duration",
-                                  "timestep", "imu_hz", "joint_hz", "contact_threshold")],
+                                  "timestep", "imu_hz", "joint_hz", "contact_threshold",
+                                  "impratio")],
             *[(f, *nonneg) for f in ("hip_kv", "knee_damping", "static_s", "friction_sd",
                                      "servo_noise", "gyro_noise",
                                      "gyro_bias", "gyro_bias_walk", "acc_noise", "acc_bias",
@@ -201,6 +215,9 @@ class QuadrupedConfig:
             ("duty", lambda v: 0 < v < 1, "must be in (0, 1)"),
             ("knee_kp", lambda v: v > 0, "must be > 0"),
         ])
+        if self.cone not in CONES:
+            raise InvalidParameterError(f"must be one of {CONES}, got {self.cone!r}",
+                                        field="cone")
         if self.drive not in DRIVES:
             raise InvalidParameterError(f"must be one of {DRIVES}, got {self.drive!r}",
                                         field="drive")
@@ -354,7 +371,8 @@ def mjcf(cfg: QuadrupedConfig, friction: float | None = None) -> str:
     # range and spring reference (``knee_rest``) as degrees and lock the knee nearly straight
     return f"""<mujoco model="legfg_quadruped">
   <compiler angle="radian"/>
-  <option timestep="{cfg.timestep}" integrator="implicitfast" gravity="0 0 {-G}"/>
+  <option timestep="{cfg.timestep}" integrator="implicitfast" gravity="0 0 {-G}"
+          cone="{cfg.cone}" impratio="{cfg.impratio}"/>
   <worldbody>
     {_floor(cfg, friction)}
     <body name="torso" pos="0 0 {z0}">
