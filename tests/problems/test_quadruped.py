@@ -224,6 +224,27 @@ def test_friction_changes_speed():
     assert d[0] > 1.1 * d[1]  # the same commands, slip makes the difference
 
 
+def test_stiff_friction_cuts_the_stance_feet_creep():
+    """``cone="elliptic", impratio=10`` stiffens MuJoCo's frictional constraints: on dry
+    ground (friction 1.0) the loaded feet creep several times slower than under MuJoCo's
+    defaults, the same commands and seed; the defaults' MJCF is MuJoCo's own."""
+    base = QuadrupedConfig(gait="trot", ground=None, friction=1.0, duration=4.0,
+                           static_s=0.5, drive="foot-path")
+    stiff = QuadrupedConfig(**{**base.__dict__, "cone": "elliptic", "impratio": 10.0})
+    assert 'cone="pyramidal" impratio="1.0"' in mjcf(base)
+    assert 'cone="elliptic" impratio="10.0"' in mjcf(stiff)
+    creep = []
+    for cfg in (base, stiff):
+        tr = simulate(cfg, np.random.default_rng(0)).truth
+        late = tr["t"] > 2.0  # the gait at full amplitude
+        c = tr["contact"][late].astype(bool)
+        creep.append(np.median(tr["foot_slip"][late][c]))
+    assert creep[1] < creep[0] / 3
+    for bad in ({"cone": "conic"}, {"impratio": 0.0}, {"impratio": float("inf")}):
+        with pytest.raises(InvalidParameterError):
+            QuadrupedConfig(**bad)
+
+
 def test_gait_and_config_checks():
     cfg = QuadrupedConfig(gait="turn", turn_ratio=0.5)
     h = hip_targets(cfg, np.array([cfg.static_s + 1.25]))[0]
