@@ -11,6 +11,8 @@ at the body origin) and world-frame velocity (``Vector3``) variables.
   its end headings): the length along it and no sideways displacement over the period --
   the non-holonomic constraint averaged over a gait period, where it holds for a bounding
   body, instead of at every instant, where it does not.
+- :func:`odometer_bias_stride_factor`: either of them with the odometer's bias per gait
+  period as a variable.
 - :func:`foot_fixed_factor`: leg odometry from contact packets, a stance foot's world
   position seen from two poses is the same.
 - :func:`preintegrated_foothold_factor`: a foothold seen at a time between two keyframes,
@@ -52,6 +54,35 @@ def stride_factor(key_i: int, key_j: int, length: float, sigma: float) -> gtsam.
         return e
 
     return gtsam.CustomFactor(noise, [key_i, key_j], error)
+
+
+def odometer_bias_stride_factor(key_i: int, key_j: int, key_b: int, length: float,
+                                sigma_length: float, sigma_lateral: float | None = None
+                                ) -> gtsam.CustomFactor:
+    """A stride factor (:func:`stride_increment_factor`, or :func:`stride_factor` with
+    ``sigma_lateral`` None) whose odometer reading carries a bias ``b`` (``key_b``, a
+    1-vector, m per gait period): the reading is the true length plus ``b``, so the
+    residual is the plain one plus ``b`` along the stride.  Leg kinematics and the IMU
+    observe the displacement too, so a smoother can estimate the bias a learned odometer
+    has on ground or at a speed it was not trained on."""
+    if sigma_lateral is None:
+        noise = gtsam.noiseModel.Isotropic.Sigma(1, float(sigma_length))
+        residual = stride_residual
+    else:
+        noise = gtsam.noiseModel.Diagonal.Sigmas(np.array([sigma_length, sigma_lateral],
+                                                          float))
+        residual = stride_increment_residual
+    Hb = np.zeros((1 if sigma_lateral is None else 2, 1))
+    Hb[0, 0] = 1.0
+
+    def error(this, values, H):
+        e, J = residual(values.atPose3(key_i), values.atPose3(key_j), length)
+        e = e + Hb[:, 0] * float(values.atVector(key_b)[0])
+        if H is not None:
+            H[0], H[1], H[2] = J[0], J[1], Hb
+        return e
+
+    return gtsam.CustomFactor(noise, [key_i, key_j, key_b], error)
 
 
 def heading_and_jacobian(T: gtsam.Pose3):

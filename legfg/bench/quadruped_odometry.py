@@ -30,6 +30,11 @@ run:
   packet's ``foot_vel``) in the same mode (:data:`SLIP_SIGMA`, :data:`VELOCITY_SIGMA`,
   :data:`SLIP_VELOCITY_SIGMA`; ``legged-slip``'s ``fls-slip-modes-vel`` without its
   HMMs);
+- ``fls-stride-contact-vel-ob-online`` / ``-smoothed``: ``fls-stride-contact-vel`` with
+  the odometer's bias per gait period a variable
+  of the smoother (``StrideSmoother(odometer_bias=...)``, :data:`ODOMETER_BIAS_SIGMA`,
+  :data:`ODOMETER_BIAS_WALK`): leg kinematics estimate what the learned odometer is off
+  by on unseen ground and speed;
 - ``gtsam-invariant-ekf``, ``gtsam-fixed-lag``, ``gtsam-combined-fixed-lag``: GTSAM's
   ``LeggedInvariantEKF``, ``LeggedFixedLagSmoother`` and ``LeggedCombinedFixedLagSmoother``
   (the only one of them that estimates the IMU bias) fed the same IMU and contact packets
@@ -81,11 +86,17 @@ TRAIN_DURATION = 40.0
 TRAIN_RUNS_PER_CELL = 6  # runs per training ground and frequency (2: the odometers overfit)
 MODALITIES = ("frequency", "hips", "knees", "pressure", "multimodal")
 ESTIMATORS = ("ins", *(f"ekf-{m}" for m in MODALITIES), "fls-stride", "fls-stride-contact",
-              "fls-stride-contact-between", "fls-stride-contact-vel", "gtsam-invariant-ekf",
+              "fls-stride-contact-between", "fls-stride-contact-vel",
+              "fls-stride-contact-vel-ob", "gtsam-invariant-ekf",
               "gtsam-fixed-lag", "gtsam-combined-fixed-lag")
 #: legfg's smoothers (online and smoothed rows)
 SMOOTHERS = ("fls-stride", "fls-stride-contact", "fls-stride-contact-between",
-             "fls-stride-contact-vel")
+             "fls-stride-contact-vel", "fls-stride-contact-vel-ob")
+#: ``-ob`` rows: the odometer's bias a variable of the smoother, prior sigma (m per gait
+#: period: a fifth of this robot's ~5 cm strides, several times the odometers' validation
+#: error) and random walk per gait period
+ODOMETER_BIAS_SIGMA = 0.01
+ODOMETER_BIAS_WALK = 0.001
 #: slip-mode footholds (``fls-stride-contact-vel`` here, the ``legged-slip`` suite's slip
 #: modes; shared): the slipping component's spread, m
 SLIP_SIGMA = 0.1
@@ -199,7 +210,9 @@ def make_estimator(name: str, ds, odos: dict):
             "contacts": True, "contact_sigma": CONTACT_SIGMA, "contact_every": CONTACT_EVERY,
             "contact_huber": CONTACT_HUBER,
             "contact_between": name == "fls-stride-contact-between"}
-        if name == "fls-stride-contact-vel":  # slip modes in place of the Huber kernel
+        if name.endswith("-ob"):
+            kw.update(odometer_bias=ODOMETER_BIAS_SIGMA, odometer_bias_walk=ODOMETER_BIAS_WALK)
+        if name.startswith("fls-stride-contact-vel"):  # slip modes, not the Huber kernel
             kw.update(contact_huber=None, slip_sigma=SLIP_SIGMA, velocity_sigma=VELOCITY_SIGMA,
                       slip_velocity_sigma=SLIP_VELOCITY_SIGMA)
         return StrideSmoother(cfg, odometer=StrideOdometer(odos["multimodal"]), lag=lag, **kw)

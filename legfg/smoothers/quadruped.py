@@ -54,6 +54,7 @@ from legfg.factors.stride import (
     foothold_residual,
     foothold_velocity_residual,
     nhc_factor,
+    odometer_bias_stride_factor,
     preintegrated_foothold_factor,
     preintegrated_foothold_noise,
     slip_components,
@@ -73,6 +74,7 @@ X = gtsam.symbol_shorthand.X
 V = gtsam.symbol_shorthand.V
 B = gtsam.symbol_shorthand.B
 F = gtsam.symbol_shorthand.F  # footholds
+O = gtsam.symbol_shorthand.O  # the odometer's bias, one per stride factor
 
 
 def preintegration_params(c: InsConfig) -> gtsam.PreintegrationCombinedParams:
@@ -158,6 +160,15 @@ class StrideSmoother:
     slip_gate : drop a stance foot's foothold factor at a packet whose ``p_slip`` for it
         exceeds this (seed 003's use of its detector: a slipping foot is not a contact);
         counted in ``stats["gated"]``.
+    odometer_bias : the stride odometer's bias as a variable (prior sigma, m per gait
+        period; None, the default: none): a reading is the true length plus the bias
+        (:func:`~legfg.factors.stride.odometer_bias_stride_factor`), one variable per
+        stride factor tied to the previous one by a random walk of
+        ``odometer_bias_walk`` (m per gait period).  A learned odometer's validation error
+        says nothing of its bias on ground or at a speed it was not trained on; with leg
+        odometry (``contacts``) or velocities the smoother estimates it (the estimate:
+        ``stats["odometer_bias"]``, m).  A variable that has left the window is started
+        again from its last estimate with the prior's sigma.
     smoothed_cov : "strides" (default): the smoothed record has marginal covariances at the
         gait-period boundaries only (the points seed 001 scores) and NaN elsewhere -- the
         marginal of a keyframe at the old end of the window costs ~0.5 ms, 5-10x the
@@ -177,8 +188,19 @@ class StrideSmoother:
                  hold: str = "current", slip_sigma: float | None = None,
                  slip_prior: float = 0.1, slip_gate: float | None = None,
                  velocity_sigma: float | None = None, slip_velocity_sigma: float = 0.5,
-                 foot_radius: float = 0.0):
+                 foot_radius: float = 0.0, odometer_bias: float | None = None,
+                 odometer_bias_walk: float = 0.001):
         self.config = config or InsConfig()
+        for name, v in (("odometer_bias", odometer_bias),
+                        ("odometer_bias_walk", odometer_bias_walk)):
+            if v is not None and not (isinstance(v, (int, float)) and not isinstance(v, bool)
+                                      and math.isfinite(v) and v > 0):
+                raise InvalidParameterError(f"must be > 0, got {v!r}", field=name)
+        if odometer_bias is not None and odometer is None:
+            raise InvalidParameterError("an odometer bias needs an odometer",
+                                        field="odometer_bias")
+        self.odometer_bias = None if odometer_bias is None else float(odometer_bias)
+        self.odometer_bias_walk = float(odometer_bias_walk)
         for name, v in (("lag", lag), ("keyframe_hz", keyframe_hz)):
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise InvalidParameterError(f"must be > 0, got {v!r}", field=name)
@@ -281,6 +303,10 @@ class StrideSmoother:
         self.stats = {"keyframes": 0, "strides": 0, "strides_skipped": 0, "restarts": 0,
                       "contacts": 0, "no_imu": 0, "gated": 0, "velocities": 0,
                       "velocity_skipped": 0}
+        if self.odometer_bias is not None:
+            self.stats["odometer_bias"] = 0.0
+        self._obias_key = None  # the current odometer-bias variable
+        self._n_obias = 0
         self._foot_vel = self._foot_rate = None
         self._gyro = None
         self._n_packets = 0
@@ -471,7 +497,12 @@ class StrideSmoother:
         if stride:
             if self._stride_kf is not None and length is not None and np.isfinite(length):
                 if self._smoother.getLinearizationPoint().exists(X(self._stride_kf)):
-                    if self.increment:
+                    if self.odometer_bias is not None:
+                        kb = self._odometer_bias_key(graph, values, stamps, frame.t)
+                        graph.add(odometer_bias_stride_factor(
+                            X(self._stride_kf), X(k), kb, float(length), self.stride_sigma,
+                            self.lateral_sigma if self.increment else None))
+                    elif self.increment:
                         graph.add(stride_increment_factor(X(self._stride_kf), X(k),
                                                           float(length), self.stride_sigma,
                                                           self.lateral_sigma))
@@ -555,10 +586,31 @@ class StrideSmoother:
         self._bias = est.atConstantBias(B(k))
         self._pim = gtsam.PreintegratedCombinedMeasurements(self._pim_params, self._bias)
         self._current = self._estimate(k, frame.t, est)
+        if self._obias_key is not None and est.exists(self._obias_key):
+            self.stats["odometer_bias"] = float(est.atVector(self._obias_key)[0])
         if self._mode_feet:
             self._current = dataclasses.replace(self._current,
                                                 modes={"slip": self._slip_posterior(k, est)})
             self._mode_feet = []
+
+    def _odometer_bias_key(self, graph, values: gtsam.Values, stamps: dict, t: float) -> int:
+        """A new odometer-bias variable for a stride factor at ``t``: a random-walk step
+        from the previous one, or, if that has left the window (or there is none), a prior
+        at the last estimate with ``odometer_bias`` as its sigma."""
+        key, prev = O(self._n_obias), self._obias_key
+        self._n_obias += 1
+        last = np.array([self.stats["odometer_bias"]])
+        if prev is not None and self._smoother.getLinearizationPoint().exists(prev):
+            graph.add(gtsam.BetweenFactorVector(
+                prev, key, np.zeros(1),
+                gtsam.noiseModel.Isotropic.Sigma(1, self.odometer_bias_walk)))
+        else:
+            graph.add(gtsam.PriorFactorVector(
+                key, last, gtsam.noiseModel.Isotropic.Sigma(1, self.odometer_bias)))
+        values.insert(key, last)
+        stamps[key] = t
+        self._obias_key = key
+        return key
 
     def _robust(self, noise: gtsam.noiseModel.Base) -> gtsam.noiseModel.Base:
         if self._contact_huber is None:

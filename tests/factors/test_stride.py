@@ -10,6 +10,7 @@ from legfg.factors.stride import (
     foothold_factor,
     foothold_residual,
     nhc_factor,
+    odometer_bias_stride_factor,
     preintegrated_foothold_factor,
     preintegrated_foothold_noise,
     preintegrated_foothold_residual,
@@ -77,6 +78,38 @@ def test_stride_increment_jacobians_and_zero_error():
         f = stride_increment_factor(1, 2, length, 0.01, 0.01)
         np.testing.assert_allclose(f.unwhitenedError(v), 0, atol=1e-12)
         f = stride_increment_factor(1, 2, 0.5 * length, 0.01, 0.01)
+        for a, b in zip(analytic_jacobians(f, v), linearize_numerically(f, v, 1e-7)):
+            np.testing.assert_allclose(a, b, atol=1e-6)
+
+
+def test_odometer_bias_stride_jacobians_and_zero_error():
+    """A reading ``b`` long of the true length: zero error at the bias ``b``, the plain
+    factor's error at zero bias, Jacobians (the bias's too) against central differences,
+    for the increment and the length-only forms."""
+    rng = np.random.default_rng(8)
+    for n in range(24):
+        Ti = _pose(rng, near_vertical=True)
+        turn = rng.uniform(-1.0, 1.0)
+        yaw_i = np.arctan2(Ti.rotation().matrix()[1, 0], Ti.rotation().matrix()[0, 0])
+        phi = yaw_i + turn / 2
+        length = rng.uniform(0.01, 0.2) if n else 1e-4  # incl. a tiny stride
+        Tj = gtsam.Pose3(gtsam.Rot3.Rz(turn).compose(Ti.rotation()),
+                         Ti.translation() + length * np.array([np.cos(phi), np.sin(phi), 0.3]))
+        bias = rng.normal(0.0, 0.01)
+        lateral = None if n % 2 else 0.01
+        v = gtsam.Values()
+        v.insert(1, Ti)
+        v.insert(2, Tj)
+        v.insert(3, np.array([bias]))
+        f = odometer_bias_stride_factor(1, 2, 3, length + bias, 0.01, lateral)
+        np.testing.assert_allclose(f.unwhitenedError(v), 0, atol=1e-12)
+        plain = (stride_factor(1, 2, 0.6 * length, 0.01) if lateral is None else
+                 stride_increment_factor(1, 2, 0.6 * length, 0.01, 0.01))
+        zero = gtsam.Values(v)
+        zero.update(3, np.zeros(1))
+        f = odometer_bias_stride_factor(1, 2, 3, 0.6 * length, 0.01, lateral)
+        np.testing.assert_allclose(f.unwhitenedError(zero), plain.unwhitenedError(v),
+                                   atol=1e-12)
         for a, b in zip(analytic_jacobians(f, v), linearize_numerically(f, v, 1e-7)):
             np.testing.assert_allclose(a, b, atol=1e-6)
 

@@ -74,7 +74,11 @@ def test_bad_input_and_parameters(run):
                        3))
     assert est.stats["keyframes"] == 0
     for kw in ({"lag": 0.0}, {"keyframe_hz": -1.0}, {"nhc": "sideways"},
-               {"smoothed_cov": "some"}, {"stride_sigma": 0.0}):
+               {"smoothed_cov": "some"}, {"stride_sigma": 0.0},
+               {"odometer_bias": 0.01},  # no odometer
+               {"odometer_bias": -0.01, "odometer": TrueStride(run)},
+               {"odometer_bias": True, "odometer": TrueStride(run)},
+               {"odometer_bias_walk": float("nan")}):
         with pytest.raises(InvalidParameterError):
             StrideSmoother(**kw)
 
@@ -367,3 +371,39 @@ def test_foot_velocity_input_checks(trot):
         with pytest.raises(InvalidParameterError) as e:
             StrideSmoother(cfg, **{"contacts": True, **kw})
         assert e.value.field == field
+
+
+class _BiasedStride(TrueStride):
+    """The true stride lengths, read ``delta`` (m) long: a learned odometer's bias on
+    ground or at a speed it was not trained on."""
+
+    def __init__(self, ds, delta):
+        super().__init__(ds)
+        self.delta = delta
+
+    def step(self, frame):
+        s = super().step(frame)
+        return None if s is None else s + self.delta
+
+
+def test_the_odometer_bias_is_estimated_from_leg_odometry():
+    """A stride odometer 1 cm long per gait period on a dry trot: with ``odometer_bias`` and
+    the feet's velocities, the smoother estimates the bias (to 3 mm) and its position
+    error at the gait-period ends falls to less than half that of the same smoother
+    taking the readings at face value (seed 4: 0.69 % against 4.10 % of the path)."""
+    ds = simulate(QuadrupedConfig(gait="trot", ground=None, friction=1.0, duration=20.0),
+                  np.random.default_rng(4))
+    tr, si = ds.truth, ds.truth["stride_index"]
+    err, bias = {}, None
+    for ob in (None, 0.01):
+        est = StrideSmoother(InsConfig.from_dataset(ds), odometer=_BiasedStride(ds, 0.01),
+                             contacts=True, contact_sigma=0.01, contact_every=5,
+                             slip_sigma=0.1, velocity_sigma=0.02, odometer_bias=ob)
+        res = legfg.run(est, ds, initial_estimate(ds))
+        at = np.isin(res.frame_index, si)
+        err[ob] = np.linalg.norm(res.means()[at, :2] - tr["pos"][res.frame_index[at], :2],
+                                 axis=1).mean()
+        assert est.stats["strides"] > 10 and est.stats["restarts"] == 0
+        bias = est.stats.get("odometer_bias")
+    assert abs(bias - 0.01) < 0.003
+    assert err[0.01] < 0.5 * err[None]
