@@ -34,7 +34,8 @@ run:
   the odometer's bias per gait period a variable
   of the smoother (``StrideSmoother(odometer_bias=...)``, :data:`ODOMETER_BIAS_SIGMA`,
   :data:`ODOMETER_BIAS_WALK`): leg kinematics estimate what the learned odometer is off
-  by on unseen ground and speed;
+  by on unseen ground and speed, and where the feet creep they bias it instead (not run
+  by default: ``--estimators``; ``docs/results/quadruped-odometry.md``);
 - ``gtsam-invariant-ekf``, ``gtsam-fixed-lag``, ``gtsam-combined-fixed-lag``: GTSAM's
   ``LeggedInvariantEKF``, ``LeggedFixedLagSmoother`` and ``LeggedCombinedFixedLagSmoother``
   (the only one of them that estimates the IMU bias) fed the same IMU and contact packets
@@ -87,8 +88,10 @@ TRAIN_RUNS_PER_CELL = 6  # runs per training ground and frequency (2: the odomet
 MODALITIES = ("frequency", "hips", "knees", "pressure", "multimodal")
 ESTIMATORS = ("ins", *(f"ekf-{m}" for m in MODALITIES), "fls-stride", "fls-stride-contact",
               "fls-stride-contact-between", "fls-stride-contact-vel",
-              "fls-stride-contact-vel-ob", "gtsam-invariant-ekf",
+              "gtsam-invariant-ekf",
               "gtsam-fixed-lag", "gtsam-combined-fixed-lag")
+#: run only when named in ``--estimators``
+OPTIONAL = ("fls-stride-contact-vel-ob",)
 #: legfg's smoothers (online and smoothed rows)
 SMOOTHERS = ("fls-stride", "fls-stride-contact", "fls-stride-contact-between",
              "fls-stride-contact-vel", "fls-stride-contact-vel-ob")
@@ -179,11 +182,14 @@ def gtsam_params(ds, align_s: float, **overrides):
                        bias_gyro_walk=c["gyro_bias_walk"], **overrides)
 
 
-def chosen_estimators(args, known: tuple[str, ...]) -> tuple[str, ...]:
-    """``--estimators a,b`` (default: all of ``known``), checked against ``known``."""
+def chosen_estimators(args, known: tuple[str, ...],
+                      optional: tuple[str, ...] = ()) -> tuple[str, ...]:
+    """``--estimators a,b`` (default: all of ``known``), checked against ``known`` and the
+    ``optional`` estimators (run only when named)."""
     if getattr(args, "estimators", None) in (None, "ekf"):  # "ekf": the CLI's default
         return known
     chosen = tuple(args.estimators.split(","))
+    known = (*known, *optional)
     unknown = set(chosen) - set(known)
     if unknown:
         from legfg.errors import InvalidParameterError
@@ -561,7 +567,7 @@ def main(args) -> int:
     runs, seed = args.runs, args.seed
     why = "the suite runs every ground of seed 001 (set friction_sd or other fields instead)"
     over = parse_overrides(args.scenario, QuadrupedConfig, {"ground": why, "friction": why})
-    estimators = chosen_estimators(args, ESTIMATORS)
+    estimators = chosen_estimators(args, ESTIMATORS, OPTIONAL)
     out = Path(args.out or "bench-out/quadruped-odometry")
     store = ResultStore(out, "quadruped-odometry")
     t0 = time.perf_counter()

@@ -16,7 +16,8 @@ def test_quadruped_suite_writes_tables_and_reuses_the_store(tmp_path, capsys, mo
     monkeypatch.setattr(q, "TRAIN_RUNS_PER_CELL", 1)
     monkeypatch.setattr(q, "GROUNDS", ("foil", "linoleum"))
     est = ("ins,ekf-frequency,ekf-multimodal,fls-stride,fls-stride-contact,"
-           "fls-stride-contact-between,fls-stride-contact-vel,gtsam-invariant-ekf")
+           "fls-stride-contact-between,fls-stride-contact-vel,fls-stride-contact-vel-ob,"
+           "gtsam-invariant-ekf")
     args = ["bench", "quadruped-odometry", "--runs", "1", "--workers", "1", "--quiet",
             "--scenario", "duration=8", "--estimators", est, "--out", str(tmp_path)]
     assert main(args) == 0
@@ -32,8 +33,11 @@ def test_quadruped_suite_writes_tables_and_reuses_the_store(tmp_path, capsys, mo
     by = {(r["ground"], r["estimator"]): r for r in rows}
     for g in ("foil", "linoleum"):  # aiding bounds the INS's drift
         assert by[g, "ekf-multimodal"]["mae_m"] < by[g, "ins"]["mae_m"]
-        for s in q.SMOOTHERS:
+        for s in set(q.SMOOTHERS) - {"fls-stride-contact-vel-ob"}:
             assert by[g, f"{s}-online"]["mae_m"] < by[g, "ins"]["mae_m"]
+        # (not the -ob row: where the feet creep, the bias it estimates from them pulls it
+        # off -- docs/results/quadruped-odometry.md -- and 6 s of gait give the INS little
+        # time to drift)
     # the contact smoother does use the packets' footholds; the stride smoother does not
     runs = pd.read_parquet(tmp_path / "runs.parquet").set_index(["ground", "estimator"])
     for g in ("foil", "linoleum"):
@@ -42,6 +46,10 @@ def test_quadruped_suite_writes_tables_and_reuses_the_store(tmp_path, capsys, mo
         # the -vel row reads the packets' foot velocities with its slip-mode footholds
         vel = json.loads(runs.loc[(g, "fls-stride-contact-vel-online"), "stats"])
         assert vel["velocities"] == vel["contacts"] > 0
+        # the -ob row estimates the odometer's bias (the plain row has no such variable)
+        ob = json.loads(runs.loc[(g, "fls-stride-contact-vel-ob-online"), "stats"])
+        assert "odometer_bias" not in vel and ob["odometer_bias"] != 0.0
+        assert abs(ob["odometer_bias"]) < 0.05 and ob["velocities"] == vel["velocities"]
         assert by[g, "fls-stride-contact-online"]["mae_m"] != by[g, "fls-stride-online"]["mae_m"]
         # ... and with contact_between every packet's (5x as many at the same keyframes)
         st = {e: json.loads(runs.loc[(g, f"{e}-online"), "stats"])
