@@ -125,8 +125,8 @@ class QuadrupedConfig:
     soft frictional constraint lets a loaded foot creep well inside its friction cone
     (the default trot's stance feet at a median 0.01 m/s on friction 1.0);
     ``cone="elliptic", impratio=10`` (MuJoCo's advice against slip) stiffens friction
-    without changing the friction coefficient: the stance feet then creep about ten times
-    slower, and feet still slide where the friction limit is reached
+    without changing the friction coefficient: on a dry trot the stance feet then creep
+    6-7 times slower, and feet still slide where the friction limit is reached
     (``docs/results/quadruped-odometry.md``).  MuJoCo does not recommend a large
     ``impratio`` with pyramidal cones.  Sensors:
     ``*_noise`` white noise (per sample), ``*_bias`` the standard deviation of the

@@ -191,10 +191,11 @@ class StrideSmoother:
                  foot_radius: float = 0.0, odometer_bias: float | None = None,
                  odometer_bias_walk: float = 0.001):
         self.config = config or InsConfig()
-        for name, v in (("odometer_bias", odometer_bias),
-                        ("odometer_bias_walk", odometer_bias_walk)):
-            if v is not None and not (isinstance(v, (int, float)) and not isinstance(v, bool)
-                                      and math.isfinite(v) and v > 0):
+        for name, v, optional in (("odometer_bias", odometer_bias, True),
+                                  ("odometer_bias_walk", odometer_bias_walk, False)):
+            if (v is not None or not optional) and not (
+                    isinstance(v, (int, float)) and not isinstance(v, bool)
+                    and math.isfinite(v) and v > 0):
                 raise InvalidParameterError(f"must be > 0, got {v!r}", field=name)
         if odometer_bias is not None and odometer is None:
             raise InvalidParameterError("an odometer bias needs an odometer",
@@ -307,6 +308,7 @@ class StrideSmoother:
             self.stats["odometer_bias"] = 0.0
         self._obias_key = None  # the current odometer-bias variable
         self._n_obias = 0
+        self._obias_periods = 0  # gait periods since it (the walk's steps)
         self._foot_vel = self._foot_rate = None
         self._gyro = None
         self._n_packets = 0
@@ -387,6 +389,10 @@ class StrideSmoother:
                 self._smoother.update(graph, values, stamps)
             except RuntimeError:  # gtsam: the window's estimates stay as they were
                 pass
+            key = self._obias_key
+            if key is not None and self._smoother.getLinearizationPoint().exists(key):
+                self.stats["odometer_bias"] = float(
+                    self._smoother.calculateEstimateVector(key)[0])
         for k, (idx, tk) in list(self._kf.items()):
             if idx >= 0 and idx not in self.smoothed:
                 self.smoothed[idx] = self._estimate(k, tk)
@@ -495,6 +501,7 @@ class StrideSmoother:
             lateral = c.nhc_sigma if self.nhc == "full" else 1e3  # "vertical": no lateral
             graph.add(nhc_factor(X(k), V(k), lateral, c.nhc_vertical_sigma))
         if stride:
+            self._obias_periods += 1
             if self._stride_kf is not None and length is not None and np.isfinite(length):
                 if self._smoother.getLinearizationPoint().exists(X(self._stride_kf)):
                     if self.odometer_bias is not None:
@@ -595,21 +602,22 @@ class StrideSmoother:
 
     def _odometer_bias_key(self, graph, values: gtsam.Values, stamps: dict, t: float) -> int:
         """A new odometer-bias variable for a stride factor at ``t``: a random-walk step
-        from the previous one, or, if that has left the window (or there is none), a prior
-        at the last estimate with ``odometer_bias`` as its sigma."""
+        from the previous one (over the gait periods since it, if strides were skipped),
+        or, if that has left the window (or there is none), a prior at the last estimate
+        with ``odometer_bias`` as its sigma."""
         key, prev = O(self._n_obias), self._obias_key
         self._n_obias += 1
         last = np.array([self.stats["odometer_bias"]])
         if prev is not None and self._smoother.getLinearizationPoint().exists(prev):
+            walk = self.odometer_bias_walk * math.sqrt(max(1, self._obias_periods))
             graph.add(gtsam.BetweenFactorVector(
-                prev, key, np.zeros(1),
-                gtsam.noiseModel.Isotropic.Sigma(1, self.odometer_bias_walk)))
+                prev, key, np.zeros(1), gtsam.noiseModel.Isotropic.Sigma(1, walk)))
         else:
             graph.add(gtsam.PriorFactorVector(
                 key, last, gtsam.noiseModel.Isotropic.Sigma(1, self.odometer_bias)))
         values.insert(key, last)
         stamps[key] = t
-        self._obias_key = key
+        self._obias_key, self._obias_periods = key, 0
         return key
 
     def _robust(self, noise: gtsam.noiseModel.Base) -> gtsam.noiseModel.Base:

@@ -78,7 +78,7 @@ def test_bad_input_and_parameters(run):
                {"odometer_bias": 0.01},  # no odometer
                {"odometer_bias": -0.01, "odometer": TrueStride(run)},
                {"odometer_bias": True, "odometer": TrueStride(run)},
-               {"odometer_bias_walk": float("nan")}):
+               {"odometer_bias_walk": float("nan")}, {"odometer_bias_walk": None}):
         with pytest.raises(InvalidParameterError):
             StrideSmoother(**kw)
 
