@@ -96,6 +96,12 @@ FREQ = 1.0
 DRY = 1.0
 PATCHES = ((0.15, 0.35, 0.1), (0.6, 0.8, 0.1))
 PUSH = (6.0, 0, 0.5, 0.0, 0.3)  # t, foot, fx, fy, duration
+#: run only when named (``--estimators``): ``-centred``, every packet's angular velocity
+#: centred on it, one IMU sample later (``StrideSmoother(packet_rate="centred")``);
+#: ``-matched``, the stuck mode's velocity sigma matched to the labels' slip speed
+#: (:func:`legfg.factors.stride.matched_velocity_sigma`) instead of ``VELOCITY_SIGMA``
+OPTIONAL = tuple(f"fls-slip-modes-vel-cp-every{s}" for s in ("-centred", "-matched",
+                                                             "-centred-matched"))
 ESTIMATORS = ("fls-contact", "fls-contact-huber", "fls-contact-huber-between", "fls-hmm-gated",
               "fls-slip-modes", "fls-slip-modes-between", "fls-slip-modes-eq16",
               "fls-contact-huber-vel", "fls-slip-modes-vel", "fls-slip-modes-vel-cp",
@@ -105,6 +111,9 @@ ESTIMATORS = ("fls-contact", "fls-contact-huber", "fls-contact-huber-between", "
 ANCHOR = "gtsam-fixed-lag-robust"
 #: the estimates' ``modes`` entry each slip source is scored from
 SOURCE_KEYS = {"hmm": "slip_hmm", "threshold": "slip_threshold", "smoother": "slip"}
+#: the ``modes`` entry naming the packet (frame index) a source's call is of, where the
+#: call comes later than the packet (``-centred``: one IMU sample later)
+PACKET_KEYS = {"hmm": "packet_index", "threshold": "packet_index", "smoother": "slip_index"}
 
 #: GTSAM's estimators' lag (s, their example's), also ``fls-slip-modes-vel-every``'s
 GTSAM_LAG = 1.0
@@ -134,6 +143,7 @@ def make_estimator(name: str, ds):
     c = ds.meta["config"]
     cfg = InsConfig.from_dataset(ds)
     if name.startswith("fls-"):
+        from legfg.factors.stride import matched_velocity_sigma
         from legfg.filters.foot_slip import SlipAwareEstimator
         from legfg.smoothers.quadruped import StrideSmoother
 
@@ -141,6 +151,12 @@ def make_estimator(name: str, ds):
               "contact_every": CONTACT_EVERY}
         weighted = not name.endswith("-eq16")
         name = name.removesuffix("-eq16")
+        matched = name.endswith("-matched")  # the velocity sigma matched to the labels
+        name = name.removesuffix("-matched")
+        rate = "centred" if name.endswith("-centred") else "sample"
+        name = name.removesuffix("-centred")
+        if rate == "centred":  # each packet waits for the next IMU sample
+            kw["packet_rate"] = rate
         if name.endswith("-every"):  # every packet a keyframe, GTSAM's lag
             kw.update(contact_every=1, lag=GTSAM_LAG)
             name = name.removesuffix("-every")
@@ -149,7 +165,9 @@ def make_estimator(name: str, ds):
             kw["foot_radius"] = c["foot_radius"]
             name = name.removesuffix("-cp")
         if name.endswith("-vel"):
-            kw["velocity_sigma"] = VELOCITY_SIGMA
+            kw["velocity_sigma"] = (matched_velocity_sigma(
+                c["slip_speed"], SLIP_VELOCITY_SIGMA, CONTACT_SIGMA, SLIP_SIGMA)
+                if matched else VELOCITY_SIGMA)
             kw["slip_velocity_sigma"] = SLIP_VELOCITY_SIGMA
             name = name.removesuffix("-vel")
         if name.endswith("-between"):
@@ -165,7 +183,7 @@ def make_estimator(name: str, ds):
         if name in ("fls-hmm-gated", "fls-slip-modes"):
             return SlipAwareEstimator(sm, _detector(c, weighted), foot_radius=c["foot_radius"],
                                       contact_point=contact_point,
-                                      speed_threshold=c["slip_speed"])
+                                      speed_threshold=c["slip_speed"], packet_rate=rate)
         return sm
     from legfg.bench.quadruped_odometry import gtsam_params
     from legfg.filters.gtsam_legged import GtsamLeggedEstimator
@@ -183,13 +201,17 @@ def scores(tp: int, fp: int, fn: int) -> dict:
             "slip_f1": 2 * tp / (2 * tp + fp + fn) if tp + fp + fn else None}
 
 
-def detection(p: np.ndarray, label: np.ndarray, stance: np.ndarray, t: np.ndarray) -> dict:
+def detection(p: np.ndarray, label: np.ndarray, stance: np.ndarray, t: np.ndarray,
+              t_call: np.ndarray | None = None) -> dict:
     """Slip calls ``p > 0.5`` against the labels (per foot-sample, all feet pooled; the
     counts per foot in ``per_foot``, JSON): false
     slip time (% of the unlabelled stance samples flagged), precision, recall, F1, and the
     mean latency (ms) from each labelled episode's onset to its first call (episodes never
     called are left out of the latency, counted in ``episodes`` but not in
-    ``episodes_detected``, and their samples are misses in the recall)."""
+    ``episodes_detected``, and their samples are misses in the recall).  ``t``: the
+    packets' times; ``t_call``: when each packet's call was made (default ``t``), the
+    latency's end."""
+    t_call = t if t_call is None else t_call
     call = p > 0.5
     tp, fp, fn = int((call & label).sum()), int((call & ~label).sum()), int((~call & label).sum())
     quiet = stance & ~label
@@ -204,7 +226,7 @@ def detection(p: np.ndarray, label: np.ndarray, stance: np.ndarray, t: np.ndarra
                 end += 1
             hit = np.nonzero(call[o:end, j])[0]
             if hit.size:
-                lat.append(1e3 * (t[o + hit[0]] - t[o]))
+                lat.append(1e3 * (t_call[o + hit[0]] - t[o]))
     per_foot = {"tp": (call & label).sum(axis=0), "fp": (call & ~label).sum(axis=0),
                 "fn": (~call & label).sum(axis=0), "false_calls": (call & quiet).sum(axis=0),
                 "quiet_samples": quiet.sum(axis=0)}
@@ -266,18 +288,14 @@ def evaluate_run(gait: str, ground: str, i: int, cfg, seed: int, estimators) -> 
         if not sources:
             rows.append({**base, "slip_source": "none"})
         for src in sources:
-            key = SOURCE_KEYS[src]
-            # the HMMs call at every packet; the smoother at its keyframes' packets only
-            pk = [j for j, k in enumerate(idx) if fr.present["contact"][k]
-                  and key in (res.estimates[j].modes or {})]
-            P = np.array([res.estimates[j].modes[key] for j in pk])
-            k = idx[pk]
+            k, pk, t_call = calls(res, idx, fr, src)
+            P = np.array([res.estimates[j].modes[SOURCE_KEYS[src]] for j in pk])
             row = {**base, "slip_source": src,
-                   **detection(P, tr["slip"][k], tr["contact"][k], fr.t[k])}
+                   **detection(P, tr["slip"][k], tr["contact"][k], fr.t[k], t_call)}
             if ground == "patches":  # the same, over the strips only
                 on = on_strips(ds, k)
                 strip = detection(np.where(on, P, 0.0), tr["slip"][k] & on,
-                                  tr["contact"][k] & on, fr.t[k])
+                                  tr["contact"][k] & on, fr.t[k], t_call)
                 row.update({f"strip_{c}": strip[c] for c in STRIP_FIELDS})
             if i == 0 and gait == GAITS[0] and src != "threshold":  # the figures' runs
                 C = np.array([(res.estimates[j].modes or {}).get("contact_hmm", np.zeros(4))
@@ -288,6 +306,29 @@ def evaluate_run(gait: str, ground: str, i: int, cfg, seed: int, estimators) -> 
                             "label": tr["slip"][k][::2].tolist()})
             rows.append(row)
     return rows
+
+
+def calls(res, idx: np.ndarray, fr, src: str) -> tuple[np.ndarray, list[int], np.ndarray]:
+    """A slip source's calls in a run: ``(packet frames, estimate positions, call times)``,
+    one per packet called, each at the first estimate carrying it.  The HMMs call at every
+    packet, the smoother at its keyframes' packets only; a call naming its packet
+    (:data:`PACKET_KEYS`) is of that packet, made at its estimate's time, else of the
+    estimate's own frame if that is a packet."""
+    key, at = SOURCE_KEYS[src], PACKET_KEYS[src]
+    seen: set[int] = set()
+    k, pk, t_call = [], [], []
+    for j, f in enumerate(idx):
+        modes = res.estimates[j].modes or {}
+        if key not in modes:
+            continue
+        packet = int(modes[at][0]) if at in modes else int(f)
+        if packet in seen or not fr.present["contact"][packet]:
+            continue
+        seen.add(packet)
+        k.append(packet)
+        pk.append(j)
+        t_call.append(fr.t[f])
+    return np.array(k, dtype=int), pk, np.array(t_call)
 
 
 #: the detection counts kept for the samples over the strips (``strip_`` columns)
@@ -475,7 +516,7 @@ def main(args) -> int:
     runs, seed = args.runs, args.seed
     why = f"the suite runs {GAITS} on dry ground and over patches; it cannot be set"
     over = parse_overrides(args.scenario, QuadrupedConfig, {"gait": why, "ground": why})
-    estimators = chosen_estimators(args, ESTIMATORS)
+    estimators = chosen_estimators(args, ESTIMATORS, OPTIONAL)
     out = Path(args.out or "bench-out/legged-slip")
     store = ResultStore(out, "legged-slip")
     t0 = time.perf_counter()

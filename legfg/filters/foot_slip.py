@@ -28,6 +28,18 @@ contact packet (``contact``, ``foot_pos`` in the body frame, optionally ``pressu
 3. the frame, with ``p_slip`` (the HMMs' slip probability per foot) added, goes to the
    wrapped estimator, whose slip-mode factors take it as their prior.
 
+With ``packet_rate="centred"`` the loop waits for the IMU sample after each packet: an
+IMU sample is the mean rate over the period ending at its time, so the packet's own lags
+its instantaneous joint velocities by half a period and smooths the body's rate through
+foot impacts, and ``omega x f`` carries that lag into the foot velocity.  The mean of the
+packet's sample and the next is centred on the packet
+(:func:`legfg.filters.ins.centred_rate`).  The HMMs then read a packet at the next frame
+(one IMU period later: its modes carry ``"packet_index"``, the packet's frame index), and
+that frame goes to the wrapped estimator with the packet's slip probabilities as
+``p_slip_held``; the wrapped estimator must hold its packets too
+(:class:`~legfg.smoothers.quadruped.StrideSmoother` with ``packet_rate="centred"``).
+Packets whose next sample is missing or late keep their own (``stats["rate_uncentred"]``).
+
 With ``speed_threshold`` (m/s) the loop also reports the plainest detector of the same
 inputs, ``modes["slip_threshold"]``: 1 for a foot whose packet flags contact and whose
 tangential velocity (its world x-y, the flat terrain's plane) exceeds the threshold, else
@@ -58,7 +70,7 @@ import numpy as np
 
 from legfg.errors import InvalidDataError, InvalidParameterError
 from legfg.filters.contact_hmm import FootStateEstimator
-from legfg.filters.ins import BIAS_NAMES, imu_sample, strapdown_step
+from legfg.filters.ins import BIAS_NAMES, centred_rate, imu_sample, strapdown_step
 from legfg.models.rigid import quat_to_rot
 from legfg.types import Frame, GaussianEstimate
 from legfg.validation import body_in_imu, feet_vectors
@@ -87,12 +99,15 @@ class SlipAwareEstimator:
     velocities at their contact points, from the packets' ``foot_rate``; off by default:
     on the ``legged-slip`` runs it helped in three cells of four and raised the false
     slip time of dry bounding, see ``docs/results/legged-slip.md``), ``speed_threshold``
-    (m/s, > 0, or None: the threshold detector of the module docstring)."""
+    (m/s, > 0, or None: the threshold detector of the module docstring), ``packet_rate``
+    ("sample" or "centred": the angular velocity in the feet's velocities, see the module
+    docstring)."""
 
     def __init__(self, inner, detector: FootStateEstimator, terrain_height: float = 0.0,
                  foot_radius: float = 0.0, flag_force: float = 5.0,
                  propagate: bool = True, g: float | None = None,
-                 contact_point: bool = False, speed_threshold: float | None = None):
+                 contact_point: bool = False, speed_threshold: float | None = None,
+                 packet_rate: str = "sample"):
         g = float(getattr(getattr(inner, "config", None), "g", 9.81)) if g is None else g
         for name, v in (("terrain_height", terrain_height), ("foot_radius", foot_radius),
                         ("flag_force", flag_force), ("g", g)):
@@ -112,6 +127,14 @@ class SlipAwareEstimator:
             raise InvalidParameterError(f"must be a finite number > 0, got "
                                         f"{speed_threshold!r}", field="speed_threshold")
         self.speed_threshold = None if speed_threshold is None else float(speed_threshold)
+        if packet_rate not in ("sample", "centred"):
+            raise InvalidParameterError(f"must be 'sample' or 'centred', got "
+                                        f"{packet_rate!r}", field="packet_rate")
+        if packet_rate == "centred" and getattr(inner, "packet_rate", None) != "centred":
+            raise InvalidParameterError("a centred rate holds each packet for the next IMU "
+                                        "sample: the wrapped estimator must hold it too "
+                                        "(packet_rate='centred')", field="packet_rate")
+        self.packet_rate = packet_rate
         self.inner, self.detector = inner, detector
         self.terrain_height, self.foot_radius = float(terrain_height), float(foot_radius)
         self.flag_force = float(flag_force)
@@ -135,6 +158,9 @@ class SlipAwareEstimator:
         self._acc = None
         self._modes = None
         self._counts = {"packets": 0}
+        if self.packet_rate == "centred":
+            self._counts["rate_uncentred"] = 0
+        self._held = None  # packet_rate="centred": the packet waiting for the next sample
 
     @property
     def smoothed(self):
@@ -148,17 +174,26 @@ class SlipAwareEstimator:
         saved_gyro = self._gyro
         g, a = imu_sample(frame)
         gyro = saved_gyro if g is None else g
-        saved = ((copy.deepcopy(self.detector), self._prev, self._modes, dict(self._counts))
-                 if "contact" in d else None)
+        saved = ((copy.deepcopy(self.detector), self._prev, self._modes, dict(self._counts),
+                  self._held) if "contact" in d or self._held is not None else None)
         saved_acc = self._acc
         self._gyro, self._acc = gyro, a
         try:
+            extra = {}
+            if self._held is not None:  # the packet that waited for this sample
+                extra["p_slip_held"] = self._release(frame.t, g)
             if "contact" in d:
-                frame = self._with_slip(frame)
+                if self.packet_rate == "centred":
+                    self._held = (frame.t, frame.index, *self._read(frame), gyro, a)
+                else:
+                    extra["p_slip"] = self._detect(frame.t, frame.index, *self._read(frame),
+                                                   gyro, a)
+            if extra:
+                frame = Frame(frame.t, frame.kind, {**d, **extra}, frame.index)
             est = self.inner.step(frame)
         except InvalidDataError:  # a frame we or the wrapped estimator reject: as if unseen
             if saved is not None:
-                self.detector, self._prev, self._modes, self._counts = saved
+                self.detector, self._prev, self._modes, self._counts, self._held = saved
             self._gyro, self._acc = saved_gyro, saved_acc
             raise
         if est is None:
@@ -169,7 +204,10 @@ class SlipAwareEstimator:
             modes.update(self._modes)
         return dataclasses.replace(est, modes=modes)
 
-    def _with_slip(self, frame: Frame) -> Frame:
+    def _read(self, frame: Frame) -> tuple:
+        """A contact packet's readings, checked, in the estimate's (IMU) frame:
+        ``(contact, feet, force, foot velocities, foot rates or None, dt since the last
+        packet or None)``."""
         d = frame.data
         n = self.detector.n_feet
         c = np.asarray(d["contact"], dtype=float)
@@ -185,16 +223,6 @@ class SlipAwareEstimator:
                                        field="pressure")
         else:
             force = (c > 0.5) * self.flag_force
-        m = self._last.mean
-        p, v, R = m[:3], m[3:6], quat_to_rot(m[6:10])
-        bias = _biases(self._last.params)
-        omega = self._gyro - bias[3:]
-        step = frame.t - self._last.t
-        if self.propagate and self._acc is not None and 0.0 < step <= MAX_PROPAGATE_S:
-            # the last estimate is one IMU period old: bring it to this packet's time with
-            # this frame's sample (under impacts the body's velocity changes by ~0.1 m/s
-            # in 10 ms, twice a slow slide)
-            p, v, R, _ = strapdown_step(p, v, R, omega, self._acc - bias[:3], step, self.g)
         dt = (frame.t - self._prev[0] if self._prev is not None and frame.t > self._prev[0]
               else None)
         fdot = feet_vectors(frame, "foot_vel", n)  # differential kinematics of joint rates
@@ -207,6 +235,31 @@ class SlipAwareEstimator:
         if rate is not None:
             rate = rate @ self._R_ib.T
         self._prev = (frame.t, feet.copy())  # the packet is checked: now keep it
+        return c, feet, force, fdot, rate, dt
+
+    def _release(self, t: float, gyro: np.ndarray | None) -> np.ndarray:
+        """``packet_rate="centred"``: the held packet's detection with the rate centred
+        on it (``gyro``: the next sample, at ``t``); its slip probabilities."""
+        held, self._held = self._held, None
+        tp, index, c, feet, force, fdot, rate, dt, sample, acc = held
+        w, centred = centred_rate(sample, tp, gyro, t)
+        self._counts["rate_uncentred"] += int(not centred)
+        return self._detect(tp, index, c, feet, force, fdot, rate, dt, w, acc)
+
+    def _detect(self, t: float, index: int, c, feet, force, fdot, rate, dt, gyro,
+                acc) -> np.ndarray:
+        """One step of the detectors for a packet at ``t`` (``gyro``, ``acc``: the IMU
+        sample used for it); sets the modes, returns the slip probabilities."""
+        m = self._last.mean
+        p, v, R = m[:3], m[3:6], quat_to_rot(m[6:10])
+        bias = _biases(self._last.params)
+        omega = gyro - bias[3:]
+        step = t - self._last.t
+        if self.propagate and acc is not None and 0.0 < step <= MAX_PROPAGATE_S:
+            # the last estimate is one IMU period old: bring it to this packet's time with
+            # this frame's sample (under impacts the body's velocity changes by ~0.1 m/s
+            # in 10 ms, twice a slow slide)
+            p, v, R, _ = strapdown_step(p, v, R, omega, acc - bias[:3], step, self.g)
         vel = v + (np.cross(omega, feet) + fdot) @ R.T
         if rate is not None:
             vel = vel + self.foot_radius * np.cross([0.0, 0.0, 1.0], (omega + rate) @ R.T)
@@ -216,5 +269,7 @@ class SlipAwareEstimator:
         if self.speed_threshold is not None:
             fast = np.hypot(vel[:, 0], vel[:, 1]) > self.speed_threshold
             self._modes["slip_threshold"] = (fast & (c > 0.5)).astype(float)
+        if self.packet_rate == "centred":
+            self._modes["packet_index"] = np.array([index])
         self._counts["packets"] += 1
-        return Frame(frame.t, frame.kind, {**d, "p_slip": ps}, frame.index)
+        return ps

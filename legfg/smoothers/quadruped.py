@@ -65,7 +65,7 @@ from legfg.factors.stride import (
     stride_factor,
     stride_increment_factor,
 )
-from legfg.filters.ins import BIAS_NAMES, InsConfig, imu_sample
+from legfg.filters.ins import BIAS_NAMES, InsConfig, centred_rate, imu_sample
 from legfg.models.rigid import quat_to_rot, rot_to_quat
 from legfg.types import Frame, GaussianEstimate, ParameterEstimate
 from legfg.validation import body_in_imu, feet_vectors
@@ -152,6 +152,21 @@ class StrideSmoother:
         ``contact_huber``, applies to the velocity factors too).  Keyframe packets whose
         velocities cannot be used (no ``foot_vel``, or no gyro sample yet) are counted in
         ``stats["velocity_skipped"]``.
+    packet_rate : the angular velocity in the velocity factors.  "sample" (default): the
+        packet's own IMU sample, the mean over the IMU period that ends at the packet
+        (half a period behind the instantaneous joint velocities).  "centred": the mean
+        of that sample and the next (:func:`legfg.filters.ins.centred_rate`), so each
+        packet's keyframe is made one IMU sample late, when the next sample arrives (the
+        estimate returned at the packet's own frame is the IMU prediction; the keyframe's
+        slip posterior is reported at the next frame, with ``modes["slip_index"]`` the
+        packet's frame index).  A ``p_slip_held`` channel on that next frame (one
+        probability per foot, e.g. a detector that also waited for the sample:
+        :class:`legfg.filters.foot_slip.SlipAwareEstimator` with ``packet_rate=
+        "centred"``) is then the held packet's slip prior in place of its own ``p_slip``.
+        Needs ``velocity_sigma``, ``contact_every=1`` and no ``contact_between``; packets
+        whose next sample is missing or more than
+        :data:`~legfg.filters.ins.MAX_CENTRE_S` later keep their own sample
+        (``stats["rate_uncentred"]``).
     foot_radius : with ``velocity_sigma``, the feet are spheres of this radius (m; 0: point
         feet) centred at ``foot_pos``, and what stays put is the point touching the (flat,
         level) ground, not the rolling sphere's centre: the packets must then carry
@@ -189,8 +204,18 @@ class StrideSmoother:
                  slip_prior: float = 0.1, slip_gate: float | None = None,
                  velocity_sigma: float | None = None, slip_velocity_sigma: float = 0.5,
                  foot_radius: float = 0.0, odometer_bias: float | None = None,
-                 odometer_bias_walk: float = 0.001):
+                 odometer_bias_walk: float = 0.001, packet_rate: str = "sample"):
         self.config = config or InsConfig()
+        if packet_rate not in ("sample", "centred"):
+            raise InvalidParameterError(f"must be 'sample' or 'centred', got "
+                                        f"{packet_rate!r}", field="packet_rate")
+        if packet_rate == "centred" and (velocity_sigma is None or contact_every != 1
+                                         or contact_between):
+            raise InvalidParameterError("a centred rate is for the velocity factors of "
+                                        "every packet: it needs velocity_sigma, "
+                                        "contact_every=1 and no contact_between",
+                                        field="packet_rate")
+        self.packet_rate = packet_rate
         for name, v, optional in (("odometer_bias", odometer_bias, True),
                                   ("odometer_bias_walk", odometer_bias_walk, False)):
             if (v is not None or not optional) and not (
@@ -306,6 +331,9 @@ class StrideSmoother:
                       "velocity_skipped": 0}
         if self.odometer_bias is not None:
             self.stats["odometer_bias"] = 0.0
+        if self.packet_rate == "centred":
+            self.stats["rate_uncentred"] = 0
+        self._held_kf = None  # packet_rate="centred": the keyframe waiting for a sample
         self._obias_key = None  # the current odometer-bias variable
         self._n_obias = 0
         self._obias_periods = 0  # gait periods since it (the walk's steps)
@@ -328,9 +356,12 @@ class StrideSmoother:
     def step(self, frame: Frame) -> GaussianEstimate | None:
         gyro, acc = imu_sample(frame)
         packet = self._packet(frame) if self.contacts else None
+        held_prior = self._held_prior(frame)
         length = self.odometer.step(frame) if self.odometer is not None else None
         if self._t0 is None:
             self._t0 = frame.t
+        # the held packet's keyframe, with this sample, before it is integrated
+        flushed = self._flush(frame.t, gyro, held_prior) if self._held_kf else None
         if gyro is None:  # a missing IMU sample: the last one is held over the gap
             self.stats["no_imu"] += 1
         sample = None if gyro is None else (np.asarray(acc, float), np.asarray(gyro, float))
@@ -370,18 +401,61 @@ class StrideSmoother:
                     packet = None
             else:
                 packet = None
-        if stride or packet is not None or timer:
+        if packet is not None and self.packet_rate == "centred":  # wait for the next sample
+            self._held_kf = (frame, stride, length, packet, self._p_slip, self._foot_vel,
+                             self._foot_rate, self._gyro)
+            est = self._predicted(frame.t)
+        elif stride or packet is not None or timer:
             try:
                 self._keyframe(frame, stride, length, packet)
             except RuntimeError as e:  # gtsam: an indeterminant system
                 self._restart(frame, e)
-            return self._current
-        return self._predicted(frame.t)
+            est = self._current
+        else:
+            est = self._predicted(frame.t)
+        if flushed and not est.modes:  # the held keyframe's slip posterior
+            est = dataclasses.replace(est, modes=flushed)
+        return est
+
+    def _held_prior(self, frame: Frame) -> np.ndarray | None:
+        """The frame's ``p_slip_held`` (the held packet's slip prior), checked; None
+        without one or without a held packet."""
+        ps = frame.data.get("p_slip_held")
+        if ps is None or self._held_kf is None:
+            return None
+        ps = np.asarray(ps, dtype=float)
+        if ps.shape != self._held_kf[3][0].shape or not np.all((ps >= 0) & (ps <= 1)):
+            raise InvalidDataError("must be one probability per foot", index=frame.index,
+                                   field="p_slip_held")
+        return ps
+
+    def _flush(self, t: float, gyro: np.ndarray | None, prior: np.ndarray | None):
+        """``packet_rate="centred"``: make the held packet's keyframe with the rate
+        centred on it (``gyro``: the sample after it, at ``t``); its modes."""
+        frame, stride, length, packet, ps, fv, rate, sample = self._held_kf
+        self._held_kf = None
+        w, centred = centred_rate(sample, frame.t, gyro, t)
+        self.stats["rate_uncentred"] += int(not centred)
+        now = self._p_slip, self._foot_vel, self._foot_rate, self._gyro
+        self._p_slip = ps if prior is None else prior
+        self._foot_vel, self._foot_rate, self._gyro = fv, rate, w
+        try:
+            self._keyframe(frame, stride, length, packet)
+        except RuntimeError as e:  # gtsam: an indeterminant system
+            self._restart(frame, e)
+        finally:
+            self._p_slip, self._foot_vel, self._foot_rate, self._gyro = now
+        if not self._current.modes:
+            return None
+        return {**self._current.modes, "slip_index": np.array([frame.index])}
 
     def finish(self) -> dict[int, GaussianEstimate]:
         """Smoothed estimates of every keyframe (frame index -> estimate): those recorded
         as they left the window, and the final window's (after the packets read since the
-        last keyframe, ``contact_between``, have joined the graph)."""
+        last keyframe, ``contact_between``, have joined the graph; a packet held for
+        the next IMU sample, ``packet_rate="centred"``, with its own)."""
+        if self._held_kf:
+            self._flush(np.inf, None, None)
         graph, values, stamps = self._pending
         if graph.size():
             self._pending = (gtsam.NonlinearFactorGraph(), gtsam.Values(), {})

@@ -1,5 +1,6 @@
 import gtsam
 import numpy as np
+import pytest
 
 from legfg.factors.base import analytic_jacobians, linearize_numerically
 from legfg.factors.stride import (
@@ -406,3 +407,30 @@ def test_slip_mode_foothold_velocity_picks_one_mode_for_both_readings():
         assert (e[6] > 0) == sliding
         for a, b in zip(analytic_jacobians(f, v), linearize_numerically(f, v)):
             np.testing.assert_allclose(a, b, atol=1e-5)
+
+
+def test_the_matched_velocity_sigma_puts_the_crossover_at_the_slip_speed():
+    """At the matched stuck sigma a reading with a zero foothold residual and a foot
+    moving at ``slip_speed`` (any direction) is even odds between the modes of
+    ``slip_velocity_components``; 10 % slower favours stuck, 10 % faster slipping.
+    Impossible settings are refused."""
+    from legfg.errors import InvalidParameterError
+    from legfg.factors.slip_mode import responsibilities
+    from legfg.factors.stride import matched_velocity_sigma, slip_velocity_components
+
+    rng = np.random.default_rng(5)
+    for speed, s_slip_vel, s_stick, s_slip in ((0.05, 0.5, 0.01, 0.1), (0.2, 1.0, 0.02, 0.05),
+                                              (0.01, 0.3, 0.005, 0.005)):
+        s = matched_velocity_sigma(speed, s_slip_vel, s_stick, s_slip)
+        assert 0 < s < speed
+        comps = slip_velocity_components(s_stick, s_slip, s, s_slip_vel)
+        for _ in range(5):
+            u = rng.normal(size=3)
+            u /= np.linalg.norm(u)
+            post = [responsibilities(np.r_[np.zeros(3), k * speed * u], comps,
+                                     [0.5, 0.5])[1] for k in (0.9, 1.0, 1.1)]
+            assert post[0] < 0.5 < post[2] and abs(post[1] - 0.5) < 1e-6
+    for args in ((0.0, 0.5, 0.01, 0.1), (0.05, 0.05, 0.01, 0.1), (0.05, 0.5, 0.1, 0.01),
+                 (float("nan"), 0.5, 0.01, 0.1), (0.05, 0.5, -0.01, 0.1)):
+        with pytest.raises(InvalidParameterError):
+            matched_velocity_sigma(*args)

@@ -197,3 +197,81 @@ def test_the_threshold_detector_reads_the_detectors_velocities(trot):
         with pytest.raises(InvalidParameterError) as e:
             SlipAwareEstimator(est.inner, est.detector, speed_threshold=bad)
         assert e.value.field == "speed_threshold"
+
+
+def _constant_gyro(ds):
+    """The dataset with every gyro sample replaced by the run's mean rate."""
+    fr = ds.frames
+    ch = dict(fr.channels)
+    ch["gyro"] = np.broadcast_to(ch["gyro"][fr.present["gyro"]].mean(axis=0),
+                                 ch["gyro"].shape).copy()
+    return Dataset(FrameTable(fr.t, fr.kinds(), ch, dict(fr.present)), ds.truth, ds.meta)
+
+
+def _every_packet_smoother(ds, **kw):
+    kw = {"contacts": True, "contact_sigma": 0.01, "slip_sigma": 0.1, "velocity_sigma": 0.02,
+          "contact_every": 1, "lag": 1.0, **kw}
+    return StrideSmoother(InsConfig.from_dataset(ds), **kw)
+
+
+def test_a_centred_rate_makes_each_packets_keyframe_one_sample_late(trot):
+    """``packet_rate="centred"`` holds a packet's keyframe for the next IMU sample.  With
+    a constant gyro (the centred rate then equals the sample) the keyframes, smoothed
+    estimates and slip posteriors are those of ``"sample"``, each posterior reported one
+    frame after its packet and naming it (``slip_index``); the packet's own frame gets the
+    IMU prediction.  Without velocities, or with packets skipped, it is refused."""
+    _, ds = trot
+    ds = _constant_gyro(ds)
+    frames = ds.frames[:500]  # the static phase and 3 s of trot
+    out = {}
+    for rate in ("sample", "centred"):
+        sm = _every_packet_smoother(ds, packet_rate=rate)
+        sm.reset(initial_estimate(ds))
+        out[rate] = [sm.step(f) for f in frames], sm.stats.copy(), sm.finish()
+    (es, ss, fs), (ec, sc, fc) = out["sample"], out["centred"]
+    assert ss["keyframes"] + 1 == sc["keyframes"] + 1 > 100  # the last one is held
+    assert sc["rate_uncentred"] == 0 and fs.keys() == fc.keys()
+    for i in fs:
+        np.testing.assert_allclose(fc[i].mean, fs[i].mean, atol=1e-9)
+    posts = 0
+    for j, f in enumerate(frames[:-1]):
+        if "slip" in (es[j].modes or {}):  # the sample smoother's at the packet's frame
+            assert f.data.get("contact") is not None and "slip" not in (ec[j].modes or {})
+            assert ec[j + 1].modes["slip_index"][0] == f.index
+            np.testing.assert_allclose(ec[j + 1].modes["slip"], es[j].modes["slip"],
+                                       atol=1e-9)
+            posts += 1
+    assert posts > 100 and posts == sum("slip" in (e.modes or {}) for e in ec[1:])
+    for kw in ({"velocity_sigma": None}, {"contact_every": 2},
+               {"contact_between": True}, {"packet_rate": "mean"}):
+        with pytest.raises(InvalidParameterError) as e:
+            _every_packet_smoother(ds, **{"packet_rate": "centred", **kw})
+        assert e.value.field == "packet_rate"
+
+
+def test_the_centred_rate_reads_the_contact_points_speed_closer(trot):
+    """The premise of ``packet_rate="centred"``: with the true body velocity and
+    attitude, each stance foot's contact-point velocity from the packet's kinematics is
+    closer to the simulator's with the centred rate than with the packet's own sample
+    (which lags the joint velocities by half an IMU period)."""
+    from legfg.filters.ins import centred_rate
+
+    cfg, ds = trot
+    fr, tr = ds.frames, ds.truth
+    gyro = fr.channels["gyro"]
+    err = {False: [], True: []}
+    for n in np.nonzero(fr.present["foot_vel"])[0][:-1]:
+        if tr["t"][n] < cfg.static_s + 1.0:
+            continue
+        R = quat_to_rot(tr["quat"][n])
+        f, fv, fw = (fr.channels[c][n].reshape(4, 3) for c in ("foot_pos", "foot_vel",
+                                                               "foot_rate"))
+        stuck = tr["contact"][n] & (fr.channels["contact"][n] > 0.5)
+        for centre in (False, True):
+            w = (centred_rate(gyro[n], fr.t[n], gyro[n + 1], fr.t[n + 1])[0] if centre
+                 else gyro[n]) - tr["gyro_bias"][n]
+            v = (tr["vel"][n] + (np.cross(w, f) + fv) @ R.T
+                 + cfg.foot_radius * np.cross([0.0, 0.0, 1.0], (w + fw) @ R.T))
+            err[centre] += list(np.hypot(v[stuck, 0], v[stuck, 1]) - tr["foot_slip"][n, stuck])
+    rms = {k: float(np.sqrt(np.mean(np.square(v)))) for k, v in err.items()}
+    assert rms[True] < 0.8 * rms[False], rms
