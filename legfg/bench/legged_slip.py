@@ -42,6 +42,13 @@ estimators take all 50 Hz packets with their example's settings -- lag 1 s, cont
   :data:`FREQ`): its mode posterior at every packet (the 10 Hz keyframes' posterior can
   call a slide only at the next keyframe), at five times the keyframes;
   ``fls-slip-modes-vel-cp-every`` the same with ``-cp``'s contact points;
+- optional (:data:`OPTIONAL`, run only when named): ``fls-slip-modes-vel-cp-every`` with
+  ``-centred`` (each packet's angular velocity the mean of its IMU sample and the next,
+  centred on it: loop and smoother wait one IMU period for it,
+  ``packet_rate="centred"``), ``-matched`` (the stuck mode's velocity sigma from
+  :func:`legfg.factors.stride.matched_velocity_sigma`, so a foot's velocity alone is
+  called slipping above the labels' ``slip_speed``, instead of :data:`VELOCITY_SIGMA`), or
+  both (``-centred-matched``);
 - ``fls-contact-huber-between``, ``fls-slip-modes-between``: those two with every packet
   between the keyframes as well, tied to the last keyframe through the preintegrated IMU
   (``contact_between``: all 50 Hz packets at the 10 Hz keyframes' cost; the mode posterior
@@ -59,7 +66,8 @@ and, as a reference for both, the loop's tangential foot speed thresholded at th
 own ``slip_speed`` (``"threshold"``, at every packet, the same velocities the HMMs see;
 :class:`legfg.filters.foot_slip.SlipAwareEstimator`'s ``speed_threshold``):
 false slip time (% of the unlabelled stance samples flagged, all legs pooled), precision,
-recall, F1, the detection latency (ms from a label's onset to the first call within it)
+recall, F1, the detection latency (ms from a label's onset to the time the first call
+within it is made: a ``-centred`` row's call of a packet comes one IMU period after it)
 and the share of slip episodes detected at all; estimation: evo APE of the horizontal
 position, drift (final horizontal error in % of distance), time per frame and its ratio to
 ``gtsam-fixed-lag-robust``.

@@ -21,6 +21,10 @@ def test_detection_metrics_by_hand():
     assert (d["tp"], d["fp"], d["fn"]) == (2, 2, 2)
     assert np.isclose(d["latency_ms"], 20.0) and np.isclose(d["slip_f1"], 0.5)
     assert np.isclose(d["false_slip_pct"], 100 * 2 / 16)
+    late = detection(p, label, stance, t, t + 0.01)  # each call made 10 ms after its packet
+    assert np.isclose(late["latency_ms"], 30.0)
+    assert {k: v for k, v in late.items() if k != "latency_ms"} == {
+        k: v for k, v in d.items() if k != "latency_ms"}
     per = json.loads(d["per_foot"])  # foot 0: 2 hits, 1 false, 2 misses; foot 1: 1 false
     assert per == {"tp": [2, 0], "fp": [1, 1], "fn": [2, 0], "false_calls": [1, 1],
                    "quiet_samples": [6, 10]}
@@ -103,6 +107,21 @@ def test_every_packet_row_has_a_posterior_at_every_packet():
     cp = make_estimator("fls-slip-modes-vel-cp-every", ds)  # the suffixes combine
     assert cp.contact_point and cp.inner.foot_radius > 0 and cp.inner.contact_every == 1
     assert packets["fls-slip-modes-vel-every"] == est.stats["packets"]  # every packet
+    # -centred: each packet's calls one IMU sample late, scored against that packet
+    from legfg.bench.legged_slip import CONTACT_SIGMA, SLIP_SIGMA, SLIP_VELOCITY_SIGMA, calls
+    from legfg.factors.stride import matched_velocity_sigma
+
+    cm = make_estimator("fls-slip-modes-vel-cp-every-centred-matched", ds)
+    assert cm.packet_rate == cm.inner.packet_rate == "centred" and cm.contact_point
+    assert cm.inner.velocity_sigma == matched_velocity_sigma(
+        ds.meta["config"]["slip_speed"], SLIP_VELOCITY_SIGMA, CONTACT_SIGMA, SLIP_SIGMA)
+    res = legfg.run(cm, ds, initial_estimate(ds))
+    for src in ("smoother", "hmm", "threshold"):
+        k, pk, t_call = calls(res, res.frame_index, ds.frames, src)
+        assert np.all(ds.frames.present["contact"][k]) and np.all(np.diff(k) > 0)
+        np.testing.assert_allclose(t_call - ds.frames.t[k], 1.0 / ds.meta["config"]["imu_hz"])
+        n = res.stats["keyframes"] if src == "smoother" else cm.stats["packets"]
+        assert n - 1 <= len(k) <= n and len(k) > 50
     n = packets["fls-slip-modes-vel"]
     assert CONTACT_EVERY * n - CONTACT_EVERY <= packets["fls-slip-modes-vel-every"] \
         <= CONTACT_EVERY * n + CONTACT_EVERY

@@ -275,3 +275,48 @@ def test_the_centred_rate_reads_the_contact_points_speed_closer(trot):
             err[centre] += list(np.hypot(v[stuck, 0], v[stuck, 1]) - tr["foot_slip"][n, stuck])
     rms = {k: float(np.sqrt(np.mean(np.square(v)))) for k, v in err.items()}
     assert rms[True] < 0.8 * rms[False], rms
+
+
+def test_the_loop_with_a_centred_rate_reads_each_packet_at_the_next_sample(trot):
+    """``SlipAwareEstimator(packet_rate="centred")``: a packet waits for the next IMU
+    sample; the HMMs then read it with the mean of its sample and that one (less the
+    gyro bias) and the estimate at the packet's time, and the modes name the packet.  A
+    frame rejected meanwhile leaves the packet held and the detectors as they were.  The
+    wrapped estimator must hold its packets too."""
+    cfg, ds = trot
+    det = _estimator(ds, cfg).detector
+    with pytest.raises(InvalidParameterError) as e:  # a smoother that does not hold them
+        SlipAwareEstimator(_every_packet_smoother(ds), det, packet_rate="centred")
+    assert e.value.field == "packet_rate"
+    with pytest.raises(InvalidParameterError):
+        SlipAwareEstimator(_every_packet_smoother(ds), det, packet_rate="mean")
+    est = SlipAwareEstimator(_every_packet_smoother(ds, packet_rate="centred"), det,
+                             packet_rate="centred")
+    est.reset(initial_estimate(ds))
+    frames = ds.frames
+    k = int(np.nonzero(frames.present["contact"])[0][3])
+    for f in frames[:k + 1]:
+        out = est.step(f)
+    f, nxt = frames[k], frames[k + 1]
+    assert "contact" not in nxt.data and est._held is not None
+    last, updates = est._last, est.detector.stats["updates"]
+    assert last.t == f.t and out.modes["packet_index"][0] < f.index
+    with pytest.raises(InvalidDataError):
+        est.step(Frame(nxt.t, nxt.kind, {**nxt.data, "acc": np.array([np.nan, 0.0, 9.8])},
+                       nxt.index))
+    assert est._held is not None and est.detector.stats["updates"] == updates
+    seen = []
+    update = est.detector.update
+    est.detector.update = lambda dt, force, vel, height: (
+        seen.append(np.array(vel)), update(dt, force, vel, height))[1]
+    out = est.step(nxt)
+    assert est._held is None and len(seen) == 1 and out.modes["packet_index"][0] == f.index
+    b = last.params.mean
+    w = 0.5 * (np.asarray(f.data["gyro"]) + np.asarray(nxt.data["gyro"])) - b[3:6]
+    R = quat_to_rot(last.mean[6:10])
+    feet = np.asarray(f.data["foot_pos"]).reshape(4, 3)
+    fdot = np.asarray(f.data["foot_vel"]).reshape(4, 3)
+    np.testing.assert_allclose(seen[0], last.mean[3:6] + (np.cross(w, feet) + fdot) @ R.T,
+                               atol=1e-12)
+    np.testing.assert_array_equal(out.modes["slip_hmm"], est.detector.p_slip)
+    assert est.stats["rate_uncentred"] == 0
