@@ -28,6 +28,7 @@ Jacobians are analytic in gtsam's Pose3 tangent order ``[omega, v]`` (retract
 from __future__ import annotations
 
 import math
+import numbers
 
 import gtsam
 import numpy as np
@@ -387,21 +388,26 @@ def slip_velocity_components(sigma_stick: float, sigma_slip: float, sigma_vel: f
 
 def matched_velocity_sigma(slip_speed: float, sigma_slip_vel: float, sigma_stick: float,
                            sigma_slip: float) -> float:
-    """The stuck mode's velocity sigma (m/s per axis) that calls a foot slipping where a
-    slip label would: the value at which, at even prior odds, a reading of
-    :func:`slip_mode_foothold_velocity_factor` with a zero foothold residual and a foot
-    velocity of magnitude ``slip_speed`` (in any direction) is as likely stuck as
-    slipping -- the modes of :func:`slip_velocity_components` (``sigma_stick``,
-    ``sigma_slip`` m; ``sigma_slip_vel`` m/s the slipping velocity's).  Below it a
-    foot's velocity alone favours stuck, above it slipping.  The root in ``(0,
+    """The stuck mode's velocity sigma (m/s per axis) that puts the modes' crossover at a
+    slip label's speed: the value at which, at even prior odds, a reading of
+    :func:`slip_mode_foothold_velocity_factor` with a zero foothold residual and a 3-D
+    velocity residual of magnitude ``slip_speed`` (in any direction) is as likely stuck
+    as slipping -- the modes of :func:`slip_velocity_components` (``sigma_stick``,
+    ``sigma_slip`` m; ``sigma_slip_vel`` m/s the slipping velocity's), their
+    normalisation included.  A slower residual favours stuck, a faster one slipping.
+    (The label reads the true contact point's tangential speed, the factor a residual of
+    the estimate; and a prior other than even odds moves the crossover: for the default
+    sigmas, priors of 0.01-0.9 put it at 0.047-0.056 m/s.)  The root in ``(0,
     sigma_slip_vel)`` of ``|v|^2 / 2 (1 / s^2 - 1 / sigma_slip_vel^2) = 3 ln(sigma_slip_vel
     / s) + 3 ln(sigma_slip / sigma_stick)``."""
     from scipy.optimize import brentq
 
     for name, v in (("slip_speed", slip_speed), ("sigma_slip_vel", sigma_slip_vel),
                     ("sigma_stick", sigma_stick), ("sigma_slip", sigma_slip)):
-        if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-            raise InvalidParameterError(f"must be > 0, got {v!r}", field=name)
+        if isinstance(v, bool) or not (isinstance(v, numbers.Real) and math.isfinite(v)
+                                       and v > 0):
+            raise InvalidParameterError(f"must be a finite number > 0, got {v!r}",
+                                        field=name)
     if sigma_slip < sigma_stick:
         raise InvalidParameterError("the slipping foothold's sigma must be at least the "
                                     "stuck one's", field="sigma_slip")
@@ -410,15 +416,13 @@ def matched_velocity_sigma(slip_speed: float, sigma_slip_vel: float, sigma_stick
                                     "speed", field="sigma_slip_vel")
     c = 3.0 * math.log(sigma_slip / sigma_stick)
 
-    def odds(s: float) -> float:  # nll(stuck) - nll(slipping), decreasing in s
+    def odds(s: float) -> float:  # nll(stuck) - nll(slipping)
         return (0.5 * slip_speed ** 2 * (1.0 / s ** 2 - 1.0 / sigma_slip_vel ** 2)
                 - 3.0 * math.log(sigma_slip_vel / s) - c)
 
-    if odds(sigma_slip_vel * (1 - 1e-12)) >= 0:  # equal sigmas everywhere: no crossover
-        raise InvalidParameterError("no stuck sigma below sigma_slip_vel puts the "
-                                    "crossover at slip_speed", field="slip_speed")
-    return float(brentq(odds, slip_speed * 1e-6, sigma_slip_vel * (1 - 1e-12),
-                        xtol=1e-12))
+    # odds falls from +inf to its minimum at s = slip_speed / sqrt(3), where it is
+    # negative (slip_speed < sigma_slip_vel), and stays below -c <= 0 after: one root
+    return float(brentq(odds, slip_speed * 1e-6, slip_speed / math.sqrt(3.0), xtol=1e-12))
 
 
 def foothold_velocity_residual(T: gtsam.Pose3, F: np.ndarray, v: np.ndarray,

@@ -38,7 +38,9 @@ packet's sample and the next is centred on the packet
 that frame goes to the wrapped estimator with the packet's slip probabilities as
 ``p_slip_held``; the wrapped estimator must hold its packets too
 (:class:`~legfg.smoothers.quadruped.StrideSmoother` with ``packet_rate="centred"``).
-Packets whose next sample is missing or late keep their own (``stats["rate_uncentred"]``).
+Packets whose next sample is missing or late keep their own
+(``stats["detector_rate_uncentred"]``; the smoother's own count ``"rate_uncentred"``), and
+a packet still held at the end is read in :meth:`~SlipAwareEstimator.finish`.
 
 With ``speed_threshold`` (m/s) the loop also reports the plainest detector of the same
 inputs, ``modes["slip_threshold"]``: 1 for a foot whose packet flags contact and whose
@@ -135,6 +137,7 @@ class SlipAwareEstimator:
                                         "sample: the wrapped estimator must hold it too "
                                         "(packet_rate='centred')", field="packet_rate")
         self.packet_rate = packet_rate
+        self._imu_hz = float(getattr(getattr(inner, "config", None), "imu_hz", 100.0))
         self.inner, self.detector = inner, detector
         self.terrain_height, self.foot_radius = float(terrain_height), float(foot_radius)
         self.flag_force = float(flag_force)
@@ -159,7 +162,7 @@ class SlipAwareEstimator:
         self._modes = None
         self._counts = {"packets": 0}
         if self.packet_rate == "centred":
-            self._counts["rate_uncentred"] = 0
+            self._counts["detector_rate_uncentred"] = 0
         self._held = None  # packet_rate="centred": the packet waiting for the next sample
 
     @property
@@ -167,7 +170,13 @@ class SlipAwareEstimator:
         return getattr(self.inner, "smoothed", {})
 
     def finish(self):
-        return self.inner.finish()
+        """The wrapped estimator's; a packet still held for the next IMU sample
+        (``packet_rate="centred"``) is read first with its own sample, and its slip
+        probabilities go to the wrapped estimator's held keyframe."""
+        if self._held is None:
+            return self.inner.finish()
+        ps = self._release(np.inf, None)
+        return self.inner.finish(p_slip_held=ps)
 
     def step(self, frame: Frame) -> GaussianEstimate | None:
         d = frame.data
@@ -183,8 +192,8 @@ class SlipAwareEstimator:
             if self._held is not None:  # the packet that waited for this sample
                 extra["p_slip_held"] = self._release(frame.t, g)
             if "contact" in d:
-                if self.packet_rate == "centred":
-                    self._held = (frame.t, frame.index, *self._read(frame), gyro, a)
+                if self.packet_rate == "centred":  # its own sample (or none), the last
+                    self._held = (frame.t, frame.index, *self._read(frame), g, saved_gyro, a)
                 else:
                     extra["p_slip"] = self._detect(frame.t, frame.index, *self._read(frame),
                                                    gyro, a)
@@ -241,9 +250,11 @@ class SlipAwareEstimator:
         """``packet_rate="centred"``: the held packet's detection with the rate centred
         on it (``gyro``: the next sample, at ``t``); its slip probabilities."""
         held, self._held = self._held, None
-        tp, index, c, feet, force, fdot, rate, dt, sample, acc = held
-        w, centred = centred_rate(sample, tp, gyro, t)
-        self._counts["rate_uncentred"] += int(not centred)
+        tp, index, c, feet, force, fdot, rate, dt, own, last, acc = held
+        w, centred = centred_rate(own, tp, gyro, t, 1.0 / self._imu_hz, last)
+        self._counts["detector_rate_uncentred"] += int(not centred)
+        if w is None:  # no IMU sample at all yet: as the sample mode, a zero rate
+            w = np.zeros(3)
         return self._detect(tp, index, c, feet, force, fdot, rate, dt, w, acc)
 
     def _detect(self, t: float, index: int, c, feet, force, fdot, rate, dt, gyro,

@@ -122,27 +122,31 @@ def imu_sample(frame: Frame) -> tuple[np.ndarray | None, np.ndarray | None]:
     return np.asarray(gyro, dtype=float), np.asarray(acc, dtype=float)
 
 
-#: the longest gap (s) from a contact packet to the next IMU sample over which
-#: :func:`centred_rate` centres the packet's angular velocity
-MAX_CENTRE_S = 0.05
+#: the longest gap to the next IMU sample, in nominal IMU periods, over which
+#: :func:`centred_rate` centres a packet's angular velocity
+CENTRE_GAP = 1.5
 
 
-def centred_rate(sample: np.ndarray | None, t: float, nxt: np.ndarray | None,
-                 t_next: float) -> tuple[np.ndarray | None, bool]:
+def centred_rate(own: np.ndarray | None, t: float, nxt: np.ndarray | None, t_next: float,
+                 period: float, last: np.ndarray | None = None
+                 ) -> tuple[np.ndarray | None, bool]:
     """An angular velocity at a contact packet's time ``t``: ``(rate, centred)``.
 
     An IMU sample is the mean rate over the period that *ends* at its time (a MEMS IMU's
-    decimation filter), so the packet's own ``sample`` lags the body by half a period and
-    smooths it through foot impacts, while the packet's joint velocities are
-    instantaneous.  The mean of ``sample`` and the next one ``nxt`` (at ``t_next``) is
-    the mean rate over the two periods around ``t``, centred on it, at the cost of
-    waiting for ``nxt``.  Without ``nxt``, or with it more than :data:`MAX_CENTRE_S`
-    later, the packet's own sample (``centred`` False)."""
-    if sample is None:
-        return nxt, False
-    if nxt is None or not 0.0 < t_next - t <= MAX_CENTRE_S:
-        return sample, False
-    return 0.5 * (sample + nxt), True
+    decimation filter), so the packet frame's ``own`` sample lags the body by half a
+    period and smooths it through foot impacts, while the packet's joint velocities are
+    instantaneous.  The mean of ``own`` and the next sample ``nxt`` (at ``t_next``) is the
+    mean rate over the two periods around ``t``, centred on it, at the cost of waiting
+    for ``nxt``; centred only if ``nxt`` follows within :data:`CENTRE_GAP` nominal IMU
+    periods (``period``, s: after a dropped sample the two are not centred on ``t``).
+    Otherwise ``own``; a packet frame without a sample of its own takes ``nxt`` if it is
+    that close, else ``last`` (the latest sample before it, or None)."""
+    close = nxt is not None and 0.0 < t_next - t <= CENTRE_GAP * period
+    if own is None:
+        return (nxt if close else last), False
+    if not close:
+        return own, False
+    return 0.5 * (own + nxt), True
 
 
 def strapdown_step(p, v, R, gyro, acc, dt: float, g: float):

@@ -163,10 +163,10 @@ class StrideSmoother:
         probability per foot, e.g. a detector that also waited for the sample:
         :class:`legfg.filters.foot_slip.SlipAwareEstimator` with ``packet_rate=
         "centred"``) is then the held packet's slip prior in place of its own ``p_slip``.
-        Needs ``velocity_sigma``, ``contact_every=1`` and no ``contact_between``; packets
-        whose next sample is missing or more than
-        :data:`~legfg.filters.ins.MAX_CENTRE_S` later keep their own sample
-        (``stats["rate_uncentred"]``).
+        Needs ``velocity_sigma``, ``contact_every=1`` and no ``contact_between``; a packet
+        whose frame has no sample of its own, or whose next sample is missing or more
+        than :data:`~legfg.filters.ins.CENTRE_GAP` periods (``config.imu_hz``) later, is
+        not centred (``stats["rate_uncentred"]``).
     foot_radius : with ``velocity_sigma``, the feet are spheres of this radius (m; 0: point
         feet) centred at ``foot_pos``, and what stays put is the point touching the (flat,
         level) ground, not the rolling sphere's centre: the packets must then carry
@@ -355,8 +355,8 @@ class StrideSmoother:
 
     def step(self, frame: Frame) -> GaussianEstimate | None:
         gyro, acc = imu_sample(frame)
+        held_prior = self._held_prior(frame)  # checked before anything changes
         packet = self._packet(frame) if self.contacts else None
-        held_prior = self._held_prior(frame)
         length = self.odometer.step(frame) if self.odometer is not None else None
         if self._t0 is None:
             self._t0 = frame.t
@@ -403,7 +403,7 @@ class StrideSmoother:
                 packet = None
         if packet is not None and self.packet_rate == "centred":  # wait for the next sample
             self._held_kf = (frame, stride, length, packet, self._p_slip, self._foot_vel,
-                             self._foot_rate, self._gyro)
+                             self._foot_rate, gyro, self._gyro)
             est = self._predicted(frame.t)
         elif stride or packet is not None or timer:
             try:
@@ -432,9 +432,9 @@ class StrideSmoother:
     def _flush(self, t: float, gyro: np.ndarray | None, prior: np.ndarray | None):
         """``packet_rate="centred"``: make the held packet's keyframe with the rate
         centred on it (``gyro``: the sample after it, at ``t``); its modes."""
-        frame, stride, length, packet, ps, fv, rate, sample = self._held_kf
+        frame, stride, length, packet, ps, fv, rate, own, last = self._held_kf
         self._held_kf = None
-        w, centred = centred_rate(sample, frame.t, gyro, t)
+        w, centred = centred_rate(own, frame.t, gyro, t, 1.0 / self.config.imu_hz, last)
         self.stats["rate_uncentred"] += int(not centred)
         now = self._p_slip, self._foot_vel, self._foot_rate, self._gyro
         self._p_slip = ps if prior is None else prior
@@ -449,13 +449,16 @@ class StrideSmoother:
             return None
         return {**self._current.modes, "slip_index": np.array([frame.index])}
 
-    def finish(self) -> dict[int, GaussianEstimate]:
+    def finish(self, p_slip_held: np.ndarray | None = None) -> dict[int, GaussianEstimate]:
         """Smoothed estimates of every keyframe (frame index -> estimate): those recorded
         as they left the window, and the final window's (after the packets read since the
         last keyframe, ``contact_between``, have joined the graph; a packet held for
-        the next IMU sample, ``packet_rate="centred"``, with its own)."""
+        the next IMU sample, ``packet_rate="centred"``, with its own, and ``p_slip_held``
+        as its slip prior if given)."""
         if self._held_kf:
-            self._flush(np.inf, None, None)
+            prior = self._held_prior(Frame(np.inf, "sample", {} if p_slip_held is None else
+                                           {"p_slip_held": p_slip_held}, -1))
+            self._flush(np.inf, None, prior)
         graph, values, stamps = self._pending
         if graph.size():
             self._pending = (gtsam.NonlinearFactorGraph(), gtsam.Values(), {})

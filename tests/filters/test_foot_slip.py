@@ -222,15 +222,18 @@ def test_a_centred_rate_makes_each_packets_keyframe_one_sample_late(trot):
     IMU prediction.  Without velocities, or with packets skipped, it is refused."""
     _, ds = trot
     ds = _constant_gyro(ds)
-    frames = ds.frames[:500]  # the static phase and 3 s of trot
+    last = int(np.nonzero(ds.frames.present["contact"][:500])[0][-1])
+    frames = ds.frames[:last + 1]  # the static phase and 3 s of trot, ending at a packet
     out = {}
     for rate in ("sample", "centred"):
         sm = _every_packet_smoother(ds, packet_rate=rate)
         sm.reset(initial_estimate(ds))
         out[rate] = [sm.step(f) for f in frames], sm.stats.copy(), sm.finish()
     (es, ss, fs), (ec, sc, fc) = out["sample"], out["centred"]
-    assert ss["keyframes"] + 1 == sc["keyframes"] + 1 > 100  # the last one is held
-    assert sc["rate_uncentred"] == 0 and fs.keys() == fc.keys()
+    assert ss["keyframes"] - 1 == sc["keyframes"] > 100  # the last packet still held ...
+    assert sm.stats["keyframes"] == ss["keyframes"]  # ... until finish()
+    assert sc["rate_uncentred"] == 0 and sm.stats["rate_uncentred"] == 1  # (no next one)
+    assert fs.keys() == fc.keys() and frames[-1].index in fc
     for i in fs:
         np.testing.assert_allclose(fc[i].mean, fs[i].mean, atol=1e-9)
     posts = 0
@@ -247,6 +250,46 @@ def test_a_centred_rate_makes_each_packets_keyframe_one_sample_late(trot):
         with pytest.raises(InvalidParameterError) as e:
             _every_packet_smoother(ds, **{"packet_rate": "centred", **kw})
         assert e.value.field == "packet_rate"
+
+
+def _recording(sm, rec):
+    """Record, at every slip-mode velocity factor ``sm`` makes, ``(packet frame index,
+    omega, the gyro bias estimate, the slip prior)``."""
+    import legfg.smoothers.quadruped as q
+
+    frame = [None]
+    keyframe, factor = sm._keyframe, q.slip_mode_foothold_velocity_factor
+
+    def keyframe_at(f, *a):
+        frame[0] = f
+        return keyframe(f, *a)
+
+    def factor_of(*a):
+        rec.append((frame[0].index, np.array(a[5]), sm._bias.gyroscope(), a[10]))
+        return factor(*a)
+
+    sm._keyframe = keyframe_at
+    return factor_of
+
+
+def test_the_centred_smoother_reads_the_mean_of_the_packets_sample_and_the_next(
+        trot, monkeypatch):
+    """On the simulated gyro: every velocity factor's ``omega`` is the mean of its
+    packet's IMU sample and the next, less the bias estimate."""
+    import legfg.smoothers.quadruped as q
+
+    _, ds = trot
+    sm = _every_packet_smoother(ds, packet_rate="centred")
+    rec = []
+    monkeypatch.setattr(q, "slip_mode_foothold_velocity_factor", _recording(sm, rec))
+    sm.reset(initial_estimate(ds))
+    for f in ds.frames[:400]:
+        sm.step(f)
+    g = ds.frames.channels["gyro"]
+    assert len(rec) > 100
+    for i, omega, bias, _ in rec:
+        np.testing.assert_allclose(omega + bias, 0.5 * (g[i] + g[i + 1]), atol=1e-12)
+    assert np.abs(g[[r[0] for r in rec]] - g[[r[0] + 1 for r in rec]]).max() > 1e-3
 
 
 def test_the_centred_rate_reads_the_contact_points_speed_closer(trot):
@@ -268,7 +311,7 @@ def test_the_centred_rate_reads_the_contact_points_speed_closer(trot):
                                                                "foot_rate"))
         stuck = tr["contact"][n] & (fr.channels["contact"][n] > 0.5)
         for centre in (False, True):
-            w = (centred_rate(gyro[n], fr.t[n], gyro[n + 1], fr.t[n + 1])[0] if centre
+            w = (centred_rate(gyro[n], fr.t[n], gyro[n + 1], fr.t[n + 1], 0.01)[0] if centre
                  else gyro[n]) - tr["gyro_bias"][n]
             v = (tr["vel"][n] + (np.cross(w, f) + fv) @ R.T
                  + cfg.foot_radius * np.cross([0.0, 0.0, 1.0], (w + fw) @ R.T))
@@ -277,12 +320,16 @@ def test_the_centred_rate_reads_the_contact_points_speed_closer(trot):
     assert rms[True] < 0.8 * rms[False], rms
 
 
-def test_the_loop_with_a_centred_rate_reads_each_packet_at_the_next_sample(trot):
+def test_the_loop_with_a_centred_rate_reads_each_packet_at_the_next_sample(
+        trot, monkeypatch):
     """``SlipAwareEstimator(packet_rate="centred")``: a packet waits for the next IMU
     sample; the HMMs then read it with the mean of its sample and that one (less the
-    gyro bias) and the estimate at the packet's time, and the modes name the packet.  A
-    frame rejected meanwhile leaves the packet held and the detectors as they were.  The
-    wrapped estimator must hold its packets too."""
+    gyro bias) and the estimate at the packet's time, the modes name the packet, and
+    its slip probabilities are the prior of the smoother's held keyframe (also for a
+    packet still held at the end).  A frame rejected meanwhile leaves the packet held
+    and the detectors as they were.  The wrapped estimator must hold its packets too."""
+    import legfg.smoothers.quadruped as q
+
     cfg, ds = trot
     det = _estimator(ds, cfg).detector
     with pytest.raises(InvalidParameterError) as e:  # a smoother that does not hold them
@@ -292,6 +339,8 @@ def test_the_loop_with_a_centred_rate_reads_each_packet_at_the_next_sample(trot)
         SlipAwareEstimator(_every_packet_smoother(ds), det, packet_rate="mean")
     est = SlipAwareEstimator(_every_packet_smoother(ds, packet_rate="centred"), det,
                              packet_rate="centred")
+    rec = []
+    monkeypatch.setattr(q, "slip_mode_foothold_velocity_factor", _recording(est.inner, rec))
     est.reset(initial_estimate(ds))
     frames = ds.frames
     k = int(np.nonzero(frames.present["contact"])[0][3])
@@ -301,9 +350,9 @@ def test_the_loop_with_a_centred_rate_reads_each_packet_at_the_next_sample(trot)
     assert "contact" not in nxt.data and est._held is not None
     last, updates = est._last, est.detector.stats["updates"]
     assert last.t == f.t and out.modes["packet_index"][0] < f.index
-    with pytest.raises(InvalidDataError):
-        est.step(Frame(nxt.t, nxt.kind, {**nxt.data, "acc": np.array([np.nan, 0.0, 9.8])},
-                       nxt.index))
+    bad = {**nxt.data, "contact": f.data["contact"], "foot_pos": np.full(12, np.nan)}
+    with pytest.raises(InvalidDataError):  # after the held packet's release: undone
+        est.step(Frame(nxt.t, nxt.kind, bad, nxt.index))
     assert est._held is not None and est.detector.stats["updates"] == updates
     seen = []
     update = est.detector.update
@@ -319,4 +368,18 @@ def test_the_loop_with_a_centred_rate_reads_each_packet_at_the_next_sample(trot)
     np.testing.assert_allclose(seen[0], last.mean[3:6] + (np.cross(w, feet) + fdot) @ R.T,
                                atol=1e-12)
     np.testing.assert_array_equal(out.modes["slip_hmm"], est.detector.p_slip)
-    assert est.stats["rate_uncentred"] == 0
+    assert est.stats["detector_rate_uncentred"] == est.stats["rate_uncentred"] == 0
+    mine = [r for r in rec if r[0] == f.index]  # the held keyframe's factors: its prior
+    on = np.nonzero(np.asarray(f.data["contact"]) > 0.5)[0]
+    np.testing.assert_array_equal([r[3] for r in mine], out.modes["slip_hmm"][on])
+    # a packet still held at the end: read by finish(), its prior the loop's
+    n = est.stats["packets"]
+    nxt2 = frames[k + 2]
+    assert "contact" in nxt2.data
+    est.step(nxt2)
+    assert est._held is not None
+    est.finish()
+    assert est.stats["packets"] == n + 1 and est._held is None
+    last = [r[3] for r in rec if r[0] == nxt2.index]
+    on = np.nonzero(np.asarray(nxt2.data["contact"]) > 0.5)[0]
+    np.testing.assert_array_equal(last, est.detector.p_slip[on])

@@ -120,21 +120,25 @@ def test_a_centred_rate_is_the_rate_at_the_packet():
     """Each IMU sample is the mean rate over the period ending at its time: for a rate
     linear in time the mean of a packet's sample and the next is the rate at the packet
     exactly, while the packet's own sample lags it by half a period; a missing or late
-    next sample leaves the packet's own."""
-    from legfg.filters.ins import MAX_CENTRE_S, centred_rate
+    next sample (more than ``CENTRE_GAP`` periods) leaves the packet's own, and a packet
+    frame without a sample takes the next if it is close, else the last before it."""
+    from legfg.filters.ins import CENTRE_GAP, centred_rate
 
     a, b, T, t = np.array([0.1, -0.2, 0.3]), np.array([2.0, 1.0, -4.0]), 0.01, 0.37
 
     def sample(t_end):  # the mean of a + b s over [t_end - T, t_end]
         return a + b * (t_end - T / 2)
 
-    w, centred = centred_rate(sample(t), t, sample(t + T), t + T)
+    w, centred = centred_rate(sample(t), t, sample(t + T), t + T, T)
     assert centred
     np.testing.assert_allclose(w, a + b * t, atol=1e-12)
     np.testing.assert_allclose(sample(t) - (a + b * t), -b * T / 2, atol=1e-12)
-    for nxt, t_next in ((None, t + T), (sample(t + T), t + MAX_CENTRE_S + 1e-6),
-                        (sample(t + T), t)):
-        w, centred = centred_rate(sample(t), t, nxt, t_next)
+    late = t + CENTRE_GAP * T + 1e-6  # after a dropped sample
+    for nxt, t_next in ((None, t + T), (sample(late), late), (sample(t + T), t)):
+        w, centred = centred_rate(sample(t), t, nxt, t_next, T)
         assert not centred and np.array_equal(w, sample(t))
-    w, centred = centred_rate(None, t, sample(t + T), t + T)  # no sample yet: the next
-    assert not centred and np.array_equal(w, sample(t + T))
+    before = sample(t - T)
+    for nxt, t_next, want in ((sample(t + T), t + T, sample(t + T)),
+                              (sample(late), late, before), (None, t, before)):
+        w, centred = centred_rate(None, t, nxt, t_next, T, before)
+        assert not centred and np.array_equal(w, want)
