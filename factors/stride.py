@@ -375,31 +375,38 @@ def slip_mode_foothold_factor(key_pose: int, key_foothold: int, foot: np.ndarray
 
 
 def slip_velocity_components(sigma_stick: float, sigma_slip: float, sigma_vel: float,
-                             sigma_slip_vel: float):
+                             sigma_slip_vel: float, tangential: bool = False):
     """The two modes of a stance foot's joint foothold and velocity residual ``[foothold
     (3), foot velocity (3)]`` (:func:`slip_mode_foothold_velocity_factor`): stuck
     (``sigma_stick`` m, ``sigma_vel`` m/s per axis) and slipping (``sigma_slip`` m,
-    ``sigma_slip_vel`` m/s)."""
+    ``sigma_slip_vel`` m/s).  ``tangential``: a slide is along the (flat, level) ground,
+    so the velocity's vertical (world z) axis has ``sigma_vel`` in both modes -- it still
+    holds the foot to the ground but says nothing of the mode, as a slip label reads the
+    tangential speed only."""
     from legfg.factors.slip_mode import Component
 
-    return tuple(Component(np.zeros(6), np.diag([a ** 2] * 3 + [b ** 2] * 3))
+    vz = sigma_vel if tangential else None
+    return tuple(Component(np.zeros(6), np.diag([a ** 2] * 3 + [b ** 2] * 2
+                                                + [(b if vz is None else vz) ** 2]))
                  for a, b in ((sigma_stick, sigma_vel), (sigma_slip, sigma_slip_vel)))
 
 
 def matched_velocity_sigma(slip_speed: float, sigma_slip_vel: float, sigma_stick: float,
-                           sigma_slip: float) -> float:
+                           sigma_slip: float, tangential: bool = False) -> float:
     """The stuck mode's velocity sigma (m/s per axis) that puts the modes' crossover at a
     slip label's speed: the value at which, at even prior odds, a reading of
     :func:`slip_mode_foothold_velocity_factor` with a zero foothold residual and a 3-D
-    velocity residual of magnitude ``slip_speed`` (in any direction) is as likely stuck
-    as slipping -- the modes of :func:`slip_velocity_components` (``sigma_stick``,
+    velocity residual of magnitude ``slip_speed`` (in any direction; with ``tangential``,
+    a horizontal one, the vertical axis no longer telling the modes apart) is as likely
+    stuck as slipping -- the modes of :func:`slip_velocity_components` (``sigma_stick``,
     ``sigma_slip`` m; ``sigma_slip_vel`` m/s the slipping velocity's), their
     normalisation included.  A slower residual favours stuck, a faster one slipping.
     (The label reads the true contact point's tangential speed, the factor a residual of
     the estimate; and a prior other than even odds moves the crossover: for the default
     sigmas, priors of 0.01-0.9 put it at 0.047-0.056 m/s.)  The root in ``(0,
-    sigma_slip_vel)`` of ``|v|^2 / 2 (1 / s^2 - 1 / sigma_slip_vel^2) = 3 ln(sigma_slip_vel
-    / s) + 3 ln(sigma_slip / sigma_stick)``."""
+    sigma_slip_vel)`` of ``|v|^2 / 2 (1 / s^2 - 1 / sigma_slip_vel^2) = k ln(sigma_slip_vel
+    / s) + 3 ln(sigma_slip / sigma_stick)``, ``k`` the velocity axes that carry the mode
+    (3, or 2 with ``tangential``)."""
     from scipy.optimize import brentq
 
     for name, v in (("slip_speed", slip_speed), ("sigma_slip_vel", sigma_slip_vel),
@@ -415,14 +422,15 @@ def matched_velocity_sigma(slip_speed: float, sigma_slip_vel: float, sigma_stick
         raise InvalidParameterError("the slipping velocity's sigma must exceed the slip "
                                     "speed", field="sigma_slip_vel")
     c = 3.0 * math.log(sigma_slip / sigma_stick)
+    k = 2.0 if tangential else 3.0
 
     def odds(s: float) -> float:  # nll(stuck) - nll(slipping)
         return (0.5 * slip_speed ** 2 * (1.0 / s ** 2 - 1.0 / sigma_slip_vel ** 2)
-                - 3.0 * math.log(sigma_slip_vel / s) - c)
+                - k * math.log(sigma_slip_vel / s) - c)
 
-    # odds falls from +inf to its minimum at s = slip_speed / sqrt(3), where it is
+    # odds falls from +inf to its minimum at s = slip_speed / sqrt(k), where it is
     # negative (slip_speed < sigma_slip_vel), and stays below -c <= 0 after: one root
-    return float(brentq(odds, slip_speed * 1e-6, slip_speed / math.sqrt(3.0), xtol=1e-12))
+    return float(brentq(odds, slip_speed * 1e-6, slip_speed / math.sqrt(k), xtol=1e-12))
 
 
 def foothold_velocity_residual(T: gtsam.Pose3, F: np.ndarray, v: np.ndarray,
@@ -443,11 +451,13 @@ def slip_mode_foothold_velocity_factor(key_pose: int, key_foothold: int, key_vel
                                        sigma_slip: float, sigma_vel: float,
                                        sigma_slip_vel: float, p_slip: float,
                                        foot_rate: np.ndarray | None = None,
-                                       radius: float = 0.0) -> gtsam.CustomFactor:
+                                       radius: float = 0.0,
+                                       tangential: bool = False) -> gtsam.CustomFactor:
     """:func:`slip_mode_foothold_factor` with the foot's velocity as well: one discrete
-    slip mode for both (:func:`slip_velocity_components`): a slide shows in the velocity
-    at once, in the foothold only once it has moved the foot by more than the kinematics'
-    error.  ``foot_rate`` and ``radius``: a rolling round foot (:func:`foot_velocity_residual`)."""
+    slip mode for both (:func:`slip_velocity_components`, ``tangential`` as there): a
+    slide shows in the velocity at once, in the foothold only once it has moved the foot
+    by more than the kinematics' error.  ``foot_rate`` and ``radius``: a rolling round
+    foot (:func:`foot_velocity_residual`)."""
     from legfg.factors.slip_mode import max_mixture_factor
 
     f, fv, w = (np.asarray(a, float).copy() for a in (foot, foot_vel, omega))
@@ -460,7 +470,7 @@ def slip_mode_foothold_velocity_factor(key_pose: int, key_foothold: int, key_vel
 
     return max_mixture_factor([key_pose, key_foothold, key_vel], residual,
                               slip_velocity_components(sigma_stick, sigma_slip, sigma_vel,
-                                                       sigma_slip_vel), [1 - p, p],
+                                                       sigma_slip_vel, tangential), [1 - p, p],
                               kinds=["pose3", "vector", "vector"])
 
 

@@ -47,8 +47,9 @@ estimators take all 50 Hz packets with their example's settings -- lag 1 s, cont
   centred on it: loop and smoother wait one IMU period for it,
   ``packet_rate="centred"``), ``-matched`` (the stuck mode's velocity sigma from
   :func:`legfg.factors.stride.matched_velocity_sigma`, so a foot's velocity alone is
-  called slipping above the labels' ``slip_speed``, instead of :data:`VELOCITY_SIGMA`), or
-  both (``-centred-matched``);
+  called slipping above the labels' ``slip_speed``, instead of :data:`VELOCITY_SIGMA`),
+  both (``-centred-matched``), or both with ``-xy`` (the modes read the horizontal
+  velocity only, as the labels do: ``StrideSmoother(slip_tangential=True)``);
 - ``fls-contact-huber-between``, ``fls-slip-modes-between``: those two with every packet
   between the keyframes as well, tied to the last keyframe through the preintegrated IMU
   (``contact_between``: all 50 Hz packets at the 10 Hz keyframes' cost; the mode posterior
@@ -107,9 +108,11 @@ PUSH = (6.0, 0, 0.5, 0.0, 0.3)  # t, foot, fx, fy, duration
 #: run only when named (``--estimators``): ``-centred``, every packet's angular velocity
 #: centred on it, one IMU sample later (``StrideSmoother(packet_rate="centred")``);
 #: ``-matched``, the stuck mode's velocity sigma matched to the labels' slip speed
-#: (:func:`legfg.factors.stride.matched_velocity_sigma`) instead of ``VELOCITY_SIGMA``
-OPTIONAL = tuple(f"fls-slip-modes-vel-cp-every{s}" for s in ("-centred", "-matched",
-                                                             "-centred-matched"))
+#: (:func:`legfg.factors.stride.matched_velocity_sigma`) instead of ``VELOCITY_SIGMA``;
+#: ``-xy``, the slip modes read the feet's horizontal velocity only
+#: (``StrideSmoother(slip_tangential=True)``, the matched sigma for two axes)
+OPTIONAL = tuple(f"fls-slip-modes-vel-cp-every{s}" for s in (
+    "-centred", "-matched", "-centred-matched", "-centred-matched-xy"))
 ESTIMATORS = ("fls-contact", "fls-contact-huber", "fls-contact-huber-between", "fls-hmm-gated",
               "fls-slip-modes", "fls-slip-modes-between", "fls-slip-modes-eq16",
               "fls-contact-huber-vel", "fls-slip-modes-vel", "fls-slip-modes-vel-cp",
@@ -159,6 +162,10 @@ def make_estimator(name: str, ds):
               "contact_every": CONTACT_EVERY}
         weighted = not name.endswith("-eq16")
         name = name.removesuffix("-eq16")
+        tangential = name.endswith("-xy")  # the modes read the horizontal velocity only
+        name = name.removesuffix("-xy")
+        if tangential:
+            kw["slip_tangential"] = True
         matched = name.endswith("-matched")  # the velocity sigma matched to the labels
         name = name.removesuffix("-matched")
         rate = "centred" if name.endswith("-centred") else "sample"
@@ -174,7 +181,7 @@ def make_estimator(name: str, ds):
             name = name.removesuffix("-cp")
         if name.endswith("-vel"):
             kw["velocity_sigma"] = (matched_velocity_sigma(
-                c["slip_speed"], SLIP_VELOCITY_SIGMA, CONTACT_SIGMA, SLIP_SIGMA)
+                c["slip_speed"], SLIP_VELOCITY_SIGMA, CONTACT_SIGMA, SLIP_SIGMA, tangential)
                 if matched else VELOCITY_SIGMA)
             kw["slip_velocity_sigma"] = SLIP_VELOCITY_SIGMA
             name = name.removesuffix("-vel")

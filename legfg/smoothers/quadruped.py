@@ -167,6 +167,10 @@ class StrideSmoother:
         whose frame has no sample of its own, or whose next sample is missing or more
         than :data:`~legfg.filters.ins.CENTRE_GAP` periods (``config.imu_hz``) later, is
         not centred (``stats["rate_uncentred"]``).
+    slip_tangential : with slip modes and velocities, a slide is along the ground: the
+        velocity's vertical axis has ``velocity_sigma`` in both modes (it holds the foot
+        to the ground, and says nothing of the mode; see
+        :func:`~legfg.factors.stride.slip_velocity_components`).  Off by default.
     foot_radius : with ``velocity_sigma``, the feet are spheres of this radius (m; 0: point
         feet) centred at ``foot_pos``, and what stays put is the point touching the (flat,
         level) ground, not the rolling sphere's centre: the packets must then carry
@@ -204,8 +208,10 @@ class StrideSmoother:
                  slip_prior: float = 0.1, slip_gate: float | None = None,
                  velocity_sigma: float | None = None, slip_velocity_sigma: float = 0.5,
                  foot_radius: float = 0.0, odometer_bias: float | None = None,
-                 odometer_bias_walk: float = 0.001, packet_rate: str = "sample"):
+                 odometer_bias_walk: float = 0.001, packet_rate: str = "sample",
+                 slip_tangential: bool = False):
         self.config = config or InsConfig()
+        self.slip_tangential = bool(slip_tangential)
         if packet_rate not in ("sample", "centred"):
             raise InvalidParameterError(f"must be 'sample' or 'centred', got "
                                         f"{packet_rate!r}", field="packet_rate")
@@ -644,7 +650,7 @@ class StrideSmoother:
                         graph.add(slip_mode_foothold_velocity_factor(
                             X(k), key, V(k), feet[i], *vel[:2], self._contact_sigma,
                             self.slip_sigma, self.velocity_sigma, self.slip_velocity_sigma, p,
-                            *vel[2:]))
+                            *vel[2:], tangential=self.slip_tangential))
                         self._mode_feet.append((int(i), key, feet[i].copy(), float(p), vel))
                     self.stats["contacts"] += 1
                     self.stats["velocities"] += int(vel is not None)
@@ -771,7 +777,7 @@ class StrideSmoother:
         comps = slip_components(self._contact_sigma, self.slip_sigma)
         vel_comps = (None if self.velocity_sigma is None else slip_velocity_components(
             self._contact_sigma, self.slip_sigma, self.velocity_sigma,
-            self.slip_velocity_sigma))
+            self.slip_velocity_sigma, self.slip_tangential))
         out = np.zeros(self._n_feet)
         pose = est.atPose3(X(k))
         for i, key, foot, p, vel in self._mode_feet:
