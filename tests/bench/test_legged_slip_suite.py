@@ -115,6 +115,10 @@ def test_every_packet_row_has_a_posterior_at_every_packet():
     assert cm.packet_rate == cm.inner.packet_rate == "centred" and cm.contact_point
     assert cm.inner.velocity_sigma == matched_velocity_sigma(
         ds.meta["config"]["slip_speed"], SLIP_VELOCITY_SIGMA, CONTACT_SIGMA, SLIP_SIGMA)
+    xy = make_estimator("fls-slip-modes-vel-cp-every-centred-matched-xy", ds)
+    assert xy.inner.slip_tangential and not cm.inner.slip_tangential
+    assert xy.inner.velocity_sigma == matched_velocity_sigma(
+        ds.meta["config"]["slip_speed"], SLIP_VELOCITY_SIGMA, CONTACT_SIGMA, SLIP_SIGMA, True)
     res = legfg.run(cm, ds, initial_estimate(ds))
     for src in ("smoother", "hmm", "threshold"):
         k, pk, t_call = calls(res, res.frame_index, ds.frames, src)

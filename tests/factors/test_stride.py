@@ -434,3 +434,30 @@ def test_the_matched_velocity_sigma_puts_the_crossover_at_the_slip_speed():
                  (float("nan"), 0.5, 0.01, 0.1), (0.05, 0.5, -0.01, 0.1)):
         with pytest.raises(InvalidParameterError):
             matched_velocity_sigma(*args)
+
+
+def test_tangential_slip_modes_ignore_the_vertical_velocity():
+    """``tangential``: both modes give the velocity's vertical axis the stuck sigma, so the
+    mode posterior does not move with a vertical velocity (it does without); the matched
+    sigma for two axes puts the crossover of a horizontal residual at the slip speed,
+    whatever the vertical one."""
+    from legfg.factors.slip_mode import responsibilities
+    from legfg.factors.stride import matched_velocity_sigma, slip_velocity_components
+
+    s = matched_velocity_sigma(0.05, 0.5, 0.01, 0.1, tangential=True)
+    assert matched_velocity_sigma(0.05, 0.5, 0.01, 0.1) < s < 0.05
+    flat = slip_velocity_components(0.01, 0.1, s, 0.5, tangential=True)
+    full = slip_velocity_components(0.01, 0.1, s, 0.5)
+    for c in flat:
+        assert np.isclose(c.cov[5, 5], s ** 2)
+    assert np.isclose(full[1].cov[5, 5], 0.25) and np.isclose(flat[1].cov[3, 3], 0.25)
+    rng = np.random.default_rng(8)
+    for _ in range(5):
+        u = np.r_[rng.normal(size=2), 0.0]
+        u /= np.linalg.norm(u)
+        for vz in (0.0, 0.02, -0.04):
+            r = np.r_[np.zeros(3), 0.05 * u + [0.0, 0.0, vz]]
+            assert abs(responsibilities(r, flat, [0.5, 0.5])[1] - 0.5) < 1e-6
+        r = np.r_[np.zeros(3), 0.04 * u]
+        p0 = responsibilities(r, full, [0.5, 0.5])[1]
+        assert responsibilities(r + [0, 0, 0, 0, 0, 0.04], full, [0.5, 0.5])[1] > p0 + 0.1

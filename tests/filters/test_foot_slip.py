@@ -383,3 +383,21 @@ def test_the_loop_with_a_centred_rate_reads_each_packet_at_the_next_sample(
     last = [r[3] for r in rec if r[0] == nxt2.index]
     on = np.nonzero(np.asarray(nxt2.data["contact"]) > 0.5)[0]
     np.testing.assert_array_equal(last, est.detector.p_slip[on])
+
+
+def test_the_smoother_builds_tangential_slip_modes_when_asked(trot, monkeypatch):
+    """``StrideSmoother(slip_tangential=True)`` hands ``tangential=True`` to every
+    slip-mode velocity factor (off by default)."""
+    import legfg.smoothers.quadruped as q
+
+    _, ds = trot
+    factor = q.slip_mode_foothold_velocity_factor
+    for flag in (False, True):
+        seen = []
+        monkeypatch.setattr(q, "slip_mode_foothold_velocity_factor", lambda *a, **k: (
+            seen.append(k.get("tangential")), factor(*a, **k))[1])
+        sm = _every_packet_smoother(ds, **({"slip_tangential": True} if flag else {}))
+        sm.reset(initial_estimate(ds))
+        for f in ds.frames[:300]:
+            sm.step(f)
+        assert len(seen) > 50 and set(seen) == {flag}
