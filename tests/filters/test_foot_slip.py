@@ -264,9 +264,9 @@ def _recording(sm, rec):
         frame[0] = f
         return keyframe(f, *a)
 
-    def factor_of(*a):
+    def factor_of(*a, **k):
         rec.append((frame[0].index, np.array(a[5]), sm._bias.gyroscope(), a[10]))
-        return factor(*a)
+        return factor(*a, **k)
 
     sm._keyframe = keyframe_at
     return factor_of
