@@ -385,9 +385,8 @@ def slip_velocity_components(sigma_stick: float, sigma_slip: float, sigma_vel: f
     tangential speed only."""
     from legfg.factors.slip_mode import Component
 
-    vz = sigma_vel if tangential else None
     return tuple(Component(np.zeros(6), np.diag([a ** 2] * 3 + [b ** 2] * 2
-                                                + [(b if vz is None else vz) ** 2]))
+                                                + [(sigma_vel if tangential else b) ** 2]))
                  for a, b in ((sigma_stick, sigma_vel), (sigma_slip, sigma_slip_vel)))
 
 

@@ -72,7 +72,7 @@ import numpy as np
 
 from legfg.errors import InvalidDataError, InvalidParameterError
 from legfg.filters.contact_hmm import FootStateEstimator
-from legfg.filters.ins import BIAS_NAMES, centred_rate, imu_sample, strapdown_step
+from legfg.filters.ins import BIAS_NAMES, PACKET_RATES, centred_rate, imu_sample, strapdown_step
 from legfg.models.rigid import quat_to_rot
 from legfg.types import Frame, GaussianEstimate
 from legfg.validation import body_in_imu, feet_vectors
@@ -129,8 +129,8 @@ class SlipAwareEstimator:
             raise InvalidParameterError(f"must be a finite number > 0, got "
                                         f"{speed_threshold!r}", field="speed_threshold")
         self.speed_threshold = None if speed_threshold is None else float(speed_threshold)
-        if packet_rate not in ("sample", "centred"):
-            raise InvalidParameterError(f"must be 'sample' or 'centred', got "
+        if packet_rate not in PACKET_RATES:
+            raise InvalidParameterError(f"must be one of {PACKET_RATES}, got "
                                         f"{packet_rate!r}", field="packet_rate")
         if packet_rate == "centred" and getattr(inner, "packet_rate", None) != "centred":
             raise InvalidParameterError("a centred rate holds each packet for the next IMU "

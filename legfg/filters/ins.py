@@ -122,6 +122,9 @@ def imu_sample(frame: Frame) -> tuple[np.ndarray | None, np.ndarray | None]:
     return np.asarray(gyro, dtype=float), np.asarray(acc, dtype=float)
 
 
+#: a contact packet's angular velocity: its IMU sample, or centred on it
+#: (:func:`centred_rate`; the ``packet_rate`` of the slip loop and the legged smoother)
+PACKET_RATES = ("sample", "centred")
 #: the longest gap to the next IMU sample, in nominal IMU periods, over which
 #: :func:`centred_rate` centres a packet's angular velocity
 CENTRE_GAP = 1.5

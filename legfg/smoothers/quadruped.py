@@ -65,7 +65,7 @@ from legfg.factors.stride import (
     stride_factor,
     stride_increment_factor,
 )
-from legfg.filters.ins import BIAS_NAMES, InsConfig, centred_rate, imu_sample
+from legfg.filters.ins import BIAS_NAMES, PACKET_RATES, InsConfig, centred_rate, imu_sample
 from legfg.models.rigid import quat_to_rot, rot_to_quat
 from legfg.types import Frame, GaussianEstimate, ParameterEstimate
 from legfg.validation import body_in_imu, feet_vectors
@@ -212,8 +212,8 @@ class StrideSmoother:
                  slip_tangential: bool = False):
         self.config = config or InsConfig()
         self.slip_tangential = bool(slip_tangential)
-        if packet_rate not in ("sample", "centred"):
-            raise InvalidParameterError(f"must be 'sample' or 'centred', got "
+        if packet_rate not in PACKET_RATES:
+            raise InvalidParameterError(f"must be one of {PACKET_RATES}, got "
                                         f"{packet_rate!r}", field="packet_rate")
         if packet_rate == "centred" and (velocity_sigma is None or contact_every != 1
                                          or contact_between):
@@ -361,7 +361,8 @@ class StrideSmoother:
 
     def step(self, frame: Frame) -> GaussianEstimate | None:
         gyro, acc = imu_sample(frame)
-        held_prior = self._held_prior(frame)  # checked before anything changes
+        # checked before anything changes
+        held_prior = self._held_prior(frame.data.get("p_slip_held"), frame.index)
         packet = self._packet(frame) if self.contacts else None
         length = self.odometer.step(frame) if self.odometer is not None else None
         if self._t0 is None:
@@ -423,15 +424,14 @@ class StrideSmoother:
             est = dataclasses.replace(est, modes=flushed)
         return est
 
-    def _held_prior(self, frame: Frame) -> np.ndarray | None:
-        """The frame's ``p_slip_held`` (the held packet's slip prior), checked; None
-        without one or without a held packet."""
-        ps = frame.data.get("p_slip_held")
+    def _held_prior(self, ps, index: int) -> np.ndarray | None:
+        """A ``p_slip_held`` (the held packet's slip prior, from frame ``index``),
+        checked; None without one or without a held packet."""
         if ps is None or self._held_kf is None:
             return None
         ps = np.asarray(ps, dtype=float)
         if ps.shape != self._held_kf[3][0].shape or not np.all((ps >= 0) & (ps <= 1)):
-            raise InvalidDataError("must be one probability per foot", index=frame.index,
+            raise InvalidDataError("must be one probability per foot", index=index,
                                    field="p_slip_held")
         return ps
 
@@ -462,9 +462,7 @@ class StrideSmoother:
         the next IMU sample, ``packet_rate="centred"``, with its own, and ``p_slip_held``
         as its slip prior if given)."""
         if self._held_kf:
-            prior = self._held_prior(Frame(np.inf, "sample", {} if p_slip_held is None else
-                                           {"p_slip_held": p_slip_held}, -1))
-            self._flush(np.inf, None, prior)
+            self._flush(np.inf, None, self._held_prior(p_slip_held, -1))
         graph, values, stamps = self._pending
         if graph.size():
             self._pending = (gtsam.NonlinearFactorGraph(), gtsam.Values(), {})
