@@ -20,8 +20,9 @@ contact packet (``contact``, ``foot_pos`` in the body frame, optionally ``pressu
    packet's ``foot_rate``: the feet's angular velocities relative to the body): a rolling
    foot's centre moves, that point does not
    (:func:`legfg.factors.stride.foot_velocity_residual`) --, its height above
-   the flat terrain
-   ``p_z + (R f)_z - terrain_height - foot_radius``, and the pressure as the force
+   the terrain ``p_z + (R f)_z - foot_radius - h`` (``h``: ``terrain_height``, or with
+   ``terrain="contacts"`` the other feet's recent contact points, seed 003's terrain from
+   its contact points), and the pressure as the force
    reading (a frame without ``pressure``: the packet's contact flag times
    ``flag_force``);
 2. one step of the HMMs;
@@ -55,8 +56,10 @@ detectors as they were.  The terrain frame is the world frame (flat ground).  Th
 is the IMU's; the packets' feet (positions, velocities and rates, in the body frame) are
 brought into its frame by the wrapped estimator's ``body_P_imu`` where it has one (the
 IMU's pose in the body frame, as :class:`~legfg.smoothers.quadruped.StrideSmoother`
-takes it; identity in :mod:`legfg.problems.quadruped`), and the height uses the
-estimate's absolute z, which only the smoother's vertical constraint and priors anchor.
+takes it; identity in :mod:`legfg.problems.quadruped`), and with the default level
+terrain the height uses the estimate's absolute z, which only the smoother's vertical
+constraint and priors anchor (``terrain="contacts"`` measures it from the same estimate's
+contact points instead).
 Estimates are the wrapped estimator's, with ``modes`` holding ``"contact_hmm"`` and
 ``"slip_hmm"`` (per foot; and ``"slip_threshold"`` with ``speed_threshold``) and the
 wrapped estimator's own modes (the smoother's ``"slip"`` posterior).
@@ -79,6 +82,8 @@ from legfg.validation import body_in_imu, feet_vectors
 
 #: the longest gap (s) over which the last estimate is propagated to a packet's time
 MAX_PROPAGATE_S = 0.05
+#: ``SlipAwareEstimator(terrain=)``: the ground the feet's heights are measured from
+TERRAINS = ("fixed", "contacts")
 
 
 def _biases(params) -> np.ndarray:
@@ -103,13 +108,21 @@ class SlipAwareEstimator:
     slip time of dry bounding, see ``docs/results/legged-slip.md``), ``speed_threshold``
     (m/s, > 0, or None: the threshold detector of the module docstring), ``packet_rate``
     ("sample" or "centred": the angular velocity in the feet's velocities, see the module
-    docstring)."""
+    docstring), ``terrain`` (the ground under the feet, for their heights: "fixed", the
+    default, a level plane at ``terrain_height`` in the estimate's world frame; or
+    "contacts", seed 003's terrain from the recent contact points (its Sec. II, note 3):
+    each foot's ground is the mean height of the other feet's latest contact points
+    in the same estimate -- the lowest point of a round foot -- at their latest packets
+    flagged in contact, ``terrain_height`` until another foot has one.  The estimate's
+    vertical drift then cancels from the heights: with "fixed" a body estimate a few
+    centimetres high reads the stance feet as lifted, which lowers the contact
+    probability and, through its correction, the slip probability)."""
 
     def __init__(self, inner, detector: FootStateEstimator, terrain_height: float = 0.0,
                  foot_radius: float = 0.0, flag_force: float = 5.0,
                  propagate: bool = True, g: float | None = None,
                  contact_point: bool = False, speed_threshold: float | None = None,
-                 packet_rate: str = "sample"):
+                 packet_rate: str = "sample", terrain: str = "fixed"):
         g = float(getattr(getattr(inner, "config", None), "g", 9.81)) if g is None else g
         for name, v in (("terrain_height", terrain_height), ("foot_radius", foot_radius),
                         ("flag_force", flag_force), ("g", g)):
@@ -137,6 +150,10 @@ class SlipAwareEstimator:
                                         "sample: the wrapped estimator must hold it too "
                                         "(packet_rate='centred')", field="packet_rate")
         self.packet_rate = packet_rate
+        if terrain not in TERRAINS:
+            raise InvalidParameterError(f"must be one of {TERRAINS}, got {terrain!r}",
+                                        field="terrain")
+        self.terrain = terrain
         self._imu_hz = float(getattr(getattr(inner, "config", None), "imu_hz", 100.0))
         self.inner, self.detector = inner, detector
         self.terrain_height, self.foot_radius = float(terrain_height), float(foot_radius)
@@ -164,6 +181,8 @@ class SlipAwareEstimator:
         if self.packet_rate == "centred":
             self._counts["detector_rate_uncentred"] = 0
         self._held = None  # packet_rate="centred": the packet waiting for the next sample
+        # terrain="contacts": each foot's latest contact point's height (NaN: none yet)
+        self._ground = np.full(self.detector.n_feet, np.nan)
 
     @property
     def smoothed(self):
@@ -184,7 +203,8 @@ class SlipAwareEstimator:
         g, a = imu_sample(frame)
         gyro = saved_gyro if g is None else g
         saved = ((copy.deepcopy(self.detector), self._prev, self._modes, dict(self._counts),
-                  self._held) if "contact" in d or self._held is not None else None)
+                  self._held, self._ground.copy())
+                 if "contact" in d or self._held is not None else None)
         saved_acc = self._acc
         self._gyro, self._acc = gyro, a
         try:
@@ -202,7 +222,8 @@ class SlipAwareEstimator:
             est = self.inner.step(frame)
         except InvalidDataError:  # a frame we or the wrapped estimator reject: as if unseen
             if saved is not None:
-                self.detector, self._prev, self._modes, self._counts, self._held = saved
+                (self.detector, self._prev, self._modes, self._counts, self._held,
+                 self._ground) = saved
             self._gyro, self._acc = saved_gyro, saved_acc
             raise
         if est is None:
@@ -246,6 +267,17 @@ class SlipAwareEstimator:
         self._prev = (frame.t, feet.copy())  # the packet is checked: now keep it
         return c, feet, force, fdot, rate, dt
 
+    def _terrain(self) -> np.ndarray | float:
+        """The ground's height under each foot (see ``terrain``)."""
+        if self.terrain == "fixed":
+            return self.terrain_height
+        g = self._ground
+        known = np.isfinite(g)
+        n = known.sum() - known  # the other feet's contact points
+        total = np.where(known, g, 0.0)
+        others = (total.sum() - total) / np.maximum(n, 1)
+        return np.where(n > 0, others, self.terrain_height)
+
     def _release(self, t: float, gyro: np.ndarray | None) -> np.ndarray:
         """``packet_rate="centred"``: the held packet's detection with the rate centred
         on it (``gyro``: the next sample, at ``t``); its slip probabilities."""
@@ -274,7 +306,10 @@ class SlipAwareEstimator:
         vel = v + (np.cross(omega, feet) + fdot) @ R.T
         if rate is not None:
             vel = vel + self.foot_radius * np.cross([0.0, 0.0, 1.0], (omega + rate) @ R.T)
-        height = p[2] + feet @ R[2] - self.terrain_height - self.foot_radius
+        low = p[2] + feet @ R[2] - self.foot_radius  # each foot's lowest point
+        height = low - self._terrain()
+        if self.terrain == "contacts":
+            self._ground = np.where(c > 0.5, low, self._ground)
         pc, ps = self.detector.update(dt if dt is not None else 1e-3, force, vel, height)
         self._modes = {"contact_hmm": pc, "slip_hmm": ps}
         if self.speed_threshold is not None:

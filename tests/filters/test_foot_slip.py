@@ -1,6 +1,8 @@
 """legfg.filters.foot_slip: seed 003's HMMs fed by legfg's estimate, their slip
 probability fed to the slip-mode smoother, on a simulated trot over a slippery patch."""
 
+import dataclasses
+
 import gtsam
 import numpy as np
 import pytest
@@ -401,3 +403,66 @@ def test_the_smoother_builds_tangential_slip_modes_when_asked(trot, monkeypatch)
         for f in ds.frames[:300]:
             sm.step(f)
         assert len(seen) > 50 and set(seen) == {flag}
+
+
+def test_the_terrain_from_contacts_is_the_other_feets_latest_contact_points(trot):
+    """``terrain="contacts"``: each foot's height is measured from the mean height of
+    the other feet's latest contact points (their lowest points, at their latest packets
+    flagged in contact), written out here from the heights the HMMs are given;
+    ``terrain_height`` until another foot has one.  Unknown terrains are refused."""
+    cfg, ds = trot
+    est = _estimator(ds, cfg, terrain="contacts", terrain_height=0.3)
+    seen, grounds = [], []
+    update, terrain = est.detector.update, est._terrain
+    est.detector.update = lambda dt, force, vel, height: (
+        seen.append(np.array(height)), update(dt, force, vel, height))[1]
+    est._terrain = lambda: (grounds.append(np.broadcast_to(terrain(), (4,)).copy()),
+                            grounds[-1])[1]
+    est.reset(initial_estimate(ds))
+    k = np.nonzero(ds.frames.present["contact"])[0]
+    for f in ds.frames[:k[60] + 1]:
+        est.step(f)
+    flags = ds.frames.channels["contact"][k[:61]] > 0.5
+    low = np.array(seen) + np.array(grounds)  # the feet's lowest points in the estimate
+    latest = np.full(4, np.nan)
+    for n in range(61):
+        for j in range(4):
+            others = [latest[i] for i in range(4) if i != j and np.isfinite(latest[i])]
+            want = np.mean(others) if others else 0.3
+            assert grounds[n][j] == pytest.approx(want, abs=1e-12)
+        latest = np.where(flags[n], low[n], latest)
+    assert np.isfinite(latest).all() and (flags.sum(axis=1) > 0).all()
+    with pytest.raises(InvalidParameterError) as e:
+        SlipAwareEstimator(est.inner, est.detector, terrain="plane")
+    assert e.value.field == "terrain"
+
+
+def test_the_terrain_from_contacts_cancels_the_estimates_height_error(trot):
+    """With the estimate started 5 cm high (nothing in the smoother anchors the absolute
+    height on these runs), the level terrain reads the stance feet 5 cm up and the
+    contact HMM calls fewer of them grounded; the terrain from the contact points
+    measures them near the ground, and the contact HMM agrees with the labels more."""
+    cfg, ds = trot
+    prior = initial_estimate(ds)
+    high = prior.mean.copy()
+    high[2] += 0.05
+    prior = dataclasses.replace(prior, mean=high)
+    n = int(np.nonzero(ds.frames.present["contact"])[0][250]) + 1
+    part = Dataset(FrameTable.from_frames(ds.frames[:n]),
+                   {k: v[:n] for k, v in ds.truth.items()}, ds.meta)
+    out = {}
+    for terrain in ("fixed", "contacts"):
+        est = _estimator(part, cfg, terrain=terrain)
+        heights = []
+        update = est.detector.update
+        est.detector.update = lambda dt, force, vel, height, h=heights: (
+            h.append(np.array(height)), update(dt, force, vel, height))[1]
+        res = legfg.run(est, part, prior)
+        idx = res.frame_index
+        pk = [j for j, i in enumerate(idx) if part.frames.present["contact"][i]]
+        stance = part.truth["contact"][idx[pk]].astype(bool)
+        pc = np.array([res.estimates[j].modes["contact_hmm"] for j in pk]) > 0.5
+        out[terrain] = (np.median(np.array(heights)[50:][stance[50:]]),
+                        (pc == stance).mean())
+    assert out["fixed"][0] > 0.03 and abs(out["contacts"][0]) < 0.015
+    assert out["contacts"][1] > max(0.9, out["fixed"][1] + 0.1)
