@@ -49,7 +49,10 @@ estimators take all 50 Hz packets with their example's settings -- lag 1 s, cont
   :func:`legfg.factors.stride.matched_velocity_sigma`, so a foot's velocity alone is
   called slipping above the labels' ``slip_speed``, instead of :data:`VELOCITY_SIGMA`),
   both (``-centred-matched``), or both with ``-xy`` (the modes read the horizontal
-  velocity only, as the labels do: ``StrideSmoother(slip_tangential=True)``);
+  velocity only, as the labels do: ``StrideSmoother(slip_tangential=True)``); either of
+  the last two with ``-terrain`` (the HMMs' foot heights from the other feet's recent
+  contact points in the same estimate, seed 003's terrain, instead of the level plane
+  at 0: ``SlipAwareEstimator(terrain="contacts")``);
 - ``fls-contact-huber-between``, ``fls-slip-modes-between``: those two with every packet
   between the keyframes as well, tied to the last keyframe through the preintegrated IMU
   (``contact_between``: all 50 Hz packets at the 10 Hz keyframes' cost; the mode posterior
@@ -110,9 +113,12 @@ PUSH = (6.0, 0, 0.5, 0.0, 0.3)  # t, foot, fx, fy, duration
 #: ``-matched``, the stuck mode's velocity sigma matched to the labels' slip speed
 #: (:func:`legfg.factors.stride.matched_velocity_sigma`) instead of ``VELOCITY_SIGMA``;
 #: ``-xy``, the slip modes read the feet's horizontal velocity only
-#: (``StrideSmoother(slip_tangential=True)``, the matched sigma for two axes)
+#: (``StrideSmoother(slip_tangential=True)``, the matched sigma for two axes);
+#: ``-terrain``, the loop's HMMs measure the feet's heights from the other feet's recent
+#: contact points (``SlipAwareEstimator(terrain="contacts")``) instead of a level plane
 OPTIONAL = tuple(f"fls-slip-modes-vel-cp-every{s}" for s in (
-    "-centred", "-matched", "-centred-matched", "-centred-matched-xy"))
+    "-centred", "-matched", "-centred-matched", "-centred-matched-xy",
+    "-centred-matched-terrain", "-centred-matched-xy-terrain"))
 ESTIMATORS = ("fls-contact", "fls-contact-huber", "fls-contact-huber-between", "fls-hmm-gated",
               "fls-slip-modes", "fls-slip-modes-between", "fls-slip-modes-eq16",
               "fls-contact-huber-vel", "fls-slip-modes-vel", "fls-slip-modes-vel-cp",
@@ -128,6 +134,10 @@ PACKET_KEYS = {"hmm": "packet_index", "threshold": "packet_index", "smoother": "
 
 #: GTSAM's estimators' lag (s, their example's), also ``fls-slip-modes-vel-every``'s
 GTSAM_LAG = 1.0
+#: the band around the labels' ``slip_speed`` (a fraction of it) whose errors
+#: :func:`detection` counts apart: a foot that fast is within the loop's velocity error
+#: (about 0.01 m/s) of the threshold either way
+NEAR_BAND = 0.2
 
 
 def run_config(gait: str, ground: str, over: dict):
@@ -162,6 +172,8 @@ def make_estimator(name: str, ds):
               "contact_every": CONTACT_EVERY}
         weighted = not name.endswith("-eq16")
         name = name.removesuffix("-eq16")
+        terrain = "contacts" if name.endswith("-terrain") else "fixed"  # the loop's ground
+        name = name.removesuffix("-terrain")
         tangential = name.endswith("-xy")  # the modes read the horizontal velocity only
         name = name.removesuffix("-xy")
         if tangential:
@@ -198,7 +210,8 @@ def make_estimator(name: str, ds):
         if name in ("fls-hmm-gated", "fls-slip-modes"):
             return SlipAwareEstimator(sm, _detector(c, weighted), foot_radius=c["foot_radius"],
                                       contact_point=contact_point,
-                                      speed_threshold=c["slip_speed"], packet_rate=rate)
+                                      speed_threshold=c["slip_speed"], packet_rate=rate,
+                                      terrain=terrain)
         return sm
     from legfg.bench.quadruped_odometry import gtsam_params
     from legfg.filters.gtsam_legged import GtsamLeggedEstimator
@@ -217,7 +230,8 @@ def scores(tp: int, fp: int, fn: int) -> dict:
 
 
 def detection(p: np.ndarray, label: np.ndarray, stance: np.ndarray, t: np.ndarray,
-              t_call: np.ndarray | None = None) -> dict:
+              t_call: np.ndarray | None = None, speed: np.ndarray | None = None,
+              slip_speed: float | None = None) -> dict:
     """Slip calls ``p > 0.5`` against the labels (per foot-sample, all feet pooled; the
     counts per foot in ``per_foot``, JSON): false
     slip time (% of the unlabelled stance samples flagged), precision, recall, F1, and the
@@ -225,7 +239,11 @@ def detection(p: np.ndarray, label: np.ndarray, stance: np.ndarray, t: np.ndarra
     called are left out of the latency, counted in ``episodes`` but not in
     ``episodes_detected``, and their samples are misses in the recall).  ``t``: the
     packets' times; ``t_call``: when each packet's call was made (default ``t``), the
-    latency's end."""
+    latency's end.  Given the true contact points' ``speed`` (the labels' ``foot_slip``)
+    and the labels' ``slip_speed``, also the errors near the threshold:
+    ``false_calls_near``, the false calls of feet at least ``1 - NEAR_BAND`` times the
+    threshold fast, and ``misses_near``, the missed samples at most ``1 + NEAR_BAND``
+    times it."""
     t_call = t if t_call is None else t_call
     call = p > 0.5
     tp, fp, fn = int((call & label).sum()), int((call & ~label).sum()), int((~call & label).sum())
@@ -245,13 +263,19 @@ def detection(p: np.ndarray, label: np.ndarray, stance: np.ndarray, t: np.ndarra
     per_foot = {"tp": (call & label).sum(axis=0), "fp": (call & ~label).sum(axis=0),
                 "fn": (~call & label).sum(axis=0), "false_calls": (call & quiet).sum(axis=0),
                 "quiet_samples": quiet.sum(axis=0)}
+    near = {}
+    if speed is not None:
+        near = {"false_calls_near": int((call & quiet
+                                         & (speed >= (1 - NEAR_BAND) * slip_speed)).sum()),
+                "misses_near": int((~call & label
+                                    & (speed <= (1 + NEAR_BAND) * slip_speed)).sum())}
     return {"per_foot": json.dumps({k: v.astype(int).tolist() for k, v in per_foot.items()}),
             "false_slip_pct": float(100 * (call & quiet).sum() / max(1, quiet.sum())),
             "false_calls": int((call & quiet).sum()), "quiet_samples": int(quiet.sum()),
             "episodes": episodes, "episodes_detected": len(lat),
             **{k: float("nan") if v is None else v for k, v in scores(tp, fp, fn).items()},
             "latency_ms": float(np.mean(lat)) if lat else float("nan"),
-            "tp": tp, "fp": fp, "fn": fn}
+            "tp": tp, "fp": fp, "fn": fn, **near}
 
 
 def on_strips(ds, k: np.ndarray) -> np.ndarray:
@@ -306,7 +330,8 @@ def evaluate_run(gait: str, ground: str, i: int, cfg, seed: int, estimators) -> 
             k, pk, t_call = calls(res, idx, fr, src)
             P = np.array([res.estimates[j].modes[SOURCE_KEYS[src]] for j in pk])
             row = {**base, "slip_source": src,
-                   **detection(P, tr["slip"][k], tr["contact"][k], fr.t[k], t_call)}
+                   **detection(P, tr["slip"][k], tr["contact"][k], fr.t[k], t_call,
+                               tr["foot_slip"][k], cfg.slip_speed)}
             if ground == "patches":  # the same, over the strips only
                 on = on_strips(ds, k)
                 strip = detection(np.where(on, P, 0.0), tr["slip"][k] & on,
@@ -379,7 +404,8 @@ def summarize(df: pd.DataFrame) -> list[dict]:
                     "ape_rmse_m": float(g.ape_rmse_m.mean()),
                     "drift_pct_distance": float(g.drift_pct_distance.mean()),
                     "us_per_update": us, "time_ratio_to_gtsam_robust": us / a if a else None,
-                    **(_per_foot(g) if det else {}), **(_on_strips(g) if det else {})})
+                    **(_per_foot(g) if det else {}), **(_on_strips(g) if det else {}),
+                    **(_near(g) if det else {})})
     return out
 
 
@@ -394,6 +420,18 @@ def _on_strips(g: pd.DataFrame) -> dict:
             **{f"strip_{k}": v for k, v in scores(tp, fp, fn).items()},
             "strip_latency_ms": float(np.nanmean(g.strip_latency_ms)),
             "strip_samples": int(tp + fn + g.strip_quiet_samples.sum())}
+
+
+def _near(g: pd.DataFrame) -> dict:
+    """The share of the false calls and of the misses near the threshold (see
+    :func:`detection`; rows of stores written before it have none)."""
+    if "false_calls_near" not in g or g.false_calls_near.isna().any():
+        return {}
+    fc, fn = g.false_calls.sum(), g.fn.sum()
+    return {"false_near_share": float(g.false_calls_near.sum() / fc) if fc else None,
+            "miss_near_share": float(g.misses_near.sum() / fn) if fn else None,
+            "false_slip_pct_far": float(100 * (fc - g.false_calls_near.sum())
+                                        / max(1, g.quiet_samples.sum()))}
 
 
 def _per_foot(g: pd.DataFrame) -> dict:
@@ -458,6 +496,22 @@ def markdown(summary: list[dict], info: dict) -> str:
                        f"{_fmt(r['strip_slip_recall'], '.2f')} | "
                        f"{_fmt(r['strip_slip_f1'], '.2f')} | "
                        f"{_fmt(r['strip_latency_ms'], '.0f')} |")
+    near = [r for r in summary if "false_near_share" in r]
+    if near:
+        lo, hi = 1 - NEAR_BAND, 1 + NEAR_BAND
+        per += ["", f"Errors near the threshold: the share of the false calls whose foot's true "
+                f"speed is at least {lo:g} x slip_speed, of the misses at most {hi:g} x "
+                "slip_speed, and the false slip time of the other false calls (not a "
+                "target: what a detector's velocity error of that size cannot avoid).", "",
+                "| gait | ground | estimator | slip source | false slip [%] | false calls "
+                "near | misses near | false slip far from it [%] |",
+                "|---|---|---|---|---|---|---|---|"]
+        for r in near:
+            per.append(f"| {r['gait']} | {r['ground']} | {r['estimator']} | "
+                       f"{r['slip_source']} | {_fmt(r['false_slip_pct'], '.2f')} | "
+                       f"{_fmt(r['false_near_share'], '.2f')} | "
+                       f"{_fmt(r['miss_near_share'], '.2f')} | "
+                       f"{_fmt(r['false_slip_pct_far'], '.3f')} |")
     for r in summary:
         md.append(f"| {r['gait']} | {r['ground']} | {r['estimator']} | {r['slip_source']} "
                   f"| {_fmt(r['false_slip_pct'], '.2f')} | {_fmt(r['slip_precision'], '.2f')} "

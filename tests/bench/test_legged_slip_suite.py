@@ -30,6 +30,32 @@ def test_detection_metrics_by_hand():
                    "quiet_samples": [6, 10]}
 
 
+def test_errors_near_the_threshold_by_hand():
+    """Given the true speeds, the false calls of feet within ``NEAR_BAND`` below the
+    threshold and the misses within it above are counted apart; the summary's shares and
+    the false slip time of the others follow from them."""
+    from legfg.bench.legged_slip import NEAR_BAND, summarize
+
+    assert 0 < NEAR_BAND < 1
+    thr = 0.05
+    label = np.array([[False], [False], [False], [True], [True], [True], [False]])
+    p = np.array([[0.9], [0.9], [0.1], [0.1], [0.1], [0.9], [0.1]])
+    # a false call far below the threshold, one just below it; misses just above it and
+    # far above it
+    speed = np.array([[0.01], [0.045], [0.0], [0.055], [0.2], [0.3], [0.0]])
+    d = detection(p, label, np.ones_like(label), np.arange(7) * 0.01, speed=speed,
+                  slip_speed=thr)
+    assert (d["false_calls"], d["false_calls_near"]) == (2, 1)
+    assert (d["fn"], d["misses_near"]) == (2, 1)
+    assert "false_calls_near" not in detection(p, label, np.ones_like(label), np.arange(7.0))
+    row = {"gait": "trot", "ground": "dry", "estimator": "e", "slip_source": "smoother",
+           "run": 0, "us_per_update": 1.0, "ape_rmse_m": 0.0, "drift_pct_distance": 0.0,
+           **{k: v for k, v in d.items() if k != "per_foot"}}
+    s = summarize(pd.DataFrame([row, {**row, "run": 1}]))[0]
+    assert s["false_near_share"] == 0.5 and s["miss_near_share"] == 0.5
+    assert np.isclose(s["false_slip_pct_far"], 100 * 2 / 8)  # 2 far calls of 8 quiet
+
+
 def test_feet_over_the_strips_by_hand():
     """A foot is over a strip when its world x (body position plus the rotated body-frame
     foot) lies in a patch's [x0, x1]; a yaw of 180 degrees puts a front foot behind."""
@@ -119,6 +145,12 @@ def test_every_packet_row_has_a_posterior_at_every_packet():
     assert xy.inner.slip_tangential and not cm.inner.slip_tangential
     assert xy.inner.velocity_sigma == matched_velocity_sigma(
         ds.meta["config"]["slip_speed"], SLIP_VELOCITY_SIGMA, CONTACT_SIGMA, SLIP_SIGMA, True)
+    assert cm.terrain == xy.terrain == "fixed"
+    for name in ("fls-slip-modes-vel-cp-every-centred-matched-terrain",
+                 "fls-slip-modes-vel-cp-every-centred-matched-xy-terrain"):
+        tc = make_estimator(name, ds)  # the loop's ground from the contact points
+        assert tc.terrain == "contacts" and tc.packet_rate == "centred"
+        assert tc.inner.slip_tangential == name.endswith("-xy-terrain")
     res = legfg.run(cm, ds, initial_estimate(ds))
     for src in ("smoother", "hmm", "threshold"):
         k, pk, t_call = calls(res, res.frame_index, ds.frames, src)
