@@ -207,6 +207,11 @@ def make_estimator(name: str, ds):
         if name == "fls-slip-modes":
             kw["slip_sigma"] = SLIP_SIGMA
         sm = StrideSmoother(cfg, **kw)
+        if terrain != "fixed" and name not in ("fls-hmm-gated", "fls-slip-modes"):
+            from legfg.errors import InvalidParameterError
+
+            raise InvalidParameterError(f"-terrain sets the HMMs' ground: {name} has none",
+                                        field="estimators")
         if name in ("fls-hmm-gated", "fls-slip-modes"):
             return SlipAwareEstimator(sm, _detector(c, weighted), foot_radius=c["foot_radius"],
                                       contact_point=contact_point,
@@ -265,10 +270,10 @@ def detection(p: np.ndarray, label: np.ndarray, stance: np.ndarray, t: np.ndarra
                 "quiet_samples": quiet.sum(axis=0)}
     near = {}
     if speed is not None:
-        near = {"false_calls_near": int((call & quiet
-                                         & (speed >= (1 - NEAR_BAND) * slip_speed)).sum()),
-                "misses_near": int((~call & label
-                                    & (speed <= (1 + NEAR_BAND) * slip_speed)).sum())}
+        near = {"false_calls_near": int((call & quiet & (
+            speed >= (1 - NEAR_BAND) * slip_speed - 1e-12)).sum()),
+                "misses_near": int((~call & label & (
+                    speed <= (1 + NEAR_BAND) * slip_speed + 1e-12)).sum())}
     return {"per_foot": json.dumps({k: v.astype(int).tolist() for k, v in per_foot.items()}),
             "false_slip_pct": float(100 * (call & quiet).sum() / max(1, quiet.sum())),
             "false_calls": int((call & quiet).sum()), "quiet_samples": int(quiet.sum()),

@@ -21,8 +21,8 @@ contact packet (``contact``, ``foot_pos`` in the body frame, optionally ``pressu
    foot's centre moves, that point does not
    (:func:`legfg.factors.stride.foot_velocity_residual`) --, its height above
    the terrain ``p_z + (R f)_z - foot_radius - h`` (``h``: ``terrain_height``, or with
-   ``terrain="contacts"`` the other feet's recent contact points, seed 003's terrain from
-   its contact points), and the pressure as the force
+   ``terrain="contacts"`` the height of the other feet's recent contact points, seed 003's
+   terrain from its contact points), and the pressure as the force
    reading (a frame without ``pressure``: the packet's contact flag times
    ``flag_force``);
 2. one step of the HMMs;
@@ -58,8 +58,8 @@ brought into its frame by the wrapped estimator's ``body_P_imu`` where it has on
 IMU's pose in the body frame, as :class:`~legfg.smoothers.quadruped.StrideSmoother`
 takes it; identity in :mod:`legfg.problems.quadruped`), and with the default level
 terrain the height uses the estimate's absolute z, which only the smoother's vertical
-constraint and priors anchor (``terrain="contacts"`` measures it from the same estimate's
-contact points instead).
+constraint and priors anchor (``terrain="contacts"`` measures it from the estimate's
+recent contact points instead).
 Estimates are the wrapped estimator's, with ``modes`` holding ``"contact_hmm"`` and
 ``"slip_hmm"`` (per foot; and ``"slip_threshold"`` with ``speed_threshold``) and the
 wrapped estimator's own modes (the smoother's ``"slip"`` posterior).
@@ -111,10 +111,11 @@ class SlipAwareEstimator:
     docstring), ``terrain`` (the ground under the feet, for their heights: "fixed", the
     default, a level plane at ``terrain_height`` in the estimate's world frame; or
     "contacts", seed 003's terrain from the recent contact points (its Sec. II, note 3):
-    each foot's ground is the mean height of the other feet's latest contact points
-    in the same estimate -- the lowest point of a round foot -- at their latest packets
-    flagged in contact, ``terrain_height`` until another foot has one.  The estimate's
-    vertical drift then cancels from the heights: with "fixed" a body estimate a few
+    each foot's ground is the mean height of the other feet's latest contact points --
+    the lowest point of a round foot -- as the estimates at their latest packets flagged
+    in contact placed them (not revised by later corrections), ``terrain_height`` until
+    another foot has one.  An offset of the estimate's height, and its drift slower than
+    a stride, then cancel from the heights: with "fixed" a body estimate a few
     centimetres high reads the stance feet as lifted, which lowers the contact
     probability and, through its correction, the slip probability)."""
 

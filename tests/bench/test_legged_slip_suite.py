@@ -4,6 +4,7 @@ import json
 
 import numpy as np
 import pandas as pd
+import pytest
 
 from legfg.bench.legged_slip import detection, on_strips
 from legfg.cli import main
@@ -38,16 +39,17 @@ def test_errors_near_the_threshold_by_hand():
 
     assert 0 < NEAR_BAND < 1
     thr = 0.05
-    label = np.array([[False], [False], [False], [True], [True], [True], [False]])
-    p = np.array([[0.9], [0.9], [0.1], [0.1], [0.1], [0.9], [0.1]])
+    label = np.array([[False], [False], [False], [True], [True], [True], [False], [False]])
+    p = np.array([[0.9], [0.9], [0.1], [0.1], [0.1], [0.9], [0.1], [0.9]])
     # a false call far below the threshold, one just below it; misses just above it and
-    # far above it
-    speed = np.array([[0.01], [0.045], [0.0], [0.055], [0.2], [0.3], [0.0]])
-    d = detection(p, label, np.ones_like(label), np.arange(7) * 0.01, speed=speed,
-                  slip_speed=thr)
+    # far above it; a call of a foot in the air (not a stance sample: no false call)
+    speed = np.array([[0.01], [0.045], [0.0], [0.055], [0.2], [0.3], [0.0], [0.045]])
+    stance = np.ones_like(label)
+    stance[7] = False
+    d = detection(p, label, stance, np.arange(8) * 0.01, speed=speed, slip_speed=thr)
     assert (d["false_calls"], d["false_calls_near"]) == (2, 1)
     assert (d["fn"], d["misses_near"]) == (2, 1)
-    assert "false_calls_near" not in detection(p, label, np.ones_like(label), np.arange(7.0))
+    assert "false_calls_near" not in detection(p, label, stance, np.arange(8.0))
     row = {"gait": "trot", "ground": "dry", "estimator": "e", "slip_source": "smoother",
            "run": 0, "us_per_update": 1.0, "ape_rmse_m": 0.0, "drift_pct_distance": 0.0,
            **{k: v for k, v in d.items() if k != "per_foot"}}
@@ -151,6 +153,10 @@ def test_every_packet_row_has_a_posterior_at_every_packet():
         tc = make_estimator(name, ds)  # the loop's ground from the contact points
         assert tc.terrain == "contacts" and tc.packet_rate == "centred"
         assert tc.inner.slip_tangential == name.endswith("-xy-terrain")
+    from legfg.errors import InvalidParameterError
+
+    with pytest.raises(InvalidParameterError):  # a row without the HMMs has no ground
+        make_estimator("fls-contact-huber-vel-terrain", ds)
     res = legfg.run(cm, ds, initial_estimate(ds))
     for src in ("smoother", "hmm", "threshold"):
         k, pk, t_call = calls(res, res.frame_index, ds.frames, src)

@@ -94,15 +94,19 @@ def test_bad_packets_are_rejected_before_anything_changes(trot):
     assert e.value.field == "body_P_imu"
 
 
-def test_a_frame_the_smoother_rejects_leaves_the_detectors_alone(trot):
+@pytest.mark.parametrize("terrain", ["fixed", "contacts"])
+def test_a_frame_the_smoother_rejects_leaves_the_detectors_alone(trot, terrain):
     cfg, ds = trot
-    est, f = _up_to_fourth_packet(ds, cfg)
+    est, f = _up_to_fourth_packet(ds, cfg, terrain=terrain)
     before = (est.detector.p_slip.copy(), est.detector.stats["updates"], est.stats["packets"])
+    ground = est._ground.copy()
+    assert np.isfinite(ground).any() == (terrain == "contacts")
     with pytest.raises(InvalidDataError) as e:  # checked by the smoother, not the wrapper
         est.step(Frame(f.t, f.kind, {**f.data, "acc": np.array([np.nan, 0.0, 9.8])}, f.index))
     assert e.value.field == "acc"
     np.testing.assert_array_equal(est.detector.p_slip, before[0])
     assert (est.detector.stats["updates"], est.stats["packets"]) == before[1:]
+    np.testing.assert_array_equal(est._ground, ground)  # the terrain's points as well
 
 
 def _without(ds, channel):
@@ -138,13 +142,20 @@ def test_the_detector_sees_the_estimate_propagated_to_the_packet(trot):
     (bias-corrected), written out here by hand; over a gap longer than
     ``MAX_PROPAGATE_S`` the last estimate is used as it is.  With ``contact_point`` the
     velocities are the rolling feet's contact points'.  With the smoother's ``body_P_imu``
-    the packets' body-frame feet are taken into the IMU's (the estimate's) frame."""
+    the packets' body-frame feet are taken into the IMU's (the estimate's) frame.  With
+    ``terrain="contacts"`` the heights are measured from the ground the earlier packets
+    left (see the next tests)."""
     cfg, ds = trot
     T = np.eye(4)  # an IMU turned 30 degrees about z and 2 cm forward of the body origin
     T[:3, :3], T[:3, 3] = so3_exp(np.array([0.0, 0.0, np.pi / 6])), [0.02, 0.0, 0.01]
-    for gap, cp, pose in ((None, False, None), (2 * MAX_PROPAGATE_S, False, None),
-                          (None, True, None), (None, True, T)):
-        est, f = _up_to_fourth_packet(ds, cfg, contact_point=cp, body_P_imu=pose)
+    for gap, cp, pose, terrain in ((None, False, None, "fixed"),
+                                   (2 * MAX_PROPAGATE_S, False, None, "fixed"),
+                                   (None, True, None, "fixed"), (None, True, T, "fixed"),
+                                   (None, True, None, "contacts")):
+        est, f = _up_to_fourth_packet(ds, cfg, contact_point=cp, body_P_imu=pose,
+                                      terrain=terrain)
+        ground = est._terrain()  # this packet's ground, from the earlier packets'
+        assert (terrain == "fixed") == np.isscalar(ground)
         last = est._last
         if gap is not None:  # the packet arrives late
             f = Frame(last.t + gap, f.kind, f.data, f.index)
@@ -173,8 +184,8 @@ def test_the_detector_sees_the_estimate_propagated_to_the_packet(trot):
             rate = np.asarray(f.data["foot_rate"]).reshape(4, 3) @ Ri.T
             want += cfg.foot_radius * np.cross([0, 0, 1], (w + rate) @ R1.T)
         np.testing.assert_allclose(seen[0][0], want, atol=1e-12)
-        np.testing.assert_allclose(seen[0][1], p[2] + feet @ R1[2] - cfg.foot_radius,
-                                   atol=1e-12)
+        np.testing.assert_allclose(seen[0][1], p[2] + feet @ R1[2] - cfg.foot_radius
+                                   - ground, atol=1e-12)
 
 
 def test_the_threshold_detector_reads_the_detectors_velocities(trot):
@@ -408,8 +419,10 @@ def test_the_smoother_builds_tangential_slip_modes_when_asked(trot, monkeypatch)
 def test_the_terrain_from_contacts_is_the_other_feets_latest_contact_points(trot):
     """``terrain="contacts"``: each foot's height is measured from the mean height of
     the other feet's latest contact points (their lowest points, at their latest packets
-    flagged in contact), written out here from the heights the HMMs are given;
-    ``terrain_height`` until another foot has one.  Unknown terrains are refused."""
+    flagged in contact), written out here from the heights the HMMs are given (the
+    lowest points themselves are checked against the estimate in the test of the
+    propagated estimate above); ``terrain_height`` until another foot has one.  Unknown
+    terrains are refused."""
     cfg, ds = trot
     est = _estimator(ds, cfg, terrain="contacts", terrain_height=0.3)
     seen, grounds = [], []

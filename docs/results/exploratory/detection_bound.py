@@ -4,8 +4,10 @@ The labels call a stance foot slipping when its contact point's true tangential 
 exceeds ``slip_speed`` (0.05 m/s).  A detector reads that speed with an error; this asks
 what the best such detector could score when the error is Gaussian, ``sigma`` m/s per
 horizontal axis, and independent from packet to packet: the true speeds of the suite's
-runs (the labels' ``foot_slip`` at every packet after the first second of gait, the feet
-the packet flags in contact, as ``threshold_true_velocity.py`` scores), a noisy reading
+runs (the labels' ``foot_slip`` at every packet after the first second of gait, of the
+feet both the packet and the simulator have in contact -- the suite's stuck samples also
+count the unflagged ones, so its false slip times have a slightly larger denominator),
+a noisy reading
 ``|(s + n_x, n_y)|`` drawn ``DRAWS`` times, and a threshold anywhere in ``CUTS``:
 
 - per cell, ``min false``: the lowest false slip time (% of the stuck samples called
@@ -23,10 +25,10 @@ every memoryless detector with that error; a detector that averages packets trad
 latency for error, and one whose errors are not independent of the foot's (a smoother
 fitting the body velocity to the stance feet) is not covered.  Each cell's line also
 gives the error of the packets' kinematics alone: the contact point's speed from the
-packet (``foot_vel``, ``foot_rate``, the centred gyro, the true attitude and the TRUE
-body velocity) less the label's speed, over the samples between 0.03 and 0.08 m/s (there
-the speed's error is the error along the velocity, one axis' worth): its rms, its
-Gaussian core (1.4826 times the median absolute deviation) and its mean.
+packet (``foot_vel``, ``foot_rate``, the centred gyro less its TRUE bias, the true
+attitude and the TRUE body velocity) less the label's speed, over the samples between
+0.03 and 0.08 m/s (there the speed's error is the error along the velocity, one axis'
+worth): its rms, its Gaussian core (1.4826 times the median absolute deviation) and its mean.
 
     python docs/results/exploratory/detection_bound.py DRIVE
 
@@ -46,7 +48,7 @@ RUNS = 10
 THRESHOLD = 0.05  # the labels' slip_speed
 DRAWS = 20
 SIGMAS = (0.0, 0.0025, 0.005, 0.0075, 0.01)
-CUTS = np.arange(0.030, 0.0801, 0.0005)
+CUTS = np.arange(0.030, 0.1501, 0.0005)
 
 
 def samples(drive: str, gait: str, ground: str):
@@ -60,7 +62,8 @@ def samples(drive: str, gait: str, ground: str):
         idx = np.nonzero(fr.present["foot_vel"])[0]
         for n in idx[tr["t"][idx] > cfg.static_s + 1.0]:
             R = quat_to_rot(tr["quat"][n])
-            w = 0.5 * (gyro[n] + gyro[min(n + 1, len(gyro) - 1)])
+            m = min(n + 1, len(gyro) - 1)  # the centred rate, less the TRUE gyro bias
+            w = 0.5 * (gyro[n] - tr["gyro_bias"][n] + gyro[m] - tr["gyro_bias"][m])
             f = fr.channels["foot_pos"][n].reshape(4, 3)
             fv = fr.channels["foot_vel"][n].reshape(4, 3)
             fw = fr.channels["foot_rate"][n].reshape(4, 3)
