@@ -30,10 +30,11 @@ attitude and the TRUE body velocity) less the label's speed, over the samples be
 0.03 and 0.08 m/s (there the speed's error is the error along the velocity, one axis'
 worth): its rms, its Gaussian core (1.4826 times the median absolute deviation) and its mean.
 
-    python docs/results/exploratory/detection_bound.py DRIVE
+    python docs/results/exploratory/detection_bound.py DRIVE [FIELD=VALUE ...]
 
-DRIVE: hip-sine or foot-path.  Runs 0-9 of seed 0 of the legged-slip suite's configs
-(simulated, or read from the cache); the draws are seeded.
+DRIVE: hip-sine or foot-path; FIELD=VALUE: further fields of the runs' config, as the
+suite's ``--scenario`` (e.g. ``cone=elliptic impratio=10``).  Runs 0-9 of seed 0 of the
+legged-slip suite's configs (simulated, or read from the cache); the draws are seeded.
 """
 
 import sys
@@ -51,11 +52,11 @@ SIGMAS = (0.0, 0.0025, 0.005, 0.0075, 0.01)
 CUTS = np.arange(0.030, 0.1501, 0.0005)
 
 
-def samples(drive: str, gait: str, ground: str):
+def samples(drive: str, gait: str, ground: str, over: dict):
     """(true speeds, labels, kinematic speeds with the true body velocity) of a cell."""
     speed, label, kin = [], [], []
     for i in range(RUNS):
-        cfg = run_config(gait, ground, {"drive": drive})
+        cfg = run_config(gait, ground, {"drive": drive, **over})
         ds = load(cfg, 0, i)
         fr, tr, r = ds.frames, ds.truth, cfg.foot_radius
         gyro = fr.channels["gyro"]
@@ -101,13 +102,20 @@ def _best(values: np.ndarray, ok: np.ndarray, pick) -> float:
 
 if __name__ == "__main__":
     drive = sys.argv[1]
+    over = {}  # further config fields, e.g. cone=elliptic impratio=10
+    for arg in sys.argv[2:]:
+        k, v = arg.split("=", 1)
+        try:
+            over[k] = float(v)
+        except ValueError:
+            over[k] = v
     cells = [("trot", "dry"), ("trot", "patches"), ("bound", "dry")]
     if drive == "hip-sine":  # the foot-path bound never reaches a strip
         cells.append(("bound", "patches"))
     rng = np.random.default_rng(0)
     got = {}
     for gait, ground in cells:
-        speed, label, kin = samples(drive, gait, ground)
+        speed, label, kin = samples(drive, gait, ground, over)
         near = (speed > 0.03) & (speed < 0.08)
         d = kin[near] - speed[near]
         err = float(np.sqrt(np.mean(d ** 2)))
