@@ -8,8 +8,9 @@ of gait over the feet the packet flags in contact.
     python docs/results/exploratory/threshold_true_velocity.py DRIVE RATE [JOINT_VEL_NOISE]
 
 DRIVE: hip-sine or foot-path; RATE: gyro (the packet's IMU sample), centred (the mean of
-it and the next sample) or true (MuJoCo's body rate).  Runs 0-9 of seed 0 of the
-legged-slip suite's configs (simulated, or read from the cache).
+it and the next sample), both less the TRUE gyro bias, or true (MuJoCo's body rate).
+Runs 0-9 of seed 0 of the legged-slip suite's configs (simulated, or read from the
+cache).
 """
 
 import sys
@@ -35,8 +36,9 @@ def score(drive: str, rate: str, over: dict, gait: str, ground: str) -> tuple[fl
         idx = np.nonzero(fr.present["foot_vel"])[0]
         for n in idx[tr["t"][idx] > cfg.static_s + 1.0]:
             R = quat_to_rot(tr["quat"][n])
-            w = {"gyro": gyro[n], "centred": 0.5 * (gyro[n] + gyro[min(n + 1, len(gyro) - 1)]),
-                 "true": tr["omega"][n]}[rate]
+            m = min(n + 1, len(gyro) - 1)  # the samples less the TRUE gyro bias
+            g0, g1 = gyro[n] - tr["gyro_bias"][n], gyro[m] - tr["gyro_bias"][m]
+            w = {"gyro": g0, "centred": 0.5 * (g0 + g1), "true": tr["omega"][n]}[rate]
             f = fr.channels["foot_pos"][n].reshape(4, 3)
             fv = fr.channels["foot_vel"][n].reshape(4, 3)
             fw = fr.channels["foot_rate"][n].reshape(4, 3)
