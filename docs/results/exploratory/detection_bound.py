@@ -40,12 +40,8 @@ legged-slip suite's configs (simulated, or read from the cache); the draws are s
 import sys
 
 import numpy as np
+from threshold_true_velocity import readings  # this directory's
 
-from legfg.bench.legged_slip import run_config
-from legfg.models.rigid import quat_to_rot
-from legfg.problems.quadruped import load
-
-RUNS = 10
 THRESHOLD = 0.05  # the labels' slip_speed
 DRAWS = 20
 SIGMAS = (0.0, 0.0025, 0.005, 0.0075, 0.01)
@@ -55,27 +51,11 @@ CUTS = np.arange(0.030, 0.1501, 0.0005)
 def samples(drive: str, gait: str, ground: str, over: dict):
     """(true speeds, labels, kinematic speeds with the true body velocity) of a cell."""
     speed, label, kin = [], [], []
-    for i in range(RUNS):
-        cfg = run_config(gait, ground, {"drive": drive, **over})
-        ds = load(cfg, 0, i)
-        fr, tr, r = ds.frames, ds.truth, cfg.foot_radius
-        gyro = fr.channels["gyro"]
-        idx = np.nonzero(fr.present["foot_vel"])[0]
-        for n in idx[tr["t"][idx] > cfg.static_s + 1.0]:
-            R = quat_to_rot(tr["quat"][n])
-            m = min(n + 1, len(gyro) - 1)  # the centred rate, less the TRUE gyro bias
-            w = 0.5 * (gyro[n] - tr["gyro_bias"][n] + gyro[m] - tr["gyro_bias"][m])
-            f = fr.channels["foot_pos"][n].reshape(4, 3)
-            fv = fr.channels["foot_vel"][n].reshape(4, 3)
-            fw = fr.channels["foot_rate"][n].reshape(4, 3)
-            for k in np.nonzero(fr.channels["contact"][n] > 0.5)[0]:
-                if not tr["contact"][n, k]:
-                    continue
-                v = (tr["vel"][n] + R @ (np.cross(w, f[k]) + fv[k])
-                     + r * np.cross([0.0, 0.0, 1.0], R @ (w + fw[k])))
-                speed.append(tr["foot_slip"][n, k])
-                label.append(bool(tr["slip"][n, k]))
-                kin.append(np.hypot(v[0], v[1]))
+    for tr, n, k, v in readings(drive, "centred", over, gait, ground):
+        if tr["contact"][n, k]:
+            speed.append(tr["foot_slip"][n, k])
+            label.append(bool(tr["slip"][n, k]))
+            kin.append(np.hypot(v[0], v[1]))
     return np.array(speed), np.array(label), np.array(kin)
 
 

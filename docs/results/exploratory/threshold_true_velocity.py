@@ -25,9 +25,11 @@ THRESHOLD = 0.05
 RUNS = 10
 
 
-def score(drive: str, rate: str, over: dict, gait: str, ground: str) -> tuple[float, float]:
-    """(false slip %, F1) of the threshold over the runs of one cell."""
-    tp = fp = fn = stuck = stuck_fp = 0
+def readings(drive: str, rate: str, over: dict, gait: str, ground: str):
+    """``(truth, packet index, foot, contact-point velocity)`` for every foot each packet
+    of a cell's runs flags in contact, after the first second of gait: the packet's
+    kinematics with the ``rate`` angular velocity, the true attitude and the TRUE body
+    velocity (also used by ``detection_bound.py``)."""
     for i in range(RUNS):
         cfg = run_config(gait, ground, {"drive": drive, **over})
         ds = load(cfg, 0, i)
@@ -43,13 +45,19 @@ def score(drive: str, rate: str, over: dict, gait: str, ground: str) -> tuple[fl
             fv = fr.channels["foot_vel"][n].reshape(4, 3)
             fw = fr.channels["foot_rate"][n].reshape(4, 3)
             for k in np.nonzero(fr.channels["contact"][n] > 0.5)[0]:
-                v = (tr["vel"][n] + R @ (np.cross(w, f[k]) + fv[k])
-                     + r * np.cross([0.0, 0.0, 1.0], R @ (w + fw[k])))
-                call = np.hypot(v[0], v[1]) > THRESHOLD
-                if tr["slip"][n, k]:
-                    tp, fn = tp + call, fn + (not call)
-                elif tr["contact"][n, k]:
-                    fp, stuck, stuck_fp = fp + call, stuck + 1, stuck_fp + call
+                yield tr, n, k, (tr["vel"][n] + R @ (np.cross(w, f[k]) + fv[k])
+                                 + r * np.cross([0.0, 0.0, 1.0], R @ (w + fw[k])))
+
+
+def score(drive: str, rate: str, over: dict, gait: str, ground: str) -> tuple[float, float]:
+    """(false slip %, F1) of the threshold over the runs of one cell."""
+    tp = fp = fn = stuck = stuck_fp = 0
+    for tr, n, k, v in readings(drive, rate, over, gait, ground):
+        call = np.hypot(v[0], v[1]) > THRESHOLD
+        if tr["slip"][n, k]:
+            tp, fn = tp + call, fn + (not call)
+        elif tr["contact"][n, k]:
+            fp, stuck, stuck_fp = fp + call, stuck + 1, stuck_fp + call
     p, rc = tp / max(tp + fp, 1), tp / max(tp + fn, 1)
     return 100.0 * stuck_fp / max(stuck, 1), 2 * p * rc / max(p + rc, 1e-12)
 
