@@ -207,12 +207,13 @@ def make_estimator(name: str, ds):
         if name == "fls-slip-modes":
             kw["slip_sigma"] = SLIP_SIGMA
         sm = StrideSmoother(cfg, **kw)
-        if terrain != "fixed" and name not in ("fls-hmm-gated", "fls-slip-modes"):
+        looped = name in ("fls-hmm-gated", "fls-slip-modes")  # with seed 003's HMMs
+        if terrain != "fixed" and not looped:
             from legfg.errors import InvalidParameterError
 
             raise InvalidParameterError(f"-terrain sets the HMMs' ground: {name} has none",
                                         field="estimators")
-        if name in ("fls-hmm-gated", "fls-slip-modes"):
+        if looped:
             return SlipAwareEstimator(sm, _detector(c, weighted), foot_radius=c["foot_radius"],
                                       contact_point=contact_point,
                                       speed_threshold=c["slip_speed"], packet_rate=rate,
