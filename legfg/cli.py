@@ -59,6 +59,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="slip-table1: paper (seed 000: theta, theta_dot, rho start at the "
                         "truth) or prior (the consistency protocol: those errors drawn from "
                         "the prior the estimators are given)")
+    b.add_argument("--bandwidth", default="segment",
+                   help="slip-table1: lags of the smoothers' model-error white remainder "
+                        "(segment: the whole half stance, the default; nw94: Newey-West's "
+                        "rule of thumb; or an integer)")
     b.add_argument("--nees", action="store_true",
                    help="slip-table1: also the EKF's NEES (always on with fls; off by default "
                         "because it slows the sweep's hot path)")

@@ -249,7 +249,8 @@ def _smoother_rows(d, ecfg, prior, lag_strides: float, model_error=None,
 
 def evaluate_chunk(items, seed: int, pairs, use_cache: bool = True, q_scale: float = 1.0,
                    estimators=("ekf",), lag_strides: float = 1.0, with_nees: bool = False,
-                   combos=None, initial_errors: str = "paper"):
+                   combos=None, initial_errors: str = "paper",
+                   bandwidth: str | int = "segment"):
     """Simulate (or load) the runs ``items = [(i, cfg)]`` and evaluate every pair on them
     with each of ``estimators`` ("ekf"; "fls": the fixed-lag smoother with model-error
     variables, giving rows "fls-online" and "fls-smoothed"; "fls-white": the smoother with
@@ -264,7 +265,8 @@ def evaluate_chunk(items, seed: int, pairs, use_cache: bool = True, q_scale: flo
     is computed only ``with_nees`` (always with a smoother).  ``combos``, a set of
     ``(motion, sensor, estimator)``, restricts the work to those (default: every pair with
     every estimator).  ``initial_errors`` (``INITIAL_ERRORS``): "prior" starts every
-    estimator of a run from ``paper_prior(draw=initial_draws(seed, i))``.
+    estimator of a run from ``paper_prior(draw=initial_draws(seed, i))``.  ``bandwidth``:
+    the model-error variables' white remainder's (``calibrate_model_error(bandwidth=)``).
 
     Returns (rows, timing) with one row per run, pair and estimator."""
     if combos is None:
@@ -303,7 +305,8 @@ def evaluate_chunk(items, seed: int, pairs, use_cache: bool = True, q_scale: flo
         # per run and motion model, like Q (shared by the sensor suites)
         mes = {name: ([calibrate_model_error(d, motion, **leg, affine=name == "fls-affine",
                                              step_power=name == "fls-affine",
-                                             trend=name == "fls-trend")
+                                             trend=name == "fls-trend",
+                                             bandwidth=bandwidth)
                        for d, leg in zip(datasets, legs)]
                       if any(m == motion and e == name for m, _, e in combos) else [None] * n)
                for name in ("fls", "fls-affine", "fls-trend")}
@@ -655,6 +658,7 @@ def _parse_pairs_estimators(args):
 
     pairs = parse_pairs(args.pairs)
     _initial_errors(args)
+    _bandwidth(args)
     estimators = tuple(e.strip() for e in (args.estimators or "ekf").split(","))
     bad = [e for e in estimators if e not in ("ekf", *SMOOTHERS)]
     if bad or not estimators:
@@ -671,6 +675,18 @@ def _initial_errors(args) -> str:
         raise InvalidParameterError(f"unknown protocol {proto!r}; use one of "
                                     f"{', '.join(INITIAL_ERRORS)}", field="initial_errors")
     return proto
+
+
+def _bandwidth(args) -> str | int:
+    """The ``--bandwidth`` of the model-error remainder, validated: "segment" (default),
+    "nw94" or an integer number of lags >= 0 (:func:`calibrate_model_error`)."""
+    text = str(getattr(args, "bandwidth", None) or "segment").strip()
+    if text in ("segment", "nw94"):
+        return text
+    if text.isdigit():
+        return int(text)
+    raise InvalidParameterError(f"must be 'segment', 'nw94' or an integer >= 0, got "
+                                f"{text!r}", field="bandwidth")
 
 
 def run_digest(seed: int, i: int, cfg) -> str:
@@ -692,6 +708,8 @@ def unit_payload(settings: dict, run: str, motion: str, sensor: str, estimator: 
         p["with_nees"] = settings["with_nees"]
     else:
         p["lag_strides"] = settings["lag_strides"]
+        if estimator != "fls-white" and settings.get("bandwidth", "segment") != "segment":
+            p["bandwidth"] = settings["bandwidth"]  # only off the default: old keys hold
     return p
 
 
@@ -718,6 +736,7 @@ def plan(args, workers: int, store=None):
         "with_nees": bool(getattr(args, "nees", False))
         or any(e in estimators for e in SMOOTHERS),
         "initial_errors": _initial_errors(args),
+        "bandwidth": _bandwidth(args),
     }
     cfgs = scenarios(runs, seed, parse_overrides(args.scenario))
     combos = [(m, s_, e) for m, s_ in pairs for e in estimators]
@@ -772,7 +791,8 @@ def _chunk_task(task, settings: dict, use_cache: bool):
     rows, meta = evaluate_chunk(items, settings["seed"], [tuple(p) for p in settings["pairs"]],
                                 use_cache, settings["q_scale"], tuple(settings["estimators"]),
                                 settings["lag_strides"], settings["with_nees"], combos,
-                                settings["initial_errors"])
+                                settings["initial_errors"],
+                                settings.get("bandwidth", "segment"))
     for r in rows:
         r["unit"] = ukeys[(r["run"], r["motion"], r["sensor"], _row_estimator(r["estimator"]))]
     meta["units"] = sorted(set(ukeys.values()))
@@ -881,6 +901,9 @@ def write_report(out: Path, df: pd.DataFrame, info: dict, tables: bool = True,
         *([f"Initial errors: **{info['initial_errors']}** protocol (theta, theta_dot and rho "
            "start at a draw from the prior the estimators are given; see "
            "`paper_prior`).  "] if info.get("initial_errors", "paper") != "paper" else []),
+        *([f"Model-error remainder bandwidth: **{info['bandwidth']}** (see "
+           "`calibrate_model_error`).  "] if info.get("bandwidth", "segment") != "segment"
+          else []),
         f"Wall time: {wall:.1f} s on {workers} worker(s) ({info.get('executor', 'local')} "
         f"executor){reused}; {runs} runs per pair in tasks of up to {chunk} runs, "
         f"{steps} EKF run-steps in all.  ",

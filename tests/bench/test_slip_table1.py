@@ -258,3 +258,34 @@ def test_prior_protocol_in_the_sweep(tmp_path):
 def test_unknown_initial_error_protocol(capsys):
     assert main(["bench", "slip-table1", "--runs", "2", "--initial-errors", "truth"]) == 2
     assert "unknown protocol 'truth'" in capsys.readouterr().err
+
+
+def test_bandwidth_reaches_the_smoothers_calibration(tmp_path, capsys):
+    """``--bandwidth``: the store keys name it only off the default (earlier stores hold);
+    the EKF's results are shared, the smoother's are not; fewer lags leave a smaller white
+    remainder, so the same runs' smoother is more confident (a higher NEES); a bad value
+    is a typed error."""
+    from legfg.bench.slip_table1 import unit_payload
+
+    base = {"q_scale": 1.0, "lag_strides": 1.0, "with_nees": True, "initial_errors": "paper"}
+    assert "bandwidth" not in unit_payload({**base, "bandwidth": "segment"}, "r", "CAM",
+                                           "RSM", "fls")
+    assert unit_payload({**base, "bandwidth": 0}, "r", "CAM", "RSM", "fls")["bandwidth"] == 0
+    assert "bandwidth" not in unit_payload({**base, "bandwidth": 0}, "r", "CAM", "RSM", "ekf")
+    rows, d = {}, tmp_path / "sweep"
+    for bw in ("segment", "0"):
+        assert main(["bench", "slip-table1", "--runs", "2", "--seed", "4", "--workers", "1",
+                     "--pairs", "CAM-RSM", "--estimators", "ekf,fls", "--scenario",
+                     "freq_hz=300:400", "--scenario", "n_steps=3", "--bandwidth", bw,
+                     "--out", str(d), "--quiet", "--no-anchor"]) == 0
+        rows[bw] = pd.read_parquet(d / "runs.parquet").set_index(["run", "estimator"])
+        assert ("bandwidth: **0**" in (d / "table1.md").read_text()) == (bw == "0")
+    a, b = rows["segment"], rows["0"]
+    assert a.nees_mean.notna().all()
+    pd.testing.assert_series_equal(a.loc[(slice(None), "ekf"), "es"],
+                                   b.loc[(slice(None), "ekf"), "es"])
+    for est in ("fls-online", "fls-smoothed"):
+        assert (b.loc[(slice(None), est), "nees_mean"].to_numpy()
+                > a.loc[(slice(None), est), "nees_mean"].to_numpy()).all()
+    assert main(["bench", "slip-table1", "--runs", "2", "--bandwidth", "wide"]) == 2
+    assert "'wide'" in capsys.readouterr().err
