@@ -296,7 +296,9 @@ def calibrate_model_error(dataset: Dataset, motion: str, k: float, c: float = 0.
 
     ``bandwidth``: the lags of the white remainder's long-run (Newey-West, Bartlett-weighted)
     covariance within each half-stance segment of ``n`` samples.  ``"segment"`` (default):
-    every lag up to ``n - 1``; ``"nw94"``: Newey and West's (1994) rule of thumb,
+    every lag up to ``n - 1`` (white noise whose random walk over the half has the mean
+    square of the remainder's partial sums, at any sampling rate:
+    :func:`long_run_covariance`); ``"nw94"``: Newey and West's (1994) rule of thumb,
     ``floor(4 (n/100)^(2/9))``; an integer ``L >= 0``: lags up to ``L`` (0: the one-step
     covariance).  The more lags, the larger the remainder and the more conservative the
     smoother: the benchmarks use the default, which leaves it slightly conservative
@@ -393,17 +395,7 @@ def calibrate_model_error(dataset: Dataset, motion: str, k: float, c: float = 0.
             # long-run (Newey-West, Bartlett-weighted) covariance of the remainder within
             # the segment: what is left is still correlated from sample to sample
             n = r.shape[0]
-            if bandwidth == "segment":
-                L = n - 1
-            elif bandwidth == "nw94":
-                L = int(np.floor(4.0 * (n / 100.0) ** (2.0 / 9.0)))
-            else:
-                L = int(bandwidth)
-            L = min(L, n - 1)
-            C = r.T @ r
-            for lag in range(1, L + 1):
-                G = r[lag:].T @ r[:-lag]
-                C += (1 - lag / (L + 1)) * (G + G.T)
+            C = n * long_run_covariance(r, bandwidth)
             if n_coef > 1 and n > n_coef:  # the residual of n_coef fitted coefficients
                 C *= n / (n - n_coef)
             S += C
@@ -423,6 +415,37 @@ def calibrate_model_error(dataset: Dataset, motion: str, k: float, c: float = 0.
                             rho_r if rho_lo is None else rho_lo)
     return ModelErrorNoise(np.array(prior), np.array(walk), Q, bool(affine), power,
                            bool(trend), center if trend else None)
+
+
+def long_run_covariance(r: np.ndarray, bandwidth: str | int = "segment") -> np.ndarray:
+    """Newey-West (Bartlett-weighted) long-run covariance, per sample, of the rows of ``r``
+    (``n`` samples of one segment, not demeaned here), with lags up to ``L``:
+    ``"segment"`` ``n - 1``, ``"nw94"`` ``floor(4 (n/100)^(2/9))``, an integer ``L``
+    (capped at ``n - 1``).
+
+    For a zero-sum ``r`` (a remainder about its segment's mean or least-squares fit) the
+    whole-segment estimate is ``2 / n^2`` times the sum over ``t`` of ``S_t S_t^T``, ``S_t``
+    the partial sums of ``r``: white noise of that intensity accumulates, over the
+    segment, a random walk whose mean square equals that of the remainder's partial sums.
+    That holds in time at any sampling rate; with a fixed number of lags (``"nw94"``), the
+    white noise given a smooth remainder falls short of its accumulated error by a
+    factor that grows as ``sqrt(n)`` (``docs/results/slip-smoother.md``)."""
+    r = np.asarray(r, dtype=float)
+    n = r.shape[0]
+    if n == 0:
+        raise InvalidDataError("no samples for a long-run covariance", field="r")
+    if bandwidth == "segment":
+        L = n - 1
+    elif bandwidth == "nw94":
+        L = int(np.floor(4.0 * (n / 100.0) ** (2.0 / 9.0)))
+    else:
+        L = int(bandwidth)
+    L = min(L, n - 1)
+    C = r.T @ r
+    for lag in range(1, L + 1):
+        G = r[lag:].T @ r[:-lag]
+        C += (1 - lag / (L + 1)) * (G + G.T)
+    return C / n
 
 
 def _shrunk_moment(X: np.ndarray) -> np.ndarray:

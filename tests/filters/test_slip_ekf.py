@@ -497,3 +497,31 @@ def test_shrunk_moment_of_the_affine_coefficients():
     many = rng.normal(size=(20000, 12)) @ A.T
     np.testing.assert_allclose(_shrunk_moment(many), many.T @ many / 20000, rtol=0.05,
                                atol=0.05 * np.abs(A @ A.T).max())
+
+
+def test_long_run_covariance_of_the_whole_segment_is_the_partial_sums_mean_square():
+    """For a zero-sum remainder, the whole-segment Bartlett estimate is 2/n^2 sum_t S_t S_t^T
+    (S_t its partial sums), so it is a definition in time: a smooth remainder sampled at
+    any rate gets white noise whose random walk covers the same share of its accumulated
+    error, where a fixed number of lags covers less and less of it as the rate grows."""
+    from legfg.filters.slip_ekf import long_run_covariance
+
+    rng = np.random.default_rng(3)
+    for n in (2, 7, 40):
+        r = rng.standard_normal((n, 3))
+        r -= r.mean(axis=0)
+        S = np.cumsum(r, axis=0)
+        np.testing.assert_allclose(long_run_covariance(r), 2 * S.T @ S / n**2, atol=1e-12)
+        np.testing.assert_allclose(long_run_covariance(r, 0), r.T @ r / n)
+        np.testing.assert_allclose(long_run_covariance(r, 10**6), long_run_covariance(r))
+    share = {}
+    for bw in ("segment", "nw94"):
+        for n in (10, 100, 1000):  # one smooth remainder (a trend in time), three rates
+            u = (np.arange(n) + 0.5) / n
+            r = ((u - 0.5) / n)[:, None]  # one-step error of a rate linear in time
+            walk = np.sqrt(0.5 * n * long_run_covariance(r, bw)[0, 0])  # rms over the half
+            share[bw, n] = walk / np.abs(np.cumsum(r)).max()
+    assert share["segment", 10] == pytest.approx(share["segment", 1000], rel=1e-3)
+    assert share["nw94", 1000] < 0.5 * share["nw94", 10]
+    with pytest.raises(InvalidDataError):
+        long_run_covariance(np.zeros((0, 4)))
