@@ -3,7 +3,8 @@
 ``docs/results/legged-slip.md`` for what it shows and what it does not yet).
 
 Runs (``--runs`` per gait and ground; ``--scenario`` sets other fields of the config,
-``patches`` those of the patches runs): the MuJoCo quadruped of
+``patches`` those of the patches runs; ``--slip-model`` the slip-mode rows' slipping
+component, :class:`SlipModes`): the MuJoCo quadruped of
 :mod:`legfg.problems.quadruped` with gait ``trot`` or ``bound`` (:data:`GAITS`) at
 :data:`FREQ` Hz on dry ground (friction :data:`DRY`) and on dry ground with slippery
 patches (:data:`PATCHES`, friction 0.1 -- a wet whiteboard), every run also with one
@@ -84,9 +85,10 @@ contact and slip probabilities over time, true slip shaded).
 from __future__ import annotations
 
 import json
+import math
 import sys
 import time
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -140,6 +142,37 @@ GTSAM_LAG = 1.0
 NEAR_BAND = 0.2
 
 
+@dataclass(frozen=True)
+class SlipModes:
+    """The slipping component of the slip-mode smoothers' max-mixtures (``--slip-model
+    FIELD=VALUE``): ``slip_sigma``, a slipping foot's spread about its stance's foothold
+    (m per axis, above ``CONTACT_SIGMA``), and ``slip_velocity_sigma``, its world
+    velocity's (m/s per axis, above the labels' ``slip_speed`` and ``VELOCITY_SIGMA``).
+    The defaults are :mod:`legfg.bench.quadruped_odometry`'s."""
+
+    slip_sigma: float = SLIP_SIGMA
+    slip_velocity_sigma: float = SLIP_VELOCITY_SIGMA
+
+
+def slip_modes(over: dict | None, slip_speed: float | None = None) -> SlipModes:
+    """:class:`SlipModes` with ``over``'s fields, checked (typed errors naming the field)."""
+    from legfg.errors import InvalidParameterError
+
+    m = SlipModes(**(over or {}))
+    for name, v in asdict(m).items():
+        if isinstance(v, tuple) or not (isinstance(v, (int, float)) and math.isfinite(v)):
+            raise InvalidParameterError(f"must be a finite number, got {v!r}", field=name)
+    if not m.slip_sigma > CONTACT_SIGMA:
+        raise InvalidParameterError(f"must exceed the contact sigma {CONTACT_SIGMA} m, got "
+                                    f"{m.slip_sigma!r}", field="slip_sigma")
+    floor = max(VELOCITY_SIGMA, slip_speed or 0.0)
+    if not m.slip_velocity_sigma > floor:
+        raise InvalidParameterError(f"must exceed {floor} m/s (the stuck velocity sigma and "
+                                    f"the labels' slip speed), got {m.slip_velocity_sigma!r}",
+                                    field="slip_velocity_sigma")
+    return m
+
+
 def run_config(gait: str, ground: str, over: dict):
     from legfg.problems.quadruped import QuadrupedConfig
 
@@ -158,10 +191,13 @@ def _detector(cfg_dict, weighted: bool = True):
         SlipHMMConfig(sigma_v=cfg_dict["slip_speed"], contact_weighted_transitions=weighted))
 
 
-def make_estimator(name: str, ds):
+def make_estimator(name: str, ds, slip: dict | None = None):
+    """The estimator of a row ``name`` for dataset ``ds``; ``slip``, fields of
+    :class:`SlipModes` for the slip-mode rows (default: the suite's constants)."""
     from legfg.filters.ins import InsConfig
 
     c = ds.meta["config"]
+    modes = slip_modes(slip, c["slip_speed"])
     cfg = InsConfig.from_dataset(ds)
     if name.startswith("fls-"):
         from legfg.factors.stride import matched_velocity_sigma
@@ -193,9 +229,9 @@ def make_estimator(name: str, ds):
             name = name.removesuffix("-cp")
         if name.endswith("-vel"):
             kw["velocity_sigma"] = (matched_velocity_sigma(
-                c["slip_speed"], SLIP_VELOCITY_SIGMA, CONTACT_SIGMA, SLIP_SIGMA, tangential)
-                if matched else VELOCITY_SIGMA)
-            kw["slip_velocity_sigma"] = SLIP_VELOCITY_SIGMA
+                c["slip_speed"], modes.slip_velocity_sigma, CONTACT_SIGMA, modes.slip_sigma,
+                tangential) if matched else VELOCITY_SIGMA)
+            kw["slip_velocity_sigma"] = modes.slip_velocity_sigma
             name = name.removesuffix("-vel")
         if name.endswith("-between"):
             kw["contact_between"] = True
@@ -205,7 +241,7 @@ def make_estimator(name: str, ds):
         if name == "fls-hmm-gated":
             kw["slip_gate"] = 0.5
         if name == "fls-slip-modes":
-            kw["slip_sigma"] = SLIP_SIGMA
+            kw["slip_sigma"] = modes.slip_sigma
         sm = StrideSmoother(cfg, **kw)
         looped = name in ("fls-hmm-gated", "fls-slip-modes")  # with seed 003's HMMs
         if terrain != "fixed" and not looped:
@@ -299,7 +335,8 @@ def on_strips(ds, k: np.ndarray) -> np.ndarray:
     return out
 
 
-def evaluate_run(gait: str, ground: str, i: int, cfg, seed: int, estimators) -> list[dict]:
+def evaluate_run(gait: str, ground: str, i: int, cfg, seed: int, estimators,
+                 slip: dict | None = None) -> list[dict]:
     from legfg.filters.ins import initial_estimate
     from legfg.metrics.trajectory import ape_rpe
     from legfg.problems.quadruped import load
@@ -310,7 +347,7 @@ def evaluate_run(gait: str, ground: str, i: int, cfg, seed: int, estimators) -> 
     length = float(np.sum(np.linalg.norm(np.diff(tr["pos"][::10, :2], axis=0), axis=1)))
     rows = []
     for name in estimators:
-        est = make_estimator(name, ds)
+        est = make_estimator(name, ds, slip)
         t0 = time.perf_counter()
         res = legfg.run(est, ds, initial_estimate(ds))
         wall = time.perf_counter() - t0
@@ -382,10 +419,10 @@ STRIP_FIELDS = ("tp", "fp", "fn", "false_calls", "quiet_samples", "latency_ms", 
                 "episodes_detected")
 
 
-def _task(items, seed, estimators):
+def _task(items, seed, estimators, slip=None):
     t0 = time.perf_counter()
     rows = [r for gait, ground, i, cfg in items
-            for r in evaluate_run(gait, ground, i, cfg, seed, estimators)]
+            for r in evaluate_run(gait, ground, i, cfg, seed, estimators, slip)]
     return rows, {"core_s": time.perf_counter() - t0}
 
 
@@ -461,7 +498,8 @@ def markdown(summary: list[dict], info: dict) -> str:
     md = ["# legged-slip: seed 003's slip detection and slip-aware estimation", "",
           f"Command: `{info['command']}`  ",
           f"Wall time: {info['wall_s']:.1f} s on {info['workers']} worker(s); {info['runs']} "
-          f"run(s) per gait and ground, scenario {info['scenario']}.", "",
+          f"run(s) per gait and ground, scenario {info['scenario']}"
+          + (f", slip modes {info['slip_model']}" if info.get("slip_model") else "") + ".", "",
           "Detection at every contact packet against the simulator's labels (slip source: "
           "the HMMs, the smoother's mode posterior, or the threshold reference: the loop's "
           "tangential foot speed above the labels' slip_speed); estimation: horizontal APE "
@@ -592,6 +630,8 @@ def main(args) -> int:
     why = f"the suite runs {GAITS} on dry ground and over patches; it cannot be set"
     over = parse_overrides(args.scenario, QuadrupedConfig, {"gait": why, "ground": why})
     estimators = chosen_estimators(args, ESTIMATORS, OPTIONAL)
+    slip = parse_overrides(getattr(args, "slip_model", None), SlipModes, option="slip_model")
+    slip_modes(slip, run_config(GAITS[0], GROUNDS[0], over).slip_speed)  # before any work
     out = Path(args.out or "bench-out/legged-slip")
     store = ResultStore(out, "legged-slip")
     t0 = time.perf_counter()
@@ -603,12 +643,15 @@ def main(args) -> int:
                 tasks.append([(gait, ground, i, cfg)])
                 payloads.append({"task": "legged-slip", "seed": seed, "gait": gait,
                                  "ground": ground, "run": i, "config": asdict(cfg),
-                                 "estimators": list(estimators)})
+                                 "estimators": list(estimators),
+                                 **({"slip_model": slip} if slip else {})})
     keys, stats, workers = run_suite_tasks(args, store, partial(_task, seed=seed,
-                                                                estimators=estimators),
+                                                                estimators=estimators,
+                                                                slip=slip or None),
                                            tasks, payloads, "legged-slip")
     info = {"suite": "legged-slip", "keys": keys, "runs": runs, "seed": seed,
-            "scenario": over, "wall_s": time.perf_counter() - t0, "workers": workers,
+            "scenario": over, **({"slip_model": slip} if slip else {}),
+            "wall_s": time.perf_counter() - t0, "workers": workers,
             "tasks_computed": stats.computed, "tasks_reused": stats.reused,
             "command": args.command or f"legfg bench legged-slip --runs {runs} --seed {seed}"}
     store.record_run(info)

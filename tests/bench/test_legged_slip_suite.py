@@ -174,3 +174,42 @@ def test_fields_the_suites_iterate_over_are_refused(tmp_path, capsys):
         assert main(["bench", suite, "--runs", "1", "--scenario", field, "--out",
                      str(tmp_path / suite)]) == 2
         assert "InvalidParameterError" in capsys.readouterr().err
+
+
+def test_slip_model_sets_the_slipping_component(tmp_path, capsys):
+    """``--slip-model``: the slip-mode rows take its sigmas (the matched velocity sigma
+    follows them), the rows without slip modes are unchanged, and bad values are typed
+    errors before any simulation."""
+    from legfg.bench.legged_slip import (
+        CONTACT_SIGMA,
+        SLIP_SIGMA,
+        SLIP_VELOCITY_SIGMA,
+        make_estimator,
+        run_config,
+        slip_modes,
+    )
+    from legfg.errors import InvalidParameterError
+    from legfg.factors.stride import matched_velocity_sigma
+    from legfg.problems.quadruped import load
+
+    ds = load(run_config("trot", "dry", {"duration": 2.0}), 0, 0)
+    over = {"slip_sigma": 0.02, "slip_velocity_sigma": 0.3}
+    assert make_estimator("fls-slip-modes", ds).inner.slip_sigma == SLIP_SIGMA
+    assert make_estimator("fls-slip-modes", ds, over).inner.slip_sigma == 0.02
+    vel = make_estimator("fls-slip-modes-vel-cp-every-centred-matched", ds, over).inner
+    assert vel.slip_sigma == 0.02 and vel.slip_velocity_sigma == 0.3
+    assert vel.velocity_sigma == matched_velocity_sigma(
+        ds.meta["config"]["slip_speed"], 0.3, CONTACT_SIGMA, 0.02)
+    assert vel.velocity_sigma != matched_velocity_sigma(
+        ds.meta["config"]["slip_speed"], SLIP_VELOCITY_SIGMA, CONTACT_SIGMA, SLIP_SIGMA)
+    assert make_estimator("fls-contact-huber", ds, over).slip_sigma is None
+    for bad in ({"slip_sigma": CONTACT_SIGMA}, {"slip_velocity_sigma": 0.04},
+                {"slip_sigma": float("nan")}):
+        with pytest.raises(InvalidParameterError) as e:
+            slip_modes(bad, 0.05)
+        assert e.value.field == next(iter(bad))
+    for bad in ("slip_sigma=0.005", "slip_speed=0.1", "slip_sigma=0.02:0.03"):
+        assert main(["bench", "legged-slip", "--runs", "1", "--slip-model", bad,
+                     "--out", str(tmp_path / "x")]) == 2
+        assert "InvalidParameterError" in capsys.readouterr().err
+    assert not (tmp_path / "x" / "summary.json").exists()
