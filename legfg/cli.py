@@ -107,6 +107,15 @@ def main(argv: list[str] | None = None) -> int:
             raise InvalidParameterError(
                 f"suite {args.suite!r} runs its own set of estimators; drop --estimators "
                 f"(it is read by {', '.join(ESTIMATOR_SUITES)})", field="estimators")
+        for option, value, default, suites in (
+                ("bandwidth", args.bandwidth, "segment", ("slip-table1",)),
+                ("slip_model", args.slip_model, None, ("wheeled-slip", "legged-slip"))):
+            if value != default and args.suite not in suites:
+                from legfg.errors import InvalidParameterError
+
+                raise InvalidParameterError(
+                    f"suite {args.suite!r} does not read --{option.replace('_', '-')} "
+                    f"(it is read by {', '.join(suites)})", field=option)
         if args.command is None:
             args.command = "legfg " + " ".join(sys.argv[1:] if argv is None else argv)
         return get_suite(args.suite)(args)

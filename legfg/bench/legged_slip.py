@@ -156,11 +156,18 @@ class SlipModes:
 
 def slip_modes(over: dict | None, slip_speed: float | None = None) -> SlipModes:
     """:class:`SlipModes` with ``over``'s fields, checked (typed errors naming the field)."""
+    from dataclasses import fields
+
     from legfg.errors import InvalidParameterError
 
+    known = {f.name for f in fields(SlipModes)}
+    for name in over or {}:
+        if name not in known:
+            raise InvalidParameterError(f"unknown field; use one of {sorted(known)}",
+                                        field=name)
     m = SlipModes(**(over or {}))
     for name, v in asdict(m).items():
-        if isinstance(v, tuple) or not (isinstance(v, (int, float)) and math.isfinite(v)):
+        if isinstance(v, bool) or not (isinstance(v, (int, float)) and math.isfinite(v)):
             raise InvalidParameterError(f"must be a finite number, got {v!r}", field=name)
     if not m.slip_sigma > CONTACT_SIGMA:
         raise InvalidParameterError(f"must exceed the contact sigma {CONTACT_SIGMA} m, got "

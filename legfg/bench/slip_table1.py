@@ -680,10 +680,17 @@ def _initial_errors(args) -> str:
 def _bandwidth(args) -> str | int:
     """The ``--bandwidth`` of the model-error remainder, validated: "segment" (default),
     "nw94" or an integer number of lags >= 0 (:func:`calibrate_model_error`)."""
-    text = str(getattr(args, "bandwidth", None) or "segment").strip()
+    import re
+
+    value = getattr(args, "bandwidth", None)
+    if value is None:
+        return "segment"
+    if isinstance(value, int) and not isinstance(value, bool) and value >= 0:
+        return value
+    text = str(value).strip()
     if text in ("segment", "nw94"):
         return text
-    if text.isdigit():
+    if re.fullmatch(r"[0-9]+", text):
         return int(text)
     raise InvalidParameterError(f"must be 'segment', 'nw94' or an integer >= 0, got "
                                 f"{text!r}", field="bandwidth")

@@ -325,11 +325,7 @@ def calibrate_model_error(dataset: Dataset, motion: str, k: float, c: float = 0.
     (:func:`legfg.models.slip.rk4_predict`, fine sub-steps) as reference; clipped to
     ``[1, 4]``.  Without it a step of ``dt`` takes ``dt / T`` of the rate (the CAM's
     error in fact grows as ``dt^3`` in positions and ``dt^2`` in velocities)."""
-    if not (bandwidth in ("segment", "nw94") or (
-            isinstance(bandwidth, (int, np.integer)) and not isinstance(bandwidth, bool)
-            and bandwidth >= 0)):
-        raise InvalidParameterError(f"must be 'segment', 'nw94' or an integer >= 0, got "
-                                    f"{bandwidth!r}", field="bandwidth")
+    _check_bandwidth(bandwidth)
     for name, v in (("affine", affine), ("step_power", step_power), ("trend", trend)):
         if not isinstance(v, (bool, np.bool_)):
             raise InvalidParameterError(f"must be a bool, got {v!r}", field=name)
@@ -395,7 +391,7 @@ def calibrate_model_error(dataset: Dataset, motion: str, k: float, c: float = 0.
             # long-run (Newey-West, Bartlett-weighted) covariance of the remainder within
             # the segment: what is left is still correlated from sample to sample
             n = r.shape[0]
-            C = n * long_run_covariance(r, bandwidth)
+            C = _long_run_sum(r, bandwidth)
             if n_coef > 1 and n > n_coef:  # the residual of n_coef fitted coefficients
                 C *= n / (n - n_coef)
             S += C
@@ -420,16 +416,31 @@ def calibrate_model_error(dataset: Dataset, motion: str, k: float, c: float = 0.
 def long_run_covariance(r: np.ndarray, bandwidth: str | int = "segment") -> np.ndarray:
     """Newey-West (Bartlett-weighted) long-run covariance, per sample, of the rows of ``r``
     (``n`` samples of one segment, not demeaned here), with lags up to ``L``:
-    ``"segment"`` ``n - 1``, ``"nw94"`` ``floor(4 (n/100)^(2/9))``, an integer ``L``
+    ``"segment"`` ``n - 1``, ``"nw94"`` ``floor(4 (n/100)^(2/9))``, an integer ``L >= 0``
     (capped at ``n - 1``).
 
     For a zero-sum ``r`` (a remainder about its segment's mean or least-squares fit) the
     whole-segment estimate is ``2 / n^2`` times the sum over ``t`` of ``S_t S_t^T``, ``S_t``
     the partial sums of ``r``: white noise of that intensity accumulates, over the
     segment, a random walk whose mean square equals that of the remainder's partial sums.
-    That holds in time at any sampling rate; with a fixed number of lags (``"nw94"``), the
-    white noise given a smooth remainder falls short of its accumulated error by a
-    factor that grows as ``sqrt(n)`` (``docs/results/slip-smoother.md``)."""
+    That holds in time at any sampling rate.  ``"nw94"``'s lags grow only as ``n^(2/9)``,
+    so they cover a shorter and shorter time as the rate grows, and the white noise they
+    give a smooth remainder falls short of its accumulated error by a factor that grows
+    with ``n`` (about as ``n^(7/18)``; ``docs/results/slip-smoother.md``)."""
+    return _long_run_sum(r, bandwidth) / np.asarray(r).shape[0]
+
+
+def _check_bandwidth(bandwidth) -> None:
+    if not (isinstance(bandwidth, str) and bandwidth in ("segment", "nw94") or (
+            isinstance(bandwidth, (int, np.integer)) and not isinstance(bandwidth, bool)
+            and bandwidth >= 0)):
+        raise InvalidParameterError(f"must be 'segment', 'nw94' or an integer >= 0, got "
+                                    f"{bandwidth!r}", field="bandwidth")
+
+
+def _long_run_sum(r: np.ndarray, bandwidth: str | int) -> np.ndarray:
+    """``n`` times :func:`long_run_covariance` (what the calibration sums over segments)."""
+    _check_bandwidth(bandwidth)
     r = np.asarray(r, dtype=float)
     n = r.shape[0]
     if n == 0:
@@ -445,7 +456,7 @@ def long_run_covariance(r: np.ndarray, bandwidth: str | int = "segment") -> np.n
     for lag in range(1, L + 1):
         G = r[lag:].T @ r[:-lag]
         C += (1 - lag / (L + 1)) * (G + G.T)
-    return C / n
+    return C
 
 
 def _shrunk_moment(X: np.ndarray) -> np.ndarray:

@@ -213,3 +213,31 @@ def test_slip_model_sets_the_slipping_component(tmp_path, capsys):
                      "--out", str(tmp_path / "x")]) == 2
         assert "InvalidParameterError" in capsys.readouterr().err
     assert not (tmp_path / "x" / "summary.json").exists()
+    for bad in ({"slip_sigma": True}, {"sigma": 0.02}):
+        with pytest.raises(InvalidParameterError):
+            slip_modes(bad, 0.05)
+
+
+def test_slip_model_reaches_every_run_and_its_store_key(tmp_path, monkeypatch):
+    """``main`` hands ``--slip-model`` to every task and into the store key, and leaves the
+    key as before when the option is not given."""
+    import legfg.bench.sweep as sweep
+
+    seen = {}
+
+    class Stop(Exception):
+        pass
+
+    def fake(args, store, fn, tasks, payloads, suite):
+        seen["fn"], seen["payloads"] = fn, payloads
+        raise Stop
+
+    monkeypatch.setattr(sweep, "run_suite_tasks", fake)
+    for extra, slip in (([], None), (["--slip-model", "slip_sigma=0.02"],
+                                     {"slip_sigma": 0.02})):
+        with pytest.raises(Stop):
+            main(["bench", "legged-slip", "--runs", "1", "--estimators", "fls-slip-modes",
+                  *extra, "--out", str(tmp_path / "s")])
+        assert seen["fn"].keywords["slip"] == slip
+        assert all(p.get("slip_model") == slip for p in seen["payloads"])
+        assert all(("slip_model" in p) == bool(slip) for p in seen["payloads"])

@@ -272,6 +272,16 @@ def test_bandwidth_reaches_the_smoothers_calibration(tmp_path, capsys):
                                            "RSM", "fls")
     assert unit_payload({**base, "bandwidth": 0}, "r", "CAM", "RSM", "fls")["bandwidth"] == 0
     assert "bandwidth" not in unit_payload({**base, "bandwidth": 0}, "r", "CAM", "RSM", "ekf")
+    assert "bandwidth" not in unit_payload({**base, "bandwidth": 0}, "r", "CAM", "RSM",
+                                           "fls-white")  # it has no model-error variables
+    assert unit_payload({**base, "bandwidth": "nw94"}, "r", "CAM", "RSM",
+                        "fls-trend")["bandwidth"] == "nw94"
+    from types import SimpleNamespace
+
+    from legfg.bench.slip_table1 import _bandwidth
+
+    assert _bandwidth(SimpleNamespace(bandwidth=0)) == 0  # a programmatic 0 is kept
+    assert _bandwidth(SimpleNamespace()) == "segment"
     rows, d = {}, tmp_path / "sweep"
     for bw in ("segment", "0"):
         assert main(["bench", "slip-table1", "--runs", "2", "--seed", "4", "--workers", "1",
@@ -279,7 +289,10 @@ def test_bandwidth_reaches_the_smoothers_calibration(tmp_path, capsys):
                      "freq_hz=300:400", "--scenario", "n_steps=3", "--bandwidth", bw,
                      "--out", str(d), "--quiet", "--no-anchor"]) == 0
         rows[bw] = pd.read_parquet(d / "runs.parquet").set_index(["run", "estimator"])
-        assert ("bandwidth: **0**" in (d / "table1.md").read_text()) == (bw == "0")
+        md = (d / "table1.md").read_text()
+        assert ("bandwidth: **0**" in md) == (bw == "0")
+        # the second sweep computes the smoother's units only: the EKF's are read back
+        assert ("2 of 4 run x pair x estimator results read back" in md) == (bw == "0")
     a, b = rows["segment"], rows["0"]
     assert a.nees_mean.notna().all()
     pd.testing.assert_series_equal(a.loc[(slice(None), "ekf"), "es"],
@@ -287,5 +300,11 @@ def test_bandwidth_reaches_the_smoothers_calibration(tmp_path, capsys):
     for est in ("fls-online", "fls-smoothed"):
         assert (b.loc[(slice(None), est), "nees_mean"].to_numpy()
                 > a.loc[(slice(None), est), "nees_mean"].to_numpy()).all()
-    assert main(["bench", "slip-table1", "--runs", "2", "--bandwidth", "wide"]) == 2
-    assert "'wide'" in capsys.readouterr().err
+    for bad in ("wide", "\u00b2", "-1"):
+        assert main(["bench", "slip-table1", "--runs", "2", "--bandwidth", bad]) == 2
+        assert "InvalidParameterError" in capsys.readouterr().err
+    # a suite that does not read an option refuses it rather than ignore it
+    for argv in (["slip-lag", "--bandwidth", "nw94"],
+                 ["slip-table1", "--slip-model", "slip_sigma=0.02"]):
+        assert main(["bench", *argv, "--runs", "1", "--out", str(tmp_path / "no")]) == 2
+        assert "does not read" in capsys.readouterr().err

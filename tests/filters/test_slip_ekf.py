@@ -525,3 +525,6 @@ def test_long_run_covariance_of_the_whole_segment_is_the_partial_sums_mean_squar
     assert share["nw94", 1000] < 0.5 * share["nw94", 10]
     with pytest.raises(InvalidDataError):
         long_run_covariance(np.zeros((0, 4)))
+    for bad in (-1, True, 2.7, "NW94"):
+        with pytest.raises(InvalidParameterError):
+            long_run_covariance(r, bad)
