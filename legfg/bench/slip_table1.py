@@ -682,18 +682,16 @@ def _bandwidth(args) -> str | int:
     "nw94" or an integer number of lags >= 0 (:func:`calibrate_model_error`)."""
     import re
 
+    from legfg.filters.slip_ekf import check_bandwidth
+
     value = getattr(args, "bandwidth", None)
     if value is None:
         return "segment"
-    if isinstance(value, int) and not isinstance(value, bool) and value >= 0:
-        return value
-    text = str(value).strip()
-    if text in ("segment", "nw94"):
-        return text
-    if re.fullmatch(r"[0-9]+", text):
-        return int(text)
-    raise InvalidParameterError(f"must be 'segment', 'nw94' or an integer >= 0, got "
-                                f"{text!r}", field="bandwidth")
+    if isinstance(value, str):  # from the command line: a name or a count of lags
+        value = value.strip()
+        value = int(value) if re.fullmatch(r"[0-9]+", value) else value
+    check_bandwidth(value)
+    return value
 
 
 def run_digest(seed: int, i: int, cfg) -> str:

@@ -325,7 +325,7 @@ def calibrate_model_error(dataset: Dataset, motion: str, k: float, c: float = 0.
     (:func:`legfg.models.slip.rk4_predict`, fine sub-steps) as reference; clipped to
     ``[1, 4]``.  Without it a step of ``dt`` takes ``dt / T`` of the rate (the CAM's
     error in fact grows as ``dt^3`` in positions and ``dt^2`` in velocities)."""
-    _check_bandwidth(bandwidth)
+    check_bandwidth(bandwidth)
     for name, v in (("affine", affine), ("step_power", step_power), ("trend", trend)):
         if not isinstance(v, (bool, np.bool_)):
             raise InvalidParameterError(f"must be a bool, got {v!r}", field=name)
@@ -427,10 +427,13 @@ def long_run_covariance(r: np.ndarray, bandwidth: str | int = "segment") -> np.n
     so they cover a shorter and shorter time as the rate grows, and the white noise they
     give a smooth remainder falls short of its accumulated error by a factor that grows
     with ``n`` (about as ``n^(7/18)``; ``docs/results/slip-smoother.md``)."""
+    check_bandwidth(bandwidth)
     return _long_run_sum(r, bandwidth) / np.asarray(r).shape[0]
 
 
-def _check_bandwidth(bandwidth) -> None:
+def check_bandwidth(bandwidth) -> None:
+    """A long-run covariance's bandwidth: "segment", "nw94" or an integer >= 0, else a
+    typed error naming ``bandwidth``."""
     if not (isinstance(bandwidth, str) and bandwidth in ("segment", "nw94") or (
             isinstance(bandwidth, (int, np.integer)) and not isinstance(bandwidth, bool)
             and bandwidth >= 0)):
@@ -439,8 +442,8 @@ def _check_bandwidth(bandwidth) -> None:
 
 
 def _long_run_sum(r: np.ndarray, bandwidth: str | int) -> np.ndarray:
-    """``n`` times :func:`long_run_covariance` (what the calibration sums over segments)."""
-    _check_bandwidth(bandwidth)
+    """``n`` times :func:`long_run_covariance` (what the calibration sums over segments;
+    ``bandwidth`` already checked)."""
     r = np.asarray(r, dtype=float)
     n = r.shape[0]
     if n == 0:
