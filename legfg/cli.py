@@ -41,7 +41,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "(default: --chunk, the sweep's task size)")
     b.add_argument("--scenario", action="append", metavar="FIELD=VALUE",
                    help="fix a scenario field (n_steps=5, event_timing=sample) or set its "
-                        "drawn range (freq_hz=50:100); repeatable")
+                        "drawn range (freq_hz=50:100); a tuple of tuples as "
+                        "patches=0.15:0.35:0.05,0.6:0.8:0.05; repeatable")
     b.add_argument("--estimators", default="ekf",
                    help="slip-table1: ekf, fls (fixed-lag smoother with model-error "
                         "variables: rows fls-online, fls-smoothed), fls-white (the smoother "

@@ -255,9 +255,19 @@ class QuadrupedConfig:
         return self.thigh_length + self.shin_length
 
 
+def _sequence(value, field: str, what: str) -> list:
+    """``value`` as a list (a sequence of tuples), else a typed error naming ``field``."""
+    if not isinstance(value, (str, bytes)):
+        try:
+            return list(value)
+        except TypeError:
+            pass
+    raise InvalidParameterError(f"must be a sequence of {what}, got {value!r}", field=field)
+
+
 def _check_patches(patches) -> tuple:
     out = []
-    for i, p in enumerate(patches):
+    for i, p in enumerate(_sequence(patches, "patches", "(x0, x1, friction)")):
         try:
             x0, x1, mu = (float(v) for v in p)
         except (TypeError, ValueError):
@@ -279,7 +289,7 @@ def _check_patches(patches) -> tuple:
 
 def _check_pushes(pushes) -> tuple:
     out = []
-    for i, p in enumerate(pushes):
+    for i, p in enumerate(_sequence(pushes, "pushes", "(t, foot, fx, fy, duration)")):
         try:
             t, foot, fx, fy, dur = p
             t, fx, fy, dur = float(t), float(fx), float(fy), float(dur)

@@ -159,7 +159,8 @@ class WheeledConfig:
         ], integers=("laps", "ticks_per_rev", "n_ref"))
         if self.regions is None:
             course(self.layout, self.side)  # validates the layout name
-        elif not all(isinstance(r, SlipRegion) for r in self.regions):
+        elif not (isinstance(self.regions, (tuple, list))
+                  and all(isinstance(r, SlipRegion) for r in self.regions)):
             raise InvalidParameterError("must be SlipRegion objects", field="regions")
 
     def slip_regions(self) -> tuple[SlipRegion, ...]:

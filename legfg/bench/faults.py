@@ -30,7 +30,6 @@ recoveries_mean, metric_ratio), ``runs.parquet``, ``faults.md``.
 from __future__ import annotations
 
 import dataclasses
-import json
 import sys
 import time
 from dataclasses import asdict
@@ -42,6 +41,7 @@ import pandas as pd
 import legfg
 from legfg import faults as F
 from legfg.bench.slip_table1 import load_dataset, paper_prior, parse_overrides, plant_leg, scenarios
+from legfg.bench.store import summary_json
 from legfg.filters.slip_ekf import (
     SlipEKF,
     SlipEKFConfig,
@@ -256,7 +256,7 @@ def write_report(out: Path, df: pd.DataFrame, info: dict) -> str:
     out.mkdir(parents=True, exist_ok=True)
     df.to_parquet(out / "runs.parquet", index=False)
     summary = summarize(df)
-    (out / "summary.json").write_text(json.dumps({"rows": summary, "info": {
+    (out / "summary.json").write_text(summary_json({"rows": summary, "info": {
         k: v for k, v in info.items() if k != "keys"}}, indent=2, default=str))
     text = markdown(summary, info)
     (out / "faults.md").write_text(text + "\n")

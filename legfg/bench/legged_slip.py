@@ -3,7 +3,8 @@
 ``docs/results/legged-slip.md`` for what it shows and what it does not yet).
 
 Runs (``--runs`` per gait and ground; ``--scenario`` sets other fields of the config,
-``patches`` those of the patches runs; ``--slip-model`` the slip-mode rows' slipping
+``patches`` those of the patches runs, e.g. ``--scenario patches=0.15:0.35:0.05`` for one
+strip of friction 0.05; ``--slip-model`` the slip-mode rows' slipping
 component, :class:`SlipModes`): the MuJoCo quadruped of
 :mod:`legfg.problems.quadruped` with gait ``trot`` or ``bound`` (:data:`GAITS`) at
 :data:`FREQ` Hz on dry ground (friction :data:`DRY`) and on dry ground with slippery
@@ -103,6 +104,7 @@ from legfg.bench.quadruped_odometry import (
     SLIP_VELOCITY_SIGMA,
     VELOCITY_SIGMA,
 )
+from legfg.bench.store import summary_json
 
 GAITS = ("trot", "bound")
 GROUNDS = ("dry", "patches")
@@ -445,12 +447,12 @@ def summarize(df: pd.DataFrame) -> list[dict]:
         a = anchor.get((gait, ground))
         out.append({"gait": gait, "ground": ground, "estimator": est, "slip_source": src,
                     "runs": int(len(g)),
-                    "false_slip_pct": (float(100 * g.false_calls.sum()
-                                             / max(1, g.quiet_samples.sum())) if det else None),
+                    "false_slip_pct": (_pct(g.false_calls.sum(), g.quiet_samples.sum())
+                                       if det else None),
                     "episode_recall": (float(g.episodes_detected.sum()
                                              / max(1, g.episodes.sum())) if det else None),
                     **scores(tp, fp, fn),  # all None without detection (no counts)
-                    "latency_ms": float(np.nanmean(g.latency_ms)) if det else None,
+                    "latency_ms": _mean(g.latency_ms) if det else None,
                     "ape_rmse_m": float(g.ape_rmse_m.mean()),
                     "drift_pct_distance": float(g.drift_pct_distance.mean()),
                     "us_per_update": us, "time_ratio_to_gtsam_robust": us / a if a else None,
@@ -459,16 +461,28 @@ def summarize(df: pd.DataFrame) -> list[dict]:
     return out
 
 
+def _pct(part, whole) -> float | None:
+    """``100 part / whole``, or None (JSON null) where there is nothing to divide: no such
+    sample (e.g. a run that never reaches a strip)."""
+    return float(100 * part / whole) if whole else None
+
+
+def _mean(x: pd.Series) -> float | None:
+    """The mean of the finite values, or None where there are none (no episode detected)."""
+    x = x[np.isfinite(x.to_numpy(dtype=float))]
+    return float(x.mean()) if len(x) else None
+
+
 def _on_strips(g: pd.DataFrame) -> dict:
     """Detection over the slippery strips only (``patches`` rows): false slip time, F1
     and latency of the samples whose foot is over a strip."""
     if "strip_tp" not in g or g.strip_tp.isna().any():
         return {}
     tp, fp, fn = (int(g[f"strip_{c}"].sum()) for c in ("tp", "fp", "fn"))
-    return {"strip_false_slip_pct": float(100 * g.strip_false_calls.sum()
-                                          / max(1, g.strip_quiet_samples.sum())),
+    return {"strip_false_slip_pct": _pct(g.strip_false_calls.sum(),
+                                         g.strip_quiet_samples.sum()),
             **{f"strip_{k}": v for k, v in scores(tp, fp, fn).items()},
-            "strip_latency_ms": float(np.nanmean(g.strip_latency_ms)),
+            "strip_latency_ms": _mean(g.strip_latency_ms),
             "strip_samples": int(tp + fn + g.strip_quiet_samples.sum())}
 
 
@@ -480,8 +494,7 @@ def _near(g: pd.DataFrame) -> dict:
     fc, fn = g.false_calls.sum(), g.fn.sum()
     return {"false_near_share": float(g.false_calls_near.sum() / fc) if fc else None,
             "miss_near_share": float(g.misses_near.sum() / fn) if fn else None,
-            "false_slip_pct_far": float(100 * (fc - g.false_calls_near.sum())
-                                        / max(1, g.quiet_samples.sum()))}
+            "false_slip_pct_far": _pct(fc - g.false_calls_near.sum(), g.quiet_samples.sum())}
 
 
 def _per_foot(g: pd.DataFrame) -> dict:
@@ -492,7 +505,7 @@ def _per_foot(g: pd.DataFrame) -> dict:
     c = {k: np.sum([json.loads(x)[k] for x in g.per_foot], axis=0)
          for k in ("tp", "fp", "fn", "false_calls", "quiet_samples")}
     f1 = [scores(tp, fp, fn)["slip_f1"] for tp, fp, fn in zip(c["tp"], c["fp"], c["fn"])]
-    return {"false_slip_pct_per_foot": [float(100 * a / max(1, b)) for a, b in
+    return {"false_slip_pct_per_foot": [_pct(a, b) for a, b in
                                         zip(c["false_calls"], c["quiet_samples"])],
             "slip_f1_per_foot": [None if v is None else float(v) for v in f1]}
 
@@ -547,6 +560,11 @@ def markdown(summary: list[dict], info: dict) -> str:
                        f"{_fmt(r['strip_slip_recall'], '.2f')} | "
                        f"{_fmt(r['strip_slip_f1'], '.2f')} | "
                        f"{_fmt(r['strip_latency_ms'], '.0f')} |")
+    never = sorted({(r["gait"], r["estimator"]) for r in summary
+                    if r.get("strip_samples") == 0})
+    if never:
+        per += ["", "Not in that table: the runs of " + ", ".join(f"{g} / {e}" for g, e in never)
+                + " never put a foot over a strip (no strip samples)."]
     near = [r for r in summary if "false_near_share" in r]
     if near:
         lo, hi = 1 - NEAR_BAND, 1 + NEAR_BAND
@@ -615,7 +633,7 @@ def write_report(out: Path, df: pd.DataFrame, info: dict, plots: bool = True) ->
     drop = [c for c in ("t_p", "p_slip", "p_contact", "label") if c in df]
     df.drop(columns=drop).to_parquet(out / "runs.parquet", index=False)
     summary = summarize(df)
-    (out / "summary.json").write_text(json.dumps({"rows": summary, "info": {
+    (out / "summary.json").write_text(summary_json({"rows": summary, "info": {
         k: v for k, v in info.items() if k != "keys"}}, indent=2, default=str))
     text = markdown(summary, info)
     (out / "legged-slip.md").write_text(text + "\n")

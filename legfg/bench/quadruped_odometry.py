@@ -78,6 +78,7 @@ import numpy as np
 import pandas as pd
 
 import legfg
+from legfg.bench.store import summary_json
 
 GROUNDS = ("foil", "cardboard", "styrofoam", "linoleum", "rubber")
 TRAIN_GROUNDS = ("foil", "cardboard", "styrofoam")
@@ -544,7 +545,7 @@ def write_report(out: Path, df: pd.DataFrame, info: dict, plots: bool = True) ->
         out / "runs.parquet", index=False)
     summary = summarize(df)
     stairs = summarize_staircase(df)
-    (out / "summary.json").write_text(json.dumps({"rows": summary, "staircase": stairs,
+    (out / "summary.json").write_text(summary_json({"rows": summary, "staircase": stairs,
                                                   "info": {k: v for k, v in info.items()
                                                            if k != "keys"}},
                                                  indent=2, default=str))

@@ -13,7 +13,6 @@ Outputs in ``--out``: ``summary.json``, ``runs.parquet``, ``slip-lag.md``.
 
 from __future__ import annotations
 
-import json
 import sys
 import time
 from dataclasses import asdict
@@ -24,7 +23,7 @@ import pandas as pd
 
 import legfg
 from legfg.bench.slip_table1 import (
-    FREQ_BANDS,
+    freq_bands,
     load_dataset,
     paper_prior,
     parse_overrides,
@@ -33,6 +32,7 @@ from legfg.bench.slip_table1 import (
     sample_metrics,
     scenarios,
 )
+from legfg.bench.store import summary_json
 from legfg.errors import InvalidParameterError
 from legfg.filters.slip_ekf import (
     SlipEKF,
@@ -123,6 +123,26 @@ def _lag_task(items, seed, motion, sensor, lags, use_cache):
     return rows, {"core_s": time.perf_counter() - t0}
 
 
+def parse_lags(text: str | None) -> list[float]:
+    """``--lags``: lags in strides, comma-separated (default ``0.25,0.5,1,2``), each a
+    finite number > 0, else a typed error naming the option and the value given."""
+    import math
+
+    from legfg.errors import InvalidParameterError
+
+    out = []
+    for item in (text or "0.25,0.5,1,2").split(","):
+        try:
+            v = float(item)
+        except ValueError:
+            v = math.nan
+        if not (math.isfinite(v) and v > 0):
+            raise InvalidParameterError(f"each lag must be a number of strides > 0, got "
+                                        f"{item.strip()!r} in {text!r}", field="lags")
+        out.append(v)
+    return out
+
+
 def main(args) -> int:
     from functools import partial
 
@@ -135,7 +155,7 @@ def main(args) -> int:
         raise InvalidParameterError(f"slip-lag sweeps one pair, got {args.pairs!r}; run it "
                                     f"once per pair with its own --out", field="pairs")
     (motion, sensor), = pairs
-    lags = [float(v) for v in (args.lags or "0.25,0.5,1,2").split(",")]
+    lags = parse_lags(args.lags)
     out = Path(args.out or "bench-out/slip-lag")
     cfgs = scenarios(runs, seed, parse_overrides(args.scenario))
     store = ResultStore(out, "slip-lag")
@@ -171,8 +191,7 @@ def write_report(out: Path, df: pd.DataFrame, info: dict) -> str:
         if col not in df:
             df[col] = np.nan
     df.to_parquet(out / "runs.parquet", index=False)
-    labels = [f"{a:.0f}-{b:.0f}" for a, b in zip(FREQ_BANDS[:-1], FREQ_BANDS[1:])]
-    df["band"] = pd.cut(df.freq_hz, FREQ_BANDS, right=False, labels=labels)
+    df["band"] = freq_bands(df.freq_hz)
     summary = []
     for (lag, band), g in df.groupby(["lag_strides", "band"], observed=True):
         fin = g[np.isfinite(g.es_smoothed) & np.isfinite(g.es_online)]
@@ -192,7 +211,7 @@ def write_report(out: Path, df: pd.DataFrame, info: dict) -> str:
                         "us_per_stance_sample_median": float(g.us_stance_median.median()),
                         "nonfinite_runs": int(len(g) - len(fin))})
     speed = info.get("run_length") or []
-    (out / "summary.json").write_text(json.dumps({"rows": summary, "run_length": speed},
+    (out / "summary.json").write_text(summary_json({"rows": summary, "run_length": speed},
                                                  indent=2))
     md = [f"# slip-lag ({info['motion']} + {info['sensor']})", "",
           f"Command: `{info['command']}`  ",

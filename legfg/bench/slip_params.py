@@ -43,7 +43,6 @@ an undamped leg has a finite figure), and the apex reached after it against its 
 from __future__ import annotations
 
 import dataclasses
-import json
 import sys
 import time
 from dataclasses import asdict
@@ -52,6 +51,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from legfg.bench.store import summary_json
 from legfg.errors import LegfgError, SimulationError
 
 #: (setting, sensor suite, config overrides given the run's stride count)
@@ -385,7 +385,7 @@ def write_report(out: Path, df: pd.DataFrame, info: dict, plots: bool = True) ->
     out.mkdir(parents=True, exist_ok=True)
     df.to_parquet(out / "runs.parquet", index=False)
     summary = summarize(df)
-    (out / "summary.json").write_text(json.dumps(
+    (out / "summary.json").write_text(summary_json(
         {"rows": summary, "info": {k: v for k, v in info.items() if k != "keys"}},
         indent=2, default=str))
     text = "\n".join([markdown(summary, info), *band_table(df),

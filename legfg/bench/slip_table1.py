@@ -24,6 +24,7 @@ import numpy as np
 import pandas as pd
 
 import legfg
+from legfg.bench.store import summary_json
 from legfg.errors import InvalidParameterError
 from legfg.filters.slip_ekf import (
     MOTIONS,
@@ -73,35 +74,71 @@ def parse_overrides(items: list[str] | None, config_cls=None,
     """``["freq_hz=50:100", "event_timing=sample", "n_steps=5"]`` -> overrides of the fields
     of ``config_cls`` (default :class:`~legfg.problems.slip_hopper.SlipHopperConfig`).
     ``refused`` maps the fields a suite iterates over itself to the reason it refuses
-    them; ``option`` names the command-line option in errors."""
+    them; ``option`` names the command-line option in errors.
+
+    Values: a number, or ``LO:HI`` (a drawn range) for a numeric field; text for a text
+    field; ``true``/``false`` (or ``1``/``0``) for a bool; ``none`` for an optional field;
+    for a field that is a tuple of tuples (the quadruped's ``patches``, ``pushes``), tuples
+    separated by ``,`` with their values by ``:`` (``patches=0.15:0.35:0.05,0.6:0.8:0.05``;
+    empty: none).  A field no text can give (an object) is refused with a typed error."""
     from dataclasses import fields
 
     from legfg.errors import InvalidParameterError
     from legfg.problems.slip_hopper import SlipHopperConfig
 
-    types = {f.name: f.type for f in fields(config_cls or SlipHopperConfig)}
+    types = {f.name: str(f.type) for f in fields(config_cls or SlipHopperConfig)}
     out: dict = {}
     for item in items or []:
         key, sep, val = item.partition("=")
         if not sep or key not in types:
             raise InvalidParameterError(f"expected FIELD=VALUE with FIELD one of "
                                         f"{sorted(types)}, got {item!r}", field=option)
-        try:
-            if ":" in val:
-                lo, hi = (float(v) for v in val.split(":"))
-                out[key] = (lo, hi)
-            elif "str" in str(types[key]):
-                out[key] = val
-            elif "int" in str(types[key]) and "float" not in str(types[key]):
-                out[key] = int(val)
-            else:
-                out[key] = float(val)
-        except ValueError as e:
-            raise InvalidParameterError(f"bad value in {item!r}: {e}", field=key) from None
+        out[key] = _parse_value(key, val, types[key], option)
     for key, why in (refused or {}).items():
         if key in out:
             raise InvalidParameterError(why, field=key)
     return out
+
+
+def _number(text: str) -> int | float:
+    """An integer literal as an int (a foot index), anything else as a float."""
+    try:
+        return int(text)
+    except ValueError:
+        return float(text)
+
+
+def _parse_value(key: str, val: str, typ: str, option: str):
+    """One ``--scenario`` value for a field whose annotation reads ``typ``."""
+    from legfg.errors import InvalidParameterError
+
+    try:
+        if "| None" in typ and val.strip().lower() == "none":
+            return None
+        if typ.startswith("tuple[tuple["):
+            return tuple(tuple(_number(v) for v in group.split(":"))
+                         for group in val.split(",") if group.strip())
+        if typ.startswith("tuple") or typ not in ("bool", "str", "str | None", "int",
+                                                  "int | None", "float", "float | None"):
+            raise InvalidParameterError(f"cannot be set with --{option.replace('_', '-')} "
+                                        f"(a {typ}); set it from Python", field=key)
+        if typ == "bool":
+            low = val.strip().lower()
+            if low not in ("true", "false", "1", "0"):
+                raise ValueError(f"expected true or false, got {val!r}")
+            return low in ("true", "1")
+        if ":" in val:
+            lo, hi = (float(v) for v in val.split(":"))
+            return (lo, hi)
+        if typ.startswith("str"):
+            return val
+        if typ.startswith("int"):
+            return int(val)
+        return float(val)
+    except InvalidParameterError:
+        raise
+    except ValueError as e:
+        raise InvalidParameterError(f"bad value in {key}={val!r}: {e}", field=key) from None
 
 
 def load_dataset(cfg, seed: int, i: int, use_cache: bool = True):
@@ -439,6 +476,21 @@ def markdown_table(summary: list[dict]) -> str:
 
 
 FREQ_BANDS = (100.0, 250.0, 550.0, 1000.0)
+#: |initial rho_dot error| bands [%] (Table I draws 0-20 %)
+RHODOT_BANDS = (0.0, 5.0, 10.0, 15.0, 20.001)
+
+
+def bands(values, edges, low: str, high: str) -> pd.Categorical:
+    """``values`` cut into ``[edges[i], edges[i+1])`` labelled ``"a-b"``, with a band below
+    and one above for values outside (a ``--scenario`` range can leave Table I's), so that
+    no run is dropped from a table."""
+    labels = [low] + [f"{a:.0f}-{b:.0f}" for a, b in zip(edges[:-1], edges[1:])] + [high]
+    return pd.cut(values, (-np.inf, *edges, np.inf), right=False, labels=labels)
+
+
+def freq_bands(freq_hz) -> pd.Categorical:
+    """Sampling rates in Table I's bands (:data:`FREQ_BANDS`, Hz) or below / above them."""
+    return bands(freq_hz, FREQ_BANDS, f"<{FREQ_BANDS[0]:.0f}", f">={FREQ_BANDS[-1]:.0f}")
 
 
 def consistency_table(summary: list[dict]) -> str:
@@ -484,8 +536,7 @@ def nees_band_table(df: pd.DataFrame) -> str:
     if "nees_mean" not in df or not df.nees_mean.notna().any():
         return ""
     ok = df[df.finite & df.nees_mean.notna()]
-    flabels = [f"{a:.0f}-{b:.0f}" for a, b in zip(FREQ_BANDS[:-1], FREQ_BANDS[1:])]
-    fb = pd.cut(ok.freq_hz, FREQ_BANDS, right=False, labels=flabels)
+    fb = freq_bands(ok.freq_hz)
     tab = ok.groupby([ok.motion, ok.sensor, ok.estimator, fb], observed=True).nees_mean \
         .mean().unstack()
     if tab.empty:
@@ -504,15 +555,13 @@ def band_tables(df: pd.DataFrame) -> str:
     """Median Es (converged runs) by sampling-frequency band and by initial radial-velocity
     error, per pair: the numbers behind Figs. 3-5, as markdown."""
     ok = df[df.finite & df.converged]
-    flabels = [f"{a:.0f}-{b:.0f}" for a, b in zip(FREQ_BANDS[:-1], FREQ_BANDS[1:])]
-    fb = pd.cut(ok.freq_hz, FREQ_BANDS, right=False, labels=flabels)
-    eb = pd.cut(100 * ok.rhodot_err.abs(), [0, 5, 10, 15, 20.001], right=False,
-                labels=["0-5", "5-10", "10-15", "15-20"])
+    fb = freq_bands(ok.freq_hz)
+    eb = bands(100 * ok.rhodot_err.abs(), RHODOT_BANDS, "<0", ">=20")
     lines = []
     for title, key in (("sampling frequency [Hz]", fb), ("|initial rho_dot error| [%]", eb)):
         tab = ok.groupby([ok.motion, ok.sensor, ok.estimator, key], observed=True).es \
             .median().unstack()
-        if tab.empty:  # every run outside the bands (e.g. --scenario freq_hz=50:100)
+        if tab.empty:  # no converged run
             continue
         cols = [str(c) for c in tab.columns]
         lines += [f"Median Es [%] of converged runs by {title}:", "",
@@ -929,7 +978,7 @@ def write_report(out: Path, df: pd.DataFrame, info: dict, tables: bool = True,
         )
     header = list(md)
     if tables:
-        (out / "summary.json").write_text(json.dumps(summary, indent=2))
+        (out / "summary.json").write_text(summary_json(summary, indent=2))
         (out / "speed.json").write_text(json.dumps(speed, indent=2))
         df.to_parquet(out / "runs.parquet", index=False)
     fig_paths = []

@@ -72,6 +72,25 @@ def code_version(suite: str | None = None) -> str:
     return h.hexdigest()[:16]
 
 
+def summary_json(obj: Any, **kwargs) -> str:
+    """``json.dumps`` of a suite's summary with every NaN written as ``null``: NaN marks an
+    undefined figure (a spread of one run, a mean over no sample), and JSON has no NaN.
+    Infinities stay (``Infinity``: "never", as the suites document it)."""
+    return json.dumps(_nan_to_none(obj), **kwargs)
+
+
+def _nan_to_none(obj: Any) -> Any:
+    if isinstance(obj, float) and obj != obj:
+        return None
+    if isinstance(obj, dict):
+        return {k: _nan_to_none(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_nan_to_none(v) for v in obj]
+    if hasattr(obj, "dtype") and getattr(obj, "shape", None) == ():  # a numpy scalar
+        return _nan_to_none(obj.item())
+    return obj
+
+
 def content_key(suite: str, payload: Any) -> str:
     """Hash of a task's identity: the suite, legfg's version, the hash of the suite's code
     (:func:`code_version`) and the task's payload."""

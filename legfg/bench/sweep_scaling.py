@@ -32,6 +32,7 @@ import numpy as np
 
 from legfg.bench.executor import LocalExecutor, make_executor
 from legfg.bench.slip_table1 import _chunk_task, plan
+from legfg.bench.store import summary_json
 
 
 def _noop(task):
@@ -150,7 +151,7 @@ def main(args) -> int:
            + ", ".join(f"{e:.0f}" for e in ceiling) + " %).  The executors' efficiency "
            "cannot exceed what two processes of plain NumPy reach on this machine."]
     text = "\n".join(md) + "\n"
-    (out / "summary.json").write_text(json.dumps(rows, indent=2))
+    (out / "summary.json").write_text(summary_json(rows, indent=2))
     (out / "machine.json").write_text(json.dumps(machine, indent=2))
     (out / "sweep-scaling.md").write_text(text)
     print(text)

@@ -28,7 +28,6 @@ median_err_m, slip_precision, slip_recall, us_per_step), ``runs.parquet``,
 from __future__ import annotations
 
 import hashlib
-import json
 import pickle
 import sys
 import time
@@ -39,6 +38,7 @@ import numpy as np
 import pandas as pd
 
 import legfg
+from legfg.bench.store import summary_json
 
 ESTIMATORS = ("odometry", "ekf1", "imm", "flaimm", "fls-slip")
 LAG_S = 1.0  # the slip-mode smoother's lag (s)
@@ -276,7 +276,7 @@ def write_report(out: Path, df: pd.DataFrame, info: dict, plots: bool = True) ->
     out.mkdir(parents=True, exist_ok=True)
     df.drop(columns=["p_slip", "t_p"]).to_parquet(out / "runs.parquet", index=False)
     summary = summarize(df)
-    (out / "summary.json").write_text(json.dumps({"rows": summary, "info": {
+    (out / "summary.json").write_text(summary_json({"rows": summary, "info": {
         k: v for k, v in info.items() if k != "keys"}}, indent=2, default=str))
     text = markdown(summary, info) + "\n".join(long_table(df))
     (out / "wheeled-slip.md").write_text(text + "\n")
@@ -296,7 +296,9 @@ def main(args) -> int:
     runs, seed = args.runs, args.seed
     from legfg.smoothers.wheeled import SlipModeModel
 
-    over = parse_overrides(args.scenario, WheeledConfig)
+    why = ("the suite runs layouts A and B, alternately counter-clockwise and clockwise; "
+           "it cannot be set")
+    over = parse_overrides(args.scenario, WheeledConfig, {"layout": why, "clockwise": why})
     slip = parse_overrides(getattr(args, "slip_model", None), SlipModeModel,
                            option="slip_model")
     _slip_model(slip)  # (its checks, before any work)

@@ -167,7 +167,7 @@ def test_slip_lag_suite(tmp_path):
     assert (tmp_path / "summary.json").read_text() == before
 
 
-def test_band_tables_leave_out_a_table_with_no_run_in_its_bands():
+def test_band_tables_keep_runs_below_the_table1_bands():
     import pandas as pd
 
     from legfg.bench.slip_table1 import band_tables
@@ -176,8 +176,10 @@ def test_band_tables_leave_out_a_table_with_no_run_in_its_bands():
                        "finite": True, "converged": True, "es": [1.0, 2.0, 3.0],
                        "freq_hz": [60.0, 70.0, 80.0], "rhodot_err": [0.01, 0.07, -0.12]})
     text = band_tables(df)
-    assert "sampling frequency" not in text  # every run below the 100 Hz band
-    assert "| AAM | ESMt | ekf | 1.00 | 2.00 | 3.00 |" in text
+    # every run below the 100 Hz band: in a band of its own, not dropped
+    freq, err = text.split("initial rho_dot error")
+    assert "| <100 |" in freq and "| AAM | ESMt | ekf | 2.00 |" in freq
+    assert "| AAM | ESMt | ekf | 1.00 | 2.00 | 3.00 |" in err
 
 
 def test_prior_protocol_draws_the_initial_error_from_the_prior():
