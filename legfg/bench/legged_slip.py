@@ -449,8 +449,8 @@ def summarize(df: pd.DataFrame) -> list[dict]:
                     "runs": int(len(g)),
                     "false_slip_pct": (_pct(g.false_calls.sum(), g.quiet_samples.sum())
                                        if det else None),
-                    "episode_recall": (float(g.episodes_detected.sum()
-                                             / max(1, g.episodes.sum())) if det else None),
+                    "episode_recall": (float(g.episodes_detected.sum() / g.episodes.sum())
+                                       if det and g.episodes.sum() else None),
                     **scores(tp, fp, fn),  # all None without detection (no counts)
                     "latency_ms": _mean(g.latency_ms) if det else None,
                     "ape_rmse_m": float(g.ape_rmse_m.mean()),
@@ -562,7 +562,7 @@ def markdown(summary: list[dict], info: dict) -> str:
                        f"{_fmt(r['strip_latency_ms'], '.0f')} |")
     never = sorted({(r["gait"], r["estimator"]) for r in summary
                     if r.get("strip_samples") == 0})
-    if never:
+    if never and strips:
         per += ["", "Not in that table: the runs of " + ", ".join(f"{g} / {e}" for g, e in never)
                 + " never put a foot over a strip (no strip samples)."]
     near = [r for r in summary if "false_near_share" in r]
@@ -656,14 +656,17 @@ def main(args) -> int:
     over = parse_overrides(args.scenario, QuadrupedConfig, {"gait": why, "ground": why})
     estimators = chosen_estimators(args, ESTIMATORS, OPTIONAL)
     slip = parse_overrides(getattr(args, "slip_model", None), SlipModes, option="slip_model")
-    slip_modes(slip, run_config(GAITS[0], GROUNDS[0], over).slip_speed)  # before any work
+    # every config and the slip model checked before any work (or any output directory)
+    cfgs = {(gait, ground): run_config(gait, ground, over) for gait in GAITS
+            for ground in GROUNDS}
+    slip_modes(slip, cfgs[GAITS[0], GROUNDS[0]].slip_speed)
     out = Path(args.out or "bench-out/legged-slip")
     store = ResultStore(out, "legged-slip")
     t0 = time.perf_counter()
     tasks, payloads = [], []
     for gait in GAITS:
         for ground in GROUNDS:
-            cfg = run_config(gait, ground, over)
+            cfg = cfgs[gait, ground]
             for i in range(runs):
                 tasks.append([(gait, ground, i, cfg)])
                 payloads.append({"task": "legged-slip", "seed": seed, "gait": gait,

@@ -568,6 +568,7 @@ def main(args) -> int:
     runs, seed = args.runs, args.seed
     why = "the suite runs every ground of seed 001 (set friction_sd or other fields instead)"
     over = parse_overrides(args.scenario, QuadrupedConfig, {"ground": why, "friction": why})
+    base_config(over)  # its checks, before any work
     estimators = chosen_estimators(args, ESTIMATORS, OPTIONAL)
     out = Path(args.out or "bench-out/quadruped-odometry")
     store = ResultStore(out, "quadruped-odometry")

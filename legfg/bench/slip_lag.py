@@ -125,13 +125,13 @@ def _lag_task(items, seed, motion, sensor, lags, use_cache):
 
 def parse_lags(text: str | None) -> list[float]:
     """``--lags``: lags in strides, comma-separated (default ``0.25,0.5,1,2``), each a
-    finite number > 0, else a typed error naming the option and the value given."""
+    finite number > 0 given once, else a typed error naming the option and the value."""
     import math
 
     from legfg.errors import InvalidParameterError
 
     out = []
-    for item in (text or "0.25,0.5,1,2").split(","):
+    for item in ("0.25,0.5,1,2" if text is None else text).split(","):
         try:
             v = float(item)
         except ValueError:
@@ -139,6 +139,9 @@ def parse_lags(text: str | None) -> list[float]:
         if not (math.isfinite(v) and v > 0):
             raise InvalidParameterError(f"each lag must be a number of strides > 0, got "
                                         f"{item.strip()!r} in {text!r}", field="lags")
+        if v in out:
+            raise InvalidParameterError(f"lag {item.strip()!r} given twice in {text!r}",
+                                        field="lags")
         out.append(v)
     return out
 

@@ -86,18 +86,46 @@ def parse_overrides(items: list[str] | None, config_cls=None,
     from legfg.errors import InvalidParameterError
     from legfg.problems.slip_hopper import SlipHopperConfig
 
-    types = {f.name: str(f.type) for f in fields(config_cls or SlipHopperConfig)}
+    cls = config_cls or SlipHopperConfig
+    names = [f.name for f in fields(cls)]
     out: dict = {}
     for item in items or []:
         key, sep, val = item.partition("=")
-        if not sep or key not in types:
+        if not sep or key not in names:
             raise InvalidParameterError(f"expected FIELD=VALUE with FIELD one of "
-                                        f"{sorted(types)}, got {item!r}", field=option)
-        out[key] = _parse_value(key, val, types[key], option)
-    for key, why in (refused or {}).items():
-        if key in out:
-            raise InvalidParameterError(why, field=key)
+                                        f"{sorted(names)}, got {item!r}", field=option)
+        if key in (refused or {}):
+            raise InvalidParameterError(refused[key], field=key)
+        out[key] = _parse_value(key, val, field_kind(cls, key), option)
     return out
+
+
+def field_kind(cls, name: str) -> tuple[str, bool]:
+    """How ``--scenario`` reads field ``name`` of dataclass ``cls``: ``(kind, optional)``,
+    kind one of "bool", "str", "int", "float", "tuples" (a tuple of tuples) or "other"
+    (no text gives it), ``optional`` whether None is allowed.  From the resolved type hints
+    (the configs' annotations are strings under ``from __future__ import annotations``)."""
+    import types
+    import typing
+
+    t = typing.get_type_hints(cls)[name]
+    optional = False
+    if typing.get_origin(t) in (typing.Union, types.UnionType):
+        args = typing.get_args(t)
+        optional = type(None) in args
+        rest = [a for a in args if a is not type(None)]
+        if len(rest) == 1:
+            t = rest[0]
+        elif set(rest) <= {int, float}:
+            t = float
+        else:
+            return "other", optional
+    if t in (bool, str, int, float):
+        return t.__name__, optional
+    args = typing.get_args(t)
+    if typing.get_origin(t) is tuple and args and typing.get_origin(args[0]) is tuple:
+        return "tuples", optional
+    return "other", optional
 
 
 def _number(text: str) -> int | float:
@@ -108,20 +136,21 @@ def _number(text: str) -> int | float:
         return float(text)
 
 
-def _parse_value(key: str, val: str, typ: str, option: str):
-    """One ``--scenario`` value for a field whose annotation reads ``typ``."""
+def _parse_value(key: str, val: str, kind: tuple[str, bool], option: str):
+    """One ``--scenario`` value for a field of kind ``kind`` (:func:`field_kind`)."""
     from legfg.errors import InvalidParameterError
 
+    typ, optional = kind
     try:
-        if "| None" in typ and val.strip().lower() == "none":
+        if optional and val.strip().lower() == "none":
             return None
-        if typ.startswith("tuple[tuple["):
+        if typ == "tuples":
             return tuple(tuple(_number(v) for v in group.split(":"))
                          for group in val.split(",") if group.strip())
-        if typ.startswith("tuple") or typ not in ("bool", "str", "str | None", "int",
-                                                  "int | None", "float", "float | None"):
+        if typ == "other":
             raise InvalidParameterError(f"cannot be set with --{option.replace('_', '-')} "
-                                        f"(a {typ}); set it from Python", field=key)
+                                        f"(not a number, text or tuple of tuples); set it "
+                                        f"from Python", field=key)
         if typ == "bool":
             low = val.strip().lower()
             if low not in ("true", "false", "1", "0"):
@@ -130,9 +159,9 @@ def _parse_value(key: str, val: str, typ: str, option: str):
         if ":" in val:
             lo, hi = (float(v) for v in val.split(":"))
             return (lo, hi)
-        if typ.startswith("str"):
+        if typ == "str":
             return val
-        if typ.startswith("int"):
+        if typ == "int":
             return int(val)
         return float(val)
     except InvalidParameterError:
@@ -464,7 +493,8 @@ def markdown_table(summary: list[dict]) -> str:
         lines.append(
             f"| {r['motion']} | {r['sensor']} | {r['estimator']} | {r['runs']} "
             f"| {r['es_mean']:.2f} ({r['paper_es_mean']:.2f}) "
-            f"| {r['es_std']:.2f} ({r['paper_es_std']:.2f}) "
+            f"| {'n/a' if np.isnan(r['es_std']) else format(r['es_std'], '.2f')} "
+            f"({r['paper_es_std']:.2f}) "
             f"| {r['es_after_first_stride_mean']:.2f} "
             f"| {r['nll_mean']:.2f} ({r['paper_nll_mean']:.2f}) "
             f"| {r['converged_pct']:.2f} ({r['paper_converged_pct']:.2f}) "

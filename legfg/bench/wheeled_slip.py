@@ -302,6 +302,7 @@ def main(args) -> int:
     slip = parse_overrides(getattr(args, "slip_model", None), SlipModeModel,
                            option="slip_model")
     _slip_model(slip)  # (its checks, before any work)
+    _configs(1, "A", over)  # (the scenario's checks, before any work)
     out = Path(args.out or "bench-out/wheeled-slip")
     store = ResultStore(out, "wheeled-slip")
     t0 = time.perf_counter()

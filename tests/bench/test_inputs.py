@@ -1,6 +1,7 @@
 """The suites' command-line inputs and summaries at their edges: every bad value a typed
 error naming its field (never a traceback), no run dropped from a table for lying outside
-Table I's bands, and summary.json valid JSON where a figure is undefined."""
+Table I's bands, and no NaN in summary.json where a figure is undefined (null instead;
+an infinity, "never", is still written as ``Infinity``)."""
 
 import json
 import math
@@ -31,16 +32,50 @@ def test_tuple_bool_and_optional_fields_parse():
     assert parse_overrides(["sample_phase=none"]) == {"sample_phase": None}
 
 
-@pytest.mark.parametrize("item, cls, field", [
-    ("regions=1", WheeledConfig, "regions"),  # an object: no text gives it
-    ("clockwise=maybe", WheeledConfig, "clockwise"),
-    ("patches=a:b:c", QuadrupedConfig, "patches"),
-    ("k=abc", None, "k"),
+@pytest.mark.parametrize("item, cls, field, message", [
+    ("regions=1", WheeledConfig, "regions", "set it from Python"),  # an object
+    ("transition=0.9", None, "transition", "set it from Python"),  # a bare tuple
+    ("clockwise=maybe", WheeledConfig, "clockwise", "expected true or false"),
+    ("patches=a:b:c", QuadrupedConfig, "patches", "could not convert"),
+    ("k=abc", None, "k", "could not convert"),
 ])
-def test_unparseable_values_are_typed_errors(item, cls, field):
+def test_unparseable_values_are_typed_errors(item, cls, field, message):
+    from legfg.smoothers.wheeled import SlipModeModel
+
     with pytest.raises(InvalidParameterError) as e:
-        parse_overrides([item], cls)
-    assert e.value.field == field
+        parse_overrides([item], cls or (SlipModeModel if field == "transition" else None))
+    assert e.value.field == field and message in str(e.value)
+
+
+def test_refused_fields_are_refused_before_their_value_is_read():
+    with pytest.raises(InvalidParameterError) as e:
+        parse_overrides(["clockwise=maybe"], WheeledConfig, {"clockwise": "set by the suite"})
+    assert "set by the suite" in str(e.value)
+
+
+def test_every_config_field_is_readable_or_refused():
+    """Each field of every class a suite parses from the command line has a kind the
+    parser reads; only the object fields are refused (a new annotation style must not
+    make a field unreadable)."""
+    from dataclasses import fields
+
+    from legfg.bench.legged_slip import SlipModes
+    from legfg.bench.slip_table1 import field_kind
+    from legfg.problems.slip_hopper import SlipHopperConfig
+    from legfg.problems.slip_params import SlipParamsConfig
+    from legfg.smoothers.wheeled import SlipModeModel
+
+    other = set()
+    for cls in (SlipHopperConfig, SlipParamsConfig, QuadrupedConfig, WheeledConfig,
+                SlipModes, SlipModeModel):
+        for f in fields(cls):
+            kind, _ = field_kind(cls, f.name)
+            assert kind in ("bool", "str", "int", "float", "tuples", "other")
+            if kind == "other":
+                other.add((cls.__name__, f.name))
+    assert other == {("WheeledConfig", "regions"), ("SlipModeModel", "transition")}
+    assert field_kind(QuadrupedConfig, "patches") == ("tuples", False)
+    assert field_kind(SlipHopperConfig, "sample_phase") == ("float", True)
 
 
 @pytest.mark.parametrize("fields, field", [
@@ -66,13 +101,16 @@ def test_wheeled_regions_reject_a_number():
     (["legged-slip", "--scenario", "patches=0.1"], "patch 0 must be"),
     (["slip-lag", "--lags", "abc"], "'abc'"),
     (["slip-lag", "--lags", "0.5,-1"], "'-1'"),
+    (["slip-lag", "--lags", ""], "''"),
+    (["slip-lag", "--lags", "1,1.0"], "twice"),
+    (["quadruped-odometry", "--scenario", "patches=0.1"], "patch 0 must be"),
 ])
 def test_cli_refuses_bad_inputs_before_work(argv, message, tmp_path, capsys):
     assert main(["bench", *argv, "--runs", "1", "--workers", "1", "--out",
                  str(tmp_path / "out")]) == 2
     err = capsys.readouterr().err
     assert message in err and "Traceback" not in err
-    assert not (tmp_path / "out" / "summary.json").exists()
+    assert not (tmp_path / "out").exists()  # refused before any output
 
 
 def test_bands_keep_runs_outside_table1():
@@ -105,3 +143,27 @@ def test_legged_slip_figures_over_no_sample_are_null():
     assert _pct(0, 0) is None and _pct(1, 4) == 25.0
     assert _mean(pd.Series([np.nan, np.nan])) is None
     assert _mean(pd.Series([np.nan, 2.0, 4.0])) == 3.0
+
+
+def test_slip_lag_below_100_hz_has_its_rows(tmp_path):
+    """A sweep outside Table I's rates (here 50-60 Hz) reports its runs in a band of their
+    own (it wrote an empty table before)."""
+    assert main(["bench", "slip-lag", "--runs", "1", "--workers", "1", "--no-anchor",
+                 "--quiet", "--lags", "1", "--scenario", "freq_hz=50:60", "--scenario",
+                 "n_steps=3", "--out", str(tmp_path)]) == 0
+    rows = json.loads((tmp_path / "summary.json").read_text())["rows"]
+    assert [(r["lag_strides"], r["freq_band_hz"], r["runs"]) for r in rows] == [(1.0, "<100", 1)]
+    assert "| <100 |" in (tmp_path / "slip-lag.md").read_text()
+
+
+def test_table1_with_one_run_has_no_spread():
+    from legfg.bench.slip_table1 import markdown_table
+
+    row = {"motion": "AAM", "sensor": "ESMt", "estimator": "ekf", "runs": 1, "es_mean": 2.0,
+           "es_std": float("nan"), "paper_es_mean": 3.83, "paper_es_std": 1.96,
+           "es_after_first_stride_mean": 2.0, "nll_mean": -5.0, "paper_nll_mean": 6.43,
+           "converged_pct": 100.0, "paper_converged_pct": 99.97,
+           "converged_final_only_pct": 100.0, "converged_per_stride_pct": 100.0,
+           "es_rel_diff_pct": -48.0}
+    line = markdown_table([row]).splitlines()[-1]
+    assert "| n/a (1.96) |" in line and "nan" not in line
