@@ -607,6 +607,19 @@ def band_tables(df: pd.DataFrame) -> str:
 FIGURE_NAMES = ("fig3_frequency", "fig4_cam_vs_aam", "fig5_rhodot_error")
 
 
+def _cover(edges: np.ndarray, values) -> np.ndarray:
+    """Table I's bin ``edges`` with one more bin below and above for values outside them (a
+    ``--scenario`` range), so that a figure draws such runs where they are, not in the edge
+    bins."""
+    v = np.asarray(values, dtype=float)
+    v = v[np.isfinite(v)]
+    if v.size and v.min() < edges[0]:
+        edges = np.r_[v.min(), edges]
+    if v.size and v.max() >= edges[-1]:
+        edges = np.r_[edges, np.nextafter(v.max(), np.inf)]
+    return edges
+
+
 def figures(df: pd.DataFrame, out: Path) -> list[Path]:
     import matplotlib
 
@@ -614,7 +627,7 @@ def figures(df: pd.DataFrame, out: Path) -> list[Path]:
     import matplotlib.pyplot as plt
 
     fin = df[df.finite & df.converged].copy()
-    bins = np.array([100, 175, 250, 400, 550, 700, 850, 1000.0])
+    bins = _cover(np.array([100, 175, 250, 400, 550, 700, 850, 1000.0]), df.freq_hz)
     mids = 0.5 * (bins[1:] + bins[:-1])
     df = df.assign(fbin=np.clip(np.digitize(df.freq_hz, bins) - 1, 0, len(mids) - 1))
     fin = fin.assign(fbin=np.clip(np.digitize(fin.freq_hz, bins) - 1, 0, len(mids) - 1))
@@ -657,7 +670,7 @@ def figures(df: pd.DataFrame, out: Path) -> list[Path]:
     plt.close(fig)
 
     fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
-    ebins = np.linspace(-0.2, 0.2, 9)
+    ebins = _cover(np.linspace(-0.2, 0.2, 9), df.rhodot_err)
     emids = 0.5 * (ebins[1:] + ebins[:-1])
     fin = fin.assign(ebin=np.clip(np.digitize(fin.rhodot_err, ebins) - 1, 0, len(emids) - 1))
     for ax, motion in zip(axes, MOTIONS):

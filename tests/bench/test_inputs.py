@@ -167,3 +167,17 @@ def test_table1_with_one_run_has_no_spread():
            "es_rel_diff_pct": -48.0}
     line = markdown_table([row]).splitlines()[-1]
     assert "| n/a (1.96) |" in line and "nan" not in line
+
+
+def test_figure_bins_cover_runs_outside_table1():
+    from legfg.bench.slip_table1 import _cover
+
+    edges = np.array([100.0, 175.0, 250.0])
+    assert list(_cover(edges, [60.0, 120.0])) == [60.0, 100.0, 175.0, 250.0]
+    out = _cover(edges, [120.0, 300.0])
+    assert list(out[:3]) == [100.0, 175.0, 250.0] and 300.0 < out[3] < 300.001
+    assert list(_cover(edges, [120.0, 200.0, np.nan])) == [100.0, 175.0, 250.0]
+    # every value falls in a bin of its own range (np.digitize, as the figures bin)
+    v = np.array([60.0, 120.0, 300.0])
+    b = np.digitize(v, _cover(edges, v)) - 1
+    assert list(b) == [0, 1, 3]
