@@ -175,12 +175,19 @@ def load_dataset(cfg, seed: int, i: int, use_cache: bool = True):
     under ``$LEGFG_CACHE`` (default ``~/.cache/legfg``) keyed by config, seed, legfg version,
     the data classes' format and a hash of the simulator's source (:mod:`legfg.cache`)."""
     from legfg.cache import cached
+    from legfg.errors import SimulationError
     from legfg.problems.slip_hopper import simulate
     from legfg.types import DATA_FORMAT
 
-    return cached("slip_hopper",
-                  [simulator_version(), legfg.__version__, DATA_FORMAT, asdict(cfg), seed, i],
-                  lambda: simulate(cfg, np.random.default_rng([seed, 1, i])), use_cache)
+    try:
+        return cached("slip_hopper",
+                      [simulator_version(), legfg.__version__, DATA_FORMAT, asdict(cfg), seed,
+                       i], lambda: simulate(cfg, np.random.default_rng([seed, 1, i])),
+                      use_cache)
+    except SimulationError as e:  # name the run and its scenario: a range can hold both
+        raise SimulationError(f"run {i} of seed {seed} (k={cfg.k:.4g}, c={cfg.c:.4g}, "
+                              f"apex_z={cfg.apex_z:.4g}, apex_ydot={cfg.apex_ydot:.4g}, "
+                              f"freq_hz={cfg.freq_hz:.4g}): {e}") from e
 
 
 def plant_leg(ds) -> dict:

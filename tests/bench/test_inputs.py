@@ -181,3 +181,12 @@ def test_figure_bins_cover_runs_outside_table1():
     v = np.array([60.0, 120.0, 300.0])
     b = np.digitize(v, _cover(edges, v)) - 1
     assert list(b) == [0, 1, 3]
+
+
+def test_an_infeasible_scenario_names_its_run():
+    from legfg.bench.slip_table1 import load_dataset, scenarios
+    from legfg.errors import SimulationError
+
+    cfg = scenarios(1, 0, {"k": 10.0, "c": 6.0, "apex_ydot": 3.0})[0]
+    with pytest.raises(SimulationError, match=r"run 0 of seed 0 \(k=10, c=6, .*apex_ydot=3"):
+        load_dataset(cfg, 0, 0, use_cache=False)
