@@ -653,9 +653,11 @@ def main(args) -> int:
 
     runs, seed = args.runs, args.seed
     why = f"the suite runs {GAITS} on dry ground and over patches; it cannot be set"
-    over = parse_overrides(args.scenario, QuadrupedConfig, {"gait": why, "ground": why})
+    over = parse_overrides(args.scenario, QuadrupedConfig, {"gait": why, "ground": why},
+                           ranges=False)
     estimators = chosen_estimators(args, ESTIMATORS, OPTIONAL)
-    slip = parse_overrides(getattr(args, "slip_model", None), SlipModes, option="slip_model")
+    slip = parse_overrides(getattr(args, "slip_model", None), SlipModes, option="slip_model",
+                           ranges=False)
     # every config and the slip model checked before any work (or any output directory)
     cfgs = {(gait, ground): run_config(gait, ground, over) for gait in GAITS
             for ground in GROUNDS}

@@ -567,7 +567,8 @@ def main(args) -> int:
 
     runs, seed = args.runs, args.seed
     why = "the suite runs every ground of seed 001 (set friction_sd or other fields instead)"
-    over = parse_overrides(args.scenario, QuadrupedConfig, {"ground": why, "friction": why})
+    over = parse_overrides(args.scenario, QuadrupedConfig, {"ground": why, "friction": why},
+                           ranges=False)
     base_config(over)  # its checks, before any work
     estimators = chosen_estimators(args, ESTIMATORS, OPTIONAL)
     out = Path(args.out or "bench-out/quadruped-odometry")

@@ -70,11 +70,13 @@ def scenarios(runs: int, seed: int, overrides: dict | None = None):
 
 
 def parse_overrides(items: list[str] | None, config_cls=None,
-                    refused: dict[str, str] | None = None, option: str = "scenario") -> dict:
+                    refused: dict[str, str] | None = None, option: str = "scenario",
+                    ranges: bool = True) -> dict:
     """``["freq_hz=50:100", "event_timing=sample", "n_steps=5"]`` -> overrides of the fields
     of ``config_cls`` (default :class:`~legfg.problems.slip_hopper.SlipHopperConfig`).
     ``refused`` maps the fields a suite iterates over itself to the reason it refuses
-    them; ``option`` names the command-line option in errors.
+    them; ``option`` names the command-line option in errors; ``ranges``: the suite draws
+    a numeric field from a range ``LO:HI`` (the SLIP suites), else one value is required.
 
     Values: a number, or ``LO:HI`` (a drawn range) for a numeric field; text for a text
     field; ``true``/``false`` (or ``1``/``0``) for a bool; ``none`` for an optional field;
@@ -96,7 +98,11 @@ def parse_overrides(items: list[str] | None, config_cls=None,
                                         f"{sorted(names)}, got {item!r}", field=option)
         if key in (refused or {}):
             raise InvalidParameterError(refused[key], field=key)
-        out[key] = _parse_value(key, val, field_kind(cls, key), option)
+        kind = field_kind(cls, key)
+        if not ranges and ":" in val and kind[0] in ("int", "float"):
+            raise InvalidParameterError(f"this suite draws no field from a range; give one "
+                                        f"value, got {val!r}", field=key)
+        out[key] = _parse_value(key, val, kind, option)
     return out
 
 

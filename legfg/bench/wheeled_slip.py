@@ -298,9 +298,10 @@ def main(args) -> int:
 
     why = ("the suite runs layouts A and B, alternately counter-clockwise and clockwise; "
            "it cannot be set")
-    over = parse_overrides(args.scenario, WheeledConfig, {"layout": why, "clockwise": why})
+    over = parse_overrides(args.scenario, WheeledConfig, {"layout": why, "clockwise": why},
+                           ranges=False)
     slip = parse_overrides(getattr(args, "slip_model", None), SlipModeModel,
-                           option="slip_model")
+                           option="slip_model", ranges=False)
     _slip_model(slip)  # (its checks, before any work)
     _configs(1, "A", over)  # (the scenario's checks, before any work)
     out = Path(args.out or "bench-out/wheeled-slip")

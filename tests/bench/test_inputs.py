@@ -190,3 +190,19 @@ def test_an_infeasible_scenario_names_its_run():
     cfg = scenarios(1, 0, {"k": 10.0, "c": 6.0, "apex_ydot": 3.0})[0]
     with pytest.raises(SimulationError, match=r"run 0 of seed 0 \(k=10, c=6, .*apex_ydot=3"):
         load_dataset(cfg, 0, 0, use_cache=False)
+
+
+@pytest.mark.parametrize("argv", [
+    ["legged-slip", "--scenario", "friction=0.5:1.0"],
+    ["wheeled-slip", "--scenario", "speed=0.2:0.4"],
+    ["wheeled-slip", "--slip-model", "slip_v=0.1:0.3"],
+    ["quadruped-odometry", "--scenario", "freq=1:2"],
+])
+def test_suites_that_draw_nothing_refuse_a_range(argv, tmp_path, capsys):
+    assert main(["bench", *argv, "--runs", "1", "--workers", "1", "--out",
+                 str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert "draws no field from a range" in err and "Traceback" not in err
+    assert not (tmp_path / "out").exists()
+    # the SLIP suites do draw them
+    assert parse_overrides(["freq_hz=50:60"]) == {"freq_hz": (50.0, 60.0)}
