@@ -128,8 +128,6 @@ def parse_lags(text: str | None) -> list[float]:
     finite number > 0 given once, else a typed error naming the option and the value."""
     import math
 
-    from legfg.errors import InvalidParameterError
-
     out = []
     for item in ("0.25,0.5,1,2" if text is None else text).split(","):
         try:

@@ -85,7 +85,6 @@ def parse_overrides(items: list[str] | None, config_cls=None,
     empty: none).  A field no text can give (an object) is refused with a typed error."""
     from dataclasses import fields
 
-    from legfg.errors import InvalidParameterError
     from legfg.problems.slip_hopper import SlipHopperConfig
 
     cls = config_cls or SlipHopperConfig
@@ -144,19 +143,17 @@ def _number(text: str) -> int | float:
 
 def _parse_value(key: str, val: str, kind: tuple[str, bool], option: str):
     """One ``--scenario`` value for a field of kind ``kind`` (:func:`field_kind`)."""
-    from legfg.errors import InvalidParameterError
-
     typ, optional = kind
+    if optional and val.strip().lower() == "none":
+        return None
+    if typ == "other":
+        raise InvalidParameterError(f"cannot be set with --{option.replace('_', '-')} (not "
+                                    f"a number, text or tuple of tuples); set it from Python",
+                                    field=key)
     try:
-        if optional and val.strip().lower() == "none":
-            return None
         if typ == "tuples":
             return tuple(tuple(_number(v) for v in group.split(":"))
                          for group in val.split(",") if group.strip())
-        if typ == "other":
-            raise InvalidParameterError(f"cannot be set with --{option.replace('_', '-')} "
-                                        f"(not a number, text or tuple of tuples); set it "
-                                        f"from Python", field=key)
         if typ == "bool":
             low = val.strip().lower()
             if low not in ("true", "false", "1", "0"):
@@ -170,8 +167,6 @@ def _parse_value(key: str, val: str, kind: tuple[str, bool], option: str):
         if typ == "int":
             return int(val)
         return float(val)
-    except InvalidParameterError:
-        raise
     except ValueError as e:
         raise InvalidParameterError(f"bad value in {key}={val!r}: {e}", field=key) from None
 

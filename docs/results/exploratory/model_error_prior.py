@@ -41,10 +41,9 @@ FLOOR = 1e-3
 _shrunk = se._shrunk_moment
 
 
-def floored_moment(X: np.ndarray) -> np.ndarray:
-    """The shrunk moment with its correlation matrix's eigenvalues floored at FLOOR (unit
-    diagonal kept)."""
-    C = _shrunk(X)
+def floor_correlation(C: np.ndarray) -> np.ndarray:
+    """``C`` with its correlation matrix's eigenvalues floored at FLOOR (unit diagonal
+    kept)."""
     d = np.sqrt(np.clip(np.diag(C), 0.0, None))
     ok = d > 0
     if ok.sum() < 2:
@@ -58,14 +57,14 @@ def floored_moment(X: np.ndarray) -> np.ndarray:
     return out
 
 
+def floored_moment(X: np.ndarray) -> np.ndarray:
+    """The shrunk moment, its correlation floored."""
+    return floor_correlation(_shrunk(X))
+
+
 def plain_floored_moment(X: np.ndarray) -> np.ndarray:
-    """``floored_moment`` of the plain (not shrunk) second moment."""
-    global _shrunk
-    keep, _shrunk = _shrunk, lambda Y: Y.T @ Y / len(Y)
-    try:
-        return floored_moment(X)
-    finally:
-        _shrunk = keep
+    """The plain (not shrunk) second moment, its correlation floored."""
+    return floor_correlation(X.T @ X / len(X))
 
 
 def _setup(variant: str, scale: float, walk_scale: float = 1.0) -> str:
