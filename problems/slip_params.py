@@ -117,11 +117,21 @@ class SlipParamsConfig:
         if self.sample_phase is not None and not 0 <= self.sample_phase < 1:
             raise InvalidParameterError("must be in [0, 1) or None", field="sample_phase")
         if self.apex_z - abs(self.goal_amp_z) <= 1:
-            raise InvalidParameterError("the lowest apex goal must stay above 1",
-                                        field="goal_amp_z")
+            raise InvalidParameterError(
+                f"the lowest apex goal, apex_z - |goal_amp_z| = {self.apex_z:g} - "
+                f"{abs(self.goal_amp_z):g}, must stay above 1 (the rest length)",
+                field="goal_amp_z")
         if self.apex_ydot - abs(self.goal_amp_ydot) <= 0:
-            raise InvalidParameterError("the slowest apex goal must stay > 0",
-                                        field="goal_amp_ydot")
+            raise InvalidParameterError(
+                f"the slowest apex goal, apex_ydot - |goal_amp_ydot| = {self.apex_ydot:g} - "
+                f"{abs(self.goal_amp_ydot):g}, must stay > 0", field="goal_amp_ydot")
+        kn, cn = self.nominal
+        if not cn**2 < 4 * kn:  # the estimators' and controller's leg must be underdamped
+            raise InvalidParameterError(
+                f"the nominal leg k = k (1 + miscal_k) = {kn:.4g}, c = c (1 + miscal_c) = "
+                f"{cn:.4g} is not underdamped (c^2 >= 4k): its damping ratio is "
+                f"{cn / (2 * math.sqrt(kn)):.3g} for the true leg's zeta = {self.zeta:g}; "
+                "lower zeta or change miscal_k / miscal_c", field="zeta")
 
     @property
     def c(self) -> float:

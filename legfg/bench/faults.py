@@ -40,8 +40,19 @@ import pandas as pd
 
 import legfg
 from legfg import faults as F
-from legfg.bench.slip_table1 import load_dataset, paper_prior, parse_overrides, plant_leg, scenarios
-from legfg.bench.store import summary_json
+from legfg.bench.slip_table1 import (
+    load_feasible,
+    paper_prior,
+    parse_overrides,
+    plant_leg,
+    scenarios,
+)
+from legfg.bench.store import (
+    infeasible_note,
+    split_infeasible,
+    summary_json,
+    with_infeasible_columns,
+)
 from legfg.filters.slip_ekf import (
     SlipEKF,
     SlipEKFConfig,
@@ -145,7 +156,10 @@ def score(d, bad, index, estimates) -> tuple[float, bool]:
 
 
 def evaluate_run(i, cfg, seed, use_cache=True, fault_seed=0):
-    d = load_dataset(cfg, seed, i, use_cache)
+    _, datasets, infeasible = load_feasible([(i, cfg)], seed, use_cache)
+    if infeasible:  # no gait for the scenario: one row, left out of the matrix
+        return infeasible
+    d, = datasets
     leg = plant_leg(d)
     ests = _estimators(d, leg)
     cells = [("clean", "", [])] + _matrix(d.meta["T"])
@@ -254,11 +268,17 @@ def markdown(summary: list[dict], info: dict) -> str:
 
 def write_report(out: Path, df: pd.DataFrame, info: dict) -> str:
     out.mkdir(parents=True, exist_ok=True)
-    df.to_parquet(out / "runs.parquet", index=False)
+    with_infeasible_columns(df).to_parquet(out / "runs.parquet", index=False)
+    df, bad = split_infeasible(df)
+    left_out = infeasible_note(bad, info["runs"])
     summary = summarize(df)
+    infeasible = sorted(int(i) for i in bad.run.unique()) if len(bad) else []
     (out / "summary.json").write_text(summary_json({"rows": summary, "info": {
-        k: v for k, v in info.items() if k != "keys"}}, indent=2, default=str))
+        **{k: v for k, v in info.items() if k != "keys"}, "infeasible_runs": infeasible}},
+        indent=2, default=str))
     text = markdown(summary, info)
+    if left_out:
+        text += "\n\n" + "\n".join(left_out[:-1])
     (out / "faults.md").write_text(text + "\n")
     return text
 

@@ -104,7 +104,13 @@ from legfg.bench.quadruped_odometry import (
     SLIP_VELOCITY_SIGMA,
     VELOCITY_SIGMA,
 )
-from legfg.bench.store import summary_json
+from legfg.bench.store import (
+    infeasible_note,
+    split_infeasible,
+    summary_json,
+    with_infeasible_columns,
+)
+from legfg.errors import SimulationError
 
 GAITS = ("trot", "bound")
 GROUNDS = ("dry", "patches")
@@ -350,7 +356,11 @@ def evaluate_run(gait: str, ground: str, i: int, cfg, seed: int, estimators,
     from legfg.metrics.trajectory import ape_rpe
     from legfg.problems.quadruped import load
 
-    ds = load(cfg, seed, i)
+    try:
+        ds = load(cfg, seed, i)
+    except SimulationError as e:  # the robot fell or diverged: stored, left out
+        return [{"gait": gait, "ground": ground, "run": int(i), "infeasible": True,
+                 "infeasible_error": f"{gait} on {ground}, run {i} of seed {seed}: {e}"[:400]}]
     tr = ds.truth
     fr = ds.frames
     length = float(np.sum(np.linalg.norm(np.diff(tr["pos"][::10, :2], axis=0), axis=1)))
@@ -631,11 +641,20 @@ def plot(out: Path, df: pd.DataFrame) -> None:
 def write_report(out: Path, df: pd.DataFrame, info: dict, plots: bool = True) -> str:
     out.mkdir(parents=True, exist_ok=True)
     drop = [c for c in ("t_p", "p_slip", "p_contact", "label") if c in df]
-    df.drop(columns=drop).to_parquet(out / "runs.parquet", index=False)
+    with_infeasible_columns(df.drop(columns=drop)).to_parquet(out / "runs.parquet",
+                                                              index=False)
+    df, bad = split_infeasible(df)
+    left_out = infeasible_note(bad, info["runs"] * len(GAITS) * len(GROUNDS),
+                               keys=("gait", "ground", "run"),
+                               what="the robot fell or its simulation diverged")
     summary = summarize(df)
     (out / "summary.json").write_text(summary_json({"rows": summary, "info": {
-        k: v for k, v in info.items() if k != "keys"}}, indent=2, default=str))
+        **{k: v for k, v in info.items() if k != "keys"},
+        "infeasible_runs": bad[["gait", "ground", "run"]].to_dict("records")}},
+        indent=2, default=str))
     text = markdown(summary, info)
+    if left_out:
+        text += "\n\n" + "\n".join(left_out[:-1])
     (out / "legged-slip.md").write_text(text + "\n")
     if plots:
         plot(out, df)

@@ -78,7 +78,13 @@ import numpy as np
 import pandas as pd
 
 import legfg
-from legfg.bench.store import summary_json
+from legfg.bench.store import (
+    infeasible_note,
+    split_infeasible,
+    summary_json,
+    with_infeasible_columns,
+)
+from legfg.errors import SimulationError
 
 GROUNDS = ("foil", "cardboard", "styrofoam", "linoleum", "rubber")
 TRAIN_GROUNDS = ("foil", "cardboard", "styrofoam")
@@ -237,7 +243,11 @@ def evaluate_run(ground: str, i: int, cfg, seed: int, odos: dict,
     from legfg.metrics.trajectory import ape_rpe
     from legfg.problems.quadruped import load
 
-    ds = load(cfg, seed, i)
+    try:
+        ds = load(cfg, seed, i)
+    except SimulationError as e:  # the robot fell or diverged: stored, left out
+        return [{"ground": ground, "run": int(i), "infeasible": True,
+                 "infeasible_error": f"{ground}, run {i} of seed {seed}: {e}"[:400]}]
     tr = ds.truth
     si = tr["stride_index"]
     length = float(np.sum(np.linalg.norm(np.diff(tr["pos"][si, :2], axis=0), axis=1)))
@@ -541,8 +551,13 @@ def write_report(out: Path, df: pd.DataFrame, info: dict, plots: bool = True) ->
     out.mkdir(parents=True, exist_ok=True)
     drop = [c for c in ("xy", "xy_true", "stride_pred", "stride_true", "final_xyz")
             if c in df]
-    df[df.estimator != "odometer-strides"].drop(columns=drop).to_parquet(
-        out / "runs.parquet", index=False)
+    kept = df[df.estimator != "odometer-strides"] if "estimator" in df else df
+    with_infeasible_columns(kept.drop(columns=drop)).to_parquet(out / "runs.parquet",
+                                                                index=False)
+    df, bad = split_infeasible(df)
+    left_out = infeasible_note(bad, info["runs"] * len(GROUNDS), keys=("ground", "run"),
+                               what="the robot fell or its simulation diverged")
+    info = {**info, "infeasible_runs": bad[["ground", "run"]].to_dict("records")}
     summary = summarize(df)
     stairs = summarize_staircase(df)
     (out / "summary.json").write_text(summary_json({"rows": summary, "staircase": stairs,
@@ -551,6 +566,8 @@ def write_report(out: Path, df: pd.DataFrame, info: dict, plots: bool = True) ->
                                                  indent=2, default=str))
     text = (markdown(summary, info) + "\n".join(odometer_table(df))
             + "\n".join(staircase_markdown(stairs)))
+    if left_out:
+        text += "\n\n" + "\n".join(left_out[:-1])
     (out / "quadruped-odometry.md").write_text(text + "\n")
     if plots:
         plot(out, df)

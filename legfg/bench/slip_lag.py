@@ -24,7 +24,7 @@ import pandas as pd
 import legfg
 from legfg.bench.slip_table1 import (
     freq_bands,
-    load_dataset,
+    load_feasible,
     paper_prior,
     parse_overrides,
     parse_pairs,
@@ -32,7 +32,12 @@ from legfg.bench.slip_table1 import (
     sample_metrics,
     scenarios,
 )
-from legfg.bench.store import summary_json
+from legfg.bench.store import (
+    infeasible_note,
+    split_infeasible,
+    summary_json,
+    with_infeasible_columns,
+)
 from legfg.errors import InvalidParameterError
 from legfg.filters.slip_ekf import (
     SlipEKF,
@@ -67,9 +72,10 @@ def _config(d, motion, sensor):
 def evaluate(items, seed, motion, sensor, lags, use_cache=True):
     from legfg.smoothers.slip import slip_smoother
 
-    rows = []
-    for i, cfg in items:
-        d = load_dataset(cfg, seed, i, use_cache)
+    ok, datasets, infeasible = load_feasible(items, seed, use_cache)
+    # an infeasible run (no gait for its scenario): a row per lag, left out of the tables
+    rows = [{**bad, "lag_strides": lag} for bad in infeasible for lag in lags]
+    for (i, cfg), d in zip(ok, datasets):
         ecfg, prior, me = _config(d, motion, sensor)
         ekf = legfg.run(SlipEKF(ecfg), d, prior)
         es_ekf, nees_ekf = _es_nees_of(d, dict(zip(ekf.frame_index.tolist(), ekf.estimates)))
@@ -191,7 +197,10 @@ def write_report(out: Path, df: pd.DataFrame, info: dict) -> str:
     for col in ("nees_ekf", "nees_online", "nees_smoothed"):  # rows stored without them
         if col not in df:
             df[col] = np.nan
-    df.to_parquet(out / "runs.parquet", index=False)
+    with_infeasible_columns(df).to_parquet(out / "runs.parquet", index=False)
+    df, bad = split_infeasible(df)
+    left_out = infeasible_note(bad, info["runs"])
+    n_bad = int(bad.run.nunique()) if len(bad) else 0
     df["band"] = freq_bands(df.freq_hz)
     summary = []
     for (lag, band), g in df.groupby(["lag_strides", "band"], observed=True):
@@ -210,7 +219,8 @@ def write_report(out: Path, df: pd.DataFrame, info: dict) -> str:
                         "us_per_sample_median": float(g.us_median.median()),
                         "us_per_sample_mean": float(g.us_mean.mean()),
                         "us_per_stance_sample_median": float(g.us_stance_median.median()),
-                        "nonfinite_runs": int(len(g) - len(fin))})
+                        "nonfinite_runs": int(len(g) - len(fin)),
+                        "runs_infeasible": n_bad})
     speed = info.get("run_length") or []
     (out / "summary.json").write_text(summary_json({"rows": summary, "run_length": speed},
                                                  indent=2))
@@ -220,6 +230,7 @@ def write_report(out: Path, df: pd.DataFrame, info: dict) -> str:
           f"{info['runs']} runs, lags {info['lags']} strides"
           + (f" ({info['tasks_reused']} runs read back from the store)"
              if info.get("tasks_reused") else "") + ".",
+          *([""] + left_out[:-1] if left_out else []),
           "", "| lag [strides] | f band [Hz] | runs | Es EKF | Es online | Es smoothed "
           "| online beats EKF | NEES EKF | NEES online | NEES smoothed | 95 % band "
           "| µs/sample median | µs/sample mean | µs/stance sample median |",

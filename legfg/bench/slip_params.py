@@ -52,7 +52,7 @@ import numpy as np
 import pandas as pd
 
 from legfg.bench.store import summary_json
-from legfg.errors import LegfgError, SimulationError
+from legfg.errors import InvalidParameterError, LegfgError, SimulationError
 
 #: (setting, sensor suite, config overrides given the run's stride count)
 SETTINGS = {
@@ -90,9 +90,9 @@ def design_noise(cfg, motion: str, seed: int, spread: float = 0.0):
 
     kn, cn = cfg.nominal
     legs = [(kn, cn)]
-    if spread > 0:
+    if spread > 0:  # the legs this far off that are underdamped (the nominal one is)
         legs += [(kn * (1 + a), cn * (1 + b)) for a in (-spread, spread)
-                 for b in (-spread, spread)]
+                 for b in (-spread, spread) if (cn * (1 + b))**2 < 4 * kn * (1 + a)]
     Qs = []
     for j, (k, c) in enumerate(legs):
         try:
@@ -396,6 +396,23 @@ def write_report(out: Path, df: pd.DataFrame, info: dict, plots: bool = True) ->
     return text
 
 
+def check_settings(cfgs) -> None:
+    """Every setting's overrides applied to every scenario, so that a scenario a setting
+    makes invalid (``apex_z=1.05`` with the sinusoid's goal amplitude 0.05) is a typed
+    error naming the setting, the run and the field, before any work."""
+    for i, cfg in enumerate(cfgs):
+        for name, (_, over) in SETTINGS.items():
+            o = over(cfg.n_strides)
+            try:
+                dataclasses.replace(cfg, **o)
+            except InvalidParameterError as e:
+                sets = ", ".join(f"{k}={v:g}" for k, v in o.items())
+                msg = str(e).removeprefix(f"[parameter {e.field!r}] ")
+                raise InvalidParameterError(
+                    f"setting {name!r} (it sets {sets}) makes run {i}'s scenario invalid: "
+                    f"{msg}", field=e.field) from None
+
+
 def main(args) -> int:
     from functools import partial
 
@@ -407,6 +424,7 @@ def main(args) -> int:
     runs, seed = args.runs, args.seed
     over = {"n_strides": DEFAULT_STRIDES, **parse_overrides(args.scenario, SlipParamsConfig)}
     cfgs = scenarios(runs, np.random.default_rng([seed, 0]), **over)
+    check_settings(cfgs)  # before any work
     out = Path(args.out or "bench-out/slip-params")
     store = ResultStore(out, "slip-params")
     t0 = time.perf_counter()

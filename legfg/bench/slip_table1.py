@@ -24,7 +24,12 @@ import numpy as np
 import pandas as pd
 
 import legfg
-from legfg.bench.store import summary_json
+from legfg.bench.store import (
+    infeasible_note,
+    split_infeasible,
+    summary_json,
+    with_infeasible_columns,
+)
 from legfg.errors import InvalidParameterError
 from legfg.filters.slip_ekf import (
     MOTIONS,
@@ -191,6 +196,31 @@ def load_dataset(cfg, seed: int, i: int, use_cache: bool = True):
                               f"freq_hz={cfg.freq_hz:.4g}): {e}") from e
 
 
+def load_feasible(items, seed: int, use_cache: bool = True):
+    """The datasets of the runs ``items = [(i, cfg)]`` the simulator can produce, and a row
+    (:func:`infeasible_fields`) for each it cannot: a scenario drawn from a range can
+    have no deadbeat gait (or fall), and one such run must not abort a sweep of hundreds.
+    Returns ``(feasible_items, datasets, infeasible_rows)``."""
+    from legfg.errors import SimulationError
+
+    ok, datasets, bad = [], [], []
+    for i, cfg in items:
+        try:
+            datasets.append(load_dataset(cfg, seed, i, use_cache))
+            ok.append((i, cfg))
+        except SimulationError as e:
+            bad.append(infeasible_fields(i, cfg, e))
+    return ok, datasets, bad
+
+
+def infeasible_fields(i: int, cfg, err: Exception) -> dict:
+    """A result row's fields for run ``i`` whose scenario ``cfg`` the simulator could not
+    run (``err``, which names the run and scenario): stored like any result, so a resumed
+    sweep does not simulate it again, and left out of every table (:func:`split_infeasible`)."""
+    return {"run": int(i), "infeasible": True, "infeasible_error": str(err)[:400],
+            "freq_hz": float(cfg.freq_hz), "k": float(cfg.k)}
+
+
 def plant_leg(ds) -> dict:
     """The leg the EKF models: the plant's k and c, touchdown rest length 1 and the deadbeat
     controller's liftoff rest length (constant in a steady gait; the median otherwise)."""
@@ -342,6 +372,9 @@ def evaluate_chunk(items, seed: int, pairs, use_cache: bool = True, q_scale: flo
     estimator of a run from ``paper_prior(draw=initial_draws(seed, i))``.  ``bandwidth``:
     the model-error variables' white remainder's (``calibrate_model_error(bandwidth=)``).
 
+    A run the simulator cannot produce (:func:`load_feasible`) gets rows of
+    :func:`infeasible_fields` instead, and the others are evaluated.
+
     Returns (rows, timing) with one row per run, pair and estimator."""
     if combos is None:
         combos = {(m, s_, e) for m, s_ in pairs for e in estimators}
@@ -349,9 +382,16 @@ def evaluate_chunk(items, seed: int, pairs, use_cache: bool = True, q_scale: flo
     pairs = sorted({(m, s_) for m, s_, _ in combos})
     estimators = {e for _, _, e in combos}
     t0 = time.perf_counter()
-    datasets = [load_dataset(cfg, seed, i, use_cache) for i, cfg in items]
+    n_items = len(items)  # the task's size, infeasible runs included
+    items, datasets, infeasible = load_feasible(items, seed, use_cache)
     t_gen = time.perf_counter() - t0
+    rows = [{**bad, "motion": m, "sensor": s_, "estimator": name}
+            for bad in infeasible for m, s_, e in sorted(combos)
+            for name in ((e,) if e == "ekf" else (f"{e}-online", f"{e}-smoothed"))]
     n = len(datasets)
+    if n == 0:
+        return rows, {"t_gen": t_gen, "t_ekf": 0.0, "t_fls": 0.0, "steps": 0,
+                      "runs": n_items}
     L = max(len(d.frames) for d in datasets)
     c_true = np.ones((n, L, 3))
     # the chart-state truth for the NEES only when asked: (runs x frames x 4) is large
@@ -368,7 +408,7 @@ def evaluate_chunk(items, seed: int, pairs, use_cache: bool = True, q_scale: flo
             st_true[r, cols] = d.truth["stance"]
         scale[r] = np.abs(ct).max(axis=0)
         sample_cols.append(cols)
-    rows, t_ekf, t_fls, steps = [], 0.0, 0.0, 0
+    t_ekf, t_fls, steps = 0.0, 0.0, 0
     legs = [plant_leg(d) for d in datasets]
     for motion in sorted({m for m, _ in pairs}):
         Qs = [q_scale * calibrate_process_noise(d, motion, **leg)
@@ -422,7 +462,8 @@ def evaluate_chunk(items, seed: int, pairs, use_cache: bool = True, q_scale: flo
                                  **run_row(d, cfg, *on)})
                     rows.append({"run": i, **key, "estimator": f"{name}-smoothed",
                                  **run_row(d, cfg, *lag)})
-    return rows, {"t_gen": t_gen, "t_ekf": t_ekf, "t_fls": t_fls, "steps": steps, "runs": n}
+    return rows, {"t_gen": t_gen, "t_ekf": t_ekf, "t_fls": t_fls, "steps": steps,
+                  "runs": n_items}
 
 
 # ------------------------------------------------------------------------------------------
@@ -968,10 +1009,15 @@ def write_report(out: Path, df: pd.DataFrame, info: dict, tables: bool = True,
     figures (``plots``) of a finished sweep from its rows and run info; no computing."""
     out.mkdir(parents=True, exist_ok=True)
     df = df.sort_values(["motion", "sensor", "estimator", "run"]).reset_index(drop=True)
+    df_all, (df, bad) = df, split_infeasible(df)
+    left_out = infeasible_note(bad, info["runs"])
     estimators, anchor = info["estimators"], info.get("anchor") or {}
     steps, t_ekf, t_gen, t_fls = info["steps"], info["t_ekf"], info["t_gen"], info["t_fls"]
     wall, workers, runs, chunk = info["wall_s"], info["workers"], info["runs"], info["chunk"]
     summary = summarize(df)
+    n_bad = int(bad.run.nunique()) if len(bad) else 0
+    for r in summary:
+        r["runs_infeasible"] = n_bad
     speed = {
         "wall_s": wall, "workers": workers, "executor": info.get("executor", "local"),
         "tasks": info.get("tasks"), "tasks_computed": info.get("tasks_computed"),
@@ -983,6 +1029,7 @@ def write_report(out: Path, df: pd.DataFrame, info: dict, tables: bool = True,
         "ekf_steps_per_wall_s": steps / wall,
         "fls_core_s": t_fls,
         **{f"anchor_{k}": v for k, v in anchor.items()},
+        "infeasible_runs": sorted(int(i) for i in bad.run.unique()) if n_bad else [],
     }
     if "filterpy_steps_per_s" in anchor:
         speed["speedup_vs_filterpy_per_core"] = (
@@ -1027,11 +1074,13 @@ def write_report(out: Path, df: pd.DataFrame, info: dict, tables: bool = True,
                f"{speed['sweep_with_metrics_vs_filterpy_per_core']:.0f}x."
                if "sweep_with_metrics_vs_filterpy_per_core" in speed else ".")
         )
+    if left_out:
+        md += ["", *left_out[:-1]]
     header = list(md)
     if tables:
         (out / "summary.json").write_text(summary_json(summary, indent=2))
         (out / "speed.json").write_text(json.dumps(speed, indent=2))
-        df.to_parquet(out / "runs.parquet", index=False)
+        with_infeasible_columns(df_all).to_parquet(out / "runs.parquet", index=False)
     fig_paths = []
     if plots:
         fig_paths = figures(df[df.estimator == df.estimator.iloc[0]]

@@ -29,6 +29,7 @@ from functools import cache
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pandas as pd
 
 import legfg
@@ -236,3 +237,57 @@ class ResultStore:
             parts.append(df[df["unit"].isin(wanted)])
         df = pd.concat(parts, ignore_index=True)
         return df.drop(columns="unit")
+
+
+# ------------------------------------------------------------------------------------------
+# Rows of runs the simulator could not run
+# ------------------------------------------------------------------------------------------
+def split_infeasible(df: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """``(rows of feasible runs, rows of infeasible ones)``; the first without the two
+    columns ``legfg.bench.slip_table1.infeasible_fields`` adds (absent from stores older
+    than them)."""
+    bad = infeasible_mask(df)
+    return (df[~bad].drop(columns=["infeasible", "infeasible_error"], errors="ignore")
+            .reset_index(drop=True), df[bad].reset_index(drop=True))
+
+
+def infeasible_mask(df: pd.DataFrame) -> np.ndarray:
+    """Which rows are of infeasible runs (``legfg.bench.slip_table1.infeasible_fields``)."""
+    if "infeasible" not in df:
+        return np.zeros(len(df), dtype=bool)
+    return df["infeasible"].astype("boolean").fillna(False).to_numpy(dtype=bool)
+
+
+def with_infeasible_columns(df: pd.DataFrame) -> pd.DataFrame:
+    """``df`` with ``infeasible`` a plain bool and ``infeasible_error`` a string column
+    (empty for feasible runs), when it has them: what ``runs.parquet`` stores."""
+    if "infeasible" not in df:
+        return df
+    return df.assign(infeasible=infeasible_mask(df),
+                     infeasible_error=df.get("infeasible_error", pd.Series(dtype=object))
+                     .fillna("").astype(str))
+
+
+def infeasible_note(bad: pd.DataFrame, total: int, show: int = 5, keys=("run",),
+                    what: str = "the simulator found no gait for their scenario"
+                    ) -> list[str]:
+    """Markdown lines naming the runs left out as infeasible (none: no lines), a run being
+    one value of the columns ``keys`` among ``total``.  Raises
+    :class:`~legfg.errors.SimulationError` if every run of the sweep is."""
+    from legfg.errors import SimulationError
+
+    if not len(bad):
+        return []
+    keys = list(keys)
+    first = bad.drop_duplicates(keys).sort_values(keys)
+    n = len(first)
+    if n >= total:
+        raise SimulationError(f"every run of the sweep ({total}) is infeasible; e.g. "
+                              f"{first.infeasible_error.iloc[0]}")
+    lines = [f"**{n} of {total} runs left out**: {what} (infeasible: counted in "
+             "summary.json, their rows in runs.parquet with `infeasible` true):", ""]
+    lines += [f"- {e}" for e in first.infeasible_error.iloc[:show]]
+    if n > show:
+        rest = ", ".join(" ".join(map(str, r)) for r in first[keys].iloc[show:].to_numpy())
+        lines.append(f"- ... and {n - show} more ({rest})")
+    return lines + [""]

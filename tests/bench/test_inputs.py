@@ -104,6 +104,12 @@ def test_wheeled_regions_reject_a_number():
     (["slip-lag", "--lags", ""], "''"),
     (["slip-lag", "--lags", "1,1.0"], "twice"),
     (["quadruped-odometry", "--scenario", "patches=0.1"], "patch 0 must be"),
+    # a setting's own overrides make the scenario invalid: the setting and field named
+    (["slip-params", "--scenario", "apex_z=1.05"],
+     "[parameter 'goal_amp_z'] setting 'sinusoid-OSM' (it sets goal_amp_z=0.05"),
+    # the nominal leg (20 % off) over-damped: named by the field the user set
+    (["slip-params", "--scenario", "zeta=0.9", "--scenario", "k=25"],
+     "[parameter 'zeta'] the nominal leg"),
 ])
 def test_cli_refuses_bad_inputs_before_work(argv, message, tmp_path, capsys):
     assert main(["bench", *argv, "--runs", "1", "--workers", "1", "--out",
@@ -206,3 +212,65 @@ def test_suites_that_draw_nothing_refuse_a_range(argv, tmp_path, capsys):
     assert not (tmp_path / "out").exists()
     # the SLIP suites do draw them
     assert parse_overrides(["freq_hz=50:60"]) == {"freq_hz": (50.0, 60.0)}
+
+
+#: runs 0 and 1 of seed 0 have no deadbeat gait (apex_ydot 3 with these legs), 2 and 3 do
+MIXED = ["--scenario", "k=10:40", "--scenario", "apex_ydot=3", "--scenario", "c=0:6",
+         "--scenario", "freq_hz=100"]
+
+
+def test_an_infeasible_run_is_left_out_not_fatal(tmp_path, capsys):
+    """slip-table1: the runs with no gait are stored, named in the report and left out of
+    every figure; the others are evaluated; a second command recomputes nothing; a sweep
+    of infeasible runs only is a typed error, its results stored all the same."""
+    out = tmp_path / "t1"
+    argv = ["bench", "slip-table1", "--runs", "4", "--workers", "1", "--no-anchor",
+            "--quiet", "--estimators", "ekf,fls", "--pairs", "AAM-ESMt", *MIXED,
+            "--out", str(out)]
+    assert main(argv) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert {r["estimator"] for r in summary} == {"ekf", "fls-online", "fls-smoothed"}
+    assert all(r["runs"] == 2 and r["runs_infeasible"] == 2 for r in summary)
+    assert all(math.isfinite(r["es_mean"]) for r in summary)
+    md = (out / "table1.md").read_text()
+    assert "**2 of 4 runs left out**" in md and "run 1 of seed 0 (k=23.48" in md
+    df = pd.read_parquet(out / "runs.parquet")
+    assert df.infeasible.dtype == bool
+    assert sorted(df[df.infeasible].run.unique()) == [0, 1]
+    assert sorted(df[~df.infeasible].run.unique()) == [2, 3]
+    assert json.loads((out / "speed.json").read_text())["infeasible_runs"] == [0, 1]
+    capsys.readouterr()
+    assert main(argv) == 0  # resumed: nothing simulated again, the infeasible runs included
+    assert "0 of 8 run x pair x estimator results computed" in capsys.readouterr().out
+    argv[3] = "2"  # runs 0-1 only
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert "SimulationError: every run of the sweep (2) is infeasible" in err
+    assert "Traceback" not in err
+
+
+def test_slip_lag_and_faults_leave_an_infeasible_run_out(tmp_path):
+    from legfg.bench import faults
+    from legfg.bench.slip_table1 import parse_overrides, scenarios
+
+    assert main(["bench", "slip-lag", "--runs", "3", "--workers", "1", "--no-anchor",
+                 "--quiet", "--lags", "1", *MIXED, "--out", str(tmp_path / "lag")]) == 0
+    rows = json.loads((tmp_path / "lag" / "summary.json").read_text())["rows"]
+    assert [(r["runs"], r["runs_infeasible"]) for r in rows] == [(1, 2)]
+    assert "**2 of 3 runs left out**" in (tmp_path / "lag" / "slip-lag.md").read_text()
+    # the fault matrix (a run's 40-odd cells take a minute: the report from made-up rows)
+    cfg = scenarios(1, 0, parse_overrides(MIXED[1::2]))[0]
+    bad = faults.evaluate_run(0, cfg, 0, use_cache=False)
+    assert len(bad) == 1 and bad[0]["infeasible"] and "run 0 of seed 0" in bad[0][
+        "infeasible_error"]
+    good = [{"run": 2, "fault": f, "severity": "", "estimator": "ekf", "freq_hz": 100.0,
+             "problems": 0, "completed": True, "nonfinite": False, "es": es, "recoveries": 0,
+             "skipped": 0, "synthetic": 0, "gated": 0, "error": ""}
+            for f, es in (("clean", 2.0), ("NaN samples", 3.0))]
+    info = {"command": "test", "wall_s": 1.0, "workers": 1, "runs": 2, "scenario": {}}
+    text = faults.write_report(tmp_path / "f", pd.DataFrame(bad + good), info)
+    assert "**1 of 2 runs left out**" in text
+    s = json.loads((tmp_path / "f" / "summary.json").read_text())
+    assert s["info"]["infeasible_runs"] == [0]
+    assert [(r["fault"], r["runs"], r["metric_ratio"]) for r in s["rows"]] == [
+        ("clean", 1, 1.0), ("NaN samples", 1, 1.5)]

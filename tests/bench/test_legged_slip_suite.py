@@ -241,3 +241,38 @@ def test_slip_model_reaches_every_run_and_its_store_key(tmp_path, monkeypatch):
         assert seen["fn"].keywords["slip"] == slip
         assert all(p.get("slip_model") == slip for p in seen["payloads"])
         assert all(("slip_model" in p) == bool(slip) for p in seen["payloads"])
+
+
+def test_a_run_that_falls_is_left_out(tmp_path, monkeypatch):
+    """A robot that falls (the simulator's SimulationError) on one gait and ground is
+    stored and named, the other cells are evaluated; every run fallen is a typed error."""
+    import legfg.problems.quadruped as quad
+    from legfg.errors import SimulationError
+
+    real = quad.load
+
+    def load(cfg, seed, i=0, use_cache=True):
+        if cfg.gait == "bound" and cfg.patches:
+            raise SimulationError("the robot tipped over at t = 1.000 s")
+        return real(cfg, seed, i, use_cache)
+
+    monkeypatch.setattr(quad, "load", load)
+    args = ["bench", "legged-slip", "--runs", "1", "--workers", "1", "--quiet",
+            "--scenario", "duration=3", "--estimators", "fls-contact", "--out",
+            str(tmp_path)]
+    assert main(args) == 0
+    out = json.loads((tmp_path / "summary.json").read_text())
+    assert {(r["gait"], r["ground"]) for r in out["rows"]} == {
+        ("trot", "dry"), ("trot", "patches"), ("bound", "dry")}
+    assert out["info"]["infeasible_runs"] == [{"gait": "bound", "ground": "patches", "run": 0}]
+    md = (tmp_path / "legged-slip.md").read_text()
+    assert "**1 of 4 runs left out**" in md
+    assert "bound on patches, run 0 of seed 0: the robot tipped over" in md
+    runs = pd.read_parquet(tmp_path / "runs.parquet")
+    assert runs.infeasible.sum() == 1
+
+    def fall(cfg, seed, i=0, use_cache=True):
+        raise SimulationError("the robot tipped over at t = 1.000 s")
+
+    monkeypatch.setattr(quad, "load", fall)
+    assert main([*args[:-1], str(tmp_path / "all")]) == 2

@@ -4,6 +4,7 @@ section."""
 import json
 
 import pandas as pd
+import pytest
 
 from legfg.cli import main
 
@@ -68,3 +69,23 @@ def test_quadruped_suite_writes_tables_and_reuses_the_store(tmp_path, capsys, mo
     assert "0 task(s) computed, 3 reused" in capsys.readouterr().err
     assert "staircase" in (tmp_path / "quadruped-odometry.md").read_text()
     assert main(["table", str(tmp_path)]) == 0
+
+
+def test_a_run_that_falls_is_stored_and_left_out(tmp_path, monkeypatch):
+    import legfg.problems.quadruped as quad
+    from legfg.bench import quadruped_odometry as q
+    from legfg.errors import SimulationError
+
+    def fall(cfg, seed, i=0, use_cache=True):
+        raise SimulationError("the robot tipped over at t = 1.000 s")
+
+    monkeypatch.setattr(quad, "load", fall)
+    rows = q.evaluate_run("foil", 3, q.base_config({}), 0, {})
+    assert rows == [{"ground": "foil", "run": 3, "infeasible": True,
+                     "infeasible_error": "foil, run 3 of seed 0: the robot tipped over at "
+                                         "t = 1.000 s"}]
+    info = {"runs": 1, "command": "test"}
+    with pytest.raises(SimulationError, match="every run of the sweep"):
+        q.write_report(tmp_path, pd.DataFrame(rows * len(q.GROUNDS)).assign(
+            ground=list(q.GROUNDS), run=0), info)
+    assert pd.read_parquet(tmp_path / "runs.parquet").infeasible.all()
