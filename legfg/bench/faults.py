@@ -268,9 +268,9 @@ def markdown(summary: list[dict], info: dict) -> str:
 
 def write_report(out: Path, df: pd.DataFrame, info: dict) -> str:
     out.mkdir(parents=True, exist_ok=True)
-    with_infeasible_columns(df).to_parquet(out / "runs.parquet", index=False)
-    df, bad = split_infeasible(df)
-    left_out = infeasible_note(bad, info["runs"])
+    df_all, (df, bad) = df, split_infeasible(df)
+    left_out = infeasible_note(bad, info["runs"])  # raises if every run is infeasible
+    with_infeasible_columns(df_all).to_parquet(out / "runs.parquet", index=False)
     summary = summarize(df)
     infeasible = sorted(int(i) for i in bad.run.unique()) if len(bad) else []
     (out / "summary.json").write_text(summary_json({"rows": summary, "info": {

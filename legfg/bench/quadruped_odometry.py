@@ -134,20 +134,34 @@ def training_config(over: dict):
     return base_config({k: v for k, v in over.items() if k != "freq"})
 
 
-def training_runs(seed: int, over: dict) -> list:
+def training_runs(seed: int, over: dict, fallen: list | None = None) -> list:
+    """The odometers' training runs; a run whose robot falls (SimulationError) is left out
+    and its message appended to ``fallen``; every run fallen is a SimulationError."""
     from legfg.problems.quadruped import load
 
     base = replace(training_config(over), duration=TRAIN_DURATION)
     cells = [(g, f) for g in TRAIN_GROUNDS for f in TRAIN_FREQS
              for _ in range(TRAIN_RUNS_PER_CELL)]
-    return [load(replace(base, ground=g, freq=f), seed + 1000, i)
-            for i, (g, f) in enumerate(cells)]
+    fallen = [] if fallen is None else fallen
+    runs = []
+    for i, (g, f) in enumerate(cells):
+        try:
+            runs.append(load(replace(base, ground=g, freq=f), seed + 1000, i))
+        except SimulationError as e:
+            fallen.append(f"training run {i} ({g}, {f:g} Hz): {e}")
+    if not runs:
+        raise SimulationError(f"every odometer training run ({len(cells)}) fell; e.g. "
+                              f"{fallen[0]}")
+    return runs
 
 
-def train_odometers(seed: int, over: dict) -> tuple[dict, dict]:
+def train_odometers(seed: int, over: dict, fallen: list | None = None
+                    ) -> tuple[dict, dict]:
+    """The odometers of every modality and, per modality, their validation error and
+    stride count; ``fallen`` gets the training runs left out (the robot fell)."""
     from legfg.filters.legged_odometer import LeggedOdometer
 
-    runs = training_runs(seed, over)
+    runs = training_runs(seed, over, fallen)
     odos, info = {}, {}
     for m in MODALITIES:
         odos[m] = LeggedOdometer(m).fit(runs)
@@ -166,8 +180,10 @@ def _stored_odometers(store, seed: int, over: dict):
     if path.exists():
         return pickle.loads(path.read_bytes())
     t0 = time.perf_counter()
-    odos, info = train_odometers(seed, over)
-    info = {"modalities": info, "train_s": time.perf_counter() - t0}
+    fallen: list[str] = []
+    odos, info = train_odometers(seed, over, fallen)
+    info = {"modalities": info, "train_s": time.perf_counter() - t0,
+            "training_fallen": fallen}
     path.parent.mkdir(parents=True, exist_ok=True)
     _atomic_write(path, lambda p: p.write_bytes(pickle.dumps((odos, info))))
     return odos, info
@@ -568,6 +584,10 @@ def write_report(out: Path, df: pd.DataFrame, info: dict, plots: bool = True) ->
             + "\n".join(staircase_markdown(stairs)))
     if left_out:
         text += "\n\n" + "\n".join(left_out[:-1])
+    fallen = info.get("training_fallen") or []
+    if fallen:
+        text += (f"\n\n**{len(fallen)} odometer training run(s) left out** (the robot fell):"
+                 "\n\n" + "\n".join(f"- {m}" for m in fallen))
     (out / "quadruped-odometry.md").write_text(text + "\n")
     if plots:
         plot(out, df)
@@ -612,6 +632,7 @@ def main(args) -> int:
     info = {"suite": "quadruped-odometry", "keys": keys, "runs": runs, "seed": seed,
             "scenario": over, "wall_s": time.perf_counter() - t0, "workers": workers,
             "train_s": odo_info["train_s"], "odometers": odo_info["modalities"],
+            "training_fallen": odo_info.get("training_fallen", []),
             "tasks_computed": stats.computed, "tasks_reused": stats.reused,
             "command": args.command or f"legfg bench quadruped-odometry --runs {runs} "
                                        f"--seed {seed}"}

@@ -197,9 +197,9 @@ def write_report(out: Path, df: pd.DataFrame, info: dict) -> str:
     for col in ("nees_ekf", "nees_online", "nees_smoothed"):  # rows stored without them
         if col not in df:
             df[col] = np.nan
-    with_infeasible_columns(df).to_parquet(out / "runs.parquet", index=False)
-    df, bad = split_infeasible(df)
-    left_out = infeasible_note(bad, info["runs"])
+    df_all, (df, bad) = df, split_infeasible(df)
+    left_out = infeasible_note(bad, info["runs"])  # raises if every run is infeasible
+    with_infeasible_columns(df_all).to_parquet(out / "runs.parquet", index=False)
     n_bad = int(bad.run.nunique()) if len(bad) else 0
     df["band"] = freq_bands(df.freq_hz)
     summary = []

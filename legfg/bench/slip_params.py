@@ -293,7 +293,9 @@ def markdown(summary: list[dict], info: dict) -> str:
           "first stride from which both k and d stay within 1 % (`reached`: runs where they "
           "do by the end; `by 5`: runs where they do from stride 5 or earlier); `k sd`, `d "
           "sd`: the estimator's own sigmas of k and c on the errors' scales (steady state); "
-          "`k in 2 sd`: strides where the k error is within two of its sigmas.", "",
+          "`k in 2 sd`: strides where the k error is within two of its sigmas."
+          + (f"  **With {info['strides']} strides per run, `at 5` is at stride "
+             f"{info['strides'] - 1}, the last.**" if info["strides"] < 6 else ""), "",
           "| setting | estimator | runs | fell | failed | k err % | d err % | apex err % "
           "| k at 5 % | d at 5 % | k <= 1 % at 5 | k, d <= 1 % at 5 | steps to 1 % | by 5 "
           "| reached | k sd % | d sd % | k in 2 sd | clipped |",

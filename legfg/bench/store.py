@@ -247,8 +247,10 @@ def split_infeasible(df: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
     columns ``legfg.bench.slip_table1.infeasible_fields`` adds (absent from stores older
     than them)."""
     bad = infeasible_mask(df)
+    # infer_objects: beside an infeasible row's missing fields a bool column reads back as
+    # object, and ~ on Python bools is -1 / -2
     return (df[~bad].drop(columns=["infeasible", "infeasible_error"], errors="ignore")
-            .reset_index(drop=True), df[bad].reset_index(drop=True))
+            .reset_index(drop=True).infer_objects(), df[bad].reset_index(drop=True))
 
 
 def infeasible_mask(df: pd.DataFrame) -> np.ndarray:

@@ -96,5 +96,7 @@ def report_tables_and_plots(store, write_report, plot, tables: bool = True,
     if tables:
         print(write_report(store.root, df, info, plots=plots))
     elif plots:
-        plot(store.root, df)
+        from legfg.bench.store import split_infeasible
+
+        plot(store.root, split_infeasible(df)[0])
     return 0

@@ -232,6 +232,8 @@ def test_an_infeasible_run_is_left_out_not_fatal(tmp_path, capsys):
     assert {r["estimator"] for r in summary} == {"ekf", "fls-online", "fls-smoothed"}
     assert all(r["runs"] == 2 and r["runs_infeasible"] == 2 for r in summary)
     assert all(math.isfinite(r["es_mean"]) for r in summary)
+    # the bool columns stay bool beside the infeasible rows' missing fields
+    assert all(r["nonfinite_runs"] == 0 for r in summary)
     md = (out / "table1.md").read_text()
     assert "**2 of 4 runs left out**" in md and "run 1 of seed 0 (k=23.48" in md
     df = pd.read_parquet(out / "runs.parquet")
@@ -242,6 +244,8 @@ def test_an_infeasible_run_is_left_out_not_fatal(tmp_path, capsys):
     capsys.readouterr()
     assert main(argv) == 0  # resumed: nothing simulated again, the infeasible runs included
     assert "0 of 8 run x pair x estimator results computed" in capsys.readouterr().out
+    assert main(["table", str(out)]) == 0 and main(["plot", str(out)]) == 0
+    assert json.loads((out / "summary.json").read_text()) == summary
     argv[3] = "2"  # runs 0-1 only
     assert main(argv) == 2
     err = capsys.readouterr().err

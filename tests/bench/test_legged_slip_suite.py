@@ -270,6 +270,7 @@ def test_a_run_that_falls_is_left_out(tmp_path, monkeypatch):
     assert "bound on patches, run 0 of seed 0: the robot tipped over" in md
     runs = pd.read_parquet(tmp_path / "runs.parquet")
     assert runs.infeasible.sum() == 1
+    assert main(["plot", str(tmp_path)]) == 0  # the figures from the store alone
 
     def fall(cfg, seed, i=0, use_cache=True):
         raise SimulationError("the robot tipped over at t = 1.000 s")

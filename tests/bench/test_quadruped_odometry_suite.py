@@ -89,3 +89,29 @@ def test_a_run_that_falls_is_stored_and_left_out(tmp_path, monkeypatch):
         q.write_report(tmp_path, pd.DataFrame(rows * len(q.GROUNDS)).assign(
             ground=list(q.GROUNDS), run=0), info)
     assert pd.read_parquet(tmp_path / "runs.parquet").infeasible.all()
+
+
+def test_a_training_run_that_falls_is_left_out(monkeypatch):
+    import legfg.problems.quadruped as quad
+    from legfg.bench import quadruped_odometry as q
+    from legfg.errors import SimulationError
+
+    def load(cfg, seed, i=0, use_cache=True):
+        if i == 1:
+            raise SimulationError("the robot tipped over at t = 2.000 s")
+        return (cfg.ground, cfg.freq, i)
+
+    monkeypatch.setattr(quad, "load", load)
+    fallen = []
+    runs = q.training_runs(0, {}, fallen)
+    cells = len(q.TRAIN_GROUNDS) * len(q.TRAIN_FREQS) * q.TRAIN_RUNS_PER_CELL
+    assert len(runs) == cells - 1 and 1 not in [r[2] for r in runs]
+    assert len(fallen) == 1 and fallen[0].startswith("training run 1 (")
+    assert "the robot tipped over" in fallen[0]
+
+    def fall(cfg, seed, i=0, use_cache=True):
+        raise SimulationError("the robot tipped over at t = 2.000 s")
+
+    monkeypatch.setattr(quad, "load", fall)
+    with pytest.raises(SimulationError, match="every odometer training run"):
+        q.training_runs(0, {})

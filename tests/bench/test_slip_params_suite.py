@@ -27,7 +27,8 @@ def test_slip_params_suite_writes_every_setting_and_reuses_the_store(tmp_path, c
     runs = pd.read_parquet(tmp_path / "runs.parquet")
     assert set(runs.stride[runs.stride >= 0]) <= {0, 1, 2}
     assert (tmp_path / "k_error_vs_stride.png").exists()
-    assert "seed 002" in (tmp_path / "slip-params.md").read_text()
+    md = (tmp_path / "slip-params.md").read_text()
+    assert "seed 002" in md and "With 3 strides per run, `at 5` is at stride 2, the last." in md
     capsys.readouterr()
     assert main([*TINY, "--out", str(tmp_path)]) == 0
     assert "0 task(s) computed, 1 reused" in capsys.readouterr().err
