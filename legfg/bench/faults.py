@@ -41,6 +41,7 @@ import pandas as pd
 import legfg
 from legfg import faults as F
 from legfg.bench.slip_table1 import (
+    event_stamps,
     load_feasible,
     paper_prior,
     parse_overrides,
@@ -102,7 +103,8 @@ def _estimators(d, leg):
     out = {}
     for motion in ("AAM", "CAM"):
         Q = calibrate_process_noise(d, motion, **leg)
-        cfg = SlipEKFConfig(motion, SENSOR, T=d.meta["T"], Q=Q, sigma=d.meta["sigma"], **leg)
+        cfg = SlipEKFConfig(motion, SENSOR, T=d.meta["T"], Q=Q, sigma=d.meta["sigma"],
+                            event_stamps=event_stamps(d), **leg)
         prior = paper_prior(d, Q)
         out[f"ekf-{motion}"] = (lambda cfg=cfg: SlipEKF(cfg), prior, False)
         if motion == "AAM":

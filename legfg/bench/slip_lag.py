@@ -23,6 +23,7 @@ import pandas as pd
 
 import legfg
 from legfg.bench.slip_table1 import (
+    event_stamps,
     freq_bands,
     load_feasible,
     paper_prior,
@@ -65,7 +66,8 @@ def _config(d, motion, sensor):
     """The EKF's config and prior, and the smoother's model-error noise, for run ``d``."""
     leg = plant_leg(d)
     Q = calibrate_process_noise(d, motion, **leg)
-    return (SlipEKFConfig(motion, sensor, T=d.meta["T"], Q=Q, sigma=d.meta["sigma"], **leg),
+    return (SlipEKFConfig(motion, sensor, T=d.meta["T"], Q=Q, sigma=d.meta["sigma"],
+                          event_stamps=event_stamps(d), **leg),
             paper_prior(d, Q), calibrate_model_error(d, motion, **leg))
 
 

@@ -235,6 +235,14 @@ def plant_leg(ds) -> dict:
 INITIAL_ERRORS = ("paper", "prior")
 
 
+def event_stamps(ds) -> str:
+    """How the run's event frames are stamped, for the estimators' ``event_stamps`` (a
+    property of the event detector, known to the estimator's designer as the sensors'
+    sigmas are): the simulator's ``event_timing``, "exact" for data without it."""
+    cfg = (ds.meta or {}).get("config") or {}
+    return str(cfg.get("event_timing", "exact"))
+
+
 def paper_prior(ds, Q: np.ndarray, draw: np.ndarray | None = None) -> GaussianEstimate:
     """Eq. (16): process-noise variances for theta, theta_dot, rho; rho_dot's standard
     deviation matched to its initial error (at least 1 % of |rho_dot0|).
@@ -427,7 +435,7 @@ def evaluate_chunk(items, seed: int, pairs, use_cache: bool = True, q_scale: flo
         mes["fls-white"] = [None] * n
         for sensor in [s for m, s in pairs if m == motion]:
             cfgs = [SlipEKFConfig(motion, sensor, T=d.meta["T"], Q=Q, sigma=d.meta["sigma"],
-                                  **leg)
+                                  event_stamps=event_stamps(d), **leg)
                     for d, Q, leg in zip(datasets, Qs, legs)]
             key = {"motion": motion, "sensor": sensor}
             if (motion, sensor, "ekf") in combos:

@@ -89,6 +89,18 @@ class SlipEKFConfig:
     rho_lo : leg rest length after maximum compression (the deadbeat controller's liftoff
         length; default ``rho_r``).  The model uses ``rho_r`` while the estimated
         ``rho_dot < 0`` and ``rho_lo`` after, as the simulated leg does.
+    event_stamps : how the event frames are stamped (:data:`legfg.models.slip.EVENT_STAMPS`):
+        "exact" (default, seed 000: at the event instants) or "sample" (at the first
+        sampling instant at or after the event, the leg readings latched at the event; a
+        dataset simulated with ``event_timing="sample"``).  With "sample" the filter puts
+        each event in the middle of the period before its stamp
+        (:func:`legfg.models.slip.event_time`) and adds to each latched touchdown reading
+        the variance that time's uncertainty gives it (the reading's rate,
+        :func:`legfg.models.slip.reading_rates`, times a uniform's sigma; the time of
+        flight: the sigma itself).  Not the leg force's variance over that time
+        (:func:`legfg.models.slip.event_force_variance`, which the smoother adds): in
+        the EKF it made the CAM-RSM filter diverge in 21 of 96 runs instead of 3
+        (``docs/results/slip-smoother.md``).
     recover_events : recover from an inconsistent event stream (a missed, late or false
         touchdown or liftoff; see :func:`interpret_frame`) instead of rejecting the frames
         that reveal it.  Counted in ``stats["synthetic_events"]``.  ``recover_events``,
@@ -128,6 +140,7 @@ class SlipEKFConfig:
     rho_r: float = 1.0
     rho_lo: float | None = None
     recover_events: bool = True
+    event_stamps: str = "exact"
     gate: float | None = None
     gate_patience: int = 5
     divergence_nis: float | None = None
@@ -145,6 +158,7 @@ class SlipEKFConfig:
             raise InvalidParameterError(f"unknown motion model {self.motion!r}", field="motion")
         if self.sensor not in SENSORS:
             raise InvalidParameterError(f"unknown sensor suite {self.sensor!r}", field="sensor")
+        slip.check_event_stamps(self.event_stamps)
         for name in ("k", "T"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
@@ -524,6 +538,7 @@ class _Batch:
         self.T = np.array([c.T for c in configs])
         self.Q = np.array([np.asarray(c.Q, dtype=float) for c in configs])
         self.sig = np.array([[c.sigma[ch] for ch in CHANNELS] for c in configs])
+        self.sample_stamps = np.array([c.event_stamps == "sample" for c in configs])
         self.x = np.empty((n, 4))
         self.P = np.empty((n, 4, 4))
         self.stance = np.empty(n, dtype=bool)
@@ -581,6 +596,14 @@ class _Batch:
         if (self.stance[rows] == td).any():
             raise InvalidDataError("touchdown in stance, or a stance frame in flight",
                                    field="kind")
+        # the events' own times (their stamps, or mid-period with "sample" stamps)
+        ev = (kind == _TD) | (kind == _LO)
+        t = np.array(t, dtype=float)
+        sig_t = np.zeros(t.shape)
+        late = ev & self.sample_stamps[rows]
+        if late.any():
+            r = rows[late]
+            t[late], sig_t[late] = slip.event_time(t[late], self.t[r], self.T[r], "sample")
         st = ~td
         if st.any():  # stance prediction to the frame time
             r = rows[st]
@@ -590,18 +613,22 @@ class _Batch:
             Q = self.Q[r] * (d / self.T[r])[:, None, None]
             self.x[r], self.P[r] = kalman_predict(x, self.P[r], F, Q)
         if td.any():  # flight to the touchdown, then the change of chart
-            r, zz = rows[td], z[td]
+            r, zz, s_t = rows[td], z[td], sig_t[td]
             x, P = self.flight_estimate(r, t[td])
             x, Jx, Jth = slip.flight_to_stance(x, zz[:, 0])
-            Q = (self.sig[r, 0] ** 2)[:, None, None] * Jth[:, :, None] * Jth[:, None, :]
+            # the touchdown angle, latched at the event: off the state's time, it is off
+            # by theta_dot times the time's error
+            var_th = self.sig[r, 0] ** 2 + (x[:, 1] * s_t) ** 2
+            Q = var_th[:, None, None] * Jth[:, :, None] * Jth[:, None, :]
             self.x[r], self.P[r] = kalman_predict(x, P, Jx, Q)
             self.stance[r] = True
             known = np.isfinite(self.z_lo[r])  # no liftoff seen yet: no time of flight
             if known.all() or 4 not in self.td_set:
-                self._update(r, zz, self.td_set)
+                self._update(r, zz, self.td_set, s_t)
             else:
-                self._update(r[known], zz[known], self.td_set)
-                self._update(r[~known], zz[~known], self.td_set[self.td_set != 4])
+                self._update(r[known], zz[known], self.td_set, s_t[known])
+                self._update(r[~known], zz[~known], self.td_set[self.td_set != 4],
+                             s_t[~known])
         self.t[rows] = t
         lo = kind == _LO
         if lo.any():
@@ -614,13 +641,21 @@ class _Batch:
         if sm.any():
             self._update(rows[sm], z[sm], self.sample_set)
 
-    def _update(self, r: np.ndarray, z: np.ndarray, channels: np.ndarray) -> None:
-        """EKF update (Joseph form) with the given channels; channel 4 is the time of flight."""
+    def _update(self, r: np.ndarray, z: np.ndarray, channels: np.ndarray,
+                time_sigma: np.ndarray | None = None) -> None:
+        """EKF update (Joseph form) with the given channels; channel 4 is the time of flight.
+        ``time_sigma`` (per row): the readings were latched at an event whose time is known
+        to that sigma (:meth:`step`), which adds ``(rate sigma)^2`` to each reading's
+        variance (:func:`latched_variance`)."""
         n, m = r.size, channels.size
         if n == 0 or m == 0:
             return
         x, P = self.x[r], self.P[r]
         h, H, R = measurement_model(x, channels, self.sig[r], self.z_lo[r], self.var_z_lo[r])
+        if time_sigma is not None and np.any(time_sigma > 0):
+            idx = np.arange(m)
+            R[:, idx, idx] += latched_variance(x, channels, time_sigma, self.k[r], self.c[r],
+                                               self.rho_r[r], self.rho_lo[r])
         innov = z[:, channels] - h
         x_new, P_new, nis, bad, lost = gated_update(x, P, innov, H, R, self.gate[r],
                                                     self.gated_run[r], self.patience[r])
@@ -629,6 +664,23 @@ class _Batch:
         self.inflations[r[lost]] += 1  # patience exhausted: prior inflated, then applied
         self.gated_run[r] = np.where(bad, self.gated_run[r] + 1, 0)
         self.x[r], self.P[r] = x_new, P_new
+
+
+def latched_variance(x: np.ndarray, channels, time_sigma, k, c, rho_r, rho_lo) -> np.ndarray:
+    """``(n, m)``: the variance a time error of ``time_sigma`` (per row) adds to readings
+    ``channels`` latched at an event, for stance states ``x (n, 4)`` at the event: each
+    stance reading's rate (:func:`legfg.models.slip.reading_rates`) times the sigma, and
+    for the time of flight (channel 4) the sigma itself."""
+    channels = np.asarray(channels)
+    s = np.asarray(time_sigma, dtype=float)[:, None]
+    rate = np.ones((x.shape[0], channels.size))
+    lin = np.nonzero(channels < 4)[0]
+    if lin.size:
+        k, c, rho_r, rho_lo = (np.asarray(v, dtype=float)[:, None] for v in (k, c, rho_r,
+                                                                              rho_lo))
+        rate[:, lin] = slip.reading_rates(x[:, None, :], channels[lin], k, c, rho_r,
+                                          rho_lo)[:, 0]
+    return (rate * s) ** 2
 
 
 def measurement_model(x: np.ndarray, channels: np.ndarray, sig: np.ndarray, z_lo: np.ndarray,
@@ -943,7 +995,10 @@ class SlipEKF:
         self.stats["gated"] = int(b.gated[0])
         self.stats["gate_inflations"] = int(b.inflations[0])
         self._check_divergence(b, good, frame, kind)
-        return GaussianEstimate(frame.t, b.x[0].copy(), b.P[0].copy(),
+        # (an event's estimate is at the event's time: with "sample" stamps, before its
+        # stamp)
+        return GaussianEstimate(float(b.t[0]) if kind != _SAMPLE else frame.t,
+                                b.x[0].copy(), b.P[0].copy(),
                                 phase="stance" if b.stance[0] else "flight")
 
     def _check_divergence(self, b, good: dict, frame: Frame, kind: int) -> None:

@@ -103,6 +103,60 @@ def check_event_time_sigma(value, field: str = "event_time_sigma") -> None:
         raise InvalidParameterError(f"must be >= 0 or None, got {value!r}", field=field)
 
 
+#: how event frames are stamped: "exact" (at the event instant) or "sample" (at the first
+#: sampling instant at or after it, with the leg readings latched at the event: a
+#: detector that only runs at the sampling rate)
+EVENT_STAMPS = ("exact", "sample")
+
+
+def check_event_stamps(value, field: str = "event_stamps") -> None:
+    if value not in EVENT_STAMPS:
+        raise InvalidParameterError(f"must be one of {EVENT_STAMPS}, got {value!r}",
+                                    field=field)
+
+
+def event_time(t_stamp, t_prev, T, stamps: str = "exact"):
+    """The time an event frame stamped ``t_stamp`` refers to, and its standard deviation.
+
+    ``"exact"``: ``(t_stamp, 0)``.  ``"sample"``: the event happened after the previous
+    frame (``t_prev``) and at most one period ``T`` before its stamp, uniformly as far as
+    the estimator knows: the middle of ``(max(t_prev, t_stamp - T), t_stamp]`` and a
+    uniform's sigma, its width over ``sqrt(12)``.  Batched over arrays."""
+    t_stamp = np.asarray(t_stamp, dtype=float)
+    if stamps == "exact":
+        return t_stamp, np.zeros_like(t_stamp)
+    check_event_stamps(stamps)
+    lo = np.minimum(np.maximum(np.asarray(t_prev, dtype=float), t_stamp - T), t_stamp)
+    return 0.5 * (lo + t_stamp), (t_stamp - lo) / np.sqrt(12.0)
+
+
+def reading_rates(x: np.ndarray, channels, k, c=0.0, rho_r=1.0, rho_lo=None) -> np.ndarray:
+    """``d/dt`` of the stance readings ``channels`` (indices into ``x``: theta, theta_dot,
+    rho, rho_dot) along the stance motion at ``x``, with the rest length of ``x``'s half
+    (:func:`rest_length`): how fast a reading latched at an event moves away from the state
+    at a time off the event.  Batched over ``x``'s leading axes."""
+    x = np.asarray(x, dtype=float)
+    rest = rest_length(x, rho_r, rho_r if rho_lo is None else rho_lo)
+    xdot, _ = stance_dynamics(x, k, c, rest)
+    return xdot[..., list(channels)]
+
+
+def event_force_variance(x: np.ndarray, time_sigma, k, c=0.0, rest=1.0) -> np.ndarray:
+    """The variance an event placed ``time_sigma`` off its own time (a uniform error, as
+    :func:`event_time` gives) adds to ``rho_dot`` at the stance state ``x`` there: over the
+    time error one phase has the leg force and the other not, ``F0 + F1 s`` after the event
+    (``F0`` :func:`leg_force`, ``F1`` its rate ``-k rho_dot - c rho_ddot``), so the radial
+    velocity is off by ``F0 e + F1 e^2 / 2`` for an error ``e``, whose variance is ``F0^2
+    sigma^2 + F1^2 (9/5) sigma^4 / 4`` for a uniform ``e`` (``E e^4 = 9/5 sigma^4``).
+    (The leg acts along itself only: the leg angle's motion is the same in both phases.)"""
+    x = np.asarray(x, dtype=float)
+    f0 = leg_force(x, k, c, rest)
+    xdot, _ = stance_dynamics(x, k, c, rest)
+    f1 = -k * x[..., 3] - c * xdot[..., 3]
+    s2 = np.asarray(time_sigma, dtype=float) ** 2
+    return f0**2 * s2 + f1**2 * 0.45 * s2**2
+
+
 def event_condition_sigma(rate: float, time_sigma: float, floor: float) -> float:
     """Sigma of an event condition ``h(x(t_event)) = 0`` whose event time is known to
     ``time_sigma``: a time error ``dt`` moves ``h`` by ``rate * dt`` (``rate = dh/dt`` at

@@ -318,18 +318,52 @@ class SlipGraphBuilder:
         return LegParamsModel.estimate(mean, cov)
 
     # -- event conditions -----------------------------------------------------------------
-    def _liftoff_condition(self, ks: int, x: np.ndarray) -> gtsam.CustomFactor:
+    def _liftoff_condition(self, ks: int, x: np.ndarray, sig_t: float = 0.0
+                           ) -> gtsam.CustomFactor:
         """Zero leg force at the liftoff state ``ks`` (``x``: its initial guess, which sets
-        the sigma through the force's rate, :func:`legfg.models.slip.liftoff_condition`)."""
+        the sigma through the force's rate, :func:`legfg.models.slip.liftoff_condition`;
+        ``sig_t``: the event time's own uncertainty, :meth:`_event_time`)."""
         c = self.cfg
         k, cc = (c.k, c.c) if self.leg_params is None else leg_parameters(self.param_mean)
         rate = slip.liftoff_condition(x, k, cc, self.rho_lo)[3]
-        sig = slip.event_condition_sigma(rate, self.event_time_sigma,
+        sig = slip.event_condition_sigma(rate, float(np.hypot(self.event_time_sigma, sig_t)),
                                          slip.EVENT_SIGMA_FLOOR * k)
         noise = _diag([sig])
         if self.leg_params is None:
             return liftoff_force_factor(ks, noise, self.rho_lo, k=c.k, c=c.c)
         return liftoff_force_factor(ks, noise, self.rho_lo, key_params=self.param)
+
+    # -- event times ------------------------------------------------------------------------
+    def _event_time(self, t: float, synthetic) -> tuple[float, float]:
+        """An event frame's own time and its sigma (:func:`legfg.models.slip.event_time`
+        with the config's ``event_stamps``; after the last variable, ``self.t``).  An event
+        made from a sample (``synthetic``) is at that sample."""
+        if synthetic is not None or self.cfg.event_stamps == "exact":
+            return t, 0.0
+        te, st = slip.event_time(t, self.t, self.cfg.T, self.cfg.event_stamps)
+        return float(te), float(st)
+
+    def _event_force_var(self, x: np.ndarray, sig_t: float, rest: float) -> float:
+        """:func:`legfg.models.slip.event_force_variance` at stance state ``x`` (0 for an
+        exact time)."""
+        if sig_t <= 0:
+            return 0.0
+        c = self.cfg
+        k, cc = (c.k, c.c) if self.leg_params is None else leg_parameters(self.param_mean)
+        return float(slip.event_force_variance(x, sig_t, k, cc, rest))
+
+    def _latched(self, x: np.ndarray, sig_t: float) -> np.ndarray:
+        """The sensor sigmas of readings latched at an event whose time is known to
+        ``sig_t``, at the stance state ``x`` there: each stance reading's sigma with its
+        rate times ``sig_t`` added in quadrature (:func:`legfg.models.slip.reading_rates`)."""
+        if sig_t <= 0:
+            return self.sig
+        c = self.cfg
+        k, cc = (c.k, c.c) if self.leg_params is None else leg_parameters(self.param_mean)
+        rate = slip.reading_rates(x, range(4), k, cc, c.rho_r, self.rho_lo)
+        out = self.sig.copy()
+        out[:4] = np.sqrt(out[:4] ** 2 + (rate * sig_t) ** 2)
+        return out
 
     # -- helpers --------------------------------------------------------------------------
     def _robust(self, noise: gtsam.noiseModel.Base) -> gtsam.noiseModel.Base:
@@ -352,8 +386,15 @@ class SlipGraphBuilder:
         self.n += 1
         return state_key(self.n)
 
-    def _q(self, dt: float) -> gtsam.noiseModel.Base:
-        return gtsam.noiseModel.Gaussian.Covariance(self.Q * dt / self.cfg.T)
+    def _q(self, dt: float, event_var: float = 0.0) -> gtsam.noiseModel.Base:
+        """The stance step's white noise over ``dt``; ``event_var``: the variance an event
+        time's uncertainty adds to its ``rho_dot``
+        (:func:`legfg.models.slip.event_force_variance`)."""
+        Q = self.Q * dt / self.cfg.T
+        if event_var > 0:
+            Q = Q.copy()
+            Q[3, 3] += event_var
+        return gtsam.noiseModel.Gaussian.Covariance(Q)
 
     def _flight_predict(self, t: float, t_anchor: float | None = None):
         """Ballistic estimate at ``t`` from a flight variable at ``t_anchor`` (default: the
@@ -361,10 +402,14 @@ class SlipGraphBuilder:
         dt = t - (self.t_lo if t_anchor is None else t_anchor)
         return lambda mean, cov: flight_from_anchor(mean, cov, dt)
 
-    def _stance_step(self, t: float, mean_of) -> tuple[int, list, np.ndarray, dict]:
+    def _stance_step(self, t: float, mean_of, liftoff_sigma: float = 0.0
+                     ) -> tuple[int, list, np.ndarray, dict]:
         """A new stance variable at ``t`` tied to the previous one by the stance model (and
         the stance half's model-error variable); returns its key, the factors, its initial
-        value and time stamps to refresh."""
+        value and time stamps to refresh.  A liftoff at ``t`` known to ``liftoff_sigma``
+        (and a touchdown's pending variance, ``self.event_var``) adds to the step's
+        ``rho_dot`` noise (:meth:`_q`, :meth:`_event_force_var`)."""
+        event_var, self.event_var = self.event_var, 0.0
         ki, dt = self.key, t - self.t
         x0 = mean_of(ki)
         kj = self._new_key()
@@ -375,9 +420,10 @@ class SlipGraphBuilder:
             k, cc = leg_parameters(mean_of(kp))
             stamps[kp] = t
         guess, _ = self.model(x0, dt, k, cc, c.rho_r, self.rho_lo)
+        event_var += self._event_force_var(guess, liftoff_sigma, self.rho_lo)
         if self.model_error is None:
-            f = stance_factor(ki, kj, dt, c.k, self._q(dt), c.motion, c.c, c.rho_r,
-                              self.rho_lo, key_params=kp)
+            f = stance_factor(ki, kj, dt, c.k, self._q(dt, event_var), c.motion, c.c,
+                              c.rho_r, self.rho_lo, key_params=kp)
             return kj, [f], guess, stamps
         h = int(x0[3] >= 0)
         kb = self.bias[h]
@@ -386,8 +432,8 @@ class SlipGraphBuilder:
         self.bias_mean[h] = mean_of(kb)
         me = self.model_error
         guess = guess + slip.bias_step_scale(dt, c.T, me.dt_power) * self._rate(h, x0, self.t)
-        f = stance_factor(ki, kj, dt, c.k, self._q(dt), c.motion, c.c, c.rho_r, self.rho_lo,
-                          key_bias=kb, T=c.T, key_params=kp, bias_affine=self.affine,
+        f = stance_factor(ki, kj, dt, c.k, self._q(dt, event_var), c.motion, c.c, c.rho_r,
+                          self.rho_lo, key_bias=kb, T=c.T, key_params=kp, bias_affine=self.affine,
                           bias_power=me.dt_power, bias_tau=self._tau(self.t, h))
         # both halves' variables stay in the window while the stance lasts
         return kj, [f], guess, {**stamps, **{b: t for b in self.bias}}
@@ -541,6 +587,8 @@ class SlipGraphBuilder:
         elif not restart or self.t_td is None:  # a first stance prior: its own time
             self.t_td = self.t
         self.key_lo, self.t_lo = (None, None) if self.stance else (self.key, self.t)
+        self.sig_t_lo = 0.0  # the liftoff time's sigma (see _event_time)
+        self.event_var = 0.0  # a touchdown's rho_dot variance for the next step
         # a time of flight needs a liftoff frame's leg readings (not a flight prior)
         self.liftoff_read = False
         mean = np.asarray(prior.mean, dtype=float)
@@ -593,17 +641,19 @@ class SlipGraphBuilder:
                                record=[(kj, t, frame.index, None, "stance")],
                                readings=self._readings)
         if kind == _LO:
-            ks, factors, guess, stamps = self._stance_step(t, mean_of)
+            t, sig_t = self._event_time(t, synthetic)
+            ks, factors, guess, stamps = self._stance_step(t, mean_of, sig_t)
             if 4 in TOUCHDOWN_SET[self.cfg.sensor] and synthetic is None:
                 # ESMt: leg angle and length at liftoff
-                factors.append(self._reading(ks, (0, 2), z, sig))
+                factors.append(self._reading(ks, (0, 2), z, self._latched(guess, sig_t)))
             kf = self._new_key()
             xf, _ = slip.stance_to_flight(guess)
             factors.append(liftoff_factor(ks, kf, _chart(4, self.hard_events)))
             if self.event_time_sigma is not None and synthetic is None:
-                factors.append(self._liftoff_condition(ks, guess))
+                factors.append(self._liftoff_condition(ks, guess, sig_t))
             self.key, self.t, self.stance = kf, t, False
             self.key_lo, self.t_lo, self.liftoff_read = kf, t, synthetic is None
+            self.sig_t_lo = sig_t
             # a liftoff made from a sample is that sample's estimate too
             record = ([] if synthetic is None else
                       [(kf, t, frame.index, self._flight_predict(t), "flight")])
@@ -611,12 +661,17 @@ class SlipGraphBuilder:
                                phase="flight", record=record, readings=self._readings)
         # touchdown
         assert kind == _TD
+        t, sig_t = self._event_time(t, synthetic)
         x_lo = mean_of(self.key_lo)
         dt = t - self.t_lo
         xf, _ = slip.flight_predict(x_lo, dt)
         kf, ks = self._new_key(), self._new_key()
         xs, _, _ = slip.flight_to_stance(xf, z[0])
         floor = _diag(np.full(4, np.sqrt(noise_floor(dt))))
+        sig = self._latched(xs, sig_t)
+        if sig_t > 0:  # the time of flight, from two states each off its event's time
+            sig = sig.copy()
+            sig[4] = np.sqrt(sig[4] ** 2 + sig_t**2 + self.sig_t_lo**2)
         factors = [
             flight_factor(self.key_lo, kf, dt, floor),
             touchdown_factor(kf, ks, _chart(3, self.hard_events)),
@@ -640,6 +695,7 @@ class SlipGraphBuilder:
             values.update(v)
             stamps.update(st)
         self.key, self.t, self.stance, self.t_td = ks, t, True, t
+        self.event_var = self._event_force_var(xs, sig_t, self.cfg.rho_r)  # the next step's
         reanchor = (self.key_lo, kf, lambda t_frame: self._flight_predict(t_frame, t))
         # a touchdown made from a stance sample is that sample's estimate too
         record = [] if synthetic is None else [(ks, t, frame.index, None, "stance")]
@@ -648,7 +704,8 @@ class SlipGraphBuilder:
             # the event's condition, the leg at its rest length; a stamp error moves rho by
             # rho_dot per unit time after the event and by z_dot / cos(theta) before it
             sig = slip.event_condition_sigma(slip.touchdown_rate(xs, xf),
-                                             self.event_time_sigma, slip.EVENT_SIGMA_FLOOR)
+                                             np.hypot(self.event_time_sigma, sig_t),
+                                             slip.EVENT_SIGMA_FLOOR)
             factors.append(state_factor(ks, [2], np.array([r]), _diag([sig])))
         # the same as a repair: added only if the estimate fails the gate (or leaves the
         # domain), so that the window can fix the flight

@@ -247,9 +247,10 @@ def test_damped_leg_with_its_rest_length_switch():
     assert es_of({**leg, "rho_lo": None}) > 2 * good
 
 
-def test_sample_instant_events_batch_equals_single():
+@pytest.mark.parametrize("stamps", ["exact", "sample"])
+def test_sample_instant_events_batch_equals_single(stamps):
     ds = make(SlipHopperConfig(k=70.0, freq_hz=120.0, n_steps=3, event_timing="sample"), 4)
-    cfg = ekf_config(ds, "AAM", "ESMt")
+    cfg = dataclasses.replace(ekf_config(ds, "AAM", "ESMt"), event_stamps=stamps)
     res = legfg.run(SlipEKF(cfg), ds)
     assert np.isfinite(res.means()).all()
     got = {}
@@ -257,6 +258,36 @@ def test_sample_instant_events_batch_equals_single():
     assert len(got) == (ds.frames.kind_code == 0).sum()
     for j, x in got.items():
         np.testing.assert_allclose(x, res.estimates[j].mean, atol=1e-9, rtol=0)
+    # an event's estimate is at the event's own time: mid-period before its stamp
+    ev = np.nonzero(ds.frames.kind_code != 0)[0]
+    T = ds.meta["T"]
+    for j in ev:
+        lag = ds.frames.t[j] - res.estimates[j].t
+        assert lag == 0.0 if stamps == "exact" else 0.0 < lag <= 0.5 * T + 1e-12
+
+
+def test_sample_stamped_events_make_the_ekf_consistent_again():
+    """Events stamped at the next sample (up to a period late, the leg readings latched at
+    the event): placed mid-period, their readings with the time's variance, the EKF's
+    NEES falls several times and its error too (three runs, AAM-ESMt)."""
+    from legfg.bench.slip_table1 import paper_prior, plant_leg, sample_metrics
+
+    nees, err = {}, {}
+    for seed, (k, f) in enumerate([(70.0, 120.0), (150.0, 180.0), (40.0, 150.0)]):
+        ds = make(SlipHopperConfig(k=k, freq_hz=f, n_steps=4, event_timing="sample"), seed)
+        leg = plant_leg(ds)
+        Q = calibrate_process_noise(ds, "AAM", **leg)
+        for stamps in ("exact", "sample"):
+            cfg = SlipEKFConfig("AAM", "ESMt", T=ds.meta["T"], Q=Q, sigma=ds.meta["sigma"],
+                                event_stamps=stamps, **leg)
+            res = legfg.run(SlipEKF(cfg), ds, paper_prior(ds, Q))
+            et, _, ne = sample_metrics(ds, dict(zip(res.frame_index.tolist(), res.estimates)))
+            nees.setdefault(stamps, []).append(np.nanmean(ne))
+            err.setdefault(stamps, []).append(es(et))
+    assert np.mean(nees["sample"]) < np.mean(nees["exact"]) / 3
+    assert np.mean(err["sample"]) < np.mean(err["exact"])
+    with pytest.raises(InvalidParameterError, match="event_stamps"):
+        dataclasses.replace(cfg, event_stamps="late")
 
 
 def _chain(x0, n, dt, k, step_noise):

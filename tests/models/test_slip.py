@@ -374,3 +374,59 @@ def test_outside_domain_marks_impossible_states():
     assert not slip.outside_domain(st[3], True, 1.5)  # relative to the rest length
     fl = np.array([[0.0, 2.0, 1.0, 0.5], [0.0, 2.0, -0.01, -1.0]])
     np.testing.assert_array_equal(slip.outside_domain(fl, False), [False, True])
+
+
+def test_event_time_of_sample_stamped_events():
+    """'exact': the stamp; 'sample': the middle of the period before the stamp (or of the
+    time since the previous frame, if shorter), and the sigma of a uniform time there."""
+    T = 0.03
+    t, s = slip.event_time(1.0, 0.5, T, "exact")
+    assert (float(t), float(s)) == (1.0, 0.0)
+    t, s = slip.event_time(np.array([1.0, 1.0]), np.array([0.97, 0.99]), T, "sample")
+    np.testing.assert_allclose(t, [0.985, 0.995], rtol=0, atol=1e-15)
+    np.testing.assert_allclose(s, [T / math.sqrt(12), 0.01 / math.sqrt(12)], rtol=1e-12)
+    # the returned sigma is the error's: true times uniform over the period
+    rng = np.random.default_rng(0)
+    stamp = 2.0
+    true = stamp - rng.uniform(0.0, T, 200_000)
+    t, s = slip.event_time(stamp, stamp - T, T, "sample")
+    err = true - t
+    assert abs(err.mean()) < 5 * s / math.sqrt(err.size) and abs(err.std() / s - 1) < 5e-3
+    with pytest.raises(slip.InvalidParameterError):
+        slip.event_time(1.0, 0.9, T, "late")
+
+
+@pytest.mark.parametrize("x", [np.array([-0.3, 1.6, 0.97, -0.8]),  # compressing
+                               np.array([0.25, 1.4, 0.93, 0.6])])  # extending (rho_lo)
+def test_reading_rates_are_the_stance_motion(x):
+    k, c, rho_r, rho_lo = 80.0, 1.2, 1.0, 1.03
+    h = 1e-5
+    mid = slip.rk4_predict(x, h, k, c, rho_r, rho_lo)[0]
+    fd = (slip.rk4_predict(x, 2 * h, k, c, rho_r, rho_lo)[0] - x) / (2 * h)
+    got = slip.reading_rates(mid, [0, 1, 2, 3], k, c, rho_r, rho_lo)
+    np.testing.assert_allclose(got, fd, rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(slip.reading_rates(mid, [2, 0], k, c, rho_r, rho_lo),
+                               got[[2, 0]], rtol=0, atol=0)
+
+
+@pytest.mark.parametrize("c", [0.0, 2.0])
+def test_event_force_variance_is_the_phases_velocity_gap(c):
+    """A touchdown placed e after the true one: the flight's radial velocity there against
+    the stance's (exact integration), F0 e + F1 e^2 / 2 to third order; and the variance
+    formula is that gap's second moment for e uniform about the estimate."""
+    k, rho_r = 120.0, 1.0
+    th, thd = -0.35, 1.9
+    x0 = np.array([th, thd, rho_r, -0.9])  # at touchdown: the leg at its rest length
+    f0 = float(slip.leg_force(x0, k, c, rho_r))
+    f1 = float(-k * x0[3] - c * slip.stance_dynamics(x0, k, c, rho_r)[0][3])
+    xf0, _ = slip.stance_to_flight(x0)
+    for e in (0.002, 0.005, 0.01):
+        xs = slip.rk4_predict(x0, e, k, c, rho_r, rho_r, substeps=200)[0]
+        xf = slip.flight_predict(xf0, e)[0]
+        gap = np.linalg.norm(slip.stance_to_flight(xs)[0][[1, 3]] - xf[[1, 3]])
+        assert abs(gap - abs(f0 * e + f1 * e**2 / 2)) < 50 * e**3 * (k + c**2)
+    sig = 0.004
+    e = np.linspace(-math.sqrt(3) * sig, math.sqrt(3) * sig, 200_001)
+    second_moment = np.mean((f0 * e + f1 * e**2 / 2) ** 2)
+    got = float(slip.event_force_variance(x0, sig, k, c, rho_r))
+    assert abs(got / second_moment - 1) < 1e-3

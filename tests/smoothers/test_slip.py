@@ -730,3 +730,32 @@ def test_a_huber_walk_follows_a_step_of_the_leg_faster_and_a_constant_leg_alike(
     const = dataclasses.replace(step, step_stride=None)
     rob, gau = k_errors(const, 1.345), k_errors(const, None)
     np.testing.assert_allclose(rob[2:], gau[2:], atol=1e-3)
+
+
+def test_sample_stamped_events_keep_the_smoother_consistent():
+    """Events stamped at the next sample: with ``event_stamps="sample"`` (the events
+    mid-period, the latched readings and the leg force with the time's variance) the
+    smoother's NEES is back near the state dimension, online and smoothed; without, its
+    estimate is confidently wrong (NEES in the hundreds on these runs)."""
+    from legfg.bench.slip_table1 import sample_metrics
+    from legfg.filters.slip_ekf import calibrate_model_error
+
+    for seed, (k, f) in enumerate([(70.0, 120.0), (150.0, 180.0)]):
+        ds = simulate(SlipHopperConfig(k=k, freq_hz=f, n_steps=4, event_timing="sample"),
+                      np.random.default_rng(seed))
+        leg = plant_leg(ds)
+        Q = calibrate_process_noise(ds, "AAM", **leg)
+        me = calibrate_model_error(ds, "AAM", **leg)
+        got = {}
+        for stamps in ("exact", "sample"):
+            cfg = SlipEKFConfig("AAM", "ESMt", T=ds.meta["T"], Q=Q, sigma=ds.meta["sigma"],
+                                event_stamps=stamps, **leg)
+            sm = slip_smoother(cfg, lag=ds.meta["stride_period"], model_error=me,
+                               relinearize_threshold=1e-2, relinearize_skip=10)
+            res = legfg.run(sm, ds, paper_prior(ds, Q))
+            on = sample_metrics(ds, dict(zip(res.frame_index.tolist(), res.estimates)))
+            lagged = sample_metrics(ds, sm.finish())
+            got[stamps] = [(es(m[0]), float(np.nanmean(m[2]))) for m in (on, lagged)]
+        for (es_x, ne_x), (es_s, ne_s) in zip(got["exact"], got["sample"]):
+            assert ne_x > 50 and 2.0 < ne_s < 6.0
+            assert es_s < es_x
