@@ -302,7 +302,9 @@ def run_row(d, cfg, et: np.ndarray, nll: np.ndarray, ne: np.ndarray | None = Non
         "freq_hz": cfg.freq_hz, "rhodot_err": cfg.rhodot_err,
         "finite": finite,
         "es": es(et) if finite else np.inf,
-        "es_after_first_stride": es(et[after]) if finite else np.inf,
+        # (a one-stride run has no sample after its first stride: undefined, NaN)
+        "es_after_first_stride": (es(et[after]) if after.any() else np.nan) if finite
+        else np.inf,
         "es_first_stride": es(et[~after]) if finite and (~after).any() else np.inf,
         "nll_mean": float(np.mean(nll)) if finite else np.inf,
         "converged": bool(conv and conv.converged),
@@ -537,6 +539,11 @@ def summarize(df: pd.DataFrame) -> list[dict]:
                                       est_order.get(r["estimator"], 9)))
 
 
+def _na(v: float, spec: str = ".2f") -> str:
+    """``v`` formatted, or "n/a" when undefined (NaN)."""
+    return "n/a" if np.isnan(v) else format(v, spec)
+
+
 def markdown_table(summary: list[dict]) -> str:
     lines = [
         "| motion | sensor | estimator | runs | Es mean (paper) | Es std (paper) "
@@ -550,9 +557,9 @@ def markdown_table(summary: list[dict]) -> str:
         lines.append(
             f"| {r['motion']} | {r['sensor']} | {r['estimator']} | {r['runs']} "
             f"| {r['es_mean']:.2f} ({r['paper_es_mean']:.2f}) "
-            f"| {'n/a' if np.isnan(r['es_std']) else format(r['es_std'], '.2f')} "
+            f"| {_na(r['es_std'])} "
             f"({r['paper_es_std']:.2f}) "
-            f"| {r['es_after_first_stride_mean']:.2f} "
+            f"| {_na(r['es_after_first_stride_mean'])} "
             f"| {r['nll_mean']:.2f} ({r['paper_nll_mean']:.2f}) "
             f"| {r['converged_pct']:.2f} ({r['paper_converged_pct']:.2f}) "
             f"| {r['converged_final_only_pct']:.2f} | {r['converged_per_stride_pct']:.2f} "

@@ -588,8 +588,11 @@ class _Batch:
         (the filter state does not change in flight: no measurement informs it)."""
         return flight_from_anchor(self.x[rows], self.P[rows], t - self.t[rows])
 
-    def step(self, rows: np.ndarray, t: np.ndarray, kind: np.ndarray, z: np.ndarray) -> None:
+    def step(self, rows: np.ndarray, t: np.ndarray, kind: np.ndarray, z: np.ndarray,
+             exact: np.ndarray | None = None) -> None:
         """Process a stance sample, a touchdown or a liftoff for each of ``rows`` at ``t``.
+        ``exact`` (per row): an event at its stamp whatever the config's ``event_stamps``
+        (one made from a sample).
 
         Flight samples are not passed here (see :meth:`flight_estimate`)."""
         td = kind == _TD
@@ -601,6 +604,8 @@ class _Batch:
         t = np.array(t, dtype=float)
         sig_t = np.zeros(t.shape)
         late = ev & self.sample_stamps[rows]
+        if exact is not None:
+            late &= ~np.asarray(exact, dtype=bool)
         if late.any():
             r = rows[late]
             t[late], sig_t[late] = slip.event_time(t[late], self.t[r], self.T[r], "sample")
@@ -989,16 +994,17 @@ class SlipEKF:
             b.z_lo[0] = np.nan  # no liftoff reading: no time of flight at this touchdown
         good = b.save(0)
         b.last_nis[0] = np.nan
-        b.step(self._rows, t, np.array([kind]), z[None])
+        # (an event made from a sample is at that sample, whatever the stamps)
+        b.step(self._rows, t, np.array([kind]), z[None],
+               exact=np.array([synthetic is not None]))
         if synthetic == "liftoff":
             b.z_lo[0] = np.nan  # nor at the next one
         self.stats["gated"] = int(b.gated[0])
         self.stats["gate_inflations"] = int(b.inflations[0])
         self._check_divergence(b, good, frame, kind)
-        # (an event's estimate is at the event's time: with "sample" stamps, before its
-        # stamp)
-        return GaussianEstimate(float(b.t[0]) if kind != _SAMPLE else frame.t,
-                                b.x[0].copy(), b.P[0].copy(),
+        # (labelled with the frame's time, as the smoother's; with "sample" stamps an
+        # event's estimate is of the state at the event's mid-period time)
+        return GaussianEstimate(frame.t, b.x[0].copy(), b.P[0].copy(),
                                 phase="stance" if b.stance[0] else "flight")
 
     def _check_divergence(self, b, good: dict, frame: Frame, kind: int) -> None:

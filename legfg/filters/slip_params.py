@@ -38,6 +38,7 @@ from legfg.filters.slip_ekf import (
     SlipEKFConfig,
     commanded_rest_length,
     interpret_frame,
+    latched_variance,
     liftoff_height,
     measurement_model,
     motion_model,
@@ -143,12 +144,20 @@ class AugmentedSlipEKF:
         x4, F4 = slip.flight_predict(self.x[:4], dt)
         self._predict(F4, x4, np.eye(4) * noise_floor(dt))
 
-    def _update(self, z: np.ndarray, channels) -> None:
+    def _update(self, z: np.ndarray, channels, time_sigma: float = 0.0) -> None:
+        """The readings ``channels``; ``time_sigma``: latched at an event whose time is
+        known to that sigma (``event_stamps="sample"``, as in the SLIP EKF)."""
         channels = np.asarray(list(channels), dtype=int)
         if not channels.size:
             return
         h, H4, R = measurement_model(self.x[None, :4], channels, self.sig[None],
                                      np.array([self.z_lo]), np.array([self.var_z_lo]))
+        if time_sigma > 0:
+            k, c = float(np.exp(self.x[4])), float(self.x[5])
+            idx = np.arange(channels.size)
+            R[:, idx, idx] += latched_variance(self.x[None, :4], channels,
+                                               np.array([time_sigma]), [k], [c],
+                                               [self.config.rho_r], [self.rho_lo])
         H = np.zeros((1, channels.size, 6))
         H[:, :, :4] = H4  # the readings do not see the leg parameters directly
         gate = np.nan if self.config.gate is None else self.config.gate
@@ -160,37 +169,46 @@ class AugmentedSlipEKF:
         self.stats["gated"] += int(rejected[0])
         self.stats["gate_inflations"] += int(inflated[0])
 
-    def _condition(self, e: float, H: np.ndarray, rate: float, floor: float) -> None:
-        """An event condition ``e(x) = 0`` (``H``: its Jacobian in the 6-dim state)."""
-        sig = slip.event_condition_sigma(rate, self.event_time_sigma, floor)
+    def _condition(self, e: float, H: np.ndarray, rate: float, floor: float,
+                   sig_t: float = 0.0) -> None:
+        """An event condition ``e(x) = 0`` (``H``: its Jacobian in the 6-dim state);
+        ``sig_t``: the event time's own uncertainty (sample stamps)."""
+        sig = slip.event_condition_sigma(rate, float(np.hypot(self.event_time_sigma, sig_t)),
+                                         floor)
         x, P, _ = kalman_update(self.x[None], self.P[None], np.array([[-e]]), H[None, None],
                                 np.array([[[sig * sig]]]))
         self.x, self.P = x[0], P[0]
 
     def _apply(self, kind: int, z: np.ndarray, t: float, synthetic) -> None:
         cfg = self.config
+        sig_t = 0.0
+        if kind in (_TD, _LO) and synthetic is None and cfg.event_stamps != "exact":
+            # the event's own time, mid-period before its stamp (as in the SLIP EKF)
+            te, st = slip.event_time(t, self.t, cfg.T, cfg.event_stamps)
+            t, sig_t = float(te), float(st)
         if kind == _TD:
             self._flight_predict(t)
             x_flight = self.x[:4].copy()
             x4, Jx, Jth = slip.flight_to_stance(self.x[:4], z[0])
-            Q4 = self.sig[0] ** 2 * np.outer(Jth, Jth)
+            Q4 = (self.sig[0] ** 2 + (x4[1] * sig_t) ** 2) * np.outer(Jth, Jth)
             self._predict(Jx, x4, Q4)
             self.P[4:, 4:] += self.leg_params.walk_cov  # the stride's random walk
             self.stance = True
             if self.event_time_sigma is not None and synthetic is None:  # rho = rho_r
                 self._condition(self.x[2] - cfg.rho_r, np.eye(6)[2],
-                                slip.touchdown_rate(self.x[:4], x_flight), slip.EVENT_SIGMA_FLOOR)
+                                slip.touchdown_rate(self.x[:4], x_flight), slip.EVENT_SIGMA_FLOOR,
+                                sig_t)
             tds = list(TOUCHDOWN_SET[cfg.sensor])
             if not np.isfinite(self.z_lo) or synthetic is not None:
                 tds = [ch for ch in tds if ch != 4]
-            self._update(z, tds)  # theta entered the chart change (as in the SLIP EKF)
+            self._update(z, tds, sig_t)  # theta entered the chart change (as in the EKF)
         elif kind == _LO:
             self._stance_predict(t)
             if self.event_time_sigma is not None and synthetic is None:  # zero leg force
                 k, c = float(np.exp(self.x[4])), float(self.x[5])
                 e, Jx, Jp, rate = slip.liftoff_condition(self.x[:4], k, c, self.rho_lo,
                                                          log_k=True)
-                self._condition(e, np.r_[Jx, Jp], rate, slip.EVENT_SIGMA_FLOOR * k)
+                self._condition(e, np.r_[Jx, Jp], rate, slip.EVENT_SIGMA_FLOOR * k, sig_t)
             x4, J = slip.stance_to_flight(self.x[:4])
             self._predict(J, x4, np.zeros((4, 4)))
             self.stance = False

@@ -581,6 +581,12 @@ class SlipGraphBuilder:
         self.n = 0
         self.key = state_key(0)
         self.t = float(prior.t)
+        # a restart from an event frame's estimate (labelled with the frame's stamp): the
+        # event's own time and its pending rho_dot variance (sample stamps, _event_time)
+        ev = getattr(self, "event_stamp", None) if restart else None
+        self.event_stamp, pending = None, 0.0
+        if ev is not None and ev[0] == self.t:
+            self.t, pending = ev[1], ev[2]
         self.stance = prior.phase == "stance"
         if not self.stance:
             self.t_td = None
@@ -588,7 +594,7 @@ class SlipGraphBuilder:
             self.t_td = self.t
         self.key_lo, self.t_lo = (None, None) if self.stance else (self.key, self.t)
         self.sig_t_lo = 0.0  # the liftoff time's sigma (see _event_time)
-        self.event_var = 0.0  # a touchdown's rho_dot variance for the next step
+        self.event_var = pending  # a touchdown's rho_dot variance for the next step
         # a time of flight needs a liftoff frame's leg readings (not a flight prior)
         self.liftoff_read = False
         mean = np.asarray(prior.mean, dtype=float)
@@ -654,6 +660,7 @@ class SlipGraphBuilder:
             self.key, self.t, self.stance = kf, t, False
             self.key_lo, self.t_lo, self.liftoff_read = kf, t, synthetic is None
             self.sig_t_lo = sig_t
+            self.event_stamp = (float(frame.t), t, 0.0) if sig_t > 0 else None
             # a liftoff made from a sample is that sample's estimate too
             record = ([] if synthetic is None else
                       [(kf, t, frame.index, self._flight_predict(t), "flight")])
@@ -696,6 +703,7 @@ class SlipGraphBuilder:
             stamps.update(st)
         self.key, self.t, self.stance, self.t_td = ks, t, True, t
         self.event_var = self._event_force_var(xs, sig_t, self.cfg.rho_r)  # the next step's
+        self.event_stamp = (float(frame.t), t, self.event_var) if sig_t > 0 else None
         reanchor = (self.key_lo, kf, lambda t_frame: self._flight_predict(t_frame, t))
         # a touchdown made from a stance sample is that sample's estimate too
         record = [] if synthetic is None else [(ks, t, frame.index, None, "stance")]

@@ -278,3 +278,15 @@ def test_slip_lag_and_faults_leave_an_infeasible_run_out(tmp_path):
     assert s["info"]["infeasible_runs"] == [0]
     assert [(r["fault"], r["runs"], r["metric_ratio"]) for r in s["rows"]] == [
         ("clean", 1, 1.0), ("NaN samples", 1, 1.5)]
+
+
+def test_a_one_stride_run_has_no_after_first_stride_error(tmp_path):
+    """n_steps=1 passes the config check; its runs have no sample after the first stride,
+    so that figure is undefined (null, "n/a"), not a failed sweep."""
+    out = tmp_path / "one"
+    assert main(["bench", "slip-table1", "--runs", "1", "--workers", "1", "--no-anchor",
+                 "--quiet", "--pairs", "AAM-ESM", "--scenario", "n_steps=1", "--scenario",
+                 "freq_hz=100", "--out", str(out)]) == 0
+    row, = json.loads((out / "summary.json").read_text())
+    assert row["es_after_first_stride_mean"] is None and math.isfinite(row["es_mean"])
+    assert "| n/a |" in (out / "table1.md").read_text()

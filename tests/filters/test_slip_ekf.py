@@ -559,3 +559,51 @@ def test_long_run_covariance_of_the_whole_segment_is_the_partial_sums_mean_squar
     for bad in (-1, True, 2.7, "NW94"):
         with pytest.raises(InvalidParameterError):
             long_run_covariance(r, bad)
+
+
+def test_an_event_made_from_a_sample_is_at_the_sample():
+    """With sample stamps, a touchdown the detector missed (made from the stance sample
+    that reveals it) is applied at that sample's time, not mid-period before it."""
+    from legfg import faults as F
+    from legfg.bench.slip_table1 import paper_prior, plant_leg
+
+    ds = make(SlipHopperConfig(k=70.0, freq_hz=120.0, n_steps=4, event_timing="sample"), 2)
+    bad = F.inject(ds, [F.MissedEvents("touchdown", 1.0)], seed=0)
+    leg = plant_leg(ds)
+    Q = calibrate_process_noise(ds, "AAM", **leg)
+    ekf = SlipEKF(SlipEKFConfig("AAM", "RSM", T=ds.meta["T"], Q=Q, sigma=ds.meta["sigma"],
+                                event_stamps="sample", **leg))
+    ekf.reset(paper_prior(ds, Q))
+    made = 0
+    for frame in bad.frames:
+        n = ekf.stats.get("synthetic_events", 0)
+        ekf.step(frame)
+        if ekf.stats["synthetic_events"] > n:
+            made += 1
+            assert ekf._batch.t[0] == frame.t
+        elif frame.kind != "sample":
+            assert ekf._batch.t[0] < frame.t  # a stamped event: mid-period before it
+    assert made >= 2
+
+
+def test_the_augmented_ekf_reads_sample_stamps():
+    """The EKF augmented with the leg's parameters (seed 002) models sample stamps as the
+    SLIP EKF does: its NEES on sample-timed runs falls by about half (three runs)."""
+    from legfg.bench.slip_table1 import paper_prior, plant_leg, sample_metrics
+    from legfg.filters.slip_params import AugmentedSlipEKF
+    from legfg.smoothers.slip import LegParamsModel
+
+    nees = {"exact": [], "sample": []}
+    for seed in range(3):
+        ds = make(SlipHopperConfig(k=70.0, freq_hz=120.0, n_steps=4, event_timing="sample"),
+                  seed)
+        leg = plant_leg(ds)
+        Q = calibrate_process_noise(ds, "AAM", **leg)
+        for stamps in nees:
+            cfg = SlipEKFConfig("AAM", "ESMt", T=ds.meta["T"], Q=Q, sigma=ds.meta["sigma"],
+                                event_stamps=stamps, **leg)
+            est = AugmentedSlipEKF(cfg, LegParamsModel(leg["k"], leg["c"]))
+            res = legfg.run(est, ds, paper_prior(ds, Q))
+            _, _, ne = sample_metrics(ds, dict(zip(res.frame_index.tolist(), res.estimates)))
+            nees[stamps].append(float(np.nanmean(ne)))
+    assert np.mean(nees["sample"]) < np.mean(nees["exact"]) / 1.5

@@ -759,3 +759,41 @@ def test_sample_stamped_events_keep_the_smoother_consistent():
         for (es_x, ne_x), (es_s, ne_s) in zip(got["exact"], got["sample"]):
             assert ne_x > 50 and 2.0 < ne_s < 6.0
             assert es_s < es_x
+
+
+def test_a_restart_at_a_sample_stamped_event_keeps_its_time():
+    """A gtsam failure on the first sample after a touchdown restarts from the touchdown's
+    estimate, labelled with the frame's stamp: the builder puts the restarted state at the
+    event's own (mid-period) time, with its pending leg-force variance, not at the stamp."""
+    ds = simulate(SlipHopperConfig(k=70.0, freq_hz=120.0, n_steps=3, event_timing="sample"),
+                  np.random.default_rng(0))
+    leg = plant_leg(ds)
+    Q = calibrate_process_noise(ds, "AAM", **leg)
+    cfg = SlipEKFConfig("AAM", "ESMt", T=ds.meta["T"], Q=Q, sigma=ds.meta["sigma"],
+                        event_stamps="sample", **leg)
+    sm = slip_smoother(cfg, lag=ds.meta["stride_period"])
+    from legfg.validation import FRAME_KINDS
+
+    kinds = [FRAME_KINDS[c] for c in ds.frames.kind_code]
+    td = kinds.index("touchdown", kinds.index("liftoff"))
+    stamp = float(ds.frames.t[td])
+    failed, resets = [], []
+    attempt, reset = sm._attempt, sm.builder.reset
+
+    def flaky(frame):
+        if frame.index == td + 1 and not failed:
+            failed.append(frame.index)
+            raise RuntimeError("Indeterminant linear system (injected)")
+        return attempt(frame)
+
+    def spy(prior, restart=False):
+        upd = reset(prior, restart)
+        resets.append((float(prior.t), restart, sm.builder.t, sm.builder.event_var))
+        return upd
+
+    sm._attempt, sm.builder.reset = flaky, spy
+    res = legfg.run(sm, ds, paper_prior(ds, Q))
+    assert failed and res.stats["recoveries"] == 1
+    (t_prior, restart, t_builder, pending), = [r for r in resets if r[1]]
+    assert t_prior == stamp
+    assert 0.0 < stamp - t_builder <= 0.5 * ds.meta["T"] + 1e-12 and pending > 0
