@@ -258,12 +258,9 @@ def test_sample_instant_events_batch_equals_single(stamps):
     assert len(got) == (ds.frames.kind_code == 0).sum()
     for j, x in got.items():
         np.testing.assert_allclose(x, res.estimates[j].mean, atol=1e-9, rtol=0)
-    # an event's estimate is at the event's own time: mid-period before its stamp
-    ev = np.nonzero(ds.frames.kind_code != 0)[0]
-    T = ds.meta["T"]
-    for j in ev:
-        lag = ds.frames.t[j] - res.estimates[j].t
-        assert lag == 0.0 if stamps == "exact" else 0.0 < lag <= 0.5 * T + 1e-12
+    # every estimate is labelled with its frame's time (an event's state, with sample
+    # stamps, is the one at its mid-period time: test_an_event_made_from_a_sample_is_at_the_sample)
+    assert [e.t for e in res.estimates] == ds.frames.t.tolist()
 
 
 def test_sample_stamped_events_make_the_ekf_consistent_again():
