@@ -9,7 +9,8 @@ trend variant's prior and walk floored, and how large the calibrated walk is.
 ``nees``: runs 0..RUNS-1 of seed 0 of slip-table1's scenarios, pairs CAM-ESMt and AAM-ESMt,
 on two worker processes; VARIANT is ``fls`` (the default smoother), ``fls-trend`` (the
 trend variant as it is) or ``fls-trend-floor`` (the trend variant with the smallest
-eigenvalue of each prior's and walk's correlation matrix floored at 1e-3, the level
+eigenvalue of each prior's and walk's correlation matrix floored at 1e-3 (or the
+environment's ``FLOOR``), the level
 ``test_model_error_prior_is_not_pinned_to_the_steady_gait`` asks of the shrinkage) or
 ``fls-trend-plainfloor`` (the same floor on the plain second moment, not shrunk); SCALE
 multiplies every model-error prior covariance and WALK every walk covariance (default 1).
@@ -27,6 +28,7 @@ smoothed, and per component (the normalised squared error, stance samples).
 """
 
 import dataclasses
+import os
 import sys
 from multiprocessing import Pool
 
@@ -37,7 +39,7 @@ import legfg.bench.slip_table1 as st
 import legfg.filters.slip_ekf as se
 
 BINS = [0, 250, 550, 1000]
-FLOOR = 1e-3
+FLOOR = float(os.environ.get("FLOOR", "1e-3"))  # the correlation floor (env FLOOR)
 _shrunk = se._shrunk_moment
 
 
