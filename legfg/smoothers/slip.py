@@ -478,11 +478,19 @@ class SlipGraphBuilder:
         """
         stance = last.phase == "stance"
         try:
-            kind, z, _ = interpret_frame(frame, stance, self.cfg.sensor, -np.inf,
-                                         self.cfg.recover_events)
+            kind, z, synthetic = interpret_frame(frame, stance, self.cfg.sensor, -np.inf,
+                                                 self.cfg.recover_events)
         except InvalidDataError:
             return None
-        c, dt = self.cfg, float(frame.t) - float(last.t)
+        c = self.cfg
+        # the event's own time (sample stamps: mid-period, as in add); the restart's
+        # reset finds it by the frame's stamp, the estimate's label (self.event_stamp)
+        t_ev, sig_t = float(frame.t), 0.0
+        if kind in (_TD, _LO) and synthetic is None and c.event_stamps != "exact":
+            te, st = slip.event_time(float(frame.t), float(last.t), c.T, c.event_stamps)
+            t_ev, sig_t = float(te), float(st)
+        self.event_stamp = (float(frame.t), t_ev, 0.0) if sig_t > 0 else None
+        dt = t_ev - float(last.t)
         x, P = np.asarray(last.mean, dtype=float), np.asarray(last.cov, dtype=float)
         if kind == _TD and not stance:
             xf, Pf = flight_from_anchor(x, P, dt)
@@ -500,14 +508,18 @@ class SlipGraphBuilder:
             Pf[2, :] = Pf[:, 2] = 0.0
             Pf[2, 2] = (s_rho * co) ** 2
             xs, Jx, Jth = slip.flight_to_stance(xf, th)
-            Ps = Jx @ Pf @ Jx.T + self.sig[0] ** 2 * np.outer(Jth, Jth)
+            sg = self._latched(xs, sig_t)  # (the sensor sigmas with exact stamps)
+            if measured:
+                s_rho = sg[2]
+            Ps = Jx @ Pf @ Jx.T + sg[0] ** 2 * np.outer(Jth, Jth)
             Ps[2, :] = Ps[:, 2] = 0.0  # the leg length is the reading or the rest length,
             Ps[2, 2] = s_rho**2  # whatever the flight said
+            Ps[3, 3] += self._event_force_var(xs, sig_t, c.rho_r)
             upd = [ch for ch in lin if ch in (1, 3)]
             if upd:
                 H = np.eye(4)[upd]
                 xs, Ps, _ = kalman_update(xs[None], Ps[None], (z[upd] - xs[upd])[None],
-                                          H[None], np.diag(self.sig[upd] ** 2)[None])
+                                          H[None], np.diag(sg[upd] ** 2)[None])
                 xs, Ps = xs[0], Ps[0]
             return GaussianEstimate(frame.t, xs, 0.5 * (Ps + Ps.T), phase="stance",
                                     params=last.params)
@@ -540,7 +552,8 @@ class SlipGraphBuilder:
                     P = P + J_sum @ me.prior[h] @ J_sum.T
                 else:
                     P = P + (dt / c.T) ** 2 * me.prior[h]
-            xs, Ps = x, P
+            xs, Ps = x, P.copy()
+            Ps[3, 3] += self._event_force_var(xs, sig_t, self.rho_lo)
             xf, J = slip.stance_to_flight(xs)
             return GaussianEstimate(frame.t, xf, J @ Ps @ J.T, phase="flight",
                                     params=last.params)

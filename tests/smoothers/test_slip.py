@@ -797,3 +797,28 @@ def test_a_restart_at_a_sample_stamped_event_keeps_its_time():
     (t_prior, restart, t_builder, pending), = [r for r in resets if r[1]]
     assert t_prior == stamp
     assert 0.0 < stamp - t_builder <= 0.5 * ds.meta["T"] + 1e-12 and pending > 0
+
+
+def test_an_event_restart_with_sample_stamps_is_at_the_events_time(setup):
+    """A rejected touchdown's restart with sample stamps: the state at the mid-period time
+    (the reset after it finds that time by the frame's stamp), the latched angle's
+    variance larger by the time's sigma; exact stamps leave it at the frame."""
+    from legfg.models import slip
+    from legfg.smoothers.slip import SlipGraphBuilder
+
+    ds, cfg, _ = setup
+    tr, frames = ds.truth, list(ds.frames)
+    td = next(f for f in frames if f.kind == "touchdown")
+    x_lo, _ = slip.stance_to_flight(tr["x_liftoff"][0])
+    last = legfg.GaussianEstimate(tr["t_liftoff"][0], x_lo, np.diag([1e-4] * 3 + [0.01]),
+                                  phase="flight")
+    got = {}
+    for stamps in ("exact", "sample"):
+        b = SlipGraphBuilder(dataclasses.replace(cfg, event_stamps=stamps))
+        est = b.event_restart(td, last)
+        assert est.t == td.t and est.phase == "stance"
+        b.reset(est, restart=True)
+        got[stamps] = (b.t, est.cov[0, 0])
+    assert got["exact"][0] == td.t
+    assert 0.0 < td.t - got["sample"][0] <= 0.5 * cfg.T + 1e-12
+    assert got["sample"][1] > got["exact"][1]
