@@ -97,10 +97,12 @@ class SlipEKFConfig:
         (:func:`legfg.models.slip.event_time`) and adds to each latched touchdown reading
         the variance that time's uncertainty gives it (the reading's rate,
         :func:`legfg.models.slip.reading_rates`, times a uniform's sigma; the time of
-        flight: the sigma itself).  Not the leg force's variance over that time
-        (:func:`legfg.models.slip.event_force_variance`, which the smoother adds): in
-        the EKF it made the CAM-RSM filter diverge in 21 of 96 runs instead of 3
-        (``docs/results/slip-smoother.md``).
+        flight: the sigma itself).
+    event_force : with "sample" stamps, also add the leg force's variance over the event
+        time's error to ``rho_dot`` (:func:`legfg.models.slip.event_force_variance`), as
+        the smoother does.  Off by default: in the EKF it made the CAM-RSM filter diverge
+        far more often (``docs/results/slip-smoother.md``, "Events stamped at the next
+        sample").
     recover_events : recover from an inconsistent event stream (a missed, late or false
         touchdown or liftoff; see :func:`interpret_frame`) instead of rejecting the frames
         that reveal it.  Counted in ``stats["synthetic_events"]``.  ``recover_events``,
@@ -141,6 +143,7 @@ class SlipEKFConfig:
     rho_lo: float | None = None
     recover_events: bool = True
     event_stamps: str = "exact"
+    event_force: bool = False
     gate: float | None = None
     gate_patience: int = 5
     divergence_nis: float | None = None
@@ -159,6 +162,9 @@ class SlipEKFConfig:
         if self.sensor not in SENSORS:
             raise InvalidParameterError(f"unknown sensor suite {self.sensor!r}", field="sensor")
         slip.check_event_stamps(self.event_stamps)
+        if not isinstance(self.event_force, (bool, np.bool_)):
+            raise InvalidParameterError(f"must be a bool, got {self.event_force!r}",
+                                        field="event_force")
         for name in ("k", "T"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
@@ -539,6 +545,7 @@ class _Batch:
         self.Q = np.array([np.asarray(c.Q, dtype=float) for c in configs])
         self.sig = np.array([[c.sigma[ch] for ch in CHANNELS] for c in configs])
         self.sample_stamps = np.array([c.event_stamps == "sample" for c in configs])
+        self.event_force = np.array([bool(c.event_force) for c in configs])
         self.x = np.empty((n, 4))
         self.P = np.empty((n, 4, 4))
         self.stance = np.empty(n, dtype=bool)
@@ -625,6 +632,10 @@ class _Batch:
             # by theta_dot times the time's error
             var_th = self.sig[r, 0] ** 2 + (x[:, 1] * s_t) ** 2
             Q = var_th[:, None, None] * Jth[:, :, None] * Jth[:, None, :]
+            f = self.event_force[r]
+            if f.any():  # (opt-in) the leg force the flight lacks over the time error
+                Q[f, 3, 3] += slip.event_force_variance(x[f], s_t[f], self.k[r][f],
+                                                        self.c[r][f], self.rho_r[r][f])
             self.x[r], self.P[r] = kalman_predict(x, P, Jx, Q)
             self.stance[r] = True
             known = np.isfinite(self.z_lo[r])  # no liftoff seen yet: no time of flight
@@ -638,6 +649,11 @@ class _Batch:
         lo = kind == _LO
         if lo.any():
             r, zz = rows[lo], z[lo]
+            f = self.event_force[r]
+            if f.any():  # (opt-in) the leg force the stance has over the time error
+                rf = r[f]
+                self.P[rf, 3, 3] += slip.event_force_variance(
+                    self.x[rf], sig_t[lo][f], self.k[rf], self.c[rf], self.rho_lo[rf])
             x, J = slip.stance_to_flight(self.x[r])
             self.x[r], self.P[r] = kalman_predict(x, self.P[r], J, 0.0)
             self.stance[r] = False

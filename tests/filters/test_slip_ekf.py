@@ -604,3 +604,38 @@ def test_the_augmented_ekf_reads_sample_stamps():
             _, _, ne = sample_metrics(ds, dict(zip(res.frame_index.tolist(), res.estimates)))
             nees[stamps].append(float(np.nanmean(ne)))
     assert np.mean(nees["sample"]) < np.mean(nees["exact"]) / 1.5
+
+
+def test_event_force_adds_the_leg_forces_variance_at_sample_stamped_events():
+    """``event_force`` (opt-in): with sample stamps each event's rho_dot variance grows by
+    ``event_force_variance``; with exact stamps (no time error) nothing changes."""
+    from legfg.bench.slip_table1 import paper_prior, plant_leg
+    from legfg.models import slip
+
+    ds = make(SlipHopperConfig(k=90.0, c=1.5, freq_hz=120.0, n_steps=3,
+                               event_timing="sample"), 1)
+    leg = plant_leg(ds)
+    Q = calibrate_process_noise(ds, "AAM", **leg)
+    base = SlipEKFConfig("AAM", "RSM", T=ds.meta["T"], Q=Q, sigma=ds.meta["sigma"],
+                         event_stamps="sample", **leg)
+    frames = list(ds.frames)
+    td = next(i for i, f in enumerate(frames) if f.kind == "touchdown")
+    P = {}
+    for force in (False, True):
+        ekf = SlipEKF(dataclasses.replace(base, event_force=force))
+        ekf.reset(paper_prior(ds, Q))
+        for f in frames[: td + 1]:
+            est = ekf.step(f)
+        P[force] = est.cov
+    # (added before the touchdown's readings update the state: larger after them too)
+    sig_t = base.T / np.sqrt(12.0)
+    extra = slip.event_force_variance(est.mean, sig_t, leg["k"], leg["c"], leg["rho_r"])
+    assert ekf._batch.stance[0] and extra > 1e-6
+    assert P[True][3, 3] > P[False][3, 3] + 0.1 * extra
+    exact = dataclasses.replace(base, event_stamps="exact")
+    r1 = legfg.run(SlipEKF(exact), ds, paper_prior(ds, Q))
+    r2 = legfg.run(SlipEKF(dataclasses.replace(exact, event_force=True)), ds,
+                   paper_prior(ds, Q))
+    np.testing.assert_array_equal(r1.means(), r2.means())
+    with pytest.raises(InvalidParameterError, match="event_force"):
+        dataclasses.replace(base, event_force=1)
