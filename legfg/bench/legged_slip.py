@@ -106,6 +106,7 @@ from legfg.bench.quadruped_odometry import (
 )
 from legfg.bench.store import (
     infeasible_note,
+    infeasible_row,
     split_infeasible,
     summary_json,
     with_infeasible_columns,
@@ -359,8 +360,8 @@ def evaluate_run(gait: str, ground: str, i: int, cfg, seed: int, estimators,
     try:
         ds = load(cfg, seed, i)
     except SimulationError as e:  # the robot fell or diverged: stored, left out
-        return [{"gait": gait, "ground": ground, "run": int(i), "infeasible": True,
-                 "infeasible_error": f"{gait} on {ground}, run {i} of seed {seed}: {e}"[:400]}]
+        return [infeasible_row(f"{gait} on {ground}, run {i} of seed {seed}: {e}",
+                               gait=gait, ground=ground, run=int(i))]
     tr = ds.truth
     fr = ds.frames
     length = float(np.sum(np.linalg.norm(np.diff(tr["pos"][::10, :2], axis=0), axis=1)))

@@ -80,6 +80,7 @@ import pandas as pd
 import legfg
 from legfg.bench.store import (
     infeasible_note,
+    infeasible_row,
     split_infeasible,
     summary_json,
     with_infeasible_columns,
@@ -262,8 +263,8 @@ def evaluate_run(ground: str, i: int, cfg, seed: int, odos: dict,
     try:
         ds = load(cfg, seed, i)
     except SimulationError as e:  # the robot fell or diverged: stored, left out
-        return [{"ground": ground, "run": int(i), "infeasible": True,
-                 "infeasible_error": f"{ground}, run {i} of seed {seed}: {e}"[:400]}]
+        return [infeasible_row(f"{ground}, run {i} of seed {seed}: {e}", ground=ground,
+                               run=int(i))]
     tr = ds.truth
     si = tr["stride_index"]
     length = float(np.sum(np.linalg.norm(np.diff(tr["pos"][si, :2], axis=0), axis=1)))

@@ -26,6 +26,7 @@ import pandas as pd
 import legfg
 from legfg.bench.store import (
     infeasible_note,
+    infeasible_row,
     split_infeasible,
     summary_json,
     with_infeasible_columns,
@@ -214,11 +215,9 @@ def load_feasible(items, seed: int, use_cache: bool = True):
 
 
 def infeasible_fields(i: int, cfg, err: Exception) -> dict:
-    """A result row's fields for run ``i`` whose scenario ``cfg`` the simulator could not
-    run (``err``, which names the run and scenario): stored like any result, so a resumed
-    sweep does not simulate it again, and left out of every table (:func:`split_infeasible`)."""
-    return {"run": int(i), "infeasible": True, "infeasible_error": str(err)[:400],
-            "freq_hz": float(cfg.freq_hz), "k": float(cfg.k)}
+    """:func:`legfg.bench.store.infeasible_row` of run ``i`` whose scenario ``cfg`` the
+    simulator could not run (``err`` names the run and scenario)."""
+    return infeasible_row(str(err), run=int(i), freq_hz=float(cfg.freq_hz), k=float(cfg.k))
 
 
 def plant_leg(ds) -> dict:

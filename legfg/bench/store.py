@@ -242,10 +242,16 @@ class ResultStore:
 # ------------------------------------------------------------------------------------------
 # Rows of runs the simulator could not run
 # ------------------------------------------------------------------------------------------
+def infeasible_row(message: str, **fields) -> dict:
+    """A result row for a run the simulator could not produce (``message`` names the run
+    and its scenario; ``fields`` identify it): stored like any result, so that a resumed
+    sweep does not simulate it again, and left out of every table (:func:`split_infeasible`)."""
+    return {**fields, "infeasible": True, "infeasible_error": str(message)[:400]}
+
+
 def split_infeasible(df: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
     """``(rows of feasible runs, rows of infeasible ones)``; the first without the two
-    columns ``legfg.bench.slip_table1.infeasible_fields`` adds (absent from stores older
-    than them)."""
+    columns :func:`infeasible_row` adds (absent from stores older than them)."""
     bad = infeasible_mask(df)
     # infer_objects: beside an infeasible row's missing fields a bool column reads back as
     # object, and ~ on Python bools is -1 / -2
@@ -254,7 +260,7 @@ def split_infeasible(df: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
 
 
 def infeasible_mask(df: pd.DataFrame) -> np.ndarray:
-    """Which rows are of infeasible runs (``legfg.bench.slip_table1.infeasible_fields``)."""
+    """Which rows are of infeasible runs (:func:`infeasible_row`)."""
     if "infeasible" not in df:
         return np.zeros(len(df), dtype=bool)
     return df["infeasible"].astype("boolean").fillna(False).to_numpy(dtype=bool)

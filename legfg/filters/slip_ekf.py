@@ -545,6 +545,7 @@ class _Batch:
         self.Q = np.array([np.asarray(c.Q, dtype=float) for c in configs])
         self.sig = np.array([[c.sigma[ch] for ch in CHANNELS] for c in configs])
         self.sample_stamps = np.array([c.event_stamps == "sample" for c in configs])
+        self.any_sample_stamps = bool(self.sample_stamps.any())
         self.event_force = np.array([bool(c.event_force) for c in configs])
         self.x = np.empty((n, 4))
         self.P = np.empty((n, 4, 4))
@@ -607,15 +608,16 @@ class _Batch:
             raise InvalidDataError("touchdown in stance, or a stance frame in flight",
                                    field="kind")
         # the events' own times (their stamps, or mid-period with "sample" stamps)
-        ev = (kind == _TD) | (kind == _LO)
-        t = np.array(t, dtype=float)
-        sig_t = np.zeros(t.shape)
-        late = ev & self.sample_stamps[rows]
-        if exact is not None:
-            late &= ~np.asarray(exact, dtype=bool)
-        if late.any():
-            r = rows[late]
-            t[late], sig_t[late] = slip.event_time(t[late], self.t[r], self.T[r], "sample")
+        sig_t = np.zeros(np.shape(t))
+        if self.any_sample_stamps:
+            late = ((kind == _TD) | (kind == _LO)) & self.sample_stamps[rows]
+            if exact is not None:
+                late &= ~np.asarray(exact, dtype=bool)
+            if late.any():
+                r = rows[late]
+                t = np.array(t, dtype=float)
+                t[late], sig_t[late] = slip.event_time(t[late], self.t[r], self.T[r],
+                                                       "sample")
         st = ~td
         if st.any():  # stance prediction to the frame time
             r = rows[st]

@@ -334,13 +334,15 @@ class SlipGraphBuilder:
         return liftoff_force_factor(ks, noise, self.rho_lo, key_params=self.param)
 
     # -- event times ------------------------------------------------------------------------
-    def _event_time(self, t: float, synthetic) -> tuple[float, float]:
+    def _event_time(self, t: float, synthetic, t_prev: float | None = None
+                    ) -> tuple[float, float]:
         """An event frame's own time and its sigma (:func:`legfg.models.slip.event_time`
-        with the config's ``event_stamps``; after the last variable, ``self.t``).  An event
-        made from a sample (``synthetic``) is at that sample."""
+        with the config's ``event_stamps``; after ``t_prev``, default the last variable's
+        time ``self.t``).  An event made from a sample (``synthetic``) is at that sample."""
         if synthetic is not None or self.cfg.event_stamps == "exact":
             return t, 0.0
-        te, st = slip.event_time(t, self.t, self.cfg.T, self.cfg.event_stamps)
+        te, st = slip.event_time(t, self.t if t_prev is None else t_prev, self.cfg.T,
+                                 self.cfg.event_stamps)
         return float(te), float(st)
 
     def _event_force_var(self, x: np.ndarray, sig_t: float, rest: float) -> float:
@@ -486,9 +488,8 @@ class SlipGraphBuilder:
         # the event's own time (sample stamps: mid-period, as in add); the restart's
         # reset finds it by the frame's stamp, the estimate's label (self.event_stamp)
         t_ev, sig_t = float(frame.t), 0.0
-        if kind in (_TD, _LO) and synthetic is None and c.event_stamps != "exact":
-            te, st = slip.event_time(float(frame.t), float(last.t), c.T, c.event_stamps)
-            t_ev, sig_t = float(te), float(st)
+        if kind in (_TD, _LO):
+            t_ev, sig_t = self._event_time(t_ev, synthetic, float(last.t))
         self.event_stamp = (float(frame.t), t_ev, 0.0) if sig_t > 0 else None
         dt = t_ev - float(last.t)
         x, P = np.asarray(last.mean, dtype=float), np.asarray(last.cov, dtype=float)
