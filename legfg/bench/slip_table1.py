@@ -1093,7 +1093,7 @@ def write_report(out: Path, df: pd.DataFrame, info: dict, tables: bool = True,
     header = list(md)
     if tables:
         (out / "summary.json").write_text(summary_json(summary, indent=2))
-        (out / "speed.json").write_text(json.dumps(speed, indent=2))
+        (out / "speed.json").write_text(summary_json(speed, indent=2))
         with_infeasible_columns(df_all).to_parquet(out / "runs.parquet", index=False)
     fig_paths = []
     if plots:

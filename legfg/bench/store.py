@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
 from functools import cache
 from pathlib import Path
@@ -74,21 +75,36 @@ def code_version(suite: str | None = None) -> str:
 
 
 def summary_json(obj: Any, **kwargs) -> str:
-    """``json.dumps`` of a suite's summary with every NaN written as ``null``: NaN marks an
-    undefined figure (a spread of one run, a mean over no sample), and JSON has no NaN.
-    Infinities stay (``Infinity``: "never", as the suites document it)."""
-    return json.dumps(_nan_to_none(obj), **kwargs)
+    """``json.dumps`` of a suite's summary, strict JSON (RFC 8259: no ``NaN`` or
+    ``Infinity`` tokens, which JavaScript's and jq's parsers reject).
+
+    NaN marks an undefined figure (a spread of one run, a mean over no sample) and is
+    written as ``null``.  An infinity means "never" (a run that never converged) and is
+    written as the number ``1e999``: valid JSON, read back as ``inf`` by Python's
+    ``json.loads`` and as ``Infinity`` by JavaScript's ``JSON.parse`` (jq reads the largest
+    double)."""
+    text = json.dumps(_json_safe(obj), allow_nan=False, **kwargs)
+    return text.replace(f'"{_POS_INF}"', "1e999").replace(f'"{_NEG_INF}"', "-1e999")
 
 
-def _nan_to_none(obj: Any) -> Any:
-    if isinstance(obj, float) and obj != obj:
-        return None
+# Placeholders json.dumps writes as strings, replaced by the numbers afterwards.
+_POS_INF = "legfg-json-placeholder:+inf"
+_NEG_INF = "legfg-json-placeholder:-inf"
+
+
+def _json_safe(obj: Any) -> Any:
+    if isinstance(obj, float):
+        if obj != obj:
+            return None
+        if obj in (math.inf, -math.inf):
+            return _POS_INF if obj > 0 else _NEG_INF
+        return obj
     if isinstance(obj, dict):
-        return {k: _nan_to_none(v) for k, v in obj.items()}
+        return {k: _json_safe(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
-        return [_nan_to_none(v) for v in obj]
+        return [_json_safe(v) for v in obj]
     if hasattr(obj, "dtype") and getattr(obj, "shape", None) == ():  # a numpy scalar
-        return _nan_to_none(obj.item())
+        return _json_safe(obj.item())
     return obj
 
 

@@ -1,7 +1,7 @@
 """The suites' command-line inputs and summaries at their edges: every bad value a typed
 error naming its field (never a traceback), no run dropped from a table for lying outside
-Table I's bands, and no NaN in summary.json where a figure is undefined (null instead;
-an infinity, "never", is still written as ``Infinity``)."""
+Table I's bands, and summary.json strict JSON: an undefined figure (NaN) is null and an
+infinity ("never") the number ``1e999``, never the ``NaN``/``Infinity`` tokens."""
 
 import json
 import math
@@ -133,14 +133,22 @@ def test_bands_keep_runs_outside_table1():
     assert "| AAM | RSM | ekf | 2.00 |" in text
 
 
-def test_summary_json_writes_undefined_figures_as_null():
+def test_summary_json_is_strict_json():
     text = summary_json({"rows": [{"es_std": float("nan"), "steps": math.inf,
                                    "x": np.float64("nan"), "n": np.int64(3),
-                                   "per_foot": [1.0, float("nan")]}]})
+                                   "low": -np.float64("inf"), "label": "Infinity",
+                                   "per_foot": [1.0, float("nan"), math.inf]}]}, indent=2)
     rows = json.loads(text)["rows"]
     assert rows == [{"es_std": None, "steps": math.inf, "x": None, "n": 3,
-                     "per_foot": [1.0, None]}]
-    assert "NaN" not in text
+                     "low": -math.inf, "label": "Infinity",
+                     "per_foot": [1.0, None, math.inf]}]
+    # A strict parser (RFC 8259, as JavaScript's and jq's) reads it: no NaN/Infinity token.
+    def refuse(token):
+        raise ValueError(token)
+
+    strict = json.loads(text, parse_constant=refuse)
+    assert strict["rows"][0]["steps"] == math.inf
+    assert "NaN" not in text and text.count("Infinity") == 1  # only the string
 
 
 def test_legged_slip_figures_over_no_sample_are_null():
