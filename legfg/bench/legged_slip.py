@@ -157,10 +157,15 @@ class SlipModes:
     FIELD=VALUE``): ``slip_sigma``, a slipping foot's spread about its stance's foothold
     (m per axis, above ``CONTACT_SIGMA``), and ``slip_velocity_sigma``, its world
     velocity's (m/s per axis, above the labels' ``slip_speed`` and ``VELOCITY_SIGMA``).
-    The defaults are :mod:`legfg.bench.quadruped_odometry`'s."""
+    The defaults are :mod:`legfg.bench.quadruped_odometry`'s.  ``crossover_speed``: the
+    speed (m/s) at which the ``-matched`` rows' modes cross over
+    (:func:`legfg.factors.stride.matched_velocity_sigma`); None (default) the labels'
+    ``slip_speed``.  A reading's own error makes a stuck foot read above the labels'
+    speed now and then; a crossover above it trades recall for fewer such calls."""
 
     slip_sigma: float = SLIP_SIGMA
     slip_velocity_sigma: float = SLIP_VELOCITY_SIGMA
+    crossover_speed: float | None = None
 
 
 def slip_modes(over: dict | None, slip_speed: float | None = None) -> SlipModes:
@@ -176,6 +181,8 @@ def slip_modes(over: dict | None, slip_speed: float | None = None) -> SlipModes:
                                         field=name)
     m = SlipModes(**(over or {}))
     for name, v in asdict(m).items():
+        if v is None and name == "crossover_speed":
+            continue
         if isinstance(v, bool) or not (isinstance(v, (int, float)) and math.isfinite(v)):
             raise InvalidParameterError(f"must be a finite number, got {v!r}", field=name)
     if not m.slip_sigma > CONTACT_SIGMA:
@@ -186,6 +193,10 @@ def slip_modes(over: dict | None, slip_speed: float | None = None) -> SlipModes:
         raise InvalidParameterError(f"must exceed {floor} m/s (the stuck velocity sigma and "
                                     f"the labels' slip speed), got {m.slip_velocity_sigma!r}",
                                     field="slip_velocity_sigma")
+    if m.crossover_speed is not None and not 0 < m.crossover_speed < m.slip_velocity_sigma:
+        raise InvalidParameterError(f"must lie in (0, slip_velocity_sigma = "
+                                    f"{m.slip_velocity_sigma}) m/s, got "
+                                    f"{m.crossover_speed!r}", field="crossover_speed")
     return m
 
 
@@ -244,8 +255,10 @@ def make_estimator(name: str, ds, slip: dict | None = None):
             kw["foot_radius"] = c["foot_radius"]
             name = name.removesuffix("-cp")
         if name.endswith("-vel"):
+            crossover = (c["slip_speed"] if modes.crossover_speed is None
+                         else modes.crossover_speed)
             kw["velocity_sigma"] = (matched_velocity_sigma(
-                c["slip_speed"], modes.slip_velocity_sigma, CONTACT_SIGMA, modes.slip_sigma,
+                crossover, modes.slip_velocity_sigma, CONTACT_SIGMA, modes.slip_sigma,
                 tangential) if matched else VELOCITY_SIGMA)
             kw["slip_velocity_sigma"] = modes.slip_velocity_sigma
             name = name.removesuffix("-vel")

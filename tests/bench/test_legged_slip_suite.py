@@ -203,8 +203,14 @@ def test_slip_model_sets_the_slipping_component(tmp_path, capsys):
     assert vel.velocity_sigma != matched_velocity_sigma(
         ds.meta["config"]["slip_speed"], SLIP_VELOCITY_SIGMA, CONTACT_SIGMA, SLIP_SIGMA)
     assert make_estimator("fls-contact-huber", ds, over).slip_sigma is None
+    # a crossover above the labels' speed: a larger stuck velocity sigma, the same modes
+    raised = make_estimator("fls-slip-modes-vel-cp-every-centred-matched", ds,
+                            {**over, "crossover_speed": 0.06}).inner
+    assert raised.velocity_sigma == matched_velocity_sigma(0.06, 0.3, CONTACT_SIGMA, 0.02)
+    assert raised.velocity_sigma > vel.velocity_sigma and raised.slip_sigma == 0.02
     for bad in ({"slip_sigma": CONTACT_SIGMA}, {"slip_velocity_sigma": 0.04},
-                {"slip_sigma": float("nan")}):
+                {"slip_sigma": float("nan")}, {"crossover_speed": 0.5},
+                {"crossover_speed": 0.0}, {"crossover_speed": True}):
         with pytest.raises(InvalidParameterError) as e:
             slip_modes(bad, 0.05)
         assert e.value.field == next(iter(bad))
