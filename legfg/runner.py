@@ -15,7 +15,7 @@ from legfg.errors import (
     SimulationError,
 )
 from legfg.types import Dataset, Estimator, GaussianEstimate, RunResult
-from legfg.validation import Problem, frame_problem
+from legfg.validation import Problem, check_prior_time, frame_problem
 
 ON_INVALID = ("raise", "skip")
 
@@ -48,11 +48,13 @@ def run(estimator: Estimator, dataset: Dataset, prior: GaussianEstimate | None =
     skip = on_invalid == "skip"
     if check and not skip and dataset.problems:
         raise dataset.problems[0].error()
+    # (a non-strict dataset's frames are each checked against the last accepted time)
+    t_last = check_prior_time(prior, float(frames.t[0]) if len(frames) and not check
+                              else None)
     estimator.reset(prior)
     estimates: list[GaussianEstimate] = []
     index: list[int] = []
     skipped: list[Problem] = []
-    t_last = float(prior.t) if np.isfinite(prior.t) else -np.inf
     wall = np.zeros(len(frames))
     clock = time.perf_counter
     for i, frame in enumerate(frames):
@@ -129,6 +131,7 @@ def run_closed_loop(estimator: Estimator, plant, controller, prior: GaussianEsti
         raise InvalidParameterError(f"must be an integer >= 1, got {n_strides!r}",
                                     field="n_strides")
     skip = on_invalid == "skip"
+    t_last = check_prior_time(prior)
     estimator.reset(prior)
     est = prior
     estimates: list[GaussianEstimate] = []
@@ -137,7 +140,6 @@ def run_closed_loop(estimator: Estimator, plant, controller, prior: GaussianEsti
     skipped: list[Problem] = []
     controls, decisions = [], []
     fell, reason = None, ""
-    t_last = float(prior.t) if np.isfinite(prior.t) else -np.inf
     clock = time.perf_counter
     failed, failure = None, ""
     for n in range(n_strides):

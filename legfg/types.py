@@ -14,7 +14,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from legfg.errors import InvalidDataError
+from legfg.errors import InvalidDataError, InvalidParameterError
 from legfg.validation import FRAME_KINDS, Problem, event_order_problems, table_problems
 
 #: Version of the pickled layout of these classes: caches of datasets key on it, so a
@@ -113,6 +113,8 @@ class FrameTable(Sequence[Frame]):
             raise InvalidDataError("presence mask without a channel", field=next(iter(present)))
         for a in (self.t, self.kind_code, *self.channels.values(), *self.present.values()):
             a.setflags(write=False)
+        if not isinstance(strict, (bool, np.bool_)):
+            raise InvalidParameterError(f"must be a bool, got {strict!r}", field="strict")
         self.strict = bool(strict)
         self.problems: list[Problem] = table_problems(self.t, self.channels, self.present,
                                                       first_only=self.strict)
@@ -145,17 +147,31 @@ class FrameTable(Sequence[Frame]):
     def from_frames(cls, frames: Sequence[Frame], strict: bool = True) -> FrameTable:
         """Build a table from Frame objects (channels absent from a frame are masked out)."""
         n = len(frames)
+        values: list[dict[str, np.ndarray]] = []
+        for i, f in enumerate(frames):
+            data = getattr(f, "data", None)
+            if not isinstance(data, Mapping):
+                raise InvalidDataError(f"a frame's data must be a mapping of channels, got "
+                                       f"{type(data).__name__}", index=i, field="data")
+            row = {}
+            for k, v in data.items():
+                try:
+                    row[k] = np.asarray(v, dtype=float)
+                except (TypeError, ValueError):
+                    raise InvalidDataError(f"not a number or an array of numbers: {v!r}",
+                                           index=i, field=k) from None
+            values.append(row)
         names: dict[str, tuple[int, ...]] = {}
-        for f in frames:
-            for k, v in f.data.items():
-                names.setdefault(k, np.shape(v))
+        for row in values:
+            for k, v in row.items():
+                names.setdefault(k, v.shape)
         channels = {k: np.zeros((n,) + s) for k, s in names.items()}
         present = {k: np.zeros(n, dtype=bool) for k in names}
-        for i, f in enumerate(frames):
-            for k, v in f.data.items():
-                if np.shape(v) != names[k]:
+        for i, row in enumerate(values):
+            for k, v in row.items():
+                if v.shape != names[k]:
                     raise InvalidDataError(
-                        f"shape {np.shape(v)} differs from {names[k]}", index=i, field=k
+                        f"shape {v.shape} differs from {names[k]}", index=i, field=k
                     )
                 channels[k][i] = v
                 present[k][i] = True
@@ -194,7 +210,13 @@ class Dataset:
     strict: bool = True
 
     def __post_init__(self) -> None:
+        if not isinstance(self.strict, (bool, np.bool_)):
+            raise InvalidParameterError(f"must be a bool, got {self.strict!r}", field="strict")
         if not isinstance(self.frames, FrameTable):
+            if isinstance(self.frames, (str, bytes, Mapping)) or not hasattr(
+                    self.frames, "__iter__"):
+                raise InvalidDataError(f"must be a FrameTable or a sequence of Frames, got "
+                                       f"{type(self.frames).__name__}", field="frames")
             object.__setattr__(self, "frames",
                                FrameTable.from_frames(list(self.frames), strict=self.strict))
         if self.strict and not self.frames.strict:

@@ -67,7 +67,7 @@ def table_problems(t: np.ndarray, channels: Mapping[str, np.ndarray],
             if first_only:
                 return out
     for name, arr in channels.items():
-        flat = arr.reshape(arr.shape[0], -1)
+        flat = arr.reshape(arr.shape[0], int(np.prod(arr.shape[1:])))  # (0 rows too)
         ok = np.isfinite(flat).all(axis=1) | ~present[name]
         for i in np.nonzero(~ok)[0]:
             out.append(Problem(int(i), name, "non-finite value"))
@@ -82,7 +82,9 @@ def event_order_problems(kind_code: np.ndarray, initial_phase: str | None,
 
     ``initial_phase`` is ``"stance"``, ``"flight"`` or None (the first event may be either).
     An event that does not fit is reported and does not change the expected next event."""
-    expected = {"stance": _LO, "flight": _TD, None: None}.get(initial_phase, "bad")
+    phases = {"stance": _LO, "flight": _TD, None: None}
+    expected = phases.get(initial_phase, "bad") if (
+        initial_phase is None or isinstance(initial_phase, str)) else "bad"
     if expected == "bad":
         raise InvalidDataError(f"unknown initial phase {initial_phase!r}", field="initial_phase")
     out: list[Problem] = []
@@ -127,14 +129,84 @@ def check_fields(config, checks, integers=()) -> None:
     true, else :class:`~legfg.errors.InvalidParameterError` names it (``"{msg}, got
     value"``)."""
     for name, ok, msg in checks:
-        v = getattr(config, name)
-        integer = name in integers
-        kinds = (int, np.integer) if integer else (int, float, np.integer, np.floating)
-        if isinstance(v, bool) or not isinstance(v, kinds) or not math.isfinite(v):
-            what = "an integer" if integer else "a finite number"
-            raise InvalidParameterError(f"must be {what}, got {v!r}", field=name)
-        if not ok(v):
-            raise InvalidParameterError(f"{msg}, got {v!r}", field=name)
+        check_number(getattr(config, name), name, ok, msg, integer=name in integers)
+
+
+def check_number(value, field: str, ok=None, msg: str = "out of range",
+                 integer: bool = False):
+    """``value`` as a float (an int with ``integer``) if it is a finite number (not a
+    bool, not a string) with ``ok(value)`` true, else
+    :class:`~legfg.errors.InvalidParameterError` naming ``field`` (``"{msg}, got
+    value"``)."""
+    kinds = (int, np.integer) if integer else (int, float, np.integer, np.floating)
+    if isinstance(value, bool) or not isinstance(value, kinds) or not math.isfinite(value):
+        what = "an integer" if integer else "a finite number"
+        raise InvalidParameterError(f"must be {what}, got {value!r}", field=field)
+    if ok is not None and not ok(value):
+        raise InvalidParameterError(f"{msg}, got {value!r}", field=field)
+    return int(value) if integer else float(value)
+
+
+def relinearization(threshold, skip) -> tuple[float, int]:
+    """iSAM2's ``relinearize_threshold`` (a number >= 0) and ``relinearize_skip`` (an
+    integer >= 1: gtsam divides by it, and 0 kills the process), checked: typed errors
+    naming the field."""
+    return (check_number(threshold, "relinearize_threshold", lambda v: v >= 0, "must be >= 0"),
+            check_number(skip, "relinearize_skip", lambda v: v >= 1, "must be >= 1",
+                         integer=True))
+
+
+def check_prior(prior, dim: int, cov_dim: int | None = None, quaternion: slice | None = None,
+                what: str = "") -> tuple[np.ndarray, np.ndarray]:
+    """``(mean, cov)`` of an estimator's prior, as float arrays, checked: a mean of
+    ``dim`` finite numbers, a ``cov_dim`` (default ``dim``) square covariance, finite,
+    symmetric and positive definite, a finite time and, with ``quaternion``, a non-zero
+    quaternion at ``mean[quaternion]``.  Else :class:`~legfg.errors.InvalidDataError`
+    naming the field (``prior``, ``prior.t``, ``prior.mean``, ``prior.cov``); ``what``
+    describes the mean in the message (e.g. "[p, v, q_wxyz]")."""
+    cov_dim = dim if cov_dim is None else cov_dim
+    if not all(hasattr(prior, a) for a in ("t", "mean", "cov")):
+        raise InvalidDataError(f"must be a GaussianEstimate, got {type(prior).__name__}",
+                               field="prior")
+    check_prior_time(prior)
+    try:
+        mean = np.array(prior.mean, dtype=float)
+        cov = np.array(prior.cov, dtype=float)
+    except (TypeError, ValueError) as e:
+        raise InvalidDataError(f"mean and covariance must be numeric arrays ({e})",
+                               field="prior") from None
+    if mean.shape != (dim,):
+        raise InvalidDataError(f"the mean{' ' + what if what else ''} must have shape "
+                               f"({dim},), got {mean.shape}", field="prior.mean")
+    if cov.shape != (cov_dim, cov_dim):
+        raise InvalidDataError(f"the covariance must be {cov_dim}x{cov_dim}, got "
+                               f"{cov.shape}", field="prior.cov")
+    if not np.isfinite(mean).all():
+        raise InvalidDataError("non-finite mean", field="prior.mean")
+    if not np.isfinite(cov).all():
+        raise InvalidDataError("non-finite covariance", field="prior.cov")
+    if quaternion is not None and not np.linalg.norm(mean[quaternion]) > 0:
+        raise InvalidDataError("the quaternion must be non-zero", field="prior.mean")
+    if not np.allclose(cov, cov.T, rtol=1e-9, atol=0) or np.linalg.eigvalsh(
+            0.5 * (cov + cov.T)).min() <= 0:
+        raise InvalidDataError("the covariance must be symmetric positive definite",
+                               field="prior.cov")
+    return mean, cov
+
+
+def check_prior_time(prior, t_first: float | None = None) -> float:
+    """The prior's time as a float: a finite number (the estimators predict from it), not
+    after ``t_first`` (the first frame's time) if given (at it: GTSAM's legged estimators
+    take the prior at the first packet); else
+    :class:`~legfg.errors.InvalidDataError` naming ``prior.t``."""
+    t = prior.t
+    if isinstance(t, bool) or not isinstance(t, (int, float, np.integer, np.floating)) \
+            or not math.isfinite(t):
+        raise InvalidDataError(f"must be a finite number, got {t!r}", field="prior.t")
+    if t_first is not None and math.isfinite(t_first) and t > t_first:
+        raise InvalidDataError(f"the prior ({float(t)!r}) is after the first frame "
+                               f"({float(t_first)!r})", field="prior.t")
+    return float(t)
 
 
 def feet_vectors(frame, field: str, n_feet: int, missing: str | None = None):

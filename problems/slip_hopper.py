@@ -36,7 +36,7 @@ from scipy.optimize import root, root_scalar
 from legfg.errors import InvalidParameterError, SimulationError
 from legfg.models.slip import STANCE_NAMES
 from legfg.types import Dataset, FrameTable, GaussianEstimate
-from legfg.validation import check_fields
+from legfg.validation import check_fields, check_number
 
 G = 9.81  # m/s^2, only for the Hz <-> dimensionless-time conversion
 
@@ -236,7 +236,22 @@ def _aam_symmetric_angle(apex, k, rho_td, theta0):
 
 
 def deadbeat_control(apex, target, k, c, rho_td=1.0, guess=None, rtol=1e-10, atol=1e-12):
-    """Exact deadbeat apex control ``u = g^{-1}(apex, target)`` (SLIP_EQUATIONS.md)."""
+    """Exact deadbeat apex control ``u = g^{-1}(apex, target)`` (SLIP_EQUATIONS.md).
+
+    A non-finite ``apex`` or ``target`` (an estimate that diverged) has no control: a
+    :class:`~legfg.errors.SimulationError`, as for an apex no control reaches; leg
+    parameters out of range are an :class:`~legfg.errors.InvalidParameterError`."""
+    k = check_number(k, "k", lambda v: v > 0, "must be > 0")
+    c = check_number(c, "c", lambda v: 0 <= v and v * v < 4 * k, "must satisfy 0 <= c, c^2 < 4k")
+    rho_td = check_number(rho_td, "rho_td", lambda v: 0 < v < 2, "must be in (0, 2)")
+    for name, v in (("apex", apex), ("target", target)):
+        a = np.asarray(v, dtype=float)
+        if a.shape != (2,):
+            raise InvalidParameterError(f"must be [y_dot, z] at the apex, got shape {a.shape}",
+                                        field=name)
+        if not np.isfinite(a).all():
+            raise SimulationError(f"no deadbeat control from a non-finite {name} {a!r}")
+    apex, target = np.asarray(apex, dtype=float), np.asarray(target, dtype=float)
     symmetric = c == 0 and np.allclose(apex, target, rtol=0, atol=1e-9)
     if guess is None:
         s = min(0.9, apex[1] * math.pi / (2.0 * math.sqrt(k)))
@@ -414,6 +429,10 @@ def simulate(cfg: SlipHopperConfig, rng: np.random.Generator) -> Dataset:
         keep[j_td] = keep[j_lo] = False
         t_s, stance, native, cart = t_s[keep], stance[keep], native[keep], cart[keep]
 
+    if not stance.any():
+        raise SimulationError(f"freq_hz = {cfg.freq_hz!r}: sampling this slowly leaves no "
+                              "stance sample in the run (the sensors' noise is set from the "
+                              "stance samples' RMS); sample faster")
     scale = 10.0 ** (-cfg.snr_db / 20.0)
     sig = {ch: scale * float(np.sqrt(np.mean(native[stance, j] ** 2)))
            for j, ch in enumerate(CHANNELS)}

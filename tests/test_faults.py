@@ -337,3 +337,44 @@ def test_ekf_restart_at_a_liftoff_still_lifts_off(run, monkeypatch):
         e = ekf.step(f)
         assert np.isfinite(e.mean).all()
     assert ekf.stats["recoveries"] == 1 and ekf.stats["synthetic_events"] == 0
+
+
+def test_ekf_restart_at_a_touchdown_still_touches_down(run, monkeypatch):
+    """The touchdown twin: a touchdown whose update diverges is not applied, but the leg
+    did touch down, so the restored flight state changes chart at the measured angle
+    (the touchdown's prediction) and the run goes on in stance.  Before, the filter stayed
+    in flight and refused the next liftoff as an event out of order -- an InvalidDataError
+    on valid data."""
+    from legfg.models import slip
+
+    ds, cfg, prior, _ = run
+    ekf = SlipEKF(cfg)
+    ekf.reset(prior)
+    frames = list(ds.frames)
+    td = next(i for i, f in enumerate(frames) if f.kind == "touchdown")
+    for f in frames[:td]:
+        ekf.step(f)
+    b = ekf._batch
+    x_f, P_f = b.flight_estimate(np.array([0]), np.array([frames[td].t]))
+    inflation = cfg.recovery_inflation
+    orig = b.step
+
+    def poisoned(*a, **k):
+        orig(*a, **k)
+        b.x[0, 2] = np.nan
+
+    monkeypatch.setattr(b, "step", poisoned)
+    est = ekf.step(frames[td])
+    monkeypatch.undo()
+    assert est.phase == "stance" and ekf.stats["failures"] == [(td, "non-finite or "
+                                                                 "indefinite estimate")]
+    theta = frames[td].data["theta"]
+    xs, Jx, Jth = slip.flight_to_stance(x_f[0], theta)
+    np.testing.assert_allclose(est.mean, xs, rtol=1e-12)
+    sig_th = cfg.sigma["theta"]
+    np.testing.assert_allclose(est.cov, Jx @ (P_f[0] * inflation) @ Jx.T
+                               + sig_th ** 2 * np.outer(Jth, Jth), rtol=1e-9, atol=1e-15)
+    for f in frames[td + 1:]:
+        e = ekf.step(f)
+        assert np.isfinite(e.mean).all()
+    assert ekf.stats["recoveries"] == 1 and ekf.stats["synthetic_events"] == 0

@@ -45,11 +45,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from legfg.errors import InvalidDataError, InvalidParameterError
+from legfg.errors import InvalidDataError
 from legfg.filters.kalman import kalman_update
 from legfg.models.rigid import rot_to_quat, skew, so3_exp, tilt_from_gravity, yaw_of
 from legfg.types import Frame, GaussianEstimate
-from legfg.validation import check_fields
+from legfg.validation import check_fields, check_number, check_prior
 
 #: the names of the IMU biases in an estimate's ``params`` (accelerometer, then gyro), as
 #: the INS, legfg's legged smoothers and the GTSAM wrappers report them
@@ -195,19 +195,14 @@ class InsEkf:
         self.config = config or InsConfig()
         self.odometer = odometer
         self.nhc = bool(nhc)
-        self.stride_sigma = float(stride_sigma if stride_sigma is not None else getattr(
-            odometer, "sigma", self.config.stride_sigma))
-        if not (self.stride_sigma > 0 and math.isfinite(self.stride_sigma)):
-            raise InvalidParameterError(f"must be > 0, got {self.stride_sigma}",
-                                        field="stride_sigma")
+        self.stride_sigma = check_number(stride_sigma if stride_sigma is not None else getattr(
+            odometer, "sigma", self.config.stride_sigma), "stride_sigma", lambda v: v > 0,
+            "must be > 0")
         self.stats: dict = {}
 
     # -- interface -------------------------------------------------------------------------
     def reset(self, prior: GaussianEstimate) -> None:
-        m = np.asarray(prior.mean, dtype=float)
-        if m.shape != (10,) or np.asarray(prior.cov).shape != (9, 9):
-            raise InvalidDataError("the prior must have mean [p, v, q_wxyz] (10) and a 9x9 "
-                                   "covariance", field="prior")
+        m, P0 = check_prior(prior, 10, 9, quaternion=slice(6, 10), what="[p, v, q_wxyz]")
         from legfg.models.rigid import quat_to_rot
 
         c = self.config
@@ -215,7 +210,7 @@ class InsEkf:
         self.p, self.v, self.R = m[:3].copy(), m[3:6].copy(), quat_to_rot(m[6:])
         self.b_a, self.b_g = np.zeros(3), np.zeros(3)
         self.P = np.zeros((N_ERR, N_ERR))
-        self.P[:9, :9] = prior.cov
+        self.P[:9, :9] = P0
         self.P[BA, BA] = np.eye(3) * c.acc_bias0 ** 2
         self.P[BG, BG] = np.eye(3) * c.gyro_bias0 ** 2
         self._held: tuple[np.ndarray, np.ndarray] | None = None

@@ -12,6 +12,7 @@ import numpy as np
 from legfg.errors import InvalidDataError, InvalidParameterError
 from legfg.linalg import cholesky_small
 from legfg.types import Frame, GaussianEstimate
+from legfg.validation import check_prior
 
 
 def _t(a: np.ndarray) -> np.ndarray:
@@ -158,9 +159,8 @@ class KalmanFilter:
         self.t = -np.inf
 
     def reset(self, prior: GaussianEstimate) -> None:
-        self.x = np.asarray(prior.mean, float)[None].copy()
-        self.P = np.asarray(prior.cov, float)[None].copy()
-        self.t = prior.t
+        x, P = check_prior(prior, self.F.shape[0])
+        self.x, self.P, self.t = x[None], P[None], float(prior.t)
 
     def step(self, frame: Frame) -> GaussianEstimate:
         if not frame.t > self.t:

@@ -30,7 +30,7 @@ One copy of the equations: :func:`run_batch` steps many runs at once with numpy,
 from __future__ import annotations
 
 from collections import deque
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -40,6 +40,7 @@ from legfg.filters.kalman import gated_update, kalman_predict, restart_factor
 from legfg.linalg import is_valid_gaussian
 from legfg.models import slip
 from legfg.types import FRAME_KINDS, Dataset, Frame, GaussianEstimate
+from legfg.validation import check_number, check_prior
 
 MOTIONS = ("CAM", "AAM")  # seed 000's stance models (the Table I pairs)
 #: every stance model by name: seed 000's, and RK4, the exact dynamics integrated
@@ -157,10 +158,13 @@ class SlipEKFConfig:
                 continue
             if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
                 raise InvalidParameterError(f"must be a number, got {v!r}", field=name)
-        if self.motion not in STANCE_MODELS:
+        if not isinstance(self.motion, str) or self.motion not in STANCE_MODELS:
             raise InvalidParameterError(f"unknown motion model {self.motion!r}", field="motion")
-        if self.sensor not in SENSORS:
+        if not isinstance(self.sensor, str) or self.sensor not in SENSORS:
             raise InvalidParameterError(f"unknown sensor suite {self.sensor!r}", field="sensor")
+        if not isinstance(self.recover_events, (bool, np.bool_)):
+            raise InvalidParameterError(f"must be a bool, got {self.recover_events!r}",
+                                        field="recover_events")
         slip.check_event_stamps(self.event_stamps)
         if not isinstance(self.event_force, (bool, np.bool_)):
             raise InvalidParameterError(f"must be a bool, got {self.event_force!r}",
@@ -175,27 +179,41 @@ class SlipEKFConfig:
             v = getattr(self, name)
             if v is not None and not (np.isfinite(v) and 0 < v < 2):
                 raise InvalidParameterError(f"must be in (0, 2), got {v!r}", field=name)
-        Q = np.asarray(self.Q, dtype=float)
+        try:
+            Q = np.asarray(self.Q, dtype=float)
+        except (TypeError, ValueError):
+            raise InvalidParameterError("must be a finite 4x4 matrix of numbers",
+                                        field="Q") from None
         if Q.shape != (4, 4) or not np.isfinite(Q).all():
             raise InvalidParameterError(f"must be a finite 4x4 matrix, got {Q.shape}", field="Q")
+        if not np.allclose(Q, Q.T, rtol=1e-9, atol=1e-12 * np.abs(Q).max()):
+            raise InvalidParameterError("must be symmetric", field="Q")
         if np.linalg.eigvalsh(0.5 * (Q + Q.T)).min() < 0:
             raise InvalidParameterError("must be positive semi-definite", field="Q")
-        for ch in CHANNELS:
+        if not isinstance(self.sigma, Mapping):
+            raise InvalidParameterError(f"must be a dict of per-channel sigmas {CHANNELS}, "
+                                        f"got {type(self.sigma).__name__}", field="sigma")
+        # the leg channels the suite reads: a zero sigma there makes an update singular (a
+        # run with no flight between two stances has a zero time-of-flight sigma)
+        used = {j for kind in (_SAMPLE, _TD, _LO) for st in (False, True)
+                for j in required_channels(kind, st, self.sensor)} - {CHANNELS.index("t_flight")}
+        for j, ch in enumerate(CHANNELS):
             s = self.sigma.get(ch)
-            if s is None or not (np.isfinite(s) and s >= 0):
-                raise InvalidParameterError(f"needs a finite sigma >= 0, got {s!r}",
-                                            field=f"sigma.{ch}")
-        if self.divergence_nis is not None and not (np.isfinite(self.divergence_nis)
-                                                    and self.divergence_nis > 1):
-            raise InvalidParameterError("must be > 1 or None", field="divergence_nis")
+            check_number(s, f"sigma.{ch}", (lambda v: v > 0) if j in used else (
+                lambda v: v >= 0), "must be > 0 (the suite reads it)" if j in used else
+                "must be >= 0")
+        if self.divergence_nis is not None:
+            check_number(self.divergence_nis, "divergence_nis", lambda v: v > 1,
+                         "must be > 1 or None")
         if not (isinstance(self.gate_patience, (int, np.integer)) and self.gate_patience >= 1):
             raise InvalidParameterError("must be an integer >= 1", field="gate_patience")
         if not (isinstance(self.divergence_window, (int, np.integer))
                 and self.divergence_window >= 1):
             raise InvalidParameterError("must be an integer >= 1", field="divergence_window")
-        if not (np.isfinite(self.recovery_inflation) and self.recovery_inflation >= 1):
-            raise InvalidParameterError("must be >= 1", field="recovery_inflation")
+        check_number(self.recovery_inflation, "recovery_inflation", lambda v: v >= 1,
+                     "must be >= 1")
         if self.gate is not None and not (isinstance(self.gate, (float, int))
+                                          and not isinstance(self.gate, bool)
                                           and 0 < self.gate < 1):
             raise InvalidParameterError(f"must be a probability in (0, 1) or None, got "
                                         f"{self.gate!r}", field="gate")
@@ -206,7 +224,26 @@ rest_length = slip.rest_length  # (also importable from here)
 
 def motion_model(motion: str):
     """The stance prediction function of a motion model name (see ``STANCE_MODELS``)."""
+    if not isinstance(motion, str) or motion not in STANCE_MODELS:
+        raise InvalidParameterError(f"unknown motion model {motion!r}; known: "
+                                    f"{tuple(STANCE_MODELS)}", field="motion")
     return STANCE_MODELS[motion]
+
+
+def _check_calibration(dataset: Dataset, motion: str, k, c, rho_r, rho_lo) -> None:
+    """A calibration's inputs: a dataset with the noise-free truth (``t``, ``stance``,
+    ``x``), a known motion model and leg parameters as :class:`SlipEKFConfig` takes them;
+    typed errors naming the field."""
+    motion_model(motion)
+    k = check_number(k, "k", lambda v: v > 0, "must be > 0")
+    check_number(c, "c", lambda v: 0 <= v and v * v < 4 * k, "must satisfy 0 <= c, c^2 < 4k")
+    check_number(rho_r, "rho_r", lambda v: 0 < v < 2, "must be in (0, 2)")
+    if rho_lo is not None:
+        check_number(rho_lo, "rho_lo", lambda v: 0 < v < 2, "must be in (0, 2)")
+    tr = getattr(dataset, "truth", None)
+    if not isinstance(tr, Mapping) or any(key not in tr for key in ("t", "stance", "x")):
+        raise InvalidDataError("a calibration needs the dataset's noise-free truth ('t', "
+                               "'stance', 'x'): simulated data", field="truth")
 
 
 def _stance_ids(truth: dict) -> np.ndarray:
@@ -232,8 +269,8 @@ def calibrate_process_noise(dataset: Dataset, motion: str, k: float, c: float = 
     the second moment of the accumulated error by ``n``: white noise with that intensity
     spreads to the same error over ``n`` steps.  For white errors both give the same Q.
     """
-    if horizon < 1:
-        raise InvalidParameterError(f"horizon must be >= 1, got {horizon}", field="horizon")
+    check_number(horizon, "horizon", lambda v: v >= 1, "must be >= 1", integer=True)
+    _check_calibration(dataset, motion, k, c, rho_r, rho_lo)
     tr = dataset.truth
     t, st, x = tr["t"], tr["stance"], tr["x"]
     stance_id = _stance_ids(tr)
@@ -346,6 +383,7 @@ def calibrate_model_error(dataset: Dataset, motion: str, k: float, c: float = 0.
     ``[1, 4]``.  Without it a step of ``dt`` takes ``dt / T`` of the rate (the CAM's
     error in fact grows as ``dt^3`` in positions and ``dt^2`` in velocities)."""
     check_bandwidth(bandwidth)
+    _check_calibration(dataset, motion, k, c, rho_r, rho_lo)
     for name, v in (("affine", affine), ("step_power", step_power), ("trend", trend)):
         if not isinstance(v, (bool, np.bool_)):
             raise InvalidParameterError(f"must be a bool, got {v!r}", field=name)
@@ -560,16 +598,7 @@ class _Batch:
         self.inflations = np.zeros(n, dtype=int)  # forced updates after the patience ran out
         self.last_nis = np.full(n, np.nan)  # NIS per degree of freedom of the last update
         for i, p in enumerate(priors):
-            mean, cov = np.asarray(p.mean, float), np.asarray(p.cov, float)
-            if mean.shape != (4,) or cov.shape != (4, 4):
-                raise InvalidDataError(f"prior must be 4 / 4x4, got {mean.shape} / {cov.shape}",
-                                       field="prior")
-            if not (np.isfinite(mean).all() and np.isfinite(cov).all()):
-                raise InvalidDataError("non-finite prior", field="prior")
-            if not np.allclose(cov, cov.T, rtol=1e-9, atol=0) or np.linalg.eigvalsh(
-                    0.5 * (cov + cov.T)).min() <= 0:
-                raise InvalidDataError("prior covariance must be symmetric positive definite",
-                                       field="prior.cov")
+            mean, cov = check_prior(p, 4)
             if p.phase not in ("stance", "flight"):
                 raise InvalidDataError(f"prior phase must be stance/flight, got {p.phase!r}",
                                        field="prior.phase")
@@ -781,6 +810,11 @@ def run_batch(
     carry a per-stride rest-length command (``u_rho_lo``, closed-loop data) are refused:
     :class:`SlipEKF` applies it.
     """
+    if not len(datasets):
+        raise InvalidParameterError("no datasets to run", field="datasets")
+    for d in datasets:  # a corrupted (non-strict) dataset: its first problem
+        if not (d.strict and d.frames.strict) and d.problems:
+            raise d.problems[0].error()
     if priors is None:
         priors = [d.meta["prior"] for d in datasets]
     if not (len(datasets) == len(configs) == len(priors)):
@@ -1019,13 +1053,28 @@ class SlipEKF:
             b.z_lo[0] = np.nan  # nor at the next one
         self.stats["gated"] = int(b.gated[0])
         self.stats["gate_inflations"] = int(b.inflations[0])
-        self._check_divergence(b, good, frame, kind)
+        self._check_divergence(b, good, frame, kind, z)
         # (labelled with the frame's time, as the smoother's; with "sample" stamps an
         # event's estimate is of the state at the event's mid-period time)
         return GaussianEstimate(frame.t, b.x[0].copy(), b.P[0].copy(),
                                 phase="stance" if b.stance[0] else "flight")
 
-    def _check_divergence(self, b, good: dict, frame: Frame, kind: int) -> None:
+    def _touch_down(self, b, t: float, theta: float) -> None:
+        """Restarted at a touchdown that failed: the (restored, inflated) flight state
+        changes chart at ``t`` with the measured leg angle ``theta`` and its variance,
+        as the touchdown's prediction does, if that gives a valid state in the model's
+        domain (else the filter stays in flight)."""
+        x, P = b.flight_estimate(self._rows, np.array([t]))
+        with np.errstate(all="ignore"):
+            xs, Jx, Jth = slip.flight_to_stance(x[0], theta)
+            Ps = Jx @ P[0] @ Jx.T + b.sig[0, 0] ** 2 * np.outer(Jth, Jth)
+            ok = (is_valid_gaussian(xs, Ps)
+                  and not slip.outside_domain(xs, True, self.config.rho_r))
+        if ok:
+            b.x[0], b.P[0], b.stance[0], b.t[0] = xs, 0.5 * (Ps + Ps.T), True, t
+
+    def _check_divergence(self, b, good: dict, frame: Frame, kind: int,
+                          z: np.ndarray) -> None:
         cfg = self.config
         with np.errstate(all="ignore"):
             if not is_valid_gaussian(b.x[0], b.P[0]):
@@ -1044,6 +1093,10 @@ class SlipEKF:
                 x, J = slip.stance_to_flight(b.x[0])
                 b.x[0], b.P[0] = x, J @ b.P[0] @ J.T
                 b.stance[0], b.z_lo[0] = False, np.nan
+            elif kind == _TD and not b.stance[0]:  # the leg touched down: the last good
+                # flight state does too, at the measured angle, without the update (else
+                # the next liftoff would be refused as an event out of order)
+                self._touch_down(b, frame.t, z[0])
             self.stats["recoveries"] += 1
             self.stats["failures"].append((frame.index, problem))
             self._nis.clear()

@@ -47,6 +47,7 @@ from legfg.filters.slip_ekf import (
 from legfg.linalg import is_valid_gaussian
 from legfg.models import slip
 from legfg.types import Frame, GaussianEstimate, ParameterEstimate
+from legfg.validation import check_prior
 
 PARAM_NAMES = ("k", "c")
 
@@ -104,9 +105,13 @@ class AugmentedSlipEKF:
 
     def reset(self, prior: GaussianEstimate) -> None:
         cfg, lp = self.config, self.leg_params
-        self.x = np.concatenate([np.asarray(prior.mean, float), lp.mean])
+        mean, cov = check_prior(prior, 4)
+        if prior.phase not in ("stance", "flight"):
+            raise InvalidDataError(f"prior phase must be stance/flight, got {prior.phase!r}",
+                                   field="prior.phase")
+        self.x = np.concatenate([mean, lp.mean])
         self.P = np.zeros((6, 6))
-        self.P[:4, :4] = np.asarray(prior.cov, float)
+        self.P[:4, :4] = cov
         self.P[4:, 4:] = lp.prior_cov
         self.stance = prior.phase == "stance"
         self.t = float(prior.t)

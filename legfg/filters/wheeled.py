@@ -30,7 +30,7 @@ from legfg.errors import InvalidDataError, InvalidParameterError
 from legfg.filters.imm import IMM, gaussian_loglik
 from legfg.filters.kalman import kalman_update
 from legfg.types import Frame, GaussianEstimate
-from legfg.validation import check_fields
+from legfg.validation import check_fields, check_prior
 
 STATE_NAMES = ("x", "y", "psi", "v", "omega", "a", "b_g", "b_a")
 X, Y, PSI, V, W, A, BG, BA = range(8)
@@ -83,6 +83,37 @@ class WheeledFilterConfig:
     def encoder_cov(self) -> np.ndarray:
         r, s = self.wheel_radius, self.sigma_enc
         return np.diag([0.5 * (r * s) ** 2, 2.0 * (r * s / self.track) ** 2])
+
+
+def imu_reading(frame: Frame) -> tuple[float, float] | None:
+    """A wheeled frame's IMU sample ``(yaw rate, forward acceleration)``, or None if it has
+    none, checked: ``gyro`` one finite number (the planar robot's yaw rate: a 3-axis
+    gyro's vector is refused rather than read as its roll rate), ``acc`` the body-frame
+    forward acceleration, or forward and lateral (1 or 2 finite numbers); else
+    :class:`~legfg.errors.InvalidDataError` naming the frame and field."""
+    d = frame.data
+    if "gyro" not in d or "acc" not in d:
+        return None
+    g, a = np.asarray(d["gyro"], dtype=float), np.asarray(d["acc"], dtype=float)
+    if g.size != 1 or not np.isfinite(g).all():
+        raise InvalidDataError(f"must be one finite number (the planar robot's yaw rate), "
+                               f"got shape {g.shape}", index=frame.index, field="gyro")
+    if a.ndim > 1 or a.size not in (1, 2) or not np.isfinite(a).all():
+        raise InvalidDataError(f"must be the forward (and lateral) acceleration, 1 or 2 "
+                               f"finite numbers, got shape {a.shape}", index=frame.index,
+                               field="acc")
+    return float(g.reshape(-1)[0]), float(a.reshape(-1)[0])
+
+
+def wheel_rates(frame: Frame) -> np.ndarray:
+    """A wheeled frame's encoder reading ``[left, right]`` wheel rates (rad/s), checked:
+    two finite numbers, else :class:`~legfg.errors.InvalidDataError` naming the frame and
+    ``enc``."""
+    a = np.asarray(frame.data["enc"], dtype=float)
+    if a.shape != (2,) or not np.isfinite(a).all():
+        raise InvalidDataError(f"must be 2 finite wheel rates [left, right], got shape "
+                               f"{a.shape}", index=frame.index, field="enc")
+    return a
 
 
 class HeldImu:
@@ -304,10 +335,7 @@ class WheeledEstimator:
         self.stats: dict = {}
 
     def reset(self, prior: GaussianEstimate) -> None:
-        x, P = np.asarray(prior.mean, float), np.asarray(prior.cov, float)
-        if x.shape != (8,) or P.shape != (8, 8):
-            raise InvalidDataError(f"a wheeled prior has shape (8,)/(8, 8), got {x.shape}/"
-                                   f"{P.shape}", field="prior")
+        x, P = check_prior(prior, 8)
         self.t = float(prior.t)
         self.imu = None
         self.held_imu = HeldImu()
@@ -326,17 +354,17 @@ class WheeledEstimator:
         step ``dt``; None for a frame without encoders (its IMU sample is held) or before
         the first IMU sample."""
         d = frame.data
-        if "gyro" in d and "acc" in d:
-            self.imu = (float(np.asarray(d["gyro"]).reshape(-1)[0]),
-                        float(np.asarray(d["acc"]).reshape(-1)[0]))
+        imu = imu_reading(frame)  # (checked before any change)
+        enc = wheel_rates(frame) if "enc" in d else None
+        if imu is not None:
+            self.imu = imu
             self.held_imu.add(frame.t, self.imu, "enc" in d)
-        if "enc" not in d:
+        if enc is None:
             return None
         if self.imu is None:  # no IMU sample yet: nothing to predict with
             self.stats["waiting_for_imu"] += 1
             self.t = float(frame.t)
             return None
-        enc = np.asarray(d["enc"], float)
         return {"imu": self.imu, "enc": self.config.encoder_body_rates(enc), "t": frame.t,
                 "dt": float(frame.t) - self.t, "wheel_rates": enc,
                 "imu_pieces": self.held_imu.pieces(self.t, float(frame.t))}
@@ -375,8 +403,7 @@ class WheelOdometry:
         self.config = config
 
     def reset(self, prior: GaussianEstimate) -> None:
-        self.x = np.asarray(prior.mean, float).copy()
-        self.P = np.asarray(prior.cov, float).copy()
+        self.x, self.P = check_prior(prior, 8)
         self.t = float(prior.t)
         self.stats = {"frames": 0}
 
@@ -384,7 +411,7 @@ class WheelOdometry:
         self.stats["frames"] += 1
         if "enc" not in frame.data:
             return None
-        v, w = self.config.encoder_body_rates(np.asarray(frame.data["enc"], float))
+        v, w = self.config.encoder_body_rates(wheel_rates(frame))
         dt = float(frame.t) - self.t
         psi_m = self.x[PSI] + 0.5 * w * dt
         F = np.eye(8)

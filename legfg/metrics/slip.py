@@ -24,7 +24,15 @@ def _whitened(e: np.ndarray, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     positive definite."""
     e = np.asarray(e, dtype=float)
     P = np.asarray(P, dtype=float)
-    d = e.shape[-1]
+    d = e.shape[-1] if e.ndim else 0
+    if d < 1 or P.shape[-2:] != (d, d):
+        raise InvalidDataError(f"an error of shape {e.shape} needs covariances of shape "
+                               f"(..., {d}, {d}), got {P.shape}", field="P")
+    try:
+        np.broadcast_shapes(e.shape[:-1], P.shape[:-2])
+    except ValueError:
+        raise InvalidDataError(f"batch shapes differ: errors {e.shape[:-1]}, covariances "
+                               f"{P.shape[:-2]}", field="P") from None
     L = cholesky_small(P)
     y = [None] * d
     logdet = np.zeros(e.shape[:-1])
@@ -58,6 +66,11 @@ def nees_band(dim: int, runs: int, p: float = 0.95) -> tuple[float, float]:
     runs: ``runs * mean`` is chi-square with ``dim * runs`` degrees of freedom."""
     from scipy.stats import chi2
 
+    from legfg.validation import check_number
+
+    check_number(dim, "dim", integer=True)
+    check_number(runs, "runs", integer=True)
+    check_number(p, "p")
     if dim < 1 or runs < 1 or not 0 < p < 1:
         raise InvalidParameterError(f"need dim, runs >= 1 and 0 < p < 1, got {dim}, {runs}, "
                                     f"{p}", field="nees_band")
@@ -83,10 +96,14 @@ def error_series(x_hat: np.ndarray, P_hat: np.ndarray, stance: np.ndarray, c_tru
 
 
 def es(ET: np.ndarray) -> float:
-    """Eq. (19): RMS of E_T over the evaluated samples."""
+    """Eq. (19): RMS of E_T over the evaluated samples (``inf`` if one is infinite: a run
+    whose estimate diverged)."""
     ET = np.asarray(ET, dtype=float)
     if ET.size == 0:
         raise InvalidDataError("no samples to evaluate", field="E_T")
+    if np.isnan(ET).any():
+        raise InvalidDataError(f"NaN error at sample {int(np.flatnonzero(np.isnan(ET))[0])}",
+                               field="E_T")
     return float(np.sqrt(np.mean(ET**2)))
 
 
@@ -131,7 +148,14 @@ def convergence(ET: np.ndarray, T: float, stride_period: float, abs_tol: float =
     clause (1) alone, and clause (2) comparing ``E_F[n_f]`` with its value one stride earlier.
     Non-converged runs are left out of the average errors, as in seed 000.
     """
+    from legfg.validation import check_number
+
+    check_number(T, "T", lambda v: v > 0, "must be > 0")
+    check_number(stride_period, "stride_period", lambda v: v > 0, "must be > 0")
     ET = np.asarray(ET, dtype=float)
+    if ET.ndim != 1 or ET.size == 0:
+        raise InvalidDataError(f"need a 1-D series of at least one sample, got shape "
+                               f"{ET.shape}", field="E_T")
     if not np.isfinite(ET).all():
         return ConvergenceResult(float("inf"), False, False, False)
     n_stride = max(1, int(round(stride_period / T)))
@@ -144,8 +168,11 @@ def convergence(ET: np.ndarray, T: float, stride_period: float, abs_tol: float =
         EF = ET
     f = float(EF[-1])
     c1 = f < abs_tol
-    stride_ok = EF.size > n_stride and abs(f - EF[-1 - n_stride]) / abs(f) < rel_tol
-    sample_ok = EF.size > 2 and abs(EF[-2] - EF[-3]) / abs(f) < rel_tol
+    def steady(a: float, b: float) -> bool:  # |a - b| / |f| < rel_tol (f = 0: a == b)
+        return abs(a - b) < rel_tol * abs(f) if f else a == b
+
+    stride_ok = EF.size > n_stride and steady(f, float(EF[-1 - n_stride]))
+    sample_ok = EF.size > 2 and steady(float(EF[-2]), float(EF[-3]))
     return ConvergenceResult(
         f,
         bool(c1 or (f < cap and sample_ok)),

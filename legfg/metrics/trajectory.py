@@ -30,8 +30,23 @@ def ape_rpe(t, p_est, q_est, p_ref, q_ref, planar: bool = False) -> dict:
     heading-only frame (roll and pitch errors do not leak into it)."""
     from evo.core import metrics
 
+    from legfg.errors import InvalidDataError
+
+    t = np.asarray(t, float)
     p_est, p_ref = np.array(p_est, float), np.array(p_ref, float)
     q_est, q_ref = np.array(q_est, float), np.array(q_ref, float)
+    n = t.shape[0] if t.ndim == 1 else -1
+    if n < 1:
+        raise InvalidDataError(f"need a 1-D time array of at least one sample, got shape "
+                               f"{t.shape}", field="t")
+    for name, a, d in (("p_est", p_est, 3), ("p_ref", p_ref, 3), ("q_est", q_est, 4),
+                       ("q_ref", q_ref, 4)):
+        if a.shape != (n, d):
+            raise InvalidDataError(f"must have shape ({n}, {d}) (positions x y z, "
+                                   f"quaternions w x y z; planar trajectories too, with any "
+                                   f"z), got {a.shape}", field=name)
+        if not np.isfinite(a).all():
+            raise InvalidDataError("non-finite values", field=name)
     if planar:
         p_est[:, 2] = 0.0
         p_ref[:, 2] = 0.0

@@ -36,6 +36,7 @@ from legfg.errors import EstimatorFailure, InvalidDataError, InvalidParameterErr
 from legfg.filters.kalman import MAX_RESTART_INFLATION
 from legfg.linalg import is_valid_gaussian
 from legfg.types import Frame, GaussianEstimate
+from legfg.validation import check_number, relinearization
 
 REPAIR_STEPS = 3  # relinearisations after a repair (see FixedLagSmoother._repair)
 HARD_SIGMA = 1e-9  # the sigma of a hard constraint's rows in the batch smoother's marginals
@@ -151,25 +152,23 @@ class FixedLagSmoother:
                  marginalize_every: float | None = None,
                  divergence_chi2: float | None = None, divergence_window: int = 20,
                  recovery_inflation: float = 4.0, max_consecutive_rejections: int = 20):
-        if not (np.isfinite(lag) and lag > 0):
-            raise InvalidParameterError(f"must be > 0, got {lag!r}", field="lag")
+        lag = check_number(lag, "lag", lambda v: v > 0, "must be > 0")
         if kind not in ("incremental", "batch"):
             raise InvalidParameterError(f"unknown smoother {kind!r}", field="kind")
-        if marginalize_every is not None and not (np.isfinite(marginalize_every)
-                                                  and marginalize_every > 0):
-            raise InvalidParameterError(f"must be > 0 or None, got {marginalize_every!r}",
-                                        field="marginalize_every")
+        if marginalize_every is not None:
+            check_number(marginalize_every, "marginalize_every", lambda v: v > 0,
+                         "must be > 0 or None")
         self.builder, self.lag, self.kind = builder, float(lag), kind
         self._block = None if marginalize_every is None else float(marginalize_every)
         # the lag gtsam applies to the (rounded) time stamps
         self._gtsam_lag = self.lag if self._block is None else self.lag + self._block
-        if divergence_chi2 is not None and not (np.isfinite(divergence_chi2)
-                                                and divergence_chi2 > 1):
-            raise InvalidParameterError("must be > 1 or None", field="divergence_chi2")
-        if not (isinstance(divergence_window, (int, np.integer)) and divergence_window >= 1):
-            raise InvalidParameterError("must be an integer >= 1", field="divergence_window")
-        if not (np.isfinite(recovery_inflation) and recovery_inflation >= 1):
-            raise InvalidParameterError("must be >= 1", field="recovery_inflation")
+        if divergence_chi2 is not None:
+            check_number(divergence_chi2, "divergence_chi2", lambda v: v > 1,
+                         "must be > 1 or None")
+        check_number(divergence_window, "divergence_window", lambda v: v >= 1,
+                     "must be >= 1", integer=True)
+        check_number(recovery_inflation, "recovery_inflation", lambda v: v >= 1,
+                     "must be >= 1")
         self._div_chi2, self._div_window = divergence_chi2, int(divergence_window)
         self._inflation = float(recovery_inflation)
         if not (isinstance(max_consecutive_rejections, (int, np.integer))
@@ -177,7 +176,8 @@ class FixedLagSmoother:
             raise InvalidParameterError("must be an integer >= 0",
                                         field="max_consecutive_rejections")
         self._max_rejected = int(max_consecutive_rejections)
-        self._qr, self._thr, self._skip = qr, relinearize_threshold, relinearize_skip
+        self._qr = qr
+        self._thr, self._skip = relinearization(relinearize_threshold, relinearize_skip)
         self.smoothed: dict[int, GaussianEstimate] = {}  # frame index -> lagged estimate
         self._stats: dict = {}
 

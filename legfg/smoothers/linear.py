@@ -12,6 +12,7 @@ from legfg.factors.base import custom_factor
 from legfg.keys import state_key
 from legfg.smoothers.fixed_lag import GraphUpdate
 from legfg.types import Frame, GaussianEstimate
+from legfg.validation import check_prior
 
 
 class LinearGaussianBuilder:
@@ -23,6 +24,8 @@ class LinearGaussianBuilder:
         self.x_guess = None
 
     def reset(self, prior: GaussianEstimate, restart: bool = False) -> GraphUpdate:
+        if not restart:
+            check_prior(prior, self.F.shape[0])
         self.k = 0
         key = state_key(0)
         self.x_guess = np.asarray(prior.mean, dtype=float)

@@ -68,7 +68,13 @@ from legfg.factors.stride import (
 from legfg.filters.ins import BIAS_NAMES, PACKET_RATES, InsConfig, centred_rate, imu_sample
 from legfg.models.rigid import quat_to_rot, rot_to_quat
 from legfg.types import Frame, GaussianEstimate, ParameterEstimate
-from legfg.validation import body_in_imu, feet_vectors
+from legfg.validation import (
+    body_in_imu,
+    check_number,
+    check_prior,
+    feet_vectors,
+    relinearization,
+)
 
 X = gtsam.symbol_shorthand.X
 V = gtsam.symbol_shorthand.V
@@ -244,16 +250,16 @@ class StrideSmoother:
         self.increment = bool(increment)
         self.lateral_sigma = float(self.config.stride_lateral_sigma if lateral_sigma is None
                                    else lateral_sigma)
-        self.stride_sigma = float(stride_sigma if stride_sigma is not None else getattr(
-            odometer, "sigma", self.config.stride_sigma))
-        if not (self.stride_sigma > 0 and math.isfinite(self.stride_sigma)):
-            raise InvalidParameterError(f"must be > 0, got {self.stride_sigma}",
-                                        field="stride_sigma")
+        self.stride_sigma = check_number(stride_sigma if stride_sigma is not None else getattr(
+            odometer, "sigma", self.config.stride_sigma), "stride_sigma", lambda v: v > 0,
+            "must be > 0")
+        contact_sigma = check_number(contact_sigma, "contact_sigma", lambda v: v > 0,
+                                     "must be > 0")
         if smoothed_cov not in ("all", "strides"):
             raise InvalidParameterError(f"must be 'all' or 'strides', got {smoothed_cov!r}",
                                         field="smoothed_cov")
         self._cov_all = smoothed_cov == "all"
-        self._thr, self._skip = float(relinearize_threshold), int(relinearize_skip)
+        self._thr, self._skip = relinearization(relinearize_threshold, relinearize_skip)
         if hold not in ("current", "previous"):
             raise InvalidParameterError(f"must be 'current' or 'previous', got {hold!r}",
                                         field="hold")
@@ -291,11 +297,8 @@ class StrideSmoother:
                                         field="foot_radius")
         self.foot_radius = float(foot_radius)
         self.slip_velocity_sigma = float(slip_velocity_sigma)
-        self._contact_sigma = float(contact_sigma)
+        self._contact_sigma = contact_sigma
         self.contacts = bool(contacts)
-        if not (math.isfinite(contact_sigma) and contact_sigma > 0):
-            raise InvalidParameterError(f"must be > 0, got {contact_sigma!r}",
-                                        field="contact_sigma")
         if not (isinstance(contact_every, int) and contact_every >= 1):
             raise InvalidParameterError(f"must be an integer >= 1, got {contact_every!r}",
                                         field="contact_every")
@@ -327,10 +330,7 @@ class StrideSmoother:
 
     # -- interface -------------------------------------------------------------------------
     def reset(self, prior: GaussianEstimate) -> None:
-        m = np.asarray(prior.mean, dtype=float)
-        if m.shape != (10,) or np.asarray(prior.cov).shape != (9, 9):
-            raise InvalidDataError("the prior must have mean [p, v, q_wxyz] (10) and a 9x9 "
-                                   "covariance", field="prior")
+        m, P0 = check_prior(prior, 10, 9, quaternion=slice(6, 10), what="[p, v, q_wxyz]")
         self._prior = prior
         self.stats = {"keyframes": 0, "strides": 0, "strides_skipped": 0, "restarts": 0,
                       "contacts": 0, "no_imu": 0, "gated": 0, "velocities": 0,
@@ -355,7 +355,7 @@ class StrideSmoother:
         self._held = None
         if self.odometer is not None:
             self.odometer.reset()
-        self._start(float(prior.t), m, np.asarray(prior.cov, dtype=float),
+        self._start(float(prior.t), m, P0,
                     gtsam.imuBias.ConstantBias(), None)
         self._t0 = None
 

@@ -69,6 +69,7 @@ from legfg.keys import model_error_key, param_key, state_key
 from legfg.models import slip
 from legfg.smoothers.fixed_lag import FixedLagSmoother, GraphUpdate, NotInWindow
 from legfg.types import Frame, GaussianEstimate, ParameterEstimate
+from legfg.validation import check_number, check_prior
 
 CHART_SIGMA = 1e-7  # the incremental smoother's event constraint: a tight Gaussian
 #: relative sigma of the leg length at touchdown about the configured rest length: the SLIP
@@ -592,6 +593,11 @@ class SlipGraphBuilder:
         """The first variable and its prior; ``restart`` (a re-initialisation after a
         gtsam failure, not a new run) keeps the model-error variables' learned means and
         takes the leg variable from the prior's ``params`` (the last good estimate's)."""
+        if not restart:  # (a restart's is the last good estimate)
+            check_prior(prior, 4)
+            if prior.phase not in ("stance", "flight"):
+                raise InvalidDataError(f"prior phase must be stance/flight, got "
+                                       f"{prior.phase!r}", field="prior.phase")
         self.n = 0
         self.key = state_key(0)
         self.t = float(prior.t)
@@ -769,6 +775,7 @@ def slip_smoother(config: SlipEKFConfig, lag: float, kind: str = "incremental",
         raise InvalidParameterError("the SLIP smoother's event constraints (hard, or "
                                     "1e-7-sigma) need QR factorisation: Cholesky fails on "
                                     "them", field="qr")
+    lag = check_number(lag, "lag", lambda v: v > 0, "must be > 0")
     kwargs.setdefault("marginalize_every", lag / 4)
     builder = SlipGraphBuilder(config, model_error, robust, hard_events=kind == "batch",
                                leg_params=leg_params, event_time_sigma=event_time_sigma)

@@ -45,12 +45,14 @@ from legfg.filters.wheeled import (
     SEED_TRANSITION,
     CoveringImu,
     WheeledFilterConfig,
+    imu_reading,
     move_midpoint,
+    wheel_rates,
 )
 from legfg.keys import state_key
 from legfg.smoothers.fixed_lag import FixedLagSmoother, GraphUpdate
 from legfg.types import Frame, GaussianEstimate
-from legfg.validation import check_fields
+from legfg.validation import check_fields, check_number, check_prior
 
 X, Y, PSI, V, BG, BA = range(6)
 
@@ -198,6 +200,8 @@ class WheeledSlipBuilder:
 
     # -- builder protocol -------------------------------------------------------------
     def reset(self, prior: GaussianEstimate, restart: bool = False) -> GraphUpdate:
+        if not restart:  # (a restart's is the last good estimate)
+            check_prior(prior, 8 if np.shape(prior.mean) == (8,) else 6)
         mean = np.asarray(prior.mean, dtype=float)
         cov = np.asarray(prior.cov, dtype=float)
         if mean.shape == (8,):  # the baselines' layout: drop omega and a
@@ -243,14 +247,8 @@ class WheeledSlipBuilder:
         queued = {r[1] for r in self.waiting}
         retry = frame.index in queued  # (the same frame again, after a restart)
         # every check before any change
-        imu = None
-        if "gyro" in d and "acc" in d:
-            g = float(np.asarray(d["gyro"]).reshape(-1)[0])
-            a = float(np.asarray(d["acc"]).reshape(-1)[0])
-            if not (math.isfinite(g) and math.isfinite(a)):
-                raise InvalidDataError("non-finite IMU sample", index=frame.index,
-                                       field="gyro")
-            imu = (g, a)
+        imu = imu_reading(frame)
+        if imu is not None:
             t_last = self.periods.samples[-1][0] if self.periods.samples else -math.inf
             if not math.isfinite(t) or t < t_last:
                 raise InvalidDataError(f"IMU time {t!r} not finite or before the last "
@@ -262,10 +260,7 @@ class WheeledSlipBuilder:
             if not t - t_prev > 0:
                 raise InvalidDataError(f"time step {t - t_prev!r} <= 0",
                                        index=frame.index, field="t")
-            z = self.cfg.encoder_body_rates(np.asarray(d["enc"], float))
-            if not np.isfinite(z).all():
-                raise InvalidDataError("non-finite encoder reading", index=frame.index,
-                                       field="enc")
+            z = self.cfg.encoder_body_rates(wheel_rates(frame))
         if imu is not None and not (self.periods.samples and self.periods.samples[-1][0] == t):
             self.periods.add(t, imu)  # (a retried frame's sample is in already)
         if z is not None:
@@ -394,8 +389,7 @@ def wheeled_smoother(config: WheeledFilterConfig, lag: float = 1.0,
     """The slip-mode fixed-lag smoother with a lag of ``lag`` seconds (see the module
     docstring); ``kwargs`` go to :class:`~legfg.smoothers.fixed_lag.FixedLagSmoother`
     (variables leave the window in blocks of a quarter lag by default)."""
-    if not (math.isfinite(lag) and lag > 0):
-        raise InvalidParameterError(f"must be > 0, got {lag!r}", field="lag")
+    lag = check_number(lag, "lag", lambda v: v > 0, "must be > 0")
     kwargs.setdefault("marginalize_every", lag / 4)
     kwargs.setdefault("relinearize_threshold", 1e-2)
     kwargs.setdefault("relinearize_skip", 10)

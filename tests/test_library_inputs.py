@@ -1,0 +1,313 @@
+"""Bad input through the library API (not the bench's command line): every estimator's
+prior, the run loop's prior time, smoother settings, frame tables built by hand, wheeled
+readings of the wrong shape, the SLIP EKF's configuration, the metrics and calibrations.
+Each gives a typed legfg error naming its field, where it used to crash the interpreter
+(``relinearize_skip=0``: gtsam divides by it), raise an untyped exception, or return
+NaN or a silently wrong answer."""
+
+import math
+
+import numpy as np
+import pytest
+
+import legfg
+from legfg.errors import InvalidDataError, InvalidParameterError, SimulationError
+from legfg.types import Dataset, Frame, FrameTable, GaussianEstimate
+
+
+@pytest.fixture(scope="module")
+def slip_run():
+    from legfg.filters import SlipEKFConfig, calibrate_process_noise
+    from legfg.problems.slip_hopper import SlipHopperConfig, simulate
+
+    cfg = SlipHopperConfig(n_steps=2)
+    ds = simulate(cfg, np.random.default_rng(0))
+    Q = calibrate_process_noise(ds, "AAM", cfg.k)
+    return ds, cfg, Q, SlipEKFConfig("AAM", "ESMt", cfg.k, cfg.T, Q, ds.meta["sigma"])
+
+
+@pytest.fixture(scope="module")
+def wheeled_run():
+    from legfg.problems.wheeled import WheeledConfig, simulate
+
+    return simulate(WheeledConfig(side=0.5, speed=0.5), np.random.default_rng(0))
+
+
+@pytest.fixture(scope="module")
+def quadruped_run():
+    from legfg.problems.quadruped import QuadrupedConfig, simulate
+
+    return simulate(QuadrupedConfig(duration=1.0, static_s=0.5), np.random.default_rng(0))
+
+
+def _raises(exc, field, fn):
+    with pytest.raises(exc) as e:
+        fn()
+    assert e.value.field == field, str(e.value)
+
+
+def _bad_priors(p: GaussianEstimate, quaternion: slice | None = None):
+    """(field, prior) pairs an estimator must refuse."""
+    cov_bad = p.cov.copy()
+    cov_bad[0, 1] += 1e-3 * max(1.0, abs(cov_bad[0, 0]))  # asymmetric
+    out = [("prior.mean", GaussianEstimate(p.t, p.mean * np.nan, p.cov, phase=p.phase)),
+           ("prior.cov", GaussianEstimate(p.t, p.mean, -p.cov, phase=p.phase)),
+           ("prior.cov", GaussianEstimate(p.t, p.mean, p.cov * np.inf, phase=p.phase)),
+           ("prior.cov", GaussianEstimate(p.t, p.mean, cov_bad, phase=p.phase)),
+           ("prior.mean", GaussianEstimate(p.t, p.mean[:-1], p.cov, phase=p.phase)),
+           ("prior.t", GaussianEstimate(float("nan"), p.mean, p.cov, phase=p.phase))]
+    if quaternion is not None:
+        m = p.mean.copy()
+        m[quaternion] = 0.0
+        out.append(("prior.mean", GaussianEstimate(p.t, m, p.cov)))
+    return out
+
+
+def test_relinearize_skip_zero_is_refused_not_a_crash(slip_run, wheeled_run):
+    """gtsam's iSAM2 divides by relinearizeSkip: 0 killed the process (SIGFPE)."""
+    from legfg.filters.ins import InsConfig
+    from legfg.filters.wheeled import WheeledFilterConfig
+    from legfg.smoothers.quadruped import StrideSmoother
+    from legfg.smoothers.slip import slip_smoother
+    from legfg.smoothers.wheeled import wheeled_smoother
+
+    _, _, _, ec = slip_run
+    fc = WheeledFilterConfig.from_dataset(wheeled_run)
+    for make in (lambda **kw: slip_smoother(ec, 1.0, **kw),
+                 lambda **kw: wheeled_smoother(fc, **kw),
+                 lambda **kw: StrideSmoother(InsConfig(), **kw)):
+        for bad in (0, -1, 2.5, True, "1"):
+            _raises(InvalidParameterError, "relinearize_skip",
+                    lambda b=bad: make(relinearize_skip=b))
+        for bad in (-1.0, float("nan"), "0.1"):
+            _raises(InvalidParameterError, "relinearize_threshold",
+                    lambda b=bad: make(relinearize_threshold=b))
+    _raises(InvalidParameterError, "lag", lambda: slip_smoother(ec, "1"))
+    _raises(InvalidParameterError, "lag", lambda: wheeled_smoother(fc, lag="1"))
+    _raises(InvalidParameterError, "contact_sigma",
+            lambda: StrideSmoother(InsConfig(), contacts=True, contact_sigma="0.1"))
+
+
+def test_every_slip_estimator_refuses_a_bad_prior(slip_run):
+    from legfg.filters import SlipEKF
+    from legfg.filters.slip_params import AugmentedSlipEKF
+    from legfg.smoothers.slip import LegParamsModel, slip_smoother
+
+    ds, cfg, _, ec = slip_run
+    p = ds.meta["prior"]
+    lp = LegParamsModel(k=cfg.k, c=0.0)
+    for make in (lambda: SlipEKF(ec), lambda: slip_smoother(ec, 1.0),
+                 lambda: AugmentedSlipEKF(ec, lp)):
+        for field, bad in _bad_priors(p):
+            _raises(InvalidDataError, field, lambda b=bad, m=make: legfg.run(m(), ds, b))
+        _raises(InvalidDataError, "prior.phase", lambda m=make: legfg.run(
+            m(), ds, GaussianEstimate(p.t, p.mean, p.cov, phase=None)))
+
+
+def test_prior_time_is_finite_and_not_after_a_strict_datasets_first_frame(slip_run,
+                                                                         quadruped_run):
+    """A prior after the first frame used to give a silently wrong run (StrideSmoother:
+    final position off by 0.7 m) or an IndexError, and a NaN time NaN estimates."""
+    from legfg.filters import SlipEKF
+    from legfg.filters.ins import InsConfig, InsEkf, initial_estimate
+    from legfg.smoothers.quadruped import StrideSmoother
+
+    ds, _, _, ec = slip_run
+    p = ds.meta["prior"]
+    late = GaussianEstimate(float(ds.frames.t[:2].mean()), p.mean, p.cov, phase=p.phase)
+    _raises(InvalidDataError, "prior.t", lambda: legfg.run(SlipEKF(ec), ds, late))
+    for t in (-math.inf, "0"):  # the estimators predict from the prior's time
+        _raises(InvalidDataError, "prior.t", lambda t=t: legfg.run(
+            SlipEKF(ec), ds, GaussianEstimate(t, p.mean, p.cov, phase=p.phase)))
+    q0 = initial_estimate(quadruped_run)
+    for est in (InsEkf(InsConfig.from_dataset(quadruped_run)),
+                StrideSmoother(InsConfig.from_dataset(quadruped_run))):
+        _raises(InvalidDataError, "prior.t", lambda e=est: legfg.run(
+            e, quadruped_run, GaussianEstimate(q0.t + 1.0, q0.mean, q0.cov)))
+
+
+def test_quadruped_and_wheeled_estimators_refuse_a_bad_prior(quadruped_run, wheeled_run):
+    from legfg.filters.ins import InsConfig, InsEkf
+    from legfg.filters.ins import initial_estimate as q_prior
+    from legfg.filters.wheeled import (
+        WheeledEstimator,
+        WheeledFilterConfig,
+        WheelOdometry,
+    )
+    from legfg.filters.wheeled import initial_estimate as w_prior
+    from legfg.smoothers.quadruped import StrideSmoother
+    from legfg.smoothers.wheeled import wheeled_smoother
+
+    ic = InsConfig.from_dataset(quadruped_run)
+    for make in (lambda: InsEkf(ic), lambda: StrideSmoother(ic)):
+        for field, bad in _bad_priors(q_prior(quadruped_run), quaternion=slice(6, 10)):
+            _raises(InvalidDataError, field,
+                    lambda b=bad, m=make: legfg.run(m(), quadruped_run, b))
+    fc = WheeledFilterConfig.from_dataset(wheeled_run)
+    for make in (lambda: WheeledEstimator(fc, "imm"), lambda: WheeledEstimator(fc, "ekf1"),
+                 lambda: WheelOdometry(fc), lambda: wheeled_smoother(fc)):
+        for field, bad in _bad_priors(w_prior(wheeled_run)):
+            _raises(InvalidDataError, field,
+                    lambda b=bad, m=make: legfg.run(m(), wheeled_run, b))
+
+
+def test_run_batch_refuses_corrupted_or_no_datasets(slip_run):
+    from legfg.filters import run_batch
+
+    ds, _, _, ec = slip_run
+    fr = ds.frames
+    ch = {k: v.copy() for k, v in fr.channels.items()}
+    ch["theta"][5] = np.nan
+    bad = Dataset(FrameTable(fr.t, fr.kinds(), ch, fr.present, strict=False), ds.truth,
+                  ds.meta, strict=False)
+    with pytest.raises(InvalidDataError) as e:
+        run_batch([bad], [ec])
+    assert (e.value.index, e.value.field) == (5, "theta")
+    _raises(InvalidParameterError, "datasets", lambda: run_batch([], []))
+    p = ds.meta["prior"]
+    _raises(InvalidDataError, "prior.t", lambda: run_batch(
+        [ds], [ec], [GaussianEstimate(float("nan"), p.mean, p.cov, phase=p.phase)]))
+
+
+def test_frame_tables_built_by_hand():
+    t = FrameTable([], [], {"a": np.zeros((0, 3))})  # an empty log with channels
+    assert len(t) == 0 and t.problems == []
+    for frames, field in (([Frame(0.0, "sample", {"theta": "abc"})], "theta"),
+                          ([Frame(0.0, "sample", {"theta": [1, 2, [3]]})], "theta"),
+                          ([Frame(0.0, "sample", None)], "data")):
+        with pytest.raises(InvalidDataError) as e:
+            FrameTable.from_frames(frames)
+        assert (e.value.index, e.value.field) == (0, field)
+    ok = FrameTable.from_frames([Frame(0.0, "sample", {"z": [1.0, 2.0]}),
+                                 Frame(0.1, "sample", {})])
+    np.testing.assert_array_equal(ok.channels["z"][0], [1.0, 2.0])
+    assert ok.present["z"].tolist() == [True, False]
+    _raises(InvalidDataError, "frames", lambda: Dataset(None))
+    _raises(InvalidParameterError, "strict", lambda: Dataset(ok, strict="no"))
+    _raises(InvalidParameterError, "strict", lambda: FrameTable([0.0], ["sample"], {},
+                                                               strict="no"))
+    _raises(InvalidDataError, "initial_phase",
+            lambda: Dataset(ok, meta={"initial_phase": ["stance"]}))
+
+
+def test_wheeled_readings_of_the_wrong_shape_are_refused(wheeled_run):
+    """A 3-axis gyro used to be read as its roll rate (a wrong trajectory, no error), and a
+    4-wheel encoder as its first two wheels."""
+    from legfg.filters.wheeled import (
+        WheeledEstimator,
+        WheeledFilterConfig,
+        WheelOdometry,
+        initial_estimate,
+    )
+    from legfg.smoothers.wheeled import wheeled_smoother
+
+    ds = wheeled_run
+    fr = ds.frames
+    fc = WheeledFilterConfig.from_dataset(ds)
+    n = len(fr)
+    variants = {
+        "gyro": np.column_stack([np.full(n, 0.3), np.zeros(n), fr.channels["gyro"]]),
+        "enc": np.column_stack([fr.channels["enc"], fr.channels["enc"]]),
+    }
+    for name, arr in variants.items():
+        ch = dict(fr.channels)
+        ch[name] = arr
+        bad = Dataset(FrameTable(fr.t, fr.kinds(), ch, fr.present), ds.truth, ds.meta)
+        first = int(np.flatnonzero(fr.present[name])[0])
+        makers = [lambda: WheeledEstimator(fc, "ekf1"), lambda: wheeled_smoother(fc)]
+        if name == "enc":
+            makers.append(lambda: WheelOdometry(fc))
+        for make in makers:
+            with pytest.raises(InvalidDataError) as e:
+                legfg.run(make(), bad, initial_estimate(ds))
+            assert (e.value.field, e.value.index) == (name, first)
+
+
+def test_slip_ekf_config_refuses_what_it_cannot_use(slip_run):
+    from legfg.filters import SlipEKFConfig
+
+    ds, cfg, Q, _ = slip_run
+    sigma = ds.meta["sigma"]
+
+    def C(**kw):
+        return SlipEKFConfig(**{**dict(motion="AAM", sensor="ESMt", k=cfg.k, T=cfg.T, Q=Q,
+                                       sigma=sigma), **kw})
+
+    Qa = Q.copy()
+    Qa[0, 1] += 1e-3
+    Qa[1, 0] -= 1e-3
+    for kw, field in ((dict(sigma=None), "sigma"), (dict(sigma=[1, 2, 3, 4]), "sigma"),
+                      (dict(sigma={**sigma, "theta": "a"}), "sigma.theta"),
+                      (dict(sigma={**sigma, "theta": 0.0}), "sigma.theta"),
+                      (dict(recovery_inflation="4"), "recovery_inflation"),
+                      (dict(divergence_nis="4"), "divergence_nis"),
+                      (dict(Q=[[1, 2], [3]]), "Q"), (dict(Q=Qa), "Q"),
+                      (dict(motion=["AAM"]), "motion"), (dict(recover_events="no"),
+                                                         "recover_events")):
+        _raises(InvalidParameterError, field, lambda k=kw: C(**k))
+    # a channel the suite does not read may have a zero sigma, and so may the time of
+    # flight (a run with no flight between two stances has none)
+    C(sensor="RSM", sigma={**sigma, "rho_dot": 0.0, "t_flight": 0.0})
+    C(sigma={**sigma, "t_flight": 0.0})
+
+
+def test_metrics_refuse_mismatched_shapes():
+    from legfg.metrics.slip import convergence, es, nees, nees_band, nll_gaussian
+    from legfg.metrics.trajectory import ape_rpe
+
+    # a 3-error against a 4x4 covariance used to be read through its top-left block
+    _raises(InvalidDataError, "P", lambda: nees(np.zeros(3), np.eye(4), [1, 2, 3]))
+    _raises(InvalidDataError, "P", lambda: nll_gaussian(np.ones(3), np.eye(4)))
+    _raises(InvalidDataError, "P", lambda: nees(np.zeros((5, 3)),
+                                                np.tile(np.eye(3), (4, 1, 1)), np.ones((5, 3))))
+    assert nees(np.zeros(3), 2 * np.eye(3), np.ones(3)) == pytest.approx(1.5)
+    _raises(InvalidDataError, "E_T", lambda: es([np.nan, 1.0]))
+    assert es([np.inf, 1.0]) == math.inf and es([3.0, 4.0]) == pytest.approx(math.sqrt(12.5))
+    _raises(InvalidParameterError, "dim", lambda: nees_band("3", 3))
+    _raises(InvalidDataError, "E_T", lambda: convergence(np.array([]), 0.01, 1.0))
+    _raises(InvalidParameterError, "T", lambda: convergence(np.ones(50), 0.0, 1.0))
+    _raises(InvalidParameterError, "stride_period",
+            lambda: convergence(np.ones(50), 0.01, 0.0))
+    assert convergence(np.zeros(50), 0.01, 0.2).converged  # a perfect run converged
+    q = [[1.0, 0.0, 0.0, 0.0]] * 2
+    _raises(InvalidDataError, "p_est",
+            lambda: ape_rpe([0, 1], [[0, 0], [1, 1]], q, [[0, 0, 0], [1, 1, 0]], q,
+                            planar=True))
+    out = ape_rpe([0, 1], [[0, 0, 0], [1, 1, 5]], q, [[0, 0, 0], [1, 0, 0]], q, planar=True)
+    assert out["ape_max_m"] == pytest.approx(1.0)
+
+
+def test_calibrations_and_the_simulator_refuse_what_they_cannot_use(slip_run):
+    from legfg.filters import calibrate_process_noise
+    from legfg.filters.slip_ekf import calibrate_model_error
+    from legfg.problems.slip_hopper import SlipHopperConfig, simulate
+
+    ds, cfg, _, _ = slip_run
+    for kw, field in ((dict(motion="XYZ"), "motion"), (dict(horizon=2.5), "horizon"),
+                      (dict(k=0.0), "k"), (dict(k=float("nan")), "k"),
+                      (dict(c=-1.0), "c"), (dict(rho_r=3.0), "rho_r")):
+        args = {"motion": "AAM", "k": cfg.k, **kw}
+        _raises(InvalidParameterError, field,
+                lambda a=args: calibrate_process_noise(ds, **a))
+    recorded = Dataset(ds.frames, {}, ds.meta)
+    for fn in (calibrate_process_noise, calibrate_model_error):
+        _raises(InvalidDataError, "truth", lambda f=fn: f(recorded, "AAM", cfg.k))
+    with pytest.raises(SimulationError, match="freq_hz"):  # no stance sample at 3 Hz
+        simulate(SlipHopperConfig(freq_hz=3.0, n_steps=2), np.random.default_rng(0))
+
+
+def test_deadbeat_control_refuses_a_diverged_estimate_as_a_fall():
+    """A controller acting on a non-finite estimate has no control: a SimulationError,
+    which :func:`legfg.run_closed_loop` records as the stride the hopper fell (it used to
+    be scipy's ValueError or a FloatingPointError, which aborted the run)."""
+    from legfg.problems.slip_hopper import apex_map, deadbeat_control
+
+    with pytest.raises(SimulationError, match="non-finite"):
+        deadbeat_control([math.inf, 1.5], [1.0, 1.5], 20.0, 0.0)
+    _raises(InvalidParameterError, "k", lambda: deadbeat_control([1, 1.5], [1, 1.5],
+                                                                 float("nan"), 0.0))
+    _raises(InvalidParameterError, "apex", lambda: deadbeat_control([1.0], [1, 1.5], 20.0,
+                                                                    0.0))
+    u = deadbeat_control([1.0, 1.5], [1.0, 1.5], 20.0, 0.0)
+    np.testing.assert_allclose(apex_map(np.array([1.0, 1.5]), u, 20.0, 0.0), [1.0, 1.5],
+                               atol=1e-7)
