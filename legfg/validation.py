@@ -157,13 +157,18 @@ def relinearization(threshold, skip) -> tuple[float, int]:
 
 
 def check_prior(prior, dim: int, cov_dim: int | None = None, quaternion: slice | None = None,
-                what: str = "") -> tuple[np.ndarray, np.ndarray]:
+                what: str = "", definite: bool = True,
+                phase: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """``(mean, cov)`` of an estimator's prior, as float arrays, checked: a mean of
     ``dim`` finite numbers, a ``cov_dim`` (default ``dim``) square covariance, finite,
-    symmetric and positive definite, a finite time and, with ``quaternion``, a non-zero
-    quaternion at ``mean[quaternion]``.  Else :class:`~legfg.errors.InvalidDataError`
-    naming the field (``prior``, ``prior.t``, ``prior.mean``, ``prior.cov``); ``what``
-    describes the mean in the message (e.g. "[p, v, q_wxyz]")."""
+    symmetric (to rounding, relative to the variances) and positive definite (with
+    ``definite=False``, semi-definite: a Kalman filter can start from a component known
+    exactly; a factor graph's prior cannot), a finite time, with ``quaternion`` a non-zero
+    quaternion at ``mean[quaternion]`` and with ``phase`` a SLIP chart ``"stance"`` or
+    ``"flight"``.  Else :class:`~legfg.errors.InvalidDataError` naming the field
+    (``prior``, ``prior.t``, ``prior.mean``, ``prior.cov``, ``prior.phase``); ``what``
+    describes the mean in the message (e.g. "[p, v, q_wxyz]").  The covariance is
+    returned symmetrised."""
     cov_dim = dim if cov_dim is None else cov_dim
     if not all(hasattr(prior, a) for a in ("t", "mean", "cov")):
         raise InvalidDataError(f"must be a GaussianEstimate, got {type(prior).__name__}",
@@ -187,11 +192,27 @@ def check_prior(prior, dim: int, cov_dim: int | None = None, quaternion: slice |
         raise InvalidDataError("non-finite covariance", field="prior.cov")
     if quaternion is not None and not np.linalg.norm(mean[quaternion]) > 0:
         raise InvalidDataError("the quaternion must be non-zero", field="prior.mean")
-    if not np.allclose(cov, cov.T, rtol=1e-9, atol=0) or np.linalg.eigvalsh(
-            0.5 * (cov + cov.T)).min() <= 0:
-        raise InvalidDataError("the covariance must be symmetric positive definite",
-                               field="prior.cov")
+    if phase and prior_phase(prior) is None:
+        raise InvalidDataError(f"must be 'stance' or 'flight', got "
+                               f"{getattr(prior, 'phase', None)!r}", field="prior.phase")
+    # symmetric to rounding: an estimator's own covariance (an estimate used as a prior)
+    # carries asymmetries of ~1e-16 of its scale, also in entries that should be zero
+    scale = np.sqrt(np.abs(np.outer(np.diag(cov), np.diag(cov))))
+    if np.any(np.abs(cov - cov.T) > 1e-9 * scale + 1e-12 * np.abs(cov).max()):
+        raise InvalidDataError("the covariance must be symmetric", field="prior.cov")
+    cov = 0.5 * (cov + cov.T)
+    lam = np.linalg.eigvalsh(cov)
+    tol = 1e-12 * max(abs(lam).max(), 1e-300)
+    if (lam.min() <= 0) if definite else (lam.min() < -tol):
+        raise InvalidDataError("the covariance must be positive " + (
+            "definite" if definite else "semi-definite"), field="prior.cov")
     return mean, cov
+
+
+def prior_phase(prior) -> str | None:
+    """A SLIP prior's chart, ``"stance"`` or ``"flight"``, or None for anything else."""
+    p = getattr(prior, "phase", None)
+    return p if isinstance(p, str) and p in ("stance", "flight") else None
 
 
 def check_prior_time(prior, t_first: float | None = None) -> float:
@@ -200,6 +221,8 @@ def check_prior_time(prior, t_first: float | None = None) -> float:
     take the prior at the first packet); else
     :class:`~legfg.errors.InvalidDataError` naming ``prior.t``."""
     t = prior.t
+    if isinstance(t, np.ndarray) and t.ndim == 0:  # a 0-d array
+        t = t[()]
     if isinstance(t, bool) or not isinstance(t, (int, float, np.integer, np.floating)) \
             or not math.isfinite(t):
         raise InvalidDataError(f"must be a finite number, got {t!r}", field="prior.t")

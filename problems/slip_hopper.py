@@ -92,13 +92,13 @@ class SlipHopperConfig:
             ("atol", lambda v: 0 < v < 1e-3, "must be in (0, 1e-3)"),
         ]
         check_fields(self, checks, integers=("n_steps", "n_settle"))
-        if self.event_timing not in ("exact", "sample"):
+        if not isinstance(self.event_timing, str) or self.event_timing not in ("exact",
+                                                                                "sample"):
             raise InvalidParameterError(f"must be 'exact' or 'sample', got {self.event_timing!r}",
                                         field="event_timing")
-        if self.sample_phase is not None and not 0 <= self.sample_phase < 1:
-            raise InvalidParameterError(
-                f"must be in [0, 1), got {self.sample_phase!r}", field="sample_phase"
-            )
+        if self.sample_phase is not None:
+            check_number(self.sample_phase, "sample_phase", lambda v: 0 <= v < 1,
+                         "must be in [0, 1)")
 
     @property
     def T(self) -> float:

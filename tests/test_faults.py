@@ -339,15 +339,24 @@ def test_ekf_restart_at_a_liftoff_still_lifts_off(run, monkeypatch):
     assert ekf.stats["recoveries"] == 1 and ekf.stats["synthetic_events"] == 0
 
 
-def test_ekf_restart_at_a_touchdown_still_touches_down(run, monkeypatch):
+@pytest.mark.parametrize("stamps", ["exact", "sample"])
+def test_ekf_restart_at_a_touchdown_still_touches_down(run, monkeypatch, stamps):
     """The touchdown twin: a touchdown whose update diverges is not applied, but the leg
-    did touch down, so the restored flight state changes chart at the measured angle
-    (the touchdown's prediction) and the run goes on in stance.  Before, the filter stayed
-    in flight and refused the next liftoff as an event out of order -- an InvalidDataError
-    on valid data."""
+    did touch down, so the restored (inflated) flight state takes the touchdown's
+    prediction -- at the event's own time, with the measured angle's variance, latched
+    off that time with sample stamps -- and the run goes on in stance.  Before, the filter
+    stayed in flight until a synthetic touchdown at the next stance sample (with
+    ``recover_events=False``: it refused the next liftoff of valid data as out of order)."""
+    from legfg.filters.slip_ekf import flight_from_anchor
     from legfg.models import slip
 
     ds, cfg, prior, _ = run
+    if stamps == "sample":
+        ds = simulate(SlipHopperConfig(k=80.0, freq_hz=150.0, n_steps=6,
+                                       event_timing="sample"), np.random.default_rng(4))
+        cfg = dataclasses.replace(cfg, event_stamps="sample", sigma=ds.meta["sigma"])
+        prior = paper_prior(ds, cfg.Q)
+    cfg = dataclasses.replace(cfg, recover_events=False)
     ekf = SlipEKF(cfg)
     ekf.reset(prior)
     frames = list(ds.frames)
@@ -355,8 +364,7 @@ def test_ekf_restart_at_a_touchdown_still_touches_down(run, monkeypatch):
     for f in frames[:td]:
         ekf.step(f)
     b = ekf._batch
-    x_f, P_f = b.flight_estimate(np.array([0]), np.array([frames[td].t]))
-    inflation = cfg.recovery_inflation
+    t_anchor, x_a, P_a = float(b.t[0]), b.x[0].copy(), b.P[0].copy()
     orig = b.step
 
     def poisoned(*a, **k):
@@ -368,13 +376,49 @@ def test_ekf_restart_at_a_touchdown_still_touches_down(run, monkeypatch):
     monkeypatch.undo()
     assert est.phase == "stance" and ekf.stats["failures"] == [(td, "non-finite or "
                                                                  "indefinite estimate")]
-    theta = frames[td].data["theta"]
-    xs, Jx, Jth = slip.flight_to_stance(x_f[0], theta)
+    t_ev, s_t = slip.event_time(frames[td].t, t_anchor, cfg.T, stamps)
+    assert (s_t > 0) == (stamps == "sample") and b.t[0] == pytest.approx(float(t_ev))
+    x_f, P_f = flight_from_anchor(x_a, P_a * cfg.recovery_inflation, float(t_ev) - t_anchor)
+    xs, Jx, Jth = slip.flight_to_stance(x_f, frames[td].data["theta"])
+    var_th = cfg.sigma["theta"] ** 2 + (xs[1] * s_t) ** 2
     np.testing.assert_allclose(est.mean, xs, rtol=1e-12)
-    sig_th = cfg.sigma["theta"]
-    np.testing.assert_allclose(est.cov, Jx @ (P_f[0] * inflation) @ Jx.T
-                               + sig_th ** 2 * np.outer(Jth, Jth), rtol=1e-9, atol=1e-15)
+    np.testing.assert_allclose(est.cov, Jx @ P_f @ Jx.T + var_th * np.outer(Jth, Jth),
+                               rtol=1e-9, atol=1e-15)
     for f in frames[td + 1:]:
         e = ekf.step(f)
         assert np.isfinite(e.mean).all()
     assert ekf.stats["recoveries"] == 1 and ekf.stats["synthetic_events"] == 0
+
+
+def test_augmented_ekf_restart_at_a_touchdown_still_touches_down(run, monkeypatch):
+    """The augmented (leg-parameter) EKF as SlipEKF: a touchdown whose update fails is
+    not applied, but its prediction is, and the run goes on in stance (before, with
+    ``recover_events=False``, the next liftoff was refused as out of order)."""
+    from legfg.filters.slip_params import AugmentedSlipEKF
+    from legfg.models import slip
+    from legfg.smoothers.slip import LegParamsModel
+
+    ds, cfg, prior, _ = run
+    cfg = dataclasses.replace(cfg, recover_events=False)
+    ekf = AugmentedSlipEKF(cfg, LegParamsModel(k=cfg.k, c=cfg.c))
+    ekf.reset(prior)
+    frames = list(ds.frames)
+    td = next(i for i, f in enumerate(frames) if f.kind == "touchdown")
+    for f in frames[:td]:
+        ekf.step(f)
+    x_a, t_a = ekf.x.copy(), ekf.t
+
+    def poisoned(*a, **k):
+        ekf.x[2] = np.nan
+
+    monkeypatch.setattr(ekf, "_update", poisoned)
+    est = ekf.step(frames[td])
+    monkeypatch.undo()
+    assert est.phase == "stance" and ekf.stats["recoveries"] == 1
+    x_f, _ = slip.flight_predict(x_a[:4], frames[td].t - t_a)
+    np.testing.assert_allclose(est.mean, slip.flight_to_stance(x_f, frames[td].data["theta"])[0],
+                               rtol=1e-12)
+    for f in frames[td + 1:]:
+        e = ekf.step(f)
+        assert np.isfinite(e.mean).all()
+    assert ekf.stats["recoveries"] == 1

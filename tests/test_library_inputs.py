@@ -268,7 +268,9 @@ def test_metrics_refuse_mismatched_shapes():
     _raises(InvalidParameterError, "T", lambda: convergence(np.ones(50), 0.0, 1.0))
     _raises(InvalidParameterError, "stride_period",
             lambda: convergence(np.ones(50), 0.01, 0.0))
-    assert convergence(np.zeros(50), 0.01, 0.2).converged  # a perfect run converged
+    # a perfect run (E_T = 0) is at steady state: clause (2) alone, without 0/0
+    with np.errstate(all="raise"):
+        assert convergence(np.zeros(50), 0.01, 0.2, abs_tol=0.0).converged
     q = [[1.0, 0.0, 0.0, 0.0]] * 2
     _raises(InvalidDataError, "p_est",
             lambda: ape_rpe([0, 1], [[0, 0], [1, 1]], q, [[0, 0, 0], [1, 1, 0]], q,
@@ -294,6 +296,10 @@ def test_calibrations_and_the_simulator_refuse_what_they_cannot_use(slip_run):
         _raises(InvalidDataError, "truth", lambda f=fn: f(recorded, "AAM", cfg.k))
     with pytest.raises(SimulationError, match="freq_hz"):  # no stance sample at 3 Hz
         simulate(SlipHopperConfig(freq_hz=3.0, n_steps=2), np.random.default_rng(0))
+    for kw, field in ((dict(sample_phase="0.5"), "sample_phase"),
+                      (dict(sample_phase=1.0), "sample_phase"),
+                      (dict(event_timing=["exact"]), "event_timing")):
+        _raises(InvalidParameterError, field, lambda k=kw: SlipHopperConfig(**k))
 
 
 def test_deadbeat_control_refuses_a_diverged_estimate_as_a_fall():
@@ -311,3 +317,37 @@ def test_deadbeat_control_refuses_a_diverged_estimate_as_a_fall():
     u = deadbeat_control([1.0, 1.5], [1.0, 1.5], 20.0, 0.0)
     np.testing.assert_allclose(apex_map(np.array([1.0, 1.5]), u, 20.0, 0.0), [1.0, 1.5],
                                atol=1e-7)
+
+
+def test_estimates_and_known_components_are_valid_priors(quadruped_run, wheeled_run):
+    """An estimate restarts a run (its covariance is symmetric only to rounding, also in
+    entries that should be zero); a Kalman filter may start with a component known
+    exactly (positive semi-definite), a factor graph's prior may not."""
+    from legfg.filters.ins import InsConfig, InsEkf
+    from legfg.filters.ins import initial_estimate as q_prior
+    from legfg.filters.kalman import KalmanFilter
+    from legfg.filters.wheeled import WheeledEstimator, WheeledFilterConfig
+    from legfg.filters.wheeled import initial_estimate as w_prior
+    from legfg.smoothers.quadruped import StrideSmoother
+    from legfg.smoothers.wheeled import wheeled_smoother
+    from legfg.validation import check_prior
+
+    ic = InsConfig.from_dataset(quadruped_run)
+    for make in (lambda: InsEkf(ic), lambda: StrideSmoother(ic)):
+        res = legfg.run(make(), quadruped_run, q_prior(quadruped_run))
+        asym = max(np.abs(e.cov - e.cov.T).max() for e in res.estimates)
+        for e in res.estimates:
+            _, cov = check_prior(e, 10, 9, quaternion=slice(6, 10))
+            np.testing.assert_array_equal(cov, cov.T)
+        if asym > 0:  # (what the check's tolerance is for)
+            assert asym < 1e-12
+    fc = WheeledFilterConfig.from_dataset(wheeled_run)
+    exact = w_prior(wheeled_run, sigma_pose=0.0)
+    assert np.linalg.eigvalsh(exact.cov).min() == 0.0
+    legfg.run(WheeledEstimator(fc, "imm"), wheeled_run, exact)
+    _raises(InvalidDataError, "prior.cov",
+            lambda: legfg.run(wheeled_smoother(fc), wheeled_run, exact))
+    kf = KalmanFilter(np.eye(2), np.eye(2) * 0.1, np.eye(2), np.eye(2))
+    kf.reset(GaussianEstimate(np.array(0.0), np.zeros(2), np.diag([1.0, 0.0])))  # 0-d time
+    _raises(InvalidDataError, "prior.mean",
+            lambda: kf.reset(GaussianEstimate(0.0, np.zeros(3), np.eye(2))))

@@ -101,6 +101,7 @@ from legfg.errors import EstimatorFailure, InvalidDataError, InvalidParameterErr
 from legfg.filters.ins import BIAS_NAMES
 from legfg.models.rigid import quat_to_rot
 from legfg.types import Frame, GaussianEstimate, ParameterEstimate
+from legfg.validation import check_prior
 
 KINDS = ("invariant-ekf", "invariant-iekf", "fixed-lag", "combined-fixed-lag")
 HOLDS = ("previous", "current")
@@ -312,15 +313,7 @@ class GtsamLeggedEstimator:
 
     # -- interface -------------------------------------------------------------------------
     def reset(self, prior: GaussianEstimate) -> None:
-        m = np.asarray(prior.mean, dtype=float)
-        P = np.asarray(prior.cov, dtype=float)
-        if m.shape != (10,) or P.shape != (9, 9):
-            raise InvalidDataError("the prior must have mean [p, v, q_wxyz] (10) and a 9x9 "
-                                   "covariance", field="prior")
-        if not (np.all(np.isfinite(m)) and np.all(np.isfinite(P))
-                and np.linalg.norm(m[6:]) > 0):
-            raise InvalidDataError("the prior must be finite with a non-zero quaternion",
-                                   field="prior")
+        m, P = check_prior(prior, 10, 9, quaternion=slice(6, 10), what="[p, v, q_wxyz]")
         R = quat_to_rot(m[6:])
         nav = gtsam.NavState(gtsam.Rot3(R), m[:3].copy(), m[3:6].copy())
         T = _chart(R)

@@ -202,7 +202,8 @@ class InsEkf:
 
     # -- interface -------------------------------------------------------------------------
     def reset(self, prior: GaussianEstimate) -> None:
-        m, P0 = check_prior(prior, 10, 9, quaternion=slice(6, 10), what="[p, v, q_wxyz]")
+        m, P0 = check_prior(prior, 10, 9, quaternion=slice(6, 10), what="[p, v, q_wxyz]",
+                            definite=False)
         from legfg.models.rigid import quat_to_rot
 
         c = self.config

@@ -159,7 +159,7 @@ class KalmanFilter:
         self.t = -np.inf
 
     def reset(self, prior: GaussianEstimate) -> None:
-        x, P = check_prior(prior, self.F.shape[0])
+        x, P = check_prior(prior, self.F.shape[0], definite=False)
         self.x, self.P, self.t = x[None], P[None], float(prior.t)
 
     def step(self, frame: Frame) -> GaussianEstimate:

@@ -598,10 +598,7 @@ class _Batch:
         self.inflations = np.zeros(n, dtype=int)  # forced updates after the patience ran out
         self.last_nis = np.full(n, np.nan)  # NIS per degree of freedom of the last update
         for i, p in enumerate(priors):
-            mean, cov = check_prior(p, 4)
-            if p.phase not in ("stance", "flight"):
-                raise InvalidDataError(f"prior phase must be stance/flight, got {p.phase!r}",
-                                       field="prior.phase")
+            mean, cov = check_prior(p, 4, phase=True)
             self.x[i], self.P[i] = mean, cov
             self.stance[i] = p.phase == "stance"
             self.t[i] = p.t
@@ -620,6 +617,42 @@ class _Batch:
             getattr(self, k)[r] = state[k]
         self.P[r] *= inflation
 
+    def event_times(self, rows: np.ndarray, t: np.ndarray, kind: np.ndarray,
+                    exact: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """``(t, sigma_t)``: the frames' times with each event's own time -- its stamp, or
+        mid-period before it with "sample" stamps (:func:`legfg.models.slip.event_time`)
+        unless ``exact`` -- and that time's sigma (0 at a stamp)."""
+        sig_t = np.zeros(np.shape(t))
+        if self.any_sample_stamps:
+            late = ((kind == _TD) | (kind == _LO)) & self.sample_stamps[rows]
+            if exact is not None:
+                late &= ~np.asarray(exact, dtype=bool)
+            if late.any():
+                r = rows[late]
+                t = np.array(t, dtype=float)
+                t[late], sig_t[late] = slip.event_time(t[late], self.t[r], self.T[r],
+                                                       "sample")
+        return t, sig_t
+
+    def touch_down(self, r: np.ndarray, t: np.ndarray, theta: np.ndarray,
+                   s_t: np.ndarray) -> None:
+        """Flight ``r`` to its touchdown at ``t`` and the change of chart with the measured
+        leg angle ``theta`` (the touchdown's prediction, before its update); ``s_t`` the
+        event time's sigma."""
+        x, P = self.flight_estimate(r, t)
+        x, Jx, Jth = slip.flight_to_stance(x, theta)
+        # the touchdown angle, latched at the event: off the state's time, it is off
+        # by theta_dot times the time's error
+        var_th = self.sig[r, 0] ** 2 + (x[:, 1] * s_t) ** 2
+        Q = var_th[:, None, None] * Jth[:, :, None] * Jth[:, None, :]
+        f = self.event_force[r]
+        if f.any():  # (opt-in) the leg force the flight lacks over the time error
+            Q[f, 3, 3] += slip.event_force_variance(x[f], s_t[f], self.k[r][f],
+                                                    self.c[r][f], self.rho_r[r][f])
+        self.x[r], self.P[r] = kalman_predict(x, P, Jx, Q)
+        self.stance[r] = True
+        self.t[r] = t
+
     def flight_estimate(self, rows: np.ndarray, t: np.ndarray):
         """Estimate of flight ``rows`` at times ``t``, in closed form from the liftoff state
         (the filter state does not change in flight: no measurement informs it)."""
@@ -636,17 +669,7 @@ class _Batch:
         if (self.stance[rows] == td).any():
             raise InvalidDataError("touchdown in stance, or a stance frame in flight",
                                    field="kind")
-        # the events' own times (their stamps, or mid-period with "sample" stamps)
-        sig_t = np.zeros(np.shape(t))
-        if self.any_sample_stamps:
-            late = ((kind == _TD) | (kind == _LO)) & self.sample_stamps[rows]
-            if exact is not None:
-                late &= ~np.asarray(exact, dtype=bool)
-            if late.any():
-                r = rows[late]
-                t = np.array(t, dtype=float)
-                t[late], sig_t[late] = slip.event_time(t[late], self.t[r], self.T[r],
-                                                       "sample")
+        t, sig_t = self.event_times(rows, t, kind, exact)
         st = ~td
         if st.any():  # stance prediction to the frame time
             r = rows[st]
@@ -657,18 +680,7 @@ class _Batch:
             self.x[r], self.P[r] = kalman_predict(x, self.P[r], F, Q)
         if td.any():  # flight to the touchdown, then the change of chart
             r, zz, s_t = rows[td], z[td], sig_t[td]
-            x, P = self.flight_estimate(r, t[td])
-            x, Jx, Jth = slip.flight_to_stance(x, zz[:, 0])
-            # the touchdown angle, latched at the event: off the state's time, it is off
-            # by theta_dot times the time's error
-            var_th = self.sig[r, 0] ** 2 + (x[:, 1] * s_t) ** 2
-            Q = var_th[:, None, None] * Jth[:, :, None] * Jth[:, None, :]
-            f = self.event_force[r]
-            if f.any():  # (opt-in) the leg force the flight lacks over the time error
-                Q[f, 3, 3] += slip.event_force_variance(x[f], s_t[f], self.k[r][f],
-                                                        self.c[r][f], self.rho_r[r][f])
-            self.x[r], self.P[r] = kalman_predict(x, P, Jx, Q)
-            self.stance[r] = True
+            self.touch_down(r, t[td], zz[:, 0], s_t)
             known = np.isfinite(self.z_lo[r])  # no liftoff seen yet: no time of flight
             if known.all() or 4 not in self.td_set:
                 self._update(r, zz, self.td_set, s_t)
@@ -1053,28 +1065,29 @@ class SlipEKF:
             b.z_lo[0] = np.nan  # nor at the next one
         self.stats["gated"] = int(b.gated[0])
         self.stats["gate_inflations"] = int(b.inflations[0])
-        self._check_divergence(b, good, frame, kind, z)
+        self._check_divergence(b, good, frame, kind, z, synthetic is not None)
         # (labelled with the frame's time, as the smoother's; with "sample" stamps an
         # event's estimate is of the state at the event's mid-period time)
         return GaussianEstimate(frame.t, b.x[0].copy(), b.P[0].copy(),
                                 phase="stance" if b.stance[0] else "flight")
 
-    def _touch_down(self, b, t: float, theta: float) -> None:
+    def _touch_down(self, b, t: float, theta: float, exact: bool) -> None:
         """Restarted at a touchdown that failed: the (restored, inflated) flight state
-        changes chart at ``t`` with the measured leg angle ``theta`` and its variance,
-        as the touchdown's prediction does, if that gives a valid state in the model's
-        domain (else the filter stays in flight)."""
-        x, P = b.flight_estimate(self._rows, np.array([t]))
+        takes the touchdown's prediction (:meth:`_Batch.touch_down`, at the event's own
+        time, without the update) if that gives a valid state in the model's domain (else
+        the filter stays in flight)."""
+        flight = b.save(0)
+        rows, kind = self._rows, np.array([_TD])
+        t_ev, s_t = b.event_times(rows, np.array([t]), kind, np.array([exact]))
         with np.errstate(all="ignore"):
-            xs, Jx, Jth = slip.flight_to_stance(x[0], theta)
-            Ps = Jx @ P[0] @ Jx.T + b.sig[0, 0] ** 2 * np.outer(Jth, Jth)
-            ok = (is_valid_gaussian(xs, Ps)
-                  and not slip.outside_domain(xs, True, self.config.rho_r))
-        if ok:
-            b.x[0], b.P[0], b.stance[0], b.t[0] = xs, 0.5 * (Ps + Ps.T), True, t
+            b.touch_down(rows, t_ev, np.array([theta]), s_t)
+            ok = (is_valid_gaussian(b.x[0], b.P[0])
+                  and not slip.outside_domain(b.x[0], True, self.config.rho_r))
+        if not ok:
+            b.restore(0, flight)
 
     def _check_divergence(self, b, good: dict, frame: Frame, kind: int,
-                          z: np.ndarray) -> None:
+                          z: np.ndarray, exact: bool = False) -> None:
         cfg = self.config
         with np.errstate(all="ignore"):
             if not is_valid_gaussian(b.x[0], b.P[0]):
@@ -1096,7 +1109,7 @@ class SlipEKF:
             elif kind == _TD and not b.stance[0]:  # the leg touched down: the last good
                 # flight state does too, at the measured angle, without the update (else
                 # the next liftoff would be refused as an event out of order)
-                self._touch_down(b, frame.t, z[0])
+                self._touch_down(b, frame.t, z[0], exact)
             self.stats["recoveries"] += 1
             self.stats["failures"].append((frame.index, problem))
             self._nis.clear()

@@ -105,10 +105,7 @@ class AugmentedSlipEKF:
 
     def reset(self, prior: GaussianEstimate) -> None:
         cfg, lp = self.config, self.leg_params
-        mean, cov = check_prior(prior, 4)
-        if prior.phase not in ("stance", "flight"):
-            raise InvalidDataError(f"prior phase must be stance/flight, got {prior.phase!r}",
-                                   field="prior.phase")
+        mean, cov = check_prior(prior, 4, definite=False, phase=True)
         self.x = np.concatenate([mean, lp.mean])
         self.P = np.zeros((6, 6))
         self.P[:4, :4] = cov
@@ -184,21 +181,33 @@ class AugmentedSlipEKF:
                                 np.array([[[sig * sig]]]))
         self.x, self.P = x[0], P[0]
 
+    def _event_time(self, kind: int, t: float, synthetic) -> tuple[float, float]:
+        """An event's own time and its sigma: its stamp, or mid-period before it with
+        "sample" stamps (as in the SLIP EKF); a sample's or a synthetic event's, its
+        stamp."""
+        if kind in (_TD, _LO) and synthetic is None and self.config.event_stamps != "exact":
+            te, st = slip.event_time(t, self.t, self.config.T, self.config.event_stamps)
+            return float(te), float(st)
+        return t, 0.0
+
+    def _touch_down(self, t: float, theta: float, sig_t: float) -> np.ndarray:
+        """The touchdown's prediction: flight to ``t``, the change of chart with the
+        measured leg angle (its variance latched off the event's time by ``sig_t``) and
+        the stride's random walk of the leg parameters; returns the flight state."""
+        self._flight_predict(t)
+        x_flight = self.x[:4].copy()
+        x4, Jx, Jth = slip.flight_to_stance(self.x[:4], theta)
+        Q4 = (self.sig[0] ** 2 + (x4[1] * sig_t) ** 2) * np.outer(Jth, Jth)
+        self._predict(Jx, x4, Q4)
+        self.P[4:, 4:] += self.leg_params.walk_cov  # the stride's random walk
+        self.stance = True
+        return x_flight
+
     def _apply(self, kind: int, z: np.ndarray, t: float, synthetic) -> None:
         cfg = self.config
-        sig_t = 0.0
-        if kind in (_TD, _LO) and synthetic is None and cfg.event_stamps != "exact":
-            # the event's own time, mid-period before its stamp (as in the SLIP EKF)
-            te, st = slip.event_time(t, self.t, cfg.T, cfg.event_stamps)
-            t, sig_t = float(te), float(st)
+        t, sig_t = self._event_time(kind, t, synthetic)
         if kind == _TD:
-            self._flight_predict(t)
-            x_flight = self.x[:4].copy()
-            x4, Jx, Jth = slip.flight_to_stance(self.x[:4], z[0])
-            Q4 = (self.sig[0] ** 2 + (x4[1] * sig_t) ** 2) * np.outer(Jth, Jth)
-            self._predict(Jx, x4, Q4)
-            self.P[4:, 4:] += self.leg_params.walk_cov  # the stride's random walk
-            self.stance = True
+            x_flight = self._touch_down(t, z[0], sig_t)
             if self.event_time_sigma is not None and synthetic is None:  # rho = rho_r
                 self._condition(self.x[2] - cfg.rho_r, np.eye(6)[2],
                                 slip.touchdown_rate(self.x[:4], x_flight), slip.EVENT_SIGMA_FLOOR,
@@ -263,6 +272,18 @@ class AugmentedSlipEKF:
                 x4, J = slip.stance_to_flight(self.x[:4])
                 self._predict(J, x4, np.zeros((4, 4)))
                 self.stance, self.z_lo = False, np.nan
+            elif kind == _TD and not self.stance:  # so does a touchdown's: its prediction
+                flight = (self.x.copy(), self.P.copy(), self.t)
+                t_ev, sig_t = self._event_time(kind, float(frame.t), synthetic)
+                with np.errstate(all="ignore"):
+                    self._touch_down(t_ev, z[0], sig_t)
+                    ok = (is_valid_gaussian(self.x, self.P)
+                          and not slip.outside_domain(self.x[:4], True, cfg.rho_r))
+                if ok:
+                    self.t = t_ev
+                else:  # (the filter stays in flight)
+                    self.x, self.P, self.t = flight
+                    self.stance = False
             self.stats["recoveries"] += 1
             self.stats["failures"].append((frame.index, problem))
         else:

@@ -335,7 +335,7 @@ class WheeledEstimator:
         self.stats: dict = {}
 
     def reset(self, prior: GaussianEstimate) -> None:
-        x, P = check_prior(prior, 8)
+        x, P = check_prior(prior, 8, definite=False)
         self.t = float(prior.t)
         self.imu = None
         self.held_imu = HeldImu()
@@ -403,7 +403,7 @@ class WheelOdometry:
         self.config = config
 
     def reset(self, prior: GaussianEstimate) -> None:
-        self.x, self.P = check_prior(prior, 8)
+        self.x, self.P = check_prior(prior, 8, definite=False)
         self.t = float(prior.t)
         self.stats = {"frames": 0}
 

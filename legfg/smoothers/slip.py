@@ -594,10 +594,7 @@ class SlipGraphBuilder:
         gtsam failure, not a new run) keeps the model-error variables' learned means and
         takes the leg variable from the prior's ``params`` (the last good estimate's)."""
         if not restart:  # (a restart's is the last good estimate)
-            check_prior(prior, 4)
-            if prior.phase not in ("stance", "flight"):
-                raise InvalidDataError(f"prior phase must be stance/flight, got "
-                                       f"{prior.phase!r}", field="prior.phase")
+            check_prior(prior, 4, phase=True)
         self.n = 0
         self.key = state_key(0)
         self.t = float(prior.t)
