@@ -341,12 +341,13 @@ def test_ekf_restart_at_a_liftoff_still_lifts_off(run, monkeypatch):
 
 @pytest.mark.parametrize("stamps", ["exact", "sample"])
 def test_ekf_restart_at_a_touchdown_still_touches_down(run, monkeypatch, stamps):
-    """The touchdown twin: a touchdown whose update diverges is not applied, but the leg
-    did touch down, so the restored (inflated) flight state takes the touchdown's
-    prediction -- at the event's own time, with the measured angle's variance, latched
-    off that time with sample stamps -- and the run goes on in stance.  Before, the filter
-    stayed in flight until a synthetic touchdown at the next stance sample (with
-    ``recover_events=False``: it refused the next liftoff of valid data as out of order)."""
+    """The touchdown twin, without synthetic events (``recover_events=False``): a
+    touchdown whose update diverges is not applied, but the leg did touch down, so the
+    restored (inflated) flight state takes the touchdown's prediction -- at the event's
+    own time, with the measured angle's variance, latched off that time with sample
+    stamps -- and the run goes on in stance.  Before, the filter stayed in flight and
+    refused the next liftoff of valid data as out of order.  With synthetic events (the
+    default) it stays in flight and touches down at the next stance sample, as before."""
     from legfg.filters.slip_ekf import flight_from_anchor
     from legfg.models import slip
 
@@ -388,6 +389,24 @@ def test_ekf_restart_at_a_touchdown_still_touches_down(run, monkeypatch, stamps)
         e = ekf.step(f)
         assert np.isfinite(e.mean).all()
     assert ekf.stats["recoveries"] == 1 and ekf.stats["synthetic_events"] == 0
+    # with synthetic events: in flight after the failure, a touchdown at the next sample
+    ekf = SlipEKF(dataclasses.replace(cfg, recover_events=True))
+    ekf.reset(prior)
+    for f in frames[:td]:
+        ekf.step(f)
+    b2 = ekf._batch
+    orig2 = b2.step
+
+    def poisoned2(*a, **k):
+        orig2(*a, **k)
+        b2.x[0, 2] = np.nan
+
+    monkeypatch.setattr(b2, "step", poisoned2)
+    assert ekf.step(frames[td]).phase == "flight"
+    monkeypatch.undo()
+    for f in frames[td + 1:]:
+        assert np.isfinite(ekf.step(f).mean).all()
+    assert ekf.stats["recoveries"] == 1 and ekf.stats["synthetic"][0][1] == "touchdown"
 
 
 def test_augmented_ekf_restart_at_a_touchdown_still_touches_down(run, monkeypatch):

@@ -1106,9 +1106,14 @@ class SlipEKF:
                 x, J = slip.stance_to_flight(b.x[0])
                 b.x[0], b.P[0] = x, J @ b.P[0] @ J.T
                 b.stance[0], b.z_lo[0] = False, np.nan
-            elif kind == _TD and not b.stance[0]:  # the leg touched down: the last good
-                # flight state does too, at the measured angle, without the update (else
-                # the next liftoff would be refused as an event out of order)
+            elif kind == _TD and not b.stance[0] and not cfg.recover_events:
+                # the leg touched down: without synthetic events the filter takes the
+                # touchdown's prediction (else the next liftoff would be refused as an
+                # event out of order).  With them it stays in flight and touches down at
+                # the next stance sample, with that sample's angle: the failed frame's
+                # own angle may be what made it fail (on the faults suite's runs, taking
+                # it changed 23 of 3420 EKF rows, all of runs already far off, 1.08x
+                # worse in geometric mean)
                 self._touch_down(b, frame.t, z[0], exact)
             self.stats["recoveries"] += 1
             self.stats["failures"].append((frame.index, problem))

@@ -272,7 +272,8 @@ class AugmentedSlipEKF:
                 x4, J = slip.stance_to_flight(self.x[:4])
                 self._predict(J, x4, np.zeros((4, 4)))
                 self.stance, self.z_lo = False, np.nan
-            elif kind == _TD and not self.stance:  # so does a touchdown's: its prediction
+            elif kind == _TD and not self.stance and not cfg.recover_events:
+                # without synthetic events, a touchdown's too: its prediction (as SlipEKF)
                 flight = (self.x.copy(), self.P.copy(), self.t)
                 t_ev, sig_t = self._event_time(kind, float(frame.t), synthetic)
                 with np.errstate(all="ignore"):
