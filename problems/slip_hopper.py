@@ -34,7 +34,7 @@ from scipy.integrate import solve_ivp
 from scipy.optimize import root, root_scalar
 
 from legfg.errors import InvalidParameterError, SimulationError
-from legfg.models.slip import STANCE_NAMES
+from legfg.models.slip import STANCE_NAMES, check_leg
 from legfg.types import Dataset, FrameTable, GaussianEstimate
 from legfg.validation import check_fields, check_number
 
@@ -241,9 +241,8 @@ def deadbeat_control(apex, target, k, c, rho_td=1.0, guess=None, rtol=1e-10, ato
     A non-finite ``apex`` or ``target`` (an estimate that diverged) has no control: a
     :class:`~legfg.errors.SimulationError`, as for an apex no control reaches; leg
     parameters out of range are an :class:`~legfg.errors.InvalidParameterError`."""
-    k = check_number(k, "k", lambda v: v > 0, "must be > 0")
-    c = check_number(c, "c", lambda v: 0 <= v and v * v < 4 * k, "must satisfy 0 <= c, c^2 < 4k")
-    rho_td = check_number(rho_td, "rho_td", lambda v: 0 < v < 2, "must be in (0, 2)")
+    k, c = check_leg(k, c, rho_td=rho_td)
+    rho_td = float(rho_td)
     for name, v in (("apex", apex), ("target", target)):
         a = np.asarray(v, dtype=float)
         if a.shape != (2,):

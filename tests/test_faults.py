@@ -28,6 +28,19 @@ def run():
     return ds, cfg, paper_prior(ds, Q), calibrate_model_error(ds, "AAM", **leg)
 
 
+def _spoil_next_steps(monkeypatch, ekf, component: int, value: float = np.nan) -> None:
+    """Every batch step of ``ekf`` (until ``monkeypatch.undo()``) ends with the state's
+    ``component`` set to ``value``: a failed update, for the restart tests."""
+    b = ekf._batch
+    orig = b.step
+
+    def spoiled(*a, **k):
+        orig(*a, **k)
+        b.x[0, component] = value
+
+    monkeypatch.setattr(b, "step", spoiled)
+
+
 def _kinds(d):
     return d.frames.kind_code
 
@@ -196,13 +209,7 @@ def test_ekf_restarts_from_its_last_good_estimate_on_a_non_finite_state(run, mon
     frames = list(ds.frames)
     for f in frames[:5]:
         good = ekf.step(f)
-    orig = ekf._batch.step
-
-    def poisoned(*a, **k):
-        orig(*a, **k)
-        ekf._batch.x[0, 1] = np.nan
-
-    monkeypatch.setattr(ekf._batch, "step", poisoned)
+    _spoil_next_steps(monkeypatch, ekf, 1)
     est = ekf.step(frames[5])
     assert ekf.stats["recoveries"] == 1 and ekf.stats["failures"][0][0] == 5
     np.testing.assert_allclose(est.mean, good.mean)
@@ -217,13 +224,7 @@ def test_ekf_restarts_when_its_state_leaves_the_models_domain(run, monkeypatch):
     k = next(i for i, f in enumerate(frames) if f.kind == "sample" and i > 3
              and frames[i - 1].kind == "sample" and ekf.step(f).phase == "stance")
     good = ekf.step(frames[k + 1])
-    orig = ekf._batch.step
-
-    def stretched(*a, **kw):  # a finite but impossible leg length
-        orig(*a, **kw)
-        ekf._batch.x[0, 2] = 3.0 * cfg.rho_r
-
-    monkeypatch.setattr(ekf._batch, "step", stretched)
+    _spoil_next_steps(monkeypatch, ekf, 2, 3.0 * cfg.rho_r)  # a finite, impossible leg
     est = ekf.step(frames[k + 2])
     assert ekf.stats["failures"] == [(k + 2, "state outside the model's domain")]
     np.testing.assert_allclose(est.mean, good.mean)
@@ -322,13 +323,7 @@ def test_ekf_restart_at_a_liftoff_still_lifts_off(run, monkeypatch):
     lo = next(i for i, f in enumerate(frames) if f.kind == "liftoff")
     for f in frames[:lo]:
         ekf.step(f)
-    orig = ekf._batch.step
-
-    def poisoned(*a, **k):
-        orig(*a, **k)
-        ekf._batch.x[0, 2] = np.nan
-
-    monkeypatch.setattr(ekf._batch, "step", poisoned)
+    _spoil_next_steps(monkeypatch, ekf, 2)
     est = ekf.step(frames[lo])
     monkeypatch.undo()
     assert est.phase == "flight" and ekf.stats["failures"] == [(lo, "non-finite or "
@@ -366,13 +361,7 @@ def test_ekf_restart_at_a_touchdown_still_touches_down(run, monkeypatch, stamps)
         ekf.step(f)
     b = ekf._batch
     t_anchor, x_a, P_a = float(b.t[0]), b.x[0].copy(), b.P[0].copy()
-    orig = b.step
-
-    def poisoned(*a, **k):
-        orig(*a, **k)
-        b.x[0, 2] = np.nan
-
-    monkeypatch.setattr(b, "step", poisoned)
+    _spoil_next_steps(monkeypatch, ekf, 2)
     est = ekf.step(frames[td])
     monkeypatch.undo()
     assert est.phase == "stance" and ekf.stats["failures"] == [(td, "non-finite or "
@@ -394,14 +383,7 @@ def test_ekf_restart_at_a_touchdown_still_touches_down(run, monkeypatch, stamps)
     ekf.reset(prior)
     for f in frames[:td]:
         ekf.step(f)
-    b2 = ekf._batch
-    orig2 = b2.step
-
-    def poisoned2(*a, **k):
-        orig2(*a, **k)
-        b2.x[0, 2] = np.nan
-
-    monkeypatch.setattr(b2, "step", poisoned2)
+    _spoil_next_steps(monkeypatch, ekf, 2)
     assert ekf.step(frames[td]).phase == "flight"
     monkeypatch.undo()
     for f in frames[td + 1:]:

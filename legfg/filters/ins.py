@@ -180,6 +180,14 @@ def initial_estimate(ds, sigma_p: float = 1e-3, sigma_v: float = 1e-3,
     return GaussianEstimate(float(ds.frames.t[0]) - 1e-9, mean, cov)
 
 
+def stride_sigma_of(stride_sigma: float | None, odometer, config: InsConfig) -> float:
+    """The stride-length reading's sigma (m): ``stride_sigma`` if given, else the
+    odometer's own (``odometer.sigma``), else the config's; checked > 0."""
+    if stride_sigma is None:
+        stride_sigma = getattr(odometer, "sigma", config.stride_sigma)
+    return check_number(stride_sigma, "stride_sigma", lambda v: v > 0, "must be > 0")
+
+
 class InsEkf:
     """Seed 001's INS-LO EKF (see the module docstring).
 
@@ -195,9 +203,7 @@ class InsEkf:
         self.config = config or InsConfig()
         self.odometer = odometer
         self.nhc = bool(nhc)
-        self.stride_sigma = check_number(stride_sigma if stride_sigma is not None else getattr(
-            odometer, "sigma", self.config.stride_sigma), "stride_sigma", lambda v: v > 0,
-            "must be > 0")
+        self.stride_sigma = stride_sigma_of(stride_sigma, odometer, self.config)
         self.stats: dict = {}
 
     # -- interface -------------------------------------------------------------------------

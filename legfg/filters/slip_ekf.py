@@ -152,14 +152,9 @@ class SlipEKFConfig:
     recovery_inflation: float = 4.0
 
     def __post_init__(self) -> None:
-        for name in ("k", "T", "c", "rho_r", "rho_lo"):
-            v = getattr(self, name)
-            if v is None and name == "rho_lo":
-                continue
-            if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
-                raise InvalidParameterError(f"must be a number, got {v!r}", field=name)
-        if not isinstance(self.motion, str) or self.motion not in STANCE_MODELS:
-            raise InvalidParameterError(f"unknown motion model {self.motion!r}", field="motion")
+        slip.check_leg(self.k, self.c, rho_r=self.rho_r, rho_lo=self.rho_lo)
+        check_number(self.T, "T", lambda v: v > 0, "must be > 0")
+        motion_model(self.motion)
         if not isinstance(self.sensor, str) or self.sensor not in SENSORS:
             raise InvalidParameterError(f"unknown sensor suite {self.sensor!r}", field="sensor")
         if not isinstance(self.recover_events, (bool, np.bool_)):
@@ -169,16 +164,6 @@ class SlipEKFConfig:
         if not isinstance(self.event_force, (bool, np.bool_)):
             raise InvalidParameterError(f"must be a bool, got {self.event_force!r}",
                                         field="event_force")
-        for name in ("k", "T"):
-            v = getattr(self, name)
-            if not (np.isfinite(v) and v > 0):
-                raise InvalidParameterError(f"must be finite and > 0, got {v!r}", field=name)
-        if not (np.isfinite(self.c) and 0 <= self.c and self.c**2 < 4 * self.k):
-            raise InvalidParameterError("must satisfy 0 <= c, c^2 < 4k", field="c")
-        for name in ("rho_r", "rho_lo"):
-            v = getattr(self, name)
-            if v is not None and not (np.isfinite(v) and 0 < v < 2):
-                raise InvalidParameterError(f"must be in (0, 2), got {v!r}", field=name)
         try:
             Q = np.asarray(self.Q, dtype=float)
         except (TypeError, ValueError):
@@ -235,11 +220,7 @@ def _check_calibration(dataset: Dataset, motion: str, k, c, rho_r, rho_lo) -> No
     ``x``), a known motion model and leg parameters as :class:`SlipEKFConfig` takes them;
     typed errors naming the field."""
     motion_model(motion)
-    k = check_number(k, "k", lambda v: v > 0, "must be > 0")
-    check_number(c, "c", lambda v: 0 <= v and v * v < 4 * k, "must satisfy 0 <= c, c^2 < 4k")
-    check_number(rho_r, "rho_r", lambda v: 0 < v < 2, "must be in (0, 2)")
-    if rho_lo is not None:
-        check_number(rho_lo, "rho_lo", lambda v: 0 < v < 2, "must be in (0, 2)")
+    slip.check_leg(k, c, rho_r=rho_r, rho_lo=rho_lo)
     tr = getattr(dataset, "truth", None)
     if not isinstance(tr, Mapping) or any(key not in tr for key in ("t", "stance", "x")):
         raise InvalidDataError("a calibration needs the dataset's noise-free truth ('t', "

@@ -28,6 +28,7 @@ import math
 import numpy as np
 
 from legfg.errors import InvalidParameterError
+from legfg.validation import check_number
 
 STANCE_NAMES = ("theta", "theta_dot", "rho", "rho_dot")
 
@@ -107,6 +108,18 @@ def check_event_time_sigma(value, field: str = "event_time_sigma") -> None:
 #: sampling instant at or after it, with the leg readings latched at the event: a
 #: detector that only runs at the sampling rate)
 EVENT_STAMPS = ("exact", "sample")
+
+
+def check_leg(k, c, **rest_lengths) -> tuple[float, float]:
+    """``(k, c)`` of a SLIP leg as floats, checked: a spring ``k > 0``, an under-damped
+    ``0 <= c, c^2 < 4k``, and each rest length given by name (None: not given) in (0, 2);
+    else :class:`~legfg.errors.InvalidParameterError` naming the field."""
+    k = check_number(k, "k", lambda v: v > 0, "must be > 0")
+    c = check_number(c, "c", lambda v: 0 <= v and v * v < 4 * k, "must satisfy 0 <= c, c^2 < 4k")
+    for name, v in rest_lengths.items():
+        if v is not None:
+            check_number(v, name, lambda v: 0 < v < 2, "must be in (0, 2)")
+    return k, c
 
 
 def check_event_stamps(value, field: str = "event_stamps") -> None:

@@ -65,7 +65,14 @@ from legfg.factors.stride import (
     stride_factor,
     stride_increment_factor,
 )
-from legfg.filters.ins import BIAS_NAMES, PACKET_RATES, InsConfig, centred_rate, imu_sample
+from legfg.filters.ins import (
+    BIAS_NAMES,
+    PACKET_RATES,
+    InsConfig,
+    centred_rate,
+    imu_sample,
+    stride_sigma_of,
+)
 from legfg.models.rigid import quat_to_rot, rot_to_quat
 from legfg.types import Frame, GaussianEstimate, ParameterEstimate
 from legfg.validation import (
@@ -250,9 +257,7 @@ class StrideSmoother:
         self.increment = bool(increment)
         self.lateral_sigma = float(self.config.stride_lateral_sigma if lateral_sigma is None
                                    else lateral_sigma)
-        self.stride_sigma = check_number(stride_sigma if stride_sigma is not None else getattr(
-            odometer, "sigma", self.config.stride_sigma), "stride_sigma", lambda v: v > 0,
-            "must be > 0")
+        self.stride_sigma = stride_sigma_of(stride_sigma, odometer, self.config)
         contact_sigma = check_number(contact_sigma, "contact_sigma", lambda v: v > 0,
                                      "must be > 0")
         if smoothed_cov not in ("all", "strides"):
