@@ -2,6 +2,7 @@
 
 from legfg.errors import (
     EstimatorFailure,
+    EstimatorStateError,
     ExecutorError,
     InvalidDataError,
     InvalidParameterError,
@@ -26,6 +27,7 @@ __all__ = [
     "Dataset",
     "Estimator",
     "EstimatorFailure",
+    "EstimatorStateError",
     "ExecutorError",
     "Frame",
     "FrameTable",

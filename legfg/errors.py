@@ -43,6 +43,15 @@ class EstimatorFailure(LegfgError, RuntimeError):
         self.index = index
 
 
+class EstimatorStateError(LegfgError, RuntimeError):
+    """An estimator was used out of order: ``step()`` before ``reset()``, or after
+    ``finish()`` (which ends a run: ``reset()`` starts the next)."""
+
+    def __init__(self, message: str, *, index: int | None = None):
+        super().__init__(f"[frame {index}] {message}" if index is not None else message)
+        self.index = index
+
+
 class ExecutorError(LegfgError, RuntimeError):
     """A sweep executor could not start or lost its cluster (e.g. an unreachable scheduler)."""
 

@@ -9,6 +9,8 @@ raised:
 - :func:`event_order_problems`: touchdowns and liftoffs must alternate;
 - :func:`frame_problem`: one frame against the last accepted time, for estimators fed a
   stream that was not validated as a whole (``legfg.run(..., on_invalid="skip")``);
+- :func:`frame_order`: an estimator class fed frame by frame outside the run loop keeps
+  its frames in time order and ``step()`` between ``reset()`` and ``finish()``;
 - :func:`check_fields`: a configuration's numeric fields (the problems' configs);
 - :func:`feet_vectors`: a contact packet's per-foot 3-vectors (``foot_pos``, ``foot_vel``,
   ``foot_rate``).
@@ -21,13 +23,14 @@ keep every problem in ``.problems`` and leave the decision to the run loop.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
 
-from legfg.errors import InvalidDataError, InvalidParameterError
+from legfg.errors import EstimatorStateError, InvalidDataError, InvalidParameterError
 
 #: Frame kinds known to legfg: periodic samples and asynchronous events.
 FRAME_KINDS = ("sample", "touchdown", "liftoff", "stride", "contact")
@@ -121,6 +124,60 @@ def frame_problem(frame, t_last: float) -> Problem | None:
         if not np.isfinite(a).all():
             return Problem(frame.index, name, "non-finite value")
     return None
+
+
+def frame_order(cls):
+    """Class decorator for an estimator (``reset``, ``step``, optionally ``finish``): each
+    ``step(frame)`` must come after a ``reset()`` and before ``finish()``
+    (:class:`~legfg.errors.EstimatorStateError` otherwise), with a finite time after the
+    last frame the estimator accepted, or at or after the prior's for the first
+    (:class:`~legfg.errors.InvalidDataError`, ``field="t"``, naming the frame: a duplicated
+    or earlier timestamp).  Checked before the estimator sees the frame; a frame it
+    rejects (an ``InvalidDataError`` of its own) does not count as accepted.  The run loop
+    validates a dataset as a whole: this is for estimators fed by hand, frame by frame."""
+    reset, step, finish = cls.reset, cls.step, getattr(cls, "finish", None)
+
+    @functools.wraps(reset)
+    def ordered_reset(self, prior, *args, **kwargs):
+        self._frame_order = None  # a failed reset leaves no run to step into
+        out = reset(self, prior, *args, **kwargs)
+        self._frame_order = [float(prior.t), True, False]  # last time, first frame, finished
+        return out
+
+    @functools.wraps(step)
+    def ordered_step(self, frame, *args, **kwargs):
+        order = getattr(self, "_frame_order", None)
+        if order is None:
+            raise EstimatorStateError("step() before reset()", index=frame.index)
+        t_last, first, finished = order
+        if finished:
+            raise EstimatorStateError("step() after finish(): reset() starts a new run",
+                                      index=frame.index)
+        t = frame.t
+        if not math.isfinite(t):
+            raise InvalidDataError("non-finite timestamp", index=frame.index, field="t")
+        if t < t_last or (t == t_last and not first):
+            what = "duplicated" if t == t_last else "non-monotonic"
+            raise InvalidDataError(f"{what} timestamp {float(t)!r} after {t_last!r}"
+                                   + (" (the prior's)" if first else ""),
+                                   index=frame.index, field="t")
+        out = step(self, frame, *args, **kwargs)
+        order[0], order[1] = float(t), False
+        return out
+
+    cls.reset, cls.step = ordered_reset, ordered_step
+    if finish is not None:
+        @functools.wraps(finish)
+        def ordered_finish(self, *args, **kwargs):
+            order = getattr(self, "_frame_order", None)
+            if order is None:
+                raise EstimatorStateError("finish() before reset()")
+            out = finish(self, *args, **kwargs)
+            order[2] = True
+            return out
+
+        cls.finish = ordered_finish
+    return cls
 
 
 def check_fields(config, checks, integers=()) -> None:

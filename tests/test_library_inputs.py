@@ -351,3 +351,59 @@ def test_estimates_and_known_components_are_valid_priors(quadruped_run, wheeled_
     kf.reset(GaussianEstimate(np.array(0.0), np.zeros(2), np.diag([1.0, 0.0])))  # 0-d time
     _raises(InvalidDataError, "prior.mean",
             lambda: kf.reset(GaussianEstimate(0.0, np.zeros(3), np.eye(2))))
+
+
+def test_estimators_fed_by_hand_keep_their_frames_in_order(slip_run, quadruped_run,
+                                                          wheeled_run):
+    """Outside ``legfg.run`` nothing validated the stream: a repeated or earlier timestamp
+    was read as a zero or negative time step (the stride smoother returned an estimate),
+    and ``step()`` after ``finish()`` went on from the flushed window.  Each is a typed
+    error now, checked before the estimator changes: the run goes on as if the bad frame
+    had not been given, and after ``finish()`` a ``reset()`` starts the next run afresh."""
+    from legfg.errors import EstimatorStateError
+    from legfg.filters.ins import InsConfig, InsEkf
+    from legfg.filters.ins import initial_estimate as q_prior
+    from legfg.filters.wheeled import WheeledEstimator, WheeledFilterConfig
+    from legfg.filters.wheeled import initial_estimate as w_prior
+    from legfg.smoothers.quadruped import StrideSmoother
+    from legfg.smoothers.slip import slip_smoother
+    from legfg.smoothers.wheeled import wheeled_smoother
+
+    ds, _, _, ec = slip_run
+    ic = InsConfig.from_dataset(quadruped_run)
+    fc = WheeledFilterConfig.from_dataset(wheeled_run)
+    cases = [(lambda: slip_smoother(ec, 1.0), ds, ds.meta["prior"]),
+             (lambda: InsEkf(ic), quadruped_run, q_prior(quadruped_run)),
+             (lambda: StrideSmoother(ic), quadruped_run, q_prior(quadruped_run)),
+             (lambda: WheeledEstimator(fc, "imm"), wheeled_run, w_prior(wheeled_run)),
+             (lambda: wheeled_smoother(fc), wheeled_run, w_prior(wheeled_run))]
+    n = 40
+    for make, data, prior in cases:
+        frames = list(data.frames)[:n + 1]
+        with pytest.raises(EstimatorStateError, match="before reset"):
+            make().step(frames[0])
+        ref = make()
+        ref.reset(prior)
+        want = [ref.step(f) for f in frames[:n]]
+        est = make()
+        est.reset(prior)
+        got = []
+        for i, f in enumerate(frames[:n]):
+            got.append(est.step(f))
+            if i in (5, 20):  # the same frame again, then an earlier one: refused
+                _raises(InvalidDataError, "t", lambda f=f: est.step(f))
+                _raises(InvalidDataError, "t", lambda i=i: est.step(frames[i - 3]))
+        for a, b in zip(want, got):  # untouched by the refused frames
+            assert (a is None) == (b is None)
+            if a is not None:
+                np.testing.assert_array_equal(a.mean, b.mean)
+                np.testing.assert_array_equal(a.cov, b.cov)
+        if hasattr(est, "finish"):
+            est.finish()
+            with pytest.raises(EstimatorStateError, match="after finish"):
+                est.step(frames[n])
+            est.reset(prior)  # a new run, as from a fresh estimator
+            again = [est.step(f) for f in frames[:3]]
+            for a, b in zip(want, again):
+                if a is not None:
+                    np.testing.assert_array_equal(a.mean, b.mean)

@@ -78,7 +78,7 @@ from legfg.filters.contact_hmm import FootStateEstimator
 from legfg.filters.ins import BIAS_NAMES, PACKET_RATES, centred_rate, imu_sample, strapdown_step
 from legfg.models.rigid import quat_to_rot
 from legfg.types import Frame, GaussianEstimate
-from legfg.validation import body_in_imu, feet_vectors
+from legfg.validation import body_in_imu, feet_vectors, frame_order
 
 #: the longest gap (s) over which the last estimate is propagated to a packet's time
 MAX_PROPAGATE_S = 0.05
@@ -97,6 +97,7 @@ def _biases(params) -> np.ndarray:
     return params.mean[:6] if params.mean.size >= 6 else np.zeros(6)
 
 
+@frame_order
 class SlipAwareEstimator:
     """See the module docstring.  ``terrain_height`` (m), ``foot_radius`` (m: the foot
     positions are sphere centres), ``flag_force`` (the force reading standing for a

@@ -101,7 +101,7 @@ from legfg.errors import EstimatorFailure, InvalidDataError, InvalidParameterErr
 from legfg.filters.ins import BIAS_NAMES
 from legfg.models.rigid import quat_to_rot
 from legfg.types import Frame, GaussianEstimate, ParameterEstimate
-from legfg.validation import check_prior
+from legfg.validation import check_prior, frame_order
 
 KINDS = ("invariant-ekf", "invariant-iekf", "fixed-lag", "combined-fixed-lag")
 HOLDS = ("previous", "current")
@@ -246,6 +246,7 @@ def _chart(R: np.ndarray) -> np.ndarray:
     return T
 
 
+@frame_order
 class GtsamLeggedEstimator:
     """One of GTSAM's legged estimators (module docstring) as a legfg estimator.
 

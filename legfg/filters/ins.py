@@ -32,7 +32,10 @@ Aiding (:class:`InsEkf`):
 - static alignment: over the first ``align_s`` seconds the robot stands still; roll and
   pitch come from the mean accelerometer reading, the gyro bias from the mean gyro
   reading, the heading from the prior.  The position is held at the prior and the
-  velocity set to zero.
+  velocity set to zero.  Until then nothing moves and nothing is aided: a run shorter
+  than ``align_s`` (or one with no IMU sample) returns the prior at every frame, and
+  ``stats["aligned_at"]`` stays None.  ``InsConfig.from_dataset`` ends the alignment
+  0.2 s before the dataset's static phase does.
 
 With no odometer and no constraints, :class:`InsEkf` is the INS alone (seed 001's
 "LO switched off"), its covariance propagated.
@@ -49,7 +52,7 @@ from legfg.errors import InvalidDataError
 from legfg.filters.kalman import kalman_update
 from legfg.models.rigid import rot_to_quat, skew, so3_exp, tilt_from_gravity, yaw_of
 from legfg.types import Frame, GaussianEstimate
-from legfg.validation import check_fields, check_number, check_prior
+from legfg.validation import check_fields, check_number, check_prior, frame_order
 
 #: the names of the IMU biases in an estimate's ``params`` (accelerometer, then gyro), as
 #: the INS, legfg's legged smoothers and the GTSAM wrappers report them
@@ -188,6 +191,7 @@ def stride_sigma_of(stride_sigma: float | None, odometer, config: InsConfig) -> 
     return check_number(stride_sigma, "stride_sigma", lambda v: v > 0, "must be > 0")
 
 
+@frame_order
 class InsEkf:
     """Seed 001's INS-LO EKF (see the module docstring).
 

@@ -30,7 +30,7 @@ from legfg.errors import InvalidDataError, InvalidParameterError
 from legfg.filters.imm import IMM, gaussian_loglik
 from legfg.filters.kalman import kalman_update
 from legfg.types import Frame, GaussianEstimate
-from legfg.validation import check_fields, check_prior
+from legfg.validation import check_fields, check_prior, frame_order
 
 STATE_NAMES = ("x", "y", "psi", "v", "omega", "a", "b_g", "b_a")
 X, Y, PSI, V, W, A, BG, BA = range(8)
@@ -308,6 +308,7 @@ def initial_estimate(ds, cfg_problem=None, sigma_pose=1e-3) -> GaussianEstimate:
     return GaussianEstimate(float(ds.frames.t[0]) - 1.0 / c.enc_hz, x, np.diag(sig ** 2))
 
 
+@frame_order
 class WheeledEstimator:
     """Seed 004's estimators behind legfg's interface.
 
@@ -394,6 +395,7 @@ class WheeledEstimator:
                                 modes={"slip": np.array([p_slip])})
 
 
+@frame_order
 class WheelOdometry:
     """Dead reckoning from the wheel encoders alone (seed 004's "odometry"): the encoders'
     speed and yaw rate integrated at the midpoint heading; the estimate's covariance grows

@@ -36,7 +36,7 @@ from legfg.errors import EstimatorFailure, InvalidDataError, InvalidParameterErr
 from legfg.filters.kalman import MAX_RESTART_INFLATION
 from legfg.linalg import is_valid_gaussian
 from legfg.types import Frame, GaussianEstimate
-from legfg.validation import check_number, relinearization
+from legfg.validation import check_number, frame_order, relinearization
 
 REPAIR_STEPS = 3  # relinearisations after a repair (see FixedLagSmoother._repair)
 HARD_SIGMA = 1e-9  # the sigma of a hard constraint's rows in the batch smoother's marginals
@@ -95,6 +95,7 @@ class GraphUpdate:
     repair: list = field(default_factory=list)
 
 
+@frame_order
 class FixedLagSmoother:
     """Fixed-lag smoothing over a graph builder.
 

@@ -80,6 +80,7 @@ from legfg.validation import (
     check_number,
     check_prior,
     feet_vectors,
+    frame_order,
     relinearization,
 )
 
@@ -118,6 +119,7 @@ def _world_cov(R: np.ndarray, pose_cov: np.ndarray, vel_cov: np.ndarray) -> np.n
     return out
 
 
+@frame_order
 class StrideSmoother:
     """The smoother of the module docstring.
 
