@@ -72,9 +72,11 @@ def build_parser() -> argparse.ArgumentParser:
                         "interleaved (the median is reported)")
     b.add_argument("--slip-model", action="append", metavar="FIELD=VALUE",
                    help="wheeled-slip: set a field of the slip-mode smoother's SlipModeModel "
-                        "(q_v=0.01, slip_v=0.3, slip_omega=0.3); legged-slip: of the "
-                        "slip-mode smoothers' slipping component, SlipModes "
-                        "(slip_sigma=0.1, slip_velocity_sigma=0.5)")
+                        "(e.g. q_v=0.01; fields q_v, slip_v, slip_omega, defaults 0.005, "
+                        "0.5, 0.3); legged-slip: of the slip-mode smoothers' slipping "
+                        "component, SlipModes (slip_sigma=0.1, slip_velocity_sigma=0.5, "
+                        "crossover_speed: the modes' crossover in m/s, default the labels' "
+                        "slip speed)")
     b.add_argument("--no-long", action="store_true",
                    help="wheeled-slip: skip the 10-minute timing run of the smoother")
     b.add_argument("--no-staircase", action="store_true",
