@@ -28,12 +28,15 @@ def state_factor(key: int, components: Sequence[int], z: np.ndarray,
 def time_of_flight_factor(key_liftoff_flight: int, key_touchdown_stance: int, t_flight: float,
                           noise: gtsam.noiseModel.Base) -> gtsam.CustomFactor:
     """Time of flight between the flight state at liftoff (whose height is ``z_lo``) and the
-    stance state at the following touchdown: ``e = t_f(x_td, z_lo) - t_flight``."""
+    stance state at the following touchdown: ``e = t_f(x_td, z_lo) - t_flight``; where
+    no ballistic flight from ``z_lo`` reaches ``x_td`` the prediction is extended by the
+    time back to its apex (``slip.time_of_flight(..., extend=True)``), so that the error
+    stays finite and pulls the states towards a flight that does."""
     t_flight = float(t_flight)
 
     def residual(xs):
         x_lo, x_td = xs
-        tf, J_td, J_zlo = slip.time_of_flight(x_td, x_lo[2])
+        tf, J_td, J_zlo = slip.time_of_flight(x_td, x_lo[2], extend=True)
         J_lo = np.zeros((1, 4))
         J_lo[0, 2] = J_zlo
         return np.array([tf - t_flight]), [J_lo, J_td[None, :]]

@@ -53,7 +53,10 @@ def run_filterpy_ekf(dataset: Dataset, config,
 
     def update(names, data):
         x = f.x[:, 0]
-        if "t_flight" in names and z_lo is None:
+        # no liftoff height yet, or none a ballistic flight to this state could have
+        # risen from: no time of flight
+        if "t_flight" in names and (z_lo is None
+                                    or not np.isfinite(slip.time_of_flight(x, z_lo)[0])):
             names = tuple(n for n in names if n != "t_flight")
         H = np.zeros((len(names), 4))
         h = np.empty(len(names))

@@ -131,6 +131,10 @@ class SlipEKFConfig:
         (``stats["recoveries"]``, with the frame index and reason in ``stats["failures"]``);
         over consecutive failed frames the factors multiply up to
         :data:`~legfg.filters.kalman.MAX_RESTART_INFLATION` at most.
+
+    A time of flight the touchdown state cannot predict (the liftoff height above the apex
+    of its flight: noisy leg sensors) is left out of that update, in both paths, and
+    counted in ``stats["tof_undefined"]`` (:func:`measurement_model`).
     """
 
     motion: str
@@ -577,6 +581,7 @@ class _Batch:
         self.gated_run = np.zeros(n, dtype=int)  # consecutive ones
         self.patience = np.array([c.gate_patience for c in configs])
         self.inflations = np.zeros(n, dtype=int)  # forced updates after the patience ran out
+        self.tof_undefined = np.zeros(n, dtype=int)  # times of flight left out (undefined)
         self.last_nis = np.full(n, np.nan)  # NIS per degree of freedom of the last update
         for i, p in enumerate(priors):
             mean, cov = check_prior(p, 4, phase=True)
@@ -701,7 +706,8 @@ class _Batch:
             idx = np.arange(m)
             R[:, idx, idx] += latched_variance(x, channels, time_sigma, self.k[r], self.c[r],
                                                self.rho_r[r], self.rho_lo[r])
-        innov = z[:, channels] - h
+        innov, undefined = innovations(z[:, channels], h)
+        self.tof_undefined[r[undefined]] += 1
         x_new, P_new, nis, bad, lost = gated_update(x, P, innov, H, R, self.gate[r],
                                                     self.gated_run[r], self.patience[r])
         self.last_nis[r] = nis / m
@@ -733,7 +739,11 @@ def measurement_model(x: np.ndarray, channels: np.ndarray, sig: np.ndarray, z_lo
     """``(h, H, R)`` of a batch of stance states ``x (n, 4)`` for the readings ``channels``
     (indices into ``CHANNELS``; 4 is the time of flight from the liftoff height ``z_lo``,
     its variance ``var_z_lo`` added to the reading's).  ``sig (n, 5)``: the sensor sigmas.
-    The one copy of the SLIP sensor equations every SLIP filter uses."""
+    The one copy of the SLIP sensor equations every SLIP filter uses.
+
+    A time of flight the state cannot predict (no ballistic flight from ``z_lo`` reaches
+    it: :func:`legfg.models.slip.time_of_flight`) has ``h`` NaN and a zero row of ``H``:
+    :func:`innovations` leaves it out of the update."""
     channels = np.asarray(channels)
     n, m = x.shape[0], channels.size
     lin = channels[channels < 4]  # stance-state components: OSM/RSM/ESM sensors
@@ -746,10 +756,21 @@ def measurement_model(x: np.ndarray, channels: np.ndarray, sig: np.ndarray, z_lo
     R[:, rows, rows] = sig[:, lin] ** 2
     for j in np.nonzero(channels == 4)[0]:  # time of flight (ESMt)
         tf, Jtf, Jz = slip.time_of_flight(x, z_lo)
-        H[:, j] = Jtf
+        ok = np.isfinite(tf)
+        H[:, j] = np.where(ok[:, None], Jtf, 0.0)
         h[:, j] = tf
-        R[:, j, j] = sig[:, 4] ** 2 + Jz**2 * var_z_lo
+        R[:, j, j] = sig[:, 4] ** 2 + np.where(ok, Jz, 0.0) ** 2 * var_z_lo
     return h, H, R
+
+
+def innovations(z: np.ndarray, h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(z - h, undefined)``: the innovations of :func:`measurement_model`'s predictions,
+    zero where the prediction is undefined (NaN: a time of flight no ballistic flight
+    gives; its row of ``H`` is zero, so the reading is left out), and those rows
+    (``undefined (n,)``: any reading of the row left out)."""
+    innov = z - h
+    bad = ~np.isfinite(h)
+    return np.where(bad, 0.0, innov), bad.any(axis=-1)
 
 
 def liftoff_height(z: np.ndarray, sig: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -1014,7 +1035,8 @@ class SlipEKF:
         self._batch = _Batch([self.config], [prior])
         self._t_last = float(prior.t)
         self.stats = {"frames": 0, "synthetic_events": 0, "synthetic": [], "gated": 0,
-                      "gate_inflations": 0, "recoveries": 0, "failures": [], "nis_resets": 0}
+                      "gate_inflations": 0, "recoveries": 0, "failures": [], "nis_resets": 0,
+                      "tof_undefined": 0}
         self._nis: deque = deque(maxlen=self.config.divergence_window)
         self._restart_factor = 1.0  # product of the restart factors since an accepted frame
 
@@ -1046,6 +1068,7 @@ class SlipEKF:
             b.z_lo[0] = np.nan  # nor at the next one
         self.stats["gated"] = int(b.gated[0])
         self.stats["gate_inflations"] = int(b.inflations[0])
+        self.stats["tof_undefined"] = int(b.tof_undefined[0])
         self._check_divergence(b, good, frame, kind, z, synthetic is not None)
         # (labelled with the frame's time, as the smoother's; with "sample" stamps an
         # event's estimate is of the state at the event's mid-period time)

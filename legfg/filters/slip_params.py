@@ -37,6 +37,7 @@ from legfg.filters.slip_ekf import (
     SlipEKF,
     SlipEKFConfig,
     commanded_rest_length,
+    innovations,
     interpret_frame,
     latched_variance,
     liftoff_height,
@@ -118,7 +119,7 @@ class AugmentedSlipEKF:
         self.gated_run = 0  # consecutive gated updates
         self._restart_factor = 1.0  # product of the restart factors since an accepted frame
         self.stats = {"frames": 0, "recoveries": 0, "failures": [], "synthetic_events": 0,
-                      "gated": 0, "gate_inflations": 0}
+                      "gated": 0, "gate_inflations": 0, "tof_undefined": 0}
 
     # -- the filter ---------------------------------------------------------------------
     def _predict(self, F4: np.ndarray, x4: np.ndarray, Q4: np.ndarray,
@@ -163,8 +164,10 @@ class AugmentedSlipEKF:
         H = np.zeros((1, channels.size, 6))
         H[:, :, :4] = H4  # the readings do not see the leg parameters directly
         gate = np.nan if self.config.gate is None else self.config.gate
+        innov, undefined = innovations(z[channels][None], h)
+        self.stats["tof_undefined"] += int(undefined[0])
         x, P, _, rejected, inflated = gated_update(
-            self.x[None], self.P[None], z[channels][None] - h, H, R, gate,
+            self.x[None], self.P[None], innov, H, R, gate,
             np.array([self.gated_run]), self.config.gate_patience)
         self.x, self.P = x[0], P[0]
         self.gated_run = self.gated_run + 1 if rejected[0] else 0

@@ -681,24 +681,40 @@ def state_measurement(x: np.ndarray, components) -> tuple[np.ndarray, np.ndarray
     return x[..., idx], H
 
 
-def time_of_flight(x_td: np.ndarray, z_lo) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def time_of_flight(x_td: np.ndarray, z_lo,
+                   extend: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Time of flight predicted from the stance state at touchdown (ESMt sensor).
 
     ``t_f = -zd_td + sqrt(zd_td^2 + 2 (z_td - z_lo))`` with ``z_td = rho cos(theta)``,
     ``zd_td = rho_dot cos(theta) - rho theta_dot sin(theta)`` and ``z_lo`` the liftoff height.
     Exact for ballistic flight.  Returns ``(t_f, dt_f/dX_td, dt_f/dz_lo)``.
+
+    Where ``zd_td^2 + 2 (z_td - z_lo) <= 0`` no ballistic flight from ``z_lo`` reaches the
+    touchdown state (its apex is below the liftoff height: a state or a liftoff height far
+    off, with noisy sensors): ``t_f`` and the derivatives are NaN there, without a warning,
+    for the caller to leave that reading out; with ``extend`` (a factor, whose error must
+    be finite wherever the optimiser looks), the time back to the apex of the touchdown
+    state's own flight, ``-zd_td``, the value at the boundary (its derivatives those of
+    ``-zd_td``, none in ``z_lo``).
     """
     x_td = np.asarray(x_td, dtype=float)
     th, thd, r, rd = np.moveaxis(x_td, -1, 0)
     s, co = np.sin(th), np.cos(th)
     z = r * co
     zd = rd * co - r * thd * s
-    Sq = np.sqrt(zd**2 + 2.0 * (z - z_lo))
+    D = zd**2 + 2.0 * (z - z_lo)
+    defined = D > 0
+    Sq = np.sqrt(np.where(defined, D, np.nan))
     tf = -zd + Sq
     dz = np.stack([-r * s, 0.0 * th, co, 0.0 * th], -1)
     dzd = np.stack([-rd * s - r * thd * co, -r * s, -thd * s, co], -1)
     J = (-1.0 + zd / Sq)[..., None] * dzd + (1.0 / Sq)[..., None] * dz
-    return tf, J, -1.0 / Sq
+    Jz = -1.0 / Sq
+    if extend and not np.all(defined):
+        tf = np.where(defined, tf, -zd)
+        J = np.where(defined[..., None], J, -dzd)
+        Jz = np.where(defined, Jz, 0.0)
+    return tf, J, Jz
 
 
 def cartesian_velocity_height(x: np.ndarray, stance) -> tuple[np.ndarray, np.ndarray]:

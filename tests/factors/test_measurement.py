@@ -31,6 +31,16 @@ def test_time_of_flight_factor(truth_ds):
         xf[2] = xs[2] * np.cos(xs[0]) - rng.uniform(0.0, 0.1)  # a reachable liftoff height
         check_jacobians(time_of_flight_factor(state_key(0), state_key(1), 1.0, noise),
                         values_of(xf, xs))
+    for xs, xf in zip(stance_points(rng, 22), flight_points(rng)):
+        # no ballistic flight from this liftoff height reaches the touchdown state: the
+        # prediction extended by the time back to its apex, finite, with its Jacobians
+        xf = xf.copy()
+        th, thd, r, rd = xs
+        zd = rd * np.cos(th) - r * thd * np.sin(th)
+        xf[2] = r * np.cos(th) + 0.5 * zd**2 + rng.uniform(0.01, 0.2)
+        f = time_of_flight_factor(state_key(0), state_key(1), 1.0, noise)
+        assert np.isfinite(f.error(values_of(xf, xs)))
+        check_jacobians(f, values_of(xf, xs))
     tr = truth_ds.truth
     x_lo_f, _ = slip.stance_to_flight(tr["x_liftoff"][0])
     f = time_of_flight_factor(state_key(0), state_key(1), tr["t_flight"][0], noise)

@@ -639,3 +639,30 @@ def test_event_force_adds_the_leg_forces_variance_at_sample_stamped_events():
     np.testing.assert_array_equal(r1.means(), r2.means())
     with pytest.raises(InvalidParameterError, match="event_force"):
         dataclasses.replace(base, event_force=1)
+
+
+def test_time_of_flight_no_flight_could_give_is_left_out(ds):
+    """A liftoff height above the apex of every flight to the next touchdown state (a bad
+    leg-length reading at liftoff; with 10 dB sensors it happens in most runs) made the
+    time of flight's prediction NaN (a square root of a negative number), and the whole
+    run NaN.  That reading is left out of the touchdown's update and counted, in both
+    paths and, by the same rule, in the filterpy reference."""
+    from legfg import Dataset, FrameTable
+
+    lo = np.nonzero(ds.frames.kind_code == 2)[0]
+    frames = list(ds.frames)
+    j = int(lo[0])
+    frames[j] = Frame(frames[j].t, "liftoff", {**frames[j].data, "rho": 5.0}, j)
+    bad = Dataset(FrameTable.from_frames(frames), ds.truth, ds.meta)
+    cfg = ekf_config(ds, "AAM", "ESMt")
+    ekf = SlipEKF(cfg)
+    res = legfg.run(ekf, bad)
+    assert np.isfinite(res.means()).all() and np.isfinite(res.covs()).all()
+    assert ekf.stats["tof_undefined"] == 1
+    means, covs = run_filterpy_ekf(bad, cfg)
+    np.testing.assert_allclose(res.means(), means, atol=1e-9, rtol=0)
+    np.testing.assert_allclose(res.covs(), covs, atol=1e-9, rtol=0)
+    got = {}
+    run_batch([bad], [cfg], observer=lambda r, j, x, P, s: got.update(zip(j.tolist(), x)))
+    for i, x in got.items():
+        np.testing.assert_allclose(x, res.estimates[i].mean, atol=1e-9, rtol=0)

@@ -2,12 +2,15 @@
 over its whole valid domain (hypothesis draws the points, boundaries included)."""
 
 import math
+import warnings
 
 import numpy as np
+import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from legfg.models import slip
+from tests.conftest import numeric_jacobian
 
 HALF_PI = math.pi / 2
 angle = st.floats(-HALF_PI + 1e-3, HALF_PI - 1e-3)
@@ -66,3 +69,25 @@ def test_stance_charts_sensors_and_time_of_flight_are_finite(th, thd, r, rd, z_l
     # reaches the liftoff height, away from its apex (where d t_f / dx is infinite)
     assume(zd**2 + 2.0 * (z - z_lo) > 1e-9)
     assert finite(*slip.time_of_flight(x, z_lo))
+
+
+@settings(max_examples=200, deadline=None)
+@given(th=angle, thd=rate, r=length, rd=rate, gap=st.floats(1e-3, 2.0))
+def test_time_of_flight_where_no_flight_reaches_the_touchdown_state(th, thd, r, rd, gap):
+    """A liftoff height above the apex of the touchdown state's flight (noisy sensors):
+    NaN without a warning (for a filter to leave the reading out), or, extended for a
+    factor, the time back to that apex with its derivatives, continuous at the boundary."""
+    x = np.array([th, thd, r, rd])
+    z, zd = r * math.cos(th), rd * math.cos(th) - r * thd * math.sin(th)
+    z_lo = z + 0.5 * zd**2 + gap  # the discriminant is -2 gap
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        tf, J, Jz = slip.time_of_flight(x, z_lo)
+        assert np.isnan(tf) and np.isnan(J).all() and np.isnan(Jz)
+        tf, J, Jz = slip.time_of_flight(x, z_lo, extend=True)
+    assert tf == pytest.approx(-zd) and Jz == 0.0 and finite(J)
+    np.testing.assert_allclose(J, numeric_jacobian(
+        lambda v: slip.time_of_flight(v, z_lo, extend=True)[0], x), atol=1e-6)
+    # at the boundary both branches give the apex time
+    at = slip.time_of_flight(x, z + 0.5 * zd**2 - 1e-12, extend=True)[0]
+    assert at == pytest.approx(tf, abs=1e-5)
