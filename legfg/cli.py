@@ -7,6 +7,7 @@ result store in ``DIR`` without recomputing anything."""
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 
 from legfg.errors import LegfgError
@@ -92,33 +93,73 @@ def build_parser() -> argparse.ArgumentParser:
 #: the suites that read ``--estimators``; the others run their own fixed set
 ESTIMATOR_SUITES = ("slip-table1", "sweep-scaling", "quadruped-odometry", "legged-slip")
 
+#: options only some suites read (option dest -> those suites): given elsewhere with a
+#: value other than its default, an option is refused rather than silently ignored
+SUITE_OPTIONS = {
+    "chunk": ("slip-table1", "sweep-scaling"),
+    "pairs": ("slip-table1", "slip-lag", "sweep-scaling"),
+    "no_cache": ("slip-table1", "slip-lag", "faults"),
+    "no_anchor": ("slip-table1", "slip-lag"),
+    "anchor_runs": ("slip-table1",),
+    "anchor_batch": ("slip-table1",),
+    "lag_strides": ("slip-table1", "sweep-scaling"),
+    "q_scale": ("slip-table1", "sweep-scaling"),
+    "initial_errors": ("slip-table1", "sweep-scaling"),
+    "bandwidth": ("slip-table1", "sweep-scaling"),
+    "nees": ("slip-table1", "sweep-scaling"),
+    "lags": ("slip-lag",),
+    "repeat": ("sweep-scaling",),
+    "slip_model": ("wheeled-slip", "legged-slip"),
+    "no_long": ("wheeled-slip",),
+    "no_staircase": ("quadruped-odometry",),
+}
+
+#: numeric options and what they must be (dest -> (test, message)); None passes
+_NUMBERS = {
+    "runs": (lambda v: v >= 1, "must be >= 1"),
+    "seed": (lambda v: v >= 0, "must be >= 0 (numpy's seeds are non-negative)"),
+    "workers": (lambda v: v >= 1, "must be >= 1"),
+    "chunk": (lambda v: v >= 1, "must be >= 1"),
+    "anchor_runs": (lambda v: v >= 1, "must be >= 1"),
+    "anchor_batch": (lambda v: v >= 1, "must be >= 1"),
+    "repeat": (lambda v: v >= 1, "must be >= 1"),
+    "lag_strides": (lambda v: math.isfinite(v) and v > 0, "must be a number of strides > 0"),
+    "q_scale": (lambda v: math.isfinite(v) and v > 0, "must be a finite number > 0"),
+}
+
+
+def check_options(args, parser: argparse.ArgumentParser) -> None:
+    """Refuse, with a typed error naming the option, a numeric option out of its range and
+    an option the suite does not read (:data:`SUITE_OPTIONS`, and ``--estimators``)."""
+    from legfg.errors import InvalidParameterError
+
+    defaults = parser.parse_args(["bench", args.suite])
+    for dest, (ok, msg) in _NUMBERS.items():
+        v = getattr(args, dest, None)
+        if v is not None and not ok(v):
+            raise InvalidParameterError(f"--{dest.replace('_', '-')} {msg}, got {v!r}",
+                                        field=dest)
+    if args.estimators != "ekf" and args.suite not in ESTIMATOR_SUITES:
+        raise InvalidParameterError(
+            f"suite {args.suite!r} runs its own set of estimators; drop --estimators "
+            f"(it is read by {', '.join(ESTIMATOR_SUITES)})", field="estimators")
+    for dest, suites in SUITE_OPTIONS.items():
+        if getattr(args, dest) != getattr(defaults, dest) and args.suite not in suites:
+            raise InvalidParameterError(
+                f"suite {args.suite!r} does not read --{dest.replace('_', '-')} "
+                f"(it is read by {', '.join(suites)})", field=dest)
+
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
     from legfg.bench import get_report, get_suite
 
     try:
         if args.command_name in ("table", "plot"):
             return get_report(args.dir, tables=args.command_name == "table",
                               plots=args.command_name == "plot")
-        if args.runs < 1:
-            print("legfg: --runs must be >= 1", file=sys.stderr)
-            return 2
-        if args.estimators != "ekf" and args.suite not in ESTIMATOR_SUITES:
-            from legfg.errors import InvalidParameterError
-
-            raise InvalidParameterError(
-                f"suite {args.suite!r} runs its own set of estimators; drop --estimators "
-                f"(it is read by {', '.join(ESTIMATOR_SUITES)})", field="estimators")
-        for option, value, default, suites in (
-                ("bandwidth", args.bandwidth, "segment", ("slip-table1",)),
-                ("slip_model", args.slip_model, None, ("wheeled-slip", "legged-slip"))):
-            if value != default and args.suite not in suites:
-                from legfg.errors import InvalidParameterError
-
-                raise InvalidParameterError(
-                    f"suite {args.suite!r} does not read --{option.replace('_', '-')} "
-                    f"(it is read by {', '.join(suites)})", field=option)
+        check_options(args, parser)
         if args.command is None:
             args.command = "legfg " + " ".join(sys.argv[1:] if argv is None else argv)
         return get_suite(args.suite)(args)

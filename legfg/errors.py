@@ -29,6 +29,7 @@ class InvalidParameterError(LegfgError, ValueError):
     def __init__(self, message: str, *, field: str | None = None):
         super().__init__(f"[parameter {field!r}] {message}" if field else message)
         self.field = field
+        self.detail = message  # without the location prefix
 
 
 class SimulationError(LegfgError, RuntimeError):

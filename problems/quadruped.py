@@ -92,6 +92,10 @@ GAIT_PHASES = {"trot": (0.0, math.pi, math.pi, 0.0),  # diagonal pairs
 G = 9.81
 
 
+#: the longest run one simulation makes, static phase included (s)
+MAX_SIM_S = 3600.0
+
+
 @dataclass(frozen=True)
 class QuadrupedConfig:
     """One quadruped run.  Lengths in m, masses in kg, angles in rad, times in s.
@@ -215,6 +219,11 @@ class QuadrupedConfig:
             ("duty", lambda v: 0 < v < 1, "must be in (0, 1)"),
             ("knee_kp", lambda v: v > 0, "must be > 0"),
         ])
+        if self.static_s + self.duration > MAX_SIM_S:  # (memory: one row per IMU sample)
+            raise InvalidParameterError(
+                f"static_s + duration must be at most {MAX_SIM_S:g} s of simulation, got "
+                f"{self.static_s + self.duration:g} s: simulate longer runs in pieces",
+                field="duration")
         if self.cone not in CONES:
             raise InvalidParameterError(f"must be one of {CONES}, got {self.cone!r}",
                                         field="cone")
@@ -249,6 +258,11 @@ class QuadrupedConfig:
         if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
             raise InvalidParameterError("imu_hz must be a multiple of joint_hz",
                                         field="joint_hz")
+        if self.freq > self.joint_hz / 10:  # a gait period's features need its samples
+            raise InvalidParameterError(
+                f"must be at most joint_hz / 10 = {self.joint_hz / 10:g} Hz (ten joint "
+                f"samples per gait period; seed 001's motor runs at 0.25-1.75 Hz), got "
+                f"{self.freq!r}", field="freq")
 
     @property
     def leg_length(self) -> float:

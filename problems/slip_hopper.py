@@ -550,7 +550,12 @@ def table1_scenario(seed: int, i: int, **overrides) -> SlipHopperConfig:
             lo, hi = rng
             values[name] = float(lo + (hi - lo) * u[j])
     fixed = {k: v for k, v in overrides.items() if not isinstance(v, tuple)}
-    return SlipHopperConfig(**{**values, **fixed})
+    try:
+        return SlipHopperConfig(**{**values, **fixed})
+    except InvalidParameterError as e:  # name the run and what it drew: a range can hold
+        drawn = ", ".join(f"{k}={v:.4g}" for k, v in values.items())  # both
+        raise InvalidParameterError(f"{e.detail} (run {i} of seed {seed}, drawn {drawn})",
+                                    field=e.field) from e
 
 
 def table1_scenarios(n: int, seed: int, **overrides) -> list[SlipHopperConfig]:

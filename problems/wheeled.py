@@ -146,9 +146,10 @@ class WheeledConfig:
             ("laps", lambda v: v >= 1, "must be >= 1"),
             ("slip_spread", lambda v: 0 <= v < 1, "must be in [0, 1)"),
             ("block_s", nonneg, "must be >= 0"), ("backoff_s", nonneg, "must be >= 0"),
-            ("sim_hz", lambda v: v >= 10 * max(self.enc_hz, self.imu_hz),
-             "must be >= 10x the sensor rates"),
             ("enc_hz", pos, "must be > 0"), ("imu_hz", pos, "must be > 0"),
+            ("sim_hz", lambda v: v >= 10 * max(self.enc_hz, self.imu_hz),
+             f"must be >= 10x the sensor rates (enc_hz {self.enc_hz!r}, imu_hz "
+             f"{self.imu_hz!r}): raise sim_hz with them"),
             ("ticks_per_rev", lambda v: v >= 1, "must be >= 1"),
             ("enc_noise", nonneg, "must be >= 0"), ("gyro_noise", nonneg, "must be >= 0"),
             ("gyro_bias", nonneg, "must be >= 0"), ("gyro_bias_walk", nonneg, "must be >= 0"),

@@ -144,9 +144,10 @@ def evaluate_run(i: int, cfg, seed: int, estimators=ESTIMATORS, settings=tuple(S
         Q = {m: design_noise(cfg, m, seed * 100003 + i) for m in ("RK4", "AAM")}
         if any(name in FIXED_LEG for name in estimators):
             Q["fixed"] = design_noise(cfg, "RK4", seed * 100003 + i, FIXED_LEG_SPREAD)
-    except SimulationError as e:  # no gait for the nominal leg: the scenario is reported
+    except SimulationError as e:  # no gait for the nominal leg: the scenario is infeasible,
+        # named in the report and left out of its tables (not an estimator's failure)
         return [{"run": i, "setting": s, "estimator": name, "stride": -1, "fell": False,
-                 "failed": True, "error": f"design gait: {e}"[:200]}
+                 "failed": False, "infeasible": True, "error": f"design gait: {e}"[:200]}
                 for s in settings for name in estimators]
     for setting in settings:
         sensor, over = SETTINGS[setting]
@@ -383,14 +384,30 @@ def plot(out: Path, df: pd.DataFrame) -> None:
     plt.close(fig)
 
 
+def infeasible_runs(df: pd.DataFrame) -> dict[int, str]:
+    """``{run: reason}`` of the scenarios with no design gait for the nominal leg."""
+    if "infeasible" not in df:
+        return {}
+    bad = df[df.infeasible.fillna(False).astype(bool)]
+    return {int(r): str(e) for r, e in bad.groupby("run").error.first().items()}
+
+
 def write_report(out: Path, df: pd.DataFrame, info: dict, plots: bool = True) -> str:
     out.mkdir(parents=True, exist_ok=True)
     df.to_parquet(out / "runs.parquet", index=False)
+    skipped = infeasible_runs(df)
+    if skipped:
+        df = df[~df.run.isin(list(skipped))]
     summary = summarize(df)
     (out / "summary.json").write_text(summary_json(
-        {"rows": summary, "info": {k: v for k, v in info.items() if k != "keys"}},
+        {"rows": summary, "info": {**{k: v for k, v in info.items() if k != "keys"},
+                                   "infeasible_runs": skipped}},
         indent=2, default=str))
-    text = "\n".join([markdown(summary, info), *band_table(df),
+    note = ([f"Left out: {len(skipped)} scenario(s) with no gait for the nominal leg "
+             f"(infeasible, not an estimator's failure): "
+             + "; ".join(f"run {r}: {e}" for r, e in sorted(skipped.items())[:5])
+             + (" ..." if len(skipped) > 5 else ""), ""] if skipped else [])
+    text = "\n".join([markdown(summary, info), *note, *band_table(df),
                       *band_table(df, "constant-ESMt")])
     (out / "slip-params.md").write_text(text + "\n")
     if plots and "k_err_pct" in df:
@@ -424,7 +441,12 @@ def main(args) -> int:
     from legfg.problems.slip_params import SlipParamsConfig, scenarios
 
     runs, seed = args.runs, args.seed
-    over = {"n_strides": DEFAULT_STRIDES, **parse_overrides(args.scenario, SlipParamsConfig)}
+    owned = {k: name for name, (_, o) in SETTINGS.items() for k in o(DEFAULT_STRIDES)}
+    refused = {k: f"set by the suite's setting {name!r} (and off in the others): the "
+                  f"suite plays every scenario in each of {', '.join(SETTINGS)}"
+               for k, name in owned.items()}
+    over = {"n_strides": DEFAULT_STRIDES,
+            **parse_overrides(args.scenario, SlipParamsConfig, refused=refused)}
     cfgs = scenarios(runs, np.random.default_rng([seed, 0]), **over)
     check_settings(cfgs)  # before any work
     out = Path(args.out or "bench-out/slip-params")
@@ -436,6 +458,11 @@ def main(args) -> int:
                 for i, c in enumerate(cfgs)]
     keys, stats, workers = run_suite_tasks(args, store, partial(_task, seed=seed), tasks,
                                            payloads, "slip-params")
+    frame = store.frame(keys)
+    skipped = infeasible_runs(frame)
+    if len(skipped) == runs:  # nothing to report (the results stay stored)
+        r, e = min(skipped.items())
+        raise SimulationError(f"every run of the sweep ({runs}) is infeasible; run {r}: {e}")
     info = {"suite": "slip-params", "keys": keys, "runs": runs, "seed": seed,
             "strides": over["n_strides"],
             "scenario": {k: list(v) if isinstance(v, tuple) else v for k, v in over.items()},
@@ -443,7 +470,7 @@ def main(args) -> int:
             "tasks_computed": stats.computed, "tasks_reused": stats.reused,
             "command": args.command or f"legfg bench slip-params --runs {runs} --seed {seed}"}
     store.record_run(info)
-    print(write_report(out, store.frame(keys), info))
+    print(write_report(out, frame, info))
     print(f"\nwrote {out}/summary.json, runs.parquet, slip-params.md ({stats.computed} "
           f"task(s) computed, {stats.reused} reused)", file=sys.stderr)
     return 0

@@ -103,6 +103,9 @@ def parse_overrides(items: list[str] | None, config_cls=None,
                                         f"{sorted(names)}, got {item!r}", field=option)
         if key in (refused or {}):
             raise InvalidParameterError(refused[key], field=key)
+        if key in out:  # the last one would win, silently
+            raise InvalidParameterError(f"given twice (--{option.replace('_', '-')} "
+                                        f"{key}=...): give it once", field=key)
         kind = field_kind(cls, key)
         if not ranges and ":" in val and kind[0] in ("int", "float"):
             raise InvalidParameterError(f"this suite draws no field from a range; give one "
@@ -165,8 +168,10 @@ def _parse_value(key: str, val: str, kind: tuple[str, bool], option: str):
             if low not in ("true", "false", "1", "0"):
                 raise ValueError(f"expected true or false, got {val!r}")
             return low in ("true", "1")
-        if ":" in val:
+        if ":" in val and typ in ("int", "float"):
             lo, hi = (float(v) for v in val.split(":"))
+            if not lo <= hi:
+                raise ValueError(f"a range LO:HI needs LO <= HI, got {lo!r} > {hi!r}")
             return (lo, hi)
         if typ == "str":
             return val
@@ -552,17 +557,18 @@ def markdown_table(summary: list[dict]) -> str:
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in summary:
-        flag = "" if abs(r["es_rel_diff_pct"]) <= 25 else " **>25 %**"
+        d = r["es_rel_diff_pct"]  # NaN: no finite run
+        vs = "n/a" if np.isnan(d) else f"{d:+.0f} %" + ("" if abs(d) <= 25 else " **>25 %**")
         lines.append(
             f"| {r['motion']} | {r['sensor']} | {r['estimator']} | {r['runs']} "
-            f"| {r['es_mean']:.2f} ({r['paper_es_mean']:.2f}) "
+            f"| {_na(r['es_mean'])} ({r['paper_es_mean']:.2f}) "
             f"| {_na(r['es_std'])} "
             f"({r['paper_es_std']:.2f}) "
             f"| {_na(r['es_after_first_stride_mean'])} "
-            f"| {r['nll_mean']:.2f} ({r['paper_nll_mean']:.2f}) "
+            f"| {_na(r['nll_mean'])} ({r['paper_nll_mean']:.2f}) "
             f"| {r['converged_pct']:.2f} ({r['paper_converged_pct']:.2f}) "
             f"| {r['converged_final_only_pct']:.2f} | {r['converged_per_stride_pct']:.2f} "
-            f"| {r['es_rel_diff_pct']:+.0f} %{flag} "
+            f"| {vs} "
             f"| {'' if 'beats_ekf_pct' not in r else format(r['beats_ekf_pct'], '.1f') + ' %'} |"
         )
     return "\n".join(lines)
@@ -597,13 +603,15 @@ def consistency_table(summary: list[dict]) -> str:
         "|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
-        ok = "" if r["nees_in_band"] else " **out**"
+        ok = "" if r["nees_in_band"] or np.isnan(r["nees_mean"]) else " **out**"
         b1 = r.get("beats_ekf_first_stride_pct")
         lines.append(
             f"| {r['motion']} | {r['sensor']} | {r['estimator']} "
-            f"| {r['es_first_stride_mean']:.2f} | {'' if b1 is None else format(b1, '.1f') + ' %'} "
-            f"| {r['nees_mean']:.3g} [{r['nees_band_lo']:.2f}, {r['nees_band_hi']:.2f}]{ok} "
-            f"| {r['nees_median']:.3g} | {r['nees_samples_in_band_pct']:.1f} |")
+            f"| {_na(r['es_first_stride_mean'])} "
+            f"| {'' if b1 is None else format(b1, '.1f') + ' %'} "
+            f"| {_na(r['nees_mean'], '.3g')} [{r['nees_band_lo']:.2f}, "
+            f"{r['nees_band_hi']:.2f}]{ok} "
+            f"| {_na(r['nees_median'], '.3g')} | {_na(r['nees_samples_in_band_pct'], '.1f')} |")
     return "\n".join(lines)
 
 

@@ -110,6 +110,28 @@ def test_wheeled_regions_reject_a_number():
     # the nominal leg (20 % off) over-damped: named by the field the user set
     (["slip-params", "--scenario", "zeta=0.9", "--scenario", "k=25"],
      "[parameter 'zeta'] the nominal leg"),
+    # a field a setting owns (it was applied to every setting, or replaced in its own)
+    (["slip-params", "--scenario", "step_stride=2"], "set by the suite's setting 'step-OSM'"),
+    (["slip-params", "--scenario", "goal_period=3"], "setting 'sinusoid-OSM'"),
+    # an option the suite does not read was silently ignored
+    (["slip-lag", "--q-scale", "5"], "suite 'slip-lag' does not read --q-scale"),
+    (["faults", "--pairs", "CAM-RSM"], "suite 'faults' does not read --pairs"),
+    (["quadruped-odometry", "--no-long"], "does not read --no-long"),
+    (["legged-slip", "--no-cache"], "does not read --no-cache"),
+    # numeric options out of range (a numpy traceback, a clamp, or an unnamed error)
+    (["slip-table1", "--seed", "-1"], "--seed must be >= 0"),
+    (["slip-table1", "--chunk", "0"], "--chunk must be >= 1"),
+    (["sweep-scaling", "--repeat", "0"], "--repeat must be >= 1"),
+    (["slip-table1", "--q-scale", "0"], "[parameter 'q_scale'] --q-scale must be"),
+    (["slip-table1", "--lag-strides", "-1"], "[parameter 'lag_strides']"),
+    # a field given twice (the last won) and a reversed range
+    (["slip-table1", "--scenario", "k=50", "--scenario", "k=60"], "given twice"),
+    (["slip-table1", "--scenario", "freq_hz=100:50"], "LO <= HI"),
+    (["wheeled-slip", "--scenario", "enc_hz=200"], "raise sim_hz with them"),
+    # a numpy out-of-memory traceback (2.9 TiB) before
+    (["legged-slip", "--scenario", "duration=1e9"], "at most 3600 s of simulation"),
+    # a 50 Hz gait sampled at 50 Hz: accepted, then minutes of simulation
+    (["legged-slip", "--scenario", "freq=50"], "at most joint_hz / 10"),
 ])
 def test_cli_refuses_bad_inputs_before_work(argv, message, tmp_path, capsys):
     assert main(["bench", *argv, "--runs", "1", "--workers", "1", "--out",
@@ -298,3 +320,23 @@ def test_a_one_stride_run_has_no_after_first_stride_error(tmp_path):
     row, = json.loads((out / "summary.json").read_text())
     assert row["es_after_first_stride_mean"] is None and math.isfinite(row["es_mean"])
     assert "| n/a |" in (out / "table1.md").read_text()
+
+
+def test_a_drawn_scenario_the_config_refuses_names_its_run_and_draws():
+    """c=20 is valid for a stiff leg only: with k drawn, the error names the run and what
+    it drew (more runs used to turn a working command into an unexplained error)."""
+    from legfg.bench.slip_table1 import scenarios
+
+    with pytest.raises(InvalidParameterError, match=r"c\^2 < 4k.*\(run \d+ of seed 0, "
+                                                    r"drawn k=[0-9.]+"):
+        scenarios(10, 0, {"c": 20.0})
+
+
+def test_slip_params_all_infeasible_is_a_simulation_error(tmp_path, capsys):
+    """A scenario with no design gait is infeasible, not an estimator's failure: a sweep
+    of such runs only is a typed error (its results stored), as in slip-table1."""
+    assert main(["bench", "slip-params", "--runs", "1", "--workers", "1", "--quiet",
+                 "--scenario", "freq_hz=1e-3", "--out", str(tmp_path / "sp")]) == 2
+    err = capsys.readouterr().err
+    assert "SimulationError: every run of the sweep (1) is infeasible" in err
+    assert "design gait" in err and "Traceback" not in err
