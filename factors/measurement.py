@@ -29,9 +29,9 @@ def time_of_flight_factor(key_liftoff_flight: int, key_touchdown_stance: int, t_
                           noise: gtsam.noiseModel.Base) -> gtsam.CustomFactor:
     """Time of flight between the flight state at liftoff (whose height is ``z_lo``) and the
     stance state at the following touchdown: ``e = t_f(x_td, z_lo) - t_flight``; where
-    no ballistic flight from ``z_lo`` reaches ``x_td`` the prediction is extended by the
-    time back to its apex (``slip.time_of_flight(..., extend=True)``), so that the error
-    stays finite and pulls the states towards a flight that does."""
+    no ballistic flight from ``z_lo`` reaches ``x_td`` the prediction is continued
+    (``slip.time_of_flight(..., extend=True)``: the square root as an odd function), so
+    that the error stays finite and pulls the states towards a flight that does."""
     t_flight = float(t_flight)
 
     def residual(xs):

@@ -93,6 +93,9 @@ def build_parser() -> argparse.ArgumentParser:
 #: the suites that read ``--estimators``; the others run their own fixed set
 ESTIMATOR_SUITES = ("slip-table1", "sweep-scaling", "quadruped-odometry", "legged-slip")
 
+SUITE_NAMES = ("faults", "legged-slip", "quadruped-odometry", "slip-lag", "slip-params",
+               "slip-table1", "sweep-scaling", "wheeled-slip")
+
 #: options only some suites read (option dest -> those suites): given elsewhere with a
 #: value other than its default, an option is refused rather than silently ignored
 SUITE_OPTIONS = {
@@ -112,6 +115,10 @@ SUITE_OPTIONS = {
     "slip_model": ("wheeled-slip", "legged-slip"),
     "no_long": ("wheeled-slip",),
     "no_staircase": ("quadruped-odometry",),
+    # sweep-scaling times its own executors and worker counts (--quiet, which only hides
+    # a progress bar, it takes and has nothing to hide)
+    **{dest: tuple(sorted(set(SUITE_NAMES) - {"sweep-scaling"}))
+       for dest in ("workers", "scheduler")},
 }
 
 #: numeric options and what they must be (dest -> (test, message)); None passes

@@ -258,10 +258,10 @@ class QuadrupedConfig:
         if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
             raise InvalidParameterError("imu_hz must be a multiple of joint_hz",
                                         field="joint_hz")
-        if self.freq > self.joint_hz / 10:  # a gait period's features need its samples
+        if self.freq >= self.joint_hz / 2:  # a gait period's features need its samples
             raise InvalidParameterError(
-                f"must be at most joint_hz / 10 = {self.joint_hz / 10:g} Hz (ten joint "
-                f"samples per gait period; seed 001's motor runs at 0.25-1.75 Hz), got "
+                f"must be below joint_hz / 2 = {self.joint_hz / 2:g} Hz (two joint samples "
+                f"per gait period at least; seed 001's motor runs at 0.25-1.75 Hz), got "
                 f"{self.freq!r}", field="freq")
 
     @property

@@ -363,20 +363,29 @@ def test_estimators_fed_by_hand_keep_their_frames_in_order(slip_run, quadruped_r
     from legfg.errors import EstimatorStateError
     from legfg.filters.ins import InsConfig, InsEkf
     from legfg.filters.ins import initial_estimate as q_prior
-    from legfg.filters.wheeled import WheeledEstimator, WheeledFilterConfig
+    from legfg.filters.kalman import KalmanFilter
+    from legfg.filters.wheeled import WheeledEstimator, WheeledFilterConfig, WheelOdometry
     from legfg.filters.wheeled import initial_estimate as w_prior
     from legfg.smoothers.quadruped import StrideSmoother
     from legfg.smoothers.slip import slip_smoother
     from legfg.smoothers.wheeled import wheeled_smoother
 
     ds, _, _, ec = slip_run
+    rng = np.random.default_rng(1)
+    kf_data = Dataset(FrameTable.from_frames([Frame(0.1 * i, "sample",
+                                                    {"z": rng.normal(size=2)}, i)
+                                              for i in range(50)]), {}, {})
+    kf_prior = GaussianEstimate(-0.1, np.zeros(2), np.eye(2))
     ic = InsConfig.from_dataset(quadruped_run)
     fc = WheeledFilterConfig.from_dataset(wheeled_run)
     cases = [(lambda: slip_smoother(ec, 1.0), ds, ds.meta["prior"]),
              (lambda: InsEkf(ic), quadruped_run, q_prior(quadruped_run)),
              (lambda: StrideSmoother(ic), quadruped_run, q_prior(quadruped_run)),
              (lambda: WheeledEstimator(fc, "imm"), wheeled_run, w_prior(wheeled_run)),
-             (lambda: wheeled_smoother(fc), wheeled_run, w_prior(wheeled_run))]
+             (lambda: wheeled_smoother(fc), wheeled_run, w_prior(wheeled_run)),
+             (lambda: WheelOdometry(fc), wheeled_run, w_prior(wheeled_run)),
+             (lambda: KalmanFilter(np.eye(2), np.eye(2) * 0.1, np.eye(2), np.eye(2)),
+              kf_data, kf_prior)]
     n = 40
     for make, data, prior in cases:
         frames = list(data.frames)[:n + 1]

@@ -12,7 +12,7 @@ import numpy as np
 from legfg.errors import InvalidDataError, InvalidParameterError
 from legfg.linalg import cholesky_small
 from legfg.types import Frame, GaussianEstimate
-from legfg.validation import check_prior
+from legfg.validation import check_prior, frame_order
 
 
 def _t(a: np.ndarray) -> np.ndarray:
@@ -143,6 +143,7 @@ def gated_update(x: np.ndarray, P: np.ndarray, innov: np.ndarray, H: np.ndarray,
     return x_new, P_new, nis, rejected, inflated
 
 
+@frame_order
 class KalmanFilter:
     """Linear-Gaussian Kalman filter ``x_k = F x_{k-1} + w``, ``z_k = H x_k + v`` as an
     :class:`legfg.types.Estimator`: every ``"sample"`` frame with channel ``"z"`` is one

@@ -134,7 +134,7 @@ class SlipEKFConfig:
 
     A time of flight the touchdown state cannot predict (the liftoff height above the apex
     of its flight: noisy leg sensors) is left out of that update, in both paths, and
-    counted in ``stats["tof_undefined"]`` (:func:`measurement_model`).
+    counted in ``stats["tof_undefined"]`` (:func:`tof_defined`), as if the frame had none.
     """
 
     motion: str
@@ -667,8 +667,11 @@ class _Batch:
         if td.any():  # flight to the touchdown, then the change of chart
             r, zz, s_t = rows[td], z[td], sig_t[td]
             self.touch_down(r, t[td], zz[:, 0], s_t)
-            known = np.isfinite(self.z_lo[r])  # no liftoff seen yet: no time of flight
-            if known.all() or 4 not in self.td_set:
+            if 4 in self.td_set:  # no time of flight without a liftoff height, or with
+                # one no ballistic flight to this state rises from
+                known = tof_defined(self.x[r], self.z_lo[r])
+                self.tof_undefined[r[~known & np.isfinite(self.z_lo[r])]] += 1
+            if 4 not in self.td_set or known.all():
                 self._update(r, zz, self.td_set, s_t)
             else:
                 self._update(r[known], zz[known], self.td_set, s_t[known])
@@ -706,8 +709,7 @@ class _Batch:
             idx = np.arange(m)
             R[:, idx, idx] += latched_variance(x, channels, time_sigma, self.k[r], self.c[r],
                                                self.rho_r[r], self.rho_lo[r])
-        innov, undefined = innovations(z[:, channels], h)
-        self.tof_undefined[r[undefined]] += 1
+        innov = z[:, channels] - h
         x_new, P_new, nis, bad, lost = gated_update(x, P, innov, H, R, self.gate[r],
                                                     self.gated_run[r], self.patience[r])
         self.last_nis[r] = nis / m
@@ -742,8 +744,8 @@ def measurement_model(x: np.ndarray, channels: np.ndarray, sig: np.ndarray, z_lo
     The one copy of the SLIP sensor equations every SLIP filter uses.
 
     A time of flight the state cannot predict (no ballistic flight from ``z_lo`` reaches
-    it: :func:`legfg.models.slip.time_of_flight`) has ``h`` NaN and a zero row of ``H``:
-    :func:`innovations` leaves it out of the update."""
+    it: :func:`legfg.models.slip.time_of_flight`) is NaN: the callers leave such a reading
+    out (:func:`tof_defined`)."""
     channels = np.asarray(channels)
     n, m = x.shape[0], channels.size
     lin = channels[channels < 4]  # stance-state components: OSM/RSM/ESM sensors
@@ -756,21 +758,22 @@ def measurement_model(x: np.ndarray, channels: np.ndarray, sig: np.ndarray, z_lo
     R[:, rows, rows] = sig[:, lin] ** 2
     for j in np.nonzero(channels == 4)[0]:  # time of flight (ESMt)
         tf, Jtf, Jz = slip.time_of_flight(x, z_lo)
-        ok = np.isfinite(tf)
-        H[:, j] = np.where(ok[:, None], Jtf, 0.0)
+        H[:, j] = Jtf
         h[:, j] = tf
-        R[:, j, j] = sig[:, 4] ** 2 + np.where(ok, Jz, 0.0) ** 2 * var_z_lo
+        R[:, j, j] = sig[:, 4] ** 2 + Jz**2 * var_z_lo
     return h, H, R
 
 
-def innovations(z: np.ndarray, h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``(z - h, undefined)``: the innovations of :func:`measurement_model`'s predictions,
-    zero where the prediction is undefined (NaN: a time of flight no ballistic flight
-    gives; its row of ``H`` is zero, so the reading is left out), and those rows
-    (``undefined (n,)``: any reading of the row left out)."""
-    innov = z - h
-    bad = ~np.isfinite(h)
-    return np.where(bad, 0.0, innov), bad.any(axis=-1)
+def tof_defined(x: np.ndarray, z_lo: np.ndarray) -> np.ndarray:
+    """Per row, whether a time of flight from the liftoff height ``z_lo`` to the stance
+    state ``x (n, 4)`` can be predicted: a liftoff height is known (finite) and a
+    ballistic flight from it reaches ``x`` (:func:`legfg.models.slip.time_of_flight`).
+    Where not, the reading is left out, as if the frame had none (the update's degrees of
+    freedom, and so its gate, those of the readings used)."""
+    ok = np.isfinite(z_lo)
+    if ok.any():
+        ok[ok] = np.isfinite(slip.time_of_flight(x[ok], z_lo[ok])[0])
+    return ok
 
 
 def liftoff_height(z: np.ndarray, sig: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -37,13 +37,13 @@ from legfg.filters.slip_ekf import (
     SlipEKF,
     SlipEKFConfig,
     commanded_rest_length,
-    innovations,
     interpret_frame,
     latched_variance,
     liftoff_height,
     measurement_model,
     motion_model,
     noise_floor,
+    tof_defined,
 )
 from legfg.linalg import is_valid_gaussian
 from legfg.models import slip
@@ -164,10 +164,8 @@ class AugmentedSlipEKF:
         H = np.zeros((1, channels.size, 6))
         H[:, :, :4] = H4  # the readings do not see the leg parameters directly
         gate = np.nan if self.config.gate is None else self.config.gate
-        innov, undefined = innovations(z[channels][None], h)
-        self.stats["tof_undefined"] += int(undefined[0])
         x, P, _, rejected, inflated = gated_update(
-            self.x[None], self.P[None], innov, H, R, gate,
+            self.x[None], self.P[None], z[channels][None] - h, H, R, gate,
             np.array([self.gated_run]), self.config.gate_patience)
         self.x, self.P = x[0], P[0]
         self.gated_run = self.gated_run + 1 if rejected[0] else 0
@@ -218,6 +216,9 @@ class AugmentedSlipEKF:
             tds = list(TOUCHDOWN_SET[cfg.sensor])
             if not np.isfinite(self.z_lo) or synthetic is not None:
                 tds = [ch for ch in tds if ch != 4]
+            elif 4 in tds and not tof_defined(self.x[None, :4], np.array([self.z_lo]))[0]:
+                tds = [ch for ch in tds if ch != 4]  # no flight from z_lo reaches the state
+                self.stats["tof_undefined"] += 1
             self._update(z, tds, sig_t)  # theta entered the chart change (as in the EKF)
         elif kind == _LO:
             self._stance_predict(t)

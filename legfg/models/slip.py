@@ -692,10 +692,13 @@ def time_of_flight(x_td: np.ndarray, z_lo,
     Where ``zd_td^2 + 2 (z_td - z_lo) <= 0`` no ballistic flight from ``z_lo`` reaches the
     touchdown state (its apex is below the liftoff height: a state or a liftoff height far
     off, with noisy sensors): ``t_f`` and the derivatives are NaN there, without a warning,
-    for the caller to leave that reading out; with ``extend`` (a factor, whose error must
-    be finite wherever the optimiser looks), the time back to the apex of the touchdown
-    state's own flight, ``-zd_td``, the value at the boundary (its derivatives those of
-    ``-zd_td``, none in ``z_lo``).
+    for the caller to leave that reading out.  With ``extend`` (a factor, whose error must
+    be finite wherever the optimiser looks) the square root is continued as an odd
+    function, ``sign(D) sqrt(|D|)`` of the discriminant ``D``: continuous, increasing in
+    ``D`` on both sides (so the error keeps pulling the states towards a flight that
+    reaches them), with the same derivative formulas in ``sqrt(|D|)``; at ``D = 0``
+    exactly, the apex, ``t_f = -zd_td`` and the derivatives are infinite, as they are
+    there for the exact model.
     """
     x_td = np.asarray(x_td, dtype=float)
     th, thd, r, rd = np.moveaxis(x_td, -1, 0)
@@ -703,17 +706,17 @@ def time_of_flight(x_td: np.ndarray, z_lo,
     z = r * co
     zd = rd * co - r * thd * s
     D = zd**2 + 2.0 * (z - z_lo)
-    defined = D > 0
-    Sq = np.sqrt(np.where(defined, D, np.nan))
-    tf = -zd + Sq
+    if extend:  # sign(D) sqrt(|D|), whose derivative is 1 / (2 sqrt(|D|)) on both sides
+        S = np.sqrt(np.abs(D))
+        tf = -zd + np.sign(D) * S
+    else:
+        S = np.sqrt(np.where(D > 0, D, np.nan))
+        tf = -zd + S
     dz = np.stack([-r * s, 0.0 * th, co, 0.0 * th], -1)
     dzd = np.stack([-rd * s - r * thd * co, -r * s, -thd * s, co], -1)
-    J = (-1.0 + zd / Sq)[..., None] * dzd + (1.0 / Sq)[..., None] * dz
-    Jz = -1.0 / Sq
-    if extend and not np.all(defined):
-        tf = np.where(defined, tf, -zd)
-        J = np.where(defined[..., None], J, -dzd)
-        Jz = np.where(defined, Jz, 0.0)
+    with np.errstate(divide="ignore", invalid="ignore"):  # D = 0: the apex (infinite)
+        J = (-1.0 + zd / S)[..., None] * dzd + (1.0 / S)[..., None] * dz
+        Jz = -1.0 / S
     return tf, J, Jz
 
 

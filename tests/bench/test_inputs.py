@@ -131,7 +131,8 @@ def test_wheeled_regions_reject_a_number():
     # a numpy out-of-memory traceback (2.9 TiB) before
     (["legged-slip", "--scenario", "duration=1e9"], "at most 3600 s of simulation"),
     # a 50 Hz gait sampled at 50 Hz: accepted, then minutes of simulation
-    (["legged-slip", "--scenario", "freq=50"], "at most joint_hz / 10"),
+    (["legged-slip", "--scenario", "freq=50"], "must be below joint_hz / 2"),
+    (["sweep-scaling", "--workers", "1"], "does not read --workers"),
 ])
 def test_cli_refuses_bad_inputs_before_work(argv, message, tmp_path, capsys):
     assert main(["bench", *argv, "--runs", "1", "--workers", "1", "--out",

@@ -33,7 +33,7 @@ def test_time_of_flight_factor(truth_ds):
                         values_of(xf, xs))
     for xs, xf in zip(stance_points(rng, 22), flight_points(rng)):
         # no ballistic flight from this liftoff height reaches the touchdown state: the
-        # prediction extended by the time back to its apex, finite, with its Jacobians
+        # prediction's odd continuation, finite, with its Jacobians
         xf = xf.copy()
         th, thd, r, rd = xs
         zd = rd * np.cos(th) - r * thd * np.sin(th)

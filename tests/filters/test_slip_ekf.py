@@ -666,3 +666,38 @@ def test_time_of_flight_no_flight_could_give_is_left_out(ds):
     run_batch([bad], [cfg], observer=lambda r, j, x, P, s: got.update(zip(j.tolist(), x)))
     for i, x in got.items():
         np.testing.assert_allclose(x, res.estimates[i].mean, atol=1e-9, rtol=0)
+
+
+def test_an_undefined_time_of_flight_is_as_if_absent_behind_a_gate(ds, monkeypatch):
+    """Left out means as if the frame had none: with an innovation gate the touchdown's
+    update has the degrees of freedom of the readings used (a zero row kept as a third one
+    moved the gate's quantile and the NIS per degree of freedom)."""
+    from legfg import Dataset, FrameTable
+
+    kind = ds.frames.kind_code
+    j = int(np.nonzero(kind == 2)[0][0])  # the first liftoff: its height is spoiled
+    td = int(np.nonzero((kind == 1) & (np.arange(kind.size) > j))[0][0])
+    cfg = dataclasses.replace(ekf_config(ds, "AAM", "ESMt"), gate=0.99)
+    gated = set()
+    for d_rho in (0.0, 0.01, 0.02, 0.025, 0.03, 0.05):
+        frames = list(ds.frames)
+        frames[j] = Frame(frames[j].t, "liftoff", {**frames[j].data, "rho": 5.0}, j)
+        f = frames[td]
+        frames[td] = Frame(f.t, "touchdown", {**f.data, "rho": f.data["rho"] + d_rho}, td)
+        # up to that touchdown (later ones would have a liftoff height in one run only)
+        bad = Dataset(FrameTable.from_frames(frames[:td + 1]), ds.truth, ds.meta)
+        ekf = SlipEKF(cfg)
+        undefined = legfg.run(ekf, bad).estimates[td]
+        assert ekf.stats["tof_undefined"] == 1
+        with monkeypatch.context() as m:  # the same frames with no liftoff height at all
+            import legfg.filters.slip_ekf as se
+
+            m.setattr(se, "liftoff_height", lambda z, sig: (np.full(len(z), np.nan),
+                                                            np.full(len(z), np.nan)))
+            ref = SlipEKF(cfg)
+            absent = legfg.run(ref, bad).estimates[td]
+        np.testing.assert_array_equal(undefined.mean, absent.mean)
+        np.testing.assert_array_equal(undefined.cov, absent.cov)
+        assert ekf.stats["gated"] == ref.stats["gated"]
+        gated.add(ekf.stats["gated"] > 0)
+    assert gated == {False, True}  # the readings' offsets straddle the gate

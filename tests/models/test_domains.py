@@ -72,11 +72,12 @@ def test_stance_charts_sensors_and_time_of_flight_are_finite(th, thd, r, rd, z_l
 
 
 @settings(max_examples=200, deadline=None)
-@given(th=angle, thd=rate, r=length, rd=rate, gap=st.floats(1e-3, 2.0))
+@given(th=angle, thd=rate, r=length, rd=rate, gap=st.floats(0.05, 2.0))
 def test_time_of_flight_where_no_flight_reaches_the_touchdown_state(th, thd, r, rd, gap):
     """A liftoff height above the apex of the touchdown state's flight (noisy sensors):
     NaN without a warning (for a filter to leave the reading out), or, extended for a
-    factor, the time back to that apex with its derivatives, continuous at the boundary."""
+    factor, the odd continuation of the square root: its derivatives (z_lo's included)
+    by central differences, the error increasing towards the boundary, continuous there."""
     x = np.array([th, thd, r, rd])
     z, zd = r * math.cos(th), rd * math.cos(th) - r * thd * math.sin(th)
     z_lo = z + 0.5 * zd**2 + gap  # the discriminant is -2 gap
@@ -85,9 +86,14 @@ def test_time_of_flight_where_no_flight_reaches_the_touchdown_state(th, thd, r, 
         tf, J, Jz = slip.time_of_flight(x, z_lo)
         assert np.isnan(tf) and np.isnan(J).all() and np.isnan(Jz)
         tf, J, Jz = slip.time_of_flight(x, z_lo, extend=True)
-    assert tf == pytest.approx(-zd) and Jz == 0.0 and finite(J)
+    assert tf == pytest.approx(-zd - math.sqrt(2 * gap)) and finite(J, Jz)
     np.testing.assert_allclose(J, numeric_jacobian(
-        lambda v: slip.time_of_flight(v, z_lo, extend=True)[0], x), atol=1e-6)
-    # at the boundary both branches give the apex time
-    at = slip.time_of_flight(x, z + 0.5 * zd**2 - 1e-12, extend=True)[0]
-    assert at == pytest.approx(tf, abs=1e-5)
+        lambda v: slip.time_of_flight(v, z_lo, extend=True)[0], x), rtol=1e-3, atol=1e-6)
+    assert Jz == pytest.approx(numeric_jacobian(
+        lambda v: slip.time_of_flight(x, v[0], extend=True)[0], [z_lo]).ravel()[0], rel=1e-3)
+    assert Jz < 0  # a lower liftoff height (towards a feasible flight) lengthens t_f
+    # continuous at the boundary, and the same as the exact model inside it
+    below = z + 0.5 * zd**2 - 1e-10
+    assert slip.time_of_flight(x, below, extend=True)[0] == pytest.approx(-zd, abs=1e-4)
+    assert slip.time_of_flight(x, below - 0.1, extend=True)[0] == \
+        slip.time_of_flight(x, below - 0.1)[0]
