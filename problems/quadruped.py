@@ -238,6 +238,13 @@ class QuadrupedConfig:
                 f"{self.step_height}) must stay within the leg's reach", field="foot_depth")
         object.__setattr__(self, "patches", _check_patches(self.patches))
         object.__setattr__(self, "pushes", _check_pushes(self.pushes))
+        end = self.static_s + self.duration
+        for i, (t_p, *_rest) in enumerate(self.pushes):
+            if t_p >= end:  # it would be silently left out of the run
+                raise InvalidParameterError(
+                    f"push {i} starts at t = {t_p:g} s, after the run ends (static_s + "
+                    f"duration = {end:g} s): move or drop it (pushes= for none)",
+                    field="pushes")
         if self.gait not in GAITS:
             raise InvalidParameterError(f"must be one of {GAITS}, got {self.gait!r}",
                                         field="gait")

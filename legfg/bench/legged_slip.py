@@ -85,6 +85,7 @@ contact and slip probabilities over time, true slip shaded).
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import sys
@@ -119,6 +120,7 @@ FREQ = 1.0
 DRY = 1.0
 PATCHES = ((0.15, 0.35, 0.1), (0.6, 0.8, 0.1))
 PUSH = (6.0, 0, 0.5, 0.0, 0.3)  # t, foot, fx, fy, duration
+DURATION = 20.0  # s of gait after the static phase
 #: run only when named (``--estimators``): ``-centred``, every packet's angular velocity
 #: centred on it, one IMU sample later (``StrideSmoother(packet_rate="centred")``);
 #: ``-matched``, the stuck mode's velocity sigma matched to the labels' slip speed
@@ -200,11 +202,34 @@ def slip_modes(over: dict | None, slip_speed: float | None = None) -> SlipModes:
     return m
 
 
+def default_push(over: dict) -> tuple:
+    """The suite's pushes for the scenario overrides ``over``: :data:`PUSH` unless the user
+    set ``pushes`` or the run ends before the push begins (then none, which the report
+    says: :func:`push_note`)."""
+    from legfg.problems.quadruped import QuadrupedConfig
+
+    if "pushes" in over:
+        return over["pushes"]
+    dflt = {f.name: f.default for f in dataclasses.fields(QuadrupedConfig)}
+    end = over.get("static_s", dflt["static_s"]) + over.get("duration", DURATION)
+    return (PUSH,) if PUSH[0] < end else ()
+
+
+def push_note(over: dict) -> str:
+    """What the report says of the suite's push."""
+    if "pushes" in over:
+        return "pushes as given"
+    if default_push(over):
+        return (f"the suite's push of foot {PUSH[1]} at t = {PUSH[0]:g} s "
+                f"({PUSH[2]:g}, {PUSH[3]:g}) N for {PUSH[4]:g} s")
+    return f"no push: the run ends before the suite's push at t = {PUSH[0]:g} s"
+
+
 def run_config(gait: str, ground: str, over: dict):
     from legfg.problems.quadruped import QuadrupedConfig
 
-    fields = {"freq": FREQ, "ground": None, "friction": DRY, "duration": 20.0,
-              "pushes": (PUSH,), **over, "gait": gait}
+    fields = {"freq": FREQ, "ground": None, "friction": DRY, "duration": DURATION,
+              **over, "pushes": default_push(over), "gait": gait}
     fields["patches"] = over.get("patches", PATCHES) if ground == "patches" else ()
     return QuadrupedConfig(**fields)
 
@@ -543,7 +568,8 @@ def markdown(summary: list[dict], info: dict) -> str:
           f"Command: `{info['command']}`  ",
           f"Wall time: {info['wall_s']:.1f} s on {info['workers']} worker(s); {info['runs']} "
           f"run(s) per gait and ground, scenario {info['scenario']}"
-          + (f", slip modes {info['slip_model']}" if info.get("slip_model") else "") + ".", "",
+          + (f", slip modes {info['slip_model']}" if info.get("slip_model") else "")
+          + (f"; {info['push']}" if info.get("push") else "") + ".", "",
           "Detection at every contact packet against the simulator's labels (slip source: "
           "the HMMs, the smoother's mode posterior, or the threshold reference: the loop's "
           "tangential foot speed above the labels' slip_speed); estimation: horizontal APE "
@@ -714,6 +740,7 @@ def main(args) -> int:
                                            tasks, payloads, "legged-slip")
     info = {"suite": "legged-slip", "keys": keys, "runs": runs, "seed": seed,
             "scenario": over, **({"slip_model": slip} if slip else {}),
+            "push": push_note(over),
             "wall_s": time.perf_counter() - t0, "workers": workers,
             "tasks_computed": stats.computed, "tasks_reused": stats.reused,
             "command": args.command or f"legfg bench legged-slip --runs {runs} --seed {seed}"}

@@ -133,6 +133,9 @@ def test_wheeled_regions_reject_a_number():
     # a 50 Hz gait sampled at 50 Hz: accepted, then minutes of simulation
     (["legged-slip", "--scenario", "freq=50"], "must be below joint_hz / 2"),
     (["sweep-scaling", "--workers", "1"], "does not read --workers"),
+    # a push after the run's end was silently left out
+    (["legged-slip", "--scenario", "duration=1", "--scenario", "pushes=6:0:0.5:0:0.3"],
+     "push 0 starts at t = 6 s, after the run"),
 ])
 def test_cli_refuses_bad_inputs_before_work(argv, message, tmp_path, capsys):
     assert main(["bench", *argv, "--runs", "1", "--workers", "1", "--out",
