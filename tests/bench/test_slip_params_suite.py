@@ -32,6 +32,20 @@ def test_slip_params_suite_writes_every_setting_and_reuses_the_store(tmp_path, c
     capsys.readouterr()
     assert main([*TINY, "--out", str(tmp_path)]) == 0
     assert "0 task(s) computed, 1 reused" in capsys.readouterr().err
+    # a scenario with no design gait beside it is left out and named, not a failure
+    from legfg.bench.slip_params import write_report
+
+    bad = pd.DataFrame([{"run": 7, "setting": s, "estimator": e, "stride": -1,
+                         "fell": False, "failed": False, "infeasible": True,
+                         "error": "design gait: no stance sample"}
+                        for s in SETTINGS for e in ESTIMATORS])
+    info = json.loads((tmp_path / "summary.json").read_text())["info"]
+    text = write_report(tmp_path / "mixed", pd.concat([runs, bad]), info, plots=False)
+    assert "Left out: 1 scenario(s) with no gait for the nominal leg" in text
+    assert "run 7: design gait: no stance sample" in text
+    mixed = json.loads((tmp_path / "mixed" / "summary.json").read_text())
+    assert mixed["rows"] == rows and mixed["info"]["infeasible_runs"] == {
+        "7": "design gait: no stance sample"}
 
 
 def test_steps_to_tolerance():
