@@ -93,9 +93,6 @@ def build_parser() -> argparse.ArgumentParser:
 #: the suites that read ``--estimators``; the others run their own fixed set
 ESTIMATOR_SUITES = ("slip-table1", "sweep-scaling", "quadruped-odometry", "legged-slip")
 
-SUITE_NAMES = ("faults", "legged-slip", "quadruped-odometry", "slip-lag", "slip-params",
-               "slip-table1", "sweep-scaling", "wheeled-slip")
-
 #: options only some suites read (option dest -> those suites): given elsewhere with a
 #: value other than its default, an option is refused rather than silently ignored
 SUITE_OPTIONS = {
@@ -115,11 +112,11 @@ SUITE_OPTIONS = {
     "slip_model": ("wheeled-slip", "legged-slip"),
     "no_long": ("wheeled-slip",),
     "no_staircase": ("quadruped-odometry",),
-    # sweep-scaling times its own executors and worker counts (--quiet, which only hides
-    # a progress bar, it takes and has nothing to hide)
-    **{dest: tuple(sorted(set(SUITE_NAMES) - {"sweep-scaling"}))
-       for dest in ("workers", "scheduler")},
 }
+
+#: options every suite reads but these (sweep-scaling times its own executors and worker
+#: counts; --quiet, which only hides a progress bar, it takes and has nothing to hide)
+UNREAD_BY = {"workers": ("sweep-scaling",), "scheduler": ("sweep-scaling",)}
 
 #: numeric options and what they must be (dest -> (test, message)); None passes
 _NUMBERS = {
@@ -150,11 +147,15 @@ def check_options(args, parser: argparse.ArgumentParser) -> None:
         raise InvalidParameterError(
             f"suite {args.suite!r} runs its own set of estimators; drop --estimators "
             f"(it is read by {', '.join(ESTIMATOR_SUITES)})", field="estimators")
-    for dest, suites in SUITE_OPTIONS.items():
-        if getattr(args, dest) != getattr(defaults, dest) and args.suite not in suites:
+    for dest in {**SUITE_OPTIONS, **UNREAD_BY}:
+        readers = SUITE_OPTIONS.get(dest)
+        read = args.suite in readers if readers else args.suite not in UNREAD_BY[dest]
+        if getattr(args, dest) != getattr(defaults, dest) and not read:
+            where = (f"it is read by {', '.join(readers)}" if readers
+                     else f"every suite but {', '.join(UNREAD_BY[dest])} reads it")
             raise InvalidParameterError(
-                f"suite {args.suite!r} does not read --{dest.replace('_', '-')} "
-                f"(it is read by {', '.join(suites)})", field=dest)
+                f"suite {args.suite!r} does not read --{dest.replace('_', '-')} ({where})",
+                field=dest)
 
 
 def main(argv: list[str] | None = None) -> int:

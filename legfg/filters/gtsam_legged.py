@@ -337,7 +337,6 @@ class GtsamLeggedEstimator:
                                         field="params") from e
         self._t = float(prior.t)
         self._first_t: float | None = None
-        self._started = False  # a frame was accepted (later frames must be after it)
         self._held: tuple[np.ndarray, np.ndarray] | None = None
         self._up = np.zeros(k, dtype=bool)  # contact flags of the previous packet
         self._initialized = not self.full_contact_init
@@ -347,8 +346,7 @@ class GtsamLeggedEstimator:
                       "initialized_at": None if self.full_contact_init else self._t}
 
     def step(self, frame: Frame) -> GaussianEstimate | None:
-        if self._est is None:
-            raise InvalidParameterError("reset(prior) must be called first", field="prior")
+        # (the frame's order and time, and a reset before it: frame_order)
         imu, packet = self._check(frame)  # nothing changes before this passes
         try:
             if self._first_t is None:
@@ -360,7 +358,6 @@ class GtsamLeggedEstimator:
                 self._est.predict(self._held[0], self._held[1], dt)
                 self.stats["predicts"] += 1
             self._t = frame.t
-            self._started = True
             if imu is not None:
                 self._held = imu
                 self.stats["imu_samples"] += 1
@@ -410,12 +407,7 @@ class GtsamLeggedEstimator:
     # -- internals --------------------------------------------------------------------------
     def _check(self, frame: Frame):
         """Validate a frame; returns ``(imu or None, packet or None)``."""
-        t, i, d = frame.t, frame.index, frame.data
-        if not math.isfinite(t):
-            raise InvalidDataError("non-finite timestamp", index=i, field="t")
-        if t < self._t or (self._started and t == self._t):
-            raise InvalidDataError(f"timestamp {t!r} not after {self._t!r}", index=i,
-                                   field="t")
+        i, d = frame.index, frame.data
         gyro, acc = d.get("gyro"), d.get("acc")
         imu = None
         if (gyro is None) != (acc is None):
