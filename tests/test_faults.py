@@ -41,6 +41,16 @@ def _spoil_next_steps(monkeypatch, ekf, component: int, value: float = np.nan) -
     monkeypatch.setattr(b, "step", spoiled)
 
 
+def _run_to_first(ekf, prior, frames, kind: str) -> int:
+    """Reset ``ekf`` to ``prior`` and step it through ``frames`` up to (not including) the
+    first of ``kind``; that frame's index."""
+    ekf.reset(prior)
+    i = next(i for i, f in enumerate(frames) if f.kind == kind)
+    for f in frames[:i]:
+        ekf.step(f)
+    return i
+
+
 def _kinds(d):
     return d.frames.kind_code
 
@@ -318,11 +328,8 @@ def test_ekf_restart_at_a_liftoff_still_lifts_off(run, monkeypatch):
     every later flight sample retried the liftoff from the old stance state, and failed)."""
     ds, cfg, prior, _ = run
     ekf = SlipEKF(cfg)
-    ekf.reset(prior)
     frames = list(ds.frames)
-    lo = next(i for i, f in enumerate(frames) if f.kind == "liftoff")
-    for f in frames[:lo]:
-        ekf.step(f)
+    lo = _run_to_first(ekf, prior, frames, "liftoff")
     _spoil_next_steps(monkeypatch, ekf, 2)
     est = ekf.step(frames[lo])
     monkeypatch.undo()
@@ -354,11 +361,8 @@ def test_ekf_restart_at_a_touchdown_still_touches_down(run, monkeypatch, stamps)
         prior = paper_prior(ds, cfg.Q)
     cfg = dataclasses.replace(cfg, recover_events=False)
     ekf = SlipEKF(cfg)
-    ekf.reset(prior)
     frames = list(ds.frames)
-    td = next(i for i, f in enumerate(frames) if f.kind == "touchdown")
-    for f in frames[:td]:
-        ekf.step(f)
+    td = _run_to_first(ekf, prior, frames, "touchdown")
     b = ekf._batch
     t_anchor, x_a, P_a = float(b.t[0]), b.x[0].copy(), b.P[0].copy()
     _spoil_next_steps(monkeypatch, ekf, 2)
@@ -402,11 +406,8 @@ def test_augmented_ekf_restart_at_a_touchdown_still_touches_down(run, monkeypatc
     ds, cfg, prior, _ = run
     cfg = dataclasses.replace(cfg, recover_events=False)
     ekf = AugmentedSlipEKF(cfg, LegParamsModel(k=cfg.k, c=cfg.c))
-    ekf.reset(prior)
     frames = list(ds.frames)
-    td = next(i for i, f in enumerate(frames) if f.kind == "touchdown")
-    for f in frames[:td]:
-        ekf.step(f)
+    td = _run_to_first(ekf, prior, frames, "touchdown")
     x_a, t_a = ekf.x.copy(), ekf.t
 
     def poisoned(*a, **k):
