@@ -6,7 +6,8 @@ at the body origin) and world-frame velocity (``Vector3``) variables.
   (seed 001's stride-length aiding; the direction is left to the IMU and the
   non-holonomic constraints, since the odometer measures a length).
 - :func:`stride_increment_factor`: the same period's horizontal displacement in the frame
-  of the mean heading, ``Rz(phi)^T (t_j - t_i)_xy - [s, 0]`` with ``phi = (psi_i +
+  of the mean heading, ``Rz(phi)^T (t_j - t_i)_xy - [s, l]`` (``l = 0`` for seed 001's
+  odometer, a sideways reading for a 2-D one) with ``phi = (psi_i +
   psi_j) / 2`` (for a constant turn rate the chord of the arc points along the mean of
   its end headings): the length along it and no sideways displacement over the period --
   the non-holonomic constraint averaged over a gait period, where it holds for a bounding
@@ -100,8 +101,10 @@ def heading_and_jacobian(T: gtsam.Pose3):
     return float(np.arctan2(r[1], r[0])), (r[0] * dr[1] - r[1] * dr[0]) / n2
 
 
-def stride_increment_residual(Ti: gtsam.Pose3, Tj: gtsam.Pose3, length: float):
-    """``(error (2,), [H_i (2, 6), H_j (2, 6)])``: along and across the mean heading."""
+def stride_increment_residual(Ti: gtsam.Pose3, Tj: gtsam.Pose3, length: float,
+                              lateral: float = 0.0):
+    """``(error (2,), [H_i (2, 6), H_j (2, 6)])``: along and across the mean heading,
+    against the reading ``[length, lateral]`` (seed 001's odometer: ``lateral = 0``)."""
     psi_i, dpsi_i = heading_and_jacobian(Ti)
     psi_j, dpsi_j = heading_and_jacobian(Tj)
     turn = (psi_j - psi_i + np.pi) % (2 * np.pi) - np.pi
@@ -110,7 +113,7 @@ def stride_increment_residual(Ti: gtsam.Pose3, Tj: gtsam.Pose3, length: float):
     d = np.asarray(Tj.translation())[:2] - np.asarray(Ti.translation())[:2]
     RzT = np.array([[c, s], [-s, c]])
     dRzT = np.array([[-s, c], [-c, -s]]) @ d  # d/dphi of Rz(phi)^T d
-    e = RzT @ d - np.array([length, 0.0])
+    e = RzT @ d - np.array([length, lateral])
     Hi, Hj = np.zeros((2, 6)), np.zeros((2, 6))
     Hi[:, :3] = np.outer(dRzT, 0.5 * dpsi_i)
     Hj[:, :3] = np.outer(dRzT, 0.5 * dpsi_j)
@@ -120,11 +123,16 @@ def stride_increment_residual(Ti: gtsam.Pose3, Tj: gtsam.Pose3, length: float):
 
 
 def stride_increment_factor(key_i: int, key_j: int, length: float, sigma_length: float,
-                            sigma_lateral: float) -> gtsam.CustomFactor:
+                            sigma_lateral: float, lateral: float = 0.0) -> gtsam.CustomFactor:
+    """``lateral``: the sideways displacement read (an
+    :class:`legfg.filters.legged_odometer.IncrementOdometer`'s; 0: seed 001's, the body
+    moves along its mean heading)."""
     noise = gtsam.noiseModel.Diagonal.Sigmas(np.array([sigma_length, sigma_lateral], float))
+    lateral = float(lateral)
 
     def error(this, values, H):
-        e, J = stride_increment_residual(values.atPose3(key_i), values.atPose3(key_j), length)
+        e, J = stride_increment_residual(values.atPose3(key_i), values.atPose3(key_j), length,
+                                         lateral)
         if H is not None:
             H[0], H[1] = J
         return e

@@ -36,6 +36,13 @@ run:
   :data:`ODOMETER_BIAS_WALK`): leg kinematics estimate what the learned odometer is off
   by on unseen ground and speed, and where the feet creep they bias it instead (not run
   by default: ``--estimators``; ``docs/results/quadruped-odometry.md``);
+- ``ekf-multimodal-2d``, ``fls-stride-2d-online`` / ``-smoothed``: seed 001's EKF and
+  legfg's stride smoother (``fls-stride``) with the period's whole horizontal displacement
+  ``[forward, lateral]`` in place of ``[length, 0]``: two multimodal odometers
+  (:data:`INCREMENT_ODOMETERS`, fitted on the same training runs) read together by an
+  :class:`~legfg.filters.legged_odometer.IncrementOdometer`, the sideways sigma the
+  lateral one's validation error; the simulated robot crabs, more on slippery ground (not
+  run by default: ``--estimators``; ``docs/results/quadruped-odometry.md``);
 - ``gtsam-invariant-ekf``, ``gtsam-fixed-lag``, ``gtsam-combined-fixed-lag``: GTSAM's
   ``LeggedInvariantEKF``, ``LeggedFixedLagSmoother`` and ``LeggedCombinedFixedLagSmoother``
   (the only one of them that estimates the IMU bias) fed the same IMU and contact packets
@@ -99,10 +106,12 @@ ESTIMATORS = ("ins", *(f"ekf-{m}" for m in MODALITIES), "fls-stride", "fls-strid
               "gtsam-invariant-ekf",
               "gtsam-fixed-lag", "gtsam-combined-fixed-lag")
 #: run only when named in ``--estimators``
-OPTIONAL = ("fls-stride-contact-vel-ob",)
+OPTIONAL = ("fls-stride-contact-vel-ob", "ekf-multimodal-2d", "fls-stride-2d")
 #: legfg's smoothers (online and smoothed rows)
 SMOOTHERS = ("fls-stride", "fls-stride-contact", "fls-stride-contact-between",
-             "fls-stride-contact-vel", "fls-stride-contact-vel-ob")
+             "fls-stride-contact-vel", "fls-stride-contact-vel-ob", "fls-stride-2d")
+#: the odometers of the ``-2d`` rows (name -> target), multimodal, trained with the others
+INCREMENT_ODOMETERS = {"multimodal-forward": "forward", "multimodal-lateral": "lateral"}
 #: ``-ob`` rows: the odometer's bias a variable of the smoother, prior sigma (m per gait
 #: period: a fifth of this robot's ~5 cm strides, several times the odometers' validation
 #: error) and random walk per gait period
@@ -164,10 +173,12 @@ def train_odometers(seed: int, over: dict, fallen: list | None = None
 
     runs = training_runs(seed, over, fallen)
     odos, info = {}, {}
-    for m in MODALITIES:
-        odos[m] = LeggedOdometer(m).fit(runs)
-        info[m] = {"validation_rmse_m": float(odos[m].validation_rmse_),
-                   "strides": int(odos[m].n_strides_)}
+    fits = [(m, m, "length") for m in MODALITIES]
+    fits += [(name, "multimodal", target) for name, target in INCREMENT_ODOMETERS.items()]
+    for name, m, target in fits:
+        odos[name] = LeggedOdometer(m, target=target).fit(runs)
+        info[name] = {"validation_rmse_m": float(odos[name].validation_rmse_),
+                      "strides": int(odos[name].n_strides_)}
     return odos, info
 
 
@@ -176,7 +187,8 @@ def _stored_odometers(store, seed: int, over: dict):
 
     key = store.key({"task": "quadruped-odometers", "seed": seed, "scenario": over,
                      "grounds": TRAIN_GROUNDS, "freqs": TRAIN_FREQS,
-                     "runs_per_cell": TRAIN_RUNS_PER_CELL, "duration": TRAIN_DURATION})
+                     "runs_per_cell": TRAIN_RUNS_PER_CELL, "duration": TRAIN_DURATION,
+                     "increment_odometers": INCREMENT_ODOMETERS})
     path = store.dir / "artifacts" / f"odometers-{key}.pkl"
     if path.exists():
         return pickle.loads(path.read_bytes())
@@ -225,18 +237,22 @@ def chosen_estimators(args, known: tuple[str, ...],
 
 def make_estimator(name: str, ds, odos: dict):
     from legfg.filters.ins import InsConfig, InsEkf
-    from legfg.filters.legged_odometer import StrideOdometer
+    from legfg.filters.legged_odometer import IncrementOdometer, StrideOdometer
 
     cfg = InsConfig.from_dataset(ds)
     if name == "ins":
         return InsEkf(cfg, nhc=False)
+    increment = (IncrementOdometer.from_models(*(odos[k] for k in INCREMENT_ODOMETERS))
+                 if name.endswith("-2d") else None)
+    if name == "ekf-multimodal-2d":
+        return InsEkf(cfg, odometer=increment)
     if name.startswith("ekf-"):
         return InsEkf(cfg, odometer=StrideOdometer(odos[name[4:]]))
     if name in SMOOTHERS:
         from legfg.smoothers.quadruped import StrideSmoother
 
         lag = max(3.0, 2.5 / ds.meta["config"]["freq"])  # more than two gait periods
-        kw = {} if name == "fls-stride" else {
+        kw = {} if name in ("fls-stride", "fls-stride-2d") else {
             "contacts": True, "contact_sigma": CONTACT_SIGMA, "contact_every": CONTACT_EVERY,
             "contact_huber": CONTACT_HUBER,
             "contact_between": name == "fls-stride-contact-between"}
@@ -245,7 +261,8 @@ def make_estimator(name: str, ds, odos: dict):
         if name.startswith("fls-stride-contact-vel"):  # slip modes, not the Huber kernel
             kw.update(contact_huber=None, slip_sigma=SLIP_SIGMA, velocity_sigma=VELOCITY_SIGMA,
                       slip_velocity_sigma=SLIP_VELOCITY_SIGMA)
-        return StrideSmoother(cfg, odometer=StrideOdometer(odos["multimodal"]), lag=lag, **kw)
+        odometer = increment or StrideOdometer(odos["multimodal"])
+        return StrideSmoother(cfg, odometer=odometer, lag=lag, **kw)
     if name.startswith("gtsam-"):
         from legfg.filters.gtsam_legged import GtsamLeggedEstimator
 
@@ -306,6 +323,11 @@ def evaluate_run(ground: str, i: int, cfg, seed: int, odos: dict,
         if i == 0 and m == "multimodal":
             row["stride_pred"] = pred.round(5).tolist()
             row["stride_true"] = np.asarray(y).round(5).tolist()
+    for name, target in INCREMENT_ODOMETERS.items():  # the -2d rows' odometers
+        X, y, _ = stride_table([ds], "multimodal", target=target)
+        pred = odos[name].predict(X)
+        row[f"odo_rmse_{name}_m"] = float(np.sqrt(np.mean((pred - y) ** 2)))
+        row[f"odo_bias_{name}_m"] = float(np.mean(pred - y))
     rows.append(row)
     return rows
 
@@ -475,14 +497,16 @@ def odometer_table(df: pd.DataFrame) -> list[str]:
     g = df[(df.estimator == "odometer-strides") & (df.ground != "staircase")]
     if g.empty or "odo_rmse_multimodal_m" not in g:
         return []
+    cols = [*MODALITIES, *(k for k in INCREMENT_ODOMETERS if f"odo_rmse_{k}_m" in g)]
     md = ["", "Odometers on the test runs (held out: 1 Hz, and two unseen grounds): stride "
-          "RMSE (bias) per stride, cm, mean over runs", "",
-          "| ground | " + " | ".join(MODALITIES) + " |", "|---|" + "---|" * len(MODALITIES)]
+          "RMSE (bias) per stride, cm, mean over runs (``multimodal-forward`` and "
+          "``-lateral``: the ``-2d`` rows' components along and across the mean heading)",
+          "", "| ground | " + " | ".join(cols) + " |", "|---|" + "---|" * len(cols)]
     for ground in [x for x in GROUNDS if x in set(g.ground)]:
         h = g[g.ground == ground]
         md.append(f"| {ground} | " + " | ".join(
             f"{100 * h[f'odo_rmse_{m}_m'].mean():.2f} ({100 * h[f'odo_bias_{m}_m'].mean():+.2f})"
-            for m in MODALITIES) + " |")
+            for m in cols) + " |")
     return md
 
 

@@ -22,7 +22,9 @@ Aiding (:class:`InsEkf`):
   aiding"): the stride odometer's length of the period just ended, along the INS's mean
   heading over the period (the chord of an arc of constant turn rate), against the
   horizontal displacement the INS travelled over it -- the length with ``stride_sigma``,
-  the sideways part with ``stride_lateral_sigma``.  The position at the period's start is
+  the sideways part with ``stride_lateral_sigma`` (zero, or with an odometer that reads
+  ``[forward, lateral]``, :class:`legfg.filters.legged_odometer.IncrementOdometer`, its
+  sideways reading with its sigma).  The position at the period's start is
   kept as a clone in the filter (stochastic cloning: 3 extra error states for the start
   of the current period), so the reading constrains the displacement it measures, not an
   absolute position.  (A length alone, ``|dp| = s``, cannot tell forward from backward:
@@ -191,23 +193,55 @@ def stride_sigma_of(stride_sigma: float | None, odometer, config: InsConfig) -> 
     return check_number(stride_sigma, "stride_sigma", lambda v: v > 0, "must be > 0")
 
 
+def lateral_sigma_of(lateral_sigma: float | None, odometer, config: InsConfig) -> float:
+    """The sideways reading's sigma (m): ``lateral_sigma`` if given, else the odometer's
+    own (``odometer.lateral_sigma``, an odometer that reads the sideways displacement),
+    else the config's ``stride_lateral_sigma``; checked > 0."""
+    if lateral_sigma is None:
+        lateral_sigma = getattr(odometer, "lateral_sigma", config.stride_lateral_sigma)
+    return check_number(lateral_sigma, "lateral_sigma", lambda v: v > 0, "must be > 0")
+
+
+def stride_reading(reading, index: int | None = None) -> tuple[float, float] | None:
+    """An odometer's reading at a gait-period end as ``(length, lateral)``: a length (seed
+    001's odometer; lateral 0) or a ``[forward, lateral]`` pair (an
+    :class:`~legfg.filters.legged_odometer.IncrementOdometer`'s); None (or a non-finite
+    value, a period the odometer could not read) is None.  Any other shape is an
+    :class:`~legfg.errors.InvalidDataError` naming frame ``index``."""
+    if reading is None:
+        return None
+    r = np.asarray(reading, dtype=float).reshape(-1)
+    if r.size not in (1, 2):
+        raise InvalidDataError(f"an odometer reading is a length or [forward, lateral], "
+                               f"got {r.size} values", index=index, field="odometer")
+    if not np.isfinite(r).all():
+        return None
+    return float(r[0]), (float(r[1]) if r.size == 2 else 0.0)
+
+
 @frame_order
 class InsEkf:
     """Seed 001's INS-LO EKF (see the module docstring).
 
     odometer : an object with ``step(frame) -> float | None`` (a stride length at the
-        end of each gait period, e.g. :class:`legfg.filters.legged_odometer.StrideOdometer`)
-        and ``reset()``; None: no stride aiding.
+        end of each gait period, e.g. :class:`legfg.filters.legged_odometer.StrideOdometer`,
+        or a ``[forward, lateral]`` pair,
+        :class:`~legfg.filters.legged_odometer.IncrementOdometer`) and ``reset()``; None:
+        no stride aiding.
     nhc : apply the non-holonomic constraints.
+    stride_sigma, lateral_sigma : the stride reading's sigmas along and across the mean
+        heading (default: the odometer's ``sigma`` and ``lateral_sigma`` where it has
+        them, else the config's).
     Estimates: ``mean = [p, v, q_wxyz]``, ``cov`` 9x9 over ``(dp, dv, dtheta)``; the
     biases in ``params`` (names ``b_ax .. b_gz``)."""
 
     def __init__(self, config: InsConfig | None = None, odometer=None, nhc: bool = True,
-                 stride_sigma: float | None = None):
+                 stride_sigma: float | None = None, lateral_sigma: float | None = None):
         self.config = config or InsConfig()
         self.odometer = odometer
         self.nhc = bool(nhc)
         self.stride_sigma = stride_sigma_of(stride_sigma, odometer, self.config)
+        self.lateral_sigma = lateral_sigma_of(lateral_sigma, odometer, self.config)
         self.stats: dict = {}
 
     # -- interface -------------------------------------------------------------------------
@@ -236,7 +270,8 @@ class InsEkf:
 
     def step(self, frame: Frame) -> GaussianEstimate | None:
         gyro, acc = imu_sample(frame)
-        stride = self.odometer.step(frame) if self.odometer is not None else None
+        stride = stride_reading(self.odometer.step(frame) if self.odometer is not None
+                                else None, frame.index)
         if self._t0 is None:
             self._t0 = frame.t
         if gyro is None:  # a missing IMU sample: the last one is held over the gap
@@ -328,8 +363,9 @@ class InsEkf:
         self._update(-vb[1:], H, np.diag([c.nhc_sigma ** 2, c.nhc_vertical_sigma ** 2]))
         self.stats["nhc"] += 1
 
-    def _stride(self, length: float | None) -> None:
-        if self._clone is not None and length is not None and np.isfinite(length):
+    def _stride(self, reading: tuple[float, float] | None) -> None:
+        if self._clone is not None and reading is not None:
+            length, lateral = reading
             yaw = yaw_of(self.R)
             phi = self._clone_yaw + 0.5 * ((yaw - self._clone_yaw + np.pi) % (2 * np.pi)
                                            - np.pi)
@@ -338,9 +374,8 @@ class InsEkf:
             H[:, 0:2] = np.eye(2)
             H[:, 15:17] = -np.eye(2)
             Rz = np.array([[u[0], -u[1]], [u[1], u[0]]])
-            Rn = Rz @ np.diag([self.stride_sigma ** 2, self.config.stride_lateral_sigma ** 2]
-                              ) @ Rz.T
-            self._update(length * u - (self.p[:2] - self._clone[:2]), H, Rn)
+            Rn = Rz @ np.diag([self.stride_sigma ** 2, self.lateral_sigma ** 2]) @ Rz.T
+            self._update(Rz @ [length, lateral] - (self.p[:2] - self._clone[:2]), H, Rn)
             self.stats["strides"] += 1
         self._reclone()
 

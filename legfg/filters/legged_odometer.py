@@ -41,6 +41,18 @@ these matrices are small, and threaded OpenBLAS on a busy 2-core machine was 100
 noise sigma downstream.
 
 :class:`StrideOdometer` runs a fitted odometer online, frame by frame.
+
+Beyond seed 001, which measures the stride's length only: ``LeggedOdometer(target=...)``
+learns either component of the period's horizontal displacement in the frame of the mean
+of its two end headings (the frame of
+:func:`legfg.factors.stride.stride_increment_factor` and of :class:`legfg.filters.ins.InsEkf`'s
+stride update): ``"forward"`` along it and ``"lateral"`` across it (positive to the left).
+:class:`IncrementOdometer` runs a forward and a lateral one together and reads
+``[forward, lateral]`` at each gait-period end, which both estimators take in place of
+``[length, 0]``: a body that crabs (its displacement a few degrees off its heading, as
+the simulated quadruped on slippery ground) is no longer taken to move along its heading.
+The sideways odometer learns how far the training grounds let the body slide; on unseen
+ground it can be biased (``docs/results/quadruped-odometry.md``).
 """
 
 from __future__ import annotations
@@ -79,6 +91,16 @@ DEFAULT_ALPHAS = tuple(np.logspace(-4, 3, 15))
 
 _STRIDE = FRAME_KINDS.index("stride")
 _N_JOINTS, _N_PRESSURE = 8, 4
+#: What an odometer learns of a gait period's horizontal displacement: its length (seed
+#: 001's), or its component along / across the mean of the period's end headings.
+TARGETS = ("length", "forward", "lateral")
+
+
+def _check_target(target: str) -> str:
+    if target not in TARGETS:
+        raise InvalidParameterError(f"must be one of {TARGETS}, got {target!r}",
+                                    field="target")
+    return target
 
 
 def _check_modality(modality: str) -> tuple[int, ...]:
@@ -187,19 +209,54 @@ def _boundary_xy(ds: Dataset, idx: np.ndarray) -> np.ndarray:
     return np.stack([np.interp(t, tt, pos[:, 0]), np.interp(t, tt, pos[:, 1])], axis=1)
 
 
+def _boundary_heading(ds: Dataset, idx: np.ndarray) -> np.ndarray:
+    """Truth headings (yaw, rad, unwrapped) at the frames ``idx``, from the truth's
+    ``quat`` (w, x, y, z; body to world), interpolated at their times when the truth has
+    its own time grid."""
+    if "quat" not in ds.truth:
+        raise InvalidDataError("a forward or lateral target needs the truth's attitude",
+                               field="quat")
+    q = np.asarray(ds.truth["quat"], dtype=float)
+    if q.ndim != 2 or q.shape[1] != 4:
+        raise InvalidDataError(f"expected (N, 4) quaternions, got {q.shape}", field="quat")
+    w, x, y, z = q.T
+    psi = np.unwrap(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+    tt = ds.truth.get("t")
+    if tt is None:
+        if q.shape[0] != len(ds.frames):
+            raise InvalidDataError("truth attitudes without times must be given at every "
+                                   "frame", field="quat")
+        return psi[idx]
+    return np.interp(ds.frames.t[idx], np.asarray(tt, dtype=float), psi)
+
+
+def increment_in_heading_frame(d: np.ndarray, psi_i: float, psi_j: float) -> np.ndarray:
+    """A horizontal displacement ``d`` (2,) as ``[forward, lateral]`` in the frame of the
+    mean of the headings ``psi_i`` and ``psi_j`` (the shorter way round), the frame of
+    :func:`legfg.factors.stride.stride_increment_residual`."""
+    phi = psi_i + 0.5 * ((psi_j - psi_i + np.pi) % (2 * np.pi) - np.pi)
+    c, s = np.cos(phi), np.sin(phi)
+    return np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1]])
+
+
 def stride_table(datasets: Sequence[Dataset], modality: str = "multimodal", *,
-                 counts: dict | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                 counts: dict | None = None, target: str = "length"
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(X, y, groups)`` over every complete gait period of every dataset.
 
     A period runs from one ``"stride"`` frame to the next (the partial ones before the
     first and after the last boundary are left out); ``X`` holds its features
     (:func:`period_features`, samples = frames carrying both joints and pressures, ``freq``
-    from the opening boundary), ``y`` its stride length (the truth's horizontal distance
-    between the two boundaries, m) and ``groups`` the index of its dataset.  Periods
+    from the opening boundary), ``y`` its ``target`` (:data:`TARGETS`; ``"length"``: the
+    stride length, the truth's horizontal distance between the two boundaries, m;
+    ``"forward"`` / ``"lateral"``: that displacement along / across the mean of the
+    truth's headings at the boundaries, :func:`increment_in_heading_frame`) and ``groups``
+    the index of its dataset.  Periods
     without joint samples and periods with non-finite values are skipped; ``counts`` (a
     dict, if given) receives ``periods`` (kept), ``no_joint_samples`` and ``non_finite``.
     """
     _check_modality(modality)
+    _check_target(target)
     n_feat = len(feature_names(modality))
     rows, ys, groups = [], [], []
     c = {"periods": 0, "no_joint_samples": 0, "non_finite": 0}
@@ -212,6 +269,7 @@ def stride_table(datasets: Sequence[Dataset], modality: str = "multimodal", *,
         dt = joint_dt(ds)
         samples = np.nonzero(mask)[0]
         xy = _boundary_xy(ds, bounds)
+        psi = _boundary_heading(ds, bounds) if target != "length" else None
         has_f = "freq" in ft.channels
         for p, (k0, k1) in enumerate(zip(bounds[:-1], bounds[1:])):
             r = samples[(samples >= k0) & (samples < k1)]
@@ -220,7 +278,11 @@ def stride_table(datasets: Sequence[Dataset], modality: str = "multimodal", *,
                 continue
             J, P = ft.channels["joints"][r], ft.channels["pressure"][r]
             f = float(ft.channels["freq"][k0]) if has_f and ft.present["freq"][k0] else np.nan
-            y = float(np.hypot(*(xy[p + 1] - xy[p])))
+            if psi is None:
+                y = float(np.hypot(*(xy[p + 1] - xy[p])))
+            else:
+                y = float(increment_in_heading_frame(xy[p + 1] - xy[p], psi[p], psi[p + 1])[
+                    TARGETS.index(target) - 1])
             if not (np.isfinite(J).all() and np.isfinite(P).all() and np.isfinite(f)
                     and np.isfinite(y)):
                 c["non_finite"] += 1
@@ -244,6 +306,10 @@ class LeggedOdometer:
     Parameters
     ----------
     modality : one of :data:`MODALITIES`.
+    target : what it learns, one of :data:`TARGETS` (see :func:`stride_table`): the
+        stride length (default, seed 001's), or the period's displacement along
+        (``"forward"``) or across (``"lateral"``) the mean of its end headings, for an
+        :class:`IncrementOdometer`.
     n_features : how many features :class:`~sklearn.feature_selection.SelectKBest` keeps
         (at most all of the modality's).
     alphas : the ridge penalty grid.
@@ -254,14 +320,16 @@ class LeggedOdometer:
     After :meth:`fit`: ``pipeline_``, ``feature_names_``, ``selected_features_``,
     ``k_`` and ``alpha_`` (chosen), ``validation_rmse_`` (m per stride, out-of-fold, folds
     grouped by run or frequency),
-    ``mean_stride_``, ``n_strides_``, ``n_runs_``, ``dt_`` (the training runs' joint sample
-    period) and ``counts_`` (:func:`stride_table`'s kept and skipped periods).
+    ``mean_stride_`` (the target's mean), ``n_strides_``, ``n_runs_``, ``dt_`` (the training
+    runs' joint sample period) and ``counts_`` (:func:`stride_table`'s kept and skipped
+    periods).
     """
 
     def __init__(self, modality: str = "multimodal", n_features: int = 200,
                  alphas: Sequence[float] = DEFAULT_ALPHAS, n_splits: int = 5,
-                 min_strides: int = 10, cv_by: str = "run"):
+                 min_strides: int = 10, cv_by: str = "run", target: str = "length"):
         _check_modality(modality)
+        self.target = _check_target(target)
         for name, v, lo in (("n_features", n_features, 1), ("n_splits", n_splits, 2),
                             ("min_strides", min_strides, 2)):
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
@@ -299,10 +367,11 @@ class LeggedOdometer:
 
     def fit(self, datasets: Sequence[Dataset]) -> LeggedOdometer:
         """Fit on every complete gait period of the training runs (their truth gives the
-        stride lengths); returns ``self``."""
+        targets); returns ``self``."""
         datasets = list(datasets)
         counts: dict = {}
-        X, y, groups = stride_table(datasets, self.modality, counts=counts)
+        X, y, groups = stride_table(datasets, self.modality, counts=counts,
+                                    target=self.target)
         dts = {round(joint_dt(datasets[g]), 12) for g in np.unique(groups)}
         if len(dts) > 1:
             raise InvalidDataError(f"the training runs' joint sample periods differ: "
@@ -367,7 +436,8 @@ class LeggedOdometer:
                                         field="odometer")
 
     def predict(self, X: np.ndarray) -> np.ndarray:
-        """Stride lengths (m) of the periods whose features are the rows of ``X``."""
+        """The target (m; the stride length by default) of the periods whose features are
+        the rows of ``X``."""
         self._check_fitted()
         X = np.asarray(X, dtype=float)
         n = len(self.feature_names_)
@@ -450,3 +520,69 @@ class StrideOdometer:
             self._joints.append(reading["joints"])
             self._pressure.append(reading["pressure"])
         return out
+
+
+class IncrementOdometer:
+    """A gait period's horizontal displacement ``[forward, lateral]`` (m, in the frame of
+    the mean of its end headings) from two online odometers read at the same frames:
+    ``forward`` and ``lateral`` are :class:`StrideOdometer` s of odometers fitted with
+    ``target="forward"`` and ``target="lateral"`` (:meth:`from_models` builds them), or
+    any objects with ``step(frame) -> float | None``, ``reset()`` and ``sigma``.
+
+    :meth:`step` returns the 2-vector at a gait-period end where both read (None
+    elsewhere; a period only one of them read is counted in ``stats["unpaired"]``).
+    ``sigma`` is the forward reading's sigma and ``lateral_sigma`` the lateral one's:
+    :class:`legfg.filters.ins.InsEkf` and :class:`legfg.smoothers.quadruped.StrideSmoother`
+    take them for the stride update's two components (seed 001's odometer: ``[length, 0]``
+    with the configured sideways sigma).
+    """
+
+    def __init__(self, forward, lateral):
+        for name, odo, want in (("forward", forward, "forward"),
+                                ("lateral", lateral, "lateral")):
+            if not all(hasattr(odo, a) for a in ("step", "reset", "sigma")):
+                raise InvalidParameterError("needs an online odometer (step, reset, sigma), "
+                                            f"got {type(odo).__name__}", field=name)
+            model = getattr(odo, "odometer", None)
+            target = getattr(model, "target", None) if model is not None else None
+            if model is not None and target != want:
+                raise InvalidParameterError(f"its odometer was fitted with target="
+                                            f"{target or 'length'!r}, not {want!r}",
+                                            field=name)
+            sigma = odo.sigma
+            if not (isinstance(sigma, (int, float, np.floating)) and np.isfinite(sigma)
+                    and sigma > 0):
+                raise InvalidParameterError(f"its sigma must be > 0, got {sigma!r}",
+                                            field=name)
+        self.forward, self.lateral = forward, lateral
+        self.sigma, self.lateral_sigma = float(forward.sigma), float(lateral.sigma)
+        self.reset()
+
+    @classmethod
+    def from_models(cls, forward: LeggedOdometer, lateral: LeggedOdometer,
+                    dt: float | None = None, contact_threshold: float = 0.2
+                    ) -> IncrementOdometer:
+        """From two fitted :class:`LeggedOdometer` s (targets ``"forward"`` and
+        ``"lateral"``), each run by a :class:`StrideOdometer` with ``dt`` and
+        ``contact_threshold``."""
+        return cls(StrideOdometer(forward, dt, contact_threshold),
+                   StrideOdometer(lateral, dt, contact_threshold))
+
+    def reset(self) -> None:
+        self.forward.reset()
+        self.lateral.reset()
+        self._unpaired = 0
+
+    @property
+    def stats(self) -> dict:
+        return {**getattr(self.forward, "stats", {}), "unpaired": self._unpaired}
+
+    def step(self, frame: Frame) -> np.ndarray | None:
+        f = self.forward.step(frame)
+        s = self.lateral.step(frame)
+        if f is None and s is None:
+            return None
+        if f is None or s is None:
+            self._unpaired += 1
+            return None
+        return np.array([float(f), float(s)])

@@ -71,6 +71,8 @@ from legfg.filters.ins import (
     InsConfig,
     centred_rate,
     imu_sample,
+    lateral_sigma_of,
+    stride_reading,
     stride_sigma_of,
 )
 from legfg.models.rigid import quat_to_rot, rot_to_quat
@@ -126,7 +128,12 @@ class StrideSmoother:
     config : IMU and aiding noise (:class:`legfg.filters.ins.InsConfig`; its
         ``align_s`` is the zero-velocity window, ``nhc_*`` the constraints' sigmas).
     odometer : ``step(frame) -> float | None`` and ``reset()`` (e.g.
-        :class:`legfg.filters.legged_odometer.StrideOdometer`); None: no stride factors.
+        :class:`legfg.filters.legged_odometer.StrideOdometer`), or one that reads
+        ``[forward, lateral]`` (:class:`~legfg.filters.legged_odometer.IncrementOdometer`,
+        for the increment factor without ``odometer_bias``); None: no stride factors.
+    stride_sigma, lateral_sigma : the stride reading's sigmas along and across the mean
+        heading (default: the odometer's ``sigma`` and ``lateral_sigma`` where it has them,
+        else the config's).
     lag : window (s); keyframe_hz : keyframe rate (Hz).
     contacts : leg odometry from contact packets (frames with ``contact`` and
         ``foot_pos``, optionally ``touchdown``): a keyframe at every ``contact_every``-th
@@ -257,9 +264,13 @@ class StrideSmoother:
         self.odometer, self.lag, self.keyframe_hz, self.nhc = odometer, float(lag), \
             float(keyframe_hz), nhc
         self.increment = bool(increment)
-        self.lateral_sigma = float(self.config.stride_lateral_sigma if lateral_sigma is None
-                                   else lateral_sigma)
+        self.lateral_sigma = lateral_sigma_of(lateral_sigma, odometer, self.config)
         self.stride_sigma = stride_sigma_of(stride_sigma, odometer, self.config)
+        if hasattr(odometer, "lateral_sigma") and (not self.increment
+                                                   or self.odometer_bias is not None):
+            raise InvalidParameterError("an odometer of the sideways displacement needs the "
+                                        "increment factor (increment=True) and no "
+                                        "odometer_bias", field="odometer")
         contact_sigma = check_number(contact_sigma, "contact_sigma", lambda v: v > 0,
                                      "must be > 0")
         if smoothed_cov not in ("all", "strides"):
@@ -371,7 +382,13 @@ class StrideSmoother:
         # checked before anything changes
         held_prior = self._held_prior(frame.data.get("p_slip_held"), frame.index)
         packet = self._packet(frame) if self.contacts else None
-        length = self.odometer.step(frame) if self.odometer is not None else None
+        length = stride_reading(self.odometer.step(frame) if self.odometer is not None
+                                else None, frame.index)
+        if length is not None and length[1] != 0.0 and (not self.increment
+                                                       or self.odometer_bias is not None):
+            raise InvalidParameterError("a sideways stride reading needs the increment "
+                                        "factor (increment=True) and no odometer_bias",
+                                        field="odometer")
         if self._t0 is None:
             self._t0 = frame.t
         # the held packet's keyframe, with this sample, before it is integrated
@@ -590,7 +607,8 @@ class StrideSmoother:
             graph.add(nhc_factor(X(k), V(k), lateral, c.nhc_vertical_sigma))
         if stride:
             self._obias_periods += 1
-            if self._stride_kf is not None and length is not None and np.isfinite(length):
+            if self._stride_kf is not None and length is not None:
+                length, side = length
                 if self._smoother.getLinearizationPoint().exists(X(self._stride_kf)):
                     if self.odometer_bias is not None:
                         kb = self._odometer_bias_key(graph, values, stamps, frame.t)
@@ -599,8 +617,8 @@ class StrideSmoother:
                             self.lateral_sigma if self.increment else None))
                     elif self.increment:
                         graph.add(stride_increment_factor(X(self._stride_kf), X(k),
-                                                          float(length), self.stride_sigma,
-                                                          self.lateral_sigma))
+                                                          length, self.stride_sigma,
+                                                          self.lateral_sigma, side))
                     else:
                         graph.add(stride_factor(X(self._stride_kf), X(k), float(length),
                                                 self.stride_sigma))

@@ -18,7 +18,7 @@ def test_quadruped_suite_writes_tables_and_reuses_the_store(tmp_path, capsys, mo
     monkeypatch.setattr(q, "GROUNDS", ("foil", "linoleum"))
     est = ("ins,ekf-frequency,ekf-multimodal,fls-stride,fls-stride-contact,"
            "fls-stride-contact-between,fls-stride-contact-vel,fls-stride-contact-vel-ob,"
-           "gtsam-invariant-ekf")
+           "ekf-multimodal-2d,fls-stride-2d,gtsam-invariant-ekf")
     args = ["bench", "quadruped-odometry", "--runs", "1", "--workers", "1", "--quiet",
             "--scenario", "duration=8", "--estimators", est, "--out", str(tmp_path)]
     assert main(args) == 0
@@ -52,6 +52,11 @@ def test_quadruped_suite_writes_tables_and_reuses_the_store(tmp_path, capsys, mo
         assert "odometer_bias" not in vel and ob["odometer_bias"] != 0.0
         assert abs(ob["odometer_bias"]) < 0.05 and ob["velocities"] == vel["velocities"]
         assert by[g, "fls-stride-contact-online"]["mae_m"] != by[g, "fls-stride-online"]["mae_m"]
+        # the -2d rows read [forward, lateral] with the lateral odometer's sigma
+        for e, plain in (("ekf-multimodal-2d", "ekf-multimodal"),
+                         ("fls-stride-2d-online", "fls-stride-online")):
+            assert by[g, e]["mae_m"] != by[g, plain]["mae_m"]
+            assert by[g, e]["periods"] == by[g, plain]["periods"]
         # ... and with contact_between every packet's (5x as many at the same keyframes)
         st = {e: json.loads(runs.loc[(g, f"{e}-online"), "stats"])
               for e in ("fls-stride-contact", "fls-stride-contact-between")}
@@ -67,7 +72,8 @@ def test_quadruped_suite_writes_tables_and_reuses_the_store(tmp_path, capsys, mo
     capsys.readouterr()
     assert main(args) == 0  # the same command again: every task read from the store
     assert "0 task(s) computed, 3 reused" in capsys.readouterr().err
-    assert "staircase" in (tmp_path / "quadruped-odometry.md").read_text()
+    report = (tmp_path / "quadruped-odometry.md").read_text()
+    assert "staircase" in report and "multimodal-lateral" in report
     assert main(["table", str(tmp_path)]) == 0
 
 

@@ -83,6 +83,39 @@ def test_stride_increment_jacobians_and_zero_error():
             np.testing.assert_allclose(a, b, atol=1e-6)
 
 
+def test_stride_increment_with_a_sideways_reading():
+    """A body that crabs: moved ``length`` along its mean heading and ``side`` across it.
+    The factor reading ``[length, side]`` has zero error there, the odometers' training
+    target (:func:`increment_in_heading_frame` of the displacement) is that reading, the
+    sideways reading shifts only the second component, and the Jacobians are right."""
+    from legfg.filters.legged_odometer import increment_in_heading_frame
+
+    rng = np.random.default_rng(12)
+    for n in range(24):
+        Ti = _pose(rng, near_vertical=True)
+        turn = rng.uniform(-1.0, 1.0) if n else -np.pi + 1e-3  # incl. across the +-pi wrap
+        yaw_i = np.arctan2(Ti.rotation().matrix()[1, 0], Ti.rotation().matrix()[0, 0])
+        phi = yaw_i + turn / 2
+        length, side = rng.uniform(0.01, 0.2), rng.uniform(-0.02, 0.02)
+        u, w = np.array([np.cos(phi), np.sin(phi), 0.0]), np.array([-np.sin(phi), np.cos(phi), 0])
+        Tj = gtsam.Pose3(gtsam.Rot3.Rz(turn).compose(Ti.rotation()),
+                         Ti.translation() + length * u + side * w + [0, 0, 0.02])
+        v = gtsam.Values()
+        v.insert(1, Ti)
+        v.insert(2, Tj)
+        f = stride_increment_factor(1, 2, length, 0.01, 0.01, lateral=side)
+        np.testing.assert_allclose(f.unwhitenedError(v), 0, atol=1e-12)
+        yaw_j = np.arctan2(Tj.rotation().matrix()[1, 0], Tj.rotation().matrix()[0, 0])
+        d = (Tj.translation() - Ti.translation())[:2]
+        np.testing.assert_allclose(increment_in_heading_frame(d, yaw_i, yaw_j),
+                                   [length, side], atol=1e-12)
+        seed001 = stride_increment_factor(1, 2, length, 0.01, 0.01)
+        np.testing.assert_allclose(seed001.unwhitenedError(v), [0.0, side], atol=1e-12)
+        f = stride_increment_factor(1, 2, 0.5 * length, 0.01, 0.01, lateral=-side)
+        for a, b in zip(analytic_jacobians(f, v), linearize_numerically(f, v, 1e-7)):
+            np.testing.assert_allclose(a, b, atol=1e-6)
+
+
 def test_odometer_bias_stride_jacobians_and_zero_error():
     """A reading ``b`` long of the true length: zero error at the bias ``b``, the plain
     factor's error at zero bias, Jacobians (the bias's too) against central differences,

@@ -11,9 +11,11 @@ from legfg import Dataset, Frame, FrameTable, InvalidDataError, InvalidParameter
 from legfg.filters.legged_odometer import (
     K_GRID,
     MODALITIES,
+    IncrementOdometer,
     LeggedOdometer,
     StrideOdometer,
     feature_names,
+    increment_in_heading_frame,
     period_features,
     stride_table,
 )
@@ -134,6 +136,62 @@ def test_stride_table_has_every_complete_period_and_its_stride_length(train):
     want, _ = period_features(ds.frames.channels["joints"][r],
                               ds.frames.channels["pressure"][r], 0.02, 1.0)
     np.testing.assert_array_equal(X[2], want)
+
+
+def test_forward_and_lateral_targets_split_the_stride_in_the_mean_heading_frame(train):
+    """The two components make up the length, the rows are the length table's, and one
+    period's components by hand from the truth's positions and quaternions."""
+    X, y, g = stride_table(train[:2])
+    Xf, yf, gf = stride_table(train[:2], target="forward")
+    Xl, yl, gl = stride_table(train[:2], target="lateral")
+    np.testing.assert_array_equal(Xf, X)
+    np.testing.assert_array_equal(Xl, X)
+    np.testing.assert_array_equal(gl, g)
+    np.testing.assert_allclose(np.hypot(yf, yl), y, rtol=1e-12)
+    assert (yf > 0).all()
+    ds = train[1]
+    b = ds.truth["stride_index"]
+    w, x, yq, z = ds.truth["quat"][[b[2], b[3]]].T
+    psi = np.arctan2(2 * (w * z + x * yq), 1 - 2 * (yq * yq + z * z))
+    phi = psi[0] + 0.5 * np.angle(np.exp(1j * (psi[1] - psi[0])))
+    d = ds.truth["pos"][b[3], :2] - ds.truth["pos"][b[2], :2]
+    want = [d @ [np.cos(phi), np.sin(phi)], d @ [-np.sin(phi), np.cos(phi)]]
+    k = len(y[g == 0]) + 2
+    np.testing.assert_allclose([yf[k], yl[k]], want, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(increment_in_heading_frame(d, *psi), want, rtol=1e-12)
+    truth = dict(ds.truth)
+    del truth["quat"]
+    with pytest.raises(InvalidDataError) as e:
+        stride_table([Dataset(ds.frames, truth, ds.meta)], target="lateral")
+    assert e.value.field == "quat"
+    stride_table([Dataset(ds.frames, truth, ds.meta)])  # the length needs no attitude
+    with pytest.raises(InvalidParameterError, match="target"):
+        stride_table(train[:1], target="sideways")
+    with pytest.raises(InvalidParameterError, match="target"):
+        LeggedOdometer(target="sideways")
+
+
+def test_increment_odometer_reads_both_odometers_at_the_same_frames(train, held_out,
+                                                                     odometer):
+    fwd = LeggedOdometer("knees", target="forward").fit(train)
+    lat = LeggedOdometer("knees", target="lateral").fit(train)
+    ds = held_out[1]
+    inc = IncrementOdometer.from_models(fwd, lat)
+    assert (inc.sigma, inc.lateral_sigma) == (fwd.validation_rmse_, lat.validation_rmse_)
+    got = _online(inc, ds)
+    want_f, want_l = _online(StrideOdometer(fwd), ds), _online(StrideOdometer(lat), ds)
+    for a, f, s in zip(got, want_f, want_l):
+        assert (a is None) == (f is None) == (s is None)
+        if a is not None:
+            np.testing.assert_array_equal(a, [f, s])
+    assert inc.stats["strides"] == len(ds.truth["stride_index"]) - 1
+    assert inc.stats["unpaired"] == 0
+    for forward, lateral in ((lat, fwd), (odometer, lat), (fwd, odometer)):
+        with pytest.raises(InvalidParameterError, match="target"):
+            IncrementOdometer.from_models(forward, lateral)
+    with pytest.raises(InvalidParameterError) as e:
+        IncrementOdometer(StrideOdometer(fwd), object())
+    assert e.value.field == "lateral"
 
 
 def _joint_sample(ds, k):

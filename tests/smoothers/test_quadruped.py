@@ -11,7 +11,7 @@ from legfg.filters.ins import InsConfig, InsEkf, initial_estimate
 from legfg.problems.quadruped import QuadrupedConfig, simulate
 from legfg.smoothers.quadruped import F, StrideSmoother
 from legfg.types import Dataset, Frame, FrameTable
-from tests.quadruped_helpers import TrueStride
+from tests.quadruped_helpers import TrueIncrement, TrueStride, ZeroLateral
 
 
 @pytest.fixture(scope="module")
@@ -35,6 +35,76 @@ def test_without_aiding_it_is_the_strapdown_ins(run):
         a, b = ins.step(f), fls.step(f)
     np.testing.assert_allclose(b.mean[:6], a.mean[:6], atol=2e-4)
     assert fls.stats["keyframes"] >= 6 * 5 - 1
+
+
+@pytest.fixture(scope="module")
+def crabbing():
+    """The turning bound on linoleum: each gait period's displacement points ~4 degrees off
+    the body's mean heading (``docs/results/quadruped-odometry.md``)."""
+    return simulate(QuadrupedConfig(duration=25.0, ground="linoleum", gait="turn"),
+                    np.random.default_rng(2))
+
+
+def _period_end_error(ds, est):
+    res = legfg.run(est, ds, initial_estimate(ds))
+    si = ds.truth["stride_index"]
+    return np.linalg.norm(res.means()[si, :2] - ds.truth["pos"][si, :2], axis=1).mean(), res
+
+
+def test_a_zero_sideways_reading_is_seed_001s_stride_update(crabbing):
+    """An IncrementOdometer whose sideways odometer reads 0 with the configured sideways
+    sigma is the length-only odometer: the EKF's and the smoother's estimates are equal."""
+    from legfg.filters.legged_odometer import IncrementOdometer
+
+    cfg = InsConfig.from_dataset(crabbing)
+    for make in (lambda o: InsEkf(cfg, odometer=o), lambda o: StrideSmoother(cfg, odometer=o)):
+        _, plain = _period_end_error(crabbing, make(TrueStride(crabbing)))
+        odo = IncrementOdometer(TrueStride(crabbing), ZeroLateral(cfg.stride_lateral_sigma))
+        est = make(odo)
+        assert est.lateral_sigma == cfg.stride_lateral_sigma
+        _, two = _period_end_error(crabbing, est)
+        np.testing.assert_allclose(two.means(), plain.means(), rtol=0, atol=1e-9)
+        assert odo.stats["unpaired"] == 0 and est.stats["strides"] == plain.stats["strides"]
+
+
+def test_the_sideways_reading_corrects_a_crabbing_body(crabbing):
+    """With the truth's whole displacement per gait period (its sideways part ~4 mm, 7 % of
+    the stride) instead of its length along the heading, both estimators' error at the
+    gait-period ends falls to well under half (the smoother's, to a few mm)."""
+    cfg = InsConfig.from_dataset(crabbing)
+    for make in (lambda o: InsEkf(cfg, odometer=o), lambda o: StrideSmoother(cfg, odometer=o)):
+        e_length, _ = _period_end_error(crabbing, make(TrueStride(crabbing)))
+        e_2d, res = _period_end_error(crabbing, make(TrueIncrement(crabbing)))
+        assert e_2d < 0.4 * e_length, (e_2d, e_length)
+        assert res.stats["strides"] == crabbing.truth["stride_index"].size - 1
+
+
+def test_a_sideways_reading_needs_the_increment_factor(crabbing):
+    cfg = InsConfig.from_dataset(crabbing)
+    for kw in ({"increment": False}, {"odometer_bias": 0.01}):
+        with pytest.raises(InvalidParameterError) as e:
+            StrideSmoother(cfg, odometer=TrueIncrement(crabbing), **kw)
+        assert e.value.field == "odometer"
+
+    class Pairs(TrueStride):  # a 2-D reading from an odometer that does not say so
+        def step(self, frame):
+            s = super().step(frame)
+            return None if s is None else np.array([s, 0.001])
+
+    est = StrideSmoother(cfg, odometer=Pairs(crabbing), increment=False)
+    with pytest.raises(InvalidParameterError, match="sideways"):
+        legfg.run(est, crabbing, initial_estimate(crabbing))
+
+    class Triples(TrueStride):
+        def step(self, frame):
+            s = super().step(frame)
+            return None if s is None else np.array([s, 0.0, 0.0])
+
+    for est in (InsEkf(cfg, odometer=Triples(crabbing)),
+                StrideSmoother(cfg, odometer=Triples(crabbing))):
+        with pytest.raises(InvalidDataError) as e:
+            legfg.run(est, crabbing, initial_estimate(crabbing))
+        assert e.value.field == "odometer" and e.value.index is not None
 
 
 def test_stride_aiding_on_the_same_run_as_the_ekf(run):
