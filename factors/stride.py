@@ -6,12 +6,14 @@ at the body origin) and world-frame velocity (``Vector3``) variables.
   (seed 001's stride-length aiding; the direction is left to the IMU and the
   non-holonomic constraints, since the odometer measures a length).
 - :func:`stride_increment_factor`: the same period's horizontal displacement in the frame
-  of the mean heading, ``Rz(phi)^T (t_j - t_i)_xy - [s, l]`` (``l = 0`` for seed 001's
-  odometer, a sideways reading for a 2-D one) with ``phi = (psi_i +
+  of the mean heading, ``Rz(phi)^T (t_j - t_i)_xy - [s, l]`` with ``phi = (psi_i +
   psi_j) / 2`` (for a constant turn rate the chord of the arc points along the mean of
-  its end headings): the length along it and no sideways displacement over the period --
-  the non-holonomic constraint averaged over a gait period, where it holds for a bounding
-  body, instead of at every instant, where it does not.
+  its end headings): the length along it and, for seed 001's odometer (``l = 0``), no
+  sideways displacement over the period -- the non-holonomic constraint averaged over a
+  gait period, where it holds for a bounding body, instead of at every instant, where it
+  does not; a 2-D odometer
+  (:class:`legfg.filters.legged_odometer.IncrementOdometer`) reads the sideways part
+  ``l`` too, for a body that crabs.
 - :func:`odometer_bias_stride_factor`: either of them with the odometer's bias per gait
   period as a variable.
 - :func:`foot_fixed_factor`: leg odometry from contact packets, a stance foot's world

@@ -165,16 +165,18 @@ def training_runs(seed: int, over: dict, fallen: list | None = None) -> list:
     return runs
 
 
-def train_odometers(seed: int, over: dict, fallen: list | None = None
-                    ) -> tuple[dict, dict]:
+def train_odometers(seed: int, over: dict, fallen: list | None = None,
+                    increment: bool = False) -> tuple[dict, dict]:
     """The odometers of every modality and, per modality, their validation error and
-    stride count; ``fallen`` gets the training runs left out (the robot fell)."""
+    stride count; ``fallen`` gets the training runs left out (the robot fell).  With
+    ``increment``: the ``-2d`` rows' odometers (:data:`INCREMENT_ODOMETERS`) instead, on
+    the same training runs."""
     from legfg.filters.legged_odometer import LeggedOdometer
 
     runs = training_runs(seed, over, fallen)
+    fits = ([(name, "multimodal", target) for name, target in INCREMENT_ODOMETERS.items()]
+            if increment else [(m, m, "length") for m in MODALITIES])
     odos, info = {}, {}
-    fits = [(m, m, "length") for m in MODALITIES]
-    fits += [(name, "multimodal", target) for name, target in INCREMENT_ODOMETERS.items()]
     for name, m, target in fits:
         odos[name] = LeggedOdometer(m, target=target).fit(runs)
         info[name] = {"validation_rmse_m": float(odos[name].validation_rmse_),
@@ -182,19 +184,23 @@ def train_odometers(seed: int, over: dict, fallen: list | None = None
     return odos, info
 
 
-def _stored_odometers(store, seed: int, over: dict):
+def _stored_odometers(store, seed: int, over: dict, increment: bool = False):
+    """:func:`train_odometers`, stored as an artifact of ``store`` (the ``-2d`` rows'
+    under their own key, trained only when one of them runs)."""
     from legfg.bench.store import _atomic_write
 
-    key = store.key({"task": "quadruped-odometers", "seed": seed, "scenario": over,
-                     "grounds": TRAIN_GROUNDS, "freqs": TRAIN_FREQS,
-                     "runs_per_cell": TRAIN_RUNS_PER_CELL, "duration": TRAIN_DURATION,
-                     "increment_odometers": INCREMENT_ODOMETERS})
+    spec = {"task": "quadruped-odometers", "seed": seed, "scenario": over,
+            "grounds": TRAIN_GROUNDS, "freqs": TRAIN_FREQS,
+            "runs_per_cell": TRAIN_RUNS_PER_CELL, "duration": TRAIN_DURATION}
+    if increment:
+        spec["increment_odometers"] = INCREMENT_ODOMETERS
+    key = store.key(spec)
     path = store.dir / "artifacts" / f"odometers-{key}.pkl"
     if path.exists():
         return pickle.loads(path.read_bytes())
     t0 = time.perf_counter()
     fallen: list[str] = []
-    odos, info = train_odometers(seed, over, fallen)
+    odos, info = train_odometers(seed, over, fallen, increment)
     info = {"modalities": info, "train_s": time.perf_counter() - t0,
             "training_fallen": fallen}
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -323,7 +329,9 @@ def evaluate_run(ground: str, i: int, cfg, seed: int, odos: dict,
         if i == 0 and m == "multimodal":
             row["stride_pred"] = pred.round(5).tolist()
             row["stride_true"] = np.asarray(y).round(5).tolist()
-    for name, target in INCREMENT_ODOMETERS.items():  # the -2d rows' odometers
+    for name, target in INCREMENT_ODOMETERS.items():  # the -2d rows' odometers, if run
+        if name not in odos:
+            continue
         X, y, _ = stride_table([ds], "multimodal", target=target)
         pred = odos[name].predict(X)
         row[f"odo_rmse_{name}_m"] = float(np.sqrt(np.mean((pred - y) ** 2)))
@@ -497,10 +505,12 @@ def odometer_table(df: pd.DataFrame) -> list[str]:
     g = df[(df.estimator == "odometer-strides") & (df.ground != "staircase")]
     if g.empty or "odo_rmse_multimodal_m" not in g:
         return []
-    cols = [*MODALITIES, *(k for k in INCREMENT_ODOMETERS if f"odo_rmse_{k}_m" in g)]
+    inc = [k for k in INCREMENT_ODOMETERS if f"odo_rmse_{k}_m" in g]
+    cols = [*MODALITIES, *inc]
     md = ["", "Odometers on the test runs (held out: 1 Hz, and two unseen grounds): stride "
-          "RMSE (bias) per stride, cm, mean over runs (``multimodal-forward`` and "
-          "``-lateral``: the ``-2d`` rows' components along and across the mean heading)",
+          "RMSE (bias) per stride, cm, mean over runs" + (
+              " (`multimodal-forward` and `-lateral`: the `-2d` rows' components along and "
+              "across the mean heading)" if inc else ""),
           "", "| ground | " + " | ".join(cols) + " |", "|---|" + "---|" * len(cols)]
     for ground in [x for x in GROUNDS if x in set(g.ground)]:
         h = g[g.ground == ground]
@@ -637,6 +647,13 @@ def main(args) -> int:
     store = ResultStore(out, "quadruped-odometry")
     t0 = time.perf_counter()
     odos, odo_info = _stored_odometers(store, seed, over)
+    odometers = dict(odo_info["modalities"])
+    train_s = odo_info["train_s"]
+    if any(e.endswith("-2d") for e in estimators):
+        inc, inc_info = _stored_odometers(store, seed, over, increment=True)
+        odos = {**odos, **inc}
+        odometers.update(inc_info["modalities"])
+        train_s += inc_info["train_s"]
     blob = pickle.dumps(odos)
     base = base_config(over)
     tasks, payloads = [], []
@@ -646,7 +663,7 @@ def main(args) -> int:
             tasks.append([(ground, i, cfg)])
             payloads.append({"task": "quadruped-odometry", "seed": seed, "ground": ground,
                              "run": i, "config": asdict(cfg), "estimators": list(estimators),
-                             "odometers": odo_info["modalities"]})
+                             "odometers": odometers})
     if not getattr(args, "no_staircase", False):
         tasks.insert(0, [("staircase", 0, None)])
         payloads.insert(0, {"task": "quadruped-odometry-staircase",
@@ -656,7 +673,7 @@ def main(args) -> int:
         tasks, payloads, "quadruped-odometry")
     info = {"suite": "quadruped-odometry", "keys": keys, "runs": runs, "seed": seed,
             "scenario": over, "wall_s": time.perf_counter() - t0, "workers": workers,
-            "train_s": odo_info["train_s"], "odometers": odo_info["modalities"],
+            "train_s": train_s, "odometers": odometers,
             "training_fallen": odo_info.get("training_fallen", []),
             "tasks_computed": stats.computed, "tasks_reused": stats.reused,
             "command": args.command or f"legfg bench quadruped-odometry --runs {runs} "

@@ -64,7 +64,7 @@ from threadpoolctl import threadpool_limits
 
 from legfg.errors import InvalidDataError, InvalidParameterError
 from legfg.types import Dataset, Frame
-from legfg.validation import FRAME_KINDS
+from legfg.validation import FRAME_KINDS, check_number
 
 FEET = ("FL", "FR", "HL", "HR")
 #: The 12 channels, in the order of ``[joints (8), pressure (4)]``.
@@ -210,7 +210,7 @@ def _boundary_xy(ds: Dataset, idx: np.ndarray) -> np.ndarray:
 
 
 def _boundary_heading(ds: Dataset, idx: np.ndarray) -> np.ndarray:
-    """Truth headings (yaw, rad, unwrapped) at the frames ``idx``, from the truth's
+    """Truth headings (yaw, rad, in (-pi, pi]) at the frames ``idx``, from the truth's
     ``quat`` (w, x, y, z; body to world), interpolated at their times when the truth has
     its own time grid."""
     if "quat" not in ds.truth:
@@ -220,14 +220,16 @@ def _boundary_heading(ds: Dataset, idx: np.ndarray) -> np.ndarray:
     if q.ndim != 2 or q.shape[1] != 4:
         raise InvalidDataError(f"expected (N, 4) quaternions, got {q.shape}", field="quat")
     w, x, y, z = q.T
-    psi = np.unwrap(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+    psi = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
     tt = ds.truth.get("t")
     if tt is None:
         if q.shape[0] != len(ds.frames):
             raise InvalidDataError("truth attitudes without times must be given at every "
                                    "frame", field="quat")
         return psi[idx]
-    return np.interp(ds.frames.t[idx], np.asarray(tt, dtype=float), psi)
+    # interpolated on the circle: a bad sample spoils its neighbours only, as a position's
+    tt, t = np.asarray(tt, dtype=float), ds.frames.t[idx]
+    return np.arctan2(np.interp(t, tt, np.sin(psi)), np.interp(t, tt, np.cos(psi)))
 
 
 def increment_in_heading_frame(d: np.ndarray, psi_i: float, psi_j: float) -> np.ndarray:
@@ -324,6 +326,8 @@ class LeggedOdometer:
     runs' joint sample period) and ``counts_`` (:func:`stride_table`'s kept and skipped
     periods).
     """
+
+    target = "length"  # also what an odometer pickled before targets existed learned
 
     def __init__(self, modality: str = "multimodal", n_features: int = 200,
                  alphas: Sequence[float] = DEFAULT_ALPHAS, n_splits: int = 5,
@@ -529,8 +533,8 @@ class IncrementOdometer:
     ``target="forward"`` and ``target="lateral"`` (:meth:`from_models` builds them), or
     any objects with ``step(frame) -> float | None``, ``reset()`` and ``sigma``.
 
-    :meth:`step` returns the 2-vector at a gait-period end where both read (None
-    elsewhere; a period only one of them read is counted in ``stats["unpaired"]``).
+    :meth:`step` returns the 2-vector at a gait-period end where both read a finite value
+    (None elsewhere; a period only one of them read is counted in ``stats["unpaired"]``).
     ``sigma`` is the forward reading's sigma and ``lateral_sigma`` the lateral one's:
     :class:`legfg.filters.ins.InsEkf` and :class:`legfg.smoothers.quadruped.StrideSmoother`
     take them for the stride update's two components (seed 001's odometer: ``[length, 0]``
@@ -549,11 +553,7 @@ class IncrementOdometer:
                 raise InvalidParameterError(f"its odometer was fitted with target="
                                             f"{target or 'length'!r}, not {want!r}",
                                             field=name)
-            sigma = odo.sigma
-            if not (isinstance(sigma, (int, float, np.floating)) and np.isfinite(sigma)
-                    and sigma > 0):
-                raise InvalidParameterError(f"its sigma must be > 0, got {sigma!r}",
-                                            field=name)
+            check_number(odo.sigma, name, lambda v: v > 0, "its sigma must be > 0")
         self.forward, self.lateral = forward, lateral
         self.sigma, self.lateral_sigma = float(forward.sigma), float(lateral.sigma)
         self.reset()
@@ -578,11 +578,18 @@ class IncrementOdometer:
         return {**getattr(self.forward, "stats", {}), "unpaired": self._unpaired}
 
     def step(self, frame: Frame) -> np.ndarray | None:
-        f = self.forward.step(frame)
-        s = self.lateral.step(frame)
+        f = _finite(self.forward.step(frame))
+        s = _finite(self.lateral.step(frame))
         if f is None and s is None:
             return None
         if f is None or s is None:
             self._unpaired += 1
             return None
-        return np.array([float(f), float(s)])
+        return np.array([f, s])
+
+
+def _finite(reading) -> float | None:
+    if reading is None:
+        return None
+    v = float(reading)
+    return v if np.isfinite(v) else None

@@ -52,11 +52,26 @@ def test_quadruped_suite_writes_tables_and_reuses_the_store(tmp_path, capsys, mo
         assert "odometer_bias" not in vel and ob["odometer_bias"] != 0.0
         assert abs(ob["odometer_bias"]) < 0.05 and ob["velocities"] == vel["velocities"]
         assert by[g, "fls-stride-contact-online"]["mae_m"] != by[g, "fls-stride-online"]["mae_m"]
-        # the -2d rows read [forward, lateral] with the lateral odometer's sigma
         for e, plain in (("ekf-multimodal-2d", "ekf-multimodal"),
                          ("fls-stride-2d-online", "fls-stride-online")):
             assert by[g, e]["mae_m"] != by[g, plain]["mae_m"]
             assert by[g, e]["periods"] == by[g, plain]["periods"]
+    # the -2d rows read [forward, lateral] with the two odometers' sigmas
+    from dataclasses import replace
+
+    from legfg.bench.store import ResultStore
+    from legfg.problems.quadruped import load
+
+    store = ResultStore(tmp_path, "quadruped-odometry")
+    n_artifacts = len(list((store.dir / "artifacts").iterdir()))
+    odos, _ = q._stored_odometers(store, 0, {"duration": 8.0}, increment=True)
+    assert len(list((store.dir / "artifacts").iterdir())) == n_artifacts  # the run's own
+    ds = load(replace(q.base_config({"duration": 8.0}), ground="foil"), 0, 0)
+    for name in ("ekf-multimodal-2d", "fls-stride-2d"):
+        est = q.make_estimator(name, ds, odos)
+        assert est.lateral_sigma == odos["multimodal-lateral"].validation_rmse_
+        assert est.stride_sigma == odos["multimodal-forward"].validation_rmse_
+        assert est.odometer.lateral.odometer is odos["multimodal-lateral"]
         # ... and with contact_between every packet's (5x as many at the same keyframes)
         st = {e: json.loads(runs.loc[(g, f"{e}-online"), "stats"])
               for e in ("fls-stride-contact", "fls-stride-contact-between")}
@@ -73,7 +88,7 @@ def test_quadruped_suite_writes_tables_and_reuses_the_store(tmp_path, capsys, mo
     assert main(args) == 0  # the same command again: every task read from the store
     assert "0 task(s) computed, 3 reused" in capsys.readouterr().err
     report = (tmp_path / "quadruped-odometry.md").read_text()
-    assert "staircase" in report and "multimodal-lateral" in report
+    assert "staircase" in report and "| multimodal-forward | multimodal-lateral |" in report
     assert main(["table", str(tmp_path)]) == 0
 
 

@@ -151,8 +151,10 @@ def test_forward_and_lateral_targets_split_the_stride_in_the_mean_heading_frame(
     assert (yf > 0).all()
     ds = train[1]
     b = ds.truth["stride_index"]
-    w, x, yq, z = ds.truth["quat"][[b[2], b[3]]].T
-    psi = np.arctan2(2 * (w * z + x * yq), 1 - 2 * (yq * yq + z * z))
+    from legfg.models.rigid import quat_to_rot
+
+    # headings from the body's x axis in the world (not the implementation's formula)
+    psi = [np.arctan2(*quat_to_rot(ds.truth["quat"][k])[[1, 0], 0]) for k in (b[2], b[3])]
     phi = psi[0] + 0.5 * np.angle(np.exp(1j * (psi[1] - psi[0])))
     d = ds.truth["pos"][b[3], :2] - ds.truth["pos"][b[2], :2]
     want = [d @ [np.cos(phi), np.sin(phi)], d @ [-np.sin(phi), np.cos(phi)]]
@@ -192,6 +194,20 @@ def test_increment_odometer_reads_both_odometers_at_the_same_frames(train, held_
     with pytest.raises(InvalidParameterError) as e:
         IncrementOdometer(StrideOdometer(fwd), object())
     assert e.value.field == "lateral"
+    old = LeggedOdometer("knees").fit(train)
+    del old.__dict__["target"]  # pickled before targets: a length odometer
+    assert old.target == "length"
+    with pytest.raises(InvalidParameterError, match="target='length'"):
+        IncrementOdometer(StrideOdometer(fwd), StrideOdometer(old))
+
+    class Spoiled(StrideOdometer):  # a sideways reading the odometer could not make
+        def step(self, frame):
+            out = super().step(frame)
+            return None if out is None else float("nan")
+
+    inc = IncrementOdometer(StrideOdometer(fwd), Spoiled(lat))
+    assert all(r is None for r in _online(inc, ds))
+    assert inc.stats["unpaired"] == len(ds.truth["stride_index"]) - 1
 
 
 def _joint_sample(ds, k):

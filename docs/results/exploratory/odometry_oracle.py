@@ -14,7 +14,7 @@ over the periods in degrees, and the mean turn per period.
 as the suite trains them (stored in ``OUT``, default ``/tmp/odometry-oracle``, so a second
 call reuses them).  Each of the suite's smoother rows ``fls-stride`` and
 ``fls-stride-contact-vel`` (online, at the gait-period ends, as the suite scores them) is
-run four ways on the same run:
+run five ways on the same run:
 
 - ``as is``: the suite's estimator;
 - ``true stride``: the odometer's prediction replaced by the truth's stride length of the
@@ -25,10 +25,11 @@ run four ways on the same run:
   sideways displacement as well, which the suite's factor takes to be zero;
 - ``no gyro bias``: the gyro readings less the truth's gyro bias (its white noise kept,
   the estimator's bias model unchanged): a perfect gyro bias;
-- ``learned increment``: the increment learned as the suite learns the length: two
-  multimodal odometers (:class:`legfg.filters.legged_odometer.LeggedOdometer`, fitted
-  with ``fit_table`` on the suite's training runs), one of the displacement along the
-  mean heading, one across it, the factor's sideways sigma the latter's validation error.
+- ``learned increment``: the increment learned as the suite learns the length: the
+  suite's two ``-2d`` odometers (``LeggedOdometer(target="forward")`` and
+  ``target="lateral"``, multimodal, on the suite's training runs) read by an
+  :class:`legfg.filters.legged_odometer.IncrementOdometer`, the sigmas their validation
+  errors (for ``fls-stride`` this is the suite's ``fls-stride-2d`` row).
 
 For each it prints the MAE in % of the trajectory's length (the suite's ``mae_pct_distance``)
 and splits the horizontal error at every gait-period end into its along-track part (along
@@ -41,21 +42,18 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
-import gtsam
 import numpy as np
 
 import legfg
-import legfg.smoothers.quadruped as sq
 from legfg.bench import quadruped_odometry as qo
 from legfg.bench.store import ResultStore
-from legfg.factors.stride import stride_increment_factor, stride_increment_residual
 from legfg.filters.ins import initial_estimate
 from legfg.filters.legged_odometer import (
     _STRIDE,
-    LeggedOdometer,
+    IncrementOdometer,
     StrideOdometer,
-    joint_dt,
-    stride_table,
+    _boundary_heading,
+    increment_in_heading_frame,
 )
 from legfg.problems.quadruped import load
 from legfg.types import Dataset, FrameTable
@@ -65,71 +63,22 @@ def increments(ds: Dataset) -> np.ndarray:
     """(periods, 2): each gait period's horizontal displacement from the truth along and
     across the mean of its end headings (the increment factor's frame)."""
     b = np.nonzero(ds.frames.kind_code == _STRIDE)[0]
-    pos, q = ds.truth["pos"], ds.truth["quat"]
-    out = []
-    for k0, k1 in zip(b[:-1], b[1:]):
-        d = pos[k1, :2] - pos[k0, :2]
-        psi_i, psi_j = heading(q[[k0, k1]])
-        phi = psi_i + 0.5 * np.angle(np.exp(1j * (psi_j - psi_i)))
-        c, s = np.cos(phi), np.sin(phi)
-        out.append((c * d[0] + s * d[1], -s * d[0] + c * d[1]))
-    return np.array(out).reshape(-1, 2)
-
-
-def increment_odometers(runs: list) -> tuple:
-    """The forward and sideways multimodal odometers, fitted on ``runs``."""
-    Xs, Ys, gs = [], [], []
-    for g, ds in enumerate(runs):
-        X, y, _ = stride_table([ds], "multimodal")
-        inc = increments(ds)
-        if len(inc) != len(y):  # stride_table left a period out: no row to pair with
-            raise RuntimeError(f"training run {g}: {len(y)} periods in the table, "
-                               f"{len(inc)} in the truth")
-        Xs.append(X)
-        Ys.append(inc)
-        gs.append(np.full(len(y), g))
-    X, Y, g = np.vstack(Xs), np.vstack(Ys), np.concatenate(gs)
-    dt = joint_dt(runs[0])
-    out = []
-    for j in (0, 1):
-        odo = LeggedOdometer("multimodal").fit_table(X, Y[:, j], g)
-        odo.dt_ = dt
-        out.append(odo)
-    return tuple(out)
-
-
-class LearnedIncrementOdometer(StrideOdometer):
-    """The forward odometer's length, the sideways one's reading left in
-    :data:`LATERAL` for :func:`true_increment_factor`."""
-
-    def __init__(self, forward, lateral):
-        self.lateral = StrideOdometer(lateral)
-        super().__init__(forward)
-
-    def reset(self):
-        super().reset()
-        self.lateral.reset()
-
-    def step(self, frame):
-        out = super().step(frame)
-        side = self.lateral.step(frame)
-        if side is not None:
-            LATERAL["m"] = side
-        return out
-
-
-#: the true sideways displacement of the period being added (``true increment``)
-LATERAL = {"m": 0.0}
+    psi, xy = _boundary_heading(ds, b), ds.truth["pos"][b, :2]
+    return np.array([increment_in_heading_frame(xy[p + 1] - xy[p], psi[p], psi[p + 1])
+                     for p in range(b.size - 1)]).reshape(-1, 2)
 
 
 class TrueStrideOdometer(StrideOdometer):
-    """The fitted odometer's bookkeeping, its prediction replaced by the true length (or,
-    with ``increment``, the true displacement along the mean heading, the sideways one
-    left in :data:`LATERAL` for :func:`true_increment_factor`)."""
+    """The fitted odometer's bookkeeping, its prediction replaced by the truth's length
+    (or, with ``increment``, by the truth's ``[forward, lateral]``)."""
 
-    def __init__(self, odometer, truth: dict, increment: bool = False):
+    def __init__(self, odometer, ds: Dataset, increment: bool = False):
         super().__init__(odometer)
-        self.truth, self.increment = truth, increment
+        self.ds, self.increment = ds, increment
+        self._last = None
+
+    def reset(self):
+        super().reset()
         self._last = None
 
     def step(self, frame):
@@ -137,31 +86,13 @@ class TrueStrideOdometer(StrideOdometer):
         if frame.kind == "stride":
             k, self._last = self._last, frame.index
             if out is not None and k is not None:
-                pos, q = self.truth["pos"], self.truth["quat"]
+                pos = self.ds.truth["pos"]
                 d = pos[frame.index, :2] - pos[k, :2]
                 if not self.increment:
                     return float(np.linalg.norm(d))
-                psi_i, psi_j = heading(q[[k, frame.index]])
-                phi = psi_i + 0.5 * np.angle(np.exp(1j * (psi_j - psi_i)))
-                c, s = np.cos(phi), np.sin(phi)
-                LATERAL["m"] = float(-s * d[0] + c * d[1])
-                out = float(c * d[0] + s * d[1])
+                psi = _boundary_heading(self.ds, np.array([k, frame.index]))
+                return increment_in_heading_frame(d, *psi)
         return out
-
-
-def true_increment_factor(key_i, key_j, length, sigma_length, sigma_lateral):
-    """The suite's increment factor measuring ``[length, LATERAL]`` instead of
-    ``[length, 0]``."""
-    lateral = LATERAL["m"]
-    noise = gtsam.noiseModel.Diagonal.Sigmas(np.array([sigma_length, sigma_lateral], float))
-
-    def error(this, values, H):
-        e, J = stride_increment_residual(values.atPose3(key_i), values.atPose3(key_j), length)
-        if H is not None:
-            H[0], H[1] = J
-        return e - np.array([0.0, lateral])
-
-    return gtsam.CustomFactor(noise, [key_i, key_j], error)
 
 
 def without_gyro_bias(ds: Dataset) -> Dataset:
@@ -197,7 +128,8 @@ def score(ds, res, length):
 def main(runs: int, grounds: list[str], out: Path) -> None:
     store = ResultStore(out, "quadruped-odometry")
     odos, _ = qo._stored_odometers(store, 0, {})
-    forward, lateral = increment_odometers(qo.training_runs(0, {}))
+    inc, _ = qo._stored_odometers(store, 0, {}, increment=True)
+    forward, lateral = inc["multimodal-forward"], inc["multimodal-lateral"]
     print(f"increment odometers' validation error: forward {forward.validation_rmse_:.4f} m, "
           f"sideways {lateral.validation_rmse_:.4f} m\n")
     base = qo.base_config({})
@@ -216,15 +148,13 @@ def main(runs: int, grounds: list[str], out: Path) -> None:
                                 "learned increment"):
                     ds = without_gyro_bias(ds0) if variant == "no gyro bias" else ds0
                     est = qo.make_estimator(name, ds, odos)
-                    if variant.startswith("true"):
-                        est.odometer = TrueStrideOdometer(odos["multimodal"], ds.truth,
+                    if variant.startswith("true"):  # the suite's sigmas
+                        est.odometer = TrueStrideOdometer(odos["multimodal"], ds,
                                                           variant == "true increment")
                     if variant == "learned increment":
-                        est.odometer = LearnedIncrementOdometer(forward, lateral)
-                        est.lateral_sigma = lateral.validation_rmse_
-                    sq.stride_increment_factor = (
-                        true_increment_factor if variant.endswith("increment")
-                        else stride_increment_factor)
+                        est.odometer = IncrementOdometer.from_models(forward, lateral)
+                        est.stride_sigma = est.odometer.sigma
+                        est.lateral_sigma = est.odometer.lateral_sigma
                     res = legfg.run(est, ds, initial_estimate(ds))
                     m, a, c, h = score(ds, res, length)
                     print(f"| {ground} | {i} | {name} | {variant} | {m:.2f} | {a:.2f} | "
