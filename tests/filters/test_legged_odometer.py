@@ -173,6 +173,22 @@ def test_forward_and_lateral_targets_split_the_stride_in_the_mean_heading_frame(
         LeggedOdometer(target="sideways")
 
 
+def test_boundary_headings_interpolate_on_the_circle():
+    """Between truth samples the heading is interpolated the short way round (across
+    +-pi, not through 0), and a bad truth sample spoils its neighbours only."""
+    from types import SimpleNamespace
+
+    from legfg.filters.legged_odometer import _boundary_heading
+
+    yaw = np.array([3.0, 3.1, -3.1, -3.0, 0.5, np.nan, 0.7, 0.8])
+    quat = np.stack([np.cos(yaw / 2), 0 * yaw, 0 * yaw, np.sin(yaw / 2)], axis=1)
+    ds = SimpleNamespace(truth={"t": np.arange(8.0), "quat": quat},
+                         frames=SimpleNamespace(t=np.array([1.5, 7.0, 0.0, 4.0])))
+    got = _boundary_heading(ds, np.arange(4))
+    np.testing.assert_allclose(np.abs(got[0]), np.pi, atol=1e-9)  # midway 3.1 -> -3.1
+    np.testing.assert_allclose(got[1:], [0.8, 3.0, 0.5], atol=1e-12)
+
+
 def test_increment_odometer_reads_both_odometers_at_the_same_frames(train, held_out,
                                                                      odometer):
     fwd = LeggedOdometer("knees", target="forward").fit(train)
