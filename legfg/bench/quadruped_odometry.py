@@ -521,13 +521,16 @@ def odometer_table(df: pd.DataFrame) -> list[str]:
 
 
 def markdown(summary: list[dict], info: dict) -> str:
+    test_freq = float(info["scenario"].get("freq", TEST_FREQ))
     md = ["# quadruped-odometry: seed 001's Tables II and III on the simulated quadruped", "",
           f"Command: `{info['command']}`  ",
           f"Wall time: {info['wall_s']:.1f} s on {info['workers']} worker(s), odometer "
           f"training {info['train_s']:.1f} s ({len(TRAIN_GROUNDS)} grounds x "
           f"{len(TRAIN_FREQS)} frequencies x {TRAIN_RUNS_PER_CELL} runs, "
           f"{TRAIN_DURATION:.0f} s each); {info['runs']} "
-          f"test run(s) per ground at {TEST_FREQ:g} Hz, scenario {info['scenario']}.", "",
+          f"test run(s) per ground at {test_freq:g} Hz ("
+          f"{'a' if test_freq in TRAIN_FREQS else 'not a'} training frequency), scenario "
+          f"{info['scenario']}.", "",
           "Odometer validation RMSE per stride (grouped by run): " + ", ".join(
               f"{m} {v['validation_rmse_m'] * 100:.2f} cm" for m, v in
               info["odometers"].items()) + ".", "",
