@@ -37,7 +37,7 @@ import gtsam
 import numpy as np
 
 from legfg.errors import InvalidParameterError
-from legfg.models.rigid import skew
+from legfg.models.rigid import mean_heading, skew
 
 
 def stride_residual(Ti: gtsam.Pose3, Tj: gtsam.Pose3, length: float):
@@ -109,8 +109,7 @@ def stride_increment_residual(Ti: gtsam.Pose3, Tj: gtsam.Pose3, length: float,
     against the reading ``[length, lateral]`` (seed 001's odometer: ``lateral = 0``)."""
     psi_i, dpsi_i = heading_and_jacobian(Ti)
     psi_j, dpsi_j = heading_and_jacobian(Tj)
-    turn = (psi_j - psi_i + np.pi) % (2 * np.pi) - np.pi
-    phi = psi_i + 0.5 * turn
+    phi = mean_heading(psi_i, psi_j)
     c, s = np.cos(phi), np.sin(phi)
     d = np.asarray(Tj.translation())[:2] - np.asarray(Ti.translation())[:2]
     RzT = np.array([[c, s], [-s, c]])

@@ -52,7 +52,14 @@ import numpy as np
 
 from legfg.errors import InvalidDataError
 from legfg.filters.kalman import kalman_update
-from legfg.models.rigid import rot_to_quat, skew, so3_exp, tilt_from_gravity, yaw_of
+from legfg.models.rigid import (
+    mean_heading,
+    rot_to_quat,
+    skew,
+    so3_exp,
+    tilt_from_gravity,
+    yaw_of,
+)
 from legfg.types import Frame, GaussianEstimate
 from legfg.validation import check_fields, check_number, check_prior, frame_order
 
@@ -367,8 +374,7 @@ class InsEkf:
         if self._clone is not None and reading is not None:
             length, lateral = reading
             yaw = yaw_of(self.R)
-            phi = self._clone_yaw + 0.5 * ((yaw - self._clone_yaw + np.pi) % (2 * np.pi)
-                                           - np.pi)
+            phi = mean_heading(self._clone_yaw, yaw)
             u = np.array([np.cos(phi), np.sin(phi)])
             H = np.zeros((2, self.P.shape[0]))
             H[:, 0:2] = np.eye(2)

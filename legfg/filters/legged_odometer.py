@@ -63,6 +63,7 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from legfg.errors import InvalidDataError, InvalidParameterError
+from legfg.models.rigid import mean_heading, yaw_of_quats
 from legfg.types import Dataset, Frame
 from legfg.validation import FRAME_KINDS, check_number
 
@@ -219,8 +220,7 @@ def _boundary_heading(ds: Dataset, idx: np.ndarray) -> np.ndarray:
     q = np.asarray(ds.truth["quat"], dtype=float)
     if q.ndim != 2 or q.shape[1] != 4:
         raise InvalidDataError(f"expected (N, 4) quaternions, got {q.shape}", field="quat")
-    w, x, y, z = q.T
-    psi = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    psi = yaw_of_quats(q)
     tt = ds.truth.get("t")
     if tt is None:
         if q.shape[0] != len(ds.frames):
@@ -236,7 +236,7 @@ def increment_in_heading_frame(d: np.ndarray, psi_i: float, psi_j: float) -> np.
     """A horizontal displacement ``d`` (2,) as ``[forward, lateral]`` in the frame of the
     mean of the headings ``psi_i`` and ``psi_j`` (the shorter way round), the frame of
     :func:`legfg.factors.stride.stride_increment_residual`."""
-    phi = psi_i + 0.5 * ((psi_j - psi_i + np.pi) % (2 * np.pi) - np.pi)
+    phi = mean_heading(psi_i, psi_j)
     c, s = np.cos(phi), np.sin(phi)
     return np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1]])
 

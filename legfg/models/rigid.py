@@ -71,6 +71,19 @@ def yaw_of(R: np.ndarray) -> float:
     return math.atan2(R[1, 0], R[0, 0])
 
 
+def yaw_of_quats(q: np.ndarray) -> np.ndarray:
+    """:func:`yaw_of` of each (N, 4) quaternion ``[w, x, y, z]`` (body to world, unit):
+    ``atan2(R[1, 0], R[0, 0])`` of :func:`quat_to_rot`, vectorised."""
+    w, x, y, z = np.asarray(q, dtype=float).T
+    return np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+
+
+def mean_heading(psi_i, psi_j):
+    """The mean of two headings (rad) the shorter way round: for a constant turn rate,
+    the direction of the chord of the arc between them."""
+    return psi_i + 0.5 * ((psi_j - psi_i + np.pi) % (2 * np.pi) - np.pi)
+
+
 def tilt_from_gravity(f: np.ndarray, yaw: float) -> np.ndarray:
     """The body-to-world rotation with heading ``yaw`` whose roll and pitch make the
     specific force ``f`` (body frame, at rest) point up: static alignment."""

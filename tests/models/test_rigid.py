@@ -2,6 +2,7 @@ import gtsam
 import numpy as np
 
 from legfg.models.rigid import (
+    mean_heading,
     quat_to_rot,
     rot_to_quat,
     skew,
@@ -9,6 +10,7 @@ from legfg.models.rigid import (
     so3_log,
     tilt_from_gravity,
     yaw_of,
+    yaw_of_quats,
 )
 
 
@@ -33,3 +35,15 @@ def test_static_alignment_inverts_gravity():
         R = gtsam.Rot3.Ypr(yaw, pitch, roll).matrix()
         f = R.T @ [0, 0, 9.81]
         np.testing.assert_allclose(tilt_from_gravity(f, yaw_of(R)), R, atol=1e-12)
+
+
+def test_yaw_of_quaternions_and_the_mean_heading():
+    rng = np.random.default_rng(3)
+    q = rng.normal(size=(50, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    np.testing.assert_allclose(yaw_of_quats(q), [yaw_of(quat_to_rot(x)) for x in q],
+                               atol=1e-12)
+    np.testing.assert_allclose(mean_heading(0.2, 0.6), 0.4)
+    # the shorter way round: across +-pi, not through 0
+    np.testing.assert_allclose(abs(np.angle(np.exp(1j * mean_heading(3.1, -3.1)))), np.pi,
+                               atol=1e-12)

@@ -55,6 +55,7 @@ from legfg.filters.legged_odometer import (
     _boundary_heading,
     increment_in_heading_frame,
 )
+from legfg.models.rigid import yaw_of_quats
 from legfg.problems.quadruped import load
 from legfg.types import Dataset, FrameTable
 
@@ -102,11 +103,6 @@ def without_gyro_bias(ds: Dataset) -> Dataset:
     return Dataset(FrameTable(ft.t, ft.kind_code, ch, ft.present), ds.truth, ds.meta)
 
 
-def heading(q: np.ndarray) -> np.ndarray:
-    w, x, y, z = q.T
-    return np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-
-
 def score(ds, res, length):
     tr = ds.truth
     si = tr["stride_index"]
@@ -119,7 +115,8 @@ def score(ds, res, length):
     u = v / np.maximum(np.linalg.norm(v, axis=1, keepdims=True), 1e-9)
     along = np.sum(e * u, axis=1)
     cross = u[:, 0] * e[:, 1] - u[:, 1] * e[:, 0]
-    dpsi = np.angle(np.exp(1j * (heading(q[-1:]) - heading(tr["quat"][ends[-1]][None]))))
+    psi = yaw_of_quats(np.array([q[-1], tr["quat"][ends[-1]]]))
+    dpsi = np.angle(np.exp(1j * (psi[:1] - psi[1:])))
     pct = 100.0 / length
     return (np.linalg.norm(e, axis=1).mean() * pct, np.sqrt(np.mean(along ** 2)) * pct,
             np.sqrt(np.mean(cross ** 2)) * pct, float(np.degrees(dpsi[0])))
@@ -172,7 +169,7 @@ def crab(runs: int, grounds: list[str]) -> None:
             inc = increments(ds)
             angles.append(np.arctan2(inc[:, 1], inc[:, 0]))
             b = np.nonzero(ds.frames.kind_code == _STRIDE)[0]
-            psi = np.unwrap(heading(ds.truth["quat"][b]))
+            psi = np.unwrap(yaw_of_quats(ds.truth["quat"][b]))
             turns.append(np.diff(psi))
         a, tu = np.degrees(np.concatenate(angles)), np.degrees(np.concatenate(turns))
         print(f"| {ground} | {a.mean():+.2f} | {a.std():.2f} | {tu.mean():+.2f} |")
