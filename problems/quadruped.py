@@ -31,7 +31,9 @@ and the floor's value rules.  MuJoCo's friction is isotropic: seed 001's asymmet
 Sensors (the seed's rates): IMU at ``imu_hz`` (gyro rad/s, accelerometer specific force
 m/s^2, in the body frame; each sample is the mean over the physics steps of the period
 that ends at its time, as a MEMS IMU's decimation filter averages -- instantaneous samples
-at 100 Hz would alias the foot impacts) with white noise and biases drawn per run that random-walk;
+at 100 Hz would alias the foot impacts; the gyro's mean is of the rates the steps rotate
+the body with, so integrating a noise-free sample over its period gives the true
+rotation) with white noise and biases drawn per run that random-walk;
 joint angles (hips then knees, order :data:`FEET`) and foot pressures (touch force, N) at
 ``joint_hz``, with white noise; a contact flag per foot (noisy pressure above
 ``contact_threshold``) and the body-frame foot positions from forward kinematics of the
@@ -596,11 +598,21 @@ def simulate(cfg: QuadrupedConfig, rng: np.random.Generator) -> Dataset:
             for t_p, foot, fx, fy, dur in cfg.pushes:  # a hand pushing one foot
                 if t_p <= tc < t_p + dur:
                     data.xfrc_applied[shins[foot], :2] += (fx, fy)
-            for _ in range(per_imu):
-                mujoco.mj_step(model, data)  # sensordata: at the state the step began from
-                imu[:3] += data.sensordata[adr["gyro"]:adr["gyro"] + 3]
+            # mj_step reads the sensors at the state it begins from, then updates the
+            # velocities and moves the positions with the *new* ones: a step's rotation
+            # is its end state's angular velocity, its velocity change its start
+            # state's acceleration.  So the gyro sums steps 2..N and the end state (read
+            # after the loop), the accelerometer steps 1..N.  (Summing the gyro from step
+            # 1 put it one physics step behind the body: at a foot impact, errors of up
+            # to 0.16 rad/s, 2-4x the gyro's noise in RMS while bounding.)
+            for step in range(per_imu):
+                mujoco.mj_step(model, data)
+                if step:
+                    imu[:3] += data.sensordata[adr["gyro"]:adr["gyro"] + 3]
                 imu[3:] += data.sensordata[adr["acc"]:adr["acc"] + 3]
         mujoco.mj_forward(model, data)  # truth and the other sensors at the same instant
+        if i:
+            imu[:3] += data.sensordata[adr["gyro"]:adr["gyro"] + 3]
         if not np.all(np.isfinite(data.qpos)):
             raise SimulationError(f"the simulation diverged at t = {data.time - t0:.3f} s")
         out["pos"][i] = data.qpos[:3]

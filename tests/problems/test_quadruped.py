@@ -1,3 +1,4 @@
+import dataclasses
 import math
 
 import numpy as np
@@ -195,6 +196,35 @@ def test_streams_rates_and_static_start(run):
     # the robot walks forward, and its feet slide on part of the contact samples
     assert tr["pos"][-1, 0] - tr["pos"][si[0], 0] > 0.05
     assert 0.05 < (tr["foot_slip"][tr["contact"]] > 0.01).mean() < 0.95
+
+
+def test_noise_free_imu_integrates_to_the_true_motion():
+    """Integrating a noise-free, bias-free IMU sample over its period gives the body's true
+    rotation increment (the gyro is the mean of the rates the physics steps rotate with)
+    and, to the strapdown's own second-order error, its velocity increment.  With the gyro
+    one physics step behind the body (as before the fix) the bounding body's rate errors
+    were 5-18 mrad/s RMS, up to 160 mrad/s at a foot impact."""
+    from legfg.models.rigid import quat_to_rot, so3_exp, so3_log
+
+    cfg = dataclasses.replace(SHORT, gait="bound", gyro_noise=0.0, gyro_bias=0.0,
+                              gyro_bias_walk=0.0, acc_noise=0.0, acc_bias=0.0,
+                              acc_bias_walk=0.0)
+    ds = simulate(cfg, np.random.default_rng(5))
+    fr, tr = ds.frames, ds.truth
+    g = np.array([0.0, 0.0, -ds.meta["g"]])
+    rate_err, acc_err = [], []
+    for a in range(int(cfg.static_s * cfg.imu_hz), len(fr) - 1):
+        b, dt = a + 1, 1.0 / cfg.imu_hz
+        R0, R1 = quat_to_rot(tr["quat"][a]), quat_to_rot(tr["quat"][b])
+        w, f = fr.channels["gyro"][b], fr.channels["acc"][b]
+        rate_err.append(so3_log((R0 @ so3_exp(w * dt)).T @ R1) / dt)
+        Rm = R0 @ so3_exp(w * dt / 2)  # the period's mid-point attitude
+        acc_err.append((tr["vel"][b] - tr["vel"][a]) / dt - (Rm @ f + g))
+    rate_err, acc_err = np.array(rate_err), np.array(acc_err)
+    assert np.abs(tr["omega"][-200:]).max() > 1.0  # the body does rotate fast
+    assert np.sqrt(np.mean(rate_err ** 2)) < 5e-4  # rad/s (the noise model's: 5e-3)
+    assert np.abs(rate_err).max() < 5e-3
+    assert np.sqrt(np.mean(acc_err ** 2)) < 0.03  # m/s^2 (the noise model's: 0.05)
 
 
 def test_noisy_feet_are_the_kinematics_of_the_noisy_joints(run):
