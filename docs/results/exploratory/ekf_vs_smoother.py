@@ -8,7 +8,7 @@ the same odometer.
 Runs 0..RUNS-1 of seed 0 of the suite's test runs on GROUNDS (comma-separated), the
 scenario's FIELD=VALUE fields as the suite's ``--scenario`` (e.g. ``gait=bound``), the
 odometers trained as the suite trains them (stored in ``OUT``, so a second call, or the
-suite's own store, reuses them).  Each run is estimated six ways, scored as the suite
+suite's own store, reuses them).  Each run is estimated eight ways, scored as the suite
 scores the rows (MAE of the online estimate at the gait-period ends, % of distance):
 
 - ``ekf``: the suite's ``ekf-multimodal``.  Its static alignment puts the whole mean
@@ -22,6 +22,9 @@ scores the rows (MAE of the online estimate at the gait-period ends, % of distan
   velocity and zero motion between keyframes) and so keeps that correlation;
 - ``fls from ekf alignment``: the same smoother, started at the end of the EKF's
   alignment from the EKF's estimate and covariance (tilt and bias independent);
+- ``fls, 20 Hz, full NHC``: the suite's smoother with keyframes at 20 Hz (the EKF's
+  constraint rate; 5 Hz in the suite) and the non-holonomic constraint on the lateral
+  body velocity as well as the vertical one (``nhc="full"``, the EKF's);
 - ``ekf, true strides`` / ``ekf corr., true strides`` / ``fls, true strides``: the first
   three with the odometer's prediction replaced by the truth's stride length (its sigma
   unchanged).
@@ -47,7 +50,8 @@ from legfg.problems.quadruped import load
 from legfg.types import GaussianEstimate
 
 VARIANTS = ("ekf", "ekf, correlated alignment", "fls", "fls from ekf alignment",
-            "ekf, true strides", "ekf corr., true strides", "fls, true strides")
+            "fls, 20 Hz, full NHC", "ekf, true strides", "ekf corr., true strides",
+            "fls, true strides")
 
 
 class CorrelatedAlignmentEkf(InsEkf):
@@ -121,6 +125,8 @@ def run_variant(variant: str, ds, odos) -> dict:
         return from_ekf_alignment(ds, odos)
     name = "fls-stride" if variant.startswith("fls") else "ekf-multimodal"
     est = qo.make_estimator(name, ds, odos)
+    if "20 Hz" in variant:
+        est.keyframe_hz, est.nhc = 20.0, "full"
     if "corr" in variant:
         est = CorrelatedAlignmentEkf(est.config, odometer=est.odometer)
     if "true" in variant:
