@@ -22,7 +22,9 @@ at the body origin) and world-frame velocity (``Vector3``) variables.
   from the earlier keyframe's pose and velocity through the IMU preintegrated since it
   (the packets a smoother with sparse keyframes would otherwise drop).
 - :func:`nhc_factor`: the non-holonomic constraints, zero lateral and vertical velocity in
-  the body frame, ``[(R^T v)_y, (R^T v)_z]``.
+  the body frame, ``[(R^T v)_y, (R^T v)_z]``; :func:`preintegrated_nhc_factor`: the same
+  at a time between keyframes, through the IMU preintegrated since the earlier one (the
+  constraints at their own rate, without a keyframe each).
 
 Jacobians are analytic in gtsam's Pose3 tangent order ``[omega, v]`` (retract
 ``T exp(xi)``: the translation moves by ``R dv``, the rotation by ``R exp(omega)``).
@@ -37,7 +39,7 @@ import gtsam
 import numpy as np
 
 from legfg.errors import InvalidParameterError
-from legfg.models.rigid import mean_heading, skew
+from legfg.models.rigid import mean_heading, skew, so3_exp, so3_right_jacobian
 
 
 def stride_residual(Ti: gtsam.Pose3, Tj: gtsam.Pose3, length: float):
@@ -161,6 +163,106 @@ def nhc_factor(key_pose: int, key_vel: int, sigma_lateral: float,
         return e
 
     return gtsam.CustomFactor(noise, [key_pose, key_vel], error)
+
+
+def preintegration_bias_jacobians(pim) -> tuple[np.ndarray, np.ndarray]:
+    """``(J_R (3, 3), J_v (3, 6))``: how gtsam's first-order bias correction moves a
+    preintegration's increments, ``deltaRij exp(J_R db_g)`` and ``deltaVij + J_v [db_a,
+    db_g]``, for a bias ``biasHat + db``: central differences of ``predict``, whose own
+    correction (of its tangent-space increments) is the same to first order."""
+    b0 = pim.biasHat()
+    nav0 = gtsam.NavState()
+    J_R, J_v = np.zeros((3, 3)), np.zeros((3, 6))
+    h = 1e-4
+    for i in range(6):
+        ends = []
+        for sign in (1.0, -1.0):
+            d = np.zeros(6)
+            d[i] = sign * h
+            ends.append(pim.predict(nav0, gtsam.imuBias.ConstantBias(
+                b0.accelerometer() + d[:3], b0.gyroscope() + d[3:])))
+        J_v[:, i] = (np.asarray(ends[0].velocity()) - np.asarray(ends[1].velocity())) / (2 * h)
+        if i >= 3:
+            J_R[:, i - 3] = gtsam.Rot3.Logmap(ends[1].attitude().between(ends[0].attitude())
+                                              ) / (2 * h)
+    return J_R, J_v
+
+
+def preintegrated_nhc_residual(T: gtsam.Pose3, v: np.ndarray, dt: float, dR: np.ndarray,
+                               dv: np.ndarray, gravity: np.ndarray,
+                               db: np.ndarray | None = None, J_R: np.ndarray | None = None,
+                               J_v: np.ndarray | None = None):
+    """``(error (2,), [H_pose (2, 6), H_v (2, 3), H_bias (2, 6)])``: :func:`nhc_residual`
+    at time ``t_k + dt`` between keyframes, the attitude and world velocity then
+    predicted from keyframe ``k``'s pose ``T`` and velocity ``v`` by gtsam's IMU
+    preintegration since ``t_k`` (``dR``, ``dv``: ``deltaRij``, ``deltaVij``) -- ``R dR``
+    and ``v + g dt + R dv``, as ``PreintegrationBase::predict``:
+
+        ((R dR)^T (v + g dt + R dv))[1:] = (dR^T (R^T (v + g dt) + dv))[1:]
+
+    the lateral and vertical body velocity.  ``db``: the keyframe's bias less the one
+    the increments were integrated with (``[b_a, b_g]``), applied to first order through
+    ``J_R``, ``J_v`` (:func:`preintegration_bias_jacobians`; None: no correction, and
+    ``H_bias`` zero).  With ``dt = 0`` (``dR = I``, ``dv = 0``) it is
+    :func:`nhc_residual`."""
+    R = T.rotation().matrix()
+    dR, dv = np.asarray(dR, float), np.asarray(dv, float)
+    Hb = np.zeros((2, 6))
+    if db is not None:
+        phi = J_R @ np.asarray(db, float)[3:]
+        dR = dR @ so3_exp(phi)
+        dv = dv + J_v @ np.asarray(db, float)
+    a = R.T @ (np.asarray(v, float) + np.asarray(gravity, float) * dt)
+    u = a + dv
+    vb = dR.T @ u
+    Hp = np.zeros((2, 6))
+    Hp[:, :3] = (dR.T @ skew(a))[1:]  # R -> R exp(w): R^T x -> R^T x + [R^T x]x w
+    if db is not None:  # dR -> dR exp(J_r(phi) J_R d_g): dR^T u -> + [dR^T u]x (...)
+        Hb[:, 3:] = (skew(vb) @ so3_right_jacobian(phi) @ J_R)[1:]
+        Hb += (dR.T @ J_v)[1:]
+    return vb[1:], [Hp, (dR.T @ R.T)[1:], Hb]
+
+
+def preintegrated_nhc_noise(sigma_lateral: float, sigma_vertical: float, T: gtsam.Pose3,
+                            v: np.ndarray, dt: float, dR: np.ndarray, dv: np.ndarray,
+                            gravity: np.ndarray, preint_cov: np.ndarray) -> np.ndarray:
+    """The 2x2 covariance of :func:`preintegrated_nhc_residual`: the constraint's sigmas
+    plus the preintegrated rotation and velocity noise mapped through it at the
+    keyframe's current estimate (``T``, ``v``).  ``preint_cov``: gtsam's
+    ``preintMeasCov()`` (``[theta, p, v, ...]``, ``theta`` a right perturbation of
+    ``deltaRij``, ``v`` of ``deltaVij``)."""
+    C = np.asarray(preint_cov, float)
+    idx = [0, 1, 2, 6, 7, 8]
+    C = C[np.ix_(idx, idx)]
+    R, dR = T.rotation().matrix(), np.asarray(dR, float)
+    u = R.T @ (np.asarray(v, float) + np.asarray(gravity, float) * dt) + np.asarray(dv, float)
+    # dR -> dR exp(phi): dR^T u -> dR^T u + [dR^T u]x phi; dv -> dv + d: + dR^T d
+    J = np.hstack([skew(dR.T @ u), dR.T])[1:]
+    return np.diag([float(sigma_lateral) ** 2, float(sigma_vertical) ** 2]) + J @ C @ J.T
+
+
+def preintegrated_nhc_factor(key_pose: int, key_vel: int, key_bias: int, pim,
+                             gravity: np.ndarray,
+                             noise: gtsam.noiseModel.Base) -> gtsam.CustomFactor:
+    """:func:`nhc_factor` between keyframes, on the keyframe's pose, velocity and IMU bias
+    (gtsam ``ConstantBias``), through ``pim`` (a ``PreintegratedCombinedMeasurements``
+    since the keyframe; its increments and bias Jacobians are copied): see
+    :func:`preintegrated_nhc_residual` (its noise: :func:`preintegrated_nhc_noise`)."""
+    dt, dR = float(pim.deltaTij()), pim.deltaRij().matrix()
+    dv, g = np.asarray(pim.deltaVij(), float).copy(), np.asarray(gravity, float).copy()
+    b0 = np.asarray(pim.biasHatVector(), float).copy()
+    J_R, J_v = preintegration_bias_jacobians(pim)
+
+    def error(this, values, H):
+        b = values.atConstantBias(key_bias)
+        db = np.concatenate([b.accelerometer(), b.gyroscope()]) - b0
+        e, J = preintegrated_nhc_residual(values.atPose3(key_pose), values.atVector(key_vel),
+                                          dt, dR, dv, g, db, J_R, J_v)
+        if H is not None:
+            H[0], H[1], H[2] = J
+        return e
+
+    return gtsam.CustomFactor(noise, [key_pose, key_vel, key_bias], error)
 
 
 def foot_fixed_residual(Ti: gtsam.Pose3, Tj: gtsam.Pose3, fi: np.ndarray, fj: np.ndarray):

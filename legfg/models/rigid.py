@@ -23,6 +23,16 @@ def so3_exp(w: np.ndarray) -> np.ndarray:
     return np.eye(3) + (math.sin(th) / th) * K + ((1 - math.cos(th)) / th ** 2) * K @ K
 
 
+def so3_right_jacobian(w: np.ndarray) -> np.ndarray:
+    """SO(3)'s right Jacobian: ``exp(w + d) = exp(w) exp(J_r(w) d)`` to first order in ``d``."""
+    th = math.sqrt(float(w[0] * w[0] + w[1] * w[1] + w[2] * w[2]))
+    K = skew(w)
+    if th < 1e-6:
+        return np.eye(3) - 0.5 * K + K @ K / 6.0
+    return (np.eye(3) - ((1 - math.cos(th)) / th ** 2) * K
+            + ((th - math.sin(th)) / th ** 3) * K @ K)
+
+
 def so3_log(R: np.ndarray) -> np.ndarray:
     """The rotation vector of ``R`` (inverse of :func:`so3_exp`, angle in [0, pi))."""
     c = max(-1.0, min(1.0, 0.5 * (np.trace(R) - 1.0)))

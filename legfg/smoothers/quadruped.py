@@ -14,7 +14,8 @@ velocity ``V(k)`` (world) and IMU bias ``B(k)``.  Factors:
 - non-holonomic constraints (:func:`legfg.factors.stride.nhc_factor`) at every keyframe
   after the static phase: by default (``nhc="vertical"``) on the vertical body velocity
   only, the increment factor carrying the lateral one over each period (``"full"``: both
-  at every keyframe, ``"none"``);
+  at every keyframe, ``"none"``); with ``nhc_between``, at ``config.nhc_hz`` between
+  keyframes as well (:func:`legfg.factors.stride.preintegrated_nhc_factor`);
 - during the static phase (the first ``align_s`` seconds, as the EKF's alignment):
   zero-velocity priors and zero-motion between keyframes (which makes the gyro bias
   observable, as the EKF's alignment assumes a zero rate), so attitude and biases are
@@ -57,6 +58,8 @@ from legfg.factors.stride import (
     odometer_bias_stride_factor,
     preintegrated_foothold_factor,
     preintegrated_foothold_noise,
+    preintegrated_nhc_factor,
+    preintegrated_nhc_noise,
     slip_components,
     slip_mode_foothold_factor,
     slip_mode_foothold_velocity_factor,
@@ -135,6 +138,12 @@ class StrideSmoother:
         heading (default: the odometer's ``sigma`` and ``lateral_sigma`` where it has them,
         else the config's).
     lag : window (s); keyframe_hz : keyframe rate (Hz).
+    nhc_between : the non-holonomic constraints (``nhc``'s axes and sigmas) also between
+        keyframes, at the config's ``nhc_hz`` (the EKF's rate), each tied to the last
+        keyframe's pose and velocity through the IMU preintegrated since it
+        (:func:`~legfg.factors.stride.preintegrated_nhc_factor`, its noise the
+        constraint's plus the preintegrated one): the constraints' rate without a keyframe
+        each (counted in ``stats["nhc_between"]``).  Off by default.
     contacts : leg odometry from contact packets (frames with ``contact`` and
         ``foot_pos``, optionally ``touchdown``): a keyframe at every ``contact_every``-th
         packet, and for every foot in contact at this packet and the previous one (and
@@ -217,7 +226,8 @@ class StrideSmoother:
     """
 
     def __init__(self, config: InsConfig | None = None, odometer=None, lag: float = 3.0,
-                 keyframe_hz: float = 5.0, nhc: str = "vertical", increment: bool = True,
+                 keyframe_hz: float = 5.0, nhc: str = "vertical", nhc_between: bool = False,
+                 increment: bool = True,
                  lateral_sigma: float | None = None,
                  stride_sigma: float | None = None, relinearize_threshold: float = 0.01,
                  relinearize_skip: int = 1, smoothed_cov: str = "strides",
@@ -263,6 +273,10 @@ class StrideSmoother:
                                         field="nhc")
         self.odometer, self.lag, self.keyframe_hz, self.nhc = odometer, float(lag), \
             float(keyframe_hz), nhc
+        if nhc_between and nhc == "none":
+            raise InvalidParameterError("constraints between keyframes need nhc='vertical' "
+                                        "or 'full'", field="nhc_between")
+        self.nhc_between = bool(nhc_between)
         self.increment = bool(increment)
         self.lateral_sigma = lateral_sigma_of(lateral_sigma, odometer, self.config)
         self.stride_sigma = stride_sigma_of(stride_sigma, odometer, self.config)
@@ -352,7 +366,7 @@ class StrideSmoother:
         self._prior = prior
         self.stats = {"keyframes": 0, "strides": 0, "strides_skipped": 0, "restarts": 0,
                       "contacts": 0, "no_imu": 0, "gated": 0, "velocities": 0,
-                      "velocity_skipped": 0}
+                      "velocity_skipped": 0, "nhc_between": 0}
         if self.odometer_bias is not None:
             self.stats["odometer_bias"] = 0.0
         if self.packet_rate == "centred":
@@ -443,6 +457,8 @@ class StrideSmoother:
                 self._restart(frame, e)
             est = self._current
         else:
+            if self.nhc_between and frame.t >= self._next_nhc:
+                self._nhc_between(frame.t)
             est = self._predicted(frame.t)
         if flushed and not est.modes:  # the held keyframe's slip posterior
             est = dataclasses.replace(est, modes=flushed)
@@ -536,6 +552,7 @@ class StrideSmoother:
         values.insert(B(0), bias)
         self._smoother.update(graph, values, {X(0): t, V(0): t, B(0): t})
         self._t_kf = self._t_last = t
+        self._next_nhc = -np.inf  # nhc_between: the next constraint's time
         self._kf: dict[int, tuple[int, float]] = {0: (index, t)}  # keyframe -> (frame, t)
         self._nav = gtsam.NavState(pose, mean[3:6])
         self._bias = bias
@@ -603,8 +620,8 @@ class StrideSmoother:
             graph.add(gtsam.BetweenFactorPose3(X(k0), X(k), gtsam.Pose3(),
                                                gtsam.noiseModel.Isotropic.Sigma(6, 1e-4)))
         elif self.nhc != "none":
-            lateral = c.nhc_sigma if self.nhc == "full" else 1e3  # "vertical": no lateral
-            graph.add(nhc_factor(X(k), V(k), lateral, c.nhc_vertical_sigma))
+            graph.add(nhc_factor(X(k), V(k), self._nhc_lateral_sigma(), c.nhc_vertical_sigma))
+            self._next_nhc = frame.t + 1.0 / c.nhc_hz - 1e-9
         if stride:
             self._obias_periods += 1
             if self._stride_kf is not None and length is not None:
@@ -705,6 +722,31 @@ class StrideSmoother:
             self._current = dataclasses.replace(self._current,
                                                 modes={"slip": self._slip_posterior(k, est)})
             self._mode_feet = []
+
+    def _nhc_lateral_sigma(self) -> float:
+        return self.config.nhc_sigma if self.nhc == "full" else 1e3  # "vertical": none
+
+    def _nhc_between(self, t: float) -> None:
+        """``nhc_between``: the constraints at ``t``, between keyframes, from the last
+        keyframe through the IMU preintegrated since it (after the static phase); the factor
+        joins the next keyframe's update."""
+        c = self.config
+        if t - self._t0 <= c.align_s and c.align_s > 0:
+            return
+        pim = self._pim
+        dt = pim.deltaTij()
+        if dt <= 0:
+            return
+        dR, dv = pim.deltaRij().matrix(), np.asarray(pim.deltaVij())
+        g = np.asarray(self._pim_params.n_gravity, dtype=float)
+        pose, vel = self._nav.pose(), self._nav.velocity()
+        cov = preintegrated_nhc_noise(self._nhc_lateral_sigma(), c.nhc_vertical_sigma, pose,
+                                      vel, dt, dR, dv, g, pim.preintMeasCov())
+        self._pending[0].add(preintegrated_nhc_factor(
+            X(self._k), V(self._k), B(self._k), pim, g,
+            gtsam.noiseModel.Gaussian.Covariance(cov)))
+        self._next_nhc = t + 1.0 / c.nhc_hz - 1e-9
+        self.stats["nhc_between"] += 1
 
     def _odometer_bias_key(self, graph, values: gtsam.Values, stamps: dict, t: float) -> int:
         """A new odometer-bias variable for a stride factor at ``t``: a random-walk step

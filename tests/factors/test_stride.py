@@ -11,10 +11,14 @@ from legfg.factors.stride import (
     foothold_factor,
     foothold_residual,
     nhc_factor,
+    nhc_residual,
     odometer_bias_stride_factor,
     preintegrated_foothold_factor,
     preintegrated_foothold_noise,
     preintegrated_foothold_residual,
+    preintegrated_nhc_factor,
+    preintegrated_nhc_noise,
+    preintegrated_nhc_residual,
     slip_mode_foothold_factor,
     slip_mode_foothold_velocity_factor,
     slip_mode_preintegrated_foothold_factor,
@@ -291,6 +295,80 @@ def test_preintegrated_foothold_noise_reads_gtsams_preintegration_covariance():
     es = np.array([residual(rng.normal(0, np.sqrt(ca / dt), (n, 3)),
                             rng.normal(0, np.sqrt(cg / dt), (n, 3)))[0] for _ in range(1500)])
     np.testing.assert_allclose(np.cov((es - e0).T), S, atol=0.08 * np.abs(S).max())
+
+
+def test_preintegrated_nhc_is_the_constraint_at_gtsams_predicted_state():
+    """Its error is :func:`nhc_residual` of the pose and velocity gtsam's preintegration
+    predicts at ``t_k + dt`` from the keyframe's pose, velocity and bias (an independent
+    computation, with gtsam's own first-order bias correction); analytic Jacobians
+    (pose, velocity, bias) against central differences; with no time since the keyframe
+    it is the plain constraint."""
+    rng = np.random.default_rng(11)
+    noise = gtsam.noiseModel.Diagonal.Sigmas(np.array([0.05, 0.1]))
+    for n in range(25):
+        params, bias0, pim = _pim(rng, n=1 + n % 9)
+        T = _pose(rng, near_vertical=n % 2 == 0)
+        vel = rng.normal(size=3) * (1e-6 if n == 3 else 1.0)  # incl. standing still
+        db = np.zeros(6) if n == 4 else np.concatenate([rng.normal(0, 0.05, 3),
+                                                         rng.normal(0, 0.02, 3)])
+        bias = gtsam.imuBias.ConstantBias(bias0.accelerometer() + db[:3],
+                                          bias0.gyroscope() + db[3:])
+        nav = pim.predict(gtsam.NavState(T, vel), bias)
+        e_ref, _ = nhc_residual(nav.pose(), nav.velocity())
+        v = gtsam.Values()
+        v.insert(1, T)
+        v.insert(2, vel)
+        v.insert(3, bias)
+        f = preintegrated_nhc_factor(1, 2, 3, pim, np.asarray(params.n_gravity), noise)
+        # gtsam corrects its tangent-space increments, the factor deltaRij and deltaVij:
+        # the same to first order in the bias change
+        np.testing.assert_allclose(f.unwhitenedError(v), e_ref, atol=1e-10 if n == 4 else 1e-7)
+        for a, b in zip(analytic_jacobians(f, v), linearize_numerically(f, v)):
+            np.testing.assert_allclose(a, b, atol=1e-6)
+    g = np.asarray(params.n_gravity)
+    e0, J0 = preintegrated_nhc_residual(T, vel, 0.0, np.eye(3), np.zeros(3), g)
+    e1, J1 = nhc_residual(T, vel)
+    np.testing.assert_allclose(e0, e1, atol=1e-14)
+    for a, b in zip(J0, J1):
+        np.testing.assert_allclose(a, b, atol=1e-14)
+    np.testing.assert_allclose(J0[2], 0)
+
+
+def test_preintegrated_nhc_noise_reads_gtsams_preintegration_covariance():
+    """The residual's spread over noisy re-integrations of the same IMU samples (white
+    noise of the params' densities) is the noise's preintegration part; the constraint's
+    sigmas add on the diagonal."""
+    rng = np.random.default_rng(12)
+    p = gtsam.PreintegrationCombinedParams.MakeSharedU(9.81)
+    ca, cg, dt, n = 4e-3, 4e-4, 0.01, 8
+    p.setAccelerometerCovariance(np.eye(3) * ca)
+    p.setGyroscopeCovariance(np.eye(3) * cg)
+    p.setIntegrationCovariance(np.eye(3) * 1e-12)
+    p.setBiasAccCovariance(np.eye(3) * 1e-12)
+    p.setBiasOmegaCovariance(np.eye(3) * 1e-12)
+    bias = gtsam.imuBias.ConstantBias()
+    acc = rng.normal(size=(n, 3)) + [0, 0, 9.81]
+    gyr = rng.normal(size=(n, 3))
+    T, vel = _pose(rng), rng.normal(size=3)
+    g = np.asarray(p.n_gravity)
+
+    def residual(noise_a, noise_g):
+        pim = gtsam.PreintegratedCombinedMeasurements(p, bias)
+        for a, w, na, ng in zip(acc, gyr, noise_a, noise_g):
+            pim.integrateMeasurement(a + na, w + ng, dt)
+        e, _ = preintegrated_nhc_residual(T, vel, pim.deltaTij(), pim.deltaRij().matrix(),
+                                          np.asarray(pim.deltaVij()), g)
+        return e, pim
+
+    e0, pim = residual(np.zeros((n, 3)), np.zeros((n, 3)))
+    args = (T, vel, pim.deltaTij(), pim.deltaRij().matrix(), np.asarray(pim.deltaVij()), g,
+            pim.preintMeasCov())
+    S = preintegrated_nhc_noise(0.0, 0.0, *args)
+    es = np.array([residual(rng.normal(0, np.sqrt(ca / dt), (n, 3)),
+                            rng.normal(0, np.sqrt(cg / dt), (n, 3)))[0] for _ in range(1500)])
+    np.testing.assert_allclose(np.cov((es - e0).T), S, atol=0.08 * np.abs(S).max())
+    np.testing.assert_allclose(preintegrated_nhc_noise(0.05, 0.1, *args) - S,
+                               np.diag([0.05 ** 2, 0.1 ** 2]), atol=1e-15)
 
 
 def test_slip_mode_foothold_picks_the_likelier_mode_and_has_its_jacobians():

@@ -8,6 +8,7 @@ from legfg.models.rigid import (
     skew,
     so3_exp,
     so3_log,
+    so3_right_jacobian,
     tilt_from_gravity,
     yaw_of,
     yaw_of_quats,
@@ -47,3 +48,15 @@ def test_yaw_of_quaternions_and_the_mean_heading():
     # the shorter way round: across +-pi, not through 0
     np.testing.assert_allclose(abs(np.angle(np.exp(1j * mean_heading(3.1, -3.1)))), np.pi,
                                atol=1e-12)
+
+
+def test_so3_right_jacobian_is_the_derivative_of_exp():
+    """``exp(w + d) = exp(w) exp(J_r(w) d)``: central differences through so3_log, at
+    random rotations, a small one and zero."""
+    rng = np.random.default_rng(3)
+    h = 1e-6
+    for w in [rng.normal(size=3) for _ in range(10)] + [np.full(3, 1e-7), np.zeros(3)]:
+        J = np.column_stack([
+            (so3_log(so3_exp(w).T @ so3_exp(w + h * e))
+             - so3_log(so3_exp(w).T @ so3_exp(w - h * e))) / (2 * h) for e in np.eye(3)])
+        np.testing.assert_allclose(so3_right_jacobian(w), J, atol=1e-7)

@@ -8,7 +8,7 @@ the same odometer.
 Runs 0..RUNS-1 of seed 0 of the suite's test runs on GROUNDS (comma-separated), the
 scenario's FIELD=VALUE fields as the suite's ``--scenario`` (e.g. ``gait=bound``), the
 odometers trained as the suite trains them (stored in ``OUT``, so a second call, or the
-suite's own store, reuses them).  Each run is estimated eight ways, scored as the suite
+suite's own store, reuses them).  Each run is estimated nine ways, scored as the suite
 scores the rows (MAE of the online estimate at the gait-period ends, % of distance):
 
 - ``ekf``: the suite's ``ekf-multimodal``.  Its static alignment puts the whole mean
@@ -25,6 +25,9 @@ scores the rows (MAE of the online estimate at the gait-period ends, % of distan
 - ``fls, 20 Hz, full NHC``: the suite's smoother with keyframes at 20 Hz (the EKF's
   constraint rate; 5 Hz in the suite) and the non-holonomic constraint on the lateral
   body velocity as well as the vertical one (``nhc="full"``, the EKF's);
+- ``fls, full NHC between``: the suite's smoother (keyframes at 5 Hz) with ``nhc="full"``
+  and ``nhc_between=True``: the same constraints at 20 Hz, those between keyframes tied
+  to the last one through the preintegrated IMU;
 - ``ekf, true strides`` / ``ekf corr., true strides`` / ``fls, true strides``: the first
   three with the odometer's prediction replaced by the truth's stride length (its sigma
   unchanged).
@@ -50,8 +53,8 @@ from legfg.problems.quadruped import load
 from legfg.types import GaussianEstimate
 
 VARIANTS = ("ekf", "ekf, correlated alignment", "fls", "fls from ekf alignment",
-            "fls, 20 Hz, full NHC", "ekf, true strides", "ekf corr., true strides",
-            "fls, true strides")
+            "fls, 20 Hz, full NHC", "fls, full NHC between", "ekf, true strides",
+            "ekf corr., true strides", "fls, true strides")
 
 
 class CorrelatedAlignmentEkf(InsEkf):
@@ -127,6 +130,8 @@ def run_variant(variant: str, ds, odos) -> dict:
     est = qo.make_estimator(name, ds, odos)
     if "20 Hz" in variant:
         est.keyframe_hz, est.nhc = 20.0, "full"
+    if "between" in variant:
+        est.nhc, est.nhc_between = "full", True
     if "corr" in variant:
         est = CorrelatedAlignmentEkf(est.config, odometer=est.odometer)
     if "true" in variant:
