@@ -477,3 +477,30 @@ def test_the_odometer_bias_is_estimated_from_leg_odometry():
         bias = est.stats.get("odometer_bias")
     assert abs(bias - 0.01) < 0.003
     assert err[0.01] < 0.5 * err[None]
+
+
+def test_constraints_between_keyframes_match_keyframes_at_their_rate():
+    """``nhc_between``: the turning gait at 1.5 Hz crabs and sways, and the lateral
+    constraint helps only at the EKF's 20 Hz, not at 5 Hz keyframes (``docs/results/
+    quadruped-odometry.md``).  The constraints between 5 Hz keyframes, through the
+    preintegrated IMU, do as well as 20 Hz keyframes with the same keyframes as without
+    them; with the truth's stride lengths, so that only the constraints differ."""
+    ds = simulate(QuadrupedConfig(duration=12.0, ground="cardboard", gait="turn", freq=1.5),
+                  np.random.default_rng(2))
+    cfg = InsConfig.from_dataset(ds)
+    out = {}
+    for name, kw in (("vertical", {}), ("full", {"nhc": "full"}),
+                     ("between", {"nhc": "full", "nhc_between": True}),
+                     ("20 Hz", {"nhc": "full", "keyframe_hz": 20.0})):
+        est = StrideSmoother(cfg, odometer=TrueStride(ds), **kw)
+        out[name] = (_period_end_error(ds, est)[0], est.stats)
+    err = {k: v[0] for k, v in out.items()}
+    assert err["between"] < 0.6 * min(err["vertical"], err["full"])
+    assert 0.7 < err["between"] / err["20 Hz"] < 1.4
+    stats = out["between"][1]
+    assert stats["keyframes"] == out["full"][1]["keyframes"] < out["20 Hz"][1]["keyframes"] / 3
+    moving = ds.frames.t[-1] - cfg.align_s
+    assert 0.5 * 20 * moving < stats["nhc_between"] < 20 * moving
+    assert out["full"][1]["nhc_between"] == 0
+    with pytest.raises(InvalidParameterError, match="nhc"):
+        StrideSmoother(cfg, nhc="none", nhc_between=True)
