@@ -43,6 +43,12 @@ run:
   :class:`~legfg.filters.legged_odometer.IncrementOdometer`, the sideways sigma the
   lateral one's validation error; the simulated robot crabs, more on slippery ground (not
   run by default: ``--estimators``; ``docs/results/quadruped-odometry.md``);
+- ``fls-stride-nhc-online`` / ``-smoothed``: ``fls-stride`` with the EKF's non-holonomic
+  constraints at its rate: lateral as well as vertical (``nhc="full"``), and at the
+  config's ``nhc_hz`` (20 Hz) between the 5 Hz keyframes through the preintegrated IMU
+  (``nhc_between``); where the gait crabs and sways, as the turn at 1.5 Hz does, the
+  constraints hold only when read that often (not run by default: ``--estimators``;
+  ``docs/results/quadruped-odometry.md``);
 - ``gtsam-invariant-ekf``, ``gtsam-fixed-lag``, ``gtsam-combined-fixed-lag``: GTSAM's
   ``LeggedInvariantEKF``, ``LeggedFixedLagSmoother`` and ``LeggedCombinedFixedLagSmoother``
   (the only one of them that estimates the IMU bias) fed the same IMU and contact packets
@@ -106,10 +112,12 @@ ESTIMATORS = ("ins", *(f"ekf-{m}" for m in MODALITIES), "fls-stride", "fls-strid
               "gtsam-invariant-ekf",
               "gtsam-fixed-lag", "gtsam-combined-fixed-lag")
 #: run only when named in ``--estimators``
-OPTIONAL = ("fls-stride-contact-vel-ob", "ekf-multimodal-2d", "fls-stride-2d")
+OPTIONAL = ("fls-stride-contact-vel-ob", "ekf-multimodal-2d", "fls-stride-2d",
+            "fls-stride-nhc")
 #: legfg's smoothers (online and smoothed rows)
 SMOOTHERS = ("fls-stride", "fls-stride-contact", "fls-stride-contact-between",
-             "fls-stride-contact-vel", "fls-stride-contact-vel-ob", "fls-stride-2d")
+             "fls-stride-contact-vel", "fls-stride-contact-vel-ob", "fls-stride-2d",
+             "fls-stride-nhc")
 #: the odometers of the ``-2d`` rows (name -> target), multimodal, trained with the others
 INCREMENT_ODOMETERS = {"multimodal-forward": "forward", "multimodal-lateral": "lateral"}
 #: ``-ob`` rows: the odometer's bias a variable of the smoother, prior sigma (m per gait
@@ -258,6 +266,9 @@ def make_estimator(name: str, ds, odos: dict):
         from legfg.smoothers.quadruped import StrideSmoother
 
         lag = max(3.0, 2.5 / ds.meta["config"]["freq"])  # more than two gait periods
+        if name == "fls-stride-nhc":  # the EKF's constraints, at its rate
+            return StrideSmoother(cfg, odometer=StrideOdometer(odos["multimodal"]), lag=lag,
+                                  nhc="full", nhc_between=True)
         kw = {} if name in ("fls-stride", "fls-stride-2d") else {
             "contacts": True, "contact_sigma": CONTACT_SIGMA, "contact_every": CONTACT_EVERY,
             "contact_huber": CONTACT_HUBER,

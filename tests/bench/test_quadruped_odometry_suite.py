@@ -18,7 +18,7 @@ def test_quadruped_suite_writes_tables_and_reuses_the_store(tmp_path, capsys, mo
     monkeypatch.setattr(q, "GROUNDS", ("foil", "linoleum"))
     est = ("ins,ekf-frequency,ekf-multimodal,fls-stride,fls-stride-contact,"
            "fls-stride-contact-between,fls-stride-contact-vel,fls-stride-contact-vel-ob,"
-           "ekf-multimodal-2d,fls-stride-2d,gtsam-invariant-ekf")
+           "ekf-multimodal-2d,fls-stride-2d,fls-stride-nhc,gtsam-invariant-ekf")
     args = ["bench", "quadruped-odometry", "--runs", "1", "--workers", "1", "--quiet",
             "--scenario", "duration=8", "--estimators", est, "--out", str(tmp_path)]
     assert main(args) == 0
@@ -44,6 +44,11 @@ def test_quadruped_suite_writes_tables_and_reuses_the_store(tmp_path, capsys, mo
     for g in ("foil", "linoleum"):
         assert json.loads(runs.loc[(g, "fls-stride-contact-online"), "stats"])["contacts"] > 0
         assert json.loads(runs.loc[(g, "fls-stride-online"), "stats"])["contacts"] == 0
+        # the -nhc row adds the constraints between its keyframes, at the same keyframes
+        plain, nhc = (json.loads(runs.loc[(g, f"{e}-online"), "stats"])
+                      for e in ("fls-stride", "fls-stride-nhc"))
+        assert plain["nhc_between"] == 0 < 2 * nhc["keyframes"] < nhc["nhc_between"]
+        assert nhc["keyframes"] == plain["keyframes"]
         # the -vel row reads the packets' foot velocities with its slip-mode footholds
         vel = json.loads(runs.loc[(g, "fls-stride-contact-vel-online"), "stats"])
         assert vel["velocities"] == vel["contacts"] > 0
