@@ -39,7 +39,7 @@ import gtsam
 import numpy as np
 
 from legfg.errors import InvalidParameterError
-from legfg.models.rigid import mean_heading, skew, so3_exp, so3_right_jacobian
+from legfg.models.rigid import mean_heading, skew, so3_exp, so3_log, so3_right_jacobian
 
 
 def stride_residual(Ti: gtsam.Pose3, Tj: gtsam.Pose3, length: float):
@@ -165,27 +165,16 @@ def nhc_factor(key_pose: int, key_vel: int, sigma_lateral: float,
     return gtsam.CustomFactor(noise, [key_pose, key_vel], error)
 
 
-def preintegration_bias_jacobians(pim) -> tuple[np.ndarray, np.ndarray]:
+def preintegration_bias_jacobians(
+        pim: gtsam.PreintegratedCombinedMeasurements) -> tuple[np.ndarray, np.ndarray]:
     """``(J_R (3, 3), J_v (3, 6))``: how gtsam's first-order bias correction moves a
     preintegration's increments, ``deltaRij exp(J_R db_g)`` and ``deltaVij + J_v [db_a,
-    db_g]``, for a bias ``biasHat + db``: central differences of ``predict``, whose own
-    correction (of its tangent-space increments) is the same to first order."""
-    b0 = pim.biasHat()
-    nav0 = gtsam.NavState()
-    J_R, J_v = np.zeros((3, 3)), np.zeros((3, 6))
-    h = 1e-4
-    for i in range(6):
-        ends = []
-        for sign in (1.0, -1.0):
-            d = np.zeros(6)
-            d[i] = sign * h
-            ends.append(pim.predict(nav0, gtsam.imuBias.ConstantBias(
-                b0.accelerometer() + d[:3], b0.gyroscope() + d[3:])))
-        J_v[:, i] = (np.asarray(ends[0].velocity()) - np.asarray(ends[1].velocity())) / (2 * h)
-        if i >= 3:
-            J_R[:, i - 3] = gtsam.Rot3.Logmap(ends[1].attitude().between(ends[0].attitude())
-                                              ) / (2 * h)
-    return J_R, J_v
+    db_g]``, for a bias ``biasHat + db``: gtsam's own Jacobian of ``predict`` with respect
+    to the bias, from the identity state (whose prediction is ``deltaRij`` and ``g dt +
+    deltaVij``; the velocity's tangent is in the predicted body frame)."""
+    H1, H2 = np.zeros((9, 9), order="F"), np.zeros((9, 6), order="F")
+    nav = pim.predict(gtsam.NavState(), pim.biasHat(), H1, H2)
+    return H2[:3, 3:].copy(), nav.attitude().matrix() @ H2[6:9]
 
 
 def preintegrated_nhc_residual(T: gtsam.Pose3, v: np.ndarray, dt: float, dR: np.ndarray,
@@ -229,19 +218,21 @@ def preintegrated_nhc_noise(sigma_lateral: float, sigma_vertical: float, T: gtsa
     """The 2x2 covariance of :func:`preintegrated_nhc_residual`: the constraint's sigmas
     plus the preintegrated rotation and velocity noise mapped through it at the
     keyframe's current estimate (``T``, ``v``).  ``preint_cov``: gtsam's
-    ``preintMeasCov()`` (``[theta, p, v, ...]``, ``theta`` a right perturbation of
-    ``deltaRij``, ``v`` of ``deltaVij``)."""
+    ``preintMeasCov()`` (``[theta, p, v, ...]``: ``deltaRij = exp(theta)``, so a change
+    ``d`` of ``theta`` is the right perturbation ``J_r(theta) d``; ``v`` the error of
+    ``deltaVij``, in the keyframe's body frame)."""
     C = np.asarray(preint_cov, float)
     idx = [0, 1, 2, 6, 7, 8]
     C = C[np.ix_(idx, idx)]
     R, dR = T.rotation().matrix(), np.asarray(dR, float)
     u = R.T @ (np.asarray(v, float) + np.asarray(gravity, float) * dt) + np.asarray(dv, float)
-    # dR -> dR exp(phi): dR^T u -> dR^T u + [dR^T u]x phi; dv -> dv + d: + dR^T d
-    J = np.hstack([skew(dR.T @ u), dR.T])[1:]
+    # dR -> dR exp(J_r d): dR^T u -> dR^T u + [dR^T u]x J_r d; dv -> dv + d: + dR^T d
+    J = np.hstack([skew(dR.T @ u) @ so3_right_jacobian(so3_log(dR)), dR.T])[1:]
     return np.diag([float(sigma_lateral) ** 2, float(sigma_vertical) ** 2]) + J @ C @ J.T
 
 
-def preintegrated_nhc_factor(key_pose: int, key_vel: int, key_bias: int, pim,
+def preintegrated_nhc_factor(key_pose: int, key_vel: int, key_bias: int,
+                             pim: gtsam.PreintegratedCombinedMeasurements,
                              gravity: np.ndarray,
                              noise: gtsam.noiseModel.Base) -> gtsam.CustomFactor:
     """:func:`nhc_factor` between keyframes, on the keyframe's pose, velocity and IMU bias
@@ -376,7 +367,9 @@ def preintegrated_foothold_noise(sigma: float, R: np.ndarray, dR: np.ndarray,
     ``sigma`` per axis plus the preintegrated rotation and position noise mapped through
     ``R (dp + dR f)``, at the keyframe's current attitude ``R``.  ``preint_cov``: gtsam's
     ``preintMeasCov()`` (9x9 or 15x15, ``[theta, p, v, ...]``: its leading 6x6 block is
-    used; ``theta`` a right perturbation of ``deltaRij``, ``p`` of ``deltaPij``)."""
+    used; ``theta`` taken as a right perturbation of ``deltaRij``, ``p`` of ``deltaPij``
+    -- with ``deltaRij = exp(theta)`` that is first order in the rotation between
+    keyframes, a fraction of a radian; :func:`preintegrated_nhc_noise` maps it exactly)."""
     C = np.asarray(preint_cov, float)[:6, :6]
     J = np.hstack([-R @ dR @ skew(np.asarray(foot, float)), R])
     return np.eye(3) * sigma ** 2 + J @ C @ J.T

@@ -600,11 +600,12 @@ def simulate(cfg: QuadrupedConfig, rng: np.random.Generator) -> Dataset:
                     data.xfrc_applied[shins[foot], :2] += (fx, fy)
             # mj_step reads the sensors at the state it begins from, then updates the
             # velocities and moves the positions with the *new* ones: a step's rotation
-            # is its end state's angular velocity, its velocity change its start
-            # state's acceleration.  So the gyro sums steps 2..N and the end state (read
-            # after the loop), the accelerometer steps 1..N.  (Summing the gyro from step
-            # 1 put it one physics step behind the body: at a foot impact, errors of up
-            # to 0.16 rad/s, 2-4x the gyro's noise in RMS while bounding.)
+            # is its end state's angular velocity, its velocity change (about) its start
+            # state's acceleration (implicitfast's damping term aside).  So the gyro sums
+            # steps 2..N and the end state (read after the loop), the accelerometer steps
+            # 1..N.  (Summing the gyro from step 1 put it one physics step behind the
+            # body: at a foot impact, errors of about 0.2 rad/s, 2-4x the gyro's noise in
+            # RMS while bounding.)
             for step in range(per_imu):
                 mujoco.mj_step(model, data)
                 if step:

@@ -140,10 +140,11 @@ class StrideSmoother:
     lag : window (s); keyframe_hz : keyframe rate (Hz).
     nhc_between : the non-holonomic constraints (``nhc``'s axes and sigmas) also between
         keyframes, at the config's ``nhc_hz`` (the EKF's rate), each tied to the last
-        keyframe's pose and velocity through the IMU preintegrated since it
+        keyframe's pose, velocity and IMU bias through the IMU preintegrated since it
         (:func:`~legfg.factors.stride.preintegrated_nhc_factor`, its noise the
-        constraint's plus the preintegrated one): the constraints' rate without a keyframe
-        each (counted in ``stats["nhc_between"]``).  Off by default.
+        constraint's plus the preintegrated one); they join the next keyframe's update:
+        the constraints' rate without a keyframe each (counted in
+        ``stats["nhc_between"]``, those a restart drops included).  Off by default.
     contacts : leg odometry from contact packets (frames with ``contact`` and
         ``foot_pos``, optionally ``touchdown``): a keyframe at every ``contact_every``-th
         packet, and for every foot in contact at this packet and the previous one (and
@@ -498,7 +499,8 @@ class StrideSmoother:
     def finish(self, p_slip_held: np.ndarray | None = None) -> dict[int, GaussianEstimate]:
         """Smoothed estimates of every keyframe (frame index -> estimate): those recorded
         as they left the window, and the final window's (after the packets read since the
-        last keyframe, ``contact_between``, have joined the graph; a packet held for
+        last keyframe, ``contact_between``, and the constraints since it, ``nhc_between``,
+        have joined the graph; a packet held for
         the next IMU sample, ``packet_rate="centred"``, with its own, and ``p_slip_held``
         as its slip prior if given)."""
         if self._held_kf:

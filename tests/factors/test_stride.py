@@ -337,18 +337,19 @@ def test_preintegrated_nhc_is_the_constraint_at_gtsams_predicted_state():
 def test_preintegrated_nhc_noise_reads_gtsams_preintegration_covariance():
     """The residual's spread over noisy re-integrations of the same IMU samples (white
     noise of the params' densities) is the noise's preintegration part; the constraint's
-    sigmas add on the diagonal."""
+    sigmas add on the diagonal.  Anisotropic noise and a rotation of about a radian, so
+    that a wrong frame or a missing right Jacobian shows."""
     rng = np.random.default_rng(12)
     p = gtsam.PreintegrationCombinedParams.MakeSharedU(9.81)
-    ca, cg, dt, n = 4e-3, 4e-4, 0.01, 8
-    p.setAccelerometerCovariance(np.eye(3) * ca)
-    p.setGyroscopeCovariance(np.eye(3) * cg)
+    ca, cg, dt, n = np.diag([2e-2, 1e-3, 4e-3]), np.diag([4e-3, 1e-4, 2e-3]), 0.01, 15
+    p.setAccelerometerCovariance(ca)
+    p.setGyroscopeCovariance(cg)
     p.setIntegrationCovariance(np.eye(3) * 1e-12)
     p.setBiasAccCovariance(np.eye(3) * 1e-12)
     p.setBiasOmegaCovariance(np.eye(3) * 1e-12)
     bias = gtsam.imuBias.ConstantBias()
     acc = rng.normal(size=(n, 3)) + [0, 0, 9.81]
-    gyr = rng.normal(size=(n, 3))
+    gyr = rng.normal(size=(n, 3)) + [4.0, 0.0, 6.0]
     T, vel = _pose(rng), rng.normal(size=3)
     g = np.asarray(p.n_gravity)
 
@@ -361,12 +362,14 @@ def test_preintegrated_nhc_noise_reads_gtsams_preintegration_covariance():
         return e, pim
 
     e0, pim = residual(np.zeros((n, 3)), np.zeros((n, 3)))
+    assert np.linalg.norm(gtsam.Rot3.Logmap(pim.deltaRij())) > 0.9
     args = (T, vel, pim.deltaTij(), pim.deltaRij().matrix(), np.asarray(pim.deltaVij()), g,
             pim.preintMeasCov())
     S = preintegrated_nhc_noise(0.0, 0.0, *args)
-    es = np.array([residual(rng.normal(0, np.sqrt(ca / dt), (n, 3)),
-                            rng.normal(0, np.sqrt(cg / dt), (n, 3)))[0] for _ in range(1500)])
-    np.testing.assert_allclose(np.cov((es - e0).T), S, atol=0.08 * np.abs(S).max())
+    sa, sg = np.sqrt(np.diag(ca) / dt), np.sqrt(np.diag(cg) / dt)
+    es = np.array([residual(rng.normal(0, sa, (n, 3)), rng.normal(0, sg, (n, 3)))[0]
+                   for _ in range(3000)])
+    np.testing.assert_allclose(np.cov((es - e0).T), S, rtol=0.07, atol=0.03 * np.abs(S).max())
     np.testing.assert_allclose(preintegrated_nhc_noise(0.05, 0.1, *args) - S,
                                np.diag([0.05 ** 2, 0.1 ** 2]), atol=1e-15)
 

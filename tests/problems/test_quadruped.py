@@ -201,9 +201,11 @@ def test_streams_rates_and_static_start(run):
 def test_noise_free_imu_integrates_to_the_true_motion():
     """Integrating a noise-free, bias-free IMU sample over its period gives the body's true
     rotation increment (the gyro is the mean of the rates the physics steps rotate with)
-    and, to the strapdown's own second-order error, its velocity increment.  With the gyro
-    one physics step behind the body (as before the fix) the bounding body's rate errors
-    were 5-18 mrad/s RMS, up to 160 mrad/s at a foot impact."""
+    and, to a few mm/s^2 (the strapdown's mid-point attitude over a sample, and
+    implicitfast's damping term, which the accelerometer's explicit acceleration leaves
+    out), its velocity increment.  With the gyro one physics step behind the body (as
+    before the fix) the bounding body's rate errors were 5-18 mrad/s RMS, about 0.18 rad/s
+    at a foot impact."""
     from legfg.models.rigid import quat_to_rot, so3_exp, so3_log
 
     cfg = dataclasses.replace(SHORT, gait="bound", gyro_noise=0.0, gyro_bias=0.0,
