@@ -48,9 +48,11 @@ import legfg
 from legfg.bench import quadruped_odometry as qo
 from legfg.bench.store import ResultStore
 from legfg.filters.ins import BA, InsEkf, initial_estimate
-from legfg.filters.legged_odometer import StrideOdometer
 from legfg.problems.quadruped import load
 from legfg.types import GaussianEstimate
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from odometry_oracle import TrueStrideOdometer  # noqa: E402  (the truth's stride lengths)
 
 VARIANTS = ("ekf", "ekf, correlated alignment", "fls", "fls from ekf alignment",
             "fls, 20 Hz, full NHC", "fls, full NHC between", "ekf, true strides",
@@ -74,26 +76,6 @@ class CorrelatedAlignmentEkf(InsEkf):
         self.P[6:9, 6:9] = J @ Pbb @ J.T + np.diag([noise, noise, self.P[8, 8]])
         self.P[6:9, BA] = J @ Pbb
         self.P[BA, 6:9] = (J @ Pbb).T
-
-
-class TrueStrides(StrideOdometer):
-    """The fitted odometer's bookkeeping, its prediction replaced by the truth's length."""
-
-    def __init__(self, odometer, ds):
-        super().__init__(odometer)
-        self.pos, self._last = ds.truth["pos"], None
-
-    def reset(self):
-        super().reset()
-        self._last = None
-
-    def step(self, frame):
-        out = super().step(frame)
-        if frame.kind == "stride":
-            k, self._last = self._last, frame.index
-            if out is not None and k is not None:
-                return float(np.linalg.norm(self.pos[frame.index, :2] - self.pos[k, :2]))
-        return out
 
 
 def mae_pct(ds, at: dict, length: float) -> float:
@@ -135,7 +117,7 @@ def run_variant(variant: str, ds, odos) -> dict:
     if "corr" in variant:
         est = CorrelatedAlignmentEkf(est.config, odometer=est.odometer)
     if "true" in variant:
-        est.odometer = TrueStrides(odos["multimodal"], ds)
+        est.odometer = TrueStrideOdometer(odos["multimodal"], ds)
     res = legfg.run(est, ds, initial_estimate(ds))
     return dict(zip(res.frame_index.tolist(), res.estimates))
 
