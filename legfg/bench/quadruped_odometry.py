@@ -13,10 +13,14 @@ run:
 - ``ins``: the strapdown INS alone (after static alignment);
 - ``ekf-frequency``, ``ekf-hips``, ``ekf-knees``, ``ekf-pressure``, ``ekf-multimodal``:
   seed 001's INS-LO EKF with the odometer of that modality (stride-increment aiding and
-  the non-holonomic constraints);
+  the non-holonomic constraints; as in seed 001, the constraints' sigmas come "from
+  analysis of the referential trajectory": :func:`legfg.filters.ins.calibrate_nhc` on
+  the training runs' truth, the same for every estimator that applies them);
 - ``fls-stride-online`` / ``fls-stride-smoothed``: legfg's stride-increment smoother with
   the multimodal odometer, the estimate at each gait-period end when it arrives and at the
-  end of the lag;
+  end of the lag; every ``fls-`` row has the EKF's non-holonomic constraints at the EKF's
+  rate (:data:`NHC`: lateral and vertical, at the config's ``nhc_hz``, between the 5 Hz
+  keyframes through the preintegrated IMU), so that the two estimators assume the same;
 - ``fls-stride-contact-online`` / ``fls-stride-contact-smoothed``: the same smoother with,
   in addition, the contact packets' footholds (a foothold per stance, Huber kernel) at
   every :data:`CONTACT_EVERY`-th packet with sigma :data:`CONTACT_SIGMA` -- the settings of
@@ -43,12 +47,11 @@ run:
   :class:`~legfg.filters.legged_odometer.IncrementOdometer`, the sideways sigma the
   lateral one's validation error; the simulated robot crabs, more on slippery ground (not
   run by default: ``--estimators``; ``docs/results/quadruped-odometry.md``);
-- ``fls-stride-nhc-online`` / ``-smoothed``: ``fls-stride`` with the EKF's non-holonomic
-  constraints at its rate: lateral as well as vertical (``nhc="full"``), and at the
-  config's ``nhc_hz`` (20 Hz) between the 5 Hz keyframes through the preintegrated IMU
-  (``nhc_between``); where the gait crabs and sways, as the turn at 1.5 Hz does, the
-  constraints hold only when read that often (not run by default: ``--estimators``;
-  ``docs/results/quadruped-odometry.md``);
+- ``fls-stride-vertical-online`` / ``-smoothed``, ``fls-stride-contact-vertical-online``
+  / ``-smoothed``: ``fls-stride`` and ``fls-stride-contact`` with the stride smoother's
+  library default constraint instead of the EKF's (the vertical body velocity, at the
+  keyframes only: :data:`NHC_VERTICAL`), the suite's rows until the EKF's became theirs
+  (not run by default: ``--estimators``; ``docs/results/quadruped-odometry.md``);
 - ``gtsam-invariant-ekf``, ``gtsam-fixed-lag``, ``gtsam-combined-fixed-lag``: GTSAM's
   ``LeggedInvariantEKF``, ``LeggedFixedLagSmoother`` and ``LeggedCombinedFixedLagSmoother``
   (the only one of them that estimates the IMU bias) fed the same IMU and contact packets
@@ -113,11 +116,16 @@ ESTIMATORS = ("ins", *(f"ekf-{m}" for m in MODALITIES), "fls-stride", "fls-strid
               "gtsam-fixed-lag", "gtsam-combined-fixed-lag")
 #: run only when named in ``--estimators``
 OPTIONAL = ("fls-stride-contact-vel-ob", "ekf-multimodal-2d", "fls-stride-2d",
-            "fls-stride-nhc")
+            "fls-stride-vertical", "fls-stride-contact-vertical")
 #: legfg's smoothers (online and smoothed rows)
 SMOOTHERS = ("fls-stride", "fls-stride-contact", "fls-stride-contact-between",
              "fls-stride-contact-vel", "fls-stride-contact-vel-ob", "fls-stride-2d",
-             "fls-stride-nhc")
+             "fls-stride-vertical", "fls-stride-contact-vertical")
+#: the smoothers' non-holonomic constraints: the EKF's (``InsEkf(nhc=True)``: lateral and
+#: vertical body velocity at ``InsConfig.nhc_hz``), between keyframes as well
+NHC = {"nhc": "full", "nhc_between": True}
+#: ``-vertical`` rows: ``StrideSmoother``'s default, the vertical constraint at keyframes
+NHC_VERTICAL = {"nhc": "vertical", "nhc_between": False}
 #: the odometers of the ``-2d`` rows (name -> target), multimodal, trained with the others
 INCREMENT_ODOMETERS = {"multimodal-forward": "forward", "multimodal-lateral": "lateral"}
 #: ``-ob`` rows: the odometer's bias a variable of the smoother, prior sigma (m per gait
@@ -174,11 +182,14 @@ def training_runs(seed: int, over: dict, fallen: list | None = None) -> list:
 
 
 def train_odometers(seed: int, over: dict, fallen: list | None = None,
-                    increment: bool = False) -> tuple[dict, dict]:
-    """The odometers of every modality and, per modality, their validation error and
-    stride count; ``fallen`` gets the training runs left out (the robot fell).  With
+                    increment: bool = False) -> tuple[dict, dict, dict]:
+    """The odometers of every modality, per modality their validation error and stride
+    count, and the non-holonomic constraints' sigmas from the same runs' truth
+    (:func:`legfg.filters.ins.calibrate_nhc`, seed 001's "from analysis of the referential
+    trajectory"); ``fallen`` gets the training runs left out (the robot fell).  With
     ``increment``: the ``-2d`` rows' odometers (:data:`INCREMENT_ODOMETERS`) instead, on
     the same training runs."""
+    from legfg.filters.ins import calibrate_nhc
     from legfg.filters.legged_odometer import LeggedOdometer
 
     runs = training_runs(seed, over, fallen)
@@ -189,17 +200,19 @@ def train_odometers(seed: int, over: dict, fallen: list | None = None,
         odos[name] = LeggedOdometer(m, target=target).fit(runs)
         info[name] = {"validation_rmse_m": float(odos[name].validation_rmse_),
                       "strides": int(odos[name].n_strides_)}
-    return odos, info
+    return odos, info, calibrate_nhc(runs)
 
 
 def _stored_odometers(store, seed: int, over: dict, increment: bool = False):
     """:func:`train_odometers`, stored as an artifact of ``store`` (the ``-2d`` rows'
-    under their own key, trained only when one of them runs)."""
+    under their own key, trained only when one of them runs): ``(odometers, info)``,
+    ``info["nhc"]`` the constraints' sigmas."""
     from legfg.bench.store import _atomic_write
 
     spec = {"task": "quadruped-odometers", "seed": seed, "scenario": over,
             "grounds": TRAIN_GROUNDS, "freqs": TRAIN_FREQS,
-            "runs_per_cell": TRAIN_RUNS_PER_CELL, "duration": TRAIN_DURATION}
+            "runs_per_cell": TRAIN_RUNS_PER_CELL, "duration": TRAIN_DURATION,
+            "nhc": "truth-rms"}
     if increment:
         spec["increment_odometers"] = INCREMENT_ODOMETERS
     key = store.key(spec)
@@ -208,9 +221,9 @@ def _stored_odometers(store, seed: int, over: dict, increment: bool = False):
         return pickle.loads(path.read_bytes())
     t0 = time.perf_counter()
     fallen: list[str] = []
-    odos, info = train_odometers(seed, over, fallen, increment)
+    odos, info, nhc = train_odometers(seed, over, fallen, increment)
     info = {"modalities": info, "train_s": time.perf_counter() - t0,
-            "training_fallen": fallen}
+            "training_fallen": fallen, "nhc": nhc}
     path.parent.mkdir(parents=True, exist_ok=True)
     _atomic_write(path, lambda p: p.write_bytes(pickle.dumps((odos, info))))
     return odos, info
@@ -249,11 +262,14 @@ def chosen_estimators(args, known: tuple[str, ...],
     return chosen
 
 
-def make_estimator(name: str, ds, odos: dict):
+def make_estimator(name: str, ds, odos: dict, nhc_sigmas: dict | None = None):
+    """The suite's estimator ``name`` for run ``ds``, with the trained odometers ``odos``
+    and the constraints' sigmas ``nhc_sigmas`` (``InsConfig`` fields, from the training
+    runs; None: ``InsConfig``'s defaults)."""
     from legfg.filters.ins import InsConfig, InsEkf
     from legfg.filters.legged_odometer import IncrementOdometer, StrideOdometer
 
-    cfg = InsConfig.from_dataset(ds)
+    cfg = InsConfig.from_dataset(ds, **(nhc_sigmas or {}))
     if name == "ins":
         return InsEkf(cfg, nhc=False)
     increment = (IncrementOdometer.from_models(*(odos[k] for k in INCREMENT_ODOMETERS))
@@ -266,9 +282,9 @@ def make_estimator(name: str, ds, odos: dict):
         from legfg.smoothers.quadruped import StrideSmoother
 
         lag = max(3.0, 2.5 / ds.meta["config"]["freq"])  # more than two gait periods
-        if name == "fls-stride-nhc":  # the EKF's constraints, at its rate
-            return StrideSmoother(cfg, odometer=StrideOdometer(odos["multimodal"]), lag=lag,
-                                  nhc="full", nhc_between=True)
+        nhc = NHC
+        if name.endswith("-vertical"):
+            name, nhc = name.removesuffix("-vertical"), NHC_VERTICAL
         kw = {} if name in ("fls-stride", "fls-stride-2d") else {
             "contacts": True, "contact_sigma": CONTACT_SIGMA, "contact_every": CONTACT_EVERY,
             "contact_huber": CONTACT_HUBER,
@@ -279,7 +295,7 @@ def make_estimator(name: str, ds, odos: dict):
             kw.update(contact_huber=None, slip_sigma=SLIP_SIGMA, velocity_sigma=VELOCITY_SIGMA,
                       slip_velocity_sigma=SLIP_VELOCITY_SIGMA)
         odometer = increment or StrideOdometer(odos["multimodal"])
-        return StrideSmoother(cfg, odometer=odometer, lag=lag, **kw)
+        return StrideSmoother(cfg, odometer=odometer, lag=lag, **kw, **nhc)
     if name.startswith("gtsam-"):
         from legfg.filters.gtsam_legged import GtsamLeggedEstimator
 
@@ -289,7 +305,7 @@ def make_estimator(name: str, ds, odos: dict):
 
 
 def evaluate_run(ground: str, i: int, cfg, seed: int, odos: dict,
-                 estimators=ESTIMATORS) -> list[dict]:
+                 estimators=ESTIMATORS, nhc_sigmas: dict | None = None) -> list[dict]:
     from legfg.filters.ins import initial_estimate
     from legfg.metrics.trajectory import ape_rpe
     from legfg.problems.quadruped import load
@@ -304,7 +320,7 @@ def evaluate_run(ground: str, i: int, cfg, seed: int, odos: dict,
     length = float(np.sum(np.linalg.norm(np.diff(tr["pos"][si, :2], axis=0), axis=1)))
     rows = []
     for name in estimators:
-        est = make_estimator(name, ds, odos)
+        est = make_estimator(name, ds, odos, nhc_sigmas)
         t0 = time.perf_counter()
         res = legfg.run(est, ds, initial_estimate(ds))
         wall = time.perf_counter() - t0
@@ -429,12 +445,12 @@ def staircase_rows() -> list[dict]:
     return rows
 
 
-def _task(items, seed, odo_blob, estimators):
+def _task(items, seed, odo_blob, estimators, nhc_sigmas=None):
     odos = pickle.loads(odo_blob)
     t0 = time.perf_counter()
     rows = [r for ground, i, cfg in items for r in (
         staircase_rows() if ground == "staircase"
-        else evaluate_run(ground, i, cfg, seed, odos, estimators))]
+        else evaluate_run(ground, i, cfg, seed, odos, estimators, nhc_sigmas))]
     return rows, {"core_s": time.perf_counter() - t0}
 
 
@@ -545,6 +561,9 @@ def markdown(summary: list[dict], info: dict) -> str:
           "Odometer validation RMSE per stride (grouped by run): " + ", ".join(
               f"{m} {v['validation_rmse_m'] * 100:.2f} cm" for m, v in
               info["odometers"].items()) + ".", "",
+          *([f"Non-holonomic constraints (the EKF's and the smoothers'), from the training "
+             f"runs' truth: lateral sigma {info['nhc']['nhc_sigma']:.3f} m/s, vertical "
+             f"{info['nhc']['nhc_vertical_sigma']:.3f} m/s.", ""] if info.get("nhc") else []),
           "Horizontal position error at every gait-period end: MAE (m and % of the "
           "trajectory's length; seed 001's Table II value for the multimodal EKF in "
           "brackets), evo APE and RPE per period; time per frame (mean; ratio to "
@@ -677,17 +696,18 @@ def main(args) -> int:
             tasks.append([(ground, i, cfg)])
             payloads.append({"task": "quadruped-odometry", "seed": seed, "ground": ground,
                              "run": i, "config": asdict(cfg), "estimators": list(estimators),
-                             "odometers": odometers})
+                             "odometers": odometers, "nhc": odo_info["nhc"]})
     if not getattr(args, "no_staircase", False):
         tasks.insert(0, [("staircase", 0, None)])
         payloads.insert(0, {"task": "quadruped-odometry-staircase",
                             "estimators": list(STAIRCASE)})
     keys, stats, workers = run_suite_tasks(
-        args, store, partial(_task, seed=seed, odo_blob=blob, estimators=estimators),
+        args, store, partial(_task, seed=seed, odo_blob=blob, estimators=estimators,
+                             nhc_sigmas=odo_info["nhc"]),
         tasks, payloads, "quadruped-odometry")
     info = {"suite": "quadruped-odometry", "keys": keys, "runs": runs, "seed": seed,
             "scenario": over, "wall_s": time.perf_counter() - t0, "workers": workers,
-            "train_s": train_s, "odometers": odometers,
+            "train_s": train_s, "odometers": odometers, "nhc": odo_info["nhc"],
             "training_fallen": odo_info.get("training_fallen", []),
             "tasks_computed": stats.computed, "tasks_reused": stats.reused,
             "command": args.command or f"legfg bench quadruped-odometry --runs {runs} "

@@ -182,6 +182,44 @@ def error_transition(R: np.ndarray, f_w: np.ndarray, dt: float) -> np.ndarray:
     return F
 
 
+def calibrate_nhc(datasets, floor: float = 1e-3) -> dict[str, float]:
+    """The non-holonomic constraints' sigmas as seed 001 sets them, "from analysis of the
+    referential trajectory": the root mean square of the true body-frame lateral and
+    vertical velocity over the moving part (after the static phase) of every reference
+    run, pooled.  Returns ``{"nhc_sigma": ..., "nhc_vertical_sigma": ...}``, fields of
+    :class:`InsConfig`.  A gait that sways sideways (a trot's body does at ~0.09 m/s on
+    the simulated quadruped) gets a looser lateral constraint than a bound (~0.015 m/s).
+    ``floor`` (m/s) bounds each sigma from below: reference runs that never move sideways
+    would otherwise make the constraint exact.
+
+    ``datasets``: :mod:`legfg.problems.quadruped` runs with ground truth (training runs:
+    nothing of a test run is used); a run without truth, with no moving sample or with
+    non-finite truth is an ``InvalidDataError`` naming it."""
+    sq, n = np.zeros(3), 0
+    for i, ds in enumerate(datasets):
+        tr = ds.truth
+        if not tr or "vel" not in tr or "quat" not in tr:
+            raise InvalidDataError(f"run {i} has no true velocity and attitude",
+                                   field="truth")
+        t = np.asarray(tr["t"], dtype=float)
+        moving = t > t[0] + float(ds.meta["config"]["static_s"])
+        if not moving.any():
+            raise InvalidDataError(f"run {i} has no sample after its static phase",
+                                   field="truth")
+        q, v = np.asarray(tr["quat"])[moving], np.asarray(tr["vel"])[moving]
+        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v))):
+            raise InvalidDataError(f"run {i} has non-finite truth", field="truth")
+        q = q / np.linalg.norm(q, axis=1, keepdims=True)
+        w, u = q[:, :1], -q[:, 1:]  # R^T v: v rotated by the conjugate quaternion
+        vb = v + 2.0 * np.cross(u, np.cross(u, v) + w * v)
+        sq += (vb ** 2).sum(axis=0)
+        n += len(vb)
+    if n == 0:
+        raise InvalidDataError("no reference run", field="datasets")
+    rms = np.maximum(np.sqrt(sq / n), check_number(floor, "floor", lambda v: v > 0, "must be > 0"))
+    return {"nhc_sigma": float(rms[1]), "nhc_vertical_sigma": float(rms[2])}
+
+
 def initial_estimate(ds, sigma_p: float = 1e-3, sigma_v: float = 1e-3,
                      sigma_att: float = 0.02) -> GaussianEstimate:
     """The common prior of the quadruped estimators: the true pose and velocity at the

@@ -18,7 +18,8 @@ def test_quadruped_suite_writes_tables_and_reuses_the_store(tmp_path, capsys, mo
     monkeypatch.setattr(q, "GROUNDS", ("foil", "linoleum"))
     est = ("ins,ekf-frequency,ekf-multimodal,fls-stride,fls-stride-contact,"
            "fls-stride-contact-between,fls-stride-contact-vel,fls-stride-contact-vel-ob,"
-           "ekf-multimodal-2d,fls-stride-2d,fls-stride-nhc,gtsam-invariant-ekf")
+           "ekf-multimodal-2d,fls-stride-2d,fls-stride-vertical,fls-stride-contact-vertical,"
+           "gtsam-invariant-ekf")
     args = ["bench", "quadruped-odometry", "--runs", "1", "--workers", "1", "--quiet",
             "--scenario", "duration=8", "--estimators", est, "--out", str(tmp_path)]
     assert main(args) == 0
@@ -44,11 +45,14 @@ def test_quadruped_suite_writes_tables_and_reuses_the_store(tmp_path, capsys, mo
     for g in ("foil", "linoleum"):
         assert json.loads(runs.loc[(g, "fls-stride-contact-online"), "stats"])["contacts"] > 0
         assert json.loads(runs.loc[(g, "fls-stride-online"), "stats"])["contacts"] == 0
-        # the -nhc row adds the constraints between its keyframes, at the same keyframes
-        plain, nhc = (json.loads(runs.loc[(g, f"{e}-online"), "stats"])
-                      for e in ("fls-stride", "fls-stride-nhc"))
+        # the rows add the EKF's constraints between their keyframes (the -vertical row,
+        # the library default, does not), at the same keyframes
+        nhc, plain = (json.loads(runs.loc[(g, f"{e}-online"), "stats"])
+                      for e in ("fls-stride", "fls-stride-vertical"))
         assert plain["nhc_between"] == 0 < 2 * nhc["keyframes"] < nhc["nhc_between"]
         assert nhc["keyframes"] == plain["keyframes"]
+        assert json.loads(runs.loc[(g, "fls-stride-contact-online"), "stats"])[
+            "nhc_between"] > 0
         # the -vel row reads the packets' foot velocities with its slip-mode footholds
         vel = json.loads(runs.loc[(g, "fls-stride-contact-vel-online"), "stats"])
         assert vel["velocities"] == vel["contacts"] > 0
@@ -94,6 +98,19 @@ def test_quadruped_suite_writes_tables_and_reuses_the_store(tmp_path, capsys, mo
     assert "0 task(s) computed, 3 reused" in capsys.readouterr().err
     report = (tmp_path / "quadruped-odometry.md").read_text()
     assert "staircase" in report and "| multimodal-forward | multimodal-lateral |" in report
+    # the constraints' sigmas are the training runs' truth's, and the estimators use them
+    from legfg.filters.ins import calibrate_nhc
+    from legfg.problems.quadruped import load
+
+    odos, _, sig = q.train_odometers(0, {})
+    assert sig == calibrate_nhc(q.training_runs(0, {}))
+    assert (f"lateral sigma {sig['nhc_sigma']:.3f} m/s, vertical "
+            f"{sig['nhc_vertical_sigma']:.3f} m/s" in report)
+    ds = load(q.base_config({"duration": 8.0, "ground": "foil"}), 0, 0)
+    for name in ("ekf-multimodal", "fls-stride", "fls-stride-contact-vertical"):
+        cfg = q.make_estimator(name, ds, odos, sig).config
+        assert (cfg.nhc_sigma, cfg.nhc_vertical_sigma) == (sig["nhc_sigma"],
+                                                           sig["nhc_vertical_sigma"])
     assert main(["table", str(tmp_path)]) == 0
 
 

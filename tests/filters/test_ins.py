@@ -6,6 +6,7 @@ from legfg.errors import InvalidDataError, InvalidParameterError
 from legfg.filters.ins import (
     InsConfig,
     InsEkf,
+    calibrate_nhc,
     error_transition,
     initial_estimate,
     strapdown_step,
@@ -79,6 +80,48 @@ def test_aiding_bounds_the_drift(run):
     assert res.estimates[-1].params is not None
     n_periods = run.truth["stride_index"].size
     assert res.stats["strides"] == n_periods - 1
+
+
+def _reference_run(vb, quat, static_s=1.0):
+    from types import SimpleNamespace
+
+    from legfg.models.rigid import quat_to_rot
+
+    t = np.linspace(0.0, 10.0, len(vb))
+    v = np.array([quat_to_rot(q) @ x for q, x in zip(quat, vb)])  # world velocity
+    return SimpleNamespace(truth={"t": t, "quat": quat, "vel": v},
+                           meta={"config": {"static_s": static_s}})
+
+
+def test_nhc_sigmas_are_the_rms_of_the_true_body_velocity(run):
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(3)
+    n = 2001
+    xyzw = Rotation.random(n, random_state=4).as_quat()
+    quat = np.c_[xyzw[:, 3:], xyzw[:, :3]] * rng.choice([-1, 1], (n, 1))  # sign-free
+    vb = np.c_[rng.normal(0.2, 0.05, n), rng.normal(0, 0.03, n), rng.normal(0.01, 0.04, n)]
+    still = np.linspace(0.0, 10.0, n) <= 1.0
+    vb[still] = [5.0, 5.0, 5.0]  # the static phase is left out, whatever it holds
+    a, b = _reference_run(vb[:1000], quat[:1000]), _reference_run(vb[1000:], quat[1000:])
+    got = calibrate_nhc([a, b])
+    moving = np.r_[a.truth["t"] > 1.0, b.truth["t"] > 1.0]
+    rms = np.sqrt(np.mean(np.r_[vb[:1000], vb[1000:]][moving] ** 2, axis=0))
+    assert got == pytest.approx({"nhc_sigma": rms[1], "nhc_vertical_sigma": rms[2]},
+                                rel=1e-9)
+    # on the simulated robot: a bounding body moves forward, sideways and vertically less
+    sig = calibrate_nhc([run])
+    fwd = calibrate_nhc([_reference_run(np.zeros((3, 3)), np.tile([1.0, 0, 0, 0], (3, 1)))])
+    assert fwd == {"nhc_sigma": 1e-3, "nhc_vertical_sigma": 1e-3}  # the floor
+    assert 0.005 < sig["nhc_sigma"] < 0.05 and 0.01 < sig["nhc_vertical_sigma"] < 0.1
+    InsConfig.from_dataset(run, **sig)  # valid fields
+    for bad, field in ((_reference_run(vb[:5], quat[:5], static_s=20.0), "truth"),
+                       (type(run)(run.frames, {}, run.meta), "truth")):
+        with pytest.raises(InvalidDataError) as e:
+            calibrate_nhc([a, bad])
+        assert e.value.field == field and "run 1" in str(e.value)
+    with pytest.raises(InvalidDataError):
+        calibrate_nhc([])
 
 
 def test_static_alignment_recovers_tilt_and_gyro_bias(run):
