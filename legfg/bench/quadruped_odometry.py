@@ -47,11 +47,11 @@ run:
   :class:`~legfg.filters.legged_odometer.IncrementOdometer`, the sideways sigma the
   lateral one's validation error; the simulated robot crabs, more on slippery ground (not
   run by default: ``--estimators``; ``docs/results/quadruped-odometry.md``);
-- ``fls-stride-vertical-online`` / ``-smoothed``, ``fls-stride-contact-vertical-online``
-  / ``-smoothed``: ``fls-stride`` and ``fls-stride-contact`` with the stride smoother's
-  library default constraint instead of the EKF's (the vertical body velocity, at the
-  keyframes only: :data:`NHC_VERTICAL`), the suite's rows until the EKF's became theirs
-  (not run by default: ``--estimators``; ``docs/results/quadruped-odometry.md``);
+- ``-vertical`` (``fls-stride-vertical``, ``fls-stride-contact-vertical``, ... : every
+  smoother row takes the suffix): the row with the stride smoother's library default
+  constraint instead of the EKF's (the vertical body velocity, at the keyframes only:
+  :data:`NHC_VERTICAL`), the suite's rows until the EKF's became theirs (not run by
+  default: ``--estimators``; ``docs/results/quadruped-odometry.md``);
 - ``gtsam-invariant-ekf``, ``gtsam-fixed-lag``, ``gtsam-combined-fixed-lag``: GTSAM's
   ``LeggedInvariantEKF``, ``LeggedFixedLagSmoother`` and ``LeggedCombinedFixedLagSmoother``
   (the only one of them that estimates the IMU bias) fed the same IMU and contact packets
@@ -114,13 +114,14 @@ ESTIMATORS = ("ins", *(f"ekf-{m}" for m in MODALITIES), "fls-stride", "fls-strid
               "fls-stride-contact-between", "fls-stride-contact-vel",
               "gtsam-invariant-ekf",
               "gtsam-fixed-lag", "gtsam-combined-fixed-lag")
-#: run only when named in ``--estimators``
+_SMOOTHERS = ("fls-stride", "fls-stride-contact", "fls-stride-contact-between",
+              "fls-stride-contact-vel", "fls-stride-contact-vel-ob", "fls-stride-2d")
+#: run only when named in ``--estimators`` (``-vertical``: any smoother row with the
+#: stride smoother's default constraint, :data:`NHC_VERTICAL`)
 OPTIONAL = ("fls-stride-contact-vel-ob", "ekf-multimodal-2d", "fls-stride-2d",
-            "fls-stride-vertical", "fls-stride-contact-vertical")
+            *(f"{s}-vertical" for s in _SMOOTHERS))
 #: legfg's smoothers (online and smoothed rows)
-SMOOTHERS = ("fls-stride", "fls-stride-contact", "fls-stride-contact-between",
-             "fls-stride-contact-vel", "fls-stride-contact-vel-ob", "fls-stride-2d",
-             "fls-stride-vertical", "fls-stride-contact-vertical")
+SMOOTHERS = (*_SMOOTHERS, *(f"{s}-vertical" for s in _SMOOTHERS))
 #: the smoothers' non-holonomic constraints: the EKF's (``InsEkf(nhc=True)``: lateral and
 #: vertical body velocity at ``InsConfig.nhc_hz``), between keyframes as well
 NHC = {"nhc": "full", "nhc_between": True}
@@ -648,8 +649,8 @@ def write_report(out: Path, df: pd.DataFrame, info: dict, plots: bool = True) ->
                                                   "info": {k: v for k, v in info.items()
                                                            if k != "keys"}},
                                                  indent=2, default=str))
-    text = (markdown(summary, info) + "\n".join(odometer_table(df))
-            + "\n".join(staircase_markdown(stairs)))
+    text = "\n".join([markdown(summary, info), *odometer_table(df),  # each opens with ""
+                      *staircase_markdown(stairs)])
     if left_out:
         text += "\n\n" + "\n".join(left_out[:-1])
     fallen = info.get("training_fallen") or []

@@ -26,7 +26,8 @@ def test_quadruped_suite_writes_tables_and_reuses_the_store(tmp_path, capsys, mo
     out = json.loads((tmp_path / "summary.json").read_text())
     rows = out["rows"]
     names = {*est.split(",")} - set(q.SMOOTHERS) | {
-        f"{s}-{w}" for s in q.SMOOTHERS for w in ("online", "smoothed")}
+        f"{s}-{w}" for s in set(q.SMOOTHERS) & {*est.split(",")}
+        for w in ("online", "smoothed")}
     assert {(r["ground"], r["estimator"]) for r in rows} == {
         (g, e) for g in ("foil", "linoleum") for e in names}
     for r in rows:
@@ -35,7 +36,7 @@ def test_quadruped_suite_writes_tables_and_reuses_the_store(tmp_path, capsys, mo
     by = {(r["ground"], r["estimator"]): r for r in rows}
     for g in ("foil", "linoleum"):  # aiding bounds the INS's drift
         assert by[g, "ekf-multimodal"]["mae_m"] < by[g, "ins"]["mae_m"]
-        for s in set(q.SMOOTHERS) - {"fls-stride-contact-vel-ob"}:
+        for s in set(q.SMOOTHERS) & set(est.split(",")) - {"fls-stride-contact-vel-ob"}:
             assert by[g, f"{s}-online"]["mae_m"] < by[g, "ins"]["mae_m"]
         # (not the -ob row: where the feet creep, the bias it estimates from them pulls it
         # off -- docs/results/quadruped-odometry.md -- and 6 s of gait give the INS little

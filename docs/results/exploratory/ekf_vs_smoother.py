@@ -18,7 +18,8 @@ scores the rows (MAE of the online estimate at the gait-period ends, % of distan
   correlation the static phase implies: a tilt error and an accelerometer-bias error that
   cancel in the specific force the accelerometer read (so the horizontal acceleration is
   known to the reading's noise, not to the bias's prior);
-- ``fls``: the suite's ``fls-stride``, whose graph holds the static phase itself (zero
+- ``fls``: the suite's ``fls-stride`` as it was until 5a26ce9 (now ``fls-stride-vertical``,
+  with InsConfig's default constraint sigmas), whose graph holds the static phase itself (zero
   velocity and zero motion between keyframes) and so keeps that correlation;
 - ``fls from ekf alignment``: the same smoother, started at the end of the EKF's
   alignment from the EKF's estimate and covariance (tilt and bias independent);
@@ -95,7 +96,7 @@ def from_ekf_alignment(ds, odos) -> dict:
         k += 1
         ekf.step(ds.frames[k])
     a = ekf.estimate()
-    fls = qo.make_estimator("fls-stride", ds, odos)
+    fls = qo.make_estimator("fls-stride-vertical", ds, odos)
     fls.config = replace(fls.config, align_s=0.0)  # the EKF aligned it
     fls.reset(GaussianEstimate(a.t, a.mean, a.cov))
     fls._start(a.t, a.mean, a.cov, gtsam.imuBias.ConstantBias(a.params.mean[:3],
@@ -108,7 +109,8 @@ def from_ekf_alignment(ds, odos) -> dict:
 def run_variant(variant: str, ds, odos) -> dict:
     if variant == "fls from ekf alignment":
         return from_ekf_alignment(ds, odos)
-    name = "fls-stride" if variant.startswith("fls") else "ekf-multimodal"
+    # the suite's rows until 5a26ce9: the smoother's default constraint, InsConfig's sigmas
+    name = "fls-stride-vertical" if variant.startswith("fls") else "ekf-multimodal"
     est = qo.make_estimator(name, ds, odos)
     if "20 Hz" in variant:
         est.keyframe_hz, est.nhc = 20.0, "full"

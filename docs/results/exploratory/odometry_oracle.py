@@ -13,8 +13,9 @@ over the periods in degrees, and the mean turn per period.
 (comma-separated, default ``linoleum,rubber``: the unseen grounds), the odometers trained
 as the suite trains them (stored in ``OUT``, default ``/tmp/odometry-oracle``, so a second
 call reuses them).  Each of the suite's smoother rows ``fls-stride`` and
-``fls-stride-contact-vel`` (online, at the gait-period ends, as the suite scores them) is
-run five ways on the same run:
+``fls-stride-contact-vel`` as they were until 5a26ce9 (the vertical constraint at
+keyframes, InsConfig's default sigmas: their ``-vertical`` variants now), online at the
+gait-period ends as the suite scores them, is run five ways on the same run:
 
 - ``as is``: the suite's estimator;
 - ``true stride``: the odometer's prediction replaced by the truth's stride length of the
@@ -144,7 +145,9 @@ def main(runs: int, grounds: list[str], out: Path) -> None:
                 for variant in ("as is", "true stride", "true increment", "no gyro bias",
                                 "learned increment"):
                     ds = without_gyro_bias(ds0) if variant == "no gyro bias" else ds0
-                    est = qo.make_estimator(name, ds, odos)
+                    # the suite's rows until 5a26ce9 (vertical constraint, InsConfig's
+                    # sigmas)
+                    est = qo.make_estimator(f"{name}-vertical", ds, odos)
                     if variant.startswith("true"):  # the suite's sigmas
                         est.odometer = TrueStrideOdometer(odos["multimodal"], ds,
                                                           variant == "true increment")
