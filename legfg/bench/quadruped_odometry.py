@@ -50,7 +50,8 @@ run:
 - ``-vertical`` (``fls-stride-vertical``, ``fls-stride-contact-vertical``, ... : every
   smoother row takes the suffix): the row with the stride smoother's library default
   constraint instead of the EKF's (the vertical body velocity, at the keyframes only:
-  :data:`NHC_VERTICAL`), the suite's rows until the EKF's became theirs (not run by
+  :data:`NHC_VERTICAL`), with the calibrated vertical sigma -- the suite's rows until
+  the EKF's constraints became theirs, which had ``InsConfig``'s fixed sigmas (not run by
   default: ``--estimators``; ``docs/results/quadruped-odometry.md``);
 - ``gtsam-invariant-ekf``, ``gtsam-fixed-lag``, ``gtsam-combined-fixed-lag``: GTSAM's
   ``LeggedInvariantEKF``, ``LeggedFixedLagSmoother`` and ``LeggedCombinedFixedLagSmoother``
@@ -271,6 +272,9 @@ def make_estimator(name: str, ds, odos: dict, nhc_sigmas: dict | None = None):
     from legfg.filters.legged_odometer import IncrementOdometer, StrideOdometer
 
     cfg = InsConfig.from_dataset(ds, **(nhc_sigmas or {}))
+    nhc = NHC
+    if name in SMOOTHERS and name.endswith("-vertical"):  # the row, its constraint changed
+        name, nhc = name.removesuffix("-vertical"), NHC_VERTICAL
     if name == "ins":
         return InsEkf(cfg, nhc=False)
     increment = (IncrementOdometer.from_models(*(odos[k] for k in INCREMENT_ODOMETERS))
@@ -283,9 +287,6 @@ def make_estimator(name: str, ds, odos: dict, nhc_sigmas: dict | None = None):
         from legfg.smoothers.quadruped import StrideSmoother
 
         lag = max(3.0, 2.5 / ds.meta["config"]["freq"])  # more than two gait periods
-        nhc = NHC
-        if name.endswith("-vertical"):
-            name, nhc = name.removesuffix("-vertical"), NHC_VERTICAL
         kw = {} if name in ("fls-stride", "fls-stride-2d") else {
             "contacts": True, "contact_sigma": CONTACT_SIGMA, "contact_every": CONTACT_EVERY,
             "contact_huber": CONTACT_HUBER,
@@ -303,6 +304,19 @@ def make_estimator(name: str, ds, odos: dict, nhc_sigmas: dict | None = None):
         return GtsamLeggedEstimator(name[6:], params=gtsam_params(ds, cfg.align_s),
                                     hold="current", lag=1.0)
     raise KeyError(name)
+
+
+def nhc_used(est) -> dict:
+    """The constraints an estimator applies, for its row's stats: their sigmas, and for a
+    stride smoother its ``nhc`` mode (``"full+between"``: ``nhc_between`` too); nothing
+    for the INS alone and GTSAM's estimators."""
+    c = getattr(est, "config", None)
+    if c is None or getattr(est, "nhc", None) in (None, False, "none"):
+        return {}
+    out = {"nhc_sigma": c.nhc_sigma, "nhc_vertical_sigma": c.nhc_vertical_sigma}
+    if isinstance(est.nhc, str):
+        out["nhc_mode"] = est.nhc + ("+between" if est.nhc_between else "")
+    return out
 
 
 def evaluate_run(ground: str, i: int, cfg, seed: int, odos: dict,
@@ -340,8 +354,9 @@ def evaluate_run(ground: str, i: int, cfg, seed: int, odos: dict,
                    "final_err_m": float(err[-1]), **m,
                    "us_per_frame": (float("nan") if label.endswith("-smoothed")
                                     else 1e6 * wall / len(ds.frames)),
-                   "stats": json.dumps({k: v for k, v in res.stats.items()
-                                        if isinstance(v, (int, float, type(None)))})}
+                   "stats": json.dumps({**{k: v for k, v in res.stats.items()
+                                           if isinstance(v, (int, float, type(None)))},
+                                        **nhc_used(est)})}
             if i == 0:  # figures: the trajectory and the odometer's stride lengths
                 row["xy"] = p[:, :2].round(4).tolist()
                 row["xy_true"] = tr["pos"][ends, :2].round(4).tolist()
@@ -683,7 +698,7 @@ def main(args) -> int:
     odos, odo_info = _stored_odometers(store, seed, over)
     odometers = dict(odo_info["modalities"])
     train_s = odo_info["train_s"]
-    if any(e.endswith("-2d") for e in estimators):
+    if any(e.removesuffix("-vertical").endswith("-2d") for e in estimators):
         inc, inc_info = _stored_odometers(store, seed, over, increment=True)
         odos = {**odos, **inc}
         odometers.update(inc_info["modalities"])

@@ -195,28 +195,37 @@ def calibrate_nhc(datasets, floor: float = 1e-3) -> dict[str, float]:
     ``datasets``: :mod:`legfg.problems.quadruped` runs with ground truth (training runs:
     nothing of a test run is used); a run without truth, with no moving sample or with
     non-finite truth is an ``InvalidDataError`` naming it."""
+    floor = check_number(floor, "floor", lambda v: v > 0, "must be > 0")
     sq, n = np.zeros(3), 0
     for i, ds in enumerate(datasets):
-        tr = ds.truth
-        if not tr or "vel" not in tr or "quat" not in tr:
-            raise InvalidDataError(f"run {i} has no true velocity and attitude",
-                                   field="truth")
+        tr = getattr(ds, "truth", None) or {}
+        static_s = (getattr(ds, "meta", None) or {}).get("config", {}).get("static_s")
+        if any(k not in tr for k in ("t", "vel", "quat")) or static_s is None:
+            raise InvalidDataError(f"run {i} has no true time, velocity and attitude, or no "
+                                   "config static_s", field="truth")
         t = np.asarray(tr["t"], dtype=float)
-        moving = t > t[0] + float(ds.meta["config"]["static_s"])
+        q, v = np.asarray(tr["quat"], dtype=float), np.asarray(tr["vel"], dtype=float)
+        if q.shape != (t.size, 4) or v.shape != (t.size, 3):
+            raise InvalidDataError(f"run {i}: truth quat (N, 4) and vel (N, 3) for its "
+                                   f"{t.size} times, got {q.shape} and {v.shape}",
+                                   field="truth")
+        moving = t > t[0] + float(static_s) if t.size else np.zeros(0, bool)
         if not moving.any():
             raise InvalidDataError(f"run {i} has no sample after its static phase",
                                    field="truth")
-        q, v = np.asarray(tr["quat"])[moving], np.asarray(tr["vel"])[moving]
-        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v))):
-            raise InvalidDataError(f"run {i} has non-finite truth", field="truth")
-        q = q / np.linalg.norm(q, axis=1, keepdims=True)
+        q, v = q[moving], v[moving]
+        norm = np.linalg.norm(q, axis=1, keepdims=True)
+        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v)) and np.all(norm > 0.5)):
+            raise InvalidDataError(f"run {i} has non-finite truth or a non-unit quaternion",
+                                   field="truth")
+        q = q / norm
         w, u = q[:, :1], -q[:, 1:]  # R^T v: v rotated by the conjugate quaternion
         vb = v + 2.0 * np.cross(u, np.cross(u, v) + w * v)
         sq += (vb ** 2).sum(axis=0)
         n += len(vb)
     if n == 0:
         raise InvalidDataError("no reference run", field="datasets")
-    rms = np.maximum(np.sqrt(sq / n), check_number(floor, "floor", lambda v: v > 0, "must be > 0"))
+    rms = np.maximum(np.sqrt(sq / n), floor)
     return {"nhc_sigma": float(rms[1]), "nhc_vertical_sigma": float(rms[2])}
 
 

@@ -19,7 +19,7 @@ def test_quadruped_suite_writes_tables_and_reuses_the_store(tmp_path, capsys, mo
     est = ("ins,ekf-frequency,ekf-multimodal,fls-stride,fls-stride-contact,"
            "fls-stride-contact-between,fls-stride-contact-vel,fls-stride-contact-vel-ob,"
            "ekf-multimodal-2d,fls-stride-2d,fls-stride-vertical,fls-stride-contact-vertical,"
-           "gtsam-invariant-ekf")
+           "fls-stride-2d-vertical,gtsam-invariant-ekf")
     args = ["bench", "quadruped-odometry", "--runs", "1", "--workers", "1", "--quiet",
             "--scenario", "duration=8", "--estimators", est, "--out", str(tmp_path)]
     assert main(args) == 0
@@ -63,7 +63,8 @@ def test_quadruped_suite_writes_tables_and_reuses_the_store(tmp_path, capsys, mo
         assert abs(ob["odometer_bias"]) < 0.05 and ob["velocities"] == vel["velocities"]
         assert by[g, "fls-stride-contact-online"]["mae_m"] != by[g, "fls-stride-online"]["mae_m"]
         for e, plain in (("ekf-multimodal-2d", "ekf-multimodal"),
-                         ("fls-stride-2d-online", "fls-stride-online")):
+                         ("fls-stride-2d-online", "fls-stride-online"),
+                         ("fls-stride-2d-vertical-online", "fls-stride-vertical-online")):
             assert by[g, e]["mae_m"] != by[g, plain]["mae_m"]
             assert by[g, e]["periods"] == by[g, plain]["periods"]
     # the -2d rows read [forward, lateral] with the two odometers' sigmas
@@ -77,7 +78,7 @@ def test_quadruped_suite_writes_tables_and_reuses_the_store(tmp_path, capsys, mo
     odos, _ = q._stored_odometers(store, 0, {"duration": 8.0}, increment=True)
     assert len(list((store.dir / "artifacts").iterdir())) == n_artifacts  # the run's own
     ds = load(replace(q.base_config({"duration": 8.0}), ground="foil"), 0, 0)
-    for name in ("ekf-multimodal-2d", "fls-stride-2d"):
+    for name in ("ekf-multimodal-2d", "fls-stride-2d", "fls-stride-2d-vertical"):
         est = q.make_estimator(name, ds, odos)
         assert est.lateral_sigma == odos["multimodal-lateral"].validation_rmse_
         assert est.stride_sigma == odos["multimodal-forward"].validation_rmse_
@@ -99,19 +100,25 @@ def test_quadruped_suite_writes_tables_and_reuses_the_store(tmp_path, capsys, mo
     assert "0 task(s) computed, 3 reused" in capsys.readouterr().err
     report = (tmp_path / "quadruped-odometry.md").read_text()
     assert "staircase" in report and "| multimodal-forward | multimodal-lateral |" in report
-    # the constraints' sigmas are the training runs' truth's, and the estimators use them
+    # the constraints' sigmas are the training runs' truth's (stored with the odometers),
+    # the report gives them, and every row that applies the constraints ran with them
     from legfg.filters.ins import calibrate_nhc
-    from legfg.problems.quadruped import load
 
-    odos, _, sig = q.train_odometers(0, {})
+    sig = q._stored_odometers(store, 0, {"duration": 8.0})[1]["nhc"]
     assert sig == calibrate_nhc(q.training_runs(0, {}))
     assert (f"lateral sigma {sig['nhc_sigma']:.3f} m/s, vertical "
             f"{sig['nhc_vertical_sigma']:.3f} m/s" in report)
-    ds = load(q.base_config({"duration": 8.0, "ground": "foil"}), 0, 0)
-    for name in ("ekf-multimodal", "fls-stride", "fls-stride-contact-vertical"):
-        cfg = q.make_estimator(name, ds, odos, sig).config
-        assert (cfg.nhc_sigma, cfg.nhc_vertical_sigma) == (sig["nhc_sigma"],
-                                                           sig["nhc_vertical_sigma"])
+    for (g, e), row in runs.iterrows():
+        if g == "staircase":
+            continue
+        st = json.loads(row["stats"])
+        if e == "ins" or e.startswith("gtsam-"):
+            assert "nhc_sigma" not in st
+            continue
+        assert (st["nhc_sigma"], st["nhc_vertical_sigma"]) == (sig["nhc_sigma"],
+                                                               sig["nhc_vertical_sigma"])
+        if e.startswith("fls-"):
+            assert st["nhc_mode"] == ("vertical" if "-vertical-" in e else "full+between")
     assert main(["table", str(tmp_path)]) == 0
 
 

@@ -82,12 +82,12 @@ def test_aiding_bounds_the_drift(run):
     assert res.stats["strides"] == n_periods - 1
 
 
-def _reference_run(vb, quat, static_s=1.0):
+def _reference_run(vb, quat, static_s=1.0, t0=0.0):
     from types import SimpleNamespace
 
     from legfg.models.rigid import quat_to_rot
 
-    t = np.linspace(0.0, 10.0, len(vb))
+    t = t0 + np.linspace(0.0, 10.0, len(vb))
     v = np.array([quat_to_rot(q) @ x for q, x in zip(quat, vb)])  # world velocity
     return SimpleNamespace(truth={"t": t, "quat": quat, "vel": v},
                            meta={"config": {"static_s": static_s}})
@@ -101,27 +101,42 @@ def test_nhc_sigmas_are_the_rms_of_the_true_body_velocity(run):
     xyzw = Rotation.random(n, random_state=4).as_quat()
     quat = np.c_[xyzw[:, 3:], xyzw[:, :3]] * rng.choice([-1, 1], (n, 1))  # sign-free
     vb = np.c_[rng.normal(0.2, 0.05, n), rng.normal(0, 0.03, n), rng.normal(0.01, 0.04, n)]
-    still = np.linspace(0.0, 10.0, n) <= 1.0
-    vb[still] = [5.0, 5.0, 5.0]  # the static phase is left out, whatever it holds
-    a, b = _reference_run(vb[:1000], quat[:1000]), _reference_run(vb[1000:], quat[1000:])
+    # two runs of unequal length (pooled, not averaged per run), the second starting at
+    # t = 50 s; each one's static phase (here 1 s) is left out, whatever it holds
+    a = _reference_run(vb[:1500], quat[:1500])
+    b = _reference_run(vb[1500:], quat[1500:], t0=50.0)
+    moving = np.r_[a.truth["t"] > 1.0, b.truth["t"] > 51.0]
+    vb_static = vb.copy()
+    vb_static[~moving] = 5.0
+    a = _reference_run(vb_static[:1500], quat[:1500])
+    b = _reference_run(vb_static[1500:], quat[1500:], t0=50.0)
     got = calibrate_nhc([a, b])
-    moving = np.r_[a.truth["t"] > 1.0, b.truth["t"] > 1.0]
-    rms = np.sqrt(np.mean(np.r_[vb[:1000], vb[1000:]][moving] ** 2, axis=0))
+    rms = np.sqrt(np.mean(vb[moving] ** 2, axis=0))
     assert got == pytest.approx({"nhc_sigma": rms[1], "nhc_vertical_sigma": rms[2]},
                                 rel=1e-9)
     # on the simulated robot: a bounding body moves forward, sideways and vertically less
     sig = calibrate_nhc([run])
-    fwd = calibrate_nhc([_reference_run(np.zeros((3, 3)), np.tile([1.0, 0, 0, 0], (3, 1)))])
-    assert fwd == {"nhc_sigma": 1e-3, "nhc_vertical_sigma": 1e-3}  # the floor
     assert 0.005 < sig["nhc_sigma"] < 0.05 and 0.01 < sig["nhc_vertical_sigma"] < 0.1
     InsConfig.from_dataset(run, **sig)  # valid fields
-    for bad, field in ((_reference_run(vb[:5], quat[:5], static_s=20.0), "truth"),
-                       (type(run)(run.frames, {}, run.meta), "truth")):
+    still = _reference_run(np.zeros((3, 3)), np.tile([1.0, 0, 0, 0], (3, 1)))
+    assert calibrate_nhc([still]) == {"nhc_sigma": 1e-3, "nhc_vertical_sigma": 1e-3}
+    assert calibrate_nhc([still], floor=0.02) == {"nhc_sigma": 0.02,
+                                                  "nhc_vertical_sigma": 0.02}
+    nan_v = _reference_run(vb[:5], quat[:5])
+    nan_v.truth["vel"][-1, 1] = np.nan
+    zero_q = _reference_run(vb[:5], quat[:5])
+    zero_q.truth["quat"][-1] = 0.0
+    short_q = _reference_run(vb[:5], quat[:5])
+    short_q.truth["quat"] = short_q.truth["quat"][:4]
+    for bad in (_reference_run(vb[:5], quat[:5], static_s=20.0), nan_v, zero_q, short_q,
+                type(run)(run.frames, {}, run.meta), type(run)(run.frames, run.truth, {})):
         with pytest.raises(InvalidDataError) as e:
             calibrate_nhc([a, bad])
-        assert e.value.field == field and "run 1" in str(e.value)
+        assert e.value.field == "truth" and "run 1" in str(e.value)
     with pytest.raises(InvalidDataError):
         calibrate_nhc([])
+    with pytest.raises(InvalidParameterError):
+        calibrate_nhc([a], floor=0.0)
 
 
 def test_static_alignment_recovers_tilt_and_gyro_bias(run):

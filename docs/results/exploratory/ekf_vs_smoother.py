@@ -11,23 +11,26 @@ odometers trained as the suite trains them (stored in ``OUT``, so a second call,
 suite's own store, reuses them).  Each run is estimated nine ways, scored as the suite
 scores the rows (MAE of the online estimate at the gait-period ends, % of distance):
 
-- ``ekf``: the suite's ``ekf-multimodal``.  Its static alignment puts the whole mean
-  accelerometer reading into roll and pitch, and then sets the tilt's and the
+- ``ekf``: the suite's ``ekf-multimodal`` as it was until 5a26ce9 (``InsConfig``'s fixed
+  constraint sigmas; the suite now calibrates them from its training runs).  Its static
+  alignment puts the whole mean accelerometer reading into roll and pitch, and then sets
+  the tilt's and the
   accelerometer bias's covariances independently (seed 001's alignment);
 - ``ekf, correlated alignment``: the same, but the alignment's covariance keeps the
   correlation the static phase implies: a tilt error and an accelerometer-bias error that
   cancel in the specific force the accelerometer read (so the horizontal acceleration is
   known to the reading's noise, not to the bias's prior);
-- ``fls``: the suite's ``fls-stride`` as it was until 5a26ce9 (now ``fls-stride-vertical``,
-  with InsConfig's default constraint sigmas), whose graph holds the static phase itself (zero
+- ``fls``: the suite's ``fls-stride`` as it was until 5a26ce9 (``fls-stride-vertical``
+  with InsConfig's fixed constraint sigmas), whose graph holds the static phase itself (zero
   velocity and zero motion between keyframes) and so keeps that correlation;
 - ``fls from ekf alignment``: the same smoother, started at the end of the EKF's
   alignment from the EKF's estimate and covariance (tilt and bias independent);
-- ``fls, 20 Hz, full NHC``: the suite's smoother with keyframes at 20 Hz (the EKF's
+- ``fls, 20 Hz, full NHC``: that smoother with keyframes at 20 Hz (the EKF's
   constraint rate; 5 Hz in the suite) and the non-holonomic constraint on the lateral
   body velocity as well as the vertical one (``nhc="full"``, the EKF's);
-- ``fls, full NHC between``: the suite's smoother (keyframes at 5 Hz) with ``nhc="full"``
-  and ``nhc_between=True``: the same constraints at 20 Hz, those between keyframes tied
+- ``fls, full NHC between``: that smoother (keyframes at 5 Hz) with ``nhc="full"``
+  and ``nhc_between=True`` (the suite's ``fls-stride`` since 5a26ce9, but with the fixed
+  sigmas): the same constraints at 20 Hz, those between keyframes tied
   to the last one through the preintegrated IMU;
 - ``ekf, true strides`` / ``ekf corr., true strides`` / ``fls, true strides``: the first
   three with the odometer's prediction replaced by the truth's stride length (its sigma
