@@ -40,6 +40,11 @@ run:
   :data:`ODOMETER_BIAS_WALK`): leg kinematics estimate what the learned odometer is off
   by on unseen ground and speed, and where the feet creep they bias it instead (not run
   by default: ``--estimators``; ``docs/results/quadruped-odometry.md``);
+- ``fls-stride-contact-huber-vel-online`` / ``-smoothed``: ``fls-stride-contact`` (Huber
+  footholds) with each stance foot's kinematic velocity too (:data:`VELOCITY_SIGMA`, the
+  same Huber kernel; ``legged-slip``'s ``fls-contact-huber-vel``): the ``-vel`` row's
+  readings without its slip modes (not run by default: ``--estimators``;
+  ``docs/results/quadruped-odometry.md``);
 - ``ekf-multimodal-2d``, ``fls-stride-2d-online`` / ``-smoothed``: seed 001's EKF and
   legfg's stride smoother (``fls-stride``) with the period's whole horizontal displacement
   ``[forward, lateral]`` in place of ``[length, 0]``: two multimodal odometers
@@ -116,10 +121,12 @@ ESTIMATORS = ("ins", *(f"ekf-{m}" for m in MODALITIES), "fls-stride", "fls-strid
               "gtsam-invariant-ekf",
               "gtsam-fixed-lag", "gtsam-combined-fixed-lag")
 _SMOOTHERS = ("fls-stride", "fls-stride-contact", "fls-stride-contact-between",
-              "fls-stride-contact-vel", "fls-stride-contact-vel-ob", "fls-stride-2d")
+              "fls-stride-contact-vel", "fls-stride-contact-vel-ob", "fls-stride-2d",
+              "fls-stride-contact-huber-vel")
 #: run only when named in ``--estimators`` (``-vertical``: any smoother row with the
 #: stride smoother's default constraint, :data:`NHC_VERTICAL`)
 OPTIONAL = ("fls-stride-contact-vel-ob", "ekf-multimodal-2d", "fls-stride-2d",
+            "fls-stride-contact-huber-vel",
             *(f"{s}-vertical" for s in _SMOOTHERS))
 #: legfg's smoothers (online and smoothed rows)
 SMOOTHERS = (*_SMOOTHERS, *(f"{s}-vertical" for s in _SMOOTHERS))
@@ -293,6 +300,8 @@ def make_estimator(name: str, ds, odos: dict, nhc_sigmas: dict | None = None):
             "contact_between": name == "fls-stride-contact-between"}
         if name.endswith("-ob"):
             kw.update(odometer_bias=ODOMETER_BIAS_SIGMA, odometer_bias_walk=ODOMETER_BIAS_WALK)
+        if name == "fls-stride-contact-huber-vel":  # the feet's velocities, Huber kernel
+            kw.update(velocity_sigma=VELOCITY_SIGMA)
         if name.startswith("fls-stride-contact-vel"):  # slip modes, not the Huber kernel
             kw.update(contact_huber=None, slip_sigma=SLIP_SIGMA, velocity_sigma=VELOCITY_SIGMA,
                       slip_velocity_sigma=SLIP_VELOCITY_SIGMA)

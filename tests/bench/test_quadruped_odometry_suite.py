@@ -19,7 +19,7 @@ def test_quadruped_suite_writes_tables_and_reuses_the_store(tmp_path, capsys, mo
     est = ("ins,ekf-frequency,ekf-multimodal,fls-stride,fls-stride-contact,"
            "fls-stride-contact-between,fls-stride-contact-vel,fls-stride-contact-vel-ob,"
            "ekf-multimodal-2d,fls-stride-2d,fls-stride-vertical,fls-stride-contact-vertical,"
-           "fls-stride-2d-vertical,gtsam-invariant-ekf")
+           "fls-stride-2d-vertical,fls-stride-contact-huber-vel,gtsam-invariant-ekf")
     args = ["bench", "quadruped-odometry", "--runs", "1", "--workers", "1", "--quiet",
             "--scenario", "duration=8", "--estimators", est, "--out", str(tmp_path)]
     assert main(args) == 0
@@ -57,6 +57,13 @@ def test_quadruped_suite_writes_tables_and_reuses_the_store(tmp_path, capsys, mo
         # the -vel row reads the packets' foot velocities with its slip-mode footholds
         vel = json.loads(runs.loc[(g, "fls-stride-contact-vel-online"), "stats"])
         assert vel["velocities"] == vel["contacts"] > 0
+        # ... and so does the Huber row, without slip modes (a stance's first packet has
+        # no velocity factor there: the foot is still braking)
+        hv = json.loads(runs.loc[(g, "fls-stride-contact-huber-vel-online"), "stats"])
+        assert 0 < hv["velocities"] < hv["contacts"]
+        assert by[g, "fls-stride-contact-huber-vel-online"]["mae_m"] not in (
+            by[g, "fls-stride-contact-online"]["mae_m"],
+            by[g, "fls-stride-contact-vel-online"]["mae_m"])
         # the -ob row estimates the odometer's bias (the plain row has no such variable)
         ob = json.loads(runs.loc[(g, "fls-stride-contact-vel-ob-online"), "stats"])
         assert "odometer_bias" not in vel and ob["odometer_bias"] != 0.0
