@@ -58,6 +58,7 @@ from legfg.models.rigid import (
     skew,
     so3_exp,
     tilt_from_gravity,
+    to_body_frame,
     yaw_of,
 )
 from legfg.types import Frame, GaussianEstimate
@@ -218,9 +219,7 @@ def calibrate_nhc(datasets, floor: float = 1e-3) -> dict[str, float]:
         if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v)) and np.all(norm > 0.5)):
             raise InvalidDataError(f"run {i} has non-finite truth or a non-unit quaternion",
                                    field="truth")
-        q = q / norm
-        w, u = q[:, :1], -q[:, 1:]  # R^T v: v rotated by the conjugate quaternion
-        vb = v + 2.0 * np.cross(u, np.cross(u, v) + w * v)
+        vb = to_body_frame(q, v)
         sq += (vb ** 2).sum(axis=0)
         n += len(vb)
     if n == 0:

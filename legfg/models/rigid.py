@@ -88,6 +88,17 @@ def yaw_of_quats(q: np.ndarray) -> np.ndarray:
     return np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
 
 
+def to_body_frame(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """``R(q)^T v`` of each (N, 4) quaternion ``[w, x, y, z]`` (body to world) and (N, 3)
+    world vector: the vectors in the body frame (:func:`quat_to_rot`'s transpose,
+    vectorised; ``q`` normalised here)."""
+    q = np.asarray(q, dtype=float)
+    q = q / np.linalg.norm(q, axis=1, keepdims=True)
+    v = np.asarray(v, dtype=float)
+    w, u = q[:, :1], -q[:, 1:]  # v rotated by the conjugate quaternion
+    return v + 2.0 * np.cross(u, np.cross(u, v) + w * v)
+
+
 def mean_heading(psi_i, psi_j):
     """The mean of two headings (rad) the shorter way round: for a constant turn rate,
     the direction of the chord of the arc between them."""

@@ -60,3 +60,13 @@ def test_so3_right_jacobian_is_the_derivative_of_exp():
             (so3_log(so3_exp(w).T @ so3_exp(w + h * e))
              - so3_log(so3_exp(w).T @ so3_exp(w - h * e))) / (2 * h) for e in np.eye(3)])
         np.testing.assert_allclose(so3_right_jacobian(w), J, atol=1e-7)
+
+
+def test_to_body_frame_is_the_transposed_rotation_of_each_sample():
+    from legfg.models.rigid import quat_to_rot, to_body_frame
+
+    rng = np.random.default_rng(5)
+    q = rng.normal(size=(50, 4)) * 3.0  # not unit: normalised as quat_to_rot does
+    v = rng.normal(size=(50, 3))
+    want = np.array([quat_to_rot(a).T @ b for a, b in zip(q, v)])
+    np.testing.assert_allclose(to_body_frame(q, v), want, atol=1e-12)
