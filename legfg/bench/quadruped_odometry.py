@@ -553,13 +553,14 @@ def _fmt(v, spec):
     return "n/a" if v is None or not np.isfinite(v) else format(v, spec)
 
 
-def odometer_table(df: pd.DataFrame) -> list[str]:
+def odometer_table(df: pd.DataFrame, test_freq: float = TEST_FREQ) -> list[str]:
     g = df[(df.estimator == "odometer-strides") & (df.ground != "staircase")]
     if g.empty or "odo_rmse_multimodal_m" not in g:
         return []
     inc = [k for k in INCREMENT_ODOMETERS if f"odo_rmse_{k}_m" in g]
     cols = [*MODALITIES, *inc]
-    md = ["", "Odometers on the test runs (held out: 1 Hz, and two unseen grounds): stride "
+    held = "" if test_freq in TRAIN_FREQS else f"{test_freq:g} Hz, and "
+    md = ["", f"Odometers on the test runs (held out: {held}two unseen grounds): stride "
           "RMSE (bias) per stride, cm, mean over runs" + (
               " (`multimodal-forward` and `-lateral`: the `-2d` rows' components along and "
               "across the mean heading)" if inc else ""),
@@ -569,6 +570,27 @@ def odometer_table(df: pd.DataFrame) -> list[str]:
         md.append(f"| {ground} | " + " | ".join(
             f"{100 * h[f'odo_rmse_{m}_m'].mean():.2f} ({100 * h[f'odo_bias_{m}_m'].mean():+.2f})"
             for m in cols) + " |")
+    return md
+
+
+def _scenario_notes(summary: list[dict], test_freq: float) -> list[str]:
+    """What a reader of another scenario's table needs before its percentages: each
+    ground's mean track length (the % column divides by it, so a robot that barely
+    advances has large percentages for small errors in metres) and, outside the training
+    frequencies' range, that the odometers extrapolate."""
+    lengths = {}
+    for r in summary:
+        v = r.get("length_m")
+        if r["ground"] != "staircase" and v is not None and np.isfinite(v):
+            lengths.setdefault(r["ground"], v)
+    md = []
+    if lengths:
+        md += ["Track length (mean over the test runs; the % column's denominator): " + ", ".join(
+            f"{g} {v:.2f} m" for g, v in lengths.items()) + ".", ""]
+    lo, hi = min(TRAIN_FREQS), max(TRAIN_FREQS)
+    if not lo <= test_freq <= hi:
+        md += [f"**The test frequency, {test_freq:g} Hz, is outside the training "
+               f"frequencies' range ({lo:g}-{hi:g} Hz): the odometers extrapolate.**", ""]
     return md
 
 
@@ -589,6 +611,7 @@ def markdown(summary: list[dict], info: dict) -> str:
           *([f"Non-holonomic constraints (the EKF's and the smoothers'), from the training "
              f"runs' truth: lateral sigma {info['nhc']['nhc_sigma']:.3f} m/s, vertical "
              f"{info['nhc']['nhc_vertical_sigma']:.3f} m/s.", ""] if info.get("nhc") else []),
+          *_scenario_notes(summary, test_freq),
           "Horizontal position error at every gait-period end: MAE (m and % of the "
           "trajectory's length; seed 001's Table II value for the multimodal EKF in "
           "brackets), evo APE and RPE per period; time per frame (mean; ratio to "
@@ -673,7 +696,8 @@ def write_report(out: Path, df: pd.DataFrame, info: dict, plots: bool = True) ->
                                                   "info": {k: v for k, v in info.items()
                                                            if k != "keys"}},
                                                  indent=2, default=str))
-    text = "\n".join([markdown(summary, info), *odometer_table(df),  # each opens with ""
+    text = "\n".join([markdown(summary, info), *odometer_table(
+        df, float(info["scenario"].get("freq", TEST_FREQ))),  # each opens with ""
                       *staircase_markdown(stairs)])
     if left_out:
         text += "\n\n" + "\n".join(left_out[:-1])

@@ -107,6 +107,7 @@ def test_quadruped_suite_writes_tables_and_reuses_the_store(tmp_path, capsys, mo
     assert "0 task(s) computed, 3 reused" in capsys.readouterr().err
     report = (tmp_path / "quadruped-odometry.md").read_text()
     assert "staircase" in report and "| multimodal-forward | multimodal-lateral |" in report
+    assert "Track length (mean over the test runs" in report and "extrapolate" not in report
     # the constraints' sigmas are the training runs' truth's (stored with the odometers),
     # the report gives them, and every row that applies the constraints ran with them
     from legfg.filters.ins import calibrate_nhc
@@ -173,3 +174,29 @@ def test_a_training_run_that_falls_is_left_out(monkeypatch):
     monkeypatch.setattr(quad, "load", fall)
     with pytest.raises(SimulationError, match="every odometer training run"):
         q.training_runs(0, {})
+
+
+def test_the_report_gives_track_lengths_and_flags_an_extrapolated_frequency():
+    from legfg.bench import quadruped_odometry as q
+
+    rows = [{"ground": "foil", "estimator": "ekf-multimodal", "length_m": 1.7651},
+            {"ground": "foil", "estimator": "ins", "length_m": 1.7651},
+            {"ground": "rubber", "estimator": "ins", "length_m": 0.153},
+            {"ground": "linoleum", "estimator": "ins", "length_m": None},
+            {"ground": "staircase", "estimator": "ins", "length_m": 9.0}]
+    inside = "\n".join(q._scenario_notes(rows, 1.0))
+    assert "foil 1.77 m, rubber 0.15 m." in inside
+    assert "linoleum" not in inside and "staircase" not in inside
+    assert "extrapolate" not in inside
+    lo, hi = min(q.TRAIN_FREQS), max(q.TRAIN_FREQS)
+    for f in (lo / 2, hi + 0.25):
+        assert (f"The test frequency, {f:g} Hz, is outside the training frequencies' range "
+                f"({lo:g}-{hi:g} Hz)") in "\n".join(q._scenario_notes(rows, f))
+    for f in (lo, hi, 1.0):  # the ends and a held-out frequency between them
+        assert "extrapolate" not in "\n".join(q._scenario_notes(rows, f))
+    # the odometer table names the held-out frequency, or none if it was trained on
+    df = pd.DataFrame([{"ground": "foil", "estimator": "odometer-strides",
+                        **{f"odo_{k}_{m}_m": 0.01 for k in ("rmse", "bias")
+                           for m in q.MODALITIES}}])
+    assert "(held out: 0.25 Hz, and two unseen grounds)" in q.odometer_table(df, 0.25)[1]
+    assert "(held out: two unseen grounds)" in q.odometer_table(df, q.TRAIN_FREQS[0])[1]
