@@ -9,8 +9,9 @@ on each of GROUNDS (comma-separated), the odometers and the constraints' sigmas 
 suite trains them (stored in ``OUT``, default ``/tmp/velocity-modes``; the suite's own
 store for that scenario is reused).
 
-1. The truth's creep: each foot's world velocity along the direction of travel while in
-   stance (a foot's first packet of a stance left out: it is still braking), for the
+1. The creep: each foot's world velocity along the direction of travel while in stance,
+   from the truth's body motion and the packet's (noisy) kinematics, after the standing
+   phase (a foot's first packet of a stance left out: it is still braking), for the
    sphere's centre (what the suite's velocity rows read) and for the point touching the
    ground (``foot_radius``, what stays put if the foot does not slip).
 2. The contact smoother (the suite's constraints, every 5th packet) six ways: Huber
@@ -19,10 +20,10 @@ store for that scenario is reused).
    ``-huber-vel`` row); the last two with the contact point (``foot_radius``).  Prints
    the MAE in % of distance and the estimated path length over the true one, both at the
    gait-period ends, and the estimate's mean velocity error along the travel.
-3. For the slip-mode velocity rows, the mean true velocity (along the travel) of the
-   stance feet's readings whose mode posterior at the keyframe is stuck ("kept") and
-   slipping ("released"), per foot: a smoother that treats the kept readings as zero
-   velocity is off by minus their mean.
+3. For the slip-mode velocity rows, the mean velocity (along the travel, as in 1) of the
+   stance feet's readings after the standing phase whose mode posterior at the keyframe
+   is stuck ("kept") and slipping ("released"), per foot: a smoother that took the kept
+   readings alone as zero velocity would be off by minus their mean.
 
 Not a suite output.
 """
@@ -67,10 +68,13 @@ def foot_velocity(ds, k: int, data: dict, radius: float) -> tuple[np.ndarray, np
     return centre, point
 
 
-def creep(ds, radius: float, travel: np.ndarray) -> None:
+def creep(ds, radius: float, travel: np.ndarray, t0: float) -> None:
     prev, rows = None, []
     for fr in ds.frames:
         if "foot_vel" not in fr.data:
+            continue
+        if fr.t <= t0:  # standing still before the gait
+            prev = None
             continue
         on = np.asarray(fr.data["contact"]) > 0.5
         if prev is not None:
@@ -86,11 +90,13 @@ def creep(ds, radius: float, travel: np.ndarray) -> None:
               f"{np.median(a[m, 2]):+.4f} m/s ({m.sum()} packets)")
 
 
-def kept_released(ds, res, radius: float, travel: np.ndarray, point: bool) -> None:
+def kept_released(ds, res, radius: float, travel: np.ndarray, point: bool,
+                  t0: float) -> None:
     frames = {fr.index: fr for fr in ds.frames}
     sums = {"kept": {}, "released": {}}
     for k, est in zip(res.frame_index.tolist(), res.estimates):
-        if not est.modes or "slip" not in est.modes or "foot_vel" not in frames[k].data:
+        if (not est.modes or "slip" not in est.modes or "foot_vel" not in frames[k].data
+                or frames[k].t <= t0):
             continue
         data = frames[k].data
         v = foot_velocity(ds, k, data, radius)[int(point)] @ travel
@@ -114,11 +120,12 @@ def main(gait: str, grounds: list[str], out: Path) -> None:
         tr, si = ds.truth, ds.truth["stride_index"]
         disp = tr["pos"][si[-1], :2] - tr["pos"][si[0], :2]
         travel = np.r_[disp / np.linalg.norm(disp), 0.0]
-        moving = tr["t"] > tr["t"][si[0]]
+        t0 = float(tr["t"][si[0]])  # the gait's start: the standing phase is left out
+        moving = tr["t"] > t0
         print(f"{ground}: mean velocity along the travel "
-              f"{(tr['vel'][moving] @ travel).mean():.4f} m/s; stance feet's true velocity "
-              f"along it, first packet of a stance left out:")
-        creep(ds, cfg_sim.foot_radius, travel)
+              f"{(tr['vel'][moving] @ travel).mean():.4f} m/s; stance feet's velocity along "
+              f"it, standing phase and a stance's first packet left out:")
+        creep(ds, cfg_sim.foot_radius, travel, t0)
         cfg = InsConfig.from_dataset(ds, **info["nhc"])
         base = {"odometer": StrideOdometer(odos["multimodal"]), "lag": 3.0, "contacts": True,
                 "contact_sigma": q.CONTACT_SIGMA, "contact_every": q.CONTACT_EVERY, **q.NHC}
@@ -132,13 +139,13 @@ def main(gait: str, grounds: list[str], out: Path) -> None:
             path = np.linalg.norm(np.diff(p, axis=0), axis=1).sum()
             length = np.linalg.norm(np.diff(tr["pos"][si, :2], axis=0), axis=1).sum()
             mae = 100 * np.linalg.norm(p - t, axis=1).mean() / length
-            m = tr["t"][idx] > tr["t"][si[0]]
+            m = tr["t"][idx] > t0
             verr = (np.array([e.mean[3:6] for e in res.estimates])[m]
                     - tr["vel"][idx[m]]) @ travel
             print(f"  {name}: MAE {mae:.2f} %, est path/true path {path / true_path:.3f}, "
                   f"velocity error along the travel {verr.mean():+.4f} m/s", flush=True)
             if "slip_sigma" in kw and "velocity_sigma" in kw:
-                kept_released(ds, res, cfg_sim.foot_radius, travel, "foot_radius" in kw)
+                kept_released(ds, res, cfg_sim.foot_radius, travel, "foot_radius" in kw, t0)
 
 
 if __name__ == "__main__":
