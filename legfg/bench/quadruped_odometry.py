@@ -553,7 +553,7 @@ def _fmt(v, spec):
     return "n/a" if v is None or not np.isfinite(v) else format(v, spec)
 
 
-def odometer_table(df: pd.DataFrame, test_freq: float = TEST_FREQ) -> list[str]:
+def odometer_table(df: pd.DataFrame, test_freq: float) -> list[str]:
     g = df[(df.estimator == "odometer-strides") & (df.ground != "staircase")]
     if g.empty or "odo_rmse_multimodal_m" not in g:
         return []

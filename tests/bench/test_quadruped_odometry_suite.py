@@ -183,10 +183,11 @@ def test_the_report_gives_track_lengths_and_flags_an_extrapolated_frequency():
             {"ground": "foil", "estimator": "ins", "length_m": 1.7651},
             {"ground": "rubber", "estimator": "ins", "length_m": 0.153},
             {"ground": "linoleum", "estimator": "ins", "length_m": None},
+            {"ground": "styrofoam", "estimator": "ins", "length_m": float("nan")},
             {"ground": "staircase", "estimator": "ins", "length_m": 9.0}]
     inside = "\n".join(q._scenario_notes(rows, 1.0))
     assert "foil 1.77 m, rubber 0.15 m." in inside
-    assert "linoleum" not in inside and "staircase" not in inside
+    assert "linoleum" not in inside and "staircase" not in inside and "nan" not in inside
     assert "extrapolate" not in inside
     lo, hi = min(q.TRAIN_FREQS), max(q.TRAIN_FREQS)
     for f in (lo / 2, hi + 0.25):
@@ -200,3 +201,14 @@ def test_the_report_gives_track_lengths_and_flags_an_extrapolated_frequency():
                            for m in q.MODALITIES}}])
     assert "(held out: 0.25 Hz, and two unseen grounds)" in q.odometer_table(df, 0.25)[1]
     assert "(held out: two unseen grounds)" in q.odometer_table(df, q.TRAIN_FREQS[0])[1]
+    # ... and the report passes the scenario's frequency to both
+    row = {"mae_m": 0.1, "mae_pct_distance": 5.0, "paper_pct": None, "ape_rmse_m": 0.1,
+           "rpe_rmse_m": 0.01, "final_err_m": 0.2, "us_per_frame": 100.0,
+           "time_ratio_to_gtsam_fixed_lag": None}
+    info = {"command": "legfg bench quadruped-odometry", "wall_s": 1.0, "workers": 1,
+            "train_s": 1.0, "runs": 1, "odometers": {"multimodal": {"validation_rmse_m": 0.01}},
+            "scenario": {"freq": 0.25}}
+    md = q.markdown([{**r, **row} for r in rows[:3]], info)
+    assert "The test frequency, 0.25 Hz, is outside" in md and "foil 1.77 m" in md
+    assert "outside" not in q.markdown([{**r, **row} for r in rows[:3]],
+                                       {**info, "scenario": {}})
