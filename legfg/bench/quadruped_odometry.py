@@ -221,7 +221,7 @@ def _stored_odometers(store, seed: int, over: dict, increment: bool = False):
     spec = {"task": "quadruped-odometers", "seed": seed, "scenario": over,
             "grounds": TRAIN_GROUNDS, "freqs": TRAIN_FREQS,
             "runs_per_cell": TRAIN_RUNS_PER_CELL, "duration": TRAIN_DURATION,
-            "nhc": "truth-rms"}
+            "nhc": "truth-rms", "support": "freq-range"}
     if increment:
         spec["increment_odometers"] = INCREMENT_ODOMETERS
     key = store.key(spec)
@@ -365,7 +365,7 @@ def evaluate_run(ground: str, i: int, cfg, seed: int, odos: dict,
                                     else 1e6 * wall / len(ds.frames)),
                    "stats": json.dumps({**{k: v for k, v in res.stats.items()
                                            if isinstance(v, (int, float, type(None)))},
-                                        **nhc_used(est)})}
+                                        **nhc_used(est), **odometer_counts(est)})}
             if i == 0:  # figures: the trajectory and the odometer's stride lengths
                 row["xy"] = p[:, :2].round(4).tolist()
                 row["xy_true"] = tr["pos"][ends, :2].round(4).tolist()
@@ -549,6 +549,18 @@ def summarize(df: pd.DataFrame) -> list[dict]:
     return out
 
 
+def odometer_counts(est) -> dict:
+    """The stride odometer's periods left unread outside its training frequencies (a
+    :class:`~legfg.filters.legged_odometer.StrideOdometer`'s, or an increment odometer's
+    forward one's), for a row's stats; {} for an estimator without one."""
+    odo = getattr(est, "odometer", None)
+    odo = getattr(odo, "forward", odo)
+    st = getattr(odo, "stats", None)
+    if not isinstance(st, dict) or "out_of_range_periods" not in st:
+        return {}
+    return {"odometer_out_of_range_periods": int(st["out_of_range_periods"])}
+
+
 def _fmt(v, spec):
     return "n/a" if v is None or not np.isfinite(v) else format(v, spec)
 
@@ -577,7 +589,8 @@ def _scenario_notes(summary: list[dict], test_freq: float) -> list[str]:
     """What a reader of another scenario's table needs before its percentages: each
     ground's mean track length (the % column divides by it, so a robot that barely
     advances has large percentages for small errors in metres) and, outside the training
-    frequencies' range, that the odometers extrapolate."""
+    frequencies' range, that the odometers do not read there
+    (:class:`~legfg.filters.legged_odometer.StrideOdometer`'s ``outside="drop"``)."""
     lengths = {}
     for r in summary:
         v = r.get("length_m")
@@ -590,7 +603,10 @@ def _scenario_notes(summary: list[dict], test_freq: float) -> list[str]:
     lo, hi = min(TRAIN_FREQS), max(TRAIN_FREQS)
     if not lo <= test_freq <= hi:
         md += [f"**The test frequency, {test_freq:g} Hz, is outside the training "
-               f"frequencies' range ({lo:g}-{hi:g} Hz): the odometers extrapolate.**", ""]
+               f"frequencies' range ({lo:g}-{hi:g} Hz): the odometers do not read its gait "
+               f"periods (an extrapolated regression can be off by many strides), so the "
+               f"EKFs and the stride-only smoothers run on the IMU and their constraints "
+               f"alone.**", ""]
     return md
 
 

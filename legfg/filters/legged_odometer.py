@@ -432,6 +432,8 @@ class LeggedOdometer:
         self.validation_rmse_ = float(np.sqrt(np.mean((y_cv - y) ** 2)))
         self.mean_stride_ = float(y.mean())
         self.n_strides_, self.n_runs_ = int(y.size), int(n_groups)
+        f = X[:, names.index("freq")]
+        self.freq_range_ = (float(f.min()), float(f.max()))
         return self
 
     def _check_fitted(self) -> None:
@@ -463,10 +465,20 @@ class StrideOdometer:
 
     ``dt``: the joint sample period for the integrals (default: the training runs').
     ``sigma`` is the odometer's ``validation_rmse_``, the prediction's noise sigma.
+
+    ``outside``: what to do with a period whose commanded frequency lies outside the
+    training runs' range (``odometer.freq_range_``; a linear model with cubic frequency
+    terms extrapolated there can be off by many strides -- at 0.25 Hz, below seed 001's
+    trained 0.5-1.75 Hz, by 0.3-0.6 m per 2 cm stride in the quadruped-odometry suite).
+    "drop" (default): no reading (counted in ``stats["out_of_range_periods"]``), so an
+    estimator keeps to its other sensors; "use": predict anyway (counted in
+    ``stats["extrapolated_periods"]``).  Held-out frequencies inside the range, as in
+    seed 001's protocol, are read as usual.  An odometer fitted before the range was
+    recorded (no ``freq_range_``) is read everywhere.
     """
 
     def __init__(self, odometer: LeggedOdometer, dt: float | None = None,
-                 contact_threshold: float = 0.2):
+                 contact_threshold: float = 0.2, outside: str = "drop"):
         odometer._check_fitted()
         dt = getattr(odometer, "dt_", None) if dt is None else dt
         if dt is None or not (np.isfinite(dt) and dt > 0):
@@ -475,8 +487,13 @@ class StrideOdometer:
         if not (np.isfinite(contact_threshold) and contact_threshold >= 0):
             raise InvalidParameterError(f"must be >= 0, got {contact_threshold!r}",
                                         field="contact_threshold")
+        if outside not in ("drop", "use"):
+            raise InvalidParameterError(f"must be 'drop' or 'use', got {outside!r}",
+                                        field="outside")
         self.odometer, self.dt = odometer, float(dt)
         self.contact_threshold = float(contact_threshold)
+        self.outside = outside
+        self.freq_range = getattr(odometer, "freq_range_", None)
         self.sigma = odometer.validation_rmse_
         self.reset()
 
@@ -485,7 +502,8 @@ class StrideOdometer:
         self._joints: list[np.ndarray] = []
         self._pressure: list[np.ndarray] = []
         self._freq: float | None = None
-        self.stats = {"frames": 0, "strides": 0, "empty_periods": 0, "no_contact_periods": 0}
+        self.stats = {"frames": 0, "strides": 0, "empty_periods": 0, "no_contact_periods": 0,
+                      "out_of_range_periods": 0, "extrapolated_periods": 0}
 
     def step(self, frame: Frame) -> float | None:
         d = frame.data
@@ -509,9 +527,15 @@ class StrideOdometer:
         out = None
         if stride:
             if self._freq is not None:
+                lo, hi = self.freq_range if self.freq_range is not None else (-np.inf,
+                                                                              np.inf)
+                inside = lo - 1e-9 <= self._freq <= hi + 1e-9
                 if self._joints and np.max(self._pressure) < self.contact_threshold:
                     self.stats["no_contact_periods"] += 1
+                elif self._joints and not inside and self.outside == "drop":
+                    self.stats["out_of_range_periods"] += 1
                 elif self._joints:
+                    self.stats["extrapolated_periods"] += int(not inside)
                     x, _ = period_features(np.array(self._joints), np.array(self._pressure),
                                            self.dt, self._freq, self.odometer.modality)
                     out = float(self.odometer.predict(x[None])[0])

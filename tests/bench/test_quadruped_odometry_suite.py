@@ -107,7 +107,7 @@ def test_quadruped_suite_writes_tables_and_reuses_the_store(tmp_path, capsys, mo
     assert "0 task(s) computed, 3 reused" in capsys.readouterr().err
     report = (tmp_path / "quadruped-odometry.md").read_text()
     assert "staircase" in report and "| multimodal-forward | multimodal-lateral |" in report
-    assert "Track length (mean over the test runs" in report and "extrapolate" not in report
+    assert "Track length (mean over the test runs" in report and "do not read" not in report
     # the constraints' sigmas are the training runs' truth's (stored with the odometers),
     # the report gives them, and every row that applies the constraints ran with them
     from legfg.filters.ins import calibrate_nhc
@@ -120,6 +120,9 @@ def test_quadruped_suite_writes_tables_and_reuses_the_store(tmp_path, capsys, mo
         if g == "staircase":
             continue
         st = json.loads(row["stats"])
+        # the test frequency (1 Hz) is inside the training ones': every period read
+        assert st.get("odometer_out_of_range_periods", 0) == 0
+        assert ("odometer_out_of_range_periods" in st) == e.startswith(("ekf-", "fls-"))
         if e == "ins" or e.startswith("gtsam-"):
             assert "nhc_sigma" not in st
             continue
@@ -188,13 +191,13 @@ def test_the_report_gives_track_lengths_and_flags_an_extrapolated_frequency():
     inside = "\n".join(q._scenario_notes(rows, 1.0))
     assert "foil 1.77 m, rubber 0.15 m." in inside
     assert "linoleum" not in inside and "staircase" not in inside and "nan" not in inside
-    assert "extrapolate" not in inside
+    assert "do not read" not in inside
     lo, hi = min(q.TRAIN_FREQS), max(q.TRAIN_FREQS)
     for f in (lo / 2, hi + 0.25):
         assert (f"The test frequency, {f:g} Hz, is outside the training frequencies' range "
                 f"({lo:g}-{hi:g} Hz)") in "\n".join(q._scenario_notes(rows, f))
     for f in (lo, hi, 1.0):  # the ends and a held-out frequency between them
-        assert "extrapolate" not in "\n".join(q._scenario_notes(rows, f))
+        assert "do not read" not in "\n".join(q._scenario_notes(rows, f))
     # the odometer table names the held-out frequency, or none if it was trained on
     df = pd.DataFrame([{"ground": "foil", "estimator": "odometer-strides",
                         **{f"odo_{k}_{m}_m": 0.01 for k in ("rmse", "bias")
