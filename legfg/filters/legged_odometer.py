@@ -57,6 +57,7 @@ ground it can be biased (``docs/results/quadruped-odometry.md``).
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Mapping, Sequence
 
 import numpy as np
@@ -322,9 +323,10 @@ class LeggedOdometer:
     After :meth:`fit`: ``pipeline_``, ``feature_names_``, ``selected_features_``,
     ``k_`` and ``alpha_`` (chosen), ``validation_rmse_`` (m per stride, out-of-fold, folds
     grouped by run or frequency),
-    ``mean_stride_`` (the target's mean), ``n_strides_``, ``n_runs_``, ``dt_`` (the training
-    runs' joint sample period) and ``counts_`` (:func:`stride_table`'s kept and skipped
-    periods).
+    ``mean_stride_`` (the target's mean), ``n_strides_``, ``n_runs_``, ``freq_range_``
+    (the training periods' lowest and highest commanded frequency: :class:`StrideOdometer`
+    does not read outside it by default), ``dt_`` (the training runs' joint sample period)
+    and ``counts_`` (:func:`stride_table`'s kept and skipped periods).
     """
 
     target = "length"  # also what an odometer pickled before targets existed learned
@@ -469,12 +471,13 @@ class StrideOdometer:
     ``outside``: what to do with a period whose commanded frequency lies outside the
     training runs' range (``odometer.freq_range_``; a linear model with cubic frequency
     terms extrapolated there can be off by many strides -- at 0.25 Hz, below seed 001's
-    trained 0.5-1.75 Hz, by 0.3-0.6 m per 2 cm stride in the quadruped-odometry suite).
-    "drop" (default): no reading (counted in ``stats["out_of_range_periods"]``), so an
-    estimator keeps to its other sensors; "use": predict anyway (counted in
-    ``stats["extrapolated_periods"]``).  Held-out frequencies inside the range, as in
-    seed 001's protocol, are read as usual.  An odometer fitted before the range was
-    recorded (no ``freq_range_``) is read everywhere.
+    trained 0.5-1.75 Hz, by 0.3-0.6 m on a 2-3 cm stride in the quadruped-odometry suite).
+    "drop" (default): no reading (counted in ``stats["out_of_range_periods"]``, and a
+    warning at the first one after a reset), so an estimator keeps to its other sensors;
+    "use": predict anyway (counted in ``stats["extrapolated_periods"]``).  Held-out
+    frequencies inside the range, as in seed 001's protocol, are read as usual.  An
+    odometer fitted before the range was recorded (no ``freq_range_``) is read
+    everywhere.
     """
 
     def __init__(self, odometer: LeggedOdometer, dt: float | None = None,
@@ -533,6 +536,11 @@ class StrideOdometer:
                 if self._joints and np.max(self._pressure) < self.contact_threshold:
                     self.stats["no_contact_periods"] += 1
                 elif self._joints and not inside and self.outside == "drop":
+                    if not self.stats["out_of_range_periods"]:
+                        warnings.warn(
+                            f"StrideOdometer: the motor frequency {self._freq:g} Hz is "
+                            f"outside the training runs' {lo:g}-{hi:g} Hz; its gait periods "
+                            f"are not read (outside='use' extrapolates)", stacklevel=2)
                     self.stats["out_of_range_periods"] += 1
                 elif self._joints:
                     self.stats["extrapolated_periods"] += int(not inside)
@@ -584,13 +592,13 @@ class IncrementOdometer:
 
     @classmethod
     def from_models(cls, forward: LeggedOdometer, lateral: LeggedOdometer,
-                    dt: float | None = None, contact_threshold: float = 0.2
-                    ) -> IncrementOdometer:
+                    dt: float | None = None, contact_threshold: float = 0.2,
+                    outside: str = "drop") -> IncrementOdometer:
         """From two fitted :class:`LeggedOdometer` s (targets ``"forward"`` and
-        ``"lateral"``), each run by a :class:`StrideOdometer` with ``dt`` and
-        ``contact_threshold``."""
-        return cls(StrideOdometer(forward, dt, contact_threshold),
-                   StrideOdometer(lateral, dt, contact_threshold))
+        ``"lateral"``), each run by a :class:`StrideOdometer` with ``dt``,
+        ``contact_threshold`` and ``outside``."""
+        return cls(StrideOdometer(forward, dt, contact_threshold, outside),
+                   StrideOdometer(lateral, dt, contact_threshold, outside))
 
     def reset(self) -> None:
         self.forward.reset()

@@ -215,3 +215,18 @@ def test_the_report_gives_track_lengths_and_flags_an_extrapolated_frequency():
     assert "The test frequency, 0.25 Hz, is outside" in md and "foil 1.77 m" in md
     assert "outside" not in q.markdown([{**r, **row} for r in rows[:3]],
                                        {**info, "scenario": {}})
+
+
+def test_a_rows_stats_count_the_odometers_unread_periods():
+    from types import SimpleNamespace
+
+    from legfg.bench import quadruped_odometry as q
+
+    odo = SimpleNamespace(stats={"out_of_range_periods": 7, "strides": 0})
+    assert q.odometer_counts(SimpleNamespace(odometer=odo)) == {
+        "odometer_out_of_range_periods": 7}
+    inc = SimpleNamespace(forward=odo, stats={"unpaired": 0})  # an increment odometer
+    assert q.odometer_counts(SimpleNamespace(odometer=inc)) == {
+        "odometer_out_of_range_periods": 7}
+    assert q.odometer_counts(SimpleNamespace(odometer=None)) == {}
+    assert q.odometer_counts(object()) == {}

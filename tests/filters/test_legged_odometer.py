@@ -317,38 +317,56 @@ def test_a_period_without_ground_contact_is_skipped_and_counted(odometer, held_o
     assert so.stats["strides"] == len(b) - 2
 
 
-def test_a_frequency_outside_the_training_range_is_not_read_by_default(odometer, held_out):
+def _relabel(ds, f):
+    """The same run with another commanded frequency on its stride frames."""
+    return [Frame(fr.t, fr.kind, {**fr.data, "freq": f} if "freq" in fr.data else fr.data,
+                  fr.index) for fr in ds.frames]
+
+
+def test_a_frequency_outside_the_training_range_is_not_read_by_default(odometer, train,
+                                                                       held_out):
     assert odometer.freq_range_ == (1.0, 2.0)  # the training runs' 1, 1.5 and 2 Hz
     inside = held_out[3]  # 1.75 Hz, between training frequencies: read as usual
-    so = StrideOdometer(odometer)
-    assert _online(so, inside)[inside.truth["stride_index"][-1]] is not None
-    assert so.stats["out_of_range_periods"] == so.stats["extrapolated_periods"] == 0
-
-    def relabel(ds, f):  # the same run with another commanded frequency on its frames
-        return [Frame(fr.t, fr.kind, {**fr.data, "freq": f} if "freq" in fr.data
-                      else fr.data, fr.index) for fr in ds.frames]
-
     b = inside.truth["stride_index"]
-    for f in (0.5, 2.5):
+    so = StrideOdometer(odometer)
+    assert _online(so, inside)[b[-1]] is not None
+    assert so.stats["out_of_range_periods"] == so.stats["extrapolated_periods"] == 0
+    for f in (0.5, 0.99, 2.01, 2.5):
         so = StrideOdometer(odometer)
-        out = [so.step(fr) for fr in relabel(inside, f)]
+        with pytest.warns(UserWarning, match="outside the training runs") as rec:
+            out = [so.step(fr) for fr in _relabel(inside, f)]
+        assert len(rec) == 1  # once, not per period
         assert all(v is None for v in out)
         assert so.stats["out_of_range_periods"] == len(b) - 1 and so.stats["strides"] == 0
         use = StrideOdometer(odometer, outside="use")
-        got = [use.step(fr) for fr in relabel(inside, f)]
+        got = [use.step(fr) for fr in _relabel(inside, f)]
         assert use.stats["extrapolated_periods"] == use.stats["strides"] == len(b) - 1
         assert all(np.isfinite(got[k]) for k in b[1:])
     for f in (1.0, 2.0):  # the range's ends are inside it
         so = StrideOdometer(odometer)
-        [so.step(fr) for fr in relabel(inside, f)]
+        [so.step(fr) for fr in _relabel(inside, f)]
         assert so.stats["strides"] == len(b) - 1 and so.stats["out_of_range_periods"] == 0
     with pytest.raises(InvalidParameterError, match="outside"):
         StrideOdometer(odometer, outside="clip")
     legacy = copy.copy(odometer)  # fitted before the range was recorded: read everywhere
     del legacy.freq_range_
     so = StrideOdometer(legacy)
-    [so.step(fr) for fr in relabel(inside, 0.5)]
+    [so.step(fr) for fr in _relabel(inside, 0.5)]
     assert so.stats["strides"] == len(b) - 1
+    # the increment odometer's two odometers drop the same periods, or read them with "use"
+    fwd = LeggedOdometer("knees", target="forward").fit(train)
+    lat = LeggedOdometer("knees", target="lateral").fit(train)
+    inc = IncrementOdometer.from_models(fwd, lat)
+    with pytest.warns(UserWarning):
+        assert all(v is None for v in _online(inc, _relabel_ds(inside, 2.5)))
+    assert inc.stats["out_of_range_periods"] == len(b) - 1 and inc.stats["unpaired"] == 0
+    inc = IncrementOdometer.from_models(fwd, lat, outside="use")
+    got = _online(inc, _relabel_ds(inside, 2.5))
+    assert all(got[k] is not None for k in b[1:])
+
+
+def _relabel_ds(ds, f):
+    return dataclasses.replace(ds, frames=_relabel(ds, f))
 
 
 @pytest.mark.parametrize("field", ["joints", "pressure", "freq"])
