@@ -551,11 +551,9 @@ def summarize(df: pd.DataFrame) -> list[dict]:
 
 def odometer_counts(est) -> dict:
     """The stride odometer's periods left unread outside its training frequencies (a
-    :class:`~legfg.filters.legged_odometer.StrideOdometer`'s, or an increment odometer's
-    forward one's), for a row's stats; {} for an estimator without one."""
-    odo = getattr(est, "odometer", None)
-    odo = getattr(odo, "forward", odo)
-    st = getattr(odo, "stats", None)
+    :class:`~legfg.filters.legged_odometer.StrideOdometer`'s; an increment odometer's
+    stats are its forward one's), for a row's stats; {} for an estimator without one."""
+    st = getattr(getattr(est, "odometer", None), "stats", None)
     if not isinstance(st, dict) or "out_of_range_periods" not in st:
         return {}
     return {"odometer_out_of_range_periods": int(st["out_of_range_periods"])}
@@ -610,8 +608,13 @@ def _scenario_notes(summary: list[dict], test_freq: float) -> list[str]:
     return md
 
 
+def _test_freq(info: dict) -> float:
+    """The scenario's test frequency (Hz)."""
+    return float(info["scenario"].get("freq", TEST_FREQ))
+
+
 def markdown(summary: list[dict], info: dict) -> str:
-    test_freq = float(info["scenario"].get("freq", TEST_FREQ))
+    test_freq = _test_freq(info)
     md = ["# quadruped-odometry: seed 001's Tables II and III on the simulated quadruped", "",
           f"Command: `{info['command']}`  ",
           f"Wall time: {info['wall_s']:.1f} s on {info['workers']} worker(s), odometer "
@@ -712,9 +715,8 @@ def write_report(out: Path, df: pd.DataFrame, info: dict, plots: bool = True) ->
                                                   "info": {k: v for k, v in info.items()
                                                            if k != "keys"}},
                                                  indent=2, default=str))
-    text = "\n".join([markdown(summary, info), *odometer_table(
-        df, float(info["scenario"].get("freq", TEST_FREQ))),  # each opens with ""
-                      *staircase_markdown(stairs)])
+    text = "\n".join([markdown(summary, info),  # the tables each open with ""
+                      *odometer_table(df, _test_freq(info)), *staircase_markdown(stairs)])
     if left_out:
         text += "\n\n" + "\n".join(left_out[:-1])
     fallen = info.get("training_fallen") or []

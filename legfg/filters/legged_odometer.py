@@ -496,7 +496,7 @@ class StrideOdometer:
         self.odometer, self.dt = odometer, float(dt)
         self.contact_threshold = float(contact_threshold)
         self.outside = outside
-        self.freq_range = getattr(odometer, "freq_range_", None)
+        self._freq_lo, self._freq_hi = getattr(odometer, "freq_range_", (-np.inf, np.inf))
         self.sigma = odometer.validation_rmse_
         self.reset()
 
@@ -530,8 +530,7 @@ class StrideOdometer:
         out = None
         if stride:
             if self._freq is not None:
-                lo, hi = self.freq_range if self.freq_range is not None else (-np.inf,
-                                                                              np.inf)
+                lo, hi = self._freq_lo, self._freq_hi
                 inside = lo - 1e-9 <= self._freq <= hi + 1e-9
                 if self._joints and np.max(self._pressure) < self.contact_threshold:
                     self.stats["no_contact_periods"] += 1

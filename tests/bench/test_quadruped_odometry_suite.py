@@ -225,7 +225,8 @@ def test_a_rows_stats_count_the_odometers_unread_periods():
     odo = SimpleNamespace(stats={"out_of_range_periods": 7, "strides": 0})
     assert q.odometer_counts(SimpleNamespace(odometer=odo)) == {
         "odometer_out_of_range_periods": 7}
-    inc = SimpleNamespace(forward=odo, stats={"unpaired": 0})  # an increment odometer
+    inc = SimpleNamespace(forward=odo, stats={**odo.stats, "unpaired": 0})  # as an
+    # IncrementOdometer's: its forward odometer's stats
     assert q.odometer_counts(SimpleNamespace(odometer=inc)) == {
         "odometer_out_of_range_periods": 7}
     assert q.odometer_counts(SimpleNamespace(odometer=None)) == {}

@@ -22,14 +22,13 @@ import numpy as np
 
 from legfg.bench import quadruped_odometry as q
 from legfg.bench.store import ResultStore
-from legfg.filters.legged_odometer import StrideOdometer
+from legfg.filters.legged_odometer import stride_table
 from legfg.problems.quadruped import load
 
 
-def stride_lengths(ds) -> dict[int, float]:
-    """Each gait period's true horizontal displacement, by the frame index of its end."""
-    si, p = ds.truth["stride_index"], ds.truth["pos"][:, :2]
-    return {int(b): float(np.linalg.norm(p[b] - p[a])) for a, b in zip(si[:-1], si[1:])}
+def stride_lengths(ds) -> np.ndarray:
+    """Each gait period's true stride length (the odometers' training target)."""
+    return stride_table([ds], "frequency")[1]
 
 
 def main(gait: str, out: Path, test_runs: int) -> None:
@@ -43,11 +42,11 @@ def main(gait: str, out: Path, test_runs: int) -> None:
             lengths = []
             for _ in range(q.TRAIN_RUNS_PER_CELL):
                 lengths += list(stride_lengths(load(replace(train, ground=ground, freq=f),
-                                                    1000, i)).values())
+                                                    1000, i)))
                 i += 1
             means[f] = 1e3 * float(np.mean(lengths))
         test = [v for r in range(test_runs) for v in stride_lengths(
-            load(replace(q.base_config(over), ground=ground), 0, r)).values()]
+            load(replace(q.base_config(over), ground=ground), 0, r))]
         below = [f for f in q.TRAIN_FREQS if f < f_test]
         above = [f for f in q.TRAIN_FREQS if f > f_test]
         line = ""
@@ -60,17 +59,9 @@ def main(gait: str, out: Path, test_runs: int) -> None:
             + f"; test {f_test:g} Hz {1e3 * np.mean(test):.1f}{line}", flush=True)
     odos, _ = q._stored_odometers(ResultStore(out, "quadruped-odometry"), 0, over)
     for ground in q.GROUNDS:
-        err = []
-        for r in range(test_runs):
-            ds = load(replace(q.base_config(over), ground=ground), 0, r)
-            true = stride_lengths(ds)
-            odo = StrideOdometer(odos["multimodal"])
-            odo.reset()
-            for fr in ds.frames:
-                length = odo.step(fr)
-                if length is not None and fr.index in true:
-                    err.append(length - true[fr.index])
-        e = 1e3 * np.asarray(err)
+        X, y, _ = stride_table([load(replace(q.base_config(over), ground=ground), 0, r)
+                                for r in range(test_runs)])  # as the suite scores them
+        e = 1e3 * (odos["multimodal"].predict(X) - y)
         print(f"{ground}: multimodal odometer at {f_test:g} Hz, bias {e.mean():+.2f} mm, "
               f"RMSE {np.sqrt(np.mean(e ** 2)):.2f} mm per period ({e.size} periods)",
               flush=True)

@@ -32,11 +32,13 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
+import gtsam
 import numpy as np
 
 import legfg
 from legfg.bench import quadruped_odometry as q
 from legfg.bench.store import ResultStore
+from legfg.factors.stride import foot_velocity_residual
 from legfg.filters.ins import InsConfig, initial_estimate
 from legfg.filters.legged_odometer import StrideOdometer
 from legfg.models.rigid import quat_to_rot
@@ -57,15 +59,15 @@ def variants(radius: float) -> dict:
 
 def foot_velocity(ds, k: int, data: dict, radius: float) -> tuple[np.ndarray, np.ndarray]:
     """The true world velocity (n_feet, 3) of each foot's sphere centre and contact point
-    at frame ``k``, from the truth's body motion and the packet's kinematics."""
+    at frame ``k``, from the truth's body motion and the packet's kinematics: the velocity
+    factors' residual (:func:`~legfg.factors.stride.foot_velocity_residual`) at the truth."""
     tr = ds.truth
-    R, w = quat_to_rot(tr["quat"][k]), tr["omega"][k]
-    f = np.asarray(data["foot_pos"], float).reshape(-1, 3)
-    df = np.asarray(data["foot_vel"], float).reshape(-1, 3)
-    rate = np.asarray(data["foot_rate"], float).reshape(-1, 3)
-    centre = tr["vel"][k] + (R @ (np.cross(w, f) + df).T).T
-    point = centre + np.cross([0.0, 0.0, radius], (R @ (w + rate).T).T)
-    return centre, point
+    T = gtsam.Pose3(gtsam.Rot3(quat_to_rot(tr["quat"][k])), tr["pos"][k])
+    f, df, rate = (np.asarray(data[c], float).reshape(-1, 3)
+                   for c in ("foot_pos", "foot_vel", "foot_rate"))
+    return tuple(np.array([foot_velocity_residual(T, tr["vel"][k], f[i], df[i],
+                                                  tr["omega"][k], rate[i], r)[0]
+                           for i in range(len(f))]) for r in (0.0, radius))
 
 
 def creep(ds, radius: float, travel: np.ndarray, t0: float) -> None:
