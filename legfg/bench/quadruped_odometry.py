@@ -583,21 +583,42 @@ def odometer_table(df: pd.DataFrame, test_freq: float) -> list[str]:
     return md
 
 
-def _scenario_notes(summary: list[dict], test_freq: float) -> list[str]:
+#: a ground's mean advance per gait period under this many times the multimodal
+#: odometer's validation RMSE gets a warning in the report
+SHORT_STRIDE_RATIO = 5.0
+
+
+def _scenario_notes(summary: list[dict], test_freq: float,
+                    odometer_rmse_m: float | None = None) -> list[str]:
     """What a reader of another scenario's table needs before its percentages: each
     ground's mean track length (the % column divides by it, so a robot that barely
-    advances has large percentages for small errors in metres) and, outside the training
+    advances has large percentages for small errors in metres) and advance per gait
+    period, a warning where that advance is under :data:`SHORT_STRIDE_RATIO` times
+    ``odometer_rmse_m`` (the multimodal odometer's validation RMSE per stride: there a
+    stride reading errs by more than a fifth of the travel), and, outside the training
     frequencies' range, that the odometers do not read there
     (:class:`~legfg.filters.legged_odometer.StrideOdometer`'s ``outside="drop"``)."""
-    lengths = {}
+    lengths, advance = {}, {}
     for r in summary:
         v = r.get("length_m")
         if r["ground"] != "staircase" and v is not None and np.isfinite(v):
             lengths.setdefault(r["ground"], v)
+            if r.get("periods") and r.get("runs"):
+                advance.setdefault(r["ground"], v * r["runs"] / r["periods"])
     md = []
     if lengths:
         md += ["Track length (mean over the test runs; the % column's denominator): " + ", ".join(
-            f"{g} {v:.2f} m" for g, v in lengths.items()) + ".", ""]
+            f"{g} {v:.2f} m" + (f" ({100 * advance[g]:.1f} cm per gait period)"
+                                if g in advance else "")
+            for g, v in lengths.items()) + ".", ""]
+    short = [g for g, a in advance.items()
+             if odometer_rmse_m is not None and a < SHORT_STRIDE_RATIO * odometer_rmse_m]
+    if short:
+        md += [f"**On {', '.join(short)} the robot advances less per gait period than "
+               f"{SHORT_STRIDE_RATIO:g} times the multimodal odometer's validation error "
+               f"({100 * odometer_rmse_m:.2f} cm per stride): a stride reading there errs by "
+               f"more than 1/{SHORT_STRIDE_RATIO:g} of the travel, and the % column is large "
+               f"for errors of a few centimetres; read the metres.**", ""]
     lo, hi = min(TRAIN_FREQS), max(TRAIN_FREQS)
     if not lo <= test_freq <= hi:
         md += [f"**The test frequency, {test_freq:g} Hz, is outside the training "
@@ -630,7 +651,8 @@ def markdown(summary: list[dict], info: dict) -> str:
           *([f"Non-holonomic constraints (the EKF's and the smoothers'), from the training "
              f"runs' truth: lateral sigma {info['nhc']['nhc_sigma']:.3f} m/s, vertical "
              f"{info['nhc']['nhc_vertical_sigma']:.3f} m/s.", ""] if info.get("nhc") else []),
-          *_scenario_notes(summary, test_freq),
+          *_scenario_notes(summary, test_freq,
+                           info["odometers"].get("multimodal", {}).get("validation_rmse_m")),
           "Horizontal position error at every gait-period end: MAE (m and % of the "
           "trajectory's length; seed 001's Table II value for the multimodal EKF in "
           "brackets), evo APE and RPE per period; time per frame (mean; ratio to "

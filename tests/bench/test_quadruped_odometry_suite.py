@@ -217,6 +217,25 @@ def test_the_report_gives_track_lengths_and_flags_an_extrapolated_frequency():
                                        {**info, "scenario": {}})
 
 
+def test_the_report_warns_where_the_robot_advances_less_than_the_odometer_errs():
+    from legfg.bench import quadruped_odometry as q
+
+    # foil: 1.5 m in 30 periods (5 cm each); rubber: 0.3 m in 30 (1 cm each), two runs
+    rows = [{"ground": "foil", "estimator": "ins", "length_m": 1.5, "runs": 2, "periods": 60},
+            {"ground": "rubber", "estimator": "ins", "length_m": 0.3, "runs": 2,
+             "periods": 60}]
+    notes = "\n".join(q._scenario_notes(rows, 1.0, odometer_rmse_m=0.003))
+    assert "foil 1.50 m (5.0 cm per gait period), rubber 0.30 m (1.0 cm per gait period)" \
+        in notes
+    assert "**On rubber the robot advances less per gait period than 5 times" in notes
+    assert "foil" not in notes.split("**On ")[1]
+    # at the ratio's edge: 5 cm is not under 5 x 1 cm, 1 cm is; no odometer, no warning
+    assert "**On rubber the" in "\n".join(q._scenario_notes(rows, 1.0, 0.01))
+    assert "**On" not in "\n".join(q._scenario_notes(rows, 1.0, 0.0019))
+    assert "**On" not in "\n".join(q._scenario_notes(rows, 1.0))
+    assert "**On foil, rubber" in "\n".join(q._scenario_notes(rows, 1.0, 0.0101))
+
+
 def test_a_rows_stats_count_the_odometers_unread_periods():
     from types import SimpleNamespace
 
