@@ -1,0 +1,80 @@
+"""Exploratory check behind slip-smoother.md, "What the mean NEES is made of".
+
+The default smoother (``fls``: model-error variables, the suite's settings) on runs
+0..RUNS-1 of seed 0 of slip-table1's scenarios, pairs {CAM, AAM} x {ESMt, RSM}, on two
+worker processes.  Per run and row (online, smoothed), over the samples whose phase the
+estimate has right (as the suite counts them): the mean NEES of the 4-dim chart state
+over all samples, over the flight samples and over the stance samples, the flight
+samples' share, and the NEES of 2-dim blocks of the state -- flight ``[y, y_dot]``
+(horizontal) and ``[z, z_dot]`` (vertical), stance ``[theta, theta_dot]`` (angular) and
+``[rho, rho_dot]`` (radial), each against its own 2x2 marginal (2 if consistent; the
+blocks do not add up to the whole, whose cross terms they leave out).  Prints the means
+over runs, overall and by sampling rate (Hz).
+
+    python docs/results/exploratory/nees_phases.py RUNS
+"""
+
+import sys
+from multiprocessing import Pool
+
+import numpy as np
+import pandas as pd
+
+import legfg
+import legfg.bench.slip_table1 as st
+import legfg.filters.slip_ekf as se
+from legfg.smoothers.slip import slip_smoother
+
+BLOCKS = {"flight_horizontal": (False, [0, 1]), "flight_vertical": (False, [2, 3]),
+          "stance_angular": (True, [0, 1]), "stance_radial": (True, [2, 3])}
+
+
+def _nees(err: np.ndarray, P: np.ndarray) -> np.ndarray:
+    return np.einsum("ni,ni->n", err, np.linalg.solve(P, err[..., None])[..., 0])
+
+
+def one(args) -> list[dict]:
+    motion, sensor, i = args
+    cfg = st.scenarios(i + 1, 0)[i]
+    d = st.load_dataset(cfg, 0, i)
+    leg = st.plant_leg(d)
+    Q = se.calibrate_process_noise(d, motion, **leg)
+    me = se.calibrate_model_error(d, motion, **leg)
+    ecfg = se.SlipEKFConfig(motion, sensor, T=d.meta["T"], Q=Q, sigma=d.meta["sigma"], **leg)
+    sm = slip_smoother(ecfg, lag=d.meta["stride_period"], model_error=me,
+                       relinearize_threshold=1e-2, relinearize_skip=st.RELIN_SKIP.get("fls", 10))
+    res = legfg.run(sm, d, st.paper_prior(d, Q))
+    idx = np.nonzero(d.frames.kind_code == 0)[0]  # the sample frames
+    stance = d.truth["stance"].astype(bool)
+    out = []
+    for name, at in (("online", dict(zip(res.frame_index.tolist(), res.estimates))),
+                     ("smoothed", sm.finish())):
+        e = [at[int(j)] for j in idx]
+        X, P = np.array([g.mean for g in e]), np.array([g.cov for g in e])
+        ok = np.array([g.phase == "stance" for g in e]) == stance
+        err = X - d.truth["x"]
+        ne = _nees(err, P)
+        row = {"motion": motion, "sensor": sensor, "run": i, "freq_hz": cfg.freq_hz,
+               "row": name, "all": ne[ok].mean(), "flight": ne[ok & ~stance].mean(),
+               "stance": ne[ok & stance].mean(), "flight_share": (ok & ~stance).sum() / ok.sum()}
+        for b, (in_stance, c) in BLOCKS.items():
+            sel = ok & (stance if in_stance else ~stance)
+            row[b] = _nees(err[sel][:, c], P[sel][:, c][:, :, c]).mean()
+        out.append(row)
+    return out
+
+
+if __name__ == "__main__":
+    if len(sys.argv) != 2:
+        raise SystemExit(__doc__)
+    runs = int(sys.argv[1])
+    jobs = [(m, s, i) for m in ("CAM", "AAM") for s in ("ESMt", "RSM") for i in range(runs)]
+    with Pool(2) as p:
+        df = pd.DataFrame(sum(p.map(one, jobs, chunksize=1), []))
+    df["rate_hz"] = pd.cut(df.freq_hz, [0, 250, 550, 1000])
+    cols = ["all", "flight", "stance", "flight_share", *BLOCKS]
+    pd.set_option("display.width", 250)
+    pd.set_option("display.max_columns", 20)
+    print(df.groupby(["motion", "sensor", "row"])[cols].mean().round(2).to_string())
+    print(df.groupby(["motion", "sensor", "row", "rate_hz"], observed=True)[cols].mean()
+          .round(2).to_string())
