@@ -147,6 +147,11 @@ def convergence(ET: np.ndarray, T: float, stride_period: float, abs_tol: float =
     low-passed signal barely differ at high rates, two stricter readings are reported too:
     clause (1) alone, and clause (2) comparing ``E_F[n_f]`` with its value one stride earlier.
     Non-converged runs are left out of the average errors, as in seed 000.
+
+    A low-pass of a run whose error fell by orders of magnitude can ring at the run's end
+    (below zero, even, on a run that ends at 140 %).  Where ``E_F[n_f]`` is below every
+    ``E_T`` of the last stride it is not a reading of the error there, and the test reads
+    the error's mean over a stride instead (the causal running mean, at every sample).
     """
     from legfg.validation import check_number
 
@@ -166,6 +171,10 @@ def convergence(ET: np.ndarray, T: float, stride_period: float, abs_tol: float =
         EF = zero_phase_lowpass(ET, wn, min(ET.size - 1, 3 * n_stride))
     else:
         EF = ET
+    if EF[-1] < ET[-n_stride:].min():  # rung below the last stride's errors
+        c = np.cumsum(np.r_[0.0, ET])
+        lo = np.maximum(np.arange(1, ET.size + 1) - n_stride, 0)
+        EF = (c[1:] - c[lo]) / (np.arange(1, ET.size + 1) - lo)
     f = float(EF[-1])
     c1 = f < abs_tol
     def steady(a: float, b: float) -> bool:  # |a - b| / |f| < rel_tol (f = 0: a == b)

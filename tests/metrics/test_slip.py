@@ -72,6 +72,26 @@ def test_convergence_readings():
     assert not convergence(np.r_[np.ones(10), np.nan], T, stride).converged
 
 
+def test_a_low_pass_that_rings_below_the_last_stride_is_not_read_as_converged():
+    from legfg.metrics.slip import zero_phase_lowpass
+
+    # a short run at a low rate whose error jumps by orders of magnitude (5 samples a
+    # stride): the zero-phase low-pass rings below zero at the end, where every error of
+    # the last stride is 140 %
+    T, stride = 1.0, 5.0
+    et = np.repeat([300, 300, 1100, 50, 130, 3500, 45, 140], 5).astype(float)
+    ef = zero_phase_lowpass(et, (0.25 / stride) / (0.5 / T), 15)
+    assert ef[-1] < 0 < et.min()
+    r = convergence(et, T, stride)
+    assert not (r.converged or r.converged_final_only or r.converged_per_stride)
+    assert r.final_ef == pytest.approx(140.0)  # the last stride's mean
+    # a filtered error inside the last stride's range is read as it is
+    ok = np.r_[np.full(40, 30.0), 3.0 + 0.5 * np.sin(np.arange(40))]
+    f = convergence(ok, T, stride).final_ef
+    assert f == pytest.approx(zero_phase_lowpass(ok, (0.25 / stride) / (0.5 / T), 15)[-1])
+    assert abs(f - ok[-5:].mean()) > 1e-3
+
+
 def test_zero_phase_lowpass_equals_scipy_sosfiltfilt():
     from scipy.signal import butter, sosfiltfilt
 
