@@ -249,6 +249,16 @@ def test_slip_ekf_config_refuses_what_it_cannot_use(slip_run):
     # flight (a run with no flight between two stances has none)
     C(sensor="RSM", sigma={**sigma, "rho_dot": 0.0, "t_flight": 0.0})
     C(sigma={**sigma, "t_flight": 0.0})
+    # positive semi-definite to the eigen-solver's rounding (a rank-two calibration plus
+    # the noise floor came out at -1.5e-19 on a 14 Hz run), not beyond it
+    V = np.linalg.qr(np.random.default_rng(0).normal(size=(4, 4)))[0]
+    for lam_min, ok in ((-1.5e-19, True), (0.0, True), (-1e-6, False)):
+        Qr = V @ np.diag([1.8, 0.4, 1e-17, lam_min]) @ V.T
+        Qr = 0.5 * (Qr + Qr.T)
+        if ok:
+            C(Q=Qr)
+        else:
+            _raises(InvalidParameterError, "Q", lambda q=Qr: C(Q=q))
 
 
 def test_metrics_refuse_mismatched_shapes():

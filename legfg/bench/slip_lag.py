@@ -39,7 +39,7 @@ from legfg.bench.store import (
     summary_json,
     with_infeasible_columns,
 )
-from legfg.errors import InvalidParameterError
+from legfg.errors import EstimatorFailure, InvalidDataError, InvalidParameterError
 from legfg.filters.slip_ekf import (
     SlipEKF,
     SlipEKFConfig,
@@ -79,11 +79,20 @@ def evaluate(items, seed, motion, sensor, lags, use_cache=True):
     rows = [{**bad, "lag_strides": lag} for bad in infeasible for lag in lags]
     for (i, cfg), d in zip(ok, datasets):
         ecfg, prior, me = _config(d, motion, sensor)
-        ekf = legfg.run(SlipEKF(ecfg), d, prior)
-        es_ekf, nees_ekf = _es_nees_of(d, dict(zip(ekf.frame_index.tolist(), ekf.estimates)))
+        try:
+            ekf = legfg.run(SlipEKF(ecfg), d, prior)
+        except (InvalidDataError, EstimatorFailure) as e:
+            # a clean simulated stream: the EKF's failure, not the data's; the run's EKF
+            # columns are not finite (as a failed smoother's), the sweep goes on
+            ekf, ekf_error = None, f"{type(e).__name__}: {e}"
+        else:
+            ekf_error = None
+        es_ekf, nees_ekf = ((float("inf"), float("inf")) if ekf is None else _es_nees_of(
+            d, dict(zip(ekf.frame_index.tolist(), ekf.estimates))))
         base = {"run": i, "freq_hz": cfg.freq_hz, "k": cfg.k, "es_ekf": es_ekf,
-                "nees_ekf": nees_ekf}
-        st = np.array([e.phase == "stance" for e in ekf.estimates])
+                "nees_ekf": nees_ekf, "ekf_error": ekf_error}
+        # the stance frames: the EKF's phases (the smoother's own if the EKF failed)
+        st = None if ekf is None else np.array([e.phase == "stance" for e in ekf.estimates])
         for lag in lags:
             sm = slip_smoother(ecfg, lag=lag * d.meta["stride_period"], model_error=me,
                                relinearize_threshold=1e-2, relinearize_skip=10)
@@ -92,14 +101,18 @@ def evaluate(items, seed, motion, sensor, lags, use_cache=True):
                 on, nees_on = _es_nees_of(d, dict(zip(res.frame_index.tolist(), res.estimates)))
                 lagged, nees_lag = _es_nees_of(d, sm.finish())
                 w = res.wall_time
+                st_lag = (st if st is not None else
+                          np.array([e.phase == "stance" for e in res.estimates]))
             except RuntimeError:
                 on = lagged = nees_on = nees_lag = float("inf")
                 w = np.full(len(d.frames), np.nan)
+                st_lag = np.zeros(len(d.frames), dtype=bool) if st is None else st
             rows.append({**base, "lag_strides": lag, "es_online": on, "es_smoothed": lagged,
                          "nees_online": nees_on, "nees_smoothed": nees_lag,
                          "us_median": 1e6 * float(np.median(w)),
                          "us_mean": 1e6 * float(np.mean(w)),
-                         "us_stance_median": 1e6 * float(np.median(w[st])),
+                         "us_stance_median": (1e6 * float(np.median(w[st_lag]))
+                                              if st_lag.any() else float("nan")),
                          "recoveries": int(sm.stats.get("recoveries", 0))})
     return rows
 
@@ -207,14 +220,16 @@ def write_report(out: Path, df: pd.DataFrame, info: dict) -> str:
     summary = []
     for (lag, band), g in df.groupby(["lag_strides", "band"], observed=True):
         fin = g[np.isfinite(g.es_smoothed) & np.isfinite(g.es_online)]
+        ekf = fin[np.isfinite(fin.es_ekf)]  # a run whose EKF failed: not in its means
         summary.append({"lag_strides": lag, "freq_band_hz": str(band), "runs": int(len(g)),
-                        "es_ekf_mean": float(fin.es_ekf.mean()),
+                        "ekf_failed_runs": int(len(fin) - len(ekf)),
+                        "es_ekf_mean": float(ekf.es_ekf.mean()),
                         "es_online_mean": float(fin.es_online.mean()),
                         "es_smoothed_mean": float(fin.es_smoothed.mean()),
                         "online_beats_ekf_pct": 100 * float((fin.es_online < fin.es_ekf).mean()),
                         # mean over the finite runs of each run's mean NEES (4-dim state),
                         # with the 95 % band of that average for as many runs
-                        "nees_ekf_mean": float(fin.nees_ekf.mean()),
+                        "nees_ekf_mean": float(ekf.nees_ekf.mean()),
                         "nees_online_mean": float(fin.nees_online.mean()),
                         "nees_smoothed_mean": float(fin.nees_smoothed.mean()),
                         "nees_band": list(nees_band(4, len(fin))) if len(fin) else None,
@@ -247,6 +262,11 @@ def write_report(out: Path, df: pd.DataFrame, info: dict) -> str:
                   f"| {r['nees_smoothed_mean']:.3g} | {band} "
                   f"| {r['us_per_sample_median']:.0f} | {r['us_per_sample_mean']:.0f} "
                   f"| {r['us_per_stance_sample_median']:.0f} |")
+    failed = sum(r["ekf_failed_runs"] for r in summary)
+    if failed:
+        md += ["", f"The EKF failed on {failed} run-lag row(s) of finite smoother runs "
+               f"(`ekf_error` in runs.parquet): left out of its Es and NEES columns, and "
+               f"counted as beaten by the smoother."]
     if speed:
         md += ["", "Run length (one scenario, 100 Hz, lag 1 stride; real-time factor with "
                "rho0 = 1 m, one time unit = 0.319 s):", "",

@@ -177,8 +177,12 @@ class SlipEKFConfig:
             raise InvalidParameterError(f"must be a finite 4x4 matrix, got {Q.shape}", field="Q")
         if not np.allclose(Q, Q.T, rtol=1e-9, atol=1e-12 * np.abs(Q).max()):
             raise InvalidParameterError("must be symmetric", field="Q")
-        if np.linalg.eigvalsh(0.5 * (Q + Q.T)).min() < 0:
-            raise InvalidParameterError("must be positive semi-definite", field="Q")
+        lam = np.linalg.eigvalsh(0.5 * (Q + Q.T))
+        # to the eigen-solver's rounding, as legfg.validation checks a prior: a calibrated Q
+        # of rank two plus a 1e-17 floor can come out at -1e-19 (a 14 Hz run)
+        if lam.min() < -1e-12 * max(np.abs(lam).max(), 1e-300):
+            raise InvalidParameterError(f"must be positive semi-definite (smallest "
+                                        f"eigenvalue {lam.min():.3g})", field="Q")
         if not isinstance(self.sigma, Mapping):
             raise InvalidParameterError(f"must be a dict of per-channel sigmas {CHANNELS}, "
                                         f"got {type(self.sigma).__name__}", field="sigma")
@@ -1039,14 +1043,28 @@ class SlipEKF:
         self._t_last = float(prior.t)
         self.stats = {"frames": 0, "synthetic_events": 0, "synthetic": [], "gated": 0,
                       "gate_inflations": 0, "recoveries": 0, "failures": [], "nis_resets": 0,
-                      "tof_undefined": 0}
+                      "tof_undefined": 0, "absorbed_liftoffs": 0}
         self._nis: deque = deque(maxlen=self.config.divergence_window)
         self._restart_factor = 1.0  # product of the restart factors since an accepted frame
+        # in flight because a touchdown failed (not because the data said so): the
+        # stance's liftoff then finds the filter in flight already
+        self._failed_touchdown = False
 
     def step(self, frame: Frame) -> GaussianEstimate:
         b = self._batch
         if b is None:
             raise InvalidDataError("step() before reset()", index=frame.index)
+        if frame.kind == "liftoff" and self._failed_touchdown and not b.stance[0]:
+            # the leg lifts off from a stance the filter never regained (its touchdown
+            # failed, and so did every stance sample's since): it is in flight already, so
+            # the frame is checked as the liftoff it is and gives the flight estimate
+            read_frame(frame, True, self.config.sensor, self._t_last)
+            self._t_last = frame.t
+            self.stats["frames"] += 1
+            self.stats["absorbed_liftoffs"] += 1
+            self._failed_touchdown = False
+            x, P = b.flight_estimate(self._rows, np.array([frame.t]))
+            return GaussianEstimate(frame.t, x[0], P[0], phase="flight")
         kind, z, synthetic = interpret_frame(frame, bool(b.stance[0]), self.config.sensor,
                                              self._t_last, self.config.recover_events)
         rho_lo = commanded_rest_length(frame)
@@ -1073,6 +1091,8 @@ class SlipEKF:
         self.stats["gate_inflations"] = int(b.inflations[0])
         self.stats["tof_undefined"] = int(b.tof_undefined[0])
         self._check_divergence(b, good, frame, kind, z, synthetic is not None)
+        if kind == _TD:  # a touchdown the filter could not apply leaves it in flight
+            self._failed_touchdown = not b.stance[0]
         # (labelled with the frame's time, as the smoother's; with "sample" stamps an
         # event's estimate is of the state at the event's mid-period time)
         return GaussianEstimate(frame.t, b.x[0].copy(), b.P[0].copy(),

@@ -196,6 +196,36 @@ def test_slip_lag_below_100_hz_has_its_rows(tmp_path):
     assert "| <100 |" in (tmp_path / "slip-lag.md").read_text()
 
 
+def test_slip_lag_goes_on_past_a_failed_ekf(tmp_path, monkeypatch):
+    """At 10-20 Hz the single-run EKF used to raise at a liftoff after its own failed
+    touchdown, aborting the sweep; it absorbs that liftoff now (so the first sweep has no
+    failed EKF), and an EKF failure of any other kind leaves that run's EKF columns out
+    instead of aborting (the second, with an EKF made to fail)."""
+    import legfg.bench.slip_lag as sl
+    from legfg.errors import EstimatorFailure
+
+    args = ["bench", "slip-lag", "--runs", "2", "--workers", "1", "--no-anchor", "--quiet",
+            "--lags", "1", "--pairs", "CAM-OSM", "--scenario", "freq_hz=10:20"]
+    assert main([*args, "--out", str(tmp_path / "a")]) == 0
+    rows = json.loads((tmp_path / "a" / "summary.json").read_text())["rows"]
+    assert sum(r["runs"] for r in rows) == 2 and all(r["ekf_failed_runs"] == 0 for r in rows)
+
+    class Failing(sl.SlipEKF):
+        def step(self, frame):
+            if frame.index == 5:
+                raise EstimatorFailure("made to fail")
+            return super().step(frame)
+
+    monkeypatch.setattr(sl, "SlipEKF", Failing)
+    assert main([*args, "--out", str(tmp_path / "b"), "--no-cache"]) == 0
+    rows = json.loads((tmp_path / "b" / "summary.json").read_text())["rows"]
+    assert sum(r["ekf_failed_runs"] for r in rows) == 2
+    assert all(r["es_ekf_mean"] is None and r["es_online_mean"] is not None for r in rows)
+    runs = pd.read_parquet(tmp_path / "b" / "runs.parquet")
+    assert runs.ekf_error.str.contains("made to fail").all()
+    assert "The EKF failed on 2 run-lag row(s)" in (tmp_path / "b" / "slip-lag.md").read_text()
+
+
 def test_table1_with_one_run_has_no_spread():
     from legfg.bench.slip_table1 import markdown_table
 

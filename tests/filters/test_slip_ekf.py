@@ -701,3 +701,36 @@ def test_an_undefined_time_of_flight_is_as_if_absent_behind_a_gate(ds, monkeypat
         assert ekf.stats["gated"] == ref.stats["gated"]
         gated.add(ekf.stats["gated"] > 0)
     assert gated == {False, True}  # the readings' offsets straddle the gate
+
+
+def test_a_liftoff_after_the_filters_own_failed_touchdown_is_absorbed_not_raised():
+    """At 10-20 Hz (run 0 of seed 0, CAM-OSM) the EKF's touchdown leaves the model's
+    domain and so does the touchdown it makes from the next stance sample: it stays in
+    flight, and the stance's genuine liftoff used to raise "liftoff without a preceding
+    touchdown", aborting a slip-lag sweep.  The filter is in flight already: the liftoff
+    is counted and gives the flight estimate, as the batched EKF follows the data's
+    phase.  A liftoff in flight the filter did not cause (a repeated event) still raises."""
+    from legfg.bench.slip_table1 import event_stamps, load_dataset, paper_prior, plant_leg
+    from legfg.bench.slip_table1 import scenarios as table1
+
+    cfg = table1(1, 0, {"freq_hz": (10.0, 20.0)})[0]
+    d = load_dataset(cfg, 0, 0)
+    leg = plant_leg(d)
+    Q = calibrate_process_noise(d, "CAM", **leg)
+    c = SlipEKFConfig("CAM", "OSM", T=d.meta["T"], Q=Q, sigma=d.meta["sigma"],
+                      event_stamps=event_stamps(d), **leg)
+    res = legfg.run(SlipEKF(c), d, paper_prior(d, Q))
+    assert res.stats["absorbed_liftoffs"] >= 1 and res.stats["recoveries"] >= 1
+    lo = [f.index for f in d.frames if f.kind == "liftoff"]
+    est = dict(zip(res.frame_index.tolist(), res.estimates))
+    assert all(i in est for i in lo) and all(est[i].phase == "flight" for i in lo)
+    # a liftoff frame repeated in flight is still a data error
+    frames = list(d.frames)
+    j = next(k for k, f in enumerate(frames) if f.kind == "liftoff")
+    ekf = SlipEKF(dataclasses.replace(c))
+    ekf.reset(paper_prior(d, Q))
+    for f in frames[: j + 1]:
+        ekf.step(f)
+    nxt = frames[j + 1]
+    with pytest.raises(InvalidDataError, match="liftoff without a preceding touchdown"):
+        ekf.step(Frame(nxt.t, "liftoff", dict(frames[j].data), nxt.index))
