@@ -125,6 +125,14 @@ class SlipParamsConfig:
             raise InvalidParameterError(
                 f"the slowest apex goal, apex_ydot - |goal_amp_ydot| = {self.apex_ydot:g} - "
                 f"{abs(self.goal_amp_ydot):g}, must stay > 0", field="goal_amp_ydot")
+        for n in range(self.n_strides):  # a drift or step must keep the true leg a leg
+            try:
+                self.true_params(n)
+            except SimulationError as e:
+                fields = self._changes(k_first=self._raw_params(n)[0] <= 0)
+                raise InvalidParameterError(f"{e} (of {self.n_strides} strides): change "
+                                            f"{' / '.join(fields)} or n_strides",
+                                            field=fields[0]) from None
         kn, cn = self.nominal
         if not cn**2 < 4 * kn:  # the estimators' and controller's leg must be underdamped
             raise InvalidParameterError(
@@ -148,12 +156,26 @@ class SlipParamsConfig:
         """The miscalibrated ``(k, c)`` the estimators and the controller start from."""
         return self.k * (1 + self.miscal_k), self.c * (1 + self.miscal_c)
 
-    def true_params(self, n: int) -> tuple[float, float]:
-        """The true ``(k, c)`` during stride ``n`` (0-based)."""
+    def _changes(self, k_first: bool) -> list[str]:
+        """The fields that change the true leg over the run, the spring's first if
+        ``k_first`` (its constant left the domain) else the damping's."""
+        names = ("drift_k", "step_k", "drift_c", "step_c")
+        if not k_first:
+            names = names[2:] + names[:2]
+        out = [f for f in names if getattr(self, f)
+               and (f.startswith("drift") or self.step_stride is not None)]
+        return out or ["n_strides"]
+
+    def _raw_params(self, n: int) -> tuple[float, float]:
         k = self.k * (1 + self.drift_k * n)
         c = self.c * (1 + self.drift_c * n)
         if self.step_stride is not None and n >= self.step_stride:
             k, c = k * (1 + self.step_k), c * (1 + self.step_c)
+        return k, c
+
+    def true_params(self, n: int) -> tuple[float, float]:
+        """The true ``(k, c)`` during stride ``n`` (0-based)."""
+        k, c = self._raw_params(n)
         if not (k > 0 and 0 <= c < 2 * math.sqrt(k)):
             raise SimulationError(f"the true leg leaves its domain at stride {n}: k={k}, c={c}")
         return k, c

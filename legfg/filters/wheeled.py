@@ -69,6 +69,14 @@ class WheeledFilterConfig:
         """The robot's geometry and sensor sigmas from a :mod:`legfg.problems.wheeled`
         dataset's metadata (what a datasheet would give; no ground truth)."""
         c, s = ds.meta["config"], ds.meta["sigma"]
+        for name, field in (("gyro", "gyro_noise"), ("acc", "acc_noise")):
+            if not s[name] > 0 and f"sigma_{name}" not in overrides:
+                # a noise-free simulated sensor: the filters weight each reading by its
+                # sigma, so say which of the scenario's fields it came from
+                raise InvalidParameterError(
+                    f"the dataset's {name} noise is {s[name]!r}: the filters weight the "
+                    f"IMU by its sigma, so simulate with {field} > 0 or pass "
+                    f"sigma_{name}=...", field=field)
         return cls(**{"wheel_radius": c.wheel_radius, "track": c.track,
                       "sigma_enc": s["enc"], "sigma_gyro": s["gyro"], "sigma_acc": s["acc"],
                       "gyro_bias_walk": c.gyro_bias_walk, "acc_bias_walk": c.acc_bias_walk,

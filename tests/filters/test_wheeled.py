@@ -148,3 +148,21 @@ def test_a_trained_fis_detects_slip_and_flaimm_beats_the_encoders():
     end = [np.hypot(r.means()[-1, 0] - tr["x"][-1], r.means()[-1, 1] - tr["y"][-1])
            for r in (res, odo)]
     assert end[0] < 0.5 * end[1]
+
+
+def test_a_noise_free_imu_is_refused_by_the_scenario_field_it_came_from():
+    """A simulated IMU without noise cannot weight the filters' updates: the config names
+    the scenario's field (it named sigma_gyro, which the user never set), unless a sigma
+    is given."""
+    from types import SimpleNamespace
+
+    base = WheeledConfig(laps=1)
+    ds = simulate(base, np.random.default_rng(0))
+    for field, name in (("gyro_noise", "gyro"), ("acc_noise", "acc")):
+        quiet = SimpleNamespace(meta={**ds.meta, "sigma": {**ds.meta["sigma"], name: 0.0}})
+        with pytest.raises(InvalidParameterError) as e:
+            WheeledFilterConfig.from_dataset(quiet)
+        assert e.value.field == field and f"{field} > 0" in str(e.value)
+        cfg = WheeledFilterConfig.from_dataset(quiet, **{f"sigma_{name}": 0.01})
+        assert getattr(cfg, f"sigma_{name}") == 0.01
+    assert WheeledFilterConfig.from_dataset(ds).sigma_gyro == base.gyro_noise

@@ -115,8 +115,16 @@ def test_true_parameters_drift_and_step():
     assert cfg.true_params(4)[0] == pytest.approx(104.0)
     assert cfg.true_params(5) == pytest.approx((105.0 * 0.8, 3.0))
     assert cfg.nominal == pytest.approx((120.0, 1.6))
+    # past the run's strides the leg may leave its domain; within them, refused up front
+    short = dataclasses.replace(cfg, drift_k=-0.2, n_strides=5)
+    assert short.true_params(4)[0] == pytest.approx(20.0)  # before the step
     with pytest.raises(SimulationError):
-        dataclasses.replace(cfg, drift_k=-0.2).true_params(6)
+        short.true_params(6)
+    for kw, field in ((dict(drift_k=-0.2), "drift_k"), (dict(drift_c=0.3, zeta=0.19),
+                                                        "drift_c")):
+        with pytest.raises(InvalidParameterError, match="leaves its domain") as e:
+            dataclasses.replace(cfg, step_stride=None, step_c=0.0, **kw)
+        assert e.value.field == field
 
 
 @pytest.mark.parametrize("field,value", [("k", 0.0), ("zeta", 1.0), ("miscal_k", -1.0),
