@@ -30,14 +30,15 @@ Estimators (each drives the same deadbeat controller,
 All but ``fls-AAM`` use the RK4 stance model; ``Q`` is calibrated on a design gait of the
 *nominal* leg (what the estimator's designer can simulate), and for the estimators that
 keep the nominal leg in their model (``ekf-nominal``, the laws' EKF) on gaits of legs 20 %
-off as well (:func:`design_noise`, :data:`FIXED_LEG_SPREAD`).  Metrics per stride ``n``: the
-parameter estimate the controller used for stride ``n`` against the true leg during it
-(``k_err_pct``; ``d_err_pct`` relative to the true c, floored at 5 % of critical damping so
-an undamped leg has a finite figure), and the apex reached after it against its goal
-(``apex_err_pct``: RMS of the relative errors of height and speed).  Outputs in ``--out``:
-``summary.json`` (rows with setting, estimator, ``k_err_pct``, ``d_err_pct``,
-``apex_err_pct``, ``steps_to_1pct``, ...), ``runs.parquet`` (one row per stride),
-``slip-params.md`` and ``k_error_vs_stride.png``.
+off as well (:func:`design_noise`, :data:`FIXED_LEG_SPREAD`). Metrics per stride ``n``: the
+estimator's parameter estimate at the controller's decision for stride ``n`` (as estimated:
+before the controller clips a non-physical one, which the ``clipped`` column counts)
+against the true leg during it (``k_err_pct``; ``d_err_pct`` relative to the true c,
+floored at 5 % of critical damping so an undamped leg has a finite figure), and the apex
+reached after it against its goal (``apex_err_pct``: RMS of the relative errors of height
+and speed). Outputs in ``--out``: ``summary.json`` (rows with setting, estimator,
+``k_err_pct``, ``d_err_pct``, ``apex_err_pct``, ``steps_to_1pct``, ...), ``runs.parquet``
+(one row per stride), ``slip-params.md`` and ``k_error_vs_stride.png``.
 """
 
 from __future__ import annotations

@@ -222,9 +222,13 @@ def long_table(df: pd.DataFrame) -> list[str]:
             "frames with an IMU sample (each adds the encoder cycles it completes), and in "
             "brackets all step() time per encoder cycle", "",
             "| at | 1 min | 5 min | 10 min |", "|---|---|---|---|",
-            "| us/update | " + " | ".join(f"{r[f'us_per_step_{m}min']:.0f} "
-                                        f"({r[f'us_per_step_mean_{m}min']:.0f})"
-                                        for m in (1, 5, 10)) + " |"]
+            "| us/update | " + " | ".join(_at_minute(r, m) for m in (1, 5, 10)) + " |"]
+
+
+def _at_minute(r, m: int) -> str:
+    """The long run's time per update at minute ``m``; n/a if the run is shorter."""
+    a, b = r[f"us_per_step_{m}min"], r[f"us_per_step_mean_{m}min"]
+    return f"{a:.0f} ({b:.0f})" if np.isfinite(a) and np.isfinite(b) else "n/a"
 
 
 def markdown(summary: list[dict], info: dict) -> str:
@@ -278,7 +282,8 @@ def write_report(out: Path, df: pd.DataFrame, info: dict, plots: bool = True) ->
     summary = summarize(df)
     (out / "summary.json").write_text(summary_json({"rows": summary, "info": {
         k: v for k, v in info.items() if k != "keys"}}, indent=2, default=str))
-    text = markdown(summary, info) + "\n".join(long_table(df))
+    long = long_table(df)
+    text = markdown(summary, info) + ("\n" + "\n".join(long) if long else "")
     (out / "wheeled-slip.md").write_text(text + "\n")
     if plots:
         plot(out, df)

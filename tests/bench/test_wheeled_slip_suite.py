@@ -50,3 +50,18 @@ def test_wheeled_slip_suite_refuses_a_bad_slip_model(tmp_path, capsys):
                      "--out", str(tmp_path)]) != 0
         assert f"InvalidParameterError: [parameter '{field}']" in capsys.readouterr().err
     assert not (tmp_path / "store").exists()  # refused before any work
+
+
+def test_the_long_run_table_says_n_a_past_the_runs_end():
+    import numpy as np
+    import pandas as pd
+
+    from legfg.bench.wheeled_slip import long_table
+
+    row = {"layout": "long", "duration_s": 300.0, "frames": 30000}
+    for m, v in ((1, 80.0), (5, 90.0), (10, np.nan)):
+        row[f"us_per_step_{m}min"], row[f"us_per_step_mean_{m}min"] = v, v + 10
+    lines = long_table(pd.DataFrame([row, {**row, "layout": "A"}]))
+    assert lines[0] == "" and "(5.0 min" in lines[1]  # a blank line before the section
+    assert lines[-1] == "| us/update | 80 (90) | 90 (100) | n/a |"
+    assert long_table(pd.DataFrame([{**row, "layout": "A"}])) == []
