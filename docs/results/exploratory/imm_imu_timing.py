@@ -7,9 +7,10 @@ period later (the encoder samples unchanged).  A later stamp gives an estimator 
 information it did not have; if the IMM's slip detection improves with it, it depends on
 how the IMU samples fall against the encoder cycles, not on what they read.  Prints the
 mean position error at the reference points and the slip calls' precision and recall
-against the labels, at each encoder frame.
+against the labels, at each encoder frame.  With ``--smoother`` first, the same for the
+suite's slip-mode smoother (``fls-slip``, lag ``LAG_S``, the default slip model).
 
-    python docs/results/exploratory/imm_imu_timing.py "" "imu_hz=100" "imu_hz=200" "enc_hz=60"
+    python docs/results/exploratory/imm_imu_timing.py [--smoother] "" "imu_hz=100" ...
 """
 
 import sys
@@ -17,6 +18,7 @@ import sys
 import numpy as np
 
 import legfg
+from legfg.bench.wheeled_slip import LAG_S
 from legfg.filters.wheeled import WheeledEstimator, WheeledFilterConfig, initial_estimate
 from legfg.problems.wheeled import scenarios, simulate
 from legfg.types import Dataset, FrameTable
@@ -39,7 +41,17 @@ def later_imu(ds: Dataset, shift: float) -> Dataset:
     return Dataset(FrameTable(times, np.zeros(n, dtype=int), ch, present), ds.truth, ds.meta)
 
 
-def score(over: dict, shift_periods: float) -> tuple[float, float, float]:
+def estimator(ds: Dataset, smoother: bool):
+    cfg = WheeledFilterConfig.from_dataset(ds)
+    if not smoother:
+        return WheeledEstimator(cfg, "imm")
+    from legfg.smoothers.wheeled import SlipModeModel, wheeled_smoother
+
+    return wheeled_smoother(cfg, lag=LAG_S, slip=SlipModeModel())
+
+
+def score(over: dict, shift_periods: float, smoother: bool = False
+          ) -> tuple[float, float, float]:
     tp = fp = fn = 0
     errs = []
     for i, cfg in enumerate(scenarios(2, layout="B", **over)):
@@ -47,8 +59,7 @@ def score(over: dict, shift_periods: float) -> tuple[float, float, float]:
         tr = ds.truth
         if shift_periods:
             ds = later_imu(ds, shift_periods / cfg.imu_hz)
-        res = legfg.run(WheeledEstimator(WheeledFilterConfig.from_dataset(ds), "imm"), ds,
-                        initial_estimate(ds))
+        res = legfg.run(estimator(ds, smoother), ds, initial_estimate(ds))
         k = np.searchsorted(tr["t"], res.times() - 1e-9)
         call = np.array([e.modes["slip"][0] for e in res.estimates]) > 0.5
         lab = tr["slip"][k]
@@ -60,9 +71,12 @@ def score(over: dict, shift_periods: float) -> tuple[float, float, float]:
 
 
 if __name__ == "__main__":
-    for arg in sys.argv[1:]:
+    args = sys.argv[1:]
+    smoother = bool(args) and args[0] == "--smoother"
+    name = "smoother" if smoother else "IMM"
+    for arg in args[smoother:]:
         over = {k: float(v) for k, v in (a.split("=") for a in arg.split())}
         for shift in (0.0, 0.5):
-            err, prec, rec = score(over, shift)
-            print(f"{arg or 'default rates':24s} IMU stamps +{shift:.1f} period: IMM error "
+            err, prec, rec = score(over, shift, smoother)
+            print(f"{arg or 'default rates':24s} IMU stamps +{shift:.1f} period: {name} error "
                   f"{err:.3f} m, slip precision {prec:.2f}, recall {rec:.2f}", flush=True)
