@@ -129,7 +129,8 @@ class SlipParamsConfig:
             try:
                 self.true_params(n)
             except SimulationError as e:
-                fields = self._changes(k_first=self._raw_params(n)[0] <= 0)
+                k_n = self._raw_params(n)[0]  # the spring's changes alone break it?
+                fields = self._changes(k_n <= 0 or not self.c < 2 * math.sqrt(k_n), n)
                 raise InvalidParameterError(f"{e} (of {self.n_strides} strides): change "
                                             f"{' / '.join(fields)} or n_strides",
                                             field=fields[0]) from None
@@ -156,15 +157,13 @@ class SlipParamsConfig:
         """The miscalibrated ``(k, c)`` the estimators and the controller start from."""
         return self.k * (1 + self.miscal_k), self.c * (1 + self.miscal_c)
 
-    def _changes(self, k_first: bool) -> list[str]:
-        """The fields that change the true leg over the run, the spring's first if
-        ``k_first`` (its constant left the domain) else the damping's."""
-        names = ("drift_k", "step_k", "drift_c", "step_c")
-        if not k_first:
-            names = names[2:] + names[:2]
-        out = [f for f in names if getattr(self, f)
-               and (f.startswith("drift") or self.step_stride is not None)]
-        return out or ["n_strides"]
+    def _changes(self, spring: bool, n: int) -> list[str]:
+        """The fields whose changes up to stride ``n`` take the true leg out of its domain:
+        the spring's (``spring``: its changes alone do) or else the damping's."""
+        names = ("drift_k", "step_k") if spring else ("drift_c", "step_c")
+        stepped = self.step_stride is not None and n >= self.step_stride
+        return [f for f in names if getattr(self, f) and (f.startswith("drift") or stepped)] \
+            or ["n_strides"]
 
     def _raw_params(self, n: int) -> tuple[float, float]:
         k = self.k * (1 + self.drift_k * n)

@@ -106,7 +106,11 @@ class SlipEKFConfig:
         sample").
     recover_events : recover from an inconsistent event stream (a missed, late or false
         touchdown or liftoff; see :func:`interpret_frame`) instead of rejecting the frames
-        that reveal it.  Counted in ``stats["synthetic_events"]``.  ``recover_events``,
+        that reveal it.  Counted in ``stats["synthetic_events"]``.  A liftoff that finds
+        the filter in flight because it could not apply the stance's touchdown (nor the
+        touchdowns made from the stance samples after it) is absorbed: its readings kept
+        for the next time of flight, counted in ``stats["absorbed_liftoffs"]``.
+        ``recover_events``,
         ``divergence_nis`` and the restart on a non-finite estimate are :class:`SlipEKF`'s
         (one run, ``legfg.run``); :func:`run_batch`, the sweep path for clean datasets,
         validates its inputs strictly and has neither.
@@ -1058,7 +1062,10 @@ class SlipEKF:
             # the leg lifts off from a stance the filter never regained (its touchdown
             # failed, and so did every stance sample's since): it is in flight already, so
             # the frame is checked as the liftoff it is and gives the flight estimate
-            read_frame(frame, True, self.config.sensor, self._t_last)
+            _, z = read_frame(frame, True, self.config.sensor, self._t_last)
+            # its leg readings are the next time of flight's liftoff height, as at a
+            # liftoff applied (the time of flight reads from this liftoff)
+            b.z_lo[:1], b.var_z_lo[:1] = liftoff_height(z[None], b.sig[:1])
             self._t_last = frame.t
             self.stats["frames"] += 1
             self.stats["absorbed_liftoffs"] += 1
@@ -1091,8 +1098,11 @@ class SlipEKF:
         self.stats["gate_inflations"] = int(b.inflations[0])
         self.stats["tof_undefined"] = int(b.tof_undefined[0])
         self._check_divergence(b, good, frame, kind, z, synthetic is not None)
-        if kind == _TD:  # a touchdown the filter could not apply leaves it in flight
-            self._failed_touchdown = not b.stance[0]
+        if kind == _TD:  # a genuine touchdown the filter could not apply leaves it in
+            # flight, and so does each stance sample's touchdown after it that fails; a
+            # failed touchdown made from a flight sample alone (a fault) does not count
+            self._failed_touchdown = not b.stance[0] and (synthetic is None
+                                                          or self._failed_touchdown)
         # (labelled with the frame's time, as the smoother's; with "sample" stamps an
         # event's estimate is of the state at the event's mid-period time)
         return GaussianEstimate(frame.t, b.x[0].copy(), b.P[0].copy(),

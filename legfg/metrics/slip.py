@@ -150,9 +150,10 @@ def convergence(ET: np.ndarray, T: float, stride_period: float, abs_tol: float =
 
     A low-pass of a run whose error fell by orders of magnitude can ring at the run's end
     (below zero, even, on a run that ends at 140 %).  Where ``E_F[n_f]`` is below every
-    ``E_T`` of the last stride it is not a reading of the error there, and the test reads
-    the error's mean over a stride instead (the causal running mean, at every sample).
-    """
+    ``E_T`` of the last stride by more than ``rel_tol`` of the smallest, it is not a
+    reading of the error there, and the test reads the error's mean over a stride instead
+    (the causal running mean, at every sample; both clauses).  A low-pass above the last
+    stride's errors is read as it is."""
     from legfg.validation import check_number
 
     check_number(T, "T", lambda v: v > 0, "must be > 0")
@@ -171,7 +172,8 @@ def convergence(ET: np.ndarray, T: float, stride_period: float, abs_tol: float =
         EF = zero_phase_lowpass(ET, wn, min(ET.size - 1, 3 * n_stride))
     else:
         EF = ET
-    if EF[-1] < ET[-n_stride:].min():  # rung below the last stride's errors
+    lo = float(ET[-n_stride:].min())
+    if EF[-1] < lo - rel_tol * abs(lo):  # rung below the last stride's errors (not rounding)
         c = np.cumsum(np.r_[0.0, ET])
         lo = np.maximum(np.arange(1, ET.size + 1) - n_stride, 0)
         EF = (c[1:] - c[lo]) / (np.arange(1, ET.size + 1) - lo)

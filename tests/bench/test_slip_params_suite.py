@@ -70,3 +70,19 @@ def test_fixed_leg_design_noise_covers_a_leg_off_by_the_spread():
     np.testing.assert_array_equal(q0, design_noise(cfg, "RK4", 3, 0.0))
     q1 = design_noise(cfg, "RK4", 3, FIXED_LEG_SPREAD)
     assert (np.diag(q1) > 100 * np.diag(q0)).all()
+
+
+def test_a_setting_that_over_damps_the_leg_names_the_field_a_user_can_change():
+    """step-OSM raises the damping by 30 % at mid-run: with zeta 0.85 that over-damps the
+    leg.  The error names the setting and zeta, not step_c, which the setting owns (the
+    command line refuses it)."""
+    import pytest
+
+    from legfg import InvalidParameterError
+    from legfg.bench.slip_params import check_settings
+    from legfg.problems.slip_params import SlipParamsConfig
+
+    with pytest.raises(InvalidParameterError, match="setting 'step-OSM'") as e:
+        check_settings([SlipParamsConfig(zeta=0.85, miscal_c=0.0)])
+    assert e.value.field == "zeta"
+    check_settings([SlipParamsConfig(zeta=0.1)])

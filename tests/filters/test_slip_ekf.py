@@ -704,33 +704,63 @@ def test_an_undefined_time_of_flight_is_as_if_absent_behind_a_gate(ds, monkeypat
 
 
 def test_a_liftoff_after_the_filters_own_failed_touchdown_is_absorbed_not_raised():
-    """At 10-20 Hz (run 0 of seed 0, CAM-OSM) the EKF's touchdown leaves the model's
+    """At 10-20 Hz (run 0 of seed 0, the CAM) the EKF's touchdown leaves the model's
     domain and so does the touchdown it makes from the next stance sample: it stays in
     flight, and the stance's genuine liftoff used to raise "liftoff without a preceding
     touchdown", aborting a slip-lag sweep.  The filter is in flight already: the liftoff
-    is counted and gives the flight estimate, as the batched EKF follows the data's
-    phase.  A liftoff in flight the filter did not cause (a repeated event) still raises."""
+    is counted, gives the flight estimate and (ESMt) its readings are the next time of
+    flight's liftoff height, as at an applied liftoff.  Right after it, a repeated
+    liftoff (one the filter did not cause) still raises."""
     from legfg.bench.slip_table1 import event_stamps, load_dataset, paper_prior, plant_leg
     from legfg.bench.slip_table1 import scenarios as table1
+    from legfg.filters.slip_ekf import CHANNELS, liftoff_height
 
     cfg = table1(1, 0, {"freq_hz": (10.0, 20.0)})[0]
     d = load_dataset(cfg, 0, 0)
     leg = plant_leg(d)
     Q = calibrate_process_noise(d, "CAM", **leg)
-    c = SlipEKFConfig("CAM", "OSM", T=d.meta["T"], Q=Q, sigma=d.meta["sigma"],
+    c = SlipEKFConfig("CAM", "ESMt", T=d.meta["T"], Q=Q, sigma=d.meta["sigma"],
                       event_stamps=event_stamps(d), **leg)
     res = legfg.run(SlipEKF(c), d, paper_prior(d, Q))
     assert res.stats["absorbed_liftoffs"] >= 1 and res.stats["recoveries"] >= 1
     lo = [f.index for f in d.frames if f.kind == "liftoff"]
     est = dict(zip(res.frame_index.tolist(), res.estimates))
     assert all(i in est for i in lo) and all(est[i].phase == "flight" for i in lo)
-    # a liftoff frame repeated in flight is still a data error
+    # step by step to the first absorbed liftoff
     frames = list(d.frames)
-    j = next(k for k, f in enumerate(frames) if f.kind == "liftoff")
-    ekf = SlipEKF(dataclasses.replace(c))
+    ekf = SlipEKF(c)
     ekf.reset(paper_prior(d, Q))
-    for f in frames[: j + 1]:
-        ekf.step(f)
+    j = -1
+    while not ekf.stats["absorbed_liftoffs"]:
+        j += 1
+        ekf.step(frames[j])
+    assert frames[j].kind == "liftoff" and not ekf._batch.stance[0]
+    z = np.array([[frames[j].data.get(ch, 0.0) for ch in CHANNELS]])
+    h, var = liftoff_height(z, ekf._batch.sig[:1])
+    assert ekf._batch.z_lo[0] == pytest.approx(h[0]) and ekf._batch.var_z_lo[0] == var[0]
     nxt = frames[j + 1]
     with pytest.raises(InvalidDataError, match="liftoff without a preceding touchdown"):
         ekf.step(Frame(nxt.t, "liftoff", dict(frames[j].data), nxt.index))
+
+
+def test_a_false_liftoff_after_a_failed_touchdown_made_from_a_flight_sample_still_raises(ds):
+    """A flight sample that carries stance channels (a fault) becomes a touchdown; if that
+    touchdown fails, the filter is in flight by its own doing only on a faulty stream, so
+    a false liftoff after it is still refused, not absorbed."""
+    cfg = ekf_config(ds, "AAM", "ESMt")
+    frames = list(ds.frames)
+    ekf = SlipEKF(cfg)
+    ekf.reset(ds.meta["prior"])
+    j = next(i for i, f in enumerate(frames)
+             if f.kind == "liftoff") + 2  # a flight sample after the first liftoff
+    for f in frames[:j]:
+        ekf.step(f)
+    assert not ekf._batch.stance[0] and frames[j].kind == "sample"
+    bad = Frame(frames[j].t, "sample", {**frames[j].data, "theta": 2.0, "theta_dot": 0.0,
+                                        "rho": 1.0, "rho_dot": 0.0}, frames[j].index)
+    ekf.step(bad)  # the touchdown made from it leaves the domain: still in flight
+    assert not ekf._batch.stance[0] and ekf.stats["recoveries"] >= 1
+    lo = next(f for f in frames if f.kind == "liftoff")
+    with pytest.raises(InvalidDataError, match="liftoff without a preceding touchdown"):
+        ekf.step(Frame(frames[j + 1].t, "liftoff", dict(lo.data), frames[j + 1].index))
+    assert ekf.stats["absorbed_liftoffs"] == 0

@@ -90,6 +90,13 @@ def test_a_low_pass_that_rings_below_the_last_stride_is_not_read_as_converged():
     f = convergence(ok, T, stride).final_ef
     assert f == pytest.approx(zero_phase_lowpass(ok, (0.25 / stride) / (0.5 / T), 15)[-1])
     assert abs(f - ok[-5:].mean()) > 1e-3
+    # a decaying error whose low-pass ends a little under the last stride's errors (a
+    # percent or less: the filter's end, not ringing) is read as it is
+    for tau in (5, 10, 20, 40):
+        decay = 5 + 100 * np.exp(-np.arange(80) / tau)
+        ef = zero_phase_lowpass(decay, (0.25 / stride) / (0.5 / T), 15)
+        assert ef[-1] < decay[-5:].min()
+        assert convergence(decay, T, stride).final_ef == ef[-1]
 
 
 def test_zero_phase_lowpass_equals_scipy_sosfiltfilt():

@@ -125,6 +125,10 @@ def test_true_parameters_drift_and_step():
         with pytest.raises(InvalidParameterError, match="leaves its domain") as e:
             dataclasses.replace(cfg, step_stride=None, step_c=0.0, **kw)
         assert e.value.field == field
+    # mixed: a step that over-damps the leg through its spring is the spring's doing
+    with pytest.raises(InvalidParameterError, match="change step_k or n_strides") as e:
+        SlipParamsConfig(zeta=0.19, step_stride=5, step_k=-0.97, step_c=0.01)
+    assert e.value.field == "step_k"
 
 
 @pytest.mark.parametrize("field,value", [("k", 0.0), ("zeta", 1.0), ("miscal_k", -1.0),

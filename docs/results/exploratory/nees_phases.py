@@ -12,6 +12,10 @@ blocks do not add up to the whole, whose cross terms they leave out).  Prints th
 over runs, overall and by sampling rate (Hz).
 
     python docs/results/exploratory/nees_phases.py RUNS
+    python docs/results/exploratory/nees_phases.py rms MOTION SENSOR RUN
+
+``rms``: one run; per row (online, smoothed) and phase, the RMS error of each state
+component against the RMS of its sigma (the square root of the mean marginal variance).
 """
 
 import sys
@@ -33,8 +37,8 @@ def _nees(err: np.ndarray, P: np.ndarray) -> np.ndarray:
     return np.einsum("ni,ni->n", err, np.linalg.solve(P, err[..., None])[..., 0])
 
 
-def one(args) -> list[dict]:
-    motion, sensor, i = args
+def _run(motion: str, sensor: str, i: int):
+    """(scenario, dataset, online estimates by frame, smoothed estimates by frame)."""
     cfg = st.scenarios(i + 1, 0)[i]
     d = st.load_dataset(cfg, 0, i)
     leg = st.plant_leg(d)
@@ -44,14 +48,39 @@ def one(args) -> list[dict]:
     sm = slip_smoother(ecfg, lag=d.meta["stride_period"], model_error=me,
                        relinearize_threshold=1e-2, relinearize_skip=st.RELIN_SKIP.get("fls", 10))
     res = legfg.run(sm, d, st.paper_prior(d, Q))
-    idx = np.nonzero(d.frames.kind_code == 0)[0]  # the sample frames
+    return cfg, d, dict(zip(res.frame_index.tolist(), res.estimates)), sm.finish()
+
+
+def _samples(d, at: dict):
+    """(means, covariances, phase right) at the sample frames."""
+    idx = np.nonzero(d.frames.kind_code == 0)[0]
+    e = [at[int(j)] for j in idx]
+    ok = np.array([g.phase == "stance" for g in e]) == d.truth["stance"]
+    return np.array([g.mean for g in e]), np.array([g.cov for g in e]), ok
+
+
+def rms(motion: str, sensor: str, i: int) -> None:
+    cfg, d, online, smoothed = _run(motion, sensor, i)
+    stance = d.truth["stance"].astype(bool)
+    for name, at in (("online", online), ("smoothed", smoothed)):
+        X, P, ok = _samples(d, at)
+        err = X - d.truth["x"]
+        for phase, sel in (("flight [y y_dot z z_dot]", ok & ~stance),
+                           ("stance [theta theta_dot rho rho_dot]", ok & stance)):
+            e = np.sqrt(np.mean(err[sel] ** 2, axis=0))
+            s = np.sqrt(np.mean(np.einsum("nii->ni", P[sel]), axis=0))
+            print(f"run {i} ({cfg.freq_hz:.0f} Hz) {motion}-{sensor} {name} {phase}: RMS error "
+                  f"{np.array2string(e, precision=5)} RMS sigma "
+                  f"{np.array2string(s, precision=5)}")
+
+
+def one(args) -> list[dict]:
+    motion, sensor, i = args
+    cfg, d, online, smoothed = _run(motion, sensor, i)
     stance = d.truth["stance"].astype(bool)
     out = []
-    for name, at in (("online", dict(zip(res.frame_index.tolist(), res.estimates))),
-                     ("smoothed", sm.finish())):
-        e = [at[int(j)] for j in idx]
-        X, P = np.array([g.mean for g in e]), np.array([g.cov for g in e])
-        ok = np.array([g.phase == "stance" for g in e]) == stance
+    for name, at in (("online", online), ("smoothed", smoothed)):
+        X, P, ok = _samples(d, at)
         err = X - d.truth["x"]
         ne = _nees(err, P)
         row = {"motion": motion, "sensor": sensor, "run": i, "freq_hz": cfg.freq_hz,
@@ -65,6 +94,9 @@ def one(args) -> list[dict]:
 
 
 if __name__ == "__main__":
+    if len(sys.argv) == 5 and sys.argv[1] == "rms":
+        rms(sys.argv[2], sys.argv[3], int(sys.argv[4]))
+        raise SystemExit(0)
     if len(sys.argv) != 2:
         raise SystemExit(__doc__)
     runs = int(sys.argv[1])
