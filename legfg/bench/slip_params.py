@@ -428,9 +428,10 @@ def check_settings(cfgs) -> None:
             except InvalidParameterError as e:
                 sets = ", ".join(f"{k}={v:g}" for k, v in o.items())
                 msg = str(e).removeprefix(f"[parameter {e.field!r}] ")
-                # a field the setting owns cannot be changed from the command line: a
-                # change of the leg that over-damps it asks for a lower damping ratio
-                field = "zeta" if e.field in o else e.field
+                # a change of the leg the setting owns (its step) cannot be changed from
+                # the command line: one that over-damps the leg asks for a lower zeta
+                leg = e.field in o and e.field in ("step_k", "step_c", "drift_k", "drift_c")
+                field = "zeta" if leg else e.field
                 raise InvalidParameterError(
                     f"setting {name!r} (it sets {sets}) makes run {i}'s scenario invalid: "
                     f"{msg}", field=field) from None
