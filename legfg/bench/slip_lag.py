@@ -71,6 +71,11 @@ def _config(d, motion, sensor):
             paper_prior(d, Q), calibrate_model_error(d, motion, **leg))
 
 
+def _stance_frames(res) -> np.ndarray:
+    """Whether a run result's estimate at each frame is in stance."""
+    return np.array([e.phase == "stance" for e in res.estimates])
+
+
 def evaluate(items, seed, motion, sensor, lags, use_cache=True):
     from legfg.smoothers.slip import slip_smoother
 
@@ -92,7 +97,7 @@ def evaluate(items, seed, motion, sensor, lags, use_cache=True):
         base = {"run": i, "freq_hz": cfg.freq_hz, "k": cfg.k, "es_ekf": es_ekf,
                 "nees_ekf": nees_ekf, "ekf_error": ekf_error}
         # the stance frames: the EKF's phases (the smoother's own if the EKF failed)
-        st = None if ekf is None else np.array([e.phase == "stance" for e in ekf.estimates])
+        st = None if ekf is None else _stance_frames(ekf)
         for lag in lags:
             sm = slip_smoother(ecfg, lag=lag * d.meta["stride_period"], model_error=me,
                                relinearize_threshold=1e-2, relinearize_skip=10)
@@ -101,8 +106,7 @@ def evaluate(items, seed, motion, sensor, lags, use_cache=True):
                 on, nees_on = _es_nees_of(d, dict(zip(res.frame_index.tolist(), res.estimates)))
                 lagged, nees_lag = _es_nees_of(d, sm.finish())
                 w = res.wall_time
-                st_lag = (st if st is not None else
-                          np.array([e.phase == "stance" for e in res.estimates]))
+                st_lag = st if st is not None else _stance_frames(res)
             except RuntimeError:
                 on = lagged = nees_on = nees_lag = float("inf")
                 w = np.full(len(d.frames), np.nan)

@@ -172,11 +172,12 @@ def convergence(ET: np.ndarray, T: float, stride_period: float, abs_tol: float =
         EF = zero_phase_lowpass(ET, wn, min(ET.size - 1, 3 * n_stride))
     else:
         EF = ET
-    lo = float(ET[-n_stride:].min())
-    if EF[-1] < lo - rel_tol * abs(lo):  # rung below the last stride's errors (not rounding)
+    floor = float(ET[-n_stride:].min())
+    if EF[-1] < floor - rel_tol * abs(floor):  # rung below the last stride (not rounding)
         c = np.cumsum(np.r_[0.0, ET])
-        lo = np.maximum(np.arange(1, ET.size + 1) - n_stride, 0)
-        EF = (c[1:] - c[lo]) / (np.arange(1, ET.size + 1) - lo)
+        end = np.arange(1, ET.size + 1)
+        start = np.maximum(end - n_stride, 0)
+        EF = (c[end] - c[start]) / (end - start)
     f = float(EF[-1])
     c1 = f < abs_tol
     def steady(a: float, b: float) -> bool:  # |a - b| / |f| < rel_tol (f = 0: a == b)

@@ -24,10 +24,10 @@ from multiprocessing import Pool
 
 import gtsam
 import numpy as np
+from nees_phases import setup  # this directory's
 
 import legfg
 import legfg.bench.slip_table1 as st
-import legfg.filters.slip_ekf as se
 import legfg.smoothers.slip as ss
 from legfg.factors.base import custom_factor
 from legfg.models import slip
@@ -137,12 +137,7 @@ def smoother(ecfg, lag, me, scale, pin):
 
 def one(args):
     motion, sensor, i, scale, pin = args
-    cfg = st.scenarios(i + 1, 0)[i]
-    d = st.load_dataset(cfg, 0, i)
-    leg = st.plant_leg(d)
-    Q = se.calibrate_process_noise(d, motion, **leg)
-    me = se.calibrate_model_error(d, motion, **leg)
-    ecfg = se.SlipEKFConfig(motion, sensor, T=d.meta["T"], Q=Q, sigma=d.meta["sigma"], **leg)
+    cfg, d, Q, me, ecfg = setup(motion, sensor, i)
     if scale is None:
         sm = ss.slip_smoother(ecfg, lag=d.meta["stride_period"], model_error=me,
                               relinearize_threshold=1e-2, relinearize_skip=10)

@@ -40,7 +40,7 @@ legged-slip suite's configs (simulated, or read from the cache); the draws are s
 import sys
 
 import numpy as np
-from threshold_true_velocity import readings  # this directory's
+from threshold_true_velocity import config_fields, readings  # this directory's
 
 THRESHOLD = 0.05  # the labels' slip_speed
 DRAWS = 20
@@ -82,13 +82,7 @@ def _best(values: np.ndarray, ok: np.ndarray, pick) -> float:
 
 if __name__ == "__main__":
     drive = sys.argv[1]
-    over = {}  # further config fields, e.g. cone=elliptic impratio=10
-    for arg in sys.argv[2:]:
-        k, v = arg.split("=", 1)
-        try:
-            over[k] = float(v)
-        except ValueError:
-            over[k] = v
+    over = config_fields(sys.argv[2:])  # further config fields, e.g. cone=elliptic
     cells = [("trot", "dry"), ("trot", "patches"), ("bound", "dry")]
     if drive == "hip-sine":  # the foot-path bound never reaches a strip
         cells.append(("bound", "patches"))

@@ -38,7 +38,7 @@ DRIVE: hip-sine or foot-path; FIELD=VALUE: further config fields as the suite's
 import sys
 
 import numpy as np
-from threshold_true_velocity import readings  # this directory's
+from threshold_true_velocity import config_fields, readings  # this directory's
 
 from legfg.bench.legged_slip import detection
 
@@ -128,13 +128,7 @@ def settings(tks: list[dict]):
 
 if __name__ == "__main__":
     drive = sys.argv[1]
-    over = {}
-    for arg in sys.argv[2:]:
-        k, v = arg.split("=", 1)
-        try:
-            over[k] = float(v)
-        except ValueError:
-            over[k] = v
+    over = config_fields(sys.argv[2:])  # further config fields, e.g. cone=elliptic
     gaits = ("trot", "bound") if drive == "hip-sine" else ("trot",)
     for gait in gaits:
         dry, wet = tracks(drive, gait, "dry", over), tracks(drive, gait, "patches", over)

@@ -37,14 +37,21 @@ def _nees(err: np.ndarray, P: np.ndarray) -> np.ndarray:
     return np.einsum("ni,ni->n", err, np.linalg.solve(P, err[..., None])[..., 0])
 
 
-def _run(motion: str, sensor: str, i: int):
-    """(scenario, dataset, online estimates by frame, smoothed estimates by frame)."""
+def setup(motion: str, sensor: str, i: int):
+    """Run ``i`` of seed 0 of slip-table1 and what the suite calibrates on it: (scenario,
+    dataset, Q, model-error noise, EKF config); also used by ``bridge_remainder.py``."""
     cfg = st.scenarios(i + 1, 0)[i]
     d = st.load_dataset(cfg, 0, i)
     leg = st.plant_leg(d)
     Q = se.calibrate_process_noise(d, motion, **leg)
     me = se.calibrate_model_error(d, motion, **leg)
     ecfg = se.SlipEKFConfig(motion, sensor, T=d.meta["T"], Q=Q, sigma=d.meta["sigma"], **leg)
+    return cfg, d, Q, me, ecfg
+
+
+def _run(motion: str, sensor: str, i: int):
+    """(scenario, dataset, online estimates by frame, smoothed estimates by frame)."""
+    cfg, d, Q, me, ecfg = setup(motion, sensor, i)
     sm = slip_smoother(ecfg, lag=d.meta["stride_period"], model_error=me,
                        relinearize_threshold=1e-2, relinearize_skip=st.RELIN_SKIP.get("fls", 10))
     res = legfg.run(sm, d, st.paper_prior(d, Q))

@@ -49,6 +49,19 @@ def readings(drive: str, rate: str, over: dict, gait: str, ground: str):
                                  + r * np.cross([0.0, 0.0, 1.0], R @ (w + fw[k])))
 
 
+def config_fields(args: list[str]) -> dict:
+    """``FIELD=VALUE`` arguments as config fields (numbers where they parse as one), as the
+    suite's ``--scenario``; also used by ``detection_bound.py`` and ``detection_window.py``."""
+    over = {}
+    for arg in args:
+        k, v = arg.split("=", 1)
+        try:
+            over[k] = float(v)
+        except ValueError:
+            over[k] = v
+    return over
+
+
 def score(drive: str, rate: str, over: dict, gait: str, ground: str) -> tuple[float, float]:
     """(false slip %, F1) of the threshold over the runs of one cell."""
     tp = fp = fn = stuck = stuck_fp = 0
